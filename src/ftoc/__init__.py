@@ -1,0 +1,21 @@
+"""ftoc: finite-time output control of manipulators with time-varying output constraints.
+
+Pipeline: robot model -> plant and disturbances -> constraint transformation (funnel) ->
+observer -> controller -> simulator -> result (metrics, plots, files).
+"""
+
+from ftoc.controllers import BC, FBCST, Proposed
+from ftoc.funnel import ExponentialBound, Funnel
+from ftoc.observers import NESO, LinearESO
+from ftoc.plant import ActuatorFault, ForceProfile, Friction, MeasurementNoise, Plant
+from ftoc.reference import Reference
+from ftoc.result import Result
+from ftoc.robots import Arm3, RobotModel
+from ftoc.simulator import Scenario, SimConfig, SimulationError, simulate
+
+__all__ = [
+    "BC", "FBCST", "Proposed", "NESO", "LinearESO", "Funnel", "ExponentialBound",
+    "ActuatorFault", "ForceProfile", "Friction", "MeasurementNoise", "Plant", "Reference",
+    "Result", "Arm3", "RobotModel", "Scenario", "SimConfig", "SimulationError", "simulate",
+]
+__version__ = "0.1.0"

@@ -1,0 +1,95 @@
+"""Extended state observers: the switching NESO of eqs. (17)-(18) and the linear ESO.
+
+With y the measured position, x~1 = y - x^1, and the nominal model's
+F(x1, x2) = -M0^-1 (C0 x2 + G0), H = M0^-1 (eq. 15, sign as in eq. 2):
+
+    x^1' = x^2 + 3 gamma g(x~1)
+    x^2' = F(y, x^2) + H(y) u + x^3 + 3 gamma^2 g(x~1)                          (17)
+    x^3' = gamma^3 g(x~1)
+
+    g(x~) = 0.5 (x~ + |x~|^lambda sign(x~))  if |x~| > eps,   x~  otherwise.   (18)
+
+The input ``u`` is the saturated command ``sat(u)``: the controller knows its actuators'
+limits but not their loss of efficiency, which therefore shows up in x3.  With
+``eps = inf`` the switch never fires and the NESO is the linear ESO.  In continuous timing
+the simulator integrates these equations with the plant (RK4); in sampled timing it steps them
+once per period by forward Euler (what a digital implementation does).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ftoc._jit import kernel
+from ftoc.plant import vector
+from ftoc.robots.model import cholesky_solve
+
+
+@kernel
+def g_fal(x, lam, eps):  # pragma: no cover - compiled
+    """The switching function of eq. (18), with the sign-preserving power of eq. (3)."""
+    if abs(x) > eps:
+        return 0.5 * (x + math.copysign(abs(x) ** lam, x))
+    return x
+
+
+@kernel
+def eso_derivative(op, y, xh, usat, M0, C0, G0, L, rhs, acc, dxh):  # pragma: no cover
+    """Observer right-hand side of eq. (17) into dxh (3n), given M0(y), C0(y, x^2), G0(y).
+
+    ``op`` = [gamma(n), eps(n), lambda(n)].
+    """
+    n = y.shape[0]
+    for i in range(n):
+        s = usat[i] - G0[i]
+        for j in range(n):
+            s -= C0[i, j] * xh[n + j]
+        rhs[i] = s
+    ok = cholesky_solve(M0, rhs, L, acc)
+    for i in range(n):
+        gam = op[i]
+        g = g_fal(y[i] - xh[i], op[2 * n + i], op[n + i])
+        dxh[i] = xh[n + i] + 3.0 * gam * g
+        dxh[n + i] = acc[i] + xh[2 * n + i] + 3.0 * gam * gam * g
+        dxh[2 * n + i] = gam * gam * gam * g
+    return ok
+
+
+@dataclass(frozen=True)
+class NESO:
+    """Switching nonlinear extended state observer, eqs. (17)-(18).
+
+    Parameters
+    ----------
+    gamma : bandwidth (> 0), scalar or per joint; Gamma = [3 gamma, 3 gamma^2, gamma^3].
+    eps : switching threshold on |x~1| in rad (> 0; ``inf`` gives the linear ESO).
+    lam : exponent lambda of eq. (18), 0 < lambda < 1.
+    """
+
+    gamma: float | Sequence[float] = 500.0
+    eps: float | Sequence[float] = 2.8
+    lam: float | Sequence[float] = 0.91
+
+    def compile(self, n: int) -> np.ndarray:
+        g = vector("observer.gamma", self.gamma, n, positive=True)
+        e = vector("observer.eps", self.eps, n, positive=True, allow_inf=True)
+        lam = vector("observer.lam", self.lam, n, positive=True)
+        if np.any(lam >= 1.0):
+            raise ValueError(f"observer.lam must satisfy 0 < lam < 1, got {self.lam}")
+        return np.concatenate([g, e, lam])
+
+    def to_dict(self) -> dict:
+        def plain(v):
+            a = np.asarray(v, dtype=float)
+            return float(a) if a.ndim == 0 else a.tolist()
+        return {"type": "neso", "gamma": plain(self.gamma), "eps": plain(self.eps),
+                "lam": plain(self.lam)}
+
+
+def LinearESO(gamma: float | Sequence[float] = 500.0) -> NESO:
+    """The linear ESO: the NESO with a switching threshold that is never crossed."""
+    return NESO(gamma=gamma, eps=math.inf, lam=0.5)

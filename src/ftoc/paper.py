@@ -1,0 +1,64 @@
+"""Section IV of the paper as a scenario (Table 1 and Figures 3-7 build on it)."""
+
+from __future__ import annotations
+
+import math
+
+from ftoc.controllers import BC, FBCST, Proposed
+from ftoc.funnel import Funnel
+from ftoc.observers import NESO
+from ftoc.plant import ActuatorFault, ForceProfile, Friction, MeasurementNoise, Plant
+from ftoc.reference import Reference
+from ftoc.robots import Arm3
+from ftoc.simulator import Scenario, SimConfig
+
+#: Table 1 of the paper: RMS tracking error per joint, 0.1 to 30 s (unit not stated).
+PAPER_TABLE1 = {
+    "BC": (9.2e-2, 0.2142, 6.39e-2),
+    "FBCST": (7.1e-3, 1.11e-2, 3.8e-3),
+    "Proposed": (6e-4, 4e-4, 1.2e-4),
+}
+
+#: the NESO bandwidth the reproduction uses (the paper never gives it; docs/reproduction.md)
+PAPER_GAMMA = 500.0
+
+
+def paper_plant(noise: bool = False, noise_unit: str = "deg", true_robot=None) -> Plant:
+    """The Section IV plant: friction, 100 N force from 15 s, 80 % efficiency, 2000 N.m limit."""
+    return Plant(
+        robot=true_robot if true_robot is not None else Arm3(),
+        friction=Friction(b=5.0, c=5.0, psi=50.0),
+        force=ForceProfile.step((0.0, 0.0, 100.0), start=15.0),
+        fault=ActuatorFault(factor=0.8, onset=0.0),
+        saturation=2000.0,
+        noise=MeasurementNoise(power=57e-8 if noise else 0.0, hold=0.1, seed=1,
+                               unit=noise_unit),
+    )
+
+
+def paper_controller(name: str, gamma: float = PAPER_GAMMA):
+    """The paper's gains for ``"BC"``, ``"FBCST"`` or ``"Proposed"``."""
+    if name == "BC":
+        return BC()
+    if name == "FBCST":
+        return FBCST()
+    if name == "Proposed":
+        return Proposed(observer=NESO(gamma=gamma, eps=2.8, lam=0.91))
+    raise ValueError(f"unknown controller {name!r}: expected BC, FBCST or Proposed")
+
+
+def paper_scenario(controller: str = "Proposed", *, noise: bool = False, noise_unit: str = "deg",
+                   true_robot=None, sim: SimConfig | None = None,
+                   gamma: float = PAPER_GAMMA) -> Scenario:
+    """The Section IV scenario with one of the three controllers."""
+    return Scenario(
+        name="paper_sim",
+        robot=Arm3(),
+        plant=paper_plant(noise=noise, noise_unit=noise_unit, true_robot=true_robot),
+        reference=Reference.paper(0.5),
+        funnel=Funnel.paper(),
+        controller=paper_controller(controller, gamma=gamma),
+        q0=tuple(math.radians(x) for x in (0.0, 22.9, 28.6)),
+        qd0=(0.0, 0.0, 0.0),
+        sim=sim if sim is not None else SimConfig(duration=30.0, dt=1e-4),
+    )

@@ -1,0 +1,283 @@
+"""The true robot and what the controller does not know (eq. 1 and Section IV).
+
+    M(q) q'' + C(q, q') q' + G(q) + s_f J(q)^T f(t) + tau_fric(q') = tau,            (1)
+    tau = kappa(t) sat(u),     tau_fric = b q' + c tanh(q' / psi),
+
+with ``M, C, G, J`` of the *true* robot (which may differ from the controller's nominal
+model), ``f(t)`` a piecewise-constant Cartesian force at the end effector, ``s_f = +1`` the
+paper's convention (+J^T f on the left-hand side of eq. 1; ``-1`` for a force applied *to*
+the robot), ``kappa`` the actuators' remaining efficiency after the fault onset (1 before),
+and ``sat`` the input saturation of eq. (35).  Only the measured position carries noise.
+
+The lumped disturbance of eq. (2), seen from the controller's nominal model and the input it
+believes reaches the joints (``sat(u)``: the controller knows its limits, not the fault), is
+
+    Delta = sat(u) - M0 q'' - C0 q' - G0,   x3 = -M0^-1 Delta   (eq. 15).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ftoc._jit import kernel
+from ftoc.robots.base import RobotModel
+from ftoc.robots.model import cholesky_solve, robot_all, robot_dynamics
+
+
+def vector(name: str, value, n: int, *, positive: bool = False, nonneg: bool = False,
+           allow_inf: bool = False) -> np.ndarray:
+    """A per-joint vector from a scalar or a length-n sequence, validated, naming ``name``."""
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        arr = np.full(n, float(arr))
+    if arr.ndim == 2 and arr.shape == (n, n):
+        if np.any(arr - np.diag(np.diag(arr))):
+            raise ValueError(f"{name} must be diagonal (the laws are per joint), got {value}")
+        arr = np.diag(arr).copy()
+    if arr.ndim != 1 or arr.shape[0] != n:
+        raise ValueError(f"{name} must be a scalar, a length-{n} vector or a diagonal "
+                         f"{n}x{n} matrix, got shape {np.shape(value)}")
+    finite = np.isfinite(arr) | (allow_inf & (arr == np.inf))
+    if not np.all(finite):
+        raise ValueError(f"{name} must be finite, got {value}")
+    if positive and np.any(arr <= 0):
+        raise ValueError(f"{name} must be > 0, got {value}")
+    if nonneg and np.any(arr < 0):
+        raise ValueError(f"{name} must be >= 0, got {value}")
+    return arr
+
+
+def _plain(v):
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, tuple):
+        return [_plain(x) for x in v]
+    return v
+
+
+@dataclass(frozen=True)
+class Friction:
+    """tau_fric = b q' + c tanh(q' / psi), per joint (Section IV: b = c = 5, psi = 50)."""
+
+    b: float | Sequence[float] = 0.0
+    c: float | Sequence[float] = 0.0
+    psi: float | Sequence[float] = 1.0
+
+    def arrays(self, n: int):
+        return (vector("friction.b", self.b, n, nonneg=True),
+                vector("friction.c", self.c, n, nonneg=True),
+                vector("friction.psi", self.psi, n, positive=True))
+
+    def to_dict(self) -> dict:
+        return {"b": _plain(self.b), "c": _plain(self.c), "psi": _plain(self.psi)}
+
+
+@dataclass(frozen=True)
+class ForceProfile:
+    """Piecewise-constant end-effector force: ``values[k]`` (N, base frame) from ``times[k]``.
+
+    Zero before ``times[0]``.  ``sign = +1`` puts ``+J^T f`` on the left of eq. (1) (the
+    paper's convention: f = [0, 0, 100] N then loads the arm like a weight); ``sign = -1``
+    applies f to the robot.  A switch takes effect at the first integration step starting at
+    or after its time (exact when the time is a multiple of the step).
+    """
+
+    times: Sequence[float] = ()
+    values: Sequence[Sequence[float]] = ()
+    sign: float = 1.0
+
+    def arrays(self):
+        t = np.asarray(self.times, dtype=float).reshape(-1)
+        v = np.asarray(self.values, dtype=float).reshape(-1, 3) if len(t) else np.zeros((0, 3))
+        if v.shape[0] != t.shape[0]:
+            raise ValueError(f"force.values must have one 3-vector per time: {len(t)} times, "
+                             f"{v.shape[0]} values")
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(v))):
+            raise ValueError("force.times and force.values must be finite")
+        if np.any(np.diff(t) <= 0):
+            raise ValueError("force.times must be strictly increasing")
+        if self.sign not in (1.0, -1.0, 1, -1):
+            raise ValueError(f"force.sign must be +1 or -1, got {self.sign}")
+        if t.shape[0] == 0:  # the compiled lookup wants one row
+            t, v = np.array([np.inf]), np.zeros((1, 3))
+        return t, np.ascontiguousarray(v)
+
+    @classmethod
+    def step(cls, value: Sequence[float], start: float, sign: float = 1.0) -> ForceProfile:
+        return cls(times=(float(start),), values=(tuple(float(x) for x in value),), sign=sign)
+
+    def to_dict(self) -> dict:
+        return {"times": _plain(list(self.times)),
+                "values": [list(map(float, v)) for v in self.values], "sign": self.sign}
+
+
+@dataclass(frozen=True)
+class ActuatorFault:
+    """Loss of efficiency: the joints receive ``factor * sat(u)`` from time ``onset`` on."""
+
+    factor: float | Sequence[float] = 1.0
+    onset: float = 0.0
+
+    def arrays(self, n: int):
+        k = vector("fault.factor", self.factor, n, positive=True)
+        if np.any(k > 1.0):
+            raise ValueError(f"fault.factor must be in (0, 1], got {self.factor}")
+        if not (math.isfinite(self.onset) and self.onset >= 0):
+            raise ValueError(f"fault.onset must be finite and >= 0, got {self.onset}")
+        return k
+
+    def to_dict(self) -> dict:
+        return {"factor": _plain(self.factor), "onset": self.onset}
+
+
+@dataclass(frozen=True)
+class MeasurementNoise:
+    """Band-limited white noise on the measured joint positions (Simulink semantics).
+
+    Each joint gets independent Gaussian samples of variance ``power / hold``, each held for
+    ``hold`` seconds.  ``unit`` says whether the samples are in rad or deg (the paper does not
+    say; see ``docs/reproduction.md``).  ``power = 0`` turns the noise off.
+    """
+
+    power: float = 0.0
+    hold: float = 0.1
+    seed: int = 0
+    unit: str = "rad"
+
+    def validate(self) -> None:
+        if not (math.isfinite(self.power) and self.power >= 0):
+            raise ValueError(f"noise.power must be finite and >= 0, got {self.power}")
+        if not (math.isfinite(self.hold) and self.hold > 0):
+            raise ValueError(f"noise.hold must be finite and > 0, got {self.hold}")
+        if self.unit not in ("rad", "deg"):
+            raise ValueError(f"noise.unit must be 'rad' or 'deg', got {self.unit!r}")
+        if int(self.seed) != self.seed:
+            raise ValueError(f"noise.seed must be an integer, got {self.seed}")
+
+    @property
+    def sigma_rad(self) -> float:
+        """Standard deviation of each held sample, in rad."""
+        s = math.sqrt(self.power / self.hold)
+        return s * math.pi / 180.0 if self.unit == "deg" else s
+
+    def table(self, n: int, duration: float) -> np.ndarray:
+        """Samples (rad) for a run of ``duration`` s: shape (ceil(duration / hold) + 1, n)."""
+        self.validate()
+        count = int(math.floor(duration / self.hold + 1e-9)) + 1
+        rng = np.random.default_rng(int(self.seed))
+        return rng.standard_normal((count, n)) * self.sigma_rad
+
+    def to_dict(self) -> dict:
+        return {"power": self.power, "hold": self.hold, "seed": int(self.seed),
+                "unit": self.unit}
+
+
+# layout of the packed plant parameter vector
+def plant_layout(n: int) -> dict[str, slice]:
+    names = ["b", "c", "psi", "kappa", "umax"]
+    lay = {nm: slice(i * n, (i + 1) * n) for i, nm in enumerate(names)}
+    lay["onset"] = slice(5 * n, 5 * n + 1)
+    lay["sign"] = slice(5 * n + 1, 5 * n + 2)
+    return lay
+
+
+@dataclass(frozen=True)
+class Plant:
+    """The true robot and its disturbances.
+
+    Parameters
+    ----------
+    robot : the true robot model (it may differ from the controller's nominal model).
+    friction, force, fault, noise : see the classes above; defaults switch each off.
+    saturation : per-joint limit on |u| in N.m (> 0; ``inf`` for none). Eq. (35).
+    """
+
+    robot: RobotModel
+    friction: Friction = field(default_factory=Friction)
+    force: ForceProfile = field(default_factory=ForceProfile)
+    fault: ActuatorFault = field(default_factory=ActuatorFault)
+    saturation: float | Sequence[float] = math.inf
+    noise: MeasurementNoise = field(default_factory=MeasurementNoise)
+
+    def compile(self):
+        """Return ``(fparams, force_times, force_values)`` for the compiled loop."""
+        n = self.robot.n
+        b, c, psi = self.friction.arrays(n)
+        kappa = self.fault.arrays(n)
+        umax = vector("saturation", self.saturation, n, positive=True, allow_inf=True)
+        ft, fv = self.force.arrays()
+        self.noise.validate()
+        fp = np.concatenate([b, c, psi, kappa, umax, [self.fault.onset, float(self.force.sign)]])
+        return fp, ft, fv
+
+    def to_dict(self) -> dict:
+        return {"robot": self.robot.to_dict(), "friction": self.friction.to_dict(),
+                "force": self.force.to_dict(), "fault": self.fault.to_dict(),
+                "saturation": _plain(self.saturation), "noise": self.noise.to_dict()}
+
+
+# --- compiled kernels ----------------------------------------------------------------------
+@kernel
+def force_at(ft, fv, t, f):  # pragma: no cover - compiled
+    """Write the piecewise-constant force at time t into f (zero before ft[0])."""
+    f[0] = 0.0
+    f[1] = 0.0
+    f[2] = 0.0
+    for k in range(ft.shape[0]):
+        if ft[k] <= t:
+            f[0] = fv[k, 0]
+            f[1] = fv[k, 1]
+            f[2] = fv[k, 2]
+        else:
+            break
+
+
+@kernel
+def saturate(pfp, u, usat):  # pragma: no cover - compiled
+    """usat = sat(u) of eq. (35), per joint. Returns the number of joints at their limit."""
+    n = u.shape[0]
+    hit = 0
+    for i in range(n):
+        lim = pfp[4 * n + i]
+        if u[i] > lim:
+            usat[i] = lim
+            hit += 1
+        elif u[i] < -lim:
+            usat[i] = -lim
+            hit += 1
+        else:
+            usat[i] = u[i]
+    return hit
+
+
+@kernel
+def plant_accel(rk, rip, rfp, pfp, t, f, q, qd, usat, tau, M, C, G, p, J, L, rhs, qdd):
+    # pragma: no cover - compiled
+    """True joint acceleration of eq. (1) for the saturated command ``usat``.
+
+    Writes the applied torque (after the efficiency fault) into ``tau`` and q'' into ``qdd``;
+    leaves the true M, C, G (and J when a force acts) in their buffers. Returns False if M is not positive definite.
+    """
+    n = q.shape[0]
+    loaded = f[0] != 0.0 or f[1] != 0.0 or f[2] != 0.0
+    if loaded:
+        robot_all(rk, rip, rfp, q, qd, M, C, G, p, J)
+    else:
+        robot_dynamics(rk, rip, rfp, q, qd, M, C, G)
+    onset = pfp[5 * n]
+    sgn = pfp[5 * n + 1]
+    for i in range(n):
+        kap = pfp[3 * n + i] if t >= onset else 1.0
+        tau[i] = kap * usat[i]
+        fr = pfp[i] * qd[i] + pfp[n + i] * math.tanh(qd[i] / pfp[2 * n + i])
+        s = tau[i] - G[i] - fr
+        for j in range(n):
+            s -= C[i, j] * qd[j]
+        if loaded:
+            s -= sgn * (J[0, i] * f[0] + J[1, i] * f[1] + J[2, i] * f[2])
+        rhs[i] = s
+    return cholesky_solve(M, rhs, L, qdd)

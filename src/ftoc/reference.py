@@ -1,0 +1,165 @@
+"""Desired joint trajectories xd(t) with analytic derivatives up to the third.
+
+Two compiled kinds:
+
+* ``SINES``: per joint ``xd_i(t) = offset_i + sum_k A_ik sin(w_ik t + phi_ik)``; the paper's
+  Section IV reference is one such sum (:meth:`Reference.paper`).
+* ``TABLE``: a user callable returning xd and its three derivatives, tabulated on the
+  simulator's half-step grid (every RK4 stage time is a grid point: no interpolation).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from ftoc._jit import kernel
+
+REF_SINES = 0
+REF_TABLE = 1
+
+
+@kernel
+def reference_eval(kind, ip, fp, tab, t, h, out):  # pragma: no cover - compiled
+    """Write xd, xd', xd'', xd''' at time t (half-step index h) into rows 0..3 of ``out``."""
+    n = out.shape[1]
+    if kind == REF_SINES:
+        K = ip[0]
+        nk = n * K
+        for i in range(n):
+            x0 = fp[i]
+            x1 = 0.0
+            x2 = 0.0
+            x3 = 0.0
+            for k in range(K):
+                j = i * K + k
+                A = fp[n + j]
+                w = fp[n + nk + j]
+                ph = fp[n + 2 * nk + j]
+                s = math.sin(w * t + ph)
+                c = math.cos(w * t + ph)
+                x0 += A * s
+                x1 += A * w * c
+                x2 -= A * w * w * s
+                x3 -= A * w * w * w * c
+            out[0, i] = x0
+            out[1, i] = x1
+            out[2, i] = x2
+            out[3, i] = x3
+    else:
+        for r in range(4):
+            for i in range(n):
+                out[r, i] = tab[h, r, i]
+
+
+class Reference:
+    """A desired joint trajectory with derivatives up to the third (immutable).
+
+    Use :meth:`sines` / :meth:`paper` for the analytic sum-of-sines form and
+    :meth:`from_callable` for anything else.
+    """
+
+    def __init__(self, kind: int, n: int, fparams=None, K: int = 0, func=None, spec=None):
+        self.kind = kind
+        self.n = n
+        self._fp = fparams
+        self._K = K
+        self.func = func
+        self._spec = spec
+
+    @classmethod
+    def sines(cls, offset: Sequence[float], amplitude, frequency_hz, phase=None,
+              unit: str = "rad") -> Reference:
+        """Sum of sines per joint.
+
+        Parameters
+        ----------
+        offset : (n,) constant part of each joint's reference, in ``unit``.
+        amplitude : (n, K) amplitudes in ``unit`` (a (n,) vector means K = 1).
+        frequency_hz : (n, K) frequencies in Hz (> 0), or a scalar for all terms.
+        phase : (n, K) phases in rad (inside the sine), default 0.
+        unit : ``"rad"`` or ``"deg"``: the unit of ``offset`` and ``amplitude``.
+        """
+        if unit not in ("rad", "deg"):
+            raise ValueError(f"reference.unit must be 'rad' or 'deg', got {unit!r}")
+        off = np.asarray(offset, dtype=float)
+        if off.ndim != 1:
+            raise ValueError(f"reference.offset must be a 1-D vector, got shape {off.shape}")
+        n = off.shape[0]
+        amp = np.asarray(amplitude, dtype=float)
+        if amp.ndim == 1:
+            amp = amp.reshape(n, 1) if amp.shape[0] == n else amp
+        if amp.ndim != 2 or amp.shape[0] != n:
+            raise ValueError(f"reference.amplitude must have shape ({n}, K), got {amp.shape}")
+        K = amp.shape[1]
+
+        def full(name, v, default):
+            a = np.asarray(default if v is None else v, dtype=float)
+            if a.ndim == 0:
+                a = np.full((n, K), float(a))
+            elif a.ndim == 1 and a.shape[0] == n:
+                a = np.repeat(a.reshape(n, 1), K, axis=1)
+            if a.shape != (n, K):
+                raise ValueError(f"reference.{name} must have shape ({n}, {K}), got {a.shape}")
+            return a
+
+        f = full("frequency_hz", frequency_hz, 0.0)
+        ph = full("phase", phase, 0.0)
+        for name, a in (("offset", off), ("amplitude", amp), ("frequency_hz", f),
+                        ("phase", ph)):
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"reference.{name} must be finite")
+        if np.any(f < 0):
+            raise ValueError("reference.frequency_hz must be >= 0")
+        scale = math.pi / 180.0 if unit == "deg" else 1.0
+        fp = np.concatenate([off * scale, (amp * scale).ravel(), (2 * math.pi * f).ravel(),
+                             ph.ravel()])
+        spec = {"type": "sines", "unit": unit, "offset": off.tolist(),
+                "amplitude": amp.tolist(), "frequency_hz": f.tolist(), "phase": ph.tolist()}
+        return cls(REF_SINES, n, fparams=fp, K=K, spec=spec)
+
+    @classmethod
+    def paper(cls, frequency_hz: float = 0.5) -> Reference:
+        """Section IV: xd = [45 sin(wt), 22.5 sin(wt + 0.5) + 30, 30 sin(wt + 0.5) + 45] deg."""
+        return cls.sines(offset=[0.0, 30.0, 45.0], amplitude=[[45.0], [22.5], [30.0]],
+                         frequency_hz=frequency_hz, phase=[[0.0], [0.5], [0.5]], unit="deg")
+
+    @classmethod
+    def from_callable(cls, func: Callable, n: int) -> Reference:
+        """``func(t) -> (xd, xd', xd'', xd''')``, each (len(t), n) in rad, for a 1-D array t."""
+        if not callable(func):
+            raise TypeError("Reference.from_callable: func must be callable")
+        return cls(REF_TABLE, n, func=func, spec={"type": "callable", "func": repr(func),
+                                                  "repeatable": False})
+
+    def compile(self, t_grid: np.ndarray | None = None):
+        """Return ``(kind, iparams, fparams, table)`` for :func:`reference_eval`."""
+        if self.kind == REF_SINES:
+            return (REF_SINES, np.array([self._K], dtype=np.int64), self._fp,
+                    np.zeros((1, 4, self.n)))
+        if t_grid is None:
+            raise ValueError("a tabulated reference needs the simulation grid")
+        vals = self.func(np.asarray(t_grid, dtype=float))
+        tab = np.stack([np.asarray(v, dtype=float).reshape(len(t_grid), self.n) for v in vals],
+                       axis=1)
+        if tab.shape != (len(t_grid), 4, self.n):
+            raise ValueError("reference callable must return 4 arrays of shape (len(t), n)")
+        if not np.all(np.isfinite(tab)):
+            raise ValueError("reference callable returned non-finite values")
+        return REF_TABLE, np.zeros(1, dtype=np.int64), np.zeros(1), np.ascontiguousarray(tab)
+
+    def evaluate(self, t) -> np.ndarray:
+        """Return array (len(t), 4, n): xd and its first three derivatives at times t."""
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        kind, ip, fp, tab = self.compile(t)
+        out = np.empty((len(t), 4, self.n))
+        buf = np.empty((4, self.n))
+        for k, tk in enumerate(t):
+            reference_eval(kind, ip, fp, tab, tk, k if kind == REF_TABLE else 0, buf)
+            out[k] = buf
+        return out
+
+    def to_dict(self) -> dict:
+        return dict(self._spec)

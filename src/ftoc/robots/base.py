@@ -1,0 +1,106 @@
+"""The robot-model interface. What a manipulator is to ftoc: M(q), Christoffel-form C(q, qdot), G(q), p_ee(q), J(q).
+
+A robot model is an immutable Python object (the *model*, as in MuJoCo and Pinocchio) that
+carries its compiled form: an integer ``kind`` and two flat parameter arrays
+(``iparams``: int64, ``fparams``: float64).  The compiled simulation loop calls the dispatch
+kernels below with that triple, so every robot, closed-form or parsed from a URDF, runs
+through the same loop.  The Python-level methods (:meth:`RobotModel.mass` and friends) call
+the same kernels: there is no second implementation of the maths.
+"""
+
+from __future__ import annotations
+
+import abc
+
+import numpy as np
+
+KIND_ARM3 = 0
+
+
+def _check_positive(name: str, values, allow_zero: bool = False) -> None:
+    arr = np.asarray(values, dtype=float)
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got {values}")
+    bad = arr < 0.0 if allow_zero else arr <= 0.0
+    if np.any(bad):
+        rel = ">= 0" if allow_zero else "> 0"
+        raise ValueError(f"{name} must be {rel}, got {values}")
+
+
+class RobotModel(abc.ABC):
+    """Interface of an n-DOF manipulator model (immutable)."""
+
+    @property
+    @abc.abstractmethod
+    def n(self) -> int:
+        """Number of joints."""
+
+    @property
+    @abc.abstractmethod
+    def kind(self) -> int:
+        """Integer tag of the compiled kernels (``KIND_ARM3``, ``KIND_TREE``)."""
+
+    @property
+    @abc.abstractmethod
+    def iparams(self) -> np.ndarray:
+        """Integer parameters of the compiled form (int64, 1-D)."""
+
+    @property
+    @abc.abstractmethod
+    def fparams(self) -> np.ndarray:
+        """Float parameters of the compiled form (float64, 1-D)."""
+
+    @abc.abstractmethod
+    def to_dict(self) -> dict:
+        """A serialisable description from which the model can be rebuilt."""
+
+    # -- Python-level evaluation, through the compiled kernels ---------------------------
+    def _q(self, q) -> np.ndarray:
+        q = np.ascontiguousarray(q, dtype=np.float64)
+        if q.shape != (self.n,):
+            raise ValueError(f"q must have shape ({self.n},), got {q.shape}")
+        return q
+
+    def dynamics(self, q, qd) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return ``(M, C, G)`` at ``(q, qd)``."""
+        q = self._q(q)
+        qd = self._q(qd)
+        M = np.empty((self.n, self.n))
+        C = np.empty((self.n, self.n))
+        G = np.empty(self.n)
+        from ftoc.robots.model import robot_dynamics
+
+        robot_dynamics(self.kind, self.iparams, self.fparams, q, qd, M, C, G)
+        return M, C, G
+
+    def mass(self, q) -> np.ndarray:
+        """Joint-space inertia matrix M(q) (n x n, symmetric positive definite)."""
+        return self.dynamics(q, np.zeros(self.n))[0]
+
+    def coriolis(self, q, qd) -> np.ndarray:
+        """Christoffel-form Coriolis matrix C(q, qdot): dM/dt - 2C is skew-symmetric."""
+        return self.dynamics(q, qd)[1]
+
+    def gravity(self, q) -> np.ndarray:
+        """Gravity torque vector G(q)."""
+        return self.dynamics(q, np.zeros(self.n))[2]
+
+    def end_effector(self, q) -> tuple[np.ndarray, np.ndarray]:
+        """Return ``(p, J)``: end-effector position (3,) and linear Jacobian (3 x n)."""
+        q = self._q(q)
+        p = np.empty(3)
+        J = np.empty((3, self.n))
+        from ftoc.robots.model import robot_end_effector
+
+        robot_end_effector(self.kind, self.iparams, self.fparams, q, p, J)
+        return p, J
+
+    def ee_position(self, q) -> np.ndarray:
+        """End-effector position p(q) in the base frame."""
+        return self.end_effector(q)[0]
+
+    def ee_jacobian(self, q) -> np.ndarray:
+        """Linear end-effector Jacobian J(q) = dp/dq (3 x n)."""
+        return self.end_effector(q)[1]
+
+

@@ -1,0 +1,75 @@
+"""Dispatch kernels of the robot models: the only robot entry points the compiled loop uses.
+
+Each robot model (see :mod:`ftoc.robots.base`) compiles to ``(kind, iparams, fparams)``;
+these kernels branch on ``kind`` so that one compiled loop serves every robot.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ftoc._jit import kernel
+from ftoc.robots.arm3 import arm3_all, arm3_dynamics, arm3_end_effector
+from ftoc.robots.base import KIND_ARM3
+
+# --- dispatch kernels: the only entry points the compiled loop uses ------------------------
+
+
+@kernel
+def robot_dynamics(kind, ip, fp, q, qd, M, C, G):  # pragma: no cover - compiled
+    """Write M(q), C(q, qd) (Christoffel form) and G(q) of robot ``kind`` into M, C, G."""
+    if kind == KIND_ARM3:
+        arm3_dynamics(fp, q, qd, M, C, G)
+    else:
+        raise ValueError("unknown robot kind")
+
+
+@kernel
+def robot_end_effector(kind, ip, fp, q, p, J):  # pragma: no cover - compiled
+    """Write the end-effector position p(q) and linear Jacobian J(q) into p, J."""
+    if kind == KIND_ARM3:
+        arm3_end_effector(fp, q, p, J)
+    else:
+        raise ValueError("unknown robot kind")
+
+
+@kernel
+def robot_all(kind, ip, fp, q, qd, M, C, G, p, J):  # pragma: no cover - compiled
+    """Both :func:`robot_dynamics` and :func:`robot_end_effector`, sharing work."""
+    if kind == KIND_ARM3:
+        arm3_all(fp, q, qd, M, C, G, p, J)
+    else:
+        raise ValueError("unknown robot kind")
+
+
+@kernel
+def cholesky_solve(A, b, L, x):  # pragma: no cover - compiled
+    """Solve A x = b for symmetric positive definite A by Cholesky, using L as scratch.
+
+    Returns False (and leaves x undefined) when A is not numerically positive definite.
+    """
+    n = A.shape[0]
+    for j in range(n):
+        s = A[j, j]
+        for k in range(j):
+            s -= L[j, k] * L[j, k]
+        if not s > 0.0:
+            return False
+        d = np.sqrt(s)
+        L[j, j] = d
+        for i in range(j + 1, n):
+            s = A[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            L[i, j] = s / d
+    for i in range(n):
+        s = b[i]
+        for k in range(i):
+            s -= L[i, k] * x[k]
+        x[i] = s / L[i, i]
+    for i in range(n - 1, -1, -1):
+        s = x[i]
+        for k in range(i + 1, n):
+            s -= L[k, i] * x[k]
+        x[i] = s / L[i, i]
+    return True

@@ -1,0 +1,535 @@
+"""The one compiled closed loop: fixed-step RK4 plant, continuous or sampled controller.
+
+Timing
+------
+``continuous``
+    The controller is evaluated at every RK4 stage and its own states (the NESO's) are
+    integrated with the plant's: one ODE of dimension 2n + 3n.
+``sampled``
+    Zero-order hold at period ``Ts = sub * dt``: at each sample the controller reads the
+    measurement, its command is held for ``sub`` plant steps, and the observer is stepped
+    once by forward Euler over Ts.
+
+Exogenous piecewise-constant inputs (measurement noise, end-effector force, fault onset) are
+read at the start of each step and held over its four stages.
+
+Everything the loop owns (state, stage buffers, statistics) is allocated once per run; the
+inner loop allocates nothing.
+"""
+
+from __future__ import annotations
+
+import math
+import time as _time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from numba import njit
+
+from ftoc._jit import kernel
+from ftoc.controllers.base import (
+    BC,
+    FBCST,
+    Controller,
+    Proposed,
+    control_eval,
+)
+from ftoc.funnel import Funnel, funnel_eval
+from ftoc.observers import eso_derivative
+from ftoc.plant import Plant, force_at, plant_accel, saturate
+from ftoc.reference import Reference, reference_eval
+from ftoc.robots.base import RobotModel
+from ftoc.robots.model import cholesky_solve, robot_dynamics
+
+# --- status codes and statistics layout ---------------------------------------------------
+STATUS_OK = 0
+STATUS_NONFINITE_STATE = 1
+STATUS_NOT_PD = 2
+STATUS_NONFINITE_U = 3
+STATUS_TEXT = {
+    STATUS_OK: "ok",
+    STATUS_NONFINITE_STATE: "the state became non-finite",
+    STATUS_NOT_PD: "a mass matrix was not positive definite",
+    STATUS_NONFINITE_U: "the controller output was non-finite",
+}
+
+SIGNALS = ("q", "qd", "y", "xd", "e", "el", "eu", "u_cmd", "u_sat", "tau", "delta", "x3",
+           "z", "alpha1", "xhat1", "xhat2", "xhat3")
+
+
+def stats_layout(n: int) -> dict[str, slice]:
+    """Slices of the statistics vector the loop fills."""
+    per_joint = ["sum_e2", "max_abs_e", "viol_steps", "max_ratio", "peak_u", "sat_steps",
+                 "guard_joint_evals"]
+    lay = {nm: slice(i * n, (i + 1) * n) for i, nm in enumerate(per_joint)}
+    base = len(per_joint) * n
+    for j, nm in enumerate(["rms_count", "guard_evals", "first_guard_t", "evals", "status",
+                            "fail_step", "fail_index", "steps_done"]):
+        lay[nm] = slice(base + j, base + j + 1)
+    return lay
+
+
+def _stats_size(n: int) -> int:
+    return 7 * n + 8
+
+
+@njit(cache=True, _nrt=False, inline='always')
+def _stage(t, h, X, K, s, continuous, nrow, models, bufs):
+    # pragma: no cover - compiled
+    """One derivative evaluation of the closed loop at (t, X) into row ``s`` of K.
+
+    Returns (status, guarded joints) where status is 0 or an error code.  No array views
+    are made here (each costs an atomic reference count in the hot loop).
+    """
+    (tk, tip, tfp, nk, nip, nfp, pfp, ft, fv, noise, rk, rip, rfp, rtab, fk, ffp, ftab, ck, cp,
+     op, has_obs) = models
+    (usat_hold, f, mem, ref, bnd, q, qd, xh, dxh, y, ucmd, usat, tau, qdd, M, C, G, p, J, L,
+     rhs, acc, M0, C0, G0, v, z, phi, alpha, alphad, gflag) = bufs
+    n = q.shape[0]
+    for i in range(n):
+        q[i] = X[i]
+        qd[i] = X[n + i]
+    reference_eval(rk, rip, rfp, rtab, t, h, ref)
+    funnel_eval(fk, ffp, ftab, t, h, bnd)
+    guarded = 0
+    if continuous:
+        for i in range(n):
+            y[i] = q[i] + noise[nrow, i]
+        if has_obs:
+            for i in range(3 * n):
+                xh[i] = X[2 * n + i]
+        guarded = control_eval(ck, cp, t, y, qd, xh, mem, ref, bnd, nk, nip, nfp,
+                               M0, C0, G0, v, z, phi, alpha, alphad, gflag, ucmd)
+        for i in range(n):
+            if not math.isfinite(ucmd[i]):
+                return 3, guarded
+        saturate(pfp, ucmd, usat)
+        if has_obs:
+            if not eso_derivative(op, y, xh, usat, M0, C0, G0, L, rhs, acc, dxh):
+                return 2, guarded
+            for i in range(3 * n):
+                K[s, 2 * n + i] = dxh[i]
+    else:
+        for i in range(n):
+            usat[i] = usat_hold[i]
+        for i in range(2 * n, X.shape[0]):
+            K[s, i] = 0.0
+    if not plant_accel(tk, tip, tfp, pfp, t, f, q, qd, usat, tau, M, C, G, p, J, L, rhs, qdd):
+        return 2, guarded
+    for i in range(n):
+        K[s, i] = qd[i]
+        K[s, n + i] = qdd[i]
+    return 0, guarded
+
+
+@njit(cache=True)
+def run_loop(nsteps, dt, sub, log_every, tk, tip, tfp, nk, nip, nfp, pfp, ft, fv, noise,
+             hold_steps, rk, rip, rfp, rtab, fk, ffp, ftab, ck, cp, has_obs, x0, rms_k0,
+             rms_k1, log, stats):  # pragma: no cover - compiled
+    """Run the closed loop for ``nsteps`` RK4 steps of ``dt``; fill ``log`` and ``stats``.
+
+    ``sub = 0`` means continuous timing, ``sub > 0`` sampled at period ``sub * dt``.
+    Returns the number of logged rows.
+    """
+    n = noise.shape[1]
+    nx = x0.shape[0]
+    continuous = sub == 0
+    op = cp[5 * n + 3:] if has_obs else cp[:1]  # observer parameters, see observer_offset
+    # state and RK4 buffers
+    X = x0.copy()
+    Xs = np.empty(nx)
+    K = np.empty((4, nx))
+    q = np.empty(n)
+    qd = np.empty(n)
+    xh = np.zeros(3 * n)
+    dxh = np.zeros(3 * n)
+    # stage buffers
+    ref = np.empty((4, n))
+    bnd = np.empty((6, n))
+    y = np.empty(n)
+    ucmd = np.zeros(n)
+    usat = np.zeros(n)
+    tau = np.zeros(n)
+    qdd = np.zeros(n)
+    M = np.empty((n, n))
+    C = np.empty((n, n))
+    G = np.empty(n)
+    p = np.empty(3)
+    J = np.empty((3, n))
+    L = np.zeros((n, n))
+    rhs = np.empty(n)
+    acc = np.empty(n)
+    M0 = np.empty((n, n))
+    C0 = np.empty((n, n))
+    G0 = np.empty(n)
+    Mt = np.empty((n, n))
+    Ct = np.empty((n, n))
+    Gt = np.empty(n)
+    v = np.empty(n)
+    z = np.full(n, np.nan)
+    phi = np.empty(n)
+    alpha = np.full(n, np.nan)
+    alphad = np.empty(n)
+    gflag = np.zeros(n, dtype=np.bool_)
+    ucmd_hold = np.zeros(n)
+    usat_hold = np.zeros(n)
+    f = np.zeros(3)
+    mem = np.zeros((2, n + 1))
+    mem[0, 0] = -np.inf
+    models = (tk, tip, tfp, nk, nip, nfp, pfp, ft, fv, noise, rk, rip, rfp, rtab, fk, ffp, ftab,
+              ck, cp, op, has_obs)
+    bufs = (usat_hold, f, mem, ref, bnd, q, qd, xh, dxh, y, ucmd, usat, tau, qdd, M, C, G, p, J,
+            L, rhs, acc, M0, C0, G0, v, z, phi, alpha, alphad, gflag)
+    loopbufs = (X, Xs, K, Mt, Ct, Gt, ucmd_hold)
+    return _integrate(nsteps, dt, sub, log_every, hold_steps, rms_k0, rms_k1, models, bufs,
+                      loopbufs, log, stats)
+
+
+@kernel
+def _integrate(nsteps, dt, sub, log_every, hold_steps, rms_k0, rms_k1, models, bufs, loopbufs,
+               log, stats):  # pragma: no cover - compiled
+    """The time loop of :func:`run_loop`, on buffers it allocated (no allocation here)."""
+    (tk, tip, tfp, nk, nip, nfp, pfp, ft, fv, noise, rk, rip, rfp, rtab, fk, ffp, ftab, ck, cp,
+     op, has_obs) = models
+    (usat_hold, f, mem, ref, bnd, q, qd, xh, dxh, y, ucmd, usat, tau, qdd, M, C, G, p, J, L,
+     rhs, acc, M0, C0, G0, v, z, phi, alpha, alphad, gflag) = bufs
+    X, Xs, K, Mt, Ct, Gt, ucmd_hold = loopbufs
+    n = noise.shape[1]
+    nx = X.shape[0]
+    continuous = sub == 0
+    # statistics (see stats_layout)
+    S_E2 = 0
+    S_MAXE = n
+    S_VIOL = 2 * n
+    S_RATIO = 3 * n
+    S_PEAK = 4 * n
+    S_SAT = 5 * n
+    S_GJ = 6 * n
+    b0 = 7 * n
+    for i in range(stats.shape[0]):
+        stats[i] = 0.0
+    stats[b0 + 2] = np.nan
+    status = 0
+    fail_step = -1
+    fail_index = -1
+    li = 0
+    steps_done = 0
+    Ts = sub * dt
+    for k in range(nsteps + 1):
+        t = k * dt
+        force_at(ft, fv, t, f)
+        nrow = k // hold_steps
+        guarded = 0
+        evaluated = continuous
+        if not continuous and k % sub == 0:
+            # sample: controller on the measurement, observer stepped by Euler over Ts
+            reference_eval(rk, rip, rfp, rtab, t, 2 * k, ref)
+            funnel_eval(fk, ffp, ftab, t, 2 * k, bnd)
+            for i in range(n):
+                y[i] = X[i] + noise[nrow, i]
+                qd[i] = X[n + i]
+            if has_obs:
+                for i in range(3 * n):
+                    xh[i] = X[2 * n + i]
+            guarded = control_eval(ck, cp, t, y, qd, xh, mem, ref, bnd, nk, nip,
+                                   nfp, M0, C0, G0, v, z, phi, alpha, alphad, gflag, ucmd_hold)
+            for i in range(n):
+                if not math.isfinite(ucmd_hold[i]):
+                    status = 3
+                    fail_index = i
+            if status != 0:
+                fail_step = k
+                break
+            saturate(pfp, ucmd_hold, usat_hold)
+            if has_obs:
+                if not eso_derivative(op, y, xh, usat_hold, M0, C0, G0, L, rhs, acc, dxh):
+                    status = 2
+                    fail_step = k
+                    break
+            for i in range(n + 1):
+                mem[0, i] = mem[1, i]
+            evaluated = True
+        # stage 1 (it also provides the logged outputs at t_k)
+        st, g1 = _stage(t, 2 * k, X, K, 0, continuous, nrow, models, bufs)
+        if st != 0:
+            status = st
+            fail_step = k
+            break
+        if continuous:
+            guarded = g1
+            for i in range(n + 1):
+                mem[0, i] = mem[1, i]
+        else:
+            for i in range(n):
+                ucmd[i] = ucmd_hold[i]
+                y[i] = X[i] + noise[nrow, i]
+        # statistics at t_k, on the true error
+        if evaluated:
+            stats[b0 + 3] += 1.0
+            if guarded > 0:
+                stats[b0 + 1] += 1.0
+                if stats[b0 + 2] != stats[b0 + 2]:
+                    stats[b0 + 2] = t
+        in_rms = k >= rms_k0 and k <= rms_k1
+        if in_rms:
+            stats[b0] += 1.0
+        for i in range(n):
+            e = X[i] - ref[0, i]
+            ae = abs(e)
+            if in_rms:
+                stats[S_E2 + i] += e * e
+            if ae > stats[S_MAXE + i]:
+                stats[S_MAXE + i] = ae
+            if e <= bnd[0, i] or e >= bnd[3, i]:
+                stats[S_VIOL + i] += 1.0
+            r = e / bnd[3, i] if e >= 0.0 else e / bnd[0, i]
+            if r > stats[S_RATIO + i]:
+                stats[S_RATIO + i] = r
+            au = abs(ucmd[i])
+            if au > stats[S_PEAK + i]:
+                stats[S_PEAK + i] = au
+            if au > pfp[4 * n + i]:
+                stats[S_SAT + i] += 1.0
+            if evaluated and gflag[i]:
+                stats[S_GJ + i] += 1.0
+        if k % log_every == 0:
+            # lumped disturbance of eq. (2) from the nominal model at the true state
+            robot_dynamics(nk, nip, nfp, q, qd, Mt, Ct, Gt)
+            for i in range(n):
+                d = usat[i] - Gt[i]
+                for j in range(n):
+                    d -= Mt[i, j] * qdd[j] + Ct[i, j] * qd[j]
+                rhs[i] = d
+            cholesky_solve(Mt, rhs, L, acc)
+            log[li, 0] = t
+            for i in range(n):
+                log[li, 1 + i] = X[i]
+                log[li, 1 + n + i] = X[n + i]
+                log[li, 1 + 2 * n + i] = y[i]
+                log[li, 1 + 3 * n + i] = ref[0, i]
+                log[li, 1 + 4 * n + i] = X[i] - ref[0, i]
+                log[li, 1 + 5 * n + i] = bnd[0, i]
+                log[li, 1 + 6 * n + i] = bnd[3, i]
+                log[li, 1 + 7 * n + i] = ucmd[i]
+                log[li, 1 + 8 * n + i] = usat[i]
+                log[li, 1 + 9 * n + i] = tau[i]
+                log[li, 1 + 10 * n + i] = rhs[i]
+                log[li, 1 + 11 * n + i] = -acc[i]
+                log[li, 1 + 12 * n + i] = z[i]
+                log[li, 1 + 13 * n + i] = alpha[i]
+                for r in range(3):
+                    log[li, 1 + (14 + r) * n + i] = X[2 * n + r * n + i] if has_obs else np.nan
+            li += 1
+        if k == nsteps:
+            break
+        if not continuous and k % sub == 0 and has_obs:
+            for i in range(3 * n):
+                X[2 * n + i] += Ts * dxh[i]
+        # stages 2-4 of RK4
+        for s in range(1, 4):
+            cs = 1.0 if s == 3 else 0.5
+            hs = 2 * k + 2 if s == 3 else 2 * k + 1
+            ts = t + cs * dt
+            for i in range(nx):
+                Xs[i] = X[i] + cs * dt * K[s - 1, i]
+            st, _ = _stage(ts, hs, Xs, K, s, continuous, nrow, models, bufs)
+            if st != 0:
+                break
+        if st != 0:
+            status = st
+            fail_step = k
+            break
+        for i in range(nx):
+            X[i] += dt / 6.0 * (K[0, i] + 2.0 * K[1, i] + 2.0 * K[2, i] + K[3, i])
+            if not math.isfinite(X[i]) and status == 0:
+                status = 1
+                fail_index = i
+        steps_done = k + 1
+        if status != 0:
+            fail_step = k
+            break
+    stats[b0 + 4] = status
+    stats[b0 + 5] = fail_step
+    stats[b0 + 6] = fail_index
+    stats[b0 + 7] = steps_done
+    return li
+
+
+# --- configuration -------------------------------------------------------------------------
+def _multiple(name: str, value: float, dt: float) -> int:
+    r = value / dt
+    k = round(r)
+    if k < 1 or abs(r - k) > 1e-6 * max(1.0, r):
+        raise ValueError(f"{name} = {value} must be a positive multiple of the step dt = {dt}")
+    return int(k)
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Integration and logging settings.
+
+    Parameters
+    ----------
+    duration : simulated time in s (a multiple of ``dt``).
+    dt : RK4 step in s (> 0).
+    timing : ``"continuous"`` or ``"sampled"`` (zero-order hold at ``sample_period``).
+    sample_period : controller period in s for sampled timing (a multiple of ``dt``).
+    log_every : keep every ``log_every``-th step in the logged signals.
+    rms_window : (start, end) of the RMS window in s; ``end = None`` means the end of the run.
+    """
+
+    duration: float = 30.0
+    dt: float = 1e-4
+    timing: str = "continuous"
+    sample_period: float | None = None
+    log_every: int = 10
+    rms_window: tuple[float, float | None] = (0.1, None)
+
+    def validate(self) -> tuple[int, int]:
+        """Check the settings; return ``(nsteps, sub)``."""
+        if not (math.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"sim.dt must be finite and > 0, got {self.dt}")
+        if not (math.isfinite(self.duration) and self.duration > 0):
+            raise ValueError(f"sim.duration must be finite and > 0, got {self.duration}")
+        nsteps = _multiple("sim.duration", self.duration, self.dt)
+        if self.timing not in ("continuous", "sampled"):
+            raise ValueError(f"sim.timing must be 'continuous' or 'sampled', got {self.timing!r}")
+        sub = 0
+        if self.timing == "sampled":
+            if self.sample_period is None:
+                raise ValueError("sim.sample_period is required with timing = 'sampled'")
+            if not (math.isfinite(self.sample_period) and self.sample_period > 0):
+                raise ValueError(f"sim.sample_period must be > 0, got {self.sample_period}")
+            sub = _multiple("sim.sample_period", self.sample_period, self.dt)
+        elif self.sample_period is not None:
+            raise ValueError("sim.sample_period is only used with timing = 'sampled'")
+        if int(self.log_every) != self.log_every or self.log_every < 1:
+            raise ValueError(f"sim.log_every must be an integer >= 1, got {self.log_every}")
+        t0, t1 = self.rms_window
+        t1 = self.duration if t1 is None else t1
+        if not (0 <= t0 < t1 <= self.duration + 1e-12):
+            raise ValueError(f"sim.rms_window must satisfy 0 <= start < end <= duration, "
+                             f"got {self.rms_window}")
+        return nsteps, sub
+
+    def to_dict(self) -> dict:
+        return {"duration": self.duration, "dt": self.dt, "timing": self.timing,
+                "sample_period": self.sample_period, "log_every": self.log_every,
+                "rms_window": list(self.rms_window)}
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Everything a run needs: nominal model, plant, reference, bounds, controller, settings.
+
+    ``q0`` and ``qd0`` are in rad and rad/s.  Use :func:`dataclasses.replace` (or
+    :meth:`with_`) to vary one part.
+    """
+
+    robot: RobotModel
+    plant: Plant
+    reference: Reference
+    funnel: Funnel
+    controller: Controller
+    q0: tuple[float, ...]
+    qd0: tuple[float, ...] | None = None
+    sim: SimConfig = field(default_factory=SimConfig)
+    name: str = "scenario"
+
+    def with_(self, **changes) -> Scenario:
+        """A copy with some fields replaced."""
+        return replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "robot": self.robot.to_dict(), "plant": self.plant.to_dict(),
+                "reference": self.reference.to_dict(), "funnel": self.funnel.to_dict(),
+                "controller": self.controller.to_dict(),
+                "initial": {"q0": list(map(float, self.q0)),
+                            "qd0": list(map(float, self.qd0)) if self.qd0 is not None
+                            else [0.0] * len(self.q0)},
+                "sim": self.sim.to_dict()}
+
+
+class SimulationError(RuntimeError):
+    """A run stopped on numerical trouble; ``result`` holds what was computed until then."""
+
+    def __init__(self, message: str, result=None):
+        super().__init__(message)
+        self.result = result
+
+
+def _prepare(sc: Scenario):
+    """Validate a scenario and build the arguments of :func:`run_loop`."""
+    n = sc.robot.n
+    if sc.plant.robot.n != n:
+        raise ValueError(f"the nominal robot has {n} joints, the plant's true robot "
+                         f"{sc.plant.robot.n}")
+    if sc.reference.n != n:
+        raise ValueError(f"reference has {sc.reference.n} joints, the robot {n}")
+    nsteps, sub = sc.sim.validate()
+    dt = sc.sim.dt
+    q0 = np.asarray(sc.q0, dtype=float)
+    qd0 = np.zeros(n) if sc.qd0 is None else np.asarray(sc.qd0, dtype=float)
+    for name, a in (("initial.q0", q0), ("initial.qd0", qd0)):
+        if a.shape != (n,):
+            raise ValueError(f"{name} must have {n} entries, got shape {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"{name} must be finite, got {a.tolist()}")
+    if not isinstance(sc.controller, BC | FBCST | Proposed):
+        raise TypeError(f"controller must be BC, FBCST or Proposed, got {type(sc.controller)}")
+    cp = sc.controller.compile(n)
+    pfp, ft, fv = sc.plant.compile()
+    noise = sc.plant.noise
+    hold_steps = _multiple("noise.hold", noise.hold, dt)
+    noise_tab = noise.table(n, sc.sim.duration)
+    needs_grid = sc.reference.kind != 0 or sc.funnel.kind != 0
+    grid = np.arange(2 * nsteps + 1) * (dt / 2) if needs_grid else None
+    rk, rip, rfp, rtab = sc.reference.compile(grid)
+    fk, ffp, ftab = sc.funnel.compile(n, grid)
+    # the initial true error must lie strictly inside the bounds
+    r0 = sc.reference.evaluate(0.0)[0] if rk == 0 else rtab[0]
+    b0 = sc.funnel.bounds(0.0, n)[0] if fk == 0 else ftab[0]
+    e0 = q0 - r0[0]
+    for i in range(n):
+        if not (b0[0, i] < e0[i] < b0[3, i]):
+            raise ValueError(
+                f"initial error of joint {i + 1} is {e0[i]:.6g} rad, outside its bounds "
+                f"({b0[0, i]:.6g}, {b0[3, i]:.6g}) at t = 0")
+    has_obs = isinstance(sc.controller, Proposed)
+    x0 = np.concatenate([q0, qd0])
+    if has_obs:  # NESO starts at the measured position, zero velocity and disturbance
+        x0 = np.concatenate([x0, q0 + noise_tab[0], np.zeros(n), np.zeros(n)])
+    t0, t1 = sc.sim.rms_window
+    t1 = sc.sim.duration if t1 is None else t1
+    rms_k0 = int(math.ceil(t0 / dt - 1e-9))
+    rms_k1 = int(math.floor(t1 / dt + 1e-9))
+    nlog = nsteps // sc.sim.log_every + 1
+    log = np.full((nlog, 1 + len(SIGNALS) * n), np.nan)
+    stats = np.zeros(_stats_size(n))
+    tr = sc.plant.robot
+    args = (nsteps, dt, sub, int(sc.sim.log_every), tr.kind, tr.iparams, tr.fparams,
+            sc.robot.kind, sc.robot.iparams, sc.robot.fparams, pfp, ft, fv, noise_tab,
+            hold_steps, rk, rip, rfp, rtab, fk, ffp, ftab, sc.controller.kind, cp, has_obs,
+            x0, rms_k0, rms_k1, log, stats)
+    return args, log, stats
+
+
+def simulate(scenario: Scenario, *, raise_on_failure: bool = True):
+    """Run a scenario and return its :class:`~ftoc.result.Result`.
+
+    Raises ``ValueError`` for bad input before anything runs, and :class:`SimulationError`
+    (carrying the partial result) when the run meets numerical trouble, unless
+    ``raise_on_failure`` is False.
+    """
+    from ftoc.result import Result
+
+    args, log, stats = _prepare(scenario)
+    t_start = _time.perf_counter()
+    nlogged = run_loop(*args)
+    wall = _time.perf_counter() - t_start
+    res = Result.from_run(scenario, log[:nlogged], stats, wall)
+    if res.status != STATUS_OK and raise_on_failure:
+        raise SimulationError(res.failure_message(), result=res)
+    return res
+
+
