@@ -260,7 +260,8 @@ def plant_accel(rk, rip, rfp, pfp, t, f, q, qd, usat, tau, M, C, G, p, J, L, rhs
     """True joint acceleration of eq. (1) for the saturated command ``usat``.
 
     Writes the applied torque (after the efficiency fault) into ``tau`` and q'' into ``qdd``;
-    leaves the true M, C, G (and J when a force acts) in their buffers. Returns False if M is not positive definite.
+    leaves the true M, C, G (and J when a force acts) in their buffers.  Returns False if M is
+    not positive definite.
     """
     n = q.shape[0]
     loaded = f[0] != 0.0 or f[1] != 0.0 or f[2] != 0.0

@@ -133,7 +133,6 @@ def run_loop(nsteps, dt, sub, log_every, tk, tip, tfp, nk, nip, nfp, pfp, ft, fv
     """
     n = noise.shape[1]
     nx = x0.shape[0]
-    continuous = sub == 0
     op = cp[5 * n + 3:] if has_obs else cp[:1]  # observer parameters, see observer_offset
     # state and RK4 buffers
     X = x0.copy()

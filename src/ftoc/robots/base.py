@@ -1,9 +1,9 @@
-"""The robot-model interface. What a manipulator is to ftoc: M(q), Christoffel-form C(q, qdot), G(q), p_ee(q), J(q).
+"""The robot-model interface: M(q), Christoffel-form C(q, qdot), G(q), p_ee(q), J(q).
 
 A robot model is an immutable Python object (the *model*, as in MuJoCo and Pinocchio) that
 carries its compiled form: an integer ``kind`` and two flat parameter arrays
-(``iparams``: int64, ``fparams``: float64).  The compiled simulation loop calls the dispatch
-kernels below with that triple, so every robot, closed-form or parsed from a URDF, runs
+(``iparams``: int64, ``fparams``: float64).  The compiled loop calls the dispatch kernels
+of :mod:`ftoc.robots.model` with that triple, so every robot, closed-form or parsed from a URDF, runs
 through the same loop.  The Python-level methods (:meth:`RobotModel.mass` and friends) call
 the same kernels: there is no second implementation of the maths.
 """
@@ -14,7 +14,8 @@ import abc
 
 import numpy as np
 
-KIND_ARM3 = 0
+KIND_ARM3 = 0  # closed-form 3-DOF arm (ftoc.robots.arm3)
+KIND_TREE = 1  # kinematic tree parsed from a URDF (ftoc.robots.tree)
 
 
 def _check_positive(name: str, values, allow_zero: bool = False) -> None:
