@@ -21,14 +21,21 @@ PAPER_TABLE1 = {
 
 #: the NESO bandwidth the reproduction uses (the paper never gives it; docs/reproduction.md)
 PAPER_GAMMA = 500.0
+#: the controllers of Table 1, in the paper's order
+CONTROLLERS = ("BC", "FBCST", "Proposed")
+#: the end-effector force of Section IV starts here (s)
+FORCE_ONSET = 15.0
+#: the unknown payload (kg) the reproduction's true arm carries (docs/reproduction.md)
+REPRO_PAYLOAD = 0.25
 
 
-def paper_plant(noise: bool = False, noise_unit: str = "deg", true_robot=None) -> Plant:
+def paper_plant(noise: bool = False, noise_unit: str = "deg", true_robot=None,
+                force_sign: float = 1.0) -> Plant:
     """The Section IV plant: friction, 100 N force from 15 s, 80 % efficiency, 2000 N.m limit."""
     return Plant(
         robot=true_robot if true_robot is not None else Arm3(),
         friction=Friction(b=5.0, c=5.0, psi=50.0),
-        force=ForceProfile.step((0.0, 0.0, 100.0), start=15.0),
+        force=ForceProfile.step((0.0, 0.0, 100.0), start=FORCE_ONSET, sign=force_sign),
         fault=ActuatorFault(factor=0.8, onset=0.0),
         saturation=2000.0,
         noise=MeasurementNoise(power=57e-8 if noise else 0.0, hold=0.1, seed=1,
@@ -48,13 +55,18 @@ def paper_controller(name: str, gamma: float = PAPER_GAMMA):
 
 
 def paper_scenario(controller: str = "Proposed", *, noise: bool = False, noise_unit: str = "deg",
-                   true_robot=None, sim: SimConfig | None = None,
-                   gamma: float = PAPER_GAMMA) -> Scenario:
-    """The Section IV scenario with one of the three controllers."""
+                   true_robot=None, sim: SimConfig | None = None, gamma: float = PAPER_GAMMA,
+                   force_sign: float = 1.0) -> Scenario:
+    """The Section IV scenario with one of the three controllers.
+
+    By default the true arm equals the nominal one and the noise is off (the foundation's
+    acceptance setting); :func:`reproduction_scenario` gives the reproduction's defaults.
+    """
     return Scenario(
         name="paper_sim",
         robot=Arm3(),
-        plant=paper_plant(noise=noise, noise_unit=noise_unit, true_robot=true_robot),
+        plant=paper_plant(noise=noise, noise_unit=noise_unit, true_robot=true_robot,
+                          force_sign=force_sign),
         reference=Reference.paper(0.5),
         funnel=Funnel.paper(),
         controller=paper_controller(controller, gamma=gamma),
@@ -62,3 +74,17 @@ def paper_scenario(controller: str = "Proposed", *, noise: bool = False, noise_u
         qd0=(0.0, 0.0, 0.0),
         sim=sim if sim is not None else SimConfig(duration=30.0, dt=1e-4),
     )
+
+
+def reproduction_scenario(controller: str = "Proposed", **overrides) -> Scenario:
+    """The scenario ``ftoc reproduce`` runs: Section IV with every open decision taken.
+
+    Noise on, read in degrees (sigma = 4.2e-5 rad); the true arm carries an unknown
+    ``REPRO_PAYLOAD`` kg payload at the end effector; NESO bandwidth ``PAPER_GAMMA``;
+    continuous-time controller, RK4 at 0.1 ms.  Keyword arguments override
+    :func:`paper_scenario`'s.  See ``docs/reproduction.md`` for the measurements behind each.
+    """
+    kw = dict(noise=True, noise_unit="deg", true_robot=Arm3(payload=REPRO_PAYLOAD),
+              gamma=PAPER_GAMMA)
+    kw.update(overrides)
+    return paper_scenario(controller, **kw)

@@ -435,6 +435,16 @@ class Scenario:
     sim: SimConfig = field(default_factory=SimConfig)
     name: str = "scenario"
 
+    def describe(self) -> str:
+        """A one-line summary: controller, timing, step, duration, plant options."""
+        pl = self.plant
+        parts = [f"{self.controller.name}", f"{self.sim.timing}"
+                 + (f" Ts={self.sim.sample_period:g}s" if self.sim.timing == "sampled" else ""),
+                 f"dt={self.sim.dt:g}s", f"T={self.sim.duration:g}s",
+                 f"noise={pl.noise.power:g}({pl.noise.unit})" if pl.noise.power else "noise off",
+                 f"true robot={pl.robot.to_dict()}"]
+        return ", ".join(parts)
+
     def with_(self, **changes) -> Scenario:
         """A copy with some fields replaced."""
         return replace(self, **changes)
