@@ -122,6 +122,36 @@ def _stage(t, h, X, K, s, continuous, nrow, models, bufs):
     return 0, guarded
 
 
+@kernel
+def sample_controller(t, h, y, qd, xh, models, bufs, ucmd, usat):  # pragma: no cover
+    """One controller sample: torque from the measurement (y, qd) and the observer state xh.
+
+    Writes the command into ``ucmd`` and its saturation into ``usat``, the observer's
+    derivative into ``dxh`` (of ``bufs``; the caller steps xh by Euler), and commits the
+    backward-difference memory.  Shared by the sampled loop and
+    :class:`ftoc.stepping.SteppingController`.  Returns (status, guarded joints, bad joint).
+    """
+    (tk, tip, tfp, nk, nip, nfp, pfp, ft, fv, noise, rk, rip, rfp, rtab, fk, ffp, ftab, ck,
+     cp, op, has_obs) = models
+    (usat_hold, f, mem, ref, bnd, q, qd_, xh_, dxh, y_, ucmd_, usat_, tau, qdd, M, C, G, p, J,
+     L, rhs, acc, M0, C0, G0, v, z, phi, alpha, alphad, gflag) = bufs
+    n = y.shape[0]
+    reference_eval(rk, rip, rfp, rtab, t, h, ref)
+    funnel_eval(fk, ffp, ftab, t, h, bnd)
+    guarded = control_eval(ck, cp, t, y, qd, xh, mem, ref, bnd, nk, nip, nfp, M0, C0, G0, v,
+                           z, phi, alpha, alphad, gflag, ucmd)
+    for i in range(n):
+        if not math.isfinite(ucmd[i]):
+            return 3, guarded, i
+    saturate(pfp, ucmd, usat)
+    if has_obs:
+        if not eso_derivative(op, y, xh, usat, M0, C0, G0, L, rhs, acc, dxh):
+            return 2, guarded, -1
+    for i in range(n + 1):
+        mem[0, i] = mem[1, i]
+    return 0, guarded, -1
+
+
 @njit(cache=True)
 def run_loop(nsteps, dt, sub, log_every, tk, tip, tfp, nk, nip, nfp, pfp, ft, fv, noise,
              hold_steps, rk, rip, rfp, rtab, fk, ffp, ftab, ck, cp, has_obs, x0, rms_k0,
@@ -222,31 +252,17 @@ def _integrate(nsteps, dt, sub, log_every, hold_steps, rms_k0, rms_k1, models, b
         evaluated = continuous
         if not continuous and k % sub == 0:
             # sample: controller on the measurement, observer stepped by Euler over Ts
-            reference_eval(rk, rip, rfp, rtab, t, 2 * k, ref)
-            funnel_eval(fk, ffp, ftab, t, 2 * k, bnd)
             for i in range(n):
                 y[i] = X[i] + noise[nrow, i]
                 qd[i] = X[n + i]
             if has_obs:
                 for i in range(3 * n):
                     xh[i] = X[2 * n + i]
-            guarded = control_eval(ck, cp, t, y, qd, xh, mem, ref, bnd, nk, nip,
-                                   nfp, M0, C0, G0, v, z, phi, alpha, alphad, gflag, ucmd_hold)
-            for i in range(n):
-                if not math.isfinite(ucmd_hold[i]):
-                    status = 3
-                    fail_index = i
+            status, guarded, fail_index = sample_controller(t, 2 * k, y, qd, xh, models,
+                                                            bufs, ucmd_hold, usat_hold)
             if status != 0:
                 fail_step = k
                 break
-            saturate(pfp, ucmd_hold, usat_hold)
-            if has_obs:
-                if not eso_derivative(op, y, xh, usat_hold, M0, C0, G0, L, rhs, acc, dxh):
-                    status = 2
-                    fail_step = k
-                    break
-            for i in range(n + 1):
-                mem[0, i] = mem[1, i]
             evaluated = True
         # stage 1 (it also provides the logged outputs at t_k)
         st, g1 = _stage(t, 2 * k, X, K, 0, continuous, nrow, models, bufs)

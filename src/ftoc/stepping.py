@@ -1,0 +1,164 @@
+"""A stepping controller for a user's own loop: a robot driver, another simulator.
+
+    ctrl = SteppingController(Proposed(), robot, reference, funnel, sample_period=1e-3,
+                              saturation=2000.0)
+    ctrl.reset(q0)
+    while running:
+        u = ctrl.step(t, q_measured)          # (+ qd_measured for BC and FBCST)
+
+Each call runs the same compiled kernel the sampled simulator uses
+(:func:`ftoc.simulator.sample_controller`): the law on the measurement, the saturation, and
+one forward-Euler step of the NESO over the declared period.  The object holds the
+controller's state (observer, backward-difference memory); the configuration stays immutable.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ftoc.controllers.base import Controller, Proposed
+from ftoc.funnel import FUNNEL_TABLE, Funnel
+from ftoc.plant import vector
+from ftoc.reference import REF_TABLE, Reference
+from ftoc.robots.base import RobotModel
+from ftoc.simulator import sample_controller
+
+
+class SteppingController:
+    """Run a controller one sample at a time at a declared period.
+
+    Parameters
+    ----------
+    controller : BC, FBCST or Proposed configuration.
+    robot : the nominal model the controller uses.
+    reference : desired trajectory (a tabulated one is evaluated at each call's time).
+    funnel : error bounds.
+    sample_period : the period at which :meth:`step` will be called (s, > 0); the NESO is
+        stepped by forward Euler over it.
+    saturation : actuator limit the controller knows (N.m per joint, > 0; inf for none).
+    """
+
+    def __init__(self, controller: Controller, robot: RobotModel, reference: Reference,
+                 funnel: Funnel, sample_period: float, saturation=math.inf):
+        if not (math.isfinite(sample_period) and sample_period > 0):
+            raise ValueError(f"sample_period must be finite and > 0, got {sample_period}")
+        n = robot.n
+        if reference.n != n:
+            raise ValueError(f"reference has {reference.n} joints, the robot {n}")
+        self.controller = controller
+        self.robot = robot
+        self.reference = reference
+        self.funnel = funnel
+        self.sample_period = float(sample_period)
+        self.n = n
+        cp = controller.compile(n)
+        umax = vector("saturation", saturation, n, positive=True, allow_inf=True)
+        pfp = np.concatenate([np.zeros(2 * n), np.ones(2 * n), umax, [0.0, 1.0]])
+        self._has_obs = isinstance(controller, Proposed)
+        self._needs_velocity = not self._has_obs
+        self._ref_table = reference.kind == REF_TABLE
+        self._fun_table = funnel.kind == FUNNEL_TABLE
+        rk, rip, rfp, rtab = reference.compile(np.zeros(1))
+        fk, ffp, ftab = funnel.compile(n, np.zeros(1))
+        op = cp[5 * n + 3:] if self._has_obs else cp[:1]
+        self._rtab = rtab
+        self._ftab = ftab
+        self._models = (robot.kind, robot.iparams, robot.fparams, robot.kind, robot.iparams,
+                        robot.fparams, pfp, np.array([np.inf]), np.zeros((1, 3)),
+                        np.zeros((1, n)), rk, rip, rfp, rtab, fk, ffp, ftab, controller.kind, cp,
+                        op, self._has_obs)
+        e = np.empty
+        self._mem = np.zeros((2, n + 1))
+        self._dxh = np.zeros(3 * n)
+        self._z = np.full(n, np.nan)
+        self._alpha = np.full(n, np.nan)
+        self._gflag = np.zeros(n, dtype=np.bool_)
+        self._bufs = (np.zeros(n), np.zeros(3), self._mem, e((4, n)), e((6, n)), e(n), e(n),
+                      e(3 * n), self._dxh, e(n), e(n), e(n), e(n), e(n), e((n, n)), e((n, n)),
+                      e(n), e(3), e((3, n)), np.zeros((n, n)), e(n), e(n), e((n, n)),
+                      e((n, n)), e(n), e(n), self._z, e(n), self._alpha, e(n), self._gflag)
+        self.xhat = np.zeros(3 * n)
+        self.u_cmd = np.zeros(n)
+        self.u = np.zeros(n)
+        self._qd0 = np.zeros(n)
+        self.guarded_steps = 0
+        self.steps = 0
+        self._t_last = -math.inf
+        self._ready = False
+
+    def reset(self, q0, t0: float = 0.0, xhat0=None) -> None:
+        """Start from measured position ``q0`` (rad); the NESO starts at (q0, 0, 0)."""
+        q0 = np.asarray(q0, dtype=float)
+        if q0.shape != (self.n,) or not np.all(np.isfinite(q0)):
+            raise ValueError(f"q0 must be {self.n} finite values, got {q0}")
+        self.xhat[:] = 0.0
+        self.xhat[: self.n] = q0
+        if xhat0 is not None:
+            xh = np.asarray(xhat0, dtype=float)
+            if xh.shape != (3 * self.n,):
+                raise ValueError(f"xhat0 must have {3 * self.n} entries")
+            self.xhat[:] = xh
+        self._mem[:] = 0.0
+        self._mem[0, 0] = -math.inf
+        self.guarded_steps = 0
+        self.steps = 0
+        self._t_last = float(t0) - self.sample_period
+        self._ready = True
+
+    def _tabulate(self, t: float) -> None:
+        if self._ref_table:
+            vals = self.reference.func(np.array([t]))
+            for r in range(4):
+                self._rtab[0, r] = np.asarray(vals[r], dtype=float).reshape(self.n)
+        if self._fun_table:
+            vals = self.funnel.func(np.array([t]))
+            for r in range(6):
+                self._ftab[0, r] = np.asarray(vals[r], dtype=float).reshape(self.n)
+
+    def step(self, t: float, q_measured, qd_measured=None) -> np.ndarray:
+        """Return the saturated torque for time ``t`` and the measurements.
+
+        ``qd_measured`` is required by the full-state controllers (BC, FBCST) and ignored by
+        the proposed output-feedback controller.  Raises ``RuntimeError`` on a non-finite
+        command (the state is then left as it was before the call).
+        """
+        if not self._ready:
+            raise RuntimeError("call reset(q0) before step()")
+        if not t > self._t_last:
+            raise ValueError(f"t must increase from call to call: {t} after {self._t_last}")
+        y = np.ascontiguousarray(q_measured, dtype=np.float64)
+        if y.shape != (self.n,):
+            raise ValueError(f"q_measured must have shape ({self.n},), got {y.shape}")
+        if self._needs_velocity:
+            if qd_measured is None:
+                raise ValueError(f"{self.controller.name} needs qd_measured")
+            qd = np.ascontiguousarray(qd_measured, dtype=np.float64)
+            if qd.shape != (self.n,):
+                raise ValueError(f"qd_measured must have shape ({self.n},), got {qd.shape}")
+        else:
+            qd = self._qd0
+        if self._ref_table or self._fun_table:
+            self._tabulate(t)
+        status, guarded, bad = sample_controller(t, 0, y, qd, self.xhat, self._models,
+                                                 self._bufs, self.u_cmd, self.u)
+        if status != 0:
+            raise RuntimeError(f"controller failed at t = {t} (status {status}, joint {bad})")
+        if self._has_obs:
+            self.xhat += self.sample_period * self._dxh
+        self.guarded_steps += guarded > 0
+        self.steps += 1
+        self._t_last = t
+        return self.u
+
+    @property
+    def z(self) -> np.ndarray:
+        """Transformed errors z of the last step (eq. 11); NaN for BC."""
+        return self._z
+
+    @property
+    def alpha1(self) -> np.ndarray:
+        """Virtual control alpha1 of the last step (eq. 29)."""
+        return self._alpha
+
