@@ -165,7 +165,7 @@ class MeasurementNoise:
         return s * math.pi / 180.0 if self.unit == "deg" else s
 
     def table(self, n: int, duration: float) -> np.ndarray:
-        """Samples (rad) for a run of ``duration`` s: shape (ceil(duration / hold) + 1, n)."""
+        """Samples (rad) for a run of ``duration`` s: shape (floor(duration / hold) + 1, n)."""
         self.validate()
         count = int(math.floor(duration / self.hold + 1e-9)) + 1
         rng = np.random.default_rng(int(self.seed))
@@ -258,6 +258,8 @@ def saturate(pfp, u, usat):  # pragma: no cover - compiled
 def plant_accel(rk, rip, rfp, pfp, t, f, q, qd, usat, tau, M, C, G, p, J, L, rhs, qdd):
     # pragma: no cover - compiled
     """True joint acceleration of eq. (1) for the saturated command ``usat``.
+
+    ``t`` is the start of the integration step: the fault onset is read there, like the force.
 
     Writes the applied torque (after the efficiency fault) into ``tau`` and q'' into ``qdd``;
     leaves the true M, C, G (and J when a force acts) in their buffers.  Returns False if M is

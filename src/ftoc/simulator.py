@@ -74,11 +74,12 @@ def _stats_size(n: int) -> int:
 
 
 @njit(cache=True, _nrt=False, inline='always')
-def _stage(t, h, X, K, s, continuous, nrow, models, bufs):
+def _stage(t, h, t0, X, K, s, continuous, nrow, models, bufs):
     # pragma: no cover - compiled
     """One derivative evaluation of the closed loop at (t, X) into row ``s`` of K.
 
-    Returns (status, guarded joints) where status is 0 or an error code.  No array views
+    ``t0`` is the start of the step (piecewise-constant inputs are read there).  Returns
+    (status, guarded joints, failing component) where status is 0 or an error code.  No array views
     are made here (each costs an atomic reference count in the hot loop).
     """
     (tk, tip, tfp, nk, nip, nfp, pfp, ft, fv, noise, rk, rip, rfp, rtab, fk, ffp, ftab, ck, cp,
@@ -102,11 +103,11 @@ def _stage(t, h, X, K, s, continuous, nrow, models, bufs):
                                M0, C0, G0, v, z, phi, alpha, alphad, gflag, ucmd)
         for i in range(n):
             if not math.isfinite(ucmd[i]):
-                return 3, guarded
+                return 3, guarded, i
         saturate(pfp, ucmd, usat)
         if has_obs:
             if not eso_derivative(op, y, xh, usat, M0, C0, G0, L, rhs, acc, dxh):
-                return 2, guarded
+                return 2, guarded, -1
             for i in range(3 * n):
                 K[s, 2 * n + i] = dxh[i]
     else:
@@ -114,12 +115,12 @@ def _stage(t, h, X, K, s, continuous, nrow, models, bufs):
             usat[i] = usat_hold[i]
         for i in range(2 * n, X.shape[0]):
             K[s, i] = 0.0
-    if not plant_accel(tk, tip, tfp, pfp, t, f, q, qd, usat, tau, M, C, G, p, J, L, rhs, qdd):
-        return 2, guarded
+    if not plant_accel(tk, tip, tfp, pfp, t0, f, q, qd, usat, tau, M, C, G, p, J, L, rhs, qdd):
+        return 2, guarded, -1
     for i in range(n):
         K[s, i] = qd[i]
         K[s, n + i] = qdd[i]
-    return 0, guarded
+    return 0, guarded, -1
 
 
 @kernel
@@ -265,10 +266,11 @@ def _integrate(nsteps, dt, sub, log_every, hold_steps, rms_k0, rms_k1, models, b
                 break
             evaluated = True
         # stage 1 (it also provides the logged outputs at t_k)
-        st, g1 = _stage(t, 2 * k, X, K, 0, continuous, nrow, models, bufs)
+        st, g1, bad = _stage(t, 2 * k, t, X, K, 0, continuous, nrow, models, bufs)
         if st != 0:
             status = st
             fail_step = k
+            fail_index = bad
             break
         if continuous:
             guarded = g1
@@ -347,12 +349,17 @@ def _integrate(nsteps, dt, sub, log_every, hold_steps, rms_k0, rms_k1, models, b
             ts = t + cs * dt
             for i in range(nx):
                 Xs[i] = X[i] + cs * dt * K[s - 1, i]
-            st, _ = _stage(ts, hs, Xs, K, s, continuous, nrow, models, bufs)
+                if not math.isfinite(Xs[i]) and st == 0:
+                    st = 1
+                    bad = i
+            if st == 0:
+                st, _, bad = _stage(ts, hs, t, Xs, K, s, continuous, nrow, models, bufs)
             if st != 0:
                 break
         if st != 0:
             status = st
             fail_step = k
+            fail_index = bad
             break
         for i in range(nx):
             X[i] += dt / 6.0 * (K[0, i] + 2.0 * K[1, i] + 2.0 * K[2, i] + K[3, i])
@@ -505,8 +512,13 @@ def _prepare(sc: Scenario):
     cp = sc.controller.compile(n)
     pfp, ft, fv = sc.plant.compile()
     noise = sc.plant.noise
-    hold_steps = _multiple("noise.hold", noise.hold, dt)
-    noise_tab = noise.table(n, sc.sim.duration)
+    if noise.power > 0:
+        hold_steps = _multiple("noise.hold", noise.hold, dt)
+        noise_tab = noise.table(n, sc.sim.duration)
+    else:  # off: one row of zeros serves the whole run
+        noise.validate()
+        hold_steps = nsteps + 1
+        noise_tab = np.zeros((1, n))
     needs_grid = sc.reference.kind != 0 or sc.funnel.kind != 0
     grid = np.arange(2 * nsteps + 1) * (dt / 2) if needs_grid else None
     rk, rip, rfp, rtab = sc.reference.compile(grid)

@@ -3,9 +3,9 @@
 A robot model is an immutable Python object (the *model*, as in MuJoCo and Pinocchio) that
 carries its compiled form: an integer ``kind`` and two flat parameter arrays
 (``iparams``: int64, ``fparams``: float64).  The compiled loop calls the dispatch kernels
-of :mod:`ftoc.robots.model` with that triple, so every robot, closed-form or parsed from a URDF, runs
-through the same loop.  The Python-level methods (:meth:`RobotModel.mass` and friends) call
-the same kernels: there is no second implementation of the maths.
+of :mod:`ftoc.robots.model` with that triple, so every robot, closed-form or parsed from a
+URDF, runs through the same loop.  The Python-level methods (:meth:`RobotModel.mass` and
+friends) call the same kernels: there is no second implementation of the maths.
 """
 
 from __future__ import annotations
