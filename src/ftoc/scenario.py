@@ -1,0 +1,624 @@
+"""Scenario files: TOML (or JSON) <-> the typed configuration objects of a run.
+
+A scenario file is a TOML document (``docs/scenarios.md`` lists every key) with the tables
+``[robot]``, ``[plant]`` (and its sub-tables), ``[reference]``, ``[funnel]``,
+``[controller]``, ``[initial]`` and ``[sim]``.  The same structure as a JSON object is what
+:meth:`ftoc.simulator.Scenario.to_dict` produces, so
+
+    scenario_from_dict(sc.to_dict())
+
+rebuilds a scenario that behaves like ``sc``; a run's ``metrics.json`` (``{"metrics": ...,
+"scenario": ...}``, non-finite floats written as the strings ``"inf"``/``"nan"``) loads
+directly, so a run can be repeated from that file alone.
+
+This module checks what only the file boundary can check: that every key is known (an
+unknown key raises ``ValueError`` naming its full dotted path, e.g. ``plant.frictoin``), that
+values have the right type and length, and units.  Value ranges are checked by the
+configuration classes themselves (on construction or ``compile``); their errors are re-raised
+here with the full dotted key of the file.
+"""
+
+from __future__ import annotations
+
+import difflib
+import json
+import math
+import re
+import tomllib
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from ftoc.controllers import FBCST
+from ftoc.funnel import ExponentialBound, Funnel
+from ftoc.observers import NESO, LinearESO
+from ftoc.plant import ActuatorFault, ForceProfile, Friction, MeasurementNoise, Plant
+from ftoc.reference import Reference
+from ftoc.robots import Arm3, RobotModel
+from ftoc.simulator import Scenario, SimConfig
+
+__all__ = ["load_scenario", "scenario_from_dict", "scenario_to_toml", "read_document",
+           "controller_for", "CONTROLLER_TYPES", "ROBOT_TYPES"]
+
+#: file spelling of each controller type -> name used by :func:`ftoc.paper.paper_controller`
+CONTROLLER_TYPES = {"bc": "BC", "fbcst": "FBCST", "proposed": "Proposed"}
+
+_NONFINITE = {"inf": math.inf, "+inf": math.inf, "-inf": -math.inf, "nan": math.nan,
+              "infinity": math.inf, "+infinity": math.inf, "-infinity": -math.inf}
+
+
+# --- key and type checks at the file boundary ----------------------------------------------
+def _join(path: str, key: str) -> str:
+    return f"{path}.{key}" if path else key
+
+
+def _table(value: Any, path: str) -> dict:
+    if not isinstance(value, Mapping):
+        raise ValueError(f"{path} must be a table, got {type(value).__name__} {value!r}")
+    return dict(value)
+
+
+def _check_keys(d: Mapping, path: str, allowed) -> None:
+    """Raise ``ValueError`` naming the first key of ``d`` not in ``allowed``."""
+    allowed = list(allowed)
+    for key in d:
+        if key not in allowed:
+            hint = difflib.get_close_matches(str(key), allowed, n=1)
+            extra = (f" (did you mean '{_join(path, hint[0])}'?)" if hint
+                     else f" (expected one of: {', '.join(allowed)})")
+            raise ValueError(f"unknown key '{_join(path, str(key))}'{extra}")
+
+
+def _number(value: Any, key: str) -> float:
+    """A float from a TOML/JSON number, or from the strings ``"inf"``/``"-inf"``/``"nan"``."""
+    if isinstance(value, bool):
+        raise ValueError(f"{key} must be a number, got {value!r}")
+    if isinstance(value, int | float):
+        return float(value)
+    if isinstance(value, str) and value.strip().lower() in _NONFINITE:
+        return _NONFINITE[value.strip().lower()]
+    raise ValueError(f"{key} must be a number, got {type(value).__name__} {value!r}")
+
+
+def _integer(value: Any, key: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ValueError(f"{key} must be an integer, got {type(value).__name__} {value!r}")
+    if isinstance(value, float) and not (math.isfinite(value) and value == int(value)):
+        raise ValueError(f"{key} must be an integer, got {value!r}")
+    return int(value)
+
+
+def _string(value: Any, key: str, choices=None) -> str:
+    if not isinstance(value, str):
+        raise ValueError(f"{key} must be a string, got {type(value).__name__} {value!r}")
+    if choices is not None and value not in choices:
+        opts = " or ".join(repr(c) for c in choices)
+        raise ValueError(f"{key} must be {opts}, got {value!r}")
+    return value
+
+
+def _array(value: Any, key: str, max_depth: int = 2):
+    """A number or a rectangular (nested) list of numbers, as floats (up to ``max_depth``)."""
+    if not isinstance(value, list | tuple):
+        try:
+            return _number(value, key)
+        except ValueError:
+            kinds = ["a number", "a list of numbers", "a list of lists of numbers"]
+            raise ValueError(f"{key} must be {' or '.join(kinds[:max_depth + 1])}, got "
+                             f"{type(value).__name__} {value!r}") from None
+    if max_depth == 0:
+        raise ValueError(f"{key} must be a number, got a list {list(value)!r}")
+    out = [_array(v, f"{key}[{i}]", max_depth - 1) for i, v in enumerate(value)]
+    shapes = {_shape(v) for v in out}
+    if len(shapes) > 1:
+        raise ValueError(f"{key} must be a rectangular array (entries of equal shape), "
+                         f"got {list(value)!r}")
+    return out
+
+
+def _shape(v) -> tuple:
+    if not isinstance(v, list):
+        return ()
+    return (len(v),) + (_shape(v[0]) if v else ())
+
+
+def _vector(value: Any, key: str, length: int | None = None) -> list[float]:
+    """A flat list of numbers (exactly ``length`` of them when given)."""
+    if not isinstance(value, list | tuple):
+        raise ValueError(f"{key} must be a list of numbers, got {type(value).__name__} "
+                         f"{value!r}")
+    out = [_number(v, f"{key}[{i}]") for i, v in enumerate(value)]
+    if length is not None and len(out) != length:
+        raise ValueError(f"{key} must have {length} entries, got {len(out)}")
+    return out
+
+
+@contextmanager
+def _named(prefixes: Mapping[str, str]) -> Iterator[None]:
+    """Re-raise a configuration class's ``ValueError`` with the file's full dotted key.
+
+    ``prefixes`` maps a key as the class spells it (``"friction."``) to the file's key
+    (``"plant.friction."``); every occurrence that starts a name is replaced.
+    """
+    try:
+        yield
+    except ValueError as err:
+        msg = str(err)
+        new_msg = msg
+        for old, new in prefixes.items():
+            new_msg = re.sub(rf"(?<![\w.]){re.escape(old)}", new, new_msg)
+        if new_msg == msg:
+            raise
+        raise ValueError(new_msg) from err
+
+
+def _get(d: Mapping, key: str, path: str, conv: Callable, default=None, *, required=False,
+         **kw):
+    if key not in d:
+        if required:
+            raise ValueError(f"missing key '{_join(path, key)}'")
+        return default
+    return conv(d[key], _join(path, key), **kw)
+
+
+# --- robots --------------------------------------------------------------------------------
+_ARM3_KEYS = ("type", "lengths", "masses", "g", "mass_model", "payload", "mass_scale")
+
+
+def _arm3(d: dict, path: str) -> Arm3:
+    _check_keys(d, path, _ARM3_KEYS)
+    kw: dict[str, Any] = {}
+    for key in ("lengths", "masses", "mass_scale"):
+        if key in d:
+            kw[key] = tuple(_vector(d[key], _join(path, key), 3))
+    for key in ("g", "payload"):
+        if key in d:
+            kw[key] = _number(d[key], _join(path, key))
+    if "mass_model" in d:
+        kw["mass_model"] = _string(d["mass_model"], _join(path, "mass_model"),
+                                   ("point", "rod"))
+    with _named({"Arm3.": f"{path}."}):
+        return Arm3(**kw)
+
+
+_URDF_KEYS = ("type", "path", "example_robot_data", "ee_frame", "locked_joints",
+              "locked_positions", "payload", "mass_scale")
+
+
+def _urdf(d: dict, path: str) -> RobotModel:
+    """A URDF manipulator (:class:`ftoc.robots.urdf.UrdfRobot`, needs Pinocchio)."""
+    _check_keys(d, path, _URDF_KEYS)
+    if ("path" in d) == ("example_robot_data" in d):
+        raise ValueError(f"{path} needs exactly one of '{path}.path' (a URDF file) and "
+                         f"'{path}.example_robot_data' (a file of that package)")
+    try:
+        from ftoc.robots.urdf import UrdfRobot, example_robot_data_path
+    except ImportError as err:  # pragma: no cover - depends on the environment
+        raise ValueError(f"{path}.type = 'urdf' cannot be loaded: {err}") from None
+    if "path" in d:
+        file = _string(d["path"], f"{path}.path")
+    else:
+        rel = _string(d["example_robot_data"], f"{path}.example_robot_data")
+        try:
+            file = str(example_robot_data_path(rel))
+        except FileNotFoundError as err:
+            raise ValueError(f"{path}.example_robot_data: {err}") from None
+    kw: dict[str, Any] = {}
+    if d.get("ee_frame") is not None:
+        kw["ee_frame"] = _string(d["ee_frame"], f"{path}.ee_frame")
+    if "locked_joints" in d:
+        joints = d["locked_joints"]
+        if not isinstance(joints, list | tuple):
+            raise ValueError(f"{path}.locked_joints must be a list of joint names, "
+                             f"got {joints!r}")
+        kw["locked_joints"] = [_string(j, f"{path}.locked_joints[{i}]")
+                               for i, j in enumerate(joints)]
+    lp = d.get("locked_positions")
+    if isinstance(lp, Mapping):
+        kw["locked_positions"] = {str(k): _number(v, f"{path}.locked_positions.{k}")
+                                  for k, v in lp.items()}
+    elif lp is not None:
+        kw["locked_positions"] = _vector(lp, f"{path}.locked_positions")
+    for key in ("payload", "mass_scale"):
+        if key in d:
+            kw[key] = _number(d[key], f"{path}.{key}")
+    if not Path(file).is_file():
+        raise ValueError(f"{path}.path: no such URDF file: {file}")
+    with _named({"UrdfRobot.": f"{path}."}):
+        return UrdfRobot.from_urdf(file, **kw)
+
+
+#: robot builders by ``type``; each takes (table, dotted path) and returns a RobotModel
+ROBOT_TYPES: dict[str, Callable[[dict, str], RobotModel]] = {"arm3": _arm3, "urdf": _urdf}
+_ROBOT_KEYS = {"arm3": _ARM3_KEYS, "urdf": _URDF_KEYS}
+
+
+def _robot(value: Any, path: str, base: dict | None = None) -> RobotModel:
+    """Build a robot; ``base`` (the nominal robot's table) supplies keys ``value`` omits."""
+    d = _table(value, path)
+    typ = _get(d, "type", path, _string, None, choices=tuple(ROBOT_TYPES))
+    if base is not None:
+        base_type = base.get("type", "arm3")
+        if typ is None or typ == base_type:
+            _check_keys(d, path, _ROBOT_KEYS.get(base_type, ("type",)))  # named under path
+            base = dict(base)
+            if "path" in d or "example_robot_data" in d:  # another URDF file
+                base.pop("path", None)
+                base.pop("example_robot_data", None)
+            d = {**base, **d}
+            typ = base_type
+    typ = typ or "arm3"
+    d.setdefault("type", typ)
+    return ROBOT_TYPES[typ](d, path)
+
+
+# --- plant ---------------------------------------------------------------------------------
+def _plant(value: Any, robot_table: dict, nominal: RobotModel) -> Plant:
+    path = "plant"
+    d = _table(value, path)
+    _check_keys(d, path, ("robot", "friction", "force", "fault", "saturation", "noise"))
+    kw: dict[str, Any] = {}
+    if "robot" in d:
+        kw["robot"] = _robot(d["robot"], "plant.robot", base=robot_table)
+    else:
+        kw["robot"] = nominal
+    if "friction" in d:
+        p = "plant.friction"
+        t = _table(d["friction"], p)
+        _check_keys(t, p, ("b", "c", "psi"))
+        kw["friction"] = Friction(**{k: _array(v, _join(p, k), 1) for k, v in t.items()})
+    if "force" in d:
+        p = "plant.force"
+        t = _table(d["force"], p)
+        _check_keys(t, p, ("times", "values", "sign"))
+        times = _get(t, "times", p, _vector, [])
+        values = _get(t, "values", p, _array, [])
+        if not isinstance(values, list) or any(not isinstance(v, list) or len(v) != 3
+                                               for v in values):
+            raise ValueError(f"{p}.values must be a list of [fx, fy, fz] vectors (N), "
+                             f"got {t.get('values')!r}")
+        if len(values) != len(times):
+            raise ValueError(f"{p}.values must have one [fx, fy, fz] per entry of {p}.times: "
+                             f"{len(times)} times, {len(values)} values")
+        sign = _get(t, "sign", p, _number, 1.0)
+        kw["force"] = ForceProfile(times=times, values=values, sign=sign)
+    if "fault" in d:
+        p = "plant.fault"
+        t = _table(d["fault"], p)
+        _check_keys(t, p, ("factor", "onset"))
+        fk: dict[str, Any] = {}
+        if "factor" in t:
+            fk["factor"] = _array(t["factor"], f"{p}.factor", 1)
+        if "onset" in t:
+            fk["onset"] = _number(t["onset"], f"{p}.onset")
+        kw["fault"] = ActuatorFault(**fk)
+    if "saturation" in d:
+        kw["saturation"] = _array(d["saturation"], "plant.saturation", 1)
+    if "noise" in d:
+        p = "plant.noise"
+        t = _table(d["noise"], p)
+        _check_keys(t, p, ("power", "hold", "seed", "unit"))
+        nk: dict[str, Any] = {}
+        for key in ("power", "hold"):
+            if key in t:
+                nk[key] = _number(t[key], f"{p}.{key}")
+        if "seed" in t:
+            nk["seed"] = _integer(t["seed"], f"{p}.seed")
+        if "unit" in t:
+            nk["unit"] = _string(t["unit"], f"{p}.unit", ("rad", "deg"))
+        kw["noise"] = MeasurementNoise(**nk)
+    plant = Plant(**kw)
+    with _named({"friction.": "plant.friction.", "fault.": "plant.fault.",
+                 "force.": "plant.force.", "noise.": "plant.noise.",
+                 "saturation": "plant.saturation"}):
+        plant.compile()
+    return plant
+
+
+# --- reference and funnel ------------------------------------------------------------------
+def _reference(value: Any, n: int) -> Reference:
+    path = "reference"
+    d = _table(value, path)
+    typ = _get(d, "type", path, _string, "sines")
+    if typ == "callable":
+        raise ValueError("reference.type = 'callable' cannot be loaded: the run used a Python "
+                         "function for its reference, which a file cannot hold")
+    _string(typ, "reference.type", ("sines",))
+    _check_keys(d, path, ("type", "unit", "offset", "amplitude", "frequency_hz", "phase"))
+    offset = _get(d, "offset", path, _vector, required=True)
+    if len(offset) != n:
+        raise ValueError(f"reference.offset must have {n} entries (one per joint), "
+                         f"got {len(offset)}")
+    amplitude = _get(d, "amplitude", path, _array, required=True)
+    freq = _get(d, "frequency_hz", path, _array, required=True)
+    phase = _get(d, "phase", path, _array)
+    unit = _get(d, "unit", path, _string, "rad", choices=("rad", "deg"))
+    return Reference.sines(offset=offset, amplitude=amplitude, frequency_hz=freq, phase=phase,
+                           unit=unit)
+
+
+def _bound(value: Any, path: str, n: int) -> ExponentialBound:
+    d = _table(value, path)
+    _check_keys(d, path, ("rho0", "rho_inf", "rate"))
+    kw = {k: _get(d, k, path, _array, required=True, max_depth=1)
+          for k in ("rho0", "rho_inf", "rate")}
+    b = ExponentialBound(**kw)
+    b.arrays(n, path.split(".")[-1])  # range checks, named funnel.<side>.<key>
+    return b
+
+
+def _funnel(value: Any, n: int) -> Funnel:
+    path = "funnel"
+    d = _table(value, path)
+    typ = _get(d, "type", path, _string, "exponential")
+    if typ == "callable":
+        raise ValueError("funnel.type = 'callable' cannot be loaded: the run used a Python "
+                         "function for its bounds, which a file cannot hold")
+    _string(typ, "funnel.type", ("exponential",))
+    _check_keys(d, path, ("type", "upper", "lower"))
+    if "upper" not in d:
+        raise ValueError("missing table '[funnel.upper]'")
+    upper = _bound(d["upper"], "funnel.upper", n)
+    lower = _bound(d["lower"], "funnel.lower", n) if "lower" in d else None
+    return Funnel.exponential(upper=upper, lower=lower)
+
+
+# --- controller ----------------------------------------------------------------------------
+_FBCST_KEYS = {"K10": "gain", "K11": "gain", "K20": "gain", "K21": "gain", "beta": "gain",
+               "z_reg": "number", "guard": "number", "alpha_dot": "string"}
+_CONTROLLER_KEYS = {"bc": {"K1": "gain", "K2": "gain"}, "fbcst": _FBCST_KEYS,
+                    "proposed": {**_FBCST_KEYS, "observer": "table"}}
+
+
+def _observer(value: Any, base: NESO) -> NESO:
+    path = "controller.observer"
+    d = _table(value, path)
+    _check_keys(d, path, ("type", "gamma", "eps", "lam"))
+    typ = _get(d, "type", path, _string, "neso", choices=("neso", "linear"))
+    kw = {k: _array(d[k], _join(path, k), 1) for k in ("gamma", "eps", "lam") if k in d}
+    if typ == "linear":
+        for k in ("eps", "lam"):
+            if k in kw:
+                raise ValueError(f"{path}.{k} is not used with {path}.type = 'linear' "
+                                 f"(the linear ESO never switches)")
+        return LinearESO(gamma=kw.get("gamma", base.gamma))
+    return replace(base, **kw)
+
+
+def _controller(value: Any, n: int):
+    from ftoc.paper import paper_controller  # the paper's gains are the defaults
+
+    path = "controller"
+    d = _table(value, path)
+    typ = _get(d, "type", path, _string, required=True)
+    if typ.lower() not in CONTROLLER_TYPES:
+        raise ValueError(f"controller.type must be 'bc', 'fbcst' or 'proposed', got {typ!r}")
+    typ = typ.lower()
+    spec = _CONTROLLER_KEYS[typ]
+    _check_keys(d, path, ("type", *spec))
+    base = paper_controller(CONTROLLER_TYPES[typ])
+    kw: dict[str, Any] = {}
+    for key, kind in spec.items():
+        if key not in d:
+            continue
+        k = _join(path, key)
+        if kind == "gain":
+            kw[key] = _array(d[key], k, 2)
+        elif kind == "number":
+            kw[key] = _number(d[key], k)
+        elif kind == "string":
+            kw[key] = _string(d[key], k)
+        else:
+            kw[key] = _observer(d[key], base.observer)
+    ctrl = replace(base, **kw)
+    with _named({"observer.": "controller.observer."}):
+        ctrl.compile(n)
+    return ctrl
+
+
+def controller_for(kind: str, current=None):
+    """The controller of type ``kind`` (``"bc"``, ``"fbcst"``, ``"proposed"``).
+
+    Switching from ``current`` keeps what the two laws share: FBCST and the proposed
+    controller share every gain of eqs. (29)-(30), so those are kept (the proposed
+    controller's observer then takes the paper's values); any switch to or from BC, which
+    has different parameters, gives the paper's defaults (:func:`ftoc.paper.paper_controller`).
+    """
+    from ftoc.paper import paper_controller
+
+    kind = kind.lower()
+    if kind not in CONTROLLER_TYPES:
+        raise ValueError(f"controller must be 'bc', 'fbcst' or 'proposed', got {kind!r}")
+    new = paper_controller(CONTROLLER_TYPES[kind])
+    if current is None:
+        return new
+    if type(current) is type(new):
+        return current
+    if isinstance(current, FBCST) and isinstance(new, FBCST):  # FBCST <-> Proposed
+        shared = {k: getattr(current, k) for k in _FBCST_KEYS}
+        return replace(new, **shared)
+    return new
+
+
+# --- initial state and settings ------------------------------------------------------------
+def _initial(value: Any, n: int) -> tuple[tuple[float, ...], tuple[float, ...] | None]:
+    path = "initial"
+    d = _table(value, path)
+    _check_keys(d, path, ("q0", "qd0", "unit"))
+    unit = _get(d, "unit", path, _string, "rad", choices=("rad", "deg"))
+    conv = math.radians if unit == "deg" else float
+    q0 = _get(d, "q0", path, _vector, required=True, length=n)
+    qd0 = _get(d, "qd0", path, _vector, None, length=n)
+    return (tuple(conv(x) for x in q0),
+            tuple(conv(x) for x in qd0) if qd0 is not None else None)
+
+
+def _rms_window(value: Any, key: str) -> tuple[float, float | None]:
+    if not isinstance(value, list | tuple) or len(value) not in (1, 2):
+        raise ValueError(f"{key} must be [start] or [start, end] in s (end may be \"end\"), "
+                         f"got {value!r}")
+    start = _number(value[0], f"{key}[0]")
+    if len(value) == 1 or value[1] is None or value[1] == "end":
+        return start, None
+    return start, _number(value[1], f"{key}[1]")
+
+
+def _sim(value: Any) -> SimConfig:
+    path = "sim"
+    d = _table(value, path)
+    _check_keys(d, path, ("duration", "dt", "timing", "sample_period", "log_every",
+                          "rms_window"))
+    kw: dict[str, Any] = {}
+    for key in ("duration", "dt"):
+        if key in d:
+            kw[key] = _number(d[key], f"sim.{key}")
+    if "timing" in d:
+        kw["timing"] = _string(d["timing"], "sim.timing", ("continuous", "sampled"))
+    if d.get("sample_period") is not None:
+        kw["sample_period"] = _number(d["sample_period"], "sim.sample_period")
+    if "log_every" in d:
+        kw["log_every"] = _integer(d["log_every"], "sim.log_every")
+    if "rms_window" in d:
+        kw["rms_window"] = _rms_window(d["rms_window"], "sim.rms_window")
+    sim = SimConfig(**kw)
+    sim.validate()
+    return sim
+
+
+# --- public API ----------------------------------------------------------------------------
+_TOP_KEYS = ("name", "robot", "plant", "reference", "funnel", "controller", "initial", "sim")
+
+
+def scenario_from_dict(d: Mapping, *, default_name: str = "scenario") -> Scenario:
+    """Build and validate a :class:`~ftoc.simulator.Scenario` from a parsed scenario document.
+
+    Parameters
+    ----------
+    d : mapping
+        A parsed TOML document, the output of ``Scenario.to_dict()`` (possibly through JSON,
+        with ``"inf"``/``"nan"`` strings for non-finite floats), or a run's ``metrics.json``
+        (``{"metrics": ..., "scenario": ...}``), whose ``scenario`` is used.
+    default_name : str
+        The scenario's name when ``d`` has no ``name``.
+
+    Returns
+    -------
+    Scenario
+
+    Raises
+    ------
+    ValueError
+        On an unknown or missing key, a value of the wrong type, shape or range; the message
+        names the full dotted key (``plant.friction.b``).
+    """
+    d = _table(d, "scenario")
+    if "scenario" in d and "metrics" in d:  # a run's metrics.json
+        _check_keys(d, "", ("metrics", "scenario"))
+        d = _table(d["scenario"], "scenario")
+    _check_keys(d, "", _TOP_KEYS)
+    name = _get(d, "name", "", _string, default_name)
+    robot_table = _table(d.get("robot", {}), "robot")
+    robot = _robot(robot_table, "robot")
+    robot_table = robot.to_dict()  # the nominal robot's full table: the base of plant.robot
+    n = robot.n
+    plant = _plant(d.get("plant", {}), robot_table, robot)
+    sim = _sim(d.get("sim", {}))
+    for key in ("reference", "funnel", "controller", "initial"):
+        if key not in d:
+            raise ValueError(f"missing table '[{key}]'")
+    reference = _reference(d["reference"], n)
+    funnel = _funnel(d["funnel"], n)
+    controller = _controller(d["controller"], n)
+    q0, qd0 = _initial(d["initial"], n)
+    return Scenario(robot=robot, plant=plant, reference=reference, funnel=funnel,
+                    controller=controller, q0=q0, qd0=qd0, sim=sim, name=name)
+
+
+def read_document(path: str | Path) -> dict:
+    """Parse a scenario file: ``.toml``, ``.json`` or a run folder holding ``metrics.json``."""
+    p = Path(path)
+    if p.is_dir():
+        p = p / "metrics.json"
+    suffix = p.suffix.lower()
+    if suffix not in (".toml", ".json"):
+        raise ValueError(f"{p}: a scenario file must end in .toml or .json")
+    with open(p, "rb") as fh:
+        data = fh.read()
+    try:
+        if suffix == ".toml":
+            return tomllib.loads(data.decode("utf-8"))
+        doc = json.loads(data)
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise ValueError(f"{p}: not valid {suffix[1:].upper()}: {err}") from None
+    if not isinstance(doc, dict):
+        raise ValueError(f"{p}: a scenario must be a JSON object")
+    return doc
+
+
+def load_scenario(path_or_dict: str | Path | Mapping) -> Scenario:
+    """Load a scenario from a TOML/JSON file, a run folder, or an already parsed mapping.
+
+    A file's stem is the scenario's name unless the file sets ``name``.  See
+    :func:`scenario_from_dict` for the accepted content; a file's errors start with its path
+    (``"x.toml: unknown key 'plant.frictoin'"``).  A missing file raises ``OSError``.
+    """
+    if isinstance(path_or_dict, Mapping):
+        return scenario_from_dict(path_or_dict)
+    p = Path(path_or_dict)
+    doc = read_document(p)
+    try:
+        return scenario_from_dict(doc, default_name=p.stem if p.is_file() else p.name)
+    except ValueError as err:
+        raise ValueError(f"{p}: {err}") from err
+
+
+# --- writing TOML --------------------------------------------------------------------------
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return repr(v)
+    if isinstance(v, str):
+        if v.lower() in _NONFINITE:
+            return _toml_value(_NONFINITE[v.lower()])
+        return json.dumps(v)
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise ValueError(f"cannot write {v!r} to TOML")
+
+
+def _toml_table(d: Mapping, path: str, out: list[str]) -> None:
+    scalars = {k: v for k, v in d.items() if not isinstance(v, Mapping) and v is not None}
+    tables = {k: v for k, v in d.items() if isinstance(v, Mapping)}
+    if path and (scalars or not tables):
+        out.append(f"\n[{path}]")
+    for k, v in scalars.items():
+        out.append(f"{k} = {_toml_value(v)}")
+    for k, v in tables.items():
+        _toml_table(v, _join(path, k), out)
+
+
+def scenario_to_toml(scenario: Scenario | Mapping) -> str:
+    """The scenario (or its ``to_dict()``) as a TOML document that :func:`load_scenario` reads.
+
+    Angles are written in rad (``q0``) and in the reference's own unit.
+    """
+    d = scenario.to_dict() if isinstance(scenario, Scenario) else dict(scenario)
+    if "scenario" in d and "metrics" in d:
+        d = dict(d["scenario"])
+    sim = dict(d.get("sim", {}))
+    rw = sim.get("rms_window")
+    if isinstance(rw, list) and len(rw) == 2 and rw[1] is None:
+        sim["rms_window"] = [rw[0], "end"]
+    d["sim"] = sim
+    out: list[str] = ["# ftoc scenario (docs/scenarios.md)"]
+    _toml_table(d, "", out)
+    return "\n".join(out) + "\n"
