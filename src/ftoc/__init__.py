@@ -11,11 +11,14 @@ from ftoc.plant import ActuatorFault, ForceProfile, Friction, MeasurementNoise, 
 from ftoc.reference import Reference
 from ftoc.result import Result
 from ftoc.robots import Arm3, RobotModel
+from ftoc.scenario import load_scenario
 from ftoc.simulator import Scenario, SimConfig, SimulationError, simulate
+from ftoc.stepping import SteppingController
 
 __all__ = [
     "BC", "FBCST", "Proposed", "NESO", "LinearESO", "Funnel", "ExponentialBound",
     "ActuatorFault", "ForceProfile", "Friction", "MeasurementNoise", "Plant", "Reference",
     "Result", "Arm3", "RobotModel", "Scenario", "SimConfig", "SimulationError", "simulate",
+    "load_scenario", "SteppingController",
 ]
 __version__ = "0.1.0"

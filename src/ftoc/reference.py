@@ -77,7 +77,8 @@ class Reference:
         Parameters
         ----------
         offset : (n,) constant part of each joint's reference, in ``unit``.
-        amplitude : (n, K) amplitudes in ``unit`` (a (n,) vector means K = 1).
+        amplitude : (n, K) amplitudes in ``unit`` (a (n,) vector means K = 1; a scalar, the
+            same single term on every joint).
         frequency_hz : (n, K) frequencies in Hz (> 0), or a scalar for all terms.
         phase : (n, K) phases in rad (inside the sine), default 0.
         unit : ``"rad"`` or ``"deg"``: the unit of ``offset`` and ``amplitude``.
@@ -89,6 +90,8 @@ class Reference:
             raise ValueError(f"reference.offset must be a 1-D vector, got shape {off.shape}")
         n = off.shape[0]
         amp = np.asarray(amplitude, dtype=float)
+        if amp.ndim == 0:  # one amplitude for every joint, one term
+            amp = np.full((n, 1), float(amp))
         if amp.ndim == 1:
             amp = amp.reshape(n, 1) if amp.shape[0] == n else amp
         if amp.ndim != 2 or amp.shape[0] != n:
