@@ -16,7 +16,7 @@ reproduce: $(STAMP)
 	$(BIN)/ftoc reproduce --out results/paper
 
 test: $(STAMP)
-	$(BIN)/python -m ruff check src tests benchmarks examples
+	$(BIN)/python -m ruff check src tests benchmarks $(wildcard examples)
 	$(BIN)/python -m pytest -q -m "not slow"
 
 bench: $(STAMP)
