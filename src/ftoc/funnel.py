@@ -94,6 +94,8 @@ def funnel_eval(kind, fp, tab, t, h, out):  # pragma: no cover - compiled
     n = out.shape[1]
     if kind == FUNNEL_EXPONENTIAL:
         # fp = [rho0_l(n), rinf_l(n), rate_l(n), rho0_u(n), rinf_u(n), rate_u(n)]
+        lam_last = np.nan
+        decay = 0.0
         for side in range(2):
             base = 3 * n * side
             sgn = -1.0 if side == 0 else 1.0
@@ -101,7 +103,10 @@ def funnel_eval(kind, fp, tab, t, h, out):  # pragma: no cover - compiled
                 r0 = fp[base + i]
                 ri = fp[base + n + i]
                 lam = fp[base + 2 * n + i]
-                ex = (r0 - ri) * math.exp(-lam * t)
+                if lam != lam_last:  # bounds usually share one rate: one exp per rate
+                    decay = math.exp(-lam * t)
+                    lam_last = lam
+                ex = (r0 - ri) * decay
                 out[3 * side, i] = sgn * (ex + ri)
                 out[3 * side + 1, i] = -sgn * lam * ex
                 out[3 * side + 2, i] = sgn * lam * lam * ex

@@ -90,8 +90,9 @@ def _stage(t, h, t0, X, K, s, continuous, nrow, models, bufs):
     for i in range(n):
         q[i] = X[i]
         qd[i] = X[n + i]
-    reference_eval(rk, rip, rfp, rtab, t, h, ref)
-    funnel_eval(fk, ffp, ftab, t, h, bnd)
+    if s != 2:  # RK4's third stage has the second one's time: reference and bounds are kept
+        reference_eval(rk, rip, rfp, rtab, t, h, ref)
+        funnel_eval(fk, ffp, ftab, t, h, bnd)
     guarded = 0
     if continuous:
         for i in range(n):

@@ -64,7 +64,9 @@ def virtual_control(cp, t, y, v, ref, bnd, mem, z, phi, alpha, alphad, gflag):  
         zi, ph, p0 = transform(e, el, eu, eld, eud)
         a = e - el
         b = eu - e
-        N = -k10 * zi - k11 * spow(zi, beta) - p0
+        az = abs(zi)
+        pz = az**beta  # one pow serves z^beta and the derivative's |z|^(beta - 1)
+        N = -k10 * zi - k11 * math.copysign(pz, zi) - p0
         al = xdd + N / ph
         z[i] = zi
         phi[i] = ph
@@ -81,7 +83,9 @@ def virtual_control(cp, t, y, v, ref, bnd, mem, z, phi, alpha, alphad, gflag):  
             zd = 0.5 * (ad / a - bd / b)
             phd = -0.5 * (ad / (a * a) + bd / (b * b))
             p0d = -0.5 * (eldd / a - eld * ad / (a * a) + eudd / b - eud * bd / (b * b))
-            Nd = -k10 * zd - k11 * beta * max(abs(zi), zreg) ** (beta - 1.0) * zd - p0d
+            # beta max(|z|, z_reg)^(beta - 1): the regularised derivative of |z|^beta sign(z)
+            dpow = pz / az if az >= zreg else zreg ** (beta - 1.0)
+            Nd = -k10 * zd - k11 * beta * dpow * zd - p0d
             alphad[i] = ref[2, i] + (Nd * ph - N * phd) / (ph * ph)
         mem[1, 1 + i] = al
     mem[1, 0] = t

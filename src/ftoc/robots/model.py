@@ -10,7 +10,8 @@ import numpy as np
 
 from ftoc._jit import kernel
 from ftoc.robots.arm3 import arm3_all, arm3_dynamics, arm3_end_effector
-from ftoc.robots.base import KIND_ARM3
+from ftoc.robots.base import KIND_ARM3, KIND_TREE
+from ftoc.robots.tree import tree_all, tree_dynamics, tree_end_effector
 
 # --- dispatch kernels: the only entry points the compiled loop uses ------------------------
 
@@ -20,6 +21,8 @@ def robot_dynamics(kind, ip, fp, q, qd, M, C, G):  # pragma: no cover - compiled
     """Write M(q), C(q, qd) (Christoffel form) and G(q) of robot ``kind`` into M, C, G."""
     if kind == KIND_ARM3:
         arm3_dynamics(fp, q, qd, M, C, G)
+    elif kind == KIND_TREE:
+        tree_dynamics(ip, fp, q, qd, M, C, G)
     else:
         raise ValueError("unknown robot kind")
 
@@ -29,6 +32,8 @@ def robot_end_effector(kind, ip, fp, q, p, J):  # pragma: no cover - compiled
     """Write the end-effector position p(q) and linear Jacobian J(q) into p, J."""
     if kind == KIND_ARM3:
         arm3_end_effector(fp, q, p, J)
+    elif kind == KIND_TREE:
+        tree_end_effector(ip, fp, q, p, J)
     else:
         raise ValueError("unknown robot kind")
 
@@ -38,6 +43,8 @@ def robot_all(kind, ip, fp, q, qd, M, C, G, p, J):  # pragma: no cover - compile
     """Both :func:`robot_dynamics` and :func:`robot_end_effector`, sharing work."""
     if kind == KIND_ARM3:
         arm3_all(fp, q, qd, M, C, G, p, J)
+    elif kind == KIND_TREE:
+        tree_all(ip, fp, q, qd, M, C, G, p, J)
     else:
         raise ValueError("unknown robot kind")
 
