@@ -119,7 +119,7 @@ def _apply_overrides(sc, args):
 
     notes = []
     if args.controller is not None:
-        new = controller_for(args.controller, sc.controller)
+        new = controller_for(args.controller, sc.controller, n=sc.robot.n)
         if new is not sc.controller:
             if _shares_gains(sc.controller, new):
                 how = "the gains of eqs. (29)-(30) kept from the scenario"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 from ftoc.controllers import BC, FBCST, Proposed
 from ftoc.funnel import Funnel
@@ -43,14 +44,20 @@ def paper_plant(noise: bool = False, noise_unit: str = "deg", true_robot=None,
     )
 
 
-def paper_controller(name: str, gamma: float = PAPER_GAMMA):
-    """The paper's gains for ``"BC"``, ``"FBCST"`` or ``"Proposed"``."""
+def paper_controller(name: str, gamma: float = PAPER_GAMMA, n: int = 3):
+    """The paper's gains for ``"BC"``, ``"FBCST"`` or ``"Proposed"``.
+
+    The paper's per-joint gains (K1, K10, K11 = c diag(3, 5, 4)) belong to its 3-DOF arm; for
+    a robot with ``n != 3`` joints they are replaced by their joint-1 value on every joint
+    (K1 = 45, K10 = 15, K11 = 30), the other gains being uniform already.
+    """
     if name == "BC":
-        return BC()
-    if name == "FBCST":
-        return FBCST()
-    if name == "Proposed":
-        return Proposed(observer=NESO(gamma=gamma, eps=2.8, lam=0.91))
+        c = BC()
+        return c if n == 3 else replace(c, K1=c.K1[0])
+    if name in ("FBCST", "Proposed"):
+        c = FBCST() if name == "FBCST" else Proposed(observer=NESO(gamma=gamma, eps=2.8,
+                                                                   lam=0.91))
+        return c if n == 3 else replace(c, K10=c.K10[0], K11=c.K11[0])
     raise ValueError(f"unknown controller {name!r}: expected BC, FBCST or Proposed")
 
 

@@ -34,7 +34,7 @@ from typing import Any
 from ftoc.controllers import FBCST
 from ftoc.funnel import ExponentialBound, Funnel
 from ftoc.observers import NESO, LinearESO
-from ftoc.plant import ActuatorFault, ForceProfile, Friction, MeasurementNoise, Plant
+from ftoc.plant import ENGINES, ActuatorFault, ForceProfile, Friction, MeasurementNoise, Plant
 from ftoc.reference import Reference
 from ftoc.robots import Arm3, RobotModel
 from ftoc.simulator import Scenario, SimConfig
@@ -258,8 +258,11 @@ def _robot(value: Any, path: str, base: dict | None = None) -> RobotModel:
 def _plant(value: Any, robot_table: dict, nominal: RobotModel) -> Plant:
     path = "plant"
     d = _table(value, path)
-    _check_keys(d, path, ("robot", "friction", "force", "fault", "saturation", "noise"))
+    _check_keys(d, path, ("robot", "friction", "force", "fault", "saturation", "noise",
+                          "engine"))
     kw: dict[str, Any] = {}
+    if "engine" in d:
+        kw["engine"] = _string(d["engine"], "plant.engine", ENGINES)
     if "robot" in d:
         kw["robot"] = _robot(d["robot"], "plant.robot", base=robot_table)
     else:
@@ -398,7 +401,7 @@ def _controller(value: Any, n: int):
     typ = typ.lower()
     spec = _CONTROLLER_KEYS[typ]
     _check_keys(d, path, ("type", *spec))
-    base = paper_controller(CONTROLLER_TYPES[typ])
+    base = paper_controller(CONTROLLER_TYPES[typ], n=n)
     kw: dict[str, Any] = {}
     for key, kind in spec.items():
         if key not in d:
@@ -418,20 +421,21 @@ def _controller(value: Any, n: int):
     return ctrl
 
 
-def controller_for(kind: str, current=None):
+def controller_for(kind: str, current=None, n: int = 3):
     """The controller of type ``kind`` (``"bc"``, ``"fbcst"``, ``"proposed"``).
 
     Switching from ``current`` keeps what the two laws share: FBCST and the proposed
     controller share every gain of eqs. (29)-(30), so those are kept (the proposed
     controller's observer then takes the paper's values); any switch to or from BC, which
-    has different parameters, gives the paper's defaults (:func:`ftoc.paper.paper_controller`).
+    has different parameters, gives the paper's defaults (:func:`ftoc.paper.paper_controller`)
+    for a robot of ``n`` joints.
     """
     from ftoc.paper import paper_controller
 
     kind = kind.lower()
     if kind not in CONTROLLER_TYPES:
         raise ValueError(f"controller must be 'bc', 'fbcst' or 'proposed', got {kind!r}")
-    new = paper_controller(CONTROLLER_TYPES[kind])
+    new = paper_controller(CONTROLLER_TYPES[kind], n=n)
     if current is None:
         return new
     if type(current) is type(new):
