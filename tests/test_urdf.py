@@ -280,7 +280,9 @@ def test_model_is_immutable_and_serialisable(panda):
     with pytest.raises(AttributeError):
         panda.payload = 1.0
     d = panda.to_dict()
-    assert d == {"type": "urdf", "path": panda.path, "ee_frame": "panda_hand_tcp",
+    # a file of example-robot-data is named inside the package: the description is portable
+    assert d == {"type": "urdf", "example_robot_data": "panda_description/urdf/panda.urdf",
+                 "ee_frame": "panda_hand_tcp",
                  "locked_joints": list(PANDA_FINGERS), "locked_positions": None,
                  "payload": 0.0, "mass_scale": 1.0}
     again = UrdfRobot.from_dict(d)

@@ -60,6 +60,15 @@ def _pinocchio():
     return pinocchio
 
 
+def example_robot_data_relative(path: str | os.PathLike) -> str | None:
+    """The path of ``path`` below an installed example-robot-data ``robots`` folder, or None."""
+    parts = Path(path).resolve().parts
+    for i in range(len(parts) - 2):
+        if parts[i] == "example-robot-data" and parts[i + 1] == "robots":
+            return "/".join(parts[i + 2:])
+    return None
+
+
 def example_robot_data_path(relative: str | os.PathLike) -> Path:
     """Absolute path of a file of the ``example-robot-data`` package.
 
@@ -172,7 +181,9 @@ class UrdfRobot(RobotModel):
         """Rebuild a model from :meth:`to_dict`'s output."""
         if d.get("type", "urdf") != "urdf":
             raise ValueError(f"not a URDF robot description: type {d.get('type')!r}")
-        return cls.from_urdf(d["path"], ee_frame=d.get("ee_frame"),
+        path = (d["path"] if "path" in d
+                else example_robot_data_path(d["example_robot_data"]))
+        return cls.from_urdf(path, ee_frame=d.get("ee_frame"),
                              locked_joints=d.get("locked_joints", ()),
                              locked_positions=d.get("locked_positions"),
                              payload=d.get("payload", 0.0),
@@ -371,9 +382,16 @@ class UrdfRobot(RobotModel):
         return self._fp
 
     def to_dict(self) -> dict:
+        """Description from which :meth:`from_dict` rebuilds the model.
+
+        A file of the example-robot-data package is named by its path inside the package
+        (``example_robot_data``), so that the description moves between machines.
+        """
+        rel = example_robot_data_relative(self.path)
+        where = {"example_robot_data": rel} if rel is not None else {"path": self.path}
         return {
             "type": "urdf",
-            "path": self.path,
+            **where,
             "ee_frame": self._info["ee_frame"],
             "locked_joints": list(self.locked_joints),
             "locked_positions": (None if self.locked_positions is None
