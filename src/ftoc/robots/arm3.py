@@ -136,9 +136,12 @@ def _arm3_ee(fp, c1, s1, c2, s2, c23, s23, p, J):  # pragma: no cover - compiled
 @kernel
 def arm3_dynamics(fp, q, qd, M, C, G):  # pragma: no cover - compiled
     """M(q), Christoffel-form C(q, qdot) and G(q) of the arm, written into M, C, G."""
-    q23 = q[1] + q[2]
-    _arm3_mcg(fp, math.cos(q[1]), math.sin(q[1]), math.cos(q[2]), math.sin(q[2]),
-              math.cos(q23), math.sin(q23), qd, M, C, G)
+    c2 = math.cos(q[1])
+    s2 = math.sin(q[1])
+    c3 = math.cos(q[2])
+    s3 = math.sin(q[2])
+    # angle addition for q2 + q3: two fewer transcendental calls per evaluation
+    _arm3_mcg(fp, c2, s2, c3, s3, c2 * c3 - s2 * s3, s2 * c3 + c2 * s3, qd, M, C, G)
 
 
 @kernel
@@ -152,12 +155,13 @@ def arm3_end_effector(fp, q, p, J):  # pragma: no cover - compiled
 @kernel
 def arm3_all(fp, q, qd, M, C, G, p, J):  # pragma: no cover - compiled
     """Both of the above, sharing the trigonometry (the plant's case with a force)."""
-    q23 = q[1] + q[2]
     c2 = math.cos(q[1])
     s2 = math.sin(q[1])
-    c23 = math.cos(q23)
-    s23 = math.sin(q23)
-    _arm3_mcg(fp, c2, s2, math.cos(q[2]), math.sin(q[2]), c23, s23, qd, M, C, G)
+    c3 = math.cos(q[2])
+    s3 = math.sin(q[2])
+    c23 = c2 * c3 - s2 * s3
+    s23 = s2 * c3 + c2 * s3
+    _arm3_mcg(fp, c2, s2, c3, s3, c23, s23, qd, M, C, G)
     _arm3_ee(fp, math.cos(q[0]), math.sin(q[0]), c2, s2, c23, s23, p, J)
 
 
