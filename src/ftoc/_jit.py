@@ -11,3 +11,6 @@ itself (:func:`ftoc.simulator.run_loop`), which allocates its buffers once, keep
 from numba import njit
 
 kernel = njit(cache=True, _nrt=False)
+
+#: the same, inlined into the caller at numba's IR level (small hot kernels of the loop)
+kernel_inline = njit(cache=True, _nrt=False, inline="always")

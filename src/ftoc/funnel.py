@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ftoc._jit import kernel
+from ftoc._jit import kernel, kernel_inline
 
 FUNNEL_EXPONENTIAL = 0
 FUNNEL_TABLE = 1
@@ -85,7 +85,7 @@ def guard_error(e, el, eu, margin):  # pragma: no cover - compiled
 
 
 # --- bound evaluation kernels --------------------------------------------------------------
-@kernel
+@kernel_inline
 def funnel_eval(kind, fp, tab, t, h, out):  # pragma: no cover - compiled
     """Evaluate lower and upper bounds with two derivatives at time t (half-step index h).
 

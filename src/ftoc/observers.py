@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ftoc._jit import kernel
+from ftoc._jit import kernel, kernel_inline
 from ftoc.plant import vector
 from ftoc.robots.model import cholesky_solve
 
@@ -37,7 +37,7 @@ def g_fal(x, lam, eps):  # pragma: no cover - compiled
     return x
 
 
-@kernel
+@kernel_inline
 def eso_derivative(op, y, xh, usat, M0, C0, G0, L, rhs, acc, dxh):  # pragma: no cover
     """Observer right-hand side of eq. (17) into dxh (3n), given M0(y), C0(y, x^2), G0(y).
 

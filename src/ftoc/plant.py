@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ftoc._jit import kernel
+from ftoc._jit import kernel, kernel_inline
 from ftoc.robots.base import RobotModel
 from ftoc.robots.model import cholesky_solve, robot_all, robot_dynamics
 
@@ -176,6 +176,10 @@ class MeasurementNoise:
                 "unit": self.unit}
 
 
+#: what can integrate the true robot (``Plant.engine``)
+ENGINES = ("ftoc", "mujoco")
+
+
 # layout of the packed plant parameter vector
 def plant_layout(n: int) -> dict[str, slice]:
     names = ["b", "c", "psi", "kappa", "umax"]
@@ -194,6 +198,8 @@ class Plant:
     robot : the true robot model (it may differ from the controller's nominal model).
     friction, force, fault, noise : see the classes above; defaults switch each off.
     saturation : per-joint limit on |u| in N.m (> 0; ``inf`` for none). Eq. (35).
+    engine : what integrates the true robot: ``"ftoc"`` (the compiled loop's closed-form
+        model) or ``"mujoco"`` (MuJoCo, :mod:`ftoc.mujoco_plant`; an Arm3 only).
     """
 
     robot: RobotModel
@@ -202,9 +208,12 @@ class Plant:
     fault: ActuatorFault = field(default_factory=ActuatorFault)
     saturation: float | Sequence[float] = math.inf
     noise: MeasurementNoise = field(default_factory=MeasurementNoise)
+    engine: str = "ftoc"
 
     def compile(self):
         """Return ``(fparams, force_times, force_values)`` for the compiled loop."""
+        if self.engine not in ENGINES:
+            raise ValueError(f"plant.engine must be one of {ENGINES}, got {self.engine!r}")
         n = self.robot.n
         b, c, psi = self.friction.arrays(n)
         kappa = self.fault.arrays(n)
@@ -217,7 +226,8 @@ class Plant:
     def to_dict(self) -> dict:
         return {"robot": self.robot.to_dict(), "friction": self.friction.to_dict(),
                 "force": self.force.to_dict(), "fault": self.fault.to_dict(),
-                "saturation": _plain(self.saturation), "noise": self.noise.to_dict()}
+                "saturation": _plain(self.saturation), "noise": self.noise.to_dict(),
+                "engine": self.engine}
 
 
 # --- compiled kernels ----------------------------------------------------------------------
@@ -254,7 +264,7 @@ def saturate(pfp, u, usat):  # pragma: no cover - compiled
     return hit
 
 
-@kernel
+@kernel_inline
 def plant_accel(rk, rip, rfp, pfp, t, f, q, qd, usat, tau, M, C, G, p, J, L, rhs, qdd):
     # pragma: no cover - compiled
     """True joint acceleration of eq. (1) for the saturated command ``usat``.

@@ -15,13 +15,13 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from ftoc._jit import kernel
+from ftoc._jit import kernel_inline
 
 REF_SINES = 0
 REF_TABLE = 1
 
 
-@kernel
+@kernel_inline
 def reference_eval(kind, ip, fp, tab, t, h, out):  # pragma: no cover - compiled
     """Write xd, xd', xd'', xd''' at time t (half-step index h) into rows 0..3 of ``out``."""
     n = out.shape[1]

@@ -154,6 +154,88 @@ def sample_controller(t, h, y, qd, xh, models, bufs, ucmd, usat):  # pragma: no 
     return 0, guarded, -1
 
 
+@kernel
+def _record(k, t, evaluated, guarded, li, log_every, rms_k0, rms_k1, models, bufs, loopbufs,
+            log, stats):  # pragma: no cover - compiled
+    """Statistics (every step) and the logged row (every ``log_every`` steps) at t_k.
+
+    Called after the first RK4 stage, whose buffers hold the outputs at t_k.  Returns the
+    number of logged rows so far.
+    """
+    (tk, tip, tfp, nk, nip, nfp, pfp, ft, fv, noise, rk, rip, rfp, rtab, fk, ffp, ftab, ck,
+     cp, op, has_obs) = models
+    (usat_hold, f, mem, ref, bnd, q, qd, xh, dxh, y, ucmd, usat, tau, qdd, M, C, G, p, J,
+     L, rhs, acc, M0, C0, G0, v, z, phi, alpha, alphad, gflag) = bufs
+    X, Xs, K, Mt, Ct, Gt, ucmd_hold = loopbufs
+    n = q.shape[0]
+    S_E2 = 0
+    S_MAXE = n
+    S_VIOL = 2 * n
+    S_RATIO = 3 * n
+    S_PEAK = 4 * n
+    S_SAT = 5 * n
+    S_GJ = 6 * n
+    b0 = 7 * n
+    # statistics at t_k, on the true error
+    if evaluated:
+        stats[b0 + 3] += 1.0
+        if guarded > 0:
+            stats[b0 + 1] += 1.0
+            if stats[b0 + 2] != stats[b0 + 2]:
+                stats[b0 + 2] = t
+    in_rms = k >= rms_k0 and k <= rms_k1
+    if in_rms:
+        stats[b0] += 1.0
+    for i in range(n):
+        e = X[i] - ref[0, i]
+        ae = abs(e)
+        if in_rms:
+            stats[S_E2 + i] += e * e
+        if ae > stats[S_MAXE + i]:
+            stats[S_MAXE + i] = ae
+        if e <= bnd[0, i] or e >= bnd[3, i]:
+            stats[S_VIOL + i] += 1.0
+        r = e / bnd[3, i] if e >= 0.0 else e / bnd[0, i]
+        if r > stats[S_RATIO + i]:
+            stats[S_RATIO + i] = r
+        au = abs(ucmd[i])
+        if au > stats[S_PEAK + i]:
+            stats[S_PEAK + i] = au
+        if au > pfp[4 * n + i]:
+            stats[S_SAT + i] += 1.0
+        if evaluated and gflag[i]:
+            stats[S_GJ + i] += 1.0
+    if k % log_every == 0:
+        # lumped disturbance of eq. (2) from the nominal model at the true state
+        robot_dynamics(nk, nip, nfp, q, qd, Mt, Ct, Gt)
+        for i in range(n):
+            d = usat[i] - Gt[i]
+            for j in range(n):
+                d -= Mt[i, j] * qdd[j] + Ct[i, j] * qd[j]
+            rhs[i] = d
+        cholesky_solve(Mt, rhs, L, acc)
+        log[li, 0] = t
+        for i in range(n):
+            log[li, 1 + i] = X[i]
+            log[li, 1 + n + i] = X[n + i]
+            log[li, 1 + 2 * n + i] = y[i]
+            log[li, 1 + 3 * n + i] = ref[0, i]
+            log[li, 1 + 4 * n + i] = X[i] - ref[0, i]
+            log[li, 1 + 5 * n + i] = bnd[0, i]
+            log[li, 1 + 6 * n + i] = bnd[3, i]
+            log[li, 1 + 7 * n + i] = ucmd[i]
+            log[li, 1 + 8 * n + i] = usat[i]
+            log[li, 1 + 9 * n + i] = tau[i]
+            log[li, 1 + 10 * n + i] = rhs[i]
+            log[li, 1 + 11 * n + i] = -acc[i]
+            log[li, 1 + 12 * n + i] = z[i]
+            log[li, 1 + 13 * n + i] = alpha[i]
+            for r in range(3):
+                log[li, 1 + (14 + r) * n + i] = X[2 * n + r * n + i] if has_obs else np.nan
+        li += 1
+    return li
+
+
 @njit(cache=True)
 def run_loop(nsteps, dt, sub, log_every, tk, tip, tfp, nk, nip, nfp, pfp, ft, fv, noise,
              hold_steps, rk, rip, rfp, rtab, fk, ffp, ftab, ck, cp, has_obs, x0, rms_k0,
@@ -229,13 +311,6 @@ def _integrate(nsteps, dt, sub, log_every, hold_steps, rms_k0, rms_k1, models, b
     nx = X.shape[0]
     continuous = sub == 0
     # statistics (see stats_layout)
-    S_E2 = 0
-    S_MAXE = n
-    S_VIOL = 2 * n
-    S_RATIO = 3 * n
-    S_PEAK = 4 * n
-    S_SAT = 5 * n
-    S_GJ = 6 * n
     b0 = 7 * n
     for i in range(stats.shape[0]):
         stats[i] = 0.0
@@ -266,101 +341,46 @@ def _integrate(nsteps, dt, sub, log_every, hold_steps, rms_k0, rms_k1, models, b
                 fail_step = k
                 break
             evaluated = True
-        # stage 1 (it also provides the logged outputs at t_k)
-        st, g1, bad = _stage(t, 2 * k, t, X, K, 0, continuous, nrow, models, bufs)
-        if st != 0:
-            status = st
-            fail_step = k
-            fail_index = bad
-            break
-        if continuous:
-            guarded = g1
-            for i in range(n + 1):
-                mem[0, i] = mem[1, i]
-        else:
-            for i in range(n):
-                ucmd[i] = ucmd_hold[i]
-                y[i] = X[i] + noise[nrow, i]
-        # statistics at t_k, on the true error
-        if evaluated:
-            stats[b0 + 3] += 1.0
-            if guarded > 0:
-                stats[b0 + 1] += 1.0
-                if stats[b0 + 2] != stats[b0 + 2]:
-                    stats[b0 + 2] = t
-        in_rms = k >= rms_k0 and k <= rms_k1
-        if in_rms:
-            stats[b0] += 1.0
-        for i in range(n):
-            e = X[i] - ref[0, i]
-            ae = abs(e)
-            if in_rms:
-                stats[S_E2 + i] += e * e
-            if ae > stats[S_MAXE + i]:
-                stats[S_MAXE + i] = ae
-            if e <= bnd[0, i] or e >= bnd[3, i]:
-                stats[S_VIOL + i] += 1.0
-            r = e / bnd[3, i] if e >= 0.0 else e / bnd[0, i]
-            if r > stats[S_RATIO + i]:
-                stats[S_RATIO + i] = r
-            au = abs(ucmd[i])
-            if au > stats[S_PEAK + i]:
-                stats[S_PEAK + i] = au
-            if au > pfp[4 * n + i]:
-                stats[S_SAT + i] += 1.0
-            if evaluated and gflag[i]:
-                stats[S_GJ + i] += 1.0
-        if k % log_every == 0:
-            # lumped disturbance of eq. (2) from the nominal model at the true state
-            robot_dynamics(nk, nip, nfp, q, qd, Mt, Ct, Gt)
-            for i in range(n):
-                d = usat[i] - Gt[i]
-                for j in range(n):
-                    d -= Mt[i, j] * qdd[j] + Ct[i, j] * qd[j]
-                rhs[i] = d
-            cholesky_solve(Mt, rhs, L, acc)
-            log[li, 0] = t
-            for i in range(n):
-                log[li, 1 + i] = X[i]
-                log[li, 1 + n + i] = X[n + i]
-                log[li, 1 + 2 * n + i] = y[i]
-                log[li, 1 + 3 * n + i] = ref[0, i]
-                log[li, 1 + 4 * n + i] = X[i] - ref[0, i]
-                log[li, 1 + 5 * n + i] = bnd[0, i]
-                log[li, 1 + 6 * n + i] = bnd[3, i]
-                log[li, 1 + 7 * n + i] = ucmd[i]
-                log[li, 1 + 8 * n + i] = usat[i]
-                log[li, 1 + 9 * n + i] = tau[i]
-                log[li, 1 + 10 * n + i] = rhs[i]
-                log[li, 1 + 11 * n + i] = -acc[i]
-                log[li, 1 + 12 * n + i] = z[i]
-                log[li, 1 + 13 * n + i] = alpha[i]
-                for r in range(3):
-                    log[li, 1 + (14 + r) * n + i] = X[2 * n + r * n + i] if has_obs else np.nan
-            li += 1
-        if k == nsteps:
-            break
-        if not continuous and k % sub == 0 and has_obs:
-            for i in range(3 * n):
-                X[2 * n + i] += Ts * dxh[i]
-        # stages 2-4 of RK4
-        for s in range(1, 4):
-            cs = 1.0 if s == 3 else 0.5
-            hs = 2 * k + 2 if s == 3 else 2 * k + 1
+        # RK4; the first stage also provides the outputs at t_k (statistics and log)
+        last = False
+        st = 0
+        bad = -1
+        for s in range(4):
+            cs = 0.0 if s == 0 else (1.0 if s == 3 else 0.5)
+            hs = 2 * k if s == 0 else (2 * k + 2 if s == 3 else 2 * k + 1)
             ts = t + cs * dt
             for i in range(nx):
-                Xs[i] = X[i] + cs * dt * K[s - 1, i]
+                Xs[i] = X[i] + cs * dt * K[s - 1, i] if s > 0 else X[i]
                 if not math.isfinite(Xs[i]) and st == 0:
                     st = 1
                     bad = i
             if st == 0:
-                st, _, bad = _stage(ts, hs, t, Xs, K, s, continuous, nrow, models, bufs)
+                st, g1, bad = _stage(ts, hs, t, Xs, K, s, continuous, nrow, models, bufs)
             if st != 0:
                 break
+            if s == 0:
+                if continuous:
+                    guarded = g1
+                    for i in range(n + 1):
+                        mem[0, i] = mem[1, i]
+                else:
+                    for i in range(n):
+                        ucmd[i] = ucmd_hold[i]
+                        y[i] = X[i] + noise[nrow, i]
+                li = _record(k, t, evaluated, guarded, li, log_every, rms_k0, rms_k1, models,
+                             bufs, loopbufs, log, stats)
+                if k == nsteps:
+                    last = True
+                    break
+                if not continuous and k % sub == 0 and has_obs:
+                    for i in range(3 * n):
+                        X[2 * n + i] += Ts * dxh[i]
         if st != 0:
             status = st
             fail_step = k
             fail_index = bad
+            break
+        if last:
             break
         for i in range(nx):
             X[i] += dt / 6.0 * (K[0, i] + 2.0 * K[1, i] + 2.0 * K[2, i] + K[3, i])
@@ -555,12 +575,19 @@ def _prepare(sc: Scenario):
 def simulate(scenario: Scenario, *, raise_on_failure: bool = True):
     """Run a scenario and return its :class:`~ftoc.result.Result`.
 
+    ``scenario.plant.engine == "mujoco"`` runs it with MuJoCo as the plant
+    (:func:`ftoc.mujoco_plant.simulate_mujoco`).
+
     Raises ``ValueError`` for bad input before anything runs, and :class:`SimulationError`
     (carrying the partial result) when the run meets numerical trouble, unless
     ``raise_on_failure`` is False.
     """
     from ftoc.result import Result
 
+    if scenario.plant.engine == "mujoco":  # lazy: MuJoCo is an optional dependency
+        from ftoc.mujoco_plant import simulate_mujoco
+
+        return simulate_mujoco(scenario, raise_on_failure=raise_on_failure)
     args, log, stats = _prepare(scenario)
     t_start = _time.perf_counter()
     nlogged = run_loop(*args)

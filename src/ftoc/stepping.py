@@ -162,3 +162,8 @@ class SteppingController:
         """Virtual control alpha1 of the last step (eq. 29)."""
         return self._alpha
 
+    @property
+    def guard_flags(self) -> np.ndarray:
+        """Joints whose error the last step kept inside the bounds (bool; all False for BC)."""
+        return self._gflag
+

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ftoc._jit import kernel
+from ftoc._jit import kernel_inline
 from ftoc.controllers.bc import bc_law
 from ftoc.controllers.fbcst import ALPHA_ANALYTIC, ALPHA_BACKWARD, fbcst_law, virtual_control
 from ftoc.controllers.proposed import proposed_law
@@ -135,7 +135,7 @@ class Proposed(FBCST):
 Controller = BC | FBCST | Proposed
 
 
-@kernel
+@kernel_inline
 def control_eval(ck, cp, t, y, qdm, xh, mem, ref, bnd, nk, nip, nfp, M0, C0, G0, v,
                  z, phi, alpha, alphad, gflag, u):  # pragma: no cover - compiled
     """Evaluate controller ``ck`` at time t: torque into u. Returns the guarded-joint count.

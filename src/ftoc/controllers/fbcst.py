@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 
-from ftoc._jit import kernel
+from ftoc._jit import kernel, kernel_inline
 from ftoc.funnel import guard_error, transform
 
 # offsets into the FBCST parameter vector (n = number of joints):
@@ -33,7 +33,7 @@ def spow(x, c):  # pragma: no cover - compiled
     return math.copysign(abs(x) ** c, x) if x != 0.0 else 0.0
 
 
-@kernel
+@kernel_inline
 def virtual_control(cp, t, y, v, ref, bnd, mem, z, phi, alpha, alphad, gflag):  # noqa: E501
     # pragma: no cover - compiled
     """alpha1 of eq. (29) and its derivative, per joint. Returns the number of guarded joints.

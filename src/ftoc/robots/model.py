@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ftoc._jit import kernel
+from ftoc._jit import kernel, kernel_inline
 from ftoc.robots.arm3 import arm3_all, arm3_dynamics, arm3_end_effector
 from ftoc.robots.base import KIND_ARM3, KIND_TREE
 from ftoc.robots.tree import tree_all, tree_dynamics, tree_end_effector
@@ -16,7 +16,7 @@ from ftoc.robots.tree import tree_all, tree_dynamics, tree_end_effector
 # --- dispatch kernels: the only entry points the compiled loop uses ------------------------
 
 
-@kernel
+@kernel_inline
 def robot_dynamics(kind, ip, fp, q, qd, M, C, G):  # pragma: no cover - compiled
     """Write M(q), C(q, qd) (Christoffel form) and G(q) of robot ``kind`` into M, C, G."""
     if kind == KIND_ARM3:
@@ -38,7 +38,7 @@ def robot_end_effector(kind, ip, fp, q, p, J):  # pragma: no cover - compiled
         raise ValueError("unknown robot kind")
 
 
-@kernel
+@kernel_inline
 def robot_all(kind, ip, fp, q, qd, M, C, G, p, J):  # pragma: no cover - compiled
     """Both :func:`robot_dynamics` and :func:`robot_end_effector`, sharing work."""
     if kind == KIND_ARM3:

@@ -1,0 +1,609 @@
+"""MuJoCo as an independent plant for the paper's 3-DOF arm.
+
+ftoc's own plant (:mod:`ftoc.plant`) integrates eq. (1) with its closed-form ``M, C, G, J``.
+This module builds the same arm as an MJCF model and lets MuJoCo's rigid-body engine compute
+the dynamics instead: mass matrix and bias forces from the bodies' masses and inertias,
+gravity from the model option, the end-effector force through ``xfrc_applied``.  Only the
+plant model's *inputs* are shared with ftoc:
+
+* torque ``tau = kappa(t) sat(u)``: the controller's saturated command, times the actuators'
+  remaining efficiency from the fault onset on;
+* friction ``b q' + c tanh(q' / psi)``: with ``friction="damping"`` (default) the viscous
+  part is MuJoCo joint damping (a passive force, evaluated at every RK4 stage like ftoc's) and
+  the ``tanh`` part is added to ``qfrc_applied`` at the start of each step; with
+  ``friction="applied"`` both parts go to ``qfrc_applied`` and are held over the step.  The
+  default agrees better with ftoc.  Measured on the 30 s Section IV runs (sampled at 0.1 ms):
+  max |q_mujoco - q_ftoc| = 1.6e-6 to 5.3e-6 rad and RMS equal to 3e-6 (relative), against
+  8.7e-5 to 2.8e-4 rad and 1.1e-4 with ``"applied"``; with the ``tanh`` term off, the
+  damping path is ftoc's RK4 to rounding error (6e-14 rad over 0.5 s).  Why: MuJoCo's RK4
+  evaluates passive forces at every stage, as ftoc evaluates its friction, whereas
+  ``qfrc_applied`` is an input held over the step; holding ``b q'`` (``b dt / M33 ~ 2e-2``
+  on joint 3) is a first-order error, the held ``tanh`` part (slope ``c / psi = 0.1``) is
+  fifty times smaller;
+* the end-effector force: ftoc's convention is ``M q'' + C q' + G + s J^T f + fric = tau``,
+  so the physical force on the end effector is ``F = -s f``.  It is applied to the body
+  ``ee`` welded at the tip of link 3, whose centre of mass is the tip itself (its only mass
+  is the payload, at its origin), so ``xfrc_applied`` needs no moment term;
+* measurement noise: the same table as ftoc's (:meth:`ftoc.plant.MeasurementNoise.table`),
+  sample ``k // hold_steps`` at step ``k``.
+
+Piecewise-constant inputs (force steps, fault onset) switch at the first step starting at or
+after their time, like ftoc's.  The integrator is MuJoCo's RK4 (``mjINT_RK4``) at the step
+``dt``, with collisions and the constraint solver disabled and no joint armature.
+
+MuJoCo can only run a *sampled* controller: the controller runs through
+:class:`ftoc.stepping.SteppingController` at the scenario's sample period with a zero-order
+hold.  A scenario with ``timing = "continuous"`` is run with the sample period equal to the
+step ``dt`` (recorded in the result's metrics as ``controller_period``).
+
+Point masses: MuJoCo refuses a moving body whose rotational inertia is below ``mjMINVAL``
+(1e-15), so every point mass (and the longitudinal axis of a slender rod) gets the rotational
+inertia :data:`POINT_INERTIA` = 2e-15 kg m^2; ``M`` then differs from the closed form by about
+1e-14.  Near the vertical (M11 -> 0) M is ill-conditioned and the accelerations feel it more:
+the relative error of q'' grows linearly with POINT_INERTIA (1.3e-8 at 1e-13, 2.5e-10 at 2e-15,
+worst of 200 random states of a rod arm).
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+import time as _time
+
+import numpy as np
+from numba import njit
+
+from ftoc._jit import kernel
+from ftoc.funnel import funnel_eval
+from ftoc.plant import Plant, plant_layout
+from ftoc.reference import reference_eval
+from ftoc.robots.arm3 import Arm3
+from ftoc.robots.model import cholesky_solve, robot_dynamics
+from ftoc.simulator import (
+    SIGNALS,
+    STATUS_OK,
+    Scenario,
+    SimulationError,
+    _prepare,
+    run_loop,
+    stats_layout,
+)
+
+__all__ = ["FRICTION_MODES", "POINT_INERTIA", "MujocoArm", "arm3_mjcf", "simulate_mujoco",
+           "step_statistics"]
+
+#: how the friction of eq. (1) is applied: viscous part as MuJoCo joint damping (per RK4
+#: stage) plus the tanh part in ``qfrc_applied``, or everything in ``qfrc_applied``
+FRICTION_MODES = ("damping", "applied")
+
+#: rotational inertia (kg m^2) given to point masses (MuJoCo needs > mjMINVAL = 1e-15)
+POINT_INERTIA = 2e-15
+
+
+def _num(x: float) -> str:
+    return format(float(x), ".17g")
+
+
+def _vec(*xs: float) -> str:
+    return " ".join(_num(x) for x in xs)
+
+
+def arm3_mjcf(arm: Arm3, dt: float = 1e-4, damping=(0.0, 0.0, 0.0)) -> str:
+    """The MJCF document of an :class:`~ftoc.robots.arm3.Arm3`.
+
+    Parameters
+    ----------
+    arm : Arm3
+        Lengths, masses (times ``mass_scale``), mass model (``"point"``: masses at the
+        distal link ends; ``"rod"``: uniform slender rods), payload at the end effector, g.
+    dt : float
+        The model's time step (s); the integrator is RK4.
+    damping : sequence of 3 floats
+        Joint damping coefficients (N.m.s/rad), MuJoCo's linear passive damping.
+
+    Returns
+    -------
+    str
+        The MJCF XML.  Bodies ``link1..link3`` carry joints ``q1..q3``; the body ``ee`` (site
+        ``ee``) is welded at the tip of link 3 with its centre of mass at the tip.
+
+    Notes
+    -----
+    Joint 1 is a yaw about the vertical z axis at the base; joint 2 a horizontal axis at
+    height l1 (axis -y, so that positive q2 raises link 2 above the horizontal); joint 3 a
+    parallel axis at the end of link 2, relative to link 2.  Links lie along +x of their
+    frames at q = 0.  The geoms are visual only (no collision, no mass).
+    """
+    if not isinstance(arm, Arm3):
+        raise TypeError(f"arm3_mjcf needs an Arm3, got {type(arm).__name__}")
+    l1, l2, l3 = arm.lengths
+    m1, m2, m3 = (m * s for m, s in zip(arm.masses, arm.mass_scale, strict=True))
+    d = np.broadcast_to(np.asarray(damping, dtype=float), (3,))
+    eps = POINT_INERTIA
+    rod = arm.mass_model == "rod"
+
+    def inertial(axis: int, length: float, mass: float) -> str:
+        """A link of ``length`` along ``axis`` (0 = x, 2 = z) from the body origin."""
+        pos = [0.0, 0.0, 0.0]
+        inertia = [eps, eps, eps]
+        if rod:
+            pos[axis] = length / 2.0
+            k = mass * length**2 / 12.0
+            inertia = [k + eps, k + eps, k + eps]
+            inertia[axis] = eps  # a slender rod has no inertia about its own axis
+        else:
+            pos[axis] = length
+        return (f'<inertial pos="{_vec(*pos)}" mass="{_num(mass)}" '
+                f'diaginertia="{_vec(*inertia)}"/>')
+
+    payload = ""
+    if arm.payload > 0.0:
+        payload = (f'<inertial pos="0 0 0" mass="{_num(arm.payload)}" '
+                   f'diaginertia="{_vec(eps, eps, eps)}"/>')
+    vis = 'contype="0" conaffinity="0" group="1"'
+    return f"""<mujoco model="ftoc_arm3">
+  <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>
+  <option timestep="{_num(dt)}" integrator="RK4" gravity="0 0 {_num(-arm.g)}">
+    <flag contact="disable" constraint="disable" autoreset="disable"/>
+  </option>
+  <worldbody>
+    <body name="link1" pos="0 0 0">
+      <joint name="q1" type="hinge" axis="0 0 1" damping="{_num(d[0])}" armature="0"/>
+      {inertial(2, l1, m1)}
+      <geom type="capsule" fromto="0 0 0 0 0 {_num(l1)}" size="0.02" {vis}/>
+      <body name="link2" pos="0 0 {_num(l1)}">
+        <joint name="q2" type="hinge" axis="0 -1 0" damping="{_num(d[1])}" armature="0"/>
+        {inertial(0, l2, m2)}
+        <geom type="capsule" fromto="0 0 0 {_num(l2)} 0 0" size="0.015" {vis}/>
+        <body name="link3" pos="{_num(l2)} 0 0">
+          <joint name="q3" type="hinge" axis="0 -1 0" damping="{_num(d[2])}" armature="0"/>
+          {inertial(0, l3, m3)}
+          <geom type="capsule" fromto="0 0 0 {_num(l3)} 0 0" size="0.01" {vis}/>
+          <body name="ee" pos="{_num(l3)} 0 0">
+            {payload}
+            <site name="ee" pos="0 0 0" size="0.01"/>
+          </body>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+
+@kernel
+def _joint_forces(kappa, usat, b, c, psi, qvel, tau, out):  # pragma: no cover - compiled
+    """tau = kappa usat; out = tau - b qvel - c tanh(qvel / psi), the force MuJoCo is given."""
+    for i in range(tau.shape[0]):
+        tau[i] = kappa[i] * usat[i]
+        out[i] = tau[i] - b[i] * qvel[i] - c[i] * math.tanh(qvel[i] / psi[i])
+
+
+class MujocoArm:
+    """A MuJoCo model of the plant's true :class:`~ftoc.robots.arm3.Arm3` and its inputs.
+
+    Parameters
+    ----------
+    plant : Plant
+        The true robot (an Arm3) with friction, end-effector force, fault and saturation.
+    dt : float
+        MuJoCo's RK4 step (s).
+    friction : {"damping", "applied"}
+        How ``b q'`` is applied (see :data:`FRICTION_MODES` and the module docstring).
+
+    Attributes
+    ----------
+    model, data : mujoco.MjModel, mujoco.MjData
+    xml : str, the MJCF document.
+    qpos, qvel, qacc : views of ``data``'s arrays (stable for the object's life).
+    """
+
+    def __init__(self, plant: Plant, dt: float, friction: str = "damping"):
+        import mujoco
+
+        if not isinstance(plant.robot, Arm3):
+            raise ValueError("plant.engine = 'mujoco' models the 3-DOF Arm3 only; the true "
+                             f"robot is a {type(plant.robot).__name__}")
+        if friction not in FRICTION_MODES:
+            raise ValueError(f"friction must be one of {FRICTION_MODES}, got {friction!r}")
+        if not (math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be finite and > 0, got {dt}")
+        self._mj = mujoco
+        self.plant = plant
+        self.friction = friction
+        self.dt = float(dt)
+        n = 3
+        pfp, self.force_times, self.force_values = plant.compile()
+        lay = plant_layout(n)
+        b = pfp[lay["b"]].copy()
+        self.c = pfp[lay["c"]].copy()
+        self.psi = pfp[lay["psi"]].copy()
+        self.kappa = pfp[lay["kappa"]].copy()
+        self.umax = pfp[lay["umax"]].copy()
+        self.onset = float(pfp[lay["onset"]][0])
+        self.sign = float(pfp[lay["sign"]][0])
+        self.b = np.zeros(n) if friction == "damping" else b
+        self.xml = arm3_mjcf(plant.robot, dt, damping=b if friction == "damping" else 0.0)
+        self.model = mujoco.MjModel.from_xml_string(self.xml)
+        self.data = mujoco.MjData(self.model)
+        self.ee_body = self.model.body("ee").id
+        self.ee_site = self.model.site("ee").id
+        d = self.data
+        self.qpos = d.qpos
+        self.qvel = d.qvel
+        self.qacc = d.qacc
+        self._qfrc = d.qfrc_applied
+        self._xfrc = d.xfrc_applied[self.ee_body]
+        self.tau = np.zeros(n)  # the torque reaching the joints, kappa(t) sat(u)
+        self.force = np.zeros(3)  # ftoc's f(t) (base frame, N)
+
+    # -- state and inputs ------------------------------------------------------------------
+    def reset(self, q0, qd0=None) -> None:
+        """Set the state (rad, rad/s), clear the inputs and the time."""
+        self._mj.mj_resetData(self.model, self.data)
+        self.qpos[:] = np.asarray(q0, dtype=float)
+        self.qvel[:] = 0.0 if qd0 is None else np.asarray(qd0, dtype=float)
+        self.tau[:] = 0.0
+        self.set_force(np.zeros(3))
+
+    def kappa_at(self, t: float) -> np.ndarray:
+        """The actuators' efficiency factor at the step starting at ``t``."""
+        return self.kappa if t >= self.onset else np.ones_like(self.kappa)
+
+    def force_at(self, t: float) -> np.ndarray:
+        """ftoc's force f at the step starting at ``t`` (zero before the first switch)."""
+        f = np.zeros(3)
+        for tk, fk in zip(self.force_times, self.force_values, strict=True):
+            if tk <= t:
+                f = fk
+            else:
+                break
+        return np.array(f, dtype=float)
+
+    def set_force(self, f) -> None:
+        """Apply ftoc's force ``f`` (base frame): the end effector feels ``F = -sign f``."""
+        self.force[:] = f
+        self._xfrc[:3] = -self.sign * self.force
+        self._xfrc[3:] = 0.0
+
+    def set_torque(self, usat, kappa) -> None:
+        """Apply ``tau = kappa * usat`` plus the friction at the current velocity.
+
+        ``qfrc_applied`` is held over the next step: call again at each step start.
+        """
+        _joint_forces(np.asarray(kappa, dtype=float), np.asarray(usat, dtype=float), self.b,
+                      self.c, self.psi, self.qvel, self.tau, self._qfrc)
+
+    def apply(self, t: float, usat) -> None:
+        """All plant inputs for the step starting at ``t`` with the saturated command."""
+        self.set_force(self.force_at(t))
+        self.set_torque(usat, self.kappa_at(t))
+
+    def forward(self) -> None:
+        """``mj_forward``: qacc (and all derived quantities) at the current state/inputs."""
+        self._mj.mj_forward(self.model, self.data)
+
+    def step(self) -> None:
+        """One RK4 step of ``dt`` with the inputs held (``mj_step``)."""
+        self._mj.mj_step(self.model, self.data)
+
+    # -- oracles (tests, diagnostics) -----------------------------------------------------
+    def dynamics(self, q, qd) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """MuJoCo's ``M`` (mj_fullM), bias ``C q' + G`` (qfrc_bias), tip ``p`` and ``J``.
+
+        Sets the state to ``(q, qd)``.
+        """
+        mj = self._mj
+        self.qpos[:] = q
+        self.qvel[:] = qd
+        mj.mj_forward(self.model, self.data)
+        M = np.zeros((self.model.nv, self.model.nv))
+        try:
+            mj.mj_fullM(self.model, self.data, M)  # the signature of MuJoCo 4
+        except TypeError:  # pragma: no cover - older MuJoCo
+            mj.mj_fullM(self.model, M, self.data.qM)
+        jacp = np.zeros((3, self.model.nv))
+        mj.mj_jacSite(self.model, self.data, jacp, None, self.ee_site)
+        return M, self.data.qfrc_bias.copy(), self.data.site_xpos[self.ee_site].copy(), jacp
+
+    def accel(self, t: float, q, qd, usat) -> np.ndarray:
+        """The true joint acceleration at ``(t, q, qd)`` for the saturated command."""
+        self.qpos[:] = q
+        self.qvel[:] = qd
+        self.apply(t, usat)
+        self.forward()
+        return self.qacc.copy()
+
+
+# --- metrics: the compiled loop's statistics vector, from per-step arrays -------------------
+def step_statistics(n: int, e, el, eu, u_cmd, umax, rms_k0: int, rms_k1: int,
+                    sample_t, sample_guarded, sample_flags, status: int = 0,
+                    fail_step: int = -1, fail_index: int = -1,
+                    steps_done: int | None = None) -> np.ndarray:
+    """Fill :func:`ftoc.simulator.stats_layout`'s vector from per-step arrays (vectorised).
+
+    Same definitions as the compiled loop (:func:`ftoc.simulator._integrate`), so that
+    :meth:`ftoc.result.Result.from_run` turns either into the same metrics.
+
+    Parameters
+    ----------
+    n : number of joints.
+    e, el, eu : arrays (K, n): true error and its bounds at steps 0..K-1.
+    u_cmd : array (K, n): the command held at each step.
+    umax : array (n,): saturation limits.
+    rms_k0, rms_k1 : first and last step of the RMS window.
+    sample_t : array (S,): controller evaluation times; ``sample_guarded`` (S,) bool: the
+        evaluation guarded a joint; ``sample_flags`` (S, n) bool: which joints.
+    status, fail_step, fail_index : failure record (0, -1, -1 for a complete run).
+    steps_done : integration steps completed (default ``K - 1``).
+
+    Returns
+    -------
+    ndarray of the compiled loop's statistics layout.
+    """
+    lay = stats_layout(n)
+    stats = np.zeros(lay["steps_done"].stop)
+    K = e.shape[0]
+    if K:
+        k = np.arange(K)
+        win = (k >= rms_k0) & (k <= rms_k1)
+        stats[lay["sum_e2"]] = np.sum(e[win] ** 2, axis=0)
+        stats[lay["rms_count"]] = np.count_nonzero(win)
+        stats[lay["max_abs_e"]] = np.max(np.abs(e), axis=0)
+        stats[lay["viol_steps"]] = np.count_nonzero((e <= el) | (e >= eu), axis=0)
+        ratio = np.where(e >= 0.0, e / eu, e / el)
+        stats[lay["max_ratio"]] = np.maximum(np.max(ratio, axis=0), 0.0)
+        au = np.abs(u_cmd)
+        stats[lay["peak_u"]] = np.max(au, axis=0)
+        stats[lay["sat_steps"]] = np.count_nonzero(au > umax, axis=0)
+    sample_guarded = np.asarray(sample_guarded, dtype=bool)
+    stats[lay["evals"]] = len(sample_guarded)
+    stats[lay["guard_evals"]] = np.count_nonzero(sample_guarded)
+    stats[lay["first_guard_t"]] = (sample_t[np.argmax(sample_guarded)]
+                                   if np.any(sample_guarded) else np.nan)
+    if len(sample_guarded):
+        stats[lay["guard_joint_evals"]] = np.count_nonzero(sample_flags, axis=0)
+    stats[lay["status"]] = status
+    stats[lay["fail_step"]] = fail_step
+    stats[lay["fail_index"]] = fail_index
+    stats[lay["steps_done"]] = K - 1 if steps_done is None else steps_done
+    return stats
+
+
+@njit(cache=True)
+def _tabulate(rk, rip, rfp, rtab, fk, ffp, ftab, dt, K, xd, el, eu):  # pragma: no cover
+    """Reference and bounds at the step starts 0..K-1 (half-step index 2k for tables)."""
+    n = xd.shape[1]
+    ref = np.empty((4, n))
+    bnd = np.empty((6, n))
+    for k in range(K):
+        t = k * dt
+        reference_eval(rk, rip, rfp, rtab, t, 2 * k, ref)
+        funnel_eval(fk, ffp, ftab, t, 2 * k, bnd)
+        for i in range(n):
+            xd[k, i] = ref[0, i]
+            el[k, i] = bnd[0, i]
+            eu[k, i] = bnd[3, i]
+
+
+@njit(cache=True)
+def _disturbance(nk, nip, nfp, q, qd, qdd, usat, delta, x3):  # pragma: no cover
+    """Delta = usat - M0 q'' - C0 q' - G0 and x3 = -M0^-1 Delta (eqs. 2, 15), per row."""
+    n = q.shape[1]
+    M = np.empty((n, n))
+    C = np.empty((n, n))
+    G = np.empty(n)
+    L = np.zeros((n, n))
+    rhs = np.empty(n)
+    acc = np.empty(n)
+    for r in range(q.shape[0]):
+        robot_dynamics(nk, nip, nfp, q[r], qd[r], M, C, G)
+        for i in range(n):
+            s = usat[r, i] - G[i]
+            for j in range(n):
+                s -= M[i, j] * qdd[r, j] + C[i, j] * qd[r, j]
+            rhs[i] = s
+            delta[r, i] = s
+        cholesky_solve(M, rhs, L, acc)
+        for i in range(n):
+            x3[r, i] = -acc[i]
+
+
+def _events(times, dt: float, nsteps: int) -> list[int]:
+    """First step k (k dt >= t, in floating point like ftoc's loop) of each switch time."""
+    out = []
+    for t in times:
+        if not math.isfinite(t):
+            continue
+        k = max(int(math.ceil(t / dt)), 0)
+        while k > 0 and (k - 1) * dt >= t:
+            k -= 1
+        while k * dt < t:
+            k += 1
+        if k <= nsteps:
+            out.append(k)
+    return out
+
+
+class _Records:
+    """What the loop keeps: the state at every step, the command at every sample, the rest
+    at the logged steps (preallocated; the loop only copies into them)."""
+
+    def __init__(self, nsteps: int, sub: int, nlog: int, n: int):
+        self.q = np.empty((nsteps + 1, n))
+        self.qd = np.empty((nsteps + 1, n))
+        nsamp = nsteps // sub + 1
+        self.u_sample = np.empty((nsamp, n))
+        self.guarded = np.zeros(nsamp, dtype=bool)
+        self.flags = np.zeros((nsamp, n), dtype=bool)
+        self.qdd, self.u_cmd, self.u_sat, self.tau, self.z, self.alpha1 = (
+            np.full((nlog, n), np.nan) for _ in range(6))
+        self.xhat = np.full((nlog, 3 * n), np.nan)
+
+
+def _loop(arm: MujocoArm, ctrl, rec: _Records, nsteps: int, sub: int, log_every: int,
+          noise_tab: np.ndarray, hold_steps: int):
+    """The fixed-rate loop: controller sample every ``sub`` steps, MuJoCo RK4 at each step.
+
+    Returns ``(last step, status, fail_step, fail_index, samples, logged rows)``; a
+    controller failure stops the loop at its step (status 3: non-finite command, 2: the
+    observer's nominal mass matrix not positive definite).
+    """
+    import mujoco
+
+    n = ctrl.n
+    dt = arm.dt
+    m, d = arm.model, arm.data
+    qpos, qvel, qacc = arm.qpos, arm.qvel, arm.qacc
+    tau, b, c, psi, qfrc = arm.tau, arm.b, arm.c, arm.psi, arm._qfrc
+    xhat, ucmd, z, alpha, gflags = ctrl.xhat, ctrl.u_cmd, ctrl.z, ctrl.alpha1, ctrl.guard_flags
+    step, forward, rk4 = ctrl.step, mujoco.mj_forward, mujoco.mj_RungeKutta
+    Q, QD, U = rec.q, rec.qd, rec.u_sample
+    # piecewise-constant inputs: the steps where the force or the efficiency switches
+    onset_step = (_events([arm.onset], dt, nsteps) or [nsteps + 1])[0]
+    events = sorted(set(_events(arm.force_times, dt, nsteps)) | {onset_step})
+    kappa = np.ones(n) if onset_step > 0 else arm.kappa.copy()
+    ev_i = 0
+    next_ev = events[0] if events else -1
+    y = np.empty(n)
+    usat = np.zeros(n)
+    s = li = 0  # samples taken, logged rows
+    k = 0
+    for k in range(nsteps + 1):
+        Q[k] = qpos
+        QD[k] = qvel
+        if k == next_ev:
+            arm.set_force(arm.force_at(k * dt))
+            kappa = arm.kappa_at(k * dt).copy()
+            ev_i += 1
+            next_ev = events[ev_i] if ev_i < len(events) else -1
+        logging = k % log_every == 0
+        if k % sub == 0:
+            np.add(qpos, noise_tab[k // hold_steps], out=y)
+            if logging:
+                rec.xhat[li] = xhat  # the observer state at t_k, before its update
+            g0 = ctrl.guarded_steps
+            try:
+                usat = step(k * dt, y, qvel)
+            except RuntimeError:
+                bad = ~np.isfinite(ucmd)
+                return k, (3 if bad.any() else 2), k, (int(np.argmax(bad)) if bad.any()
+                                                       else -1), s, li
+            U[s] = ucmd
+            if ctrl.guarded_steps != g0:  # (no flag is set otherwise)
+                rec.guarded[s] = True
+                rec.flags[s] = gflags
+            s += 1
+        _joint_forces(kappa, usat, b, c, psi, qvel, tau, qfrc)
+        forward(m, d)  # q'' at t_k: the first RK4 stage, and the logged acceleration
+        if logging:
+            rec.qdd[li] = qacc
+            rec.u_cmd[li] = ucmd
+            rec.u_sat[li] = usat
+            rec.tau[li] = tau
+            rec.z[li] = z
+            rec.alpha1[li] = alpha
+            li += 1
+        if k == nsteps:
+            break
+        rk4(m, d, 4)
+    return k, STATUS_OK, -1, -1, s, li
+
+
+def simulate_mujoco(scenario: Scenario, *, raise_on_failure: bool = True,
+                    friction: str = "damping"):
+    """Run a scenario with MuJoCo as the plant; return a :class:`~ftoc.result.Result`.
+
+    The controller runs through :class:`~ftoc.stepping.SteppingController` at the scenario's
+    sample period (zero-order hold); ``timing = "continuous"`` runs it at every step ``dt``
+    (MuJoCo can only run a sampled controller).  Signals and metrics are those of
+    :func:`ftoc.simulator.simulate` (same keys, same definitions and RMS window); ``delta``
+    and ``x3`` use MuJoCo's acceleration at the step start with the nominal model.  The
+    metrics add ``engine``, ``mujoco_version``, ``friction_mode`` and ``controller_period``.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Its true robot (``plant.robot``) must be an :class:`~ftoc.robots.arm3.Arm3`.
+    raise_on_failure : bool
+        Raise :class:`~ftoc.simulator.SimulationError` (with the partial result) when the
+        state or the command becomes non-finite; otherwise return the partial result.
+    friction : {"damping", "applied"}
+        See :class:`MujocoArm`.
+
+    Returns
+    -------
+    Result
+    """
+    import mujoco
+
+    from ftoc.result import Result
+    from ftoc.stepping import SteppingController
+
+    sc = scenario
+    # the compiled loop's validation, noise table, initial state and log layout, by name
+    args, log, _ = _prepare(sc)
+    a = dict(zip(inspect.signature(run_loop.py_func).parameters, args, strict=True))
+    nsteps, dt, log_every = a["nsteps"], a["dt"], a["log_every"]
+    noise_tab, hold_steps, x0 = a["noise"], a["hold_steps"], a["x0"]
+    sub = max(a["sub"], 1)  # continuous timing: the controller samples at every step
+    n = sc.robot.n
+    arm = MujocoArm(sc.plant, dt, friction=friction)
+    ctrl = SteppingController(sc.controller, sc.robot, sc.reference, sc.funnel,
+                              sample_period=sub * dt, saturation=arm.umax)
+    arm.reset(x0[:n], x0[n:2 * n])
+    ctrl.reset(x0[:n] + noise_tab[0])  # the NESO starts at the measurement, as in ftoc
+    rec = _Records(nsteps, sub, log.shape[0], n)
+    t_start = _time.perf_counter()
+    k, status, fail_step, fail_index, nsamp, nlogged = _loop(arm, ctrl, rec, nsteps, sub,
+                                                             log_every, noise_tab, hold_steps)
+    wall = _time.perf_counter() - t_start
+    # steps with statistics: 0..K-1.  A non-finite state (checked once, vectorised) stops the
+    # run at the step whose integration produced it, as in the compiled loop.
+    K = k if status != STATUS_OK else k + 1
+    steps_done = K if status != STATUS_OK else nsteps
+    finite = np.isfinite(np.hstack([rec.q[:k + 1], rec.qd[:k + 1]]))
+    bad_rows = np.flatnonzero(~np.all(finite, axis=1))
+    if len(bad_rows):
+        r = int(bad_rows[0])
+        status, fail_step, K, steps_done = 1, r - 1, r, r
+        fail_index = int(np.argmin(finite[r]))
+    # statistics over the steps, in the compiled loop's layout
+    xd, el, eu = (np.empty((K, n)) for _ in range(3))
+    _tabulate(a["rk"], a["rip"], a["rfp"], a["rtab"], a["fk"], a["ffp"], a["ftab"], dt, K,
+              xd, el, eu)
+    e = rec.q[:K] - xd
+    ksamp = np.arange(K) // sub
+    nsamp = min(nsamp, (K - 1) // sub + 1) if K else 0
+    stats = step_statistics(n, e, el, eu, rec.u_sample[ksamp], arm.umax, a["rms_k0"],
+                            a["rms_k1"], np.arange(nsamp) * sub * dt, rec.guarded[:nsamp],
+                            rec.flags[:nsamp], status, fail_step, fail_index, steps_done)
+    # logged signals, in the compiled loop's layout
+    nrows = min(nlogged, (K - 1) // log_every + 1) if K else 0
+    kl = np.arange(nrows) * log_every
+    q, qd, qdd, usat = rec.q[kl], rec.qd[kl], rec.qdd[:nrows], rec.u_sat[:nrows]
+    delta = np.full((nrows, n), np.nan)
+    x3 = np.full((nrows, n), np.nan)
+    ok = np.all(np.isfinite(qdd), axis=1)
+    if np.any(ok):
+        dd, xx = np.empty((int(ok.sum()), n)), np.empty((int(ok.sum()), n))
+        _disturbance(a["nk"], a["nip"], a["nfp"], q[ok], qd[ok], qdd[ok], usat[ok], dd, xx)
+        delta[ok], x3[ok] = dd, xx
+    cols = {"q": q, "qd": qd, "y": q + noise_tab[kl // hold_steps], "xd": xd[kl],
+            "e": e[kl], "el": el[kl], "eu": eu[kl], "u_cmd": rec.u_cmd[:nrows], "u_sat": usat,
+            "tau": rec.tau[:nrows], "delta": delta, "x3": x3, "z": rec.z[:nrows],
+            "alpha1": rec.alpha1[:nrows]}
+    if a["has_obs"]:
+        for r in range(3):
+            cols[f"xhat{r + 1}"] = rec.xhat[:nrows, r * n:(r + 1) * n]
+    log = log[:nrows]
+    log[:, 0] = kl * dt
+    for j, name in enumerate(SIGNALS):
+        if name in cols:
+            log[:, 1 + j * n:1 + (j + 1) * n] = cols[name]
+    res = Result.from_run(sc, log, stats, wall)
+    res.metrics.update(engine="mujoco", mujoco_version=mujoco.__version__,
+                       friction_mode=friction, controller_period=sub * dt)
+    if res.status != STATUS_OK and raise_on_failure:
+        raise SimulationError(res.failure_message(), result=res)
+    return res
