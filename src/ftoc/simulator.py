@@ -26,7 +26,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numba import njit
 
-from ftoc._jit import kernel
+from ftoc._jit import kernel, kernel_inline
 from ftoc.controllers.base import (
     BC,
     FBCST,
@@ -73,7 +73,30 @@ def _stats_size(n: int) -> int:
     return 7 * n + 8
 
 
-@njit(cache=True, _nrt=False, inline='always')
+@kernel_inline
+def _control(t, y, qd, xh, models, bufs, ucmd, usat):  # pragma: no cover - compiled
+    """The controller on (y, qd, xh) with ``ref``/``bnd`` of ``bufs`` already at time t.
+
+    Torque into ``ucmd``, its saturation into ``usat``, the observer's derivative into
+    ``dxh`` of ``bufs``.  Returns (status, guarded joints, bad joint).
+    """
+    (tk, tip, tfp, nk, nip, nfp, pfp, ft, fv, noise, rk, rip, rfp, rtab, fk, ffp, ftab, ck,
+     cp, op, has_obs) = models
+    (usat_hold, f, mem, ref, bnd, q_, qd_, xh_, dxh, y_, ucmd_, usat_, tau, qdd, M, C, G, p, J,
+     L, rhs, acc, M0, C0, G0, v, z, phi, alpha, alphad, gflag) = bufs
+    guarded = control_eval(ck, cp, t, y, qd, xh, mem, ref, bnd, nk, nip, nfp, M0, C0, G0, v,
+                           z, phi, alpha, alphad, gflag, ucmd)
+    for i in range(y.shape[0]):
+        if not math.isfinite(ucmd[i]):
+            return 3, guarded, i
+    saturate(pfp, ucmd, usat)
+    if has_obs:
+        if not eso_derivative(op, y, xh, usat, M0, C0, G0, L, rhs, acc, dxh):
+            return 2, guarded, -1
+    return 0, guarded, -1
+
+
+@kernel_inline
 def _stage(t, h, t0, X, K, s, continuous, nrow, models, bufs):
     # pragma: no cover - compiled
     """One derivative evaluation of the closed loop at (t, X) into row ``s`` of K.
@@ -100,15 +123,10 @@ def _stage(t, h, t0, X, K, s, continuous, nrow, models, bufs):
         if has_obs:
             for i in range(3 * n):
                 xh[i] = X[2 * n + i]
-        guarded = control_eval(ck, cp, t, y, qd, xh, mem, ref, bnd, nk, nip, nfp,
-                               M0, C0, G0, v, z, phi, alpha, alphad, gflag, ucmd)
-        for i in range(n):
-            if not math.isfinite(ucmd[i]):
-                return 3, guarded, i
-        saturate(pfp, ucmd, usat)
+        st, guarded, bad = _control(t, y, qd, xh, models, bufs, ucmd, usat)
+        if st != 0:
+            return st, guarded, bad
         if has_obs:
-            if not eso_derivative(op, y, xh, usat, M0, C0, G0, L, rhs, acc, dxh):
-                return 2, guarded, -1
             for i in range(3 * n):
                 K[s, 2 * n + i] = dxh[i]
     else:
@@ -140,15 +158,9 @@ def sample_controller(t, h, y, qd, xh, models, bufs, ucmd, usat):  # pragma: no 
     n = y.shape[0]
     reference_eval(rk, rip, rfp, rtab, t, h, ref)
     funnel_eval(fk, ffp, ftab, t, h, bnd)
-    guarded = control_eval(ck, cp, t, y, qd, xh, mem, ref, bnd, nk, nip, nfp, M0, C0, G0, v,
-                           z, phi, alpha, alphad, gflag, ucmd)
-    for i in range(n):
-        if not math.isfinite(ucmd[i]):
-            return 3, guarded, i
-    saturate(pfp, ucmd, usat)
-    if has_obs:
-        if not eso_derivative(op, y, xh, usat, M0, C0, G0, L, rhs, acc, dxh):
-            return 2, guarded, -1
+    st, guarded, bad = _control(t, y, qd, xh, models, bufs, ucmd, usat)
+    if st != 0:
+        return st, guarded, bad
     for i in range(n + 1):
         mem[0, i] = mem[1, i]
     return 0, guarded, -1
