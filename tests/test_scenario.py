@@ -445,3 +445,13 @@ def test_urdf_missing_file():
                    "/nonexistent/robot.urdf")
     with pytest.raises(ValueError, match="robot.path: no such URDF file"):
         scenario_from_dict(doc)
+
+
+def test_reproduction_file_is_the_reproduction_scenario():
+    from ftoc.paper import reproduction_scenario
+
+    sc = load_scenario(PAPER_TOML.with_name("paper_reproduction.toml"))
+    a, b = sc.to_dict(), reproduction_scenario("Proposed").to_dict()
+    a.pop("name")
+    b.pop("name")
+    assert a == b
