@@ -367,3 +367,19 @@ def test_unsupported_joint_type(write_urdf, kind, short):
 def test_invalid_knobs(write_urdf, kw, match):
     with pytest.raises(ValueError, match=match):
         UrdfRobot.from_urdf(write_urdf(arm3_urdf()), **kw)
+
+
+def test_nominal_and_true_models_with_different_joint_counts_are_refused(panda, ur5):
+    from ftoc.controllers import FBCST
+    from ftoc.funnel import ExponentialBound, Funnel
+    from ftoc.plant import Plant
+    from ftoc.reference import Reference
+    from ftoc.simulator import Scenario, SimConfig, simulate
+
+    sc = Scenario(robot=panda, plant=Plant(robot=ur5),
+                  reference=Reference.sines(offset=np.zeros(7), amplitude=0.1, frequency_hz=0.5),
+                  funnel=Funnel.exponential(ExponentialBound(0.5, 0.01, 1.0)),
+                  controller=FBCST(K10=15.0, K11=30.0), q0=tuple(np.zeros(7)),
+                  sim=SimConfig(duration=0.01, dt=1e-3, rms_window=(0.0, None)))
+    with pytest.raises(ValueError, match="nominal robot has 7 joints, the plant's true robot 6"):
+        simulate(sc)
