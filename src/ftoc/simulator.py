@@ -102,8 +102,7 @@ def _stage(t, h, t0, X, K, s, continuous, nrow, models, bufs):
     """One derivative evaluation of the closed loop at (t, X) into row ``s`` of K.
 
     ``t0`` is the start of the step (piecewise-constant inputs are read there).  Returns
-    (status, guarded joints, failing component) where status is 0 or an error code.  No array views
-    are made here (each costs an atomic reference count in the hot loop).
+    (status, guarded joints, failing component) where status is 0 or an error code.
     """
     (tk, tip, tfp, nk, nip, nfp, pfp, ft, fv, noise, rk, rip, rfp, rtab, fk, ffp, ftab, ck, cp,
      op, has_obs) = models
