@@ -124,8 +124,12 @@ def _focus(ax, t, *arrays, t0: float = 0.5) -> None:
     ax.set_ylim(lo - pad, hi + pad)
 
 
-def figures(results: dict[str, Result], out_dir: Path) -> list[Path]:
-    """Write Figures 3-7 (PNG) and the arrays behind each (NPZ of the same name)."""
+def figures(results: dict[str, Result], out_dir: Path, nominal=None) -> list[Path]:
+    """Write Figures 3-7 (PNG) and the arrays behind each (NPZ of the same name).
+
+    ``nominal`` is the controller's model (for Delta^ = -M0 x3^ in Fig. 7); default: the
+    reproduction scenario's.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -219,9 +223,8 @@ def figures(results: dict[str, Result], out_dir: Path) -> list[Path]:
     _save(fig, paths[-1], data)
 
     # Figure 7: lumped against estimated uncertainty, in torque units: Delta and -M0 x3^
-    from ftoc.robots import Arm3
-
-    nominal = Arm3()
+    if nominal is None:
+        nominal = reproduction_scenario("Proposed").robot
     delta_hat = np.array([-nominal.mass(q) @ x3 for q, x3 in zip(res_p["q"], res_p["xhat3"],
                                                                  strict=True)])
     fig, axes = plt.subplots(n, 1, figsize=(9, 2.4 * n), sharex=True)
@@ -262,7 +265,7 @@ def main(out_dir="results/paper", stream=sys.stdout, **overrides) -> dict:
     atomic_write_bytes(out / "table1.json", json.dumps(_clean(rows), indent=2).encode())
     progress("")
     progress("writing figures ... ", end="")
-    paths = figures(results, out)
+    paths = figures(results, out, nominal=reproduction_scenario("Proposed", **overrides).robot)
     progress("done")
     for p in paths:
         progress(f"  {p}")
