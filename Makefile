@@ -1,25 +1,34 @@
 # Two entry points: `make reproduce` and `make test`. Both bootstrap .venv on a fresh machine.
+# `make reproduce` installs the core only (the paper's arm needs no extra); `make test`
+# installs the [dev] extra: every optional dependency, pytest, ruff and hypothesis.
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
-STAMP  := $(VENV)/.installed
+CORE   := $(VENV)/.installed-core
+DEV    := $(VENV)/.installed-dev
 
 .PHONY: reproduce test lint bench clean-cache
 
-$(STAMP): pyproject.toml
-	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+$(BIN)/python:
+	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --upgrade pip
-	$(BIN)/python -m pip install -e '.[test]'
-	touch $(STAMP)
 
-reproduce: $(STAMP)
+$(CORE): pyproject.toml | $(BIN)/python
+	$(BIN)/python -m pip install -e .
+	touch $(CORE)
+
+$(DEV): pyproject.toml | $(BIN)/python
+	$(BIN)/python -m pip install -e '.[dev]'
+	touch $(DEV) $(CORE)
+
+reproduce: $(CORE)
 	$(BIN)/ftoc reproduce --out results/paper
 
-test: $(STAMP)
+test: $(DEV)
 	$(BIN)/python -m ruff check src tests benchmarks $(wildcard examples)
 	$(BIN)/python -m pytest -q -m "not slow"
 
-bench: $(STAMP)
+bench: $(CORE)
 	$(BIN)/python benchmarks/bench_simulate.py
 
 # numba's on-disk cache does not see edits to called kernels in other files; clear it after edits.
