@@ -21,16 +21,16 @@ import numpy as np
 
 
 def scenario(name: str, duration: float):
+    from ftoc import SimConfig
     from ftoc.paper import reproduction_scenario
-    from ftoc.simulator import SimConfig
 
     return reproduction_scenario(name, sim=SimConfig(timing="sampled", sample_period=1e-4,
                                                      dt=1e-4, duration=duration))
 
 
 def run(name: str, runs: int, duration: float) -> dict[str, float]:
+    from ftoc import simulate
     from ftoc.mujoco_plant import simulate_mujoco
-    from ftoc.simulator import simulate
 
     sc = scenario(name, duration)
     simulate_mujoco(sc.with_(sim=sc.sim.__class__(**{**sc.sim.to_dict(), "duration": 0.01,

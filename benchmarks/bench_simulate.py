@@ -26,7 +26,7 @@ COLD_SNIPPET = """
 import time
 t0 = time.perf_counter()
 from ftoc.paper import paper_scenario
-from ftoc.simulator import simulate
+from ftoc import simulate
 simulate(paper_scenario("BC"))
 print(time.perf_counter() - t0)
 """

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ftoc import simulate
 from ftoc.scenario import controller_for, load_scenario
-from ftoc.simulator import simulate
 
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "panda.toml"
 

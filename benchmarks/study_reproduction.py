@@ -14,10 +14,10 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+from ftoc import SimConfig, SimulationError, simulate
 from ftoc.paper import CONTROLLERS, FORCE_ONSET, REPRO_PAYLOAD, reproduction_scenario
 from ftoc.reproduce import violation_split
 from ftoc.robots import Arm3
-from ftoc.simulator import SimConfig, SimulationError, simulate
 
 
 def fmt(x) -> str:

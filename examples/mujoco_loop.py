@@ -17,9 +17,9 @@ import argparse
 import numpy as np
 from mujoco import mj_step
 
+from ftoc import SimConfig
 from ftoc.mujoco_plant import MujocoArm, simulate_mujoco
 from ftoc.paper import reproduction_scenario
-from ftoc.simulator import SimConfig
 from ftoc.stepping import SteppingController
 
 FMT = {"float_kind": "{:.4e}".format}  # how the RMS errors are printed

@@ -7,7 +7,7 @@ the Section IV disturbances written out in numpy: friction ``b q' + c tanh(q'/ps
 actuator efficiency, the 100 N end-effector force from 15 s, the 2000 N.m saturation (done
 by the controller).  A :class:`ftoc.stepping.SteppingController` is called every
 ``--period`` seconds; its torque is held over ``period / dt`` RK4 steps.  The loop is what
-``ftoc.simulator.simulate`` does with ``timing = "sampled"``; the RMS error is printed beside
+``ftoc.simulate`` does with ``timing = "sampled"``; the RMS error is printed beside
 that function's.
 """
 
@@ -17,8 +17,8 @@ import argparse
 
 import numpy as np
 
+from ftoc import SimConfig, simulate
 from ftoc.paper import paper_scenario
-from ftoc.simulator import SimConfig, simulate
 from ftoc.stepping import SteppingController
 
 FMT = {"float_kind": "{:.4e}".format}  # how the RMS errors are printed

@@ -4,9 +4,9 @@ import dataclasses
 
 import pytest
 
+from ftoc import SimConfig
 from ftoc.paper import paper_scenario
 from ftoc.plant import MeasurementNoise
-from ftoc.simulator import SimConfig
 
 
 @pytest.fixture

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from ftoc import Scenario, SimConfig, simulate
 from ftoc.analysis import (
     comparison_solution,
     lyapunov_V2,
@@ -19,7 +20,6 @@ from ftoc.funnel import Funnel
 from ftoc.plant import Plant
 from ftoc.reference import Reference
 from ftoc.robots import Arm3
-from ftoc.simulator import Scenario, SimConfig, simulate
 
 
 @pytest.mark.parametrize("a,b,p", [(2.0, 1.0, 0.7), (0.0, 3.0, 0.5), (10.0, 0.1, 0.9)])

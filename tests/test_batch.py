@@ -6,10 +6,10 @@ import json
 import numpy as np
 import pytest
 
+from ftoc import SimConfig, simulate
 from ftoc.batch import grid, set_key, sweep
 from ftoc.cli import main
 from ftoc.paper import paper_scenario
-from ftoc.simulator import SimConfig, simulate
 
 
 def _short(name="Proposed"):

@@ -12,6 +12,7 @@ import pytest
 
 mujoco = pytest.importorskip("mujoco")
 
+from ftoc import SimConfig, SimulationError, simulate  # noqa: E402
 from ftoc.funnel import ExponentialBound, Funnel  # noqa: E402
 from ftoc.mujoco_plant import (  # noqa: E402
     MujocoArm,
@@ -24,7 +25,6 @@ from ftoc.plant import ActuatorFault, ForceProfile, Friction, Plant, plant_accel
 from ftoc.result import Result  # noqa: E402
 from ftoc.robots import Arm3  # noqa: E402
 from ftoc.scenario import scenario_from_dict, scenario_to_toml  # noqa: E402
-from ftoc.simulator import SimConfig, SimulationError, simulate  # noqa: E402
 
 ARMS = {
     "point": Arm3(),

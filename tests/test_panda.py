@@ -8,8 +8,8 @@ import pytest
 
 pytest.importorskip("pinocchio")
 
+from ftoc import simulate  # noqa: E402
 from ftoc.scenario import controller_for, load_scenario  # noqa: E402
-from ftoc.simulator import simulate  # noqa: E402
 
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "panda.toml"
 

@@ -16,12 +16,11 @@ import math
 import numpy as np
 import pytest
 
-from ftoc import simulate
+from ftoc import SimConfig, simulate
 from ftoc.controllers import BC
 from ftoc.plant import ActuatorFault, ForceProfile, Friction, MeasurementNoise, Plant
 from ftoc.reference import Reference
 from ftoc.robots import Arm3
-from ftoc.simulator import SimConfig
 
 # --- measurement noise ---------------------------------------------------------------------
 
@@ -245,8 +244,8 @@ def test_continuous_step_is_rk4_of_closed_loop(sign):
     K1, K2 = np.array([45.0, 75.0, 60.0]), np.array([75.0, 60.0, 50.0])
     noise = MeasurementNoise(power=57e-8, hold=hold, seed=5, unit="rad")
     plant = dataclasses.replace(_plant(sign), noise=noise)
+    from ftoc import Scenario
     from ftoc.funnel import Funnel
-    from ftoc.simulator import Scenario
 
     sc = Scenario(robot=Arm3(), plant=plant, reference=reference, funnel=Funnel.paper(),
                   controller=BC(K1=K1, K2=K2), q0=(0.3, 0.2, 0.5), qd0=(0.5, -0.2, 0.1),

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
+from ftoc import SimConfig, simulate
 from ftoc.paper import CONTROLLERS, FORCE_ONSET, paper_scenario, reproduction_scenario
 from ftoc.reproduce import table1, violation_split
-from ftoc.simulator import SimConfig, simulate
 
 
 @pytest.fixture(scope="module")

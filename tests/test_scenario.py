@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ftoc import SimConfig, simulate
 from ftoc.controllers import BC, FBCST, Proposed
 from ftoc.funnel import ExponentialBound, Funnel
 from ftoc.observers import NESO, LinearESO
@@ -25,7 +26,6 @@ from ftoc.scenario import (
     scenario_from_dict,
     scenario_to_toml,
 )
-from ftoc.simulator import SimConfig, simulate
 
 PAPER_TOML = Path(__file__).resolve().parents[1] / "scenarios" / "paper_sim.toml"
 

@@ -9,14 +9,13 @@ import re
 import numpy as np
 import pytest
 
-from ftoc import simulate
+from ftoc import SimConfig, SimulationError, simulate
 from ftoc.controllers import BC, FBCST, Proposed
 from ftoc.observers import NESO
 from ftoc.paper import paper_scenario
 from ftoc.plant import MeasurementNoise
 from ftoc.reference import Reference
 from ftoc.result import Result
-from ftoc.simulator import SimConfig, SimulationError
 
 N_SIGNALS = ("q", "qd", "y", "xd", "e", "el", "eu", "u_cmd", "u_sat", "tau", "delta", "x3",
              "z", "alpha1", "xhat1", "xhat2", "xhat3")

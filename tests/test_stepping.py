@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
+from ftoc import SimConfig, simulate
 from ftoc.paper import paper_scenario
-from ftoc.simulator import SimConfig, simulate
 from ftoc.stepping import SteppingController
 
 TS = 5e-4

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
+from ftoc import SimConfig
 from ftoc.batch import sweep
 from ftoc.paper import reproduction_scenario
-from ftoc.simulator import SimConfig
 from ftoc.tuning import tune
 
 

@@ -295,11 +295,11 @@ def test_model_is_immutable_and_serialisable(panda):
 
 def test_the_compiled_loop_runs_a_urdf_robot(ur5):
     """One loop for every robot: a short closed-loop run of the UR5 through the simulator."""
+    from ftoc import Scenario, SimConfig, simulate
     from ftoc.controllers import FBCST
     from ftoc.funnel import Funnel
     from ftoc.plant import Plant
     from ftoc.reference import Reference
-    from ftoc.simulator import Scenario, SimConfig, simulate
 
     q0 = (0.0, -1.2, 1.0, -0.5, 0.3, 0.0)
     sc = Scenario(robot=ur5, plant=Plant(robot=UrdfRobot.from_urdf(ur5.path, payload=0.2)),
@@ -370,11 +370,11 @@ def test_invalid_knobs(write_urdf, kw, match):
 
 
 def test_nominal_and_true_models_with_different_joint_counts_are_refused(panda, ur5):
+    from ftoc import Scenario, SimConfig, simulate
     from ftoc.controllers import FBCST
     from ftoc.funnel import ExponentialBound, Funnel
     from ftoc.plant import Plant
     from ftoc.reference import Reference
-    from ftoc.simulator import Scenario, SimConfig, simulate
 
     sc = Scenario(robot=panda, plant=Plant(robot=ur5),
                   reference=Reference.sines(offset=np.zeros(7), amplitude=0.1, frequency_hz=0.5),

@@ -4,15 +4,17 @@ Pipeline: robot model -> plant and disturbances -> constraint transformation (fu
 observer -> controller -> simulator -> result (metrics, plots, files).
 """
 
+from ftoc.config import Scenario, SimConfig
 from ftoc.controllers import BC, FBCST, Proposed
 from ftoc.funnel import ExponentialBound, Funnel
 from ftoc.observers import NESO, LinearESO
 from ftoc.plant import ActuatorFault, ForceProfile, Friction, MeasurementNoise, Plant
+from ftoc.record import SimulationError
 from ftoc.reference import Reference
 from ftoc.result import Result
 from ftoc.robots import Arm3, RobotModel
+from ftoc.run import simulate
 from ftoc.scenario import load_scenario
-from ftoc.simulator import Scenario, SimConfig, SimulationError, simulate
 from ftoc.stepping import SteppingController
 
 __all__ = [

@@ -25,8 +25,10 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
+from ftoc.config import Scenario
+from ftoc.record import SimulationError
 from ftoc.result import _clean, atomic_write_bytes
-from ftoc.simulator import Scenario, SimulationError, simulate
+from ftoc.run import simulate
 
 #: per-joint metrics copied into each row (one column per joint)
 ROW_METRICS = ("rms", "max_abs_error", "violation_time", "max_error_over_bound", "peak_u",

@@ -54,20 +54,14 @@ import numpy as np
 from numba import njit
 
 from ftoc._jit import kernel
+from ftoc.config import Scenario
 from ftoc.funnel import funnel_eval
 from ftoc.plant import Plant, plant_layout
+from ftoc.record import SIGNALS, STATUS_OK, SimulationError, stats_layout
 from ftoc.reference import reference_eval
 from ftoc.robots.arm3 import Arm3
 from ftoc.robots.model import cholesky_solve, robot_dynamics
-from ftoc.simulator import (
-    SIGNALS,
-    STATUS_OK,
-    Scenario,
-    SimulationError,
-    _prepare,
-    run_loop,
-    stats_layout,
-)
+from ftoc.simulator import _prepare, run_loop
 
 __all__ = ["FRICTION_MODES", "POINT_INERTIA", "MujocoArm", "arm3_mjcf", "simulate_mujoco",
            "step_statistics"]
@@ -319,7 +313,7 @@ class MujocoArm:
 def step_statistics(n: int, e, el, eu, u_cmd, umax, rms_k0: int, rms_k1: int,
                     sample_t, sample_guarded, sample_flags, status: int = 0,
                     fail_step: int = -1, fail_index: int = -1,
-                    steps_done: int | None = None) -> np.ndarray:
+                    steps_done: int | None = None, tau=None) -> np.ndarray:
     """Fill :func:`ftoc.simulator.stats_layout`'s vector from per-step arrays (vectorised).
 
     Same definitions as the compiled loop (:func:`ftoc.simulator._integrate`), so that
@@ -336,6 +330,7 @@ def step_statistics(n: int, e, el, eu, u_cmd, umax, rms_k0: int, rms_k1: int,
         evaluation guarded a joint; ``sample_flags`` (S, n) bool: which joints.
     status, fail_step, fail_index : failure record (0, -1, -1 for a complete run).
     steps_done : integration steps completed (default ``K - 1``).
+    tau : array (K, n): the torque applied at each step (default: none recorded, zero).
 
     Returns
     -------
@@ -356,6 +351,8 @@ def step_statistics(n: int, e, el, eu, u_cmd, umax, rms_k0: int, rms_k1: int,
         au = np.abs(u_cmd)
         stats[lay["peak_u"]] = np.max(au, axis=0)
         stats[lay["sat_steps"]] = np.count_nonzero(au > umax, axis=0)
+        if tau is not None:
+            stats[lay["peak_tau"]] = np.max(np.abs(tau), axis=0)
     sample_guarded = np.asarray(sample_guarded, dtype=bool)
     stats[lay["evals"]] = len(sample_guarded)
     stats[lay["guard_evals"]] = np.count_nonzero(sample_guarded)
@@ -575,9 +572,13 @@ def simulate_mujoco(scenario: Scenario, *, raise_on_failure: bool = True,
     e = rec.q[:K] - xd
     ksamp = np.arange(K) // sub
     nsamp = min(nsamp, (K - 1) // sub + 1) if K else 0
-    stats = step_statistics(n, e, el, eu, rec.u_sample[ksamp], arm.umax, a["rms_k0"],
+    ucmd_k = rec.u_sample[ksamp]
+    kap = np.where((np.arange(K) * dt >= arm.onset)[:, None], arm.kappa, 1.0)
+    tau_k = kap * np.clip(ucmd_k, -arm.umax, arm.umax)
+    stats = step_statistics(n, e, el, eu, ucmd_k, arm.umax, a["rms_k0"],
                             a["rms_k1"], np.arange(nsamp) * sub * dt, rec.guarded[:nsamp],
-                            rec.flags[:nsamp], status, fail_step, fail_index, steps_done)
+                            rec.flags[:nsamp], status, fail_step, fail_index, steps_done,
+                            tau=tau_k)
     # logged signals, in the compiled loop's layout
     nrows = min(nlogged, (K - 1) // log_every + 1) if K else 0
     kl = np.arange(nrows) * log_every

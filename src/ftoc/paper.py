@@ -5,13 +5,13 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
+from ftoc.config import Scenario, SimConfig
 from ftoc.controllers import BC, FBCST, Proposed
 from ftoc.funnel import Funnel
 from ftoc.observers import NESO
 from ftoc.plant import ActuatorFault, ForceProfile, Friction, MeasurementNoise, Plant
 from ftoc.reference import Reference
 from ftoc.robots import Arm3
-from ftoc.simulator import Scenario, SimConfig
 
 #: Table 1 of the paper: RMS tracking error per joint, 0.1 to 30 s (unit not stated).
 PAPER_TABLE1 = {

@@ -16,7 +16,7 @@ import numpy as np
 
 from ftoc.paper import CONTROLLERS, FORCE_ONSET, PAPER_TABLE1, reproduction_scenario
 from ftoc.result import Result, _clean, atomic_write_bytes
-from ftoc.simulator import simulate
+from ftoc.run import simulate
 
 STYLE = {"BC": dict(color="tab:blue", ls="--"),
          "FBCST": dict(color="tab:pink", ls="-."),

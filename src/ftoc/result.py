@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ftoc.simulator import SIGNALS, STATUS_OK, STATUS_TEXT, stats_layout
+from ftoc.record import SIGNALS, STATUS_OK, STATUS_TEXT, stats_layout
 
 
 def _clean(obj):

@@ -31,13 +31,13 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from ftoc.config import Scenario, SimConfig
 from ftoc.controllers import FBCST
 from ftoc.funnel import ExponentialBound, Funnel
 from ftoc.observers import NESO, LinearESO
 from ftoc.plant import ENGINES, ActuatorFault, ForceProfile, Friction, MeasurementNoise, Plant
 from ftoc.reference import Reference
 from ftoc.robots import Arm3, RobotModel
-from ftoc.simulator import Scenario, SimConfig
 
 __all__ = ["load_scenario", "scenario_from_dict", "scenario_to_toml", "read_document",
            "controller_for", "CONTROLLER_TYPES", "ROBOT_TYPES"]

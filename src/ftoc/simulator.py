@@ -20,57 +20,24 @@ inner loop allocates nothing.
 from __future__ import annotations
 
 import math
-import time as _time
-from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numba import njit
 
 from ftoc._jit import kernel, kernel_inline
+from ftoc.config import Scenario, multiple_of_dt
 from ftoc.controllers.base import (
     BC,
     FBCST,
-    Controller,
     Proposed,
     control_eval,
 )
-from ftoc.funnel import Funnel, funnel_eval
+from ftoc.funnel import funnel_eval
 from ftoc.observers import eso_derivative
-from ftoc.plant import Plant, force_at, plant_accel, saturate
-from ftoc.reference import Reference, reference_eval
-from ftoc.robots.base import RobotModel
+from ftoc.plant import force_at, plant_accel, saturate
+from ftoc.record import SIGNALS, STATS
+from ftoc.reference import reference_eval
 from ftoc.robots.model import cholesky_solve, robot_dynamics
-
-# --- status codes and statistics layout ---------------------------------------------------
-STATUS_OK = 0
-STATUS_NONFINITE_STATE = 1
-STATUS_NOT_PD = 2
-STATUS_NONFINITE_U = 3
-STATUS_TEXT = {
-    STATUS_OK: "ok",
-    STATUS_NONFINITE_STATE: "the state became non-finite",
-    STATUS_NOT_PD: "a mass matrix was not positive definite",
-    STATUS_NONFINITE_U: "the controller output was non-finite",
-}
-
-SIGNALS = ("q", "qd", "y", "xd", "e", "el", "eu", "u_cmd", "u_sat", "tau", "delta", "x3",
-           "z", "alpha1", "xhat1", "xhat2", "xhat3")
-
-
-def stats_layout(n: int) -> dict[str, slice]:
-    """Slices of the statistics vector the loop fills."""
-    per_joint = ["sum_e2", "max_abs_e", "viol_steps", "max_ratio", "peak_u", "sat_steps",
-                 "guard_joint_evals"]
-    lay = {nm: slice(i * n, (i + 1) * n) for i, nm in enumerate(per_joint)}
-    base = len(per_joint) * n
-    for j, nm in enumerate(["rms_count", "guard_evals", "first_guard_t", "evals", "status",
-                            "fail_step", "fail_index", "steps_done"]):
-        lay[nm] = slice(base + j, base + j + 1)
-    return lay
-
-
-def _stats_size(n: int) -> int:
-    return 7 * n + 8
 
 
 @kernel_inline
@@ -186,7 +153,8 @@ def _record(k, t, evaluated, guarded, li, log_every, rms_k0, rms_k1, models, buf
     S_PEAK = 4 * n
     S_SAT = 5 * n
     S_GJ = 6 * n
-    b0 = 7 * n
+    S_TAU = 7 * n
+    b0 = 8 * n
     # statistics at t_k, on the true error
     if evaluated:
         stats[b0 + 3] += 1.0
@@ -216,6 +184,9 @@ def _record(k, t, evaluated, guarded, li, log_every, rms_k0, rms_k1, models, buf
             stats[S_SAT + i] += 1.0
         if evaluated and gflag[i]:
             stats[S_GJ + i] += 1.0
+        at = abs(tau[i])
+        if at > stats[S_TAU + i]:
+            stats[S_TAU + i] = at
     if k % log_every == 0:
         # lumped disturbance of eq. (2) from the nominal model at the true state
         robot_dynamics(nk, nip, nfp, q, qd, Mt, Ct, Gt)
@@ -321,8 +292,8 @@ def _integrate(nsteps, dt, sub, log_every, hold_steps, rms_k0, rms_k1, models, b
     n = noise.shape[1]
     nx = X.shape[0]
     continuous = sub == 0
-    # statistics (see stats_layout)
-    b0 = 7 * n
+    # statistics (see ftoc.record.STATS)
+    b0 = 8 * n
     for i in range(stats.shape[0]):
         stats[i] = 0.0
     stats[b0 + 2] = np.nan
@@ -409,119 +380,6 @@ def _integrate(nsteps, dt, sub, log_every, hold_steps, rms_k0, rms_k1, models, b
     return li
 
 
-# --- configuration -------------------------------------------------------------------------
-def _multiple(name: str, value: float, dt: float) -> int:
-    r = value / dt
-    k = round(r)
-    if k < 1 or abs(r - k) > 1e-6 * max(1.0, r):
-        raise ValueError(f"{name} = {value} must be a positive multiple of the step dt = {dt}")
-    return int(k)
-
-
-@dataclass(frozen=True)
-class SimConfig:
-    """Integration and logging settings.
-
-    Parameters
-    ----------
-    duration : simulated time in s (a multiple of ``dt``).
-    dt : RK4 step in s (> 0).
-    timing : ``"continuous"`` or ``"sampled"`` (zero-order hold at ``sample_period``).
-    sample_period : controller period in s for sampled timing (a multiple of ``dt``).
-    log_every : keep every ``log_every``-th step in the logged signals.
-    rms_window : (start, end) of the RMS window in s; ``end = None`` means the end of the run.
-    """
-
-    duration: float = 30.0
-    dt: float = 1e-4
-    timing: str = "continuous"
-    sample_period: float | None = None
-    log_every: int = 10
-    rms_window: tuple[float, float | None] = (0.1, None)
-
-    def validate(self) -> tuple[int, int]:
-        """Check the settings; return ``(nsteps, sub)``."""
-        if not (math.isfinite(self.dt) and self.dt > 0):
-            raise ValueError(f"sim.dt must be finite and > 0, got {self.dt}")
-        if not (math.isfinite(self.duration) and self.duration > 0):
-            raise ValueError(f"sim.duration must be finite and > 0, got {self.duration}")
-        nsteps = _multiple("sim.duration", self.duration, self.dt)
-        if self.timing not in ("continuous", "sampled"):
-            raise ValueError(f"sim.timing must be 'continuous' or 'sampled', got {self.timing!r}")
-        sub = 0
-        if self.timing == "sampled":
-            if self.sample_period is None:
-                raise ValueError("sim.sample_period is required with timing = 'sampled'")
-            if not (math.isfinite(self.sample_period) and self.sample_period > 0):
-                raise ValueError(f"sim.sample_period must be > 0, got {self.sample_period}")
-            sub = _multiple("sim.sample_period", self.sample_period, self.dt)
-        elif self.sample_period is not None:
-            raise ValueError("sim.sample_period is only used with timing = 'sampled'")
-        if int(self.log_every) != self.log_every or self.log_every < 1:
-            raise ValueError(f"sim.log_every must be an integer >= 1, got {self.log_every}")
-        t0, t1 = self.rms_window
-        t1 = self.duration if t1 is None else t1
-        if not (0 <= t0 < t1 <= self.duration + 1e-12):
-            raise ValueError(f"sim.rms_window must satisfy 0 <= start < end <= duration, "
-                             f"got {self.rms_window}")
-        return nsteps, sub
-
-    def to_dict(self) -> dict:
-        return {"duration": self.duration, "dt": self.dt, "timing": self.timing,
-                "sample_period": self.sample_period, "log_every": self.log_every,
-                "rms_window": list(self.rms_window)}
-
-
-@dataclass(frozen=True)
-class Scenario:
-    """Everything a run needs: nominal model, plant, reference, bounds, controller, settings.
-
-    ``q0`` and ``qd0`` are in rad and rad/s.  Use :func:`dataclasses.replace` (or
-    :meth:`with_`) to vary one part.
-    """
-
-    robot: RobotModel
-    plant: Plant
-    reference: Reference
-    funnel: Funnel
-    controller: Controller
-    q0: tuple[float, ...]
-    qd0: tuple[float, ...] | None = None
-    sim: SimConfig = field(default_factory=SimConfig)
-    name: str = "scenario"
-
-    def describe(self) -> str:
-        """A one-line summary: controller, timing, step, duration, plant options."""
-        pl = self.plant
-        parts = [f"{self.controller.name}", f"{self.sim.timing}"
-                 + (f" Ts={self.sim.sample_period:g}s" if self.sim.timing == "sampled" else ""),
-                 f"dt={self.sim.dt:g}s", f"T={self.sim.duration:g}s",
-                 f"noise={pl.noise.power:g}({pl.noise.unit})" if pl.noise.power else "noise off",
-                 f"true robot={pl.robot.to_dict()}"]
-        return ", ".join(parts)
-
-    def with_(self, **changes) -> Scenario:
-        """A copy with some fields replaced."""
-        return replace(self, **changes)
-
-    def to_dict(self) -> dict:
-        return {"name": self.name, "robot": self.robot.to_dict(), "plant": self.plant.to_dict(),
-                "reference": self.reference.to_dict(), "funnel": self.funnel.to_dict(),
-                "controller": self.controller.to_dict(),
-                "initial": {"q0": list(map(float, self.q0)),
-                            "qd0": list(map(float, self.qd0)) if self.qd0 is not None
-                            else [0.0] * len(self.q0)},
-                "sim": self.sim.to_dict()}
-
-
-class SimulationError(RuntimeError):
-    """A run stopped on numerical trouble; ``result`` holds what was computed until then."""
-
-    def __init__(self, message: str, result=None):
-        super().__init__(message)
-        self.result = result
-
-
 def _prepare(sc: Scenario):
     """Validate a scenario and build the arguments of :func:`run_loop`."""
     n = sc.robot.n
@@ -545,7 +403,7 @@ def _prepare(sc: Scenario):
     pfp, ft, fv = sc.plant.compile()
     noise = sc.plant.noise
     if noise.power > 0:
-        hold_steps = _multiple("noise.hold", noise.hold, dt)
+        hold_steps = multiple_of_dt("plant.noise.hold", noise.hold, dt)
         noise_tab = noise.table(n, sc.sim.duration)
     else:  # off: one row of zeros serves the whole run
         noise.validate()
@@ -574,38 +432,10 @@ def _prepare(sc: Scenario):
     rms_k1 = int(math.floor(t1 / dt + 1e-9))
     nlog = nsteps // sc.sim.log_every + 1
     log = np.full((nlog, 1 + len(SIGNALS) * n), np.nan)
-    stats = np.zeros(_stats_size(n))
+    stats = np.zeros(STATS.size(n))
     tr = sc.plant.robot
     args = (nsteps, dt, sub, int(sc.sim.log_every), tr.kind, tr.iparams, tr.fparams,
             sc.robot.kind, sc.robot.iparams, sc.robot.fparams, pfp, ft, fv, noise_tab,
             hold_steps, rk, rip, rfp, rtab, fk, ffp, ftab, sc.controller.kind, cp, has_obs,
             x0, rms_k0, rms_k1, log, stats)
     return args, log, stats
-
-
-def simulate(scenario: Scenario, *, raise_on_failure: bool = True):
-    """Run a scenario and return its :class:`~ftoc.result.Result`.
-
-    ``scenario.plant.engine == "mujoco"`` runs it with MuJoCo as the plant
-    (:func:`ftoc.mujoco_plant.simulate_mujoco`).
-
-    Raises ``ValueError`` for bad input before anything runs, and :class:`SimulationError`
-    (carrying the partial result) when the run meets numerical trouble, unless
-    ``raise_on_failure`` is False.
-    """
-    from ftoc.result import Result
-
-    if scenario.plant.engine == "mujoco":  # lazy: MuJoCo is an optional dependency
-        from ftoc.mujoco_plant import simulate_mujoco
-
-        return simulate_mujoco(scenario, raise_on_failure=raise_on_failure)
-    args, log, stats = _prepare(scenario)
-    t_start = _time.perf_counter()
-    nlogged = run_loop(*args)
-    wall = _time.perf_counter() - t_start
-    res = Result.from_run(scenario, log[:nlogged], stats, wall)
-    if res.status != STATUS_OK and raise_on_failure:
-        raise SimulationError(res.failure_message(), result=res)
-    return res
-
-

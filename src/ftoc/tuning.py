@@ -23,8 +23,8 @@ import numpy as np
 from scipy.optimize import minimize, minimize_scalar
 
 from ftoc.batch import _run_point, set_key
+from ftoc.config import Scenario
 from ftoc.result import _clean
-from ftoc.simulator import Scenario
 
 OBJECTIVES: dict[str, Callable[[dict], float]] = {
     "max_rms": lambda m: max(m["rms"]),

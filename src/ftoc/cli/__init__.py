@@ -1,0 +1,81 @@
+"""The ``ftoc`` command line.
+
+::
+
+    ftoc simulate SCENARIO.(toml|json) --out DIR [--controller bc|fbcst|proposed]
+                  [--duration S] [--timing continuous|sampled] [--sample-period S] [--plot]
+    ftoc show METRICS.json [--scenario]
+    ftoc sweep SCENARIO --set KEY=[V1,...] --out DIR [--workers N]
+    ftoc reproduce --out DIR [ARGS...]
+
+One module per command (``ftoc.cli.simulate``, ``ftoc.cli.sweep``, ``ftoc.cli.reproduce``), each
+with a ``register(subparsers)`` function; this module assembles them and maps errors to exit
+codes.
+
+Exit status: 0 on success, 1 on bad input (a ``ValueError`` from the scenario, a missing
+file), 2 on a command-line usage error, 3 when a simulation stops on numerical trouble
+(its partial result is still saved).  Errors are one line on stderr, without a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from ftoc.cli import reproduce, simulate, sweep
+from ftoc.cli.common import (
+    EXIT_INPUT,
+    EXIT_OK,
+    EXIT_SIMULATION,
+    EXIT_USAGE,
+    Failure,
+    format_metrics,
+)
+
+__all__ = ["EXIT_INPUT", "EXIT_OK", "EXIT_SIMULATION", "EXIT_USAGE", "build_parser",
+           "format_metrics", "main"]
+
+#: the command modules, in the order of ``ftoc --help``
+COMMANDS = (simulate, sweep, reproduce)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``ftoc``."""
+    p = argparse.ArgumentParser(
+        prog="ftoc", description="Finite-time output control of manipulators with "
+        "time-varying output constraints (Tran et al., IEEE Access 2022).",
+        epilog="exit status: 0 ok, 1 bad input, 2 usage error, 3 simulation stopped on "
+        "numerical trouble. Scenario keys: docs/scenarios.md.")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for mod in COMMANDS:
+        mod.register(sub)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the ``ftoc`` command line; return the exit status."""
+    parser = build_parser()
+    args, extra = parser.parse_known_args(argv)
+    if extra and args.command != "reproduce":
+        parser.error(f"unrecognized arguments: {' '.join(extra)}")
+    args.args = extra
+    from ftoc.record import SimulationError
+
+    try:
+        return args.func(args)
+    except Failure as err:
+        print(f"ftoc: error: {_one_line(err)}", file=sys.stderr)
+        return err.code
+    except SimulationError as err:
+        print(f"ftoc: error: {_one_line(err)}", file=sys.stderr)
+        return EXIT_SIMULATION
+    except (ValueError, OSError) as err:
+        print(f"ftoc: error: {_one_line(err)}", file=sys.stderr)
+        return EXIT_INPUT
+
+
+def _one_line(err: Exception) -> str:
+    if isinstance(err, OSError) and err.filename is not None:
+        return f"{err.filename}: {err.strerror or err}"
+    return " ".join(str(err).split())

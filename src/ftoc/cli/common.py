@@ -1,0 +1,103 @@
+"""What every command shares: the one-line error with its exit status, number formats, the
+metrics table of a run."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+EXIT_OK = 0
+EXIT_INPUT = 1
+EXIT_USAGE = 2
+EXIT_SIMULATION = 3
+
+
+class Failure(Exception):
+    """A one-line error with its exit status."""
+
+    def __init__(self, message: str, code: int = EXIT_INPUT):
+        super().__init__(message)
+        self.code = code
+
+
+def positive(text: str) -> float:
+    """argparse type: a finite number > 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"must be finite and > 0, got {text}")
+    return v
+
+
+def _float(x) -> float:
+    try:
+        return float(x)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def _fmt(x) -> str:
+    v = _float(x)
+    if math.isnan(v):
+        return "nan"
+    if math.isinf(v):
+        return "inf" if v > 0 else "-inf"
+    if v == 0:
+        return "0"
+    if 1e-2 <= abs(v) < 1e5:
+        return f"{v:.4g}"
+    return f"{v:.3e}"
+
+
+def format_metrics(metrics: dict, scenario: dict | None = None) -> str:
+    """A compact, per-joint table of a run's metrics (as in ``metrics.json``)."""
+    rms = list(metrics.get("rms", []))
+    n = len(rms)
+    head = [f"controller {metrics.get('controller', '?')}",
+            f"status {metrics.get('status', '?')}"]
+    info = []
+    if scenario is not None:
+        head.insert(0, f"scenario {scenario.get('name', '?')}")
+        sim = scenario.get("sim", {})
+        timing = sim.get("timing", "?")
+        if timing == "sampled":
+            timing += f" at {_fmt(sim.get('sample_period'))} s"
+        info += [f"{_fmt(sim.get('duration'))} s", timing, f"dt {_fmt(sim.get('dt'))} s"]
+    if metrics.get("mass_model"):
+        info.append(f"true mass model {metrics['mass_model']}")
+    rows = [
+        ("rms (rad)", metrics.get("rms")),
+        ("rms (deg)", metrics.get("rms_deg")),
+        ("max |e| (rad)", metrics.get("max_abs_error")),
+        ("max |e|/bound", metrics.get("max_error_over_bound")),
+        ("violation time (s)", metrics.get("violation_time")),
+        ("peak |u| (N.m)", metrics.get("peak_u")),
+        ("saturated fraction", metrics.get("saturation_fraction")),
+    ]
+    width = 12
+    label_w = max(len(r[0]) for r in rows) + 2
+    lines = [" | ".join(head)] + ([", ".join(info)] if info else [])
+    lines += [" " * label_w + "".join(f"{'joint ' + str(i + 1):>{width}}"
+                                           for i in range(n))]
+    for label, vals in rows:
+        if vals is None:
+            continue
+        lines.append(f"{label:<{label_w}}" + "".join(f"{_fmt(v):>{width}}" for v in vals))
+    win = metrics.get("rms_window")
+    tail = []
+    if win:
+        tail.append(f"rms over {_fmt(win[0])} to {_fmt(win[1])} s")
+    if "guarded_evaluations" in metrics:
+        tail.append(f"guarded evaluations {metrics['guarded_evaluations']} "
+                    f"({100 * _float(metrics.get('guarded_fraction', 0)):.3g} %)")
+    if "steps" in metrics:
+        tail.append(f"{metrics['steps']} steps in {_fmt(metrics.get('wall_time_s'))} s")
+    if tail:
+        lines.append("; ".join(tail))
+    if "failure" in metrics:
+        f = metrics["failure"]
+        lines.append(f"FAILED at t = {_fmt(f.get('time'))} s (step {f.get('step')}): "
+                     f"{metrics.get('status')}")
+    return "\n".join(lines)

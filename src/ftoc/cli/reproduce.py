@@ -1,0 +1,36 @@
+"""``ftoc reproduce``: the paper's Section IV."""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+from pathlib import Path
+
+from ftoc.cli.common import EXIT_OK, EXIT_USAGE, Failure
+
+
+def register(sub) -> None:
+    """Add the ``reproduce`` command to the subparsers ``sub``."""
+    r = sub.add_parser("reproduce", help="reproduce the paper's Section IV (ftoc.reproduce)",
+                       description="Run ftoc.reproduce.main(DIR); any other arguments are "
+                       "passed on to it as main(DIR, argv=[...]).")
+    r.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    r.set_defaults(func=_cmd_reproduce)
+
+
+def _cmd_reproduce(args) -> int:
+    try:
+        mod = importlib.import_module("ftoc.reproduce")  # lazily: it is the heavy part
+    except ModuleNotFoundError as err:
+        if err.name != "ftoc.reproduce":  # a dependency of the module is missing
+            raise Failure(f"ftoc reproduce needs the module {err.name!r}: {err}") from None
+        raise Failure("ftoc reproduce is not available: the module ftoc.reproduce is "
+                       "missing") from None
+    kwargs = {}
+    if args.args:
+        if "argv" not in inspect.signature(mod.main).parameters:
+            raise Failure(f"ftoc reproduce takes no extra arguments, got {args.args}",
+                           EXIT_USAGE)
+        kwargs["argv"] = list(args.args)
+    rv = mod.main(Path(args.out), **kwargs)
+    return int(rv) if isinstance(rv, int) else EXIT_OK

@@ -1,0 +1,145 @@
+"""``ftoc simulate`` and ``ftoc show``: one run, and a saved run's metrics."""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+from ftoc.cli.common import EXIT_OK, EXIT_SIMULATION, EXIT_USAGE, Failure, format_metrics, positive
+
+
+def register(sub) -> None:
+    """Add the ``simulate`` and ``show`` commands to the subparsers ``sub``."""
+    s = sub.add_parser("simulate", help="run a scenario file and save its result",
+                       description="Run a scenario (.toml, .json, a run's metrics.json or a "
+                       "run folder), save signals.npz and metrics.json to --out and print "
+                       "the metrics.")
+    s.add_argument("scenario", metavar="SCENARIO", help="scenario file (.toml or .json)")
+    s.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    s.add_argument("--controller", type=str.lower, choices=("bc", "fbcst", "proposed"),
+                   help="replace the scenario's controller (another law gets the paper's "
+                   "parameters; FBCST <-> proposed keep the shared gains)")
+    s.add_argument("--duration", type=positive, metavar="S", help="simulated time in s")
+    s.add_argument("--timing", choices=("continuous", "sampled"),
+                   help="continuous-time controller or zero-order hold")
+    s.add_argument("--sample-period", type=positive, metavar="S",
+                   help="controller period in s (implies --timing sampled)")
+    s.add_argument("--plot", action="store_true", help="also write DIR/plot.png")
+    s.set_defaults(func=_cmd_simulate)
+
+    sh = sub.add_parser("show", help="print the metrics of a saved run",
+                        description="Print the metrics table of a saved run.")
+    sh.add_argument("metrics", metavar="METRICS.json", help="a run's metrics.json or its folder")
+    sh.add_argument("--scenario", action="store_true",
+                    help="print the run's scenario as TOML instead (loadable by simulate)")
+    sh.set_defaults(func=_cmd_show)
+
+
+
+def _apply_overrides(sc, args):
+    """The scenario with the command line's --controller/--duration/--timing applied."""
+    from ftoc.controllers import Proposed
+    from ftoc.scenario import controller_for
+
+    notes = []
+    if args.controller is not None:
+        new = controller_for(args.controller, sc.controller, n=sc.robot.n)
+        if new is not sc.controller:
+            if _shares_gains(sc.controller, new):
+                how = "the gains of eqs. (29)-(30) kept from the scenario"
+                if isinstance(new, Proposed):
+                    how += ", the paper's observer"
+            else:
+                how = "the paper's parameters"
+            notes.append(f"controller switched to {new.name}: {how}")
+        sc = sc.with_(controller=new)
+    sim = sc.sim
+    if args.duration is not None:
+        t0, t1 = sim.rms_window
+        if t1 is not None and t1 > args.duration:
+            t1 = None  # the RMS window then ends with the (shorter) run
+        sim = replace(sim, duration=args.duration, rms_window=(t0, t1))
+    timing = args.timing
+    if timing is None and args.sample_period is not None:
+        timing = "sampled"
+    if timing == "continuous":
+        if args.sample_period is not None:
+            raise Failure("--sample-period is only used with --timing sampled", EXIT_USAGE)
+        sim = replace(sim, timing="continuous", sample_period=None)
+    elif timing == "sampled":
+        period = args.sample_period if args.sample_period is not None else sim.sample_period
+        if period is None:
+            raise Failure("--timing sampled needs --sample-period (the scenario has none)",
+                           EXIT_USAGE)
+        sim = replace(sim, timing="sampled", sample_period=period)
+    return sc.with_(sim=sim), notes
+
+
+def _shares_gains(old, new) -> bool:
+    from ftoc.controllers import FBCST
+
+    return isinstance(old, FBCST) and isinstance(new, FBCST)
+
+
+def _cmd_simulate(args) -> int:
+    from ftoc.record import SimulationError
+    from ftoc.run import simulate
+    from ftoc.scenario import load_scenario
+
+    sc = load_scenario(args.scenario)
+    sc, notes = _apply_overrides(sc, args)
+    for note in notes:
+        print(note, file=sys.stderr)
+    out = Path(args.out)
+    try:
+        res = simulate(sc)
+    except SimulationError as err:
+        if err.result is not None:
+            err.result.save(out)
+            print(format_metrics(err.result.metrics, err.result.scenario))
+        raise Failure(f"{err} (partial result saved to {out})", EXIT_SIMULATION) from None
+    res.save(out)
+    if args.plot:
+        res.plot(out / "plot.png")
+    print(format_metrics(res.metrics, res.scenario))
+    print(f"saved to {out}")
+    return EXIT_OK
+
+
+# --- show ----------------------------------------------------------------------------------
+def _cmd_show(args) -> int:
+    p = Path(args.metrics)
+    if p.is_dir():
+        p = p / "metrics.json"
+    doc = json.loads(p.read_text())
+    if not isinstance(doc, dict) or "metrics" not in doc:
+        raise Failure(f"{p}: not a run's metrics.json (no 'metrics' entry)")
+    if args.scenario:
+        from ftoc.scenario import scenario_to_toml
+
+        if "scenario" not in doc:
+            raise Failure(f"{p}: no 'scenario' entry")
+        print(scenario_to_toml(doc["scenario"]), end="")
+        return EXIT_OK
+    print(format_metrics(doc["metrics"], doc.get("scenario")))
+    return EXIT_OK
+
+
+def _cmd_show(args) -> int:
+    p = Path(args.metrics)
+    if p.is_dir():
+        p = p / "metrics.json"
+    doc = json.loads(p.read_text())
+    if not isinstance(doc, dict) or "metrics" not in doc:
+        raise Failure(f"{p}: not a run's metrics.json (no 'metrics' entry)")
+    if args.scenario:
+        from ftoc.scenario import scenario_to_toml
+
+        if "scenario" not in doc:
+            raise Failure(f"{p}: no 'scenario' entry")
+        print(scenario_to_toml(doc["scenario"]), end="")
+        return EXIT_OK
+    print(format_metrics(doc["metrics"], doc.get("scenario")))
+    return EXIT_OK

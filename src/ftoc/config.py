@@ -1,0 +1,120 @@
+"""What one run needs: the scenario (model, plant, reference, bounds, controller) and the
+integration settings, as immutable, serialisable configuration objects (as in Drake).
+
+Engines (:mod:`ftoc.engines`) take a :class:`Scenario`; :func:`ftoc.simulate` runs one.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+from ftoc.controllers import Controller
+from ftoc.funnel import Funnel
+from ftoc.plant import Plant
+from ftoc.reference import Reference
+from ftoc.robots.base import RobotModel
+
+
+def multiple_of_dt(name: str, value: float, dt: float) -> int:
+    r = value / dt
+    k = round(r)
+    if k < 1 or abs(r - k) > 1e-6 * max(1.0, r):
+        raise ValueError(f"{name} = {value} must be a positive multiple of the step dt = {dt}")
+    return int(k)
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Integration and logging settings.
+
+    Parameters
+    ----------
+    duration : simulated time in s (a multiple of ``dt``).
+    dt : RK4 step in s (> 0).
+    timing : ``"continuous"`` or ``"sampled"`` (zero-order hold at ``sample_period``).
+    sample_period : controller period in s for sampled timing (a multiple of ``dt``).
+    log_every : keep every ``log_every``-th step in the logged signals.
+    rms_window : (start, end) of the RMS window in s; ``end = None`` means the end of the run.
+    """
+
+    duration: float = 30.0
+    dt: float = 1e-4
+    timing: str = "continuous"
+    sample_period: float | None = None
+    log_every: int = 10
+    rms_window: tuple[float, float | None] = (0.1, None)
+
+    def validate(self) -> tuple[int, int]:
+        """Check the settings; return ``(nsteps, sub)``."""
+        if not (math.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"sim.dt must be finite and > 0, got {self.dt}")
+        if not (math.isfinite(self.duration) and self.duration > 0):
+            raise ValueError(f"sim.duration must be finite and > 0, got {self.duration}")
+        nsteps = multiple_of_dt("sim.duration", self.duration, self.dt)
+        if self.timing not in ("continuous", "sampled"):
+            raise ValueError(f"sim.timing must be 'continuous' or 'sampled', got {self.timing!r}")
+        sub = 0
+        if self.timing == "sampled":
+            if self.sample_period is None:
+                raise ValueError("sim.sample_period is required with timing = 'sampled'")
+            if not (math.isfinite(self.sample_period) and self.sample_period > 0):
+                raise ValueError(f"sim.sample_period must be > 0, got {self.sample_period}")
+            sub = multiple_of_dt("sim.sample_period", self.sample_period, self.dt)
+        elif self.sample_period is not None:
+            raise ValueError("sim.sample_period is only used with timing = 'sampled'")
+        if int(self.log_every) != self.log_every or self.log_every < 1:
+            raise ValueError(f"sim.log_every must be an integer >= 1, got {self.log_every}")
+        t0, t1 = self.rms_window
+        t1 = self.duration if t1 is None else t1
+        if not (0 <= t0 < t1 <= self.duration + 1e-12):
+            raise ValueError(f"sim.rms_window must satisfy 0 <= start < end <= duration, "
+                             f"got {self.rms_window}")
+        return nsteps, sub
+
+    def to_dict(self) -> dict:
+        return {"duration": self.duration, "dt": self.dt, "timing": self.timing,
+                "sample_period": self.sample_period, "log_every": self.log_every,
+                "rms_window": list(self.rms_window)}
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Everything a run needs: nominal model, plant, reference, bounds, controller, settings.
+
+    ``q0`` and ``qd0`` are in rad and rad/s.  Use :func:`dataclasses.replace` (or
+    :meth:`with_`) to vary one part.
+    """
+
+    robot: RobotModel
+    plant: Plant
+    reference: Reference
+    funnel: Funnel
+    controller: Controller
+    q0: tuple[float, ...]
+    qd0: tuple[float, ...] | None = None
+    sim: SimConfig = field(default_factory=SimConfig)
+    name: str = "scenario"
+
+    def describe(self) -> str:
+        """A one-line summary: controller, timing, step, duration, plant options."""
+        pl = self.plant
+        parts = [f"{self.controller.name}", f"{self.sim.timing}"
+                 + (f" Ts={self.sim.sample_period:g}s" if self.sim.timing == "sampled" else ""),
+                 f"dt={self.sim.dt:g}s", f"T={self.sim.duration:g}s",
+                 f"noise={pl.noise.power:g}({pl.noise.unit})" if pl.noise.power else "noise off",
+                 f"true robot={pl.robot.to_dict()}"]
+        return ", ".join(parts)
+
+    def with_(self, **changes) -> Scenario:
+        """A copy with some fields replaced."""
+        return replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "robot": self.robot.to_dict(), "plant": self.plant.to_dict(),
+                "reference": self.reference.to_dict(), "funnel": self.funnel.to_dict(),
+                "controller": self.controller.to_dict(),
+                "initial": {"q0": list(map(float, self.q0)),
+                            "qd0": list(map(float, self.qd0)) if self.qd0 is not None
+                            else [0.0] * len(self.q0)},
+                "sim": self.sim.to_dict()}

@@ -1,0 +1,75 @@
+"""What every plant engine writes: signal names, status codes, the statistics layout.
+
+An engine (:mod:`ftoc.engines`) hands back a *raw run*: the logged rows (time plus the
+signals of :data:`SIGNALS`, ``n`` columns each) and a statistics vector laid out by
+:data:`STATS`.  :class:`ftoc.result.Result` turns both into signals and metrics; this module
+is the contract between them, below both.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ftoc.layout import Layout
+
+# --- status codes ------------------------------------------------------------------------
+STATUS_OK = 0
+STATUS_NONFINITE_STATE = 1
+STATUS_NOT_PD = 2
+STATUS_NONFINITE_U = 3
+STATUS_TEXT = {
+    STATUS_OK: "ok",
+    STATUS_NONFINITE_STATE: "the state became non-finite",
+    STATUS_NOT_PD: "a mass matrix was not positive definite",
+    STATUS_NONFINITE_U: "the controller output was non-finite",
+}
+
+#: the logged signals, in the order of the log's column blocks (``n`` columns each)
+SIGNALS = ("q", "qd", "y", "xd", "e", "el", "eu", "u_cmd", "u_sat", "tau", "delta", "x3",
+           "z", "alpha1", "xhat1", "xhat2", "xhat3")
+
+#: the statistics vector an engine fills: per-joint blocks, then scalars
+STATS = Layout(
+    per_joint=("sum_e2", "max_abs_e", "viol_steps", "max_ratio", "peak_u", "sat_steps",
+               "guard_joint_evals", "peak_tau"),
+    scalars=("rms_count", "guard_evals", "first_guard_t", "evals", "status", "fail_step",
+             "fail_index", "steps_done"),
+)
+
+
+def stats_layout(n: int) -> dict[str, slice]:
+    """Slices of the statistics vector for ``n`` joints (see :data:`STATS`)."""
+    return STATS.slices(n)
+
+
+def new_stats(n: int) -> np.ndarray:
+    """A zeroed statistics vector for ``n`` joints."""
+    return np.zeros(STATS.size(n))
+
+
+class SimulationError(RuntimeError):
+    """A run stopped on numerical trouble; ``result`` holds what was computed until then."""
+
+    def __init__(self, message: str, result=None):
+        super().__init__(message)
+        self.result = result
+
+
+@dataclass
+class RawRun:
+    """What an engine returns: logged rows, statistics, wall time and engine metrics.
+
+    Attributes
+    ----------
+    log : array (rows, 1 + len(SIGNALS) n): time, then the signals' column blocks.
+    stats : statistics vector laid out by :data:`STATS`.
+    wall : wall-clock time of the loop in s (compilation excluded where the engine knows it).
+    extra : metrics the engine adds (``engine``, versions, controller period, ...).
+    """
+
+    log: np.ndarray
+    stats: np.ndarray
+    wall: float
+    extra: dict = field(default_factory=dict)
