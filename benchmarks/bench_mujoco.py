@@ -2,9 +2,10 @@
 
     python benchmarks/bench_mujoco.py [--runs 3] [--duration 30]
 
-Per controller: wall time of :func:`ftoc.mujoco_plant.simulate_mujoco` on the reproduction's
-Section IV scenario sampled at 1e-4 s (30 s at dt = 1e-4: 300,000 steps, a controller sample
-at each), median over ``--runs``: the whole call (model build, loop, metrics) and the
+Per controller: wall time of :func:`ftoc.simulate` with ``plant.engine = "mujoco"`` on the
+reproduction's Section IV scenario sampled at 1e-4 s (30 s at dt = 1e-4: 300,000 steps, a
+controller sample at each), median over ``--runs``: the whole call (model build, loop, metrics)
+and the
 Python loop alone, in s and in microseconds per step; beside it, ftoc's own compiled loop on
 the same scenario.  Then a breakdown of one step's cost: MuJoCo's RK4 step
 (``mj_forward`` + ``mj_RungeKutta``), one ``SteppingController.step`` call.
@@ -29,8 +30,12 @@ def scenario(name: str, duration: float):
 
 
 def run(name: str, runs: int, duration: float) -> dict[str, float]:
+    import dataclasses
+
     from ftoc import simulate
-    from ftoc.mujoco_plant import simulate_mujoco
+
+    def simulate_mujoco(sc):
+        return simulate(sc.with_(plant=dataclasses.replace(sc.plant, engine="mujoco")))
 
     sc = scenario(name, duration)
     simulate_mujoco(sc.with_(sim=sc.sim.__class__(**{**sc.sim.to_dict(), "duration": 0.01,
@@ -49,7 +54,7 @@ def run(name: str, runs: int, duration: float) -> dict[str, float]:
 def breakdown(steps: int = 50000) -> dict[str, float]:
     import mujoco
 
-    from ftoc.mujoco_plant import MujocoArm
+    from ftoc.engines.mujoco import MujocoArm
     from ftoc.stepping import SteppingController
 
     sc = scenario("Proposed", 30.0)

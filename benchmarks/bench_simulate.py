@@ -33,17 +33,18 @@ print(time.perf_counter() - t0)
 
 
 def warm(name: str, runs: int) -> tuple[float, int]:
+    from ftoc.engines.native import run_prepared
+    from ftoc.loop import prepare
     from ftoc.paper import paper_scenario
-    from ftoc.simulator import _prepare, run_loop
 
-    args, _, _ = _prepare(paper_scenario(name))
-    run_loop(*args)  # compile or load from cache
+    pr = prepare(paper_scenario(name))
+    run_prepared(pr)  # compile or load from cache
     times = []
     for _ in range(runs):
         t0 = time.perf_counter()
-        run_loop(*args)
+        run_prepared(pr)  # the whole loop in its chunks, buffers allocated
         times.append(time.perf_counter() - t0)
-    return statistics.median(times), args[0]
+    return statistics.median(times), pr.nsteps
 
 
 def cold() -> float:

@@ -5,20 +5,22 @@
 The controller (:class:`ftoc.stepping.SteppingController`) runs every ``--period`` seconds
 on the measured joint positions (and velocities for BC and FBCST); its saturated torque is
 held while MuJoCo takes ``period / dt`` RK4 steps of the Section IV arm
-(:class:`ftoc.mujoco_plant.MujocoArm`: friction, 80 % actuator efficiency, the 100 N
-end-effector force from 15 s).  This is what :func:`ftoc.mujoco_plant.simulate_mujoco` does,
-written out; at the end the RMS tracking error is printed beside that function's.
+(:class:`ftoc.engines.mujoco.MujocoArm`: friction, 80 % actuator efficiency, the 100 N
+end-effector force from 15 s).  This is what :func:`ftoc.simulate` does with
+``plant.engine = "mujoco"``, written out; at the end the RMS tracking error is printed
+beside that function's.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 
 import numpy as np
 from mujoco import mj_step
 
-from ftoc import SimConfig
-from ftoc.mujoco_plant import MujocoArm, simulate_mujoco
+from ftoc import SimConfig, simulate
+from ftoc.engines.mujoco import MujocoArm
 from ftoc.paper import reproduction_scenario
 from ftoc.stepping import SteppingController
 
@@ -64,8 +66,8 @@ def main(argv=None) -> None:
     rms = np.sqrt(sq_err / count)
     print(f"{a.controller}, {a.duration:g} s, controller every {sub * dt * 1e3:g} ms")
     print("RMS error, this loop (rad):      ", np.array2string(rms, formatter=FMT))
-    ref = simulate_mujoco(sc).metrics["rms"]
-    print("RMS error, simulate_mujoco (rad):", np.array2string(np.array(ref), formatter=FMT))
+    ref = simulate(sc.with_(plant=dataclasses.replace(sc.plant, engine="mujoco"))).metrics["rms"]
+    print("RMS error, ftoc.simulate (rad):  ", np.array2string(np.array(ref), formatter=FMT))
 
 
 if __name__ == "__main__":

@@ -12,12 +12,12 @@ from ftoc.plant import MeasurementNoise
 @pytest.fixture
 def forbid_run(monkeypatch):
     """Fail if the compiled loop starts: input errors must be raised before the run."""
-    import ftoc.simulator as simulator
+    import ftoc.engines.native as native
 
     def boom(*args, **kwargs):
         raise AssertionError("the simulation started although its input was invalid")
 
-    monkeypatch.setattr(simulator, "run_loop", boom)
+    monkeypatch.setattr(native, "integrate", boom)
 
 
 @pytest.fixture

@@ -4,8 +4,10 @@ import numpy as np
 import pytest
 
 from ftoc.controllers import BC, FBCST, Proposed
-from ftoc.controllers.base import CTRL_BC, CTRL_FBCST, CTRL_PROPOSED, control_eval
-from ftoc.controllers.fbcst import virtual_control
+from ftoc.controllers.bc import CTRL_BC
+from ftoc.controllers.dispatch import control_eval
+from ftoc.controllers.fbcst import CTRL_FBCST, virtual_control
+from ftoc.controllers.proposed import CTRL_PROPOSED
 from ftoc.funnel import ExponentialBound, Funnel
 from ftoc.observers import NESO
 from ftoc.reference import Reference

@@ -13,13 +13,12 @@ import pytest
 mujoco = pytest.importorskip("mujoco")
 
 from ftoc import SimConfig, SimulationError, simulate  # noqa: E402
-from ftoc.funnel import ExponentialBound, Funnel  # noqa: E402
-from ftoc.mujoco_plant import (  # noqa: E402
+from ftoc.engines.mujoco import (  # noqa: E402
     MujocoArm,
     arm3_mjcf,
-    simulate_mujoco,
     step_statistics,
 )
+from ftoc.funnel import ExponentialBound, Funnel  # noqa: E402
 from ftoc.paper import CONTROLLERS, paper_scenario, reproduction_scenario  # noqa: E402
 from ftoc.plant import ActuatorFault, ForceProfile, Friction, Plant, plant_accel  # noqa: E402
 from ftoc.result import Result  # noqa: E402
@@ -33,6 +32,11 @@ ARMS = {
     "rod+payload+scale": Arm3(mass_model="rod", payload=0.4, mass_scale=(1.0, 1.3, 0.7),
                               lengths=(0.15, 0.45, 0.25), masses=(0.6, 0.5, 0.4), g=9.7),
 }
+
+
+def _mj(sc):
+    """The scenario with MuJoCo as its plant engine."""
+    return sc.with_(plant=dataclasses.replace(sc.plant, engine="mujoco"))
 
 
 def _states(seed: int, count: int = 20):
@@ -113,7 +117,7 @@ def section_iv_runs():
     out = {}
     for name in CONTROLLERS:
         sc = _section_iv(name)
-        out[name] = (simulate(sc), simulate_mujoco(sc))
+        out[name] = (simulate(sc), simulate(_mj(sc)))
     return out
 
 
@@ -159,8 +163,8 @@ def test_damping_path_is_exact_without_tanh_friction():
     sc = _section_iv("BC", duration=0.5)
     sc = sc.with_(plant=dataclasses.replace(sc.plant, friction=Friction(b=5.0, c=0.0)))
     ref = simulate(sc).signals["q"]
-    exact = simulate_mujoco(sc, friction="damping").signals["q"]
-    held = simulate_mujoco(sc, friction="applied").signals["q"]
+    exact = simulate(_mj(sc), friction="damping").signals["q"]
+    held = simulate(_mj(sc), friction="applied").signals["q"]
     assert np.max(np.abs(exact - ref)) < 1e-11
     assert np.max(np.abs(held - ref)) > 1e-6
 
@@ -168,7 +172,7 @@ def test_damping_path_is_exact_without_tanh_friction():
 def test_continuous_timing_samples_at_the_step():
     sc = paper_scenario("FBCST", sim=SimConfig(duration=0.3, dt=1e-4))
     assert sc.sim.timing == "continuous"
-    res = simulate_mujoco(sc)
+    res = simulate(_mj(sc))
     assert res.metrics["controller_period"] == 1e-4
     ref = simulate(sc.with_(sim=SimConfig(duration=0.3, dt=1e-4, timing="sampled",
                                           sample_period=1e-4)))
@@ -202,14 +206,14 @@ def test_divergence_raises_simulation_error_with_component():
                                             sample_period=5e-3))
     sc = sc.with_(plant=dataclasses.replace(sc.plant, saturation=math.inf))
     with pytest.raises(SimulationError) as info:
-        simulate_mujoco(sc)
+        simulate(_mj(sc))
     msg = str(info.value)
     res = info.value.result
     assert not res.ok and re.search(r"\((q|qd)\[[123]\]\)", msg), msg
     t_fail = res.metrics["failure"]["time"]
     assert 0.0 < t_fail < 1.0
     assert np.all(np.isfinite(res.signals["q"])) and res.signals["t"][-1] <= t_fail
-    partial = simulate_mujoco(sc, raise_on_failure=False)
+    partial = simulate(_mj(sc), raise_on_failure=False)
     assert partial.metrics["status"] == res.metrics["status"]
 
 
@@ -222,7 +226,7 @@ def test_engine_key_in_scenario_files_dispatches_to_mujoco():
     assert scenario_from_dict(tomllib.loads(scenario_to_toml(sc))).to_dict() == d
     res = simulate(sc)
     assert res.metrics["engine"] == "mujoco"
-    direct = simulate_mujoco(sc)
+    direct = simulate(_mj(sc))
     assert res.metrics["rms"] == direct.metrics["rms"]
     bad = {**d, "plant": {**d["plant"], "engine": "bullet"}}
     with pytest.raises(ValueError, match=r"plant\.engine must be 'ftoc' or 'mujoco'"):
@@ -262,7 +266,7 @@ def test_section_iv_variants_agree(name, variant):
     if variant == "noise_rad":
         sc = sc.with_(plant=dataclasses.replace(
             sc.plant, noise=dataclasses.replace(sc.plant.noise, unit="rad")))
-    a, b = simulate(sc, raise_on_failure=False), simulate_mujoco(sc, raise_on_failure=False)
+    a, b = simulate(sc, raise_on_failure=False), simulate(_mj(sc), raise_on_failure=False)
     assert a.metrics["status"] == b.metrics["status"]
     if a.ok:
         np.testing.assert_allclose(b.metrics["rms"], a.metrics["rms"], rtol=0.05)

@@ -225,7 +225,7 @@ def test_missing_key(dotted, match):
     ("funnel.type", "linear", "funnel.type must be 'exponential'"),
     ("funnel.upper", 0.8, "funnel.upper must be a table"),
     ("funnel.upper.rho0", [[0.8]], r"funnel.upper.rho0\[0\] must be a number"),
-    ("controller.type", "pid", "controller.type must be 'bc', 'fbcst' or 'proposed'"),
+    ("controller.type", "pid", "controller.type must be 'bc', 'fbcst', 'proposed' or 'ppc'"),
     ("controller.K20", [1.0, 2.0], "controller.K20 must be a scalar, a length-3 vector"),
     ("controller.K21", [[1.0, 2.0, 0], [0, 1.0, 0], [0, 0, 1.0]],
      "controller.K21 must be diagonal"),

@@ -1,11 +1,11 @@
 """ftoc: finite-time output control of manipulators with time-varying output constraints.
 
 Pipeline: robot model -> plant and disturbances -> constraint transformation (funnel) ->
-observer -> controller -> simulator -> result (metrics, plots, files).
+observer -> controller -> plant engine -> result (metrics, plots, files).
 """
 
 from ftoc.config import Scenario, SimConfig
-from ftoc.controllers import BC, FBCST, Proposed
+from ftoc.controllers import BC, FBCST, PPC, Proposed
 from ftoc.funnel import ExponentialBound, Funnel
 from ftoc.observers import NESO, LinearESO
 from ftoc.plant import ActuatorFault, ForceProfile, Friction, MeasurementNoise, Plant
@@ -18,7 +18,7 @@ from ftoc.scenario import load_scenario
 from ftoc.stepping import SteppingController
 
 __all__ = [
-    "BC", "FBCST", "Proposed", "NESO", "LinearESO", "Funnel", "ExponentialBound",
+    "BC", "FBCST", "PPC", "Proposed", "NESO", "LinearESO", "Funnel", "ExponentialBound",
     "ActuatorFault", "ForceProfile", "Friction", "MeasurementNoise", "Plant", "Reference",
     "Result", "Arm3", "RobotModel", "Scenario", "SimConfig", "SimulationError", "simulate",
     "load_scenario", "SteppingController",

@@ -25,8 +25,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from ftoc._jit import kernel, kernel_inline
-from ftoc.plant import vector
+from ftoc.checks import vector
+from ftoc.layout import Layout
 from ftoc.robots.model import cholesky_solve
+
+#: the NESO's parameter vector: per-joint bandwidth, switching threshold, exponent
+NESO_PARAMS = Layout(per_joint=("gamma", "eps", "lam"))
+GAMMA, EPS, LAM = NESO_PARAMS.blocks()
 
 
 @kernel
@@ -41,7 +46,7 @@ def g_fal(x, lam, eps):  # pragma: no cover - compiled
 def eso_derivative(op, y, xh, usat, M0, C0, G0, L, rhs, acc, dxh):  # pragma: no cover
     """Observer right-hand side of eq. (17) into dxh (3n), given M0(y), C0(y, x^2), G0(y).
 
-    ``op`` = [gamma(n), eps(n), lambda(n)].
+    ``op`` is laid out by :data:`NESO_PARAMS`.
     """
     n = y.shape[0]
     for i in range(n):
@@ -51,8 +56,8 @@ def eso_derivative(op, y, xh, usat, M0, C0, G0, L, rhs, acc, dxh):  # pragma: no
         rhs[i] = s
     ok = cholesky_solve(M0, rhs, L, acc)
     for i in range(n):
-        gam = op[i]
-        g = g_fal(y[i] - xh[i], op[2 * n + i], op[n + i])
+        gam = op[GAMMA * n + i]
+        g = g_fal(y[i] - xh[i], op[LAM * n + i], op[EPS * n + i])
         dxh[i] = xh[n + i] + 3.0 * gam * g
         dxh[n + i] = acc[i] + xh[2 * n + i] + 3.0 * gam * gam * g
         dxh[2 * n + i] = gam * gam * gam * g
@@ -80,7 +85,7 @@ class NESO:
         lam = vector("observer.lam", self.lam, n, positive=True)
         if np.any(lam >= 1.0):
             raise ValueError(f"observer.lam must satisfy 0 < lam < 1, got {self.lam}")
-        return np.concatenate([g, e, lam])
+        return NESO_PARAMS.pack(n, {"gamma": g, "eps": e, "lam": lam})
 
     def to_dict(self) -> dict:
         def plain(v):

@@ -6,7 +6,7 @@ import math
 from dataclasses import replace
 
 from ftoc.config import Scenario, SimConfig
-from ftoc.controllers import BC, FBCST, Proposed
+from ftoc.controllers import BC, FBCST, PPC, Proposed
 from ftoc.funnel import Funnel
 from ftoc.observers import NESO
 from ftoc.plant import ActuatorFault, ForceProfile, Friction, MeasurementNoise, Plant
@@ -58,7 +58,9 @@ def paper_controller(name: str, gamma: float = PAPER_GAMMA, n: int = 3):
         c = FBCST() if name == "FBCST" else Proposed(observer=NESO(gamma=gamma, eps=2.8,
                                                                    lam=0.91))
         return c if n == 3 else replace(c, K10=c.K10[0], K11=c.K11[0])
-    raise ValueError(f"unknown controller {name!r}: expected BC, FBCST or Proposed")
+    if name == "PPC":  # not in the paper: Bechlioulis and Rovithakis (2014), its defaults
+        return PPC()
+    raise ValueError(f"unknown controller {name!r}: expected BC, FBCST, Proposed or PPC")
 
 
 def paper_scenario(controller: str = "Proposed", *, noise: bool = False, noise_unit: str = "deg",

@@ -24,31 +24,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ftoc._jit import kernel, kernel_inline
+from ftoc.checks import vector
+from ftoc.layout import Layout
 from ftoc.robots.base import RobotModel
 from ftoc.robots.model import cholesky_solve, robot_all, robot_dynamics
-
-
-def vector(name: str, value, n: int, *, positive: bool = False, nonneg: bool = False,
-           allow_inf: bool = False) -> np.ndarray:
-    """A per-joint vector from a scalar or a length-n sequence, validated, naming ``name``."""
-    arr = np.asarray(value, dtype=float)
-    if arr.ndim == 0:
-        arr = np.full(n, float(arr))
-    if arr.ndim == 2 and arr.shape == (n, n):
-        if np.any(arr - np.diag(np.diag(arr))):
-            raise ValueError(f"{name} must be diagonal (the laws are per joint), got {value}")
-        arr = np.diag(arr).copy()
-    if arr.ndim != 1 or arr.shape[0] != n:
-        raise ValueError(f"{name} must be a scalar, a length-{n} vector or a diagonal "
-                         f"{n}x{n} matrix, got shape {np.shape(value)}")
-    finite = np.isfinite(arr) | (allow_inf & (arr == np.inf))
-    if not np.all(finite):
-        raise ValueError(f"{name} must be finite, got {value}")
-    if positive and np.any(arr <= 0):
-        raise ValueError(f"{name} must be > 0, got {value}")
-    if nonneg and np.any(arr < 0):
-        raise ValueError(f"{name} must be >= 0, got {value}")
-    return arr
 
 
 def _plain(v):
@@ -180,13 +159,12 @@ class MeasurementNoise:
 ENGINES = ("ftoc", "mujoco")
 
 
-# layout of the packed plant parameter vector
-def plant_layout(n: int) -> dict[str, slice]:
-    names = ["b", "c", "psi", "kappa", "umax"]
-    lay = {nm: slice(i * n, (i + 1) * n) for i, nm in enumerate(names)}
-    lay["onset"] = slice(5 * n, 5 * n + 1)
-    lay["sign"] = slice(5 * n + 1, 5 * n + 2)
-    return lay
+#: the packed plant parameter vector: friction b, c, psi; efficiency kappa; saturation umax
+#: (per joint); fault onset and force sign
+PLANT_PARAMS = Layout(per_joint=("b", "c", "psi", "kappa", "umax"), scalars=("onset", "sign"))
+FB, FC, FPSI, KAPPA, UMAX = PLANT_PARAMS.blocks()
+ONSET, FSIGN = PLANT_PARAMS.scalar_index()
+_NB = PLANT_PARAMS.nblocks
 
 
 @dataclass(frozen=True)
@@ -199,7 +177,7 @@ class Plant:
     friction, force, fault, noise : see the classes above; defaults switch each off.
     saturation : per-joint limit on |u| in N.m (> 0; ``inf`` for none). Eq. (35).
     engine : what integrates the true robot: ``"ftoc"`` (the compiled loop's closed-form
-        model) or ``"mujoco"`` (MuJoCo, :mod:`ftoc.mujoco_plant`; an Arm3 only).
+        model) or ``"mujoco"`` (MuJoCo, :mod:`ftoc.engines.mujoco`; an Arm3 only).
     """
 
     robot: RobotModel
@@ -220,7 +198,8 @@ class Plant:
         umax = vector("saturation", self.saturation, n, positive=True, allow_inf=True)
         ft, fv = self.force.arrays()
         self.noise.validate()
-        fp = np.concatenate([b, c, psi, kappa, umax, [self.fault.onset, float(self.force.sign)]])
+        fp = PLANT_PARAMS.pack(n, {"b": b, "c": c, "psi": psi, "kappa": kappa, "umax": umax,
+                                   "onset": self.fault.onset, "sign": float(self.force.sign)})
         return fp, ft, fv
 
     def to_dict(self) -> dict:
@@ -252,7 +231,7 @@ def saturate(pfp, u, usat):  # pragma: no cover - compiled
     n = u.shape[0]
     hit = 0
     for i in range(n):
-        lim = pfp[4 * n + i]
+        lim = pfp[UMAX * n + i]
         if u[i] > lim:
             usat[i] = lim
             hit += 1
@@ -281,12 +260,12 @@ def plant_accel(rk, rip, rfp, pfp, t, f, q, qd, usat, tau, M, C, G, p, J, L, rhs
         robot_all(rk, rip, rfp, q, qd, M, C, G, p, J)
     else:
         robot_dynamics(rk, rip, rfp, q, qd, M, C, G)
-    onset = pfp[5 * n]
-    sgn = pfp[5 * n + 1]
+    onset = pfp[_NB * n + ONSET]
+    sgn = pfp[_NB * n + FSIGN]
     for i in range(n):
-        kap = pfp[3 * n + i] if t >= onset else 1.0
+        kap = pfp[KAPPA * n + i] if t >= onset else 1.0
         tau[i] = kap * usat[i]
-        fr = pfp[i] * qd[i] + pfp[n + i] * math.tanh(qd[i] / pfp[2 * n + i])
+        fr = pfp[FB * n + i] * qd[i] + pfp[FC * n + i] * math.tanh(qd[i] / pfp[FPSI * n + i])
         s = tau[i] - G[i] - fr
         for j in range(n):
             s -= C[i, j] * qd[j]

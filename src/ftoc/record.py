@@ -30,6 +30,11 @@ STATUS_TEXT = {
 SIGNALS = ("q", "qd", "y", "xd", "e", "el", "eu", "u_cmd", "u_sat", "tau", "delta", "x3",
            "z", "alpha1", "xhat1", "xhat2", "xhat3")
 
+#: the columns of a logged row after its time: one block of ``n`` per signal
+LOG_COLUMNS = Layout(per_joint=SIGNALS)
+(LOG_Q, LOG_QD, LOG_Y, LOG_XD, LOG_E, LOG_EL, LOG_EU, LOG_UCMD, LOG_USAT, LOG_TAU, LOG_DELTA,
+ LOG_X3, LOG_Z, LOG_ALPHA1, LOG_XHAT1, LOG_XHAT2, LOG_XHAT3) = LOG_COLUMNS.blocks()
+
 #: the statistics vector an engine fills: per-joint blocks, then scalars
 STATS = Layout(
     per_joint=("sum_e2", "max_abs_e", "viol_steps", "max_ratio", "peak_u", "sat_steps",
@@ -37,6 +42,13 @@ STATS = Layout(
     scalars=("rms_count", "guard_evals", "first_guard_t", "evals", "status", "fail_step",
              "fail_index", "steps_done"),
 )
+
+
+(ST_SUM_E2, ST_MAX_ABS_E, ST_VIOL_STEPS, ST_MAX_RATIO, ST_PEAK_U, ST_SAT_STEPS, ST_GUARD_JOINT,
+ ST_PEAK_TAU) = STATS.blocks()
+(ST_RMS_COUNT, ST_GUARD_EVALS, ST_FIRST_GUARD_T, ST_EVALS, ST_STATUS, ST_FAIL_STEP,
+ ST_FAIL_INDEX, ST_STEPS_DONE) = STATS.scalar_index()
+_STB = STATS.nblocks
 
 
 def stats_layout(n: int) -> dict[str, slice]:

@@ -2,34 +2,26 @@
 
 from __future__ import annotations
 
-import time as _time
-
 from ftoc.config import Scenario
+from ftoc.engines import engine
 from ftoc.record import STATUS_OK, SimulationError
 from ftoc.result import Result
 
 
-def simulate(scenario: Scenario, *, raise_on_failure: bool = True) -> Result:
+def simulate(scenario: Scenario, *, raise_on_failure: bool = True, **engine_options) -> Result:
     """Run a scenario and return its :class:`~ftoc.result.Result`.
 
-    ``scenario.plant.engine`` picks who integrates the true robot: ``"ftoc"`` (the compiled
-    loop, :mod:`ftoc.simulator`) or ``"mujoco"`` (:mod:`ftoc.mujoco_plant`).
+    ``scenario.plant.engine`` picks who integrates the true robot (:mod:`ftoc.engines`):
+    ``"ftoc"``, the compiled loop, or ``"mujoco"``.
 
     Raises ``ValueError`` for bad input before anything runs, and :class:`SimulationError`
     (carrying the partial result) when the run meets numerical trouble, unless
-    ``raise_on_failure`` is False.
+    ``raise_on_failure`` is False.  ``engine_options`` go to the engine's ``run`` (for
+    example ``friction="applied"`` for MuJoCo, :func:`ftoc.engines.mujoco.run`).
     """
-    if scenario.plant.engine == "mujoco":  # lazy: MuJoCo is an optional dependency
-        from ftoc.mujoco_plant import simulate_mujoco
-
-        return simulate_mujoco(scenario, raise_on_failure=raise_on_failure)
-    from ftoc.simulator import _prepare, run_loop
-
-    args, log, stats = _prepare(scenario)
-    t_start = _time.perf_counter()
-    nlogged = run_loop(*args)
-    wall = _time.perf_counter() - t_start
-    res = Result.from_run(scenario, log[:nlogged], stats, wall)
+    raw = engine(scenario.plant.engine).run(scenario, **engine_options)
+    res = Result.from_run(scenario, raw.log, raw.stats, raw.wall)
+    res.metrics.update(raw.extra)
     if res.status != STATUS_OK and raise_on_failure:
         raise SimulationError(res.failure_message(), result=res)
     return res

@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from ftoc.config import Scenario, SimConfig
-from ftoc.controllers import FBCST
+from ftoc.controllers import CONTROLLERS, FBCST
 from ftoc.funnel import ExponentialBound, Funnel
 from ftoc.observers import NESO, LinearESO
 from ftoc.plant import ENGINES, ActuatorFault, ForceProfile, Friction, MeasurementNoise, Plant
@@ -43,7 +43,7 @@ __all__ = ["load_scenario", "scenario_from_dict", "scenario_to_toml", "read_docu
            "controller_for", "CONTROLLER_TYPES", "ROBOT_TYPES"]
 
 #: file spelling of each controller type -> name used by :func:`ftoc.paper.paper_controller`
-CONTROLLER_TYPES = {"bc": "BC", "fbcst": "FBCST", "proposed": "Proposed"}
+CONTROLLER_TYPES = {typ: cls.name for typ, cls in CONTROLLERS.items()}
 
 _NONFINITE = {"inf": math.inf, "+inf": math.inf, "-inf": -math.inf, "nan": math.nan,
               "infinity": math.inf, "+infinity": math.inf, "-infinity": -math.inf}
@@ -369,10 +369,14 @@ def _funnel(value: Any, n: int) -> Funnel:
 
 
 # --- controller ----------------------------------------------------------------------------
-_FBCST_KEYS = {"K10": "gain", "K11": "gain", "K20": "gain", "K21": "gain", "beta": "gain",
-               "z_reg": "number", "guard": "number", "alpha_dot": "string"}
-_CONTROLLER_KEYS = {"bc": {"K1": "gain", "K2": "gain"}, "fbcst": _FBCST_KEYS,
-                    "proposed": {**_FBCST_KEYS, "observer": "table"}}
+_FBCST_KEYS = FBCST.FILE_KEYS
+
+
+def _choices(names) -> str:
+    """'a', 'b' or 'c'."""
+    q = [f"'{x}'" for x in names]
+    return q[0] if len(q) == 1 else ", ".join(q[:-1]) + " or " + q[-1]
+_CONTROLLER_KEYS = {typ: cls.FILE_KEYS for typ, cls in CONTROLLERS.items()}
 
 
 def _observer(value: Any, base: NESO) -> NESO:
@@ -397,7 +401,7 @@ def _controller(value: Any, n: int):
     d = _table(value, path)
     typ = _get(d, "type", path, _string, required=True)
     if typ.lower() not in CONTROLLER_TYPES:
-        raise ValueError(f"controller.type must be 'bc', 'fbcst' or 'proposed', got {typ!r}")
+        raise ValueError(f"controller.type must be {_choices(CONTROLLER_TYPES)}, got {typ!r}")
     typ = typ.lower()
     spec = _CONTROLLER_KEYS[typ]
     _check_keys(d, path, ("type", *spec))
@@ -434,7 +438,7 @@ def controller_for(kind: str, current=None, n: int = 3):
 
     kind = kind.lower()
     if kind not in CONTROLLER_TYPES:
-        raise ValueError(f"controller must be 'bc', 'fbcst' or 'proposed', got {kind!r}")
+        raise ValueError(f"controller must be {_choices(CONTROLLER_TYPES)}, got {kind!r}")
     new = paper_controller(CONTROLLER_TYPES[kind], n=n)
     if current is None:
         return new

@@ -7,7 +7,7 @@
         u = ctrl.step(t, q_measured)          # (+ qd_measured for BC and FBCST)
 
 Each call runs the same compiled kernel the sampled simulator uses
-(:func:`ftoc.simulator.sample_controller`): the law on the measurement, the saturation, and
+(:func:`ftoc.loop.sample_controller`): the law on the measurement, the saturation, and
 one forward-Euler step of the NESO over the declared period.  The object holds the
 controller's state (observer, backward-difference memory); the configuration stays immutable.
 """
@@ -18,12 +18,12 @@ import math
 
 import numpy as np
 
-from ftoc.controllers.base import Controller, Proposed
+from ftoc.checks import vector
+from ftoc.controllers import Controller
 from ftoc.funnel import FUNNEL_TABLE, Funnel
-from ftoc.plant import vector
+from ftoc.loop import controller_model, new_data, sample_controller
 from ftoc.reference import REF_TABLE, Reference
 from ftoc.robots.base import RobotModel
-from ftoc.simulator import sample_controller
 
 
 class SteppingController:
@@ -53,32 +53,20 @@ class SteppingController:
         self.funnel = funnel
         self.sample_period = float(sample_period)
         self.n = n
-        cp = controller.compile(n)
         umax = vector("saturation", saturation, n, positive=True, allow_inf=True)
-        pfp = np.concatenate([np.zeros(2 * n), np.ones(2 * n), umax, [0.0, 1.0]])
-        self._has_obs = isinstance(controller, Proposed)
+        self._model = controller_model(controller, robot, reference, funnel, umax, n=n)
+        self._has_obs = controller.has_observer
         self._needs_velocity = not self._has_obs
         self._ref_table = reference.kind == REF_TABLE
         self._fun_table = funnel.kind == FUNNEL_TABLE
-        rk, rip, rfp, rtab = reference.compile(np.zeros(1))
-        fk, ffp, ftab = funnel.compile(n, np.zeros(1))
-        op = cp[5 * n + 3:] if self._has_obs else cp[:1]
-        self._rtab = rtab
-        self._ftab = ftab
-        self._models = (robot.kind, robot.iparams, robot.fparams, robot.kind, robot.iparams,
-                        robot.fparams, pfp, np.array([np.inf]), np.zeros((1, 3)),
-                        np.zeros((1, n)), rk, rip, rfp, rtab, fk, ffp, ftab, controller.kind, cp,
-                        op, self._has_obs)
-        e = np.empty
-        self._mem = np.zeros((2, n + 1))
-        self._dxh = np.zeros(3 * n)
-        self._z = np.full(n, np.nan)
-        self._alpha = np.full(n, np.nan)
-        self._gflag = np.zeros(n, dtype=np.bool_)
-        self._bufs = (np.zeros(n), np.zeros(3), self._mem, e((4, n)), e((6, n)), e(n), e(n),
-                      e(3 * n), self._dxh, e(n), e(n), e(n), e(n), e(n), e((n, n)), e((n, n)),
-                      e(n), e(3), e((3, n)), np.zeros((n, n)), e(n), e(n), e((n, n)),
-                      e((n, n)), e(n), e(n), self._z, e(n), self._alpha, e(n), self._gflag)
+        self._rtab = self._model.ref_tab
+        self._ftab = self._model.fun_tab
+        self._data = new_data(n, 2 * n)
+        self._mem = self._data.mem
+        self._dxh = self._data.dxh
+        self._z = self._data.z
+        self._alpha = self._data.alpha
+        self._gflag = self._data.gflag
         self.xhat = np.zeros(3 * n)
         self.u_cmd = np.zeros(n)
         self.u = np.zeros(n)
@@ -141,8 +129,8 @@ class SteppingController:
             qd = self._qd0
         if self._ref_table or self._fun_table:
             self._tabulate(t)
-        status, guarded, bad = sample_controller(t, 0, y, qd, self.xhat, self._models,
-                                                 self._bufs, self.u_cmd, self.u)
+        status, guarded, bad = sample_controller(t, 0, y, qd, self.xhat, self._model,
+                                                 self._data, self.u_cmd, self.u)
         if status != 0:
             raise RuntimeError(f"controller failed at t = {t} (status {status}, joint {bad})")
         if self._has_obs:

@@ -17,14 +17,94 @@ beta max(|z|, z_reg)^(beta - 1) z' (``z_reg`` default 1e-6, see docs/reproductio
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+import numpy as np
 
 from ftoc._jit import kernel, kernel_inline
+from ftoc.controllers.common import Gain, plain, vector
 from ftoc.funnel import guard_error, transform
+from ftoc.layout import Layout
 
-# offsets into the FBCST parameter vector (n = number of joints):
-# [K10(n), K11(n), K20(n), K21(n), beta(n), z_reg, guard, alpha_mode]
+#: FBCST's (and the proposed controller's) parameter vector
+FBCST_PARAMS = Layout(per_joint=("K10", "K11", "K20", "K21", "beta"),
+                      scalars=("z_reg", "guard", "alpha_mode"))
+K10, K11, K20, K21, BETA = FBCST_PARAMS.blocks()
+Z_REG, GUARD, ALPHA_MODE = FBCST_PARAMS.scalar_index()
+_NB = FBCST_PARAMS.nblocks
+
+#: values of ``alpha_mode``
 ALPHA_ANALYTIC = 0
 ALPHA_BACKWARD = 1
+#: the kind tag of the dispatch kernel
+CTRL_FBCST = 1
+
+
+@dataclass(frozen=True)
+class FBCST:
+    """Full-state finite-time controller of eqs. (29)-(30) with the paper's gains by default.
+
+    Parameters
+    ----------
+    K10, K11, K20, K21 : positive gains (per joint).
+    beta : fractional exponent, 0 < beta < 1 (scalar or per joint).
+    z_reg : floor on |z| in the singular term beta |z|^(beta-1) z' of alpha1' (> 0).
+    guard : the measured error is kept at least ``guard`` times the funnel width inside the
+        bounds before the transformation (0 < guard < 0.5); every such evaluation is counted.
+    alpha_dot : ``"analytic"`` (chain rule) or ``"backward"`` (backward difference).
+    """
+
+    K10: Gain = (15.0, 25.0, 20.0)
+    K11: Gain = (30.0, 50.0, 40.0)
+    K20: Gain = 15.0
+    K21: Gain = 60.0
+    beta: float | Sequence[float] = 7.0 / 9.0
+    z_reg: float = 1e-6
+    guard: float = 1e-3
+    alpha_dot: str = "analytic"
+    #: scenario-file keys and their kind (parsed by :mod:`ftoc.scenario`)
+    FILE_KEYS: ClassVar[dict[str, str]] = {"K10": "gain", "K11": "gain", "K20": "gain",
+                                          "K21": "gain", "beta": "gain", "z_reg": "number",
+                                          "guard": "number", "alpha_dot": "string"}
+    kind: int = field(default=CTRL_FBCST, init=False, repr=False)
+    name: str = field(default="FBCST", init=False, repr=False)
+
+    def compile(self, n: int) -> np.ndarray:
+        b = vector("controller.beta", self.beta, n, positive=True)
+        if np.any(b >= 1.0):
+            raise ValueError(f"controller.beta must satisfy 0 < beta < 1, got {self.beta}")
+        if not (math.isfinite(self.z_reg) and self.z_reg > 0):
+            raise ValueError(f"controller.z_reg must be finite and > 0, got {self.z_reg}")
+        if not (0.0 < self.guard < 0.5):
+            raise ValueError(f"controller.guard must satisfy 0 < guard < 0.5, got {self.guard}")
+        modes = {"analytic": ALPHA_ANALYTIC, "backward": ALPHA_BACKWARD}
+        if self.alpha_dot not in modes:
+            raise ValueError(f"controller.alpha_dot must be 'analytic' or 'backward', "
+                             f"got {self.alpha_dot!r}")
+        vals = {k: vector(f"controller.{k}", getattr(self, k), n, positive=True)
+                for k in ("K10", "K11", "K20", "K21")}
+        return FBCST_PARAMS.pack(n, {**vals, "beta": b, "z_reg": self.z_reg,
+                                     "guard": self.guard,
+                                     "alpha_mode": modes[self.alpha_dot]})
+
+    def state_size(self, n: int) -> int:
+        return 0
+
+    @property
+    def uses_funnel(self) -> bool:
+        return True
+
+    @property
+    def has_observer(self) -> bool:
+        return False
+
+    def to_dict(self) -> dict:
+        return {"type": "fbcst", "K10": plain(self.K10), "K11": plain(self.K11),
+                "K20": plain(self.K20), "K21": plain(self.K21), "beta": plain(self.beta),
+                "z_reg": self.z_reg, "guard": self.guard, "alpha_dot": self.alpha_dot}
+
 
 
 @kernel
@@ -42,14 +122,14 @@ def virtual_control(cp, t, y, v, ref, bnd, mem, z, phi, alpha, alphad, gflag):  
     (t, alpha1) of the previous step (backward difference), row 1 the candidate.
     """
     n = y.shape[0]
-    zreg = cp[5 * n]
-    margin = cp[5 * n + 1]
-    mode = cp[5 * n + 2]
+    zreg = cp[_NB * n + Z_REG]
+    margin = cp[_NB * n + GUARD]
+    mode = cp[_NB * n + ALPHA_MODE]
     guarded = 0
     for i in range(n):
-        k10 = cp[i]
-        k11 = cp[n + i]
-        beta = cp[4 * n + i]
+        k10 = cp[K10 * n + i]
+        k11 = cp[K11 * n + i]
+        beta = cp[BETA * n + i]
         xdd = ref[1, i]
         el = bnd[0, i]
         eld = bnd[1, i]
@@ -98,7 +178,7 @@ def fbcst_law(cp, v, z, phi, alpha, alphad, M0, C0, G0, u):  # pragma: no cover 
     n = v.shape[0]
     for i in range(n):
         e2 = v[i] - alpha[i]
-        s = -phi[i] * z[i] - cp[2 * n + i] * e2 - cp[3 * n + i] * spow(e2, cp[4 * n + i])
+        s = -phi[i] * z[i] - cp[K20 * n + i] * e2 - cp[K21 * n + i] * spow(e2, cp[BETA * n + i])
         s += G0[i]
         for j in range(n):
             s += C0[i, j] * alpha[j] + M0[i, j] * alphad[j]

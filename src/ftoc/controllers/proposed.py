@@ -10,8 +10,51 @@ Only the measured position x1 is fed back.
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+import numpy as np
+
 from ftoc._jit import kernel
-from ftoc.controllers.fbcst import fbcst_law
+from ftoc.controllers.fbcst import FBCST, fbcst_law
+from ftoc.observers import NESO
+
+#: the kind tag of the dispatch kernel
+CTRL_PROPOSED = 2
+
+
+@dataclass(frozen=True)
+class Proposed(FBCST):
+    """Output-feedback controller of eqs. (33)-(34): FBCST's law on the NESO's estimates."""
+
+    observer: NESO = field(default_factory=NESO)
+    #: scenario-file keys and their kind (parsed by :mod:`ftoc.scenario`)
+    FILE_KEYS: ClassVar[dict[str, str]] = {**FBCST.FILE_KEYS, "observer": "table"}
+    kind: int = field(default=CTRL_PROPOSED, init=False, repr=False)
+    name: str = field(default="Proposed", init=False, repr=False)
+
+    def compile(self, n: int) -> np.ndarray:
+        """FBCST's parameter vector (the observer is validated too; see observer_params)."""
+        self.observer.compile(n)
+        return super().compile(n)
+
+    def observer_params(self, n: int) -> np.ndarray:
+        """The NESO's parameter vector (:data:`ftoc.observers.NESO_PARAMS`)."""
+        return self.observer.compile(n)
+
+    @property
+    def has_observer(self) -> bool:
+        return True
+
+    def state_size(self, n: int) -> int:
+        return 3 * n
+
+    def to_dict(self) -> dict:
+        d = super().to_dict()
+        d["type"] = "proposed"
+        d["observer"] = self.observer.to_dict()
+        return d
+
 
 
 @kernel

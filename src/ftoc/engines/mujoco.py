@@ -46,7 +46,6 @@ worst of 200 random states of a rod arm).
 
 from __future__ import annotations
 
-import inspect
 import math
 import time as _time
 
@@ -54,16 +53,17 @@ import numpy as np
 from numba import njit
 
 from ftoc._jit import kernel
+from ftoc._optional import require
 from ftoc.config import Scenario
 from ftoc.funnel import funnel_eval
-from ftoc.plant import Plant, plant_layout
-from ftoc.record import SIGNALS, STATUS_OK, SimulationError, stats_layout
+from ftoc.loop import prepare
+from ftoc.plant import PLANT_PARAMS, Plant
+from ftoc.record import SIGNALS, STATUS_OK, RawRun, stats_layout
 from ftoc.reference import reference_eval
 from ftoc.robots.arm3 import Arm3
 from ftoc.robots.model import cholesky_solve, robot_dynamics
-from ftoc.simulator import _prepare, run_loop
 
-__all__ = ["FRICTION_MODES", "POINT_INERTIA", "MujocoArm", "arm3_mjcf", "simulate_mujoco",
+__all__ = ["FRICTION_MODES", "POINT_INERTIA", "MujocoArm", "arm3_mjcf", "run",
            "step_statistics"]
 
 #: how the friction of eq. (1) is applied: viscous part as MuJoCo joint damping (per RK4
@@ -193,7 +193,7 @@ class MujocoArm:
     """
 
     def __init__(self, plant: Plant, dt: float, friction: str = "damping"):
-        import mujoco
+        mujoco = require("mujoco", "mujoco", "the MuJoCo plant engine")
 
         if not isinstance(plant.robot, Arm3):
             raise ValueError("plant.engine = 'mujoco' models the 3-DOF Arm3 only; the true "
@@ -208,7 +208,7 @@ class MujocoArm:
         self.dt = float(dt)
         n = 3
         pfp, self.force_times, self.force_values = plant.compile()
-        lay = plant_layout(n)
+        lay = PLANT_PARAMS.slices(n)
         b = pfp[lay["b"]].copy()
         self.c = pfp[lay["c"]].copy()
         self.psi = pfp[lay["psi"]].copy()
@@ -314,9 +314,9 @@ def step_statistics(n: int, e, el, eu, u_cmd, umax, rms_k0: int, rms_k1: int,
                     sample_t, sample_guarded, sample_flags, status: int = 0,
                     fail_step: int = -1, fail_index: int = -1,
                     steps_done: int | None = None, tau=None) -> np.ndarray:
-    """Fill :func:`ftoc.simulator.stats_layout`'s vector from per-step arrays (vectorised).
+    """Fill :data:`ftoc.record.STATS`' vector from per-step arrays (vectorised).
 
-    Same definitions as the compiled loop (:func:`ftoc.simulator._integrate`), so that
+    Same definitions as the compiled loop (:func:`ftoc.engines.native.integrate`), so that
     :meth:`ftoc.result.Result.from_run` turns either into the same metrics.
 
     Parameters
@@ -446,7 +446,7 @@ def _loop(arm: MujocoArm, ctrl, rec: _Records, nsteps: int, sub: int, log_every:
     controller failure stops the loop at its step (status 3: non-finite command, 2: the
     observer's nominal mass matrix not positive definite).
     """
-    import mujoco
+    mujoco = require("mujoco", "mujoco", "the MuJoCo plant engine")
 
     n = ctrl.n
     dt = arm.dt
@@ -507,14 +507,13 @@ def _loop(arm: MujocoArm, ctrl, rec: _Records, nsteps: int, sub: int, log_every:
     return k, STATUS_OK, -1, -1, s, li
 
 
-def simulate_mujoco(scenario: Scenario, *, raise_on_failure: bool = True,
-                    friction: str = "damping"):
-    """Run a scenario with MuJoCo as the plant; return a :class:`~ftoc.result.Result`.
+def run(scenario: Scenario, *, friction: str = "damping") -> RawRun:
+    """Run a scenario with MuJoCo as the plant (the engine contract of :mod:`ftoc.engines`).
 
     The controller runs through :class:`~ftoc.stepping.SteppingController` at the scenario's
     sample period (zero-order hold); ``timing = "continuous"`` runs it at every step ``dt``
     (MuJoCo can only run a sampled controller).  Signals and metrics are those of
-    :func:`ftoc.simulator.simulate` (same keys, same definitions and RMS window); ``delta``
+    :mod:`ftoc.engines.native` (same keys, same definitions and RMS window); ``delta``
     and ``x3`` use MuJoCo's acceleration at the step start with the nominal model.  The
     metrics add ``engine``, ``mujoco_version``, ``friction_mode`` and ``controller_period``.
 
@@ -522,28 +521,26 @@ def simulate_mujoco(scenario: Scenario, *, raise_on_failure: bool = True,
     ----------
     scenario : Scenario
         Its true robot (``plant.robot``) must be an :class:`~ftoc.robots.arm3.Arm3`.
-    raise_on_failure : bool
-        Raise :class:`~ftoc.simulator.SimulationError` (with the partial result) when the
-        state or the command becomes non-finite; otherwise return the partial result.
     friction : {"damping", "applied"}
         See :class:`MujocoArm`.
 
     Returns
     -------
-    Result
+    RawRun
+        The log and statistics (a non-finite state or command stops the run; the status says
+        so, and :func:`ftoc.simulate` raises or returns the partial result).
     """
-    import mujoco
-
-    from ftoc.result import Result
+    mujoco = require("mujoco", "mujoco", "the MuJoCo plant engine")
     from ftoc.stepping import SteppingController
 
     sc = scenario
-    # the compiled loop's validation, noise table, initial state and log layout, by name
-    args, log, _ = _prepare(sc)
-    a = dict(zip(inspect.signature(run_loop.py_func).parameters, args, strict=True))
-    nsteps, dt, log_every = a["nsteps"], a["dt"], a["log_every"]
-    noise_tab, hold_steps, x0 = a["noise"], a["hold_steps"], a["x0"]
-    sub = max(a["sub"], 1)  # continuous timing: the controller samples at every step
+    # the shared validation, noise table, initial state and log layout
+    pr = prepare(sc)
+    mdl = pr.model
+    log = pr.new_log()
+    nsteps, dt, log_every = pr.nsteps, pr.dt, pr.log_every
+    noise_tab, hold_steps, x0 = mdl.noise, pr.hold_steps, pr.x0
+    sub = max(pr.sub, 1)  # continuous timing: the controller samples at every step
     n = sc.robot.n
     arm = MujocoArm(sc.plant, dt, friction=friction)
     ctrl = SteppingController(sc.controller, sc.robot, sc.reference, sc.funnel,
@@ -567,7 +564,8 @@ def simulate_mujoco(scenario: Scenario, *, raise_on_failure: bool = True,
         fail_index = int(np.argmin(finite[r]))
     # statistics over the steps, in the compiled loop's layout
     xd, el, eu = (np.empty((K, n)) for _ in range(3))
-    _tabulate(a["rk"], a["rip"], a["rfp"], a["rtab"], a["fk"], a["ffp"], a["ftab"], dt, K,
+    _tabulate(mdl.ref_kind, mdl.ref_ip, mdl.ref_fp, mdl.ref_tab, mdl.fun_kind, mdl.fun_fp,
+              mdl.fun_tab, dt, K,
               xd, el, eu)
     e = rec.q[:K] - xd
     ksamp = np.arange(K) // sub
@@ -575,8 +573,8 @@ def simulate_mujoco(scenario: Scenario, *, raise_on_failure: bool = True,
     ucmd_k = rec.u_sample[ksamp]
     kap = np.where((np.arange(K) * dt >= arm.onset)[:, None], arm.kappa, 1.0)
     tau_k = kap * np.clip(ucmd_k, -arm.umax, arm.umax)
-    stats = step_statistics(n, e, el, eu, ucmd_k, arm.umax, a["rms_k0"],
-                            a["rms_k1"], np.arange(nsamp) * sub * dt, rec.guarded[:nsamp],
+    stats = step_statistics(n, e, el, eu, ucmd_k, arm.umax, pr.rms_k0,
+                            pr.rms_k1, np.arange(nsamp) * sub * dt, rec.guarded[:nsamp],
                             rec.flags[:nsamp], status, fail_step, fail_index, steps_done,
                             tau=tau_k)
     # logged signals, in the compiled loop's layout
@@ -588,13 +586,13 @@ def simulate_mujoco(scenario: Scenario, *, raise_on_failure: bool = True,
     ok = np.all(np.isfinite(qdd), axis=1)
     if np.any(ok):
         dd, xx = np.empty((int(ok.sum()), n)), np.empty((int(ok.sum()), n))
-        _disturbance(a["nk"], a["nip"], a["nfp"], q[ok], qd[ok], qdd[ok], usat[ok], dd, xx)
+        _disturbance(mdl.nom_kind, mdl.nom_ip, mdl.nom_fp, q[ok], qd[ok], qdd[ok], usat[ok], dd, xx)
         delta[ok], x3[ok] = dd, xx
     cols = {"q": q, "qd": qd, "y": q + noise_tab[kl // hold_steps], "xd": xd[kl],
             "e": e[kl], "el": el[kl], "eu": eu[kl], "u_cmd": rec.u_cmd[:nrows], "u_sat": usat,
             "tau": rec.tau[:nrows], "delta": delta, "x3": x3, "z": rec.z[:nrows],
             "alpha1": rec.alpha1[:nrows]}
-    if a["has_obs"]:
+    if mdl.has_obs:
         for r in range(3):
             cols[f"xhat{r + 1}"] = rec.xhat[:nrows, r * n:(r + 1) * n]
     log = log[:nrows]
@@ -602,9 +600,6 @@ def simulate_mujoco(scenario: Scenario, *, raise_on_failure: bool = True,
     for j, name in enumerate(SIGNALS):
         if name in cols:
             log[:, 1 + j * n:1 + (j + 1) * n] = cols[name]
-    res = Result.from_run(sc, log, stats, wall)
-    res.metrics.update(engine="mujoco", mujoco_version=mujoco.__version__,
-                       friction_mode=friction, controller_period=sub * dt)
-    if res.status != STATUS_OK and raise_on_failure:
-        raise SimulationError(res.failure_message(), result=res)
-    return res
+    return RawRun(log=log, stats=stats, wall=wall,
+                  extra={"engine": "mujoco", "mujoco_version": mujoco.__version__,
+                         "friction_mode": friction, "controller_period": sub * dt})

@@ -1,0 +1,145 @@
+"""Low-complexity prescribed-performance control (PPC) of Bechlioulis and Rovithakis.
+
+C. P. Bechlioulis, G. A. Rovithakis, "A low-complexity global approximation-free control
+scheme with prescribed performance for unknown pure feedback systems", Automatica 50(4),
+1217-1226, 2014.  Its form for second-order (Euler-Lagrange) systems, per joint i:
+
+    xi1 = (2 e - (eu + el)) / (eu - el),   e = x1 - xd            normalised error in (-1, 1)
+    eps1 = T(xi1) = ln((1 + xi1) / (1 - xi1)),    alpha = -k1 eps1      (velocity demand)
+    xi2 = (x2 - alpha) / rho2(t),  rho2(t) = (rho2_0 - rho2_inf) exp(-l2 t) + rho2_inf
+    u = -k2 T(xi2)
+
+with the funnel's bounds ``el(t) < e < eu(t)`` as the first performance function (for the
+symmetric bounds of Section IV, ``xi1 = e / rho1``) and ``rho2`` the second one, on the
+velocity error.  It needs no model, no observer and no derivative of the bounds: it is the
+best-known peer of the paper's method for the same constraint problem.  Full-state feedback:
+x1 is the measured position, x2 the measured velocity.  As in the original, there is no
+feedforward of xd'.
+
+If noise or a finite step pushes a normalised error to the edge of (-1, 1), it is kept
+``guard`` inside it before the logarithm (``|xi| <= 1 - guard``); every such evaluation is
+counted, as for FBCST.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+import numpy as np
+
+from ftoc._jit import kernel
+from ftoc.controllers.common import Gain, plain, vector
+from ftoc.layout import Layout
+
+#: PPC's parameter vector
+PPC_PARAMS = Layout(per_joint=("k1", "k2", "rho2_0", "rho2_inf", "l2"), scalars=("guard",))
+PK1, PK2, RHO2_0, RHO2_INF, L2 = PPC_PARAMS.blocks()
+(PGUARD,) = PPC_PARAMS.scalar_index()
+_NB = PPC_PARAMS.nblocks
+#: the kind tag of the dispatch kernel
+CTRL_PPC = 3
+
+
+@dataclass(frozen=True)
+class PPC:
+    """Low-complexity prescribed-performance controller (Bechlioulis and Rovithakis, 2014).
+
+    Parameters
+    ----------
+    k1 : gain of the velocity demand alpha = -k1 T(xi1) (> 0, per joint), in rad/s.
+    k2 : gain of the torque u = -k2 T(xi2) (> 0, per joint), in N.m.
+    rho2_0, rho2_inf : initial and final width of the velocity-error bound rho2(t), rad/s
+        (0 < rho2_inf <= rho2_0); rho2_0 must exceed the initial |x2 - alpha|.
+    l2 : decay rate of rho2 (>= 0), 1/s.
+    guard : normalised errors are kept within 1 - guard of the edge (0 < guard < 0.5).
+    """
+
+    k1: Gain = 5.0
+    k2: Gain = 100.0
+    rho2_0: float | Sequence[float] = 20.0
+    rho2_inf: float | Sequence[float] = 2.0
+    l2: float | Sequence[float] = 1.0
+    guard: float = 1e-3
+    #: scenario-file keys and their kind (parsed by :mod:`ftoc.scenario`)
+    FILE_KEYS: ClassVar[dict[str, str]] = {"k1": "gain", "k2": "gain", "rho2_0": "gain",
+                                          "rho2_inf": "gain", "l2": "gain", "guard": "number"}
+    kind: int = field(default=CTRL_PPC, init=False, repr=False)
+    name: str = field(default="PPC", init=False, repr=False)
+
+    def compile(self, n: int) -> np.ndarray:
+        vals = {k: vector(f"controller.{k}", getattr(self, k), n, positive=True)
+                for k in ("k1", "k2", "rho2_0", "rho2_inf")}
+        vals["l2"] = vector("controller.l2", self.l2, n, nonneg=True)
+        if np.any(vals["rho2_inf"] > vals["rho2_0"]):
+            raise ValueError(f"controller.rho2_inf must be <= controller.rho2_0, got "
+                             f"{self.rho2_inf} > {self.rho2_0}")
+        if not (0.0 < self.guard < 0.5):
+            raise ValueError(f"controller.guard must satisfy 0 < guard < 0.5, got {self.guard}")
+        return PPC_PARAMS.pack(n, {**vals, "guard": self.guard})
+
+    def state_size(self, n: int) -> int:
+        return 0
+
+    @property
+    def uses_funnel(self) -> bool:
+        return True
+
+    @property
+    def has_observer(self) -> bool:
+        return False
+
+    def to_dict(self) -> dict:
+        return {"type": "ppc", "k1": plain(self.k1), "k2": plain(self.k2),
+                "rho2_0": plain(self.rho2_0), "rho2_inf": plain(self.rho2_inf),
+                "l2": plain(self.l2), "guard": self.guard}
+
+
+@kernel
+def log_transform(xi):  # pragma: no cover - compiled
+    """T(xi) = ln((1 + xi) / (1 - xi)), the transformation of the normalised error."""
+    return math.log((1.0 + xi) / (1.0 - xi))
+
+
+@kernel
+def ppc_law(cp, t, y, v, ref, bnd, z, alpha, gflag, u):  # pragma: no cover - compiled
+    """PPC torque into u; ``cp`` laid out by :data:`PPC_PARAMS`. Returns the guarded count.
+
+    ``z`` receives eps1 = T(xi1) and ``alpha`` the velocity demand, for the log.
+    """
+    n = y.shape[0]
+    lim = 1.0 - cp[_NB * n + PGUARD]
+    guarded = 0
+    for i in range(n):
+        el = bnd[0, i]
+        eu = bnd[3, i]
+        e = y[i] - ref[0, i]
+        xi1 = (2.0 * e - (eu + el)) / (eu - el)
+        g = False
+        if xi1 > lim:
+            xi1 = lim
+            g = True
+        elif xi1 < -lim:
+            xi1 = -lim
+            g = True
+        eps1 = log_transform(xi1)
+        al = -cp[PK1 * n + i] * eps1
+        r0 = cp[RHO2_0 * n + i]
+        ri = cp[RHO2_INF * n + i]
+        rho2 = (r0 - ri) * math.exp(-cp[L2 * n + i] * t) + ri
+        xi2 = (v[i] - al) / rho2
+        if xi2 > lim:
+            xi2 = lim
+            g = True
+        elif xi2 < -lim:
+            xi2 = -lim
+            g = True
+        gflag[i] = g
+        if g:
+            guarded += 1
+        z[i] = eps1
+        alpha[i] = al
+        u[i] = -cp[PK2 * n + i] * log_transform(xi2)
+    return guarded

@@ -1,0 +1,281 @@
+"""The closed loop's compiled model/data pair and the controller step every engine shares.
+
+As in MuJoCo and Pinocchio, what a run needs is split into an immutable *model* and a mutable
+*data*, both named bundles that numba compiles (``typing.NamedTuple`` of arrays):
+
+* :class:`LoopModel`: every parameter vector and table of a scenario (true and nominal robot,
+  plant, noise, reference, bounds, controller, observer), built by :func:`prepare`;
+* :class:`LoopData`: the state and every work buffer, allocated once per run by
+  :func:`new_data` (kernels never allocate).
+
+:func:`control_at` evaluates the controller at one instant (law, saturation, observer
+derivative) and :func:`sample_controller` takes one controller sample; the native engine's
+continuous and sampled timings, the MuJoCo engine and :class:`ftoc.stepping.SteppingController`
+all run these same kernels.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from ftoc._jit import kernel, kernel_inline
+from ftoc.config import Scenario, multiple_of_dt
+from ftoc.controllers import CONTROLLERS
+from ftoc.controllers.dispatch import control_eval
+from ftoc.funnel import funnel_eval
+from ftoc.observers import eso_derivative
+from ftoc.plant import saturate
+from ftoc.record import SIGNALS, STATS
+from ftoc.reference import reference_eval
+
+
+class LoopModel(NamedTuple):
+    """The compiled form of a scenario: read-only parameter vectors and tables."""
+
+    true_kind: int  # the plant's true robot: kind, integer and float parameters
+    true_ip: np.ndarray
+    true_fp: np.ndarray
+    nom_kind: int  # the controller's nominal robot
+    nom_ip: np.ndarray
+    nom_fp: np.ndarray
+    plant_p: np.ndarray  # ftoc.plant.PLANT_PARAMS
+    force_t: np.ndarray  # force switch times (s) and values (N, base frame)
+    force_v: np.ndarray
+    noise: np.ndarray  # measurement noise samples (rad), one row per hold
+    ref_kind: int  # reference: kind, parameters, half-step table
+    ref_ip: np.ndarray
+    ref_fp: np.ndarray
+    ref_tab: np.ndarray
+    fun_kind: int  # bounds: kind, parameters, half-step table
+    fun_fp: np.ndarray
+    fun_tab: np.ndarray
+    ctrl_kind: int  # controller: kind and parameters (its module's layout)
+    ctrl_p: np.ndarray
+    obs_p: np.ndarray  # observer parameters (ftoc.observers.NESO_PARAMS)
+    has_obs: bool
+
+
+class LoopData(NamedTuple):
+    """The mutable state and work buffers of one run (allocated by :func:`new_data`)."""
+
+    X: np.ndarray  # integrated state [q, qd, xhat]
+    Xs: np.ndarray  # stage state
+    K: np.ndarray  # (4, nx) RK4 stage derivatives
+    usat_hold: np.ndarray  # sampled timing: the held (saturated) command
+    ucmd_hold: np.ndarray  # and the held raw command
+    f: np.ndarray  # end-effector force at the step start
+    mem: np.ndarray  # (2, n + 1) backward-difference memory of alpha1
+    ref: np.ndarray  # (4, n) xd and its derivatives
+    bnd: np.ndarray  # (6, n) bounds and their derivatives
+    q: np.ndarray
+    qd: np.ndarray
+    xh: np.ndarray  # observer state (3n)
+    dxh: np.ndarray  # its derivative
+    y: np.ndarray  # measured position
+    ucmd: np.ndarray
+    usat: np.ndarray
+    tau: np.ndarray  # applied torque
+    qdd: np.ndarray
+    M: np.ndarray  # true robot
+    C: np.ndarray
+    G: np.ndarray
+    p: np.ndarray
+    J: np.ndarray
+    L: np.ndarray  # Cholesky scratch
+    rhs: np.ndarray
+    acc: np.ndarray
+    M0: np.ndarray  # nominal robot at the measurement
+    C0: np.ndarray
+    G0: np.ndarray
+    Mt: np.ndarray  # nominal robot at the true state (logged disturbance)
+    Ct: np.ndarray
+    Gt: np.ndarray
+    v: np.ndarray  # the velocity the law uses
+    z: np.ndarray
+    phi: np.ndarray
+    alpha: np.ndarray
+    alphad: np.ndarray
+    gflag: np.ndarray  # per joint: the last evaluation guarded it
+    prog: np.ndarray  # int64 progress: [next step, logged rows, status, fail step, fail index]
+
+
+#: entries of ``LoopData.prog``
+PROG_NEXT, PROG_LOGGED, PROG_STATUS, PROG_FAIL_STEP, PROG_FAIL_INDEX = range(5)
+
+
+def new_data(n: int, nx: int, x0: np.ndarray | None = None) -> LoopData:
+    """Zeroed work buffers for ``n`` joints and an integrated state of size ``nx``."""
+    e = np.empty
+    mem = np.zeros((2, n + 1))
+    mem[0, 0] = -np.inf
+    X = np.zeros(nx) if x0 is None else np.array(x0, dtype=float)
+    prog = np.zeros(5, dtype=np.int64)
+    prog[PROG_FAIL_STEP] = -1
+    prog[PROG_FAIL_INDEX] = -1
+    return LoopData(
+        X=X, Xs=e(nx), K=np.zeros((4, nx)), usat_hold=np.zeros(n), ucmd_hold=np.zeros(n),
+        f=np.zeros(3), mem=mem, ref=e((4, n)), bnd=e((6, n)), q=e(n), qd=e(n),
+        xh=np.zeros(3 * n), dxh=np.zeros(3 * n), y=e(n), ucmd=np.zeros(n), usat=np.zeros(n),
+        tau=np.zeros(n), qdd=np.zeros(n), M=e((n, n)), C=e((n, n)), G=e(n), p=e(3),
+        J=e((3, n)), L=np.zeros((n, n)), rhs=e(n), acc=e(n), M0=e((n, n)), C0=e((n, n)),
+        G0=e(n), Mt=e((n, n)), Ct=e((n, n)), Gt=e(n), v=e(n), z=np.full(n, np.nan),
+        phi=e(n), alpha=np.full(n, np.nan), alphad=e(n), gflag=np.zeros(n, dtype=np.bool_),
+        prog=prog)
+
+
+@kernel_inline
+def control_at(t, y, qd, xh, m, d, ucmd, usat):  # pragma: no cover - compiled
+    """The controller on (y, qd, xh) with ``d.ref``/``d.bnd`` already at time t.
+
+    Torque into ``ucmd``, its saturation into ``usat``, the observer's derivative into
+    ``d.dxh``.  Returns (status, guarded joints, bad joint).
+    """
+    guarded = control_eval(m.ctrl_kind, m.ctrl_p, t, y, qd, xh, d.mem, d.ref, d.bnd,
+                           m.nom_kind, m.nom_ip, m.nom_fp, d.M0, d.C0, d.G0, d.v, d.z,
+                           d.phi, d.alpha, d.alphad, d.gflag, ucmd)
+    for i in range(y.shape[0]):
+        if not math.isfinite(ucmd[i]):
+            return 3, guarded, i
+    saturate(m.plant_p, ucmd, usat)
+    if m.has_obs:
+        if not eso_derivative(m.obs_p, y, xh, usat, d.M0, d.C0, d.G0, d.L, d.rhs, d.acc,
+                              d.dxh):
+            return 2, guarded, -1
+    return 0, guarded, -1
+
+
+@kernel
+def sample_controller(t, h, y, qd, xh, m, d, ucmd, usat):  # pragma: no cover - compiled
+    """One controller sample: torque from the measurement (y, qd) and the observer state xh.
+
+    Writes the command into ``ucmd`` and its saturation into ``usat``, the observer's
+    derivative into ``d.dxh`` (the caller steps xh by Euler), and commits the
+    backward-difference memory.  ``h`` is the half-step index of tabulated references and
+    bounds.  Returns (status, guarded joints, bad joint).
+    """
+    n = y.shape[0]
+    reference_eval(m.ref_kind, m.ref_ip, m.ref_fp, m.ref_tab, t, h, d.ref)
+    funnel_eval(m.fun_kind, m.fun_fp, m.fun_tab, t, h, d.bnd)
+    st, guarded, bad = control_at(t, y, qd, xh, m, d, ucmd, usat)
+    if st != 0:
+        return st, guarded, bad
+    for i in range(n + 1):
+        d.mem[0, i] = d.mem[1, i]
+    return 0, guarded, -1
+
+
+def controller_model(controller, robot, reference, funnel, saturation, *, n: int,
+                     true_robot=None, plant_p=None, force=None, noise=None, grid=None
+                     ) -> LoopModel:
+    """A :class:`LoopModel` from its parts (the plant parts default to an ideal actuator)."""
+    from ftoc.plant import PLANT_PARAMS
+
+    if type(controller) not in CONTROLLERS.values():
+        raise TypeError(f"controller must be one of {sorted(CONTROLLERS)} "
+                        f"({', '.join(c.__name__ for c in CONTROLLERS.values())}), got "
+                        f"{type(controller).__name__}")
+    cp = controller.compile(n)
+    op = controller.observer_params(n) if controller.has_observer else np.zeros(1)
+    if plant_p is None:
+        plant_p = PLANT_PARAMS.pack(n, {"b": np.zeros(n), "c": np.zeros(n),
+                                        "psi": np.ones(n), "kappa": np.ones(n),
+                                        "umax": saturation, "onset": 0.0, "sign": 1.0})
+    ft, fv = force if force is not None else (np.array([np.inf]), np.zeros((1, 3)))
+    rk, rip, rfp, rtab = reference.compile(grid if grid is not None else np.zeros(1))
+    fk, ffp, ftab = funnel.compile(n, grid if grid is not None else np.zeros(1))
+    tr = true_robot if true_robot is not None else robot
+    return LoopModel(
+        true_kind=tr.kind, true_ip=tr.iparams, true_fp=tr.fparams, nom_kind=robot.kind,
+        nom_ip=robot.iparams, nom_fp=robot.fparams, plant_p=plant_p, force_t=ft, force_v=fv,
+        noise=noise if noise is not None else np.zeros((1, n)), ref_kind=rk, ref_ip=rip,
+        ref_fp=rfp, ref_tab=rtab, fun_kind=fk, fun_fp=ffp, fun_tab=ftab,
+        ctrl_kind=controller.kind, ctrl_p=cp, obs_p=op, has_obs=controller.has_observer)
+
+
+@dataclass(frozen=True)
+class Prepared:
+    """A validated scenario in the form every engine runs.
+
+    Attributes
+    ----------
+    model : the compiled parameters.
+    x0 : initial integrated state [q0, qd0] (+ the NESO's [y(0), 0, 0]).
+    nsteps, dt, sub : steps of ``dt``; ``sub`` = controller period in steps (0: continuous).
+    log_every, nlog : logging decimation and the number of logged rows of a complete run.
+    hold_steps : steps per noise sample.
+    rms_k0, rms_k1 : first and last step of the RMS window.
+    """
+
+    model: LoopModel
+    x0: np.ndarray
+    n: int
+    nsteps: int
+    dt: float
+    sub: int
+    log_every: int
+    nlog: int
+    hold_steps: int
+    rms_k0: int
+    rms_k1: int
+
+    def new_log(self) -> np.ndarray:
+        return np.full((self.nlog, 1 + len(SIGNALS) * self.n), np.nan)
+
+    def new_stats(self) -> np.ndarray:
+        return np.zeros(STATS.size(self.n))
+
+
+def prepare(sc: Scenario) -> Prepared:
+    """Validate a scenario and compile it (raises ``ValueError`` naming the key)."""
+    n = sc.robot.n
+    if sc.plant.robot.n != n:
+        raise ValueError(f"the nominal robot has {n} joints, the plant's true robot "
+                         f"{sc.plant.robot.n}")
+    if sc.reference.n != n:
+        raise ValueError(f"reference has {sc.reference.n} joints, the robot {n}")
+    nsteps, sub = sc.sim.validate()
+    dt = sc.sim.dt
+    q0 = np.asarray(sc.q0, dtype=float)
+    qd0 = np.zeros(n) if sc.qd0 is None else np.asarray(sc.qd0, dtype=float)
+    for name, a in (("initial.q0", q0), ("initial.qd0", qd0)):
+        if a.shape != (n,):
+            raise ValueError(f"{name} must have {n} entries, got shape {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"{name} must be finite, got {a.tolist()}")
+    pfp, ft, fv = sc.plant.compile()
+    noise = sc.plant.noise
+    if noise.power > 0:
+        hold_steps = multiple_of_dt("plant.noise.hold", noise.hold, dt)
+        noise_tab = noise.table(n, sc.sim.duration)
+    else:  # off: one row of zeros serves the whole run
+        noise.validate()
+        hold_steps = nsteps + 1
+        noise_tab = np.zeros((1, n))
+    needs_grid = sc.reference.kind != 0 or sc.funnel.kind != 0
+    grid = np.arange(2 * nsteps + 1) * (dt / 2) if needs_grid else None
+    model = controller_model(sc.controller, sc.robot, sc.reference, sc.funnel, None, n=n,
+                             true_robot=sc.plant.robot, plant_p=pfp, force=(ft, fv),
+                             noise=noise_tab, grid=grid)
+    # the initial true error must lie strictly inside the bounds
+    r0 = sc.reference.evaluate(0.0)[0] if model.ref_kind == 0 else model.ref_tab[0]
+    b0 = sc.funnel.bounds(0.0, n)[0] if model.fun_kind == 0 else model.fun_tab[0]
+    e0 = q0 - r0[0]
+    for i in range(n):
+        if not (b0[0, i] < e0[i] < b0[3, i]):
+            raise ValueError(
+                f"initial error of joint {i + 1} is {e0[i]:.6g} rad, outside its bounds "
+                f"({b0[0, i]:.6g}, {b0[3, i]:.6g}) at t = 0")
+    x0 = np.concatenate([q0, qd0])
+    if model.has_obs:  # NESO starts at the measured position, zero velocity and disturbance
+        x0 = np.concatenate([x0, q0 + noise_tab[0], np.zeros(n), np.zeros(n)])
+    t0, t1 = sc.sim.rms_window
+    t1 = sc.sim.duration if t1 is None else t1
+    return Prepared(model=model, x0=x0, n=n, nsteps=nsteps, dt=dt, sub=sub,
+                    log_every=int(sc.sim.log_every),
+                    nlog=nsteps // int(sc.sim.log_every) + 1, hold_steps=hold_steps,
+                    rms_k0=int(math.ceil(t0 / dt - 1e-9)),
+                    rms_k1=int(math.floor(t1 / dt + 1e-9)))
