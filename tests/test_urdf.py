@@ -18,8 +18,7 @@ import pytest
 pin = pytest.importorskip("pinocchio")
 
 from ftoc.robots import Arm3, UrdfRobot, example_robot_data_path  # noqa: E402
-from ftoc.robots.base import KIND_TREE  # noqa: E402
-from ftoc.robots.model import robot_all  # noqa: E402
+from ftoc.robots.model import KIND_TREE, robot_all  # noqa: E402
 
 PANDA_FINGERS = ("panda_finger_joint1", "panda_finger_joint2")
 TOL = 1e-9

@@ -14,8 +14,7 @@ import abc
 
 import numpy as np
 
-KIND_ARM3 = 0  # closed-form 3-DOF arm (ftoc.robots.arm3)
-KIND_TREE = 1  # kinematic tree parsed from a URDF (ftoc.robots.tree)
+from ftoc.robots.model import robot_dynamics, robot_end_effector
 
 
 def _check_positive(name: str, values, allow_zero: bool = False) -> None:
@@ -69,8 +68,6 @@ class RobotModel(abc.ABC):
         M = np.empty((self.n, self.n))
         C = np.empty((self.n, self.n))
         G = np.empty(self.n)
-        from ftoc.robots.model import robot_dynamics
-
         robot_dynamics(self.kind, self.iparams, self.fparams, q, qd, M, C, G)
         return M, C, G
 
@@ -91,8 +88,6 @@ class RobotModel(abc.ABC):
         q = self._q(q)
         p = np.empty(3)
         J = np.empty((3, self.n))
-        from ftoc.robots.model import robot_end_effector
-
         robot_end_effector(self.kind, self.iparams, self.fparams, q, p, J)
         return p, J
 

@@ -1,7 +1,8 @@
 """Dispatch kernels of the robot models: the only robot entry points the compiled loop uses.
 
-Each robot model (see :mod:`ftoc.robots.base`) compiles to ``(kind, iparams, fparams)``;
-these kernels branch on ``kind`` so that one compiled loop serves every robot.
+Each robot model (see :mod:`ftoc.robots.base`, which imports this module) compiles to
+``(kind, iparams, fparams)``; these kernels branch on ``kind`` so that one compiled loop
+serves every robot.
 """
 
 from __future__ import annotations
@@ -9,9 +10,11 @@ from __future__ import annotations
 import numpy as np
 
 from ftoc._jit import kernel, kernel_inline
-from ftoc.robots.arm3 import arm3_all, arm3_dynamics, arm3_end_effector
-from ftoc.robots.base import KIND_ARM3, KIND_TREE
+from ftoc.robots.elbow import arm3_all, arm3_dynamics, arm3_end_effector
 from ftoc.robots.tree import tree_all, tree_dynamics, tree_end_effector
+
+KIND_ARM3 = 0  # closed-form 3-DOF arm (ftoc.robots.arm3, kernels in ftoc.robots.elbow)
+KIND_TREE = 1  # kinematic tree parsed from a URDF (ftoc.robots.urdf, kernels in .tree)
 
 # --- dispatch kernels: the only entry points the compiled loop uses ------------------------
 

@@ -23,7 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ftoc.robots.base import KIND_TREE, RobotModel
+from ftoc.robots.base import RobotModel
+from ftoc.robots.model import KIND_TREE
 from ftoc.robots.tree import (
     FP_COM,
     FP_EE,
