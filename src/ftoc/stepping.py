@@ -18,6 +18,7 @@ import math
 
 import numpy as np
 
+from ftoc._jit import entry_point
 from ftoc.checks import vector
 from ftoc.controllers import Controller
 from ftoc.funnel import FUNNEL_TABLE, Funnel
@@ -67,6 +68,7 @@ class SteppingController:
         self._z = self._data.z
         self._alpha = self._data.alpha
         self._gflag = self._data.gflag
+        self._kernel = None  # the compiled sample_controller, resolved at the first step
         self.xhat = np.zeros(3 * n)
         self.u_cmd = np.zeros(n)
         self.u = np.zeros(n)
@@ -129,8 +131,10 @@ class SteppingController:
             qd = self._qd0
         if self._ref_table or self._fun_table:
             self._tabulate(t)
-        status, guarded, bad = sample_controller(t, 0, y, qd, self.xhat, self._model,
-                                                 self._data, self.u_cmd, self.u)
+        args = (float(t), 0, y, qd, self.xhat, self._model, self._data, self.u_cmd, self.u)
+        if self._kernel is None:
+            self._kernel = entry_point(sample_controller, args)
+        status, guarded, bad = self._kernel(*args)
         if status != 0:
             raise RuntimeError(f"controller failed at t = {t} (status {status}, joint {bad})")
         if self._has_obs:

@@ -27,7 +27,7 @@ import time as _time
 
 import numpy as np
 
-from ftoc._jit import kernel, kernel_inline
+from ftoc._jit import entry_point, kernel, kernel_inline
 from ftoc.config import Scenario
 from ftoc.funnel import funnel_eval
 from ftoc.loop import (
@@ -322,24 +322,31 @@ def start(pr: Prepared) -> tuple[LoopData, np.ndarray, np.ndarray]:
     return new_data(pr.n, pr.x0.shape[0], pr.x0), pr.new_log(), pr.new_stats()
 
 
-def advance(pr: Prepared, d: LoopData, log: np.ndarray, stats: np.ndarray, steps: int) -> bool:
-    """Run up to ``steps`` more steps; return True while the run goes on."""
+def advance(pr: Prepared, d: LoopData, log: np.ndarray, stats: np.ndarray, steps: int,
+            kernel=None) -> bool:
+    """Run up to ``steps`` more steps; return True while the run goes on.
+
+    ``kernel`` is :func:`integrate` or its resolved entry point (:func:`ftoc._jit.entry_point`).
+    """
     k0 = int(d.prog[PROG_NEXT])
     k1 = min(k0 + steps, pr.nsteps + 1)
-    integrate(k0, k1, pr.nsteps, pr.dt, pr.sub, pr.log_every, pr.hold_steps, pr.rms_k0,
-              pr.rms_k1, pr.model, d, log, stats)
+    (kernel or integrate)(k0, k1, pr.nsteps, pr.dt, pr.sub, pr.log_every, pr.hold_steps,
+                          pr.rms_k0, pr.rms_k1, pr.model, d, log, stats)
     return d.prog[PROG_STATUS] == 0 and d.prog[PROG_NEXT] <= pr.nsteps
 
 
 def run_prepared(pr: Prepared) -> RawRun:
     """Run a prepared scenario in chunks of about :data:`CHUNK_SECONDS`."""
     d, log, stats = start(pr)
+    kernel = entry_point(integrate, (0, 1, pr.nsteps, pr.dt, pr.sub, pr.log_every,
+                                     pr.hold_steps, pr.rms_k0, pr.rms_k1, pr.model, d, log,
+                                     stats))
     steps = FIRST_CHUNK
     wall = 0.0
     going = True
     while going:
         t0 = _time.perf_counter()
-        going = advance(pr, d, log, stats, steps)
+        going = advance(pr, d, log, stats, steps, kernel)
         dt_wall = _time.perf_counter() - t0
         wall += dt_wall
         if dt_wall > 0:  # size the next chunk from the measured speed
