@@ -4,8 +4,9 @@
 kernels never allocate, they only read and write the arrays they are given, so they need no
 reference counts.  With NRT on, every array passed between kernels costs an atomic
 increment and decrement; in the closed loop that was about 1000 atomic operations per RK4
-step and 80 % of the run time (measured with ``perf``; see docs/design.md).  Only the loop
-itself (:func:`ftoc.simulator.run_loop`), which allocates its buffers once, keeps NRT.
+step and 80 % of the run time (measured with ``perf``; see docs/design.md).  The loop's
+buffers are allocated in Python (:func:`ftoc.loop.new_data`), so every kernel of the loop,
+:func:`ftoc.engines.native.integrate` included, runs without NRT.
 """
 
 from numba import njit
