@@ -24,6 +24,10 @@ def multiple_of_dt(name: str, value: float, dt: float) -> int:
     return int(k)
 
 
+#: the integrators of the native engine (``sim.integrator``)
+INTEGRATORS = ("rk4", "dopri5", "rodas4")
+
+
 @dataclass(frozen=True)
 class SimConfig:
     """Integration and logging settings.
@@ -34,8 +38,16 @@ class SimConfig:
     dt : RK4 step in s (> 0).
     timing : ``"continuous"`` or ``"sampled"`` (zero-order hold at ``sample_period``).
     sample_period : controller period in s for sampled timing (a multiple of ``dt``).
-    log_every : keep every ``log_every``-th step in the logged signals.
+    log_every : keep every ``log_every``-th step in the logged signals (the log's interval is
+        ``log_every * dt`` whatever the integrator).
     rms_window : (start, end) of the RMS window in s; ``end = None`` means the end of the run.
+    integrator : ``"rk4"`` (fixed step ``dt``, the reference), ``"dopri5"`` (Dormand-Prince
+        5(4), error-controlled) or ``"rodas4"`` (Hairer-Wanner's L-stable Rosenbrock method of
+        order 4, error-controlled); see docs/integrators.md.
+    rtol, atol : relative and absolute tolerances of the error-controlled integrators
+        (0 < tol <= 1).
+    max_step : largest step of the error-controlled integrators in s (> 0; ``None``: no
+        limit but the breakpoints).
     """
 
     duration: float = 30.0
@@ -44,6 +56,10 @@ class SimConfig:
     sample_period: float | None = None
     log_every: int = 10
     rms_window: tuple[float, float | None] = (0.1, None)
+    integrator: str = "rk4"
+    rtol: float = 1e-6
+    atol: float = 1e-8
+    max_step: float | None = None
 
     def validate(self) -> tuple[int, int]:
         """Check the settings; return ``(nsteps, sub)``."""
@@ -70,12 +86,30 @@ class SimConfig:
         if not (0 <= t0 < t1 <= self.duration + 1e-12):
             raise ValueError(f"sim.rms_window must satisfy 0 <= start < end <= duration, "
                              f"got {self.rms_window}")
+        self.validate_integrator()
         return nsteps, sub
+
+    def validate_integrator(self) -> None:
+        """Check ``integrator``, ``rtol``, ``atol`` and ``max_step``."""
+        if self.integrator not in INTEGRATORS:
+            raise ValueError(f"sim.integrator must be one of {INTEGRATORS}, "
+                             f"got {self.integrator!r}")
+        for key in ("rtol", "atol"):
+            v = getattr(self, key)
+            if not (isinstance(v, int | float) and math.isfinite(v) and 0 < v <= 1):
+                raise ValueError(f"sim.{key} must satisfy 0 < {key} <= 1, got {v!r}")
+        if self.max_step is not None and not (math.isfinite(self.max_step)
+                                              and self.max_step > 0):
+            raise ValueError(f"sim.max_step must be finite and > 0, got {self.max_step}")
+        if self.integrator == "rk4" and self.max_step is not None:
+            raise ValueError("sim.max_step is only used by the error-controlled integrators "
+                             "(sim.integrator = 'dopri5' or 'rodas4'); rk4 steps by sim.dt")
 
     def to_dict(self) -> dict:
         return {"duration": self.duration, "dt": self.dt, "timing": self.timing,
                 "sample_period": self.sample_period, "log_every": self.log_every,
-                "rms_window": list(self.rms_window)}
+                "rms_window": list(self.rms_window), "integrator": self.integrator,
+                "rtol": self.rtol, "atol": self.atol, "max_step": self.max_step}
 
 
 @dataclass(frozen=True)

@@ -31,7 +31,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from ftoc.config import Scenario, SimConfig
+from ftoc.config import INTEGRATORS, Scenario, SimConfig
 from ftoc.controllers import CONTROLLERS, FBCST
 from ftoc.funnel import ExponentialBound, Funnel
 from ftoc.observers import NESO, LinearESO
@@ -477,7 +477,7 @@ def _sim(value: Any) -> SimConfig:
     path = "sim"
     d = _table(value, path)
     _check_keys(d, path, ("duration", "dt", "timing", "sample_period", "log_every",
-                          "rms_window"))
+                          "rms_window", "integrator", "rtol", "atol", "max_step"))
     kw: dict[str, Any] = {}
     for key in ("duration", "dt"):
         if key in d:
@@ -490,6 +490,13 @@ def _sim(value: Any) -> SimConfig:
         kw["log_every"] = _integer(d["log_every"], "sim.log_every")
     if "rms_window" in d:
         kw["rms_window"] = _rms_window(d["rms_window"], "sim.rms_window")
+    if "integrator" in d:
+        kw["integrator"] = _string(d["integrator"], "sim.integrator", INTEGRATORS)
+    for key in ("rtol", "atol"):
+        if key in d:
+            kw[key] = _number(d[key], f"sim.{key}")
+    if d.get("max_step") is not None:
+        kw["max_step"] = _number(d["max_step"], "sim.max_step")
     sim = SimConfig(**kw)
     sim.validate()
     return sim

@@ -1,0 +1,176 @@
+"""The closed loop at one instant, shared by the native engine's integrators.
+
+:func:`stage` is the right-hand side of the closed-loop ODE (plant, and in continuous timing
+the controller and its observer); :func:`record` updates the statistics and writes a logged
+row at a step start; :func:`log_row` writes a row from the buffers :func:`stage` left.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ftoc._jit import kernel, kernel_inline
+from ftoc.funnel import funnel_eval
+from ftoc.loop import control_at
+from ftoc.plant import UMAX, plant_accel
+from ftoc.record import (
+    _STB,
+    LOG_ALPHA1,
+    LOG_DELTA,
+    LOG_E,
+    LOG_EL,
+    LOG_EU,
+    LOG_Q,
+    LOG_QD,
+    LOG_TAU,
+    LOG_UCMD,
+    LOG_USAT,
+    LOG_X3,
+    LOG_XD,
+    LOG_XHAT1,
+    LOG_Y,
+    LOG_Z,
+    ST_EVALS,
+    ST_FIRST_GUARD_T,
+    ST_GUARD_EVALS,
+    ST_GUARD_JOINT,
+    ST_MAX_ABS_E,
+    ST_MAX_RATIO,
+    ST_PEAK_TAU,
+    ST_PEAK_U,
+    ST_RMS_COUNT,
+    ST_SAT_STEPS,
+    ST_SUM_E2,
+    ST_VIOL_STEPS,
+)
+from ftoc.reference import reference_eval
+from ftoc.robots.model import cholesky_solve, robot_dynamics
+
+
+@kernel_inline
+def stage(t, h, t0, X, K, s, continuous, nrow, m, d):  # pragma: no cover - compiled
+    """One derivative evaluation of the closed loop at (t, X) into row ``s`` of K.
+
+    ``t0`` is the start of the step (piecewise-constant inputs are read there).  Returns
+    (status, guarded joints, failing component) where status is 0 or an error code.
+    """
+    q = d.q
+    qd = d.qd
+    n = q.shape[0]
+    for i in range(n):
+        q[i] = X[i]
+        qd[i] = X[n + i]
+    if s != 2:  # RK4's third stage has the second one's time: reference and bounds are kept
+        reference_eval(m.ref_kind, m.ref_ip, m.ref_fp, m.ref_tab, t, h, d.ref)
+        funnel_eval(m.fun_kind, m.fun_fp, m.fun_tab, t, h, d.bnd)
+    guarded = 0
+    if continuous:
+        for i in range(n):
+            d.y[i] = q[i] + m.noise[nrow, i]
+        if m.has_obs:
+            for i in range(3 * n):
+                d.xh[i] = X[2 * n + i]
+        st, guarded, bad = control_at(t, d.y, qd, d.xh, m, d, d.ucmd, d.usat)
+        if st != 0:
+            return st, guarded, bad
+        if m.has_obs:
+            for i in range(3 * n):
+                K[s, 2 * n + i] = d.dxh[i]
+    else:
+        for i in range(n):
+            d.usat[i] = d.usat_hold[i]
+        for i in range(2 * n, X.shape[0]):
+            K[s, i] = 0.0
+    if not plant_accel(m.true_kind, m.true_ip, m.true_fp, m.plant_p, t0, d.f, q, qd, d.usat,
+                       d.tau, d.M, d.C, d.G, d.p, d.J, d.L, d.rhs, d.qdd):
+        return 2, guarded, -1
+    for i in range(n):
+        K[s, i] = qd[i]
+        K[s, n + i] = d.qdd[i]
+    return 0, guarded, -1
+
+
+@kernel
+def record(k, t, evaluated, guarded, li, log_every, rms_k0, rms_k1, m, d, log, stats):
+    # pragma: no cover - compiled
+    """Statistics (every step) and the logged row (every ``log_every`` steps) at t_k.
+
+    Called after the first RK4 stage, whose buffers hold the outputs at t_k.  Returns the
+    number of logged rows so far.
+    """
+    X = d.X
+    ref = d.ref
+    bnd = d.bnd
+    n = d.q.shape[0]
+    b0 = _STB * n
+    # statistics at t_k, on the true error
+    if evaluated:
+        stats[b0 + ST_EVALS] += 1.0
+        if guarded > 0:
+            stats[b0 + ST_GUARD_EVALS] += 1.0
+            if stats[b0 + ST_FIRST_GUARD_T] != stats[b0 + ST_FIRST_GUARD_T]:
+                stats[b0 + ST_FIRST_GUARD_T] = t
+    in_rms = k >= rms_k0 and k <= rms_k1
+    if in_rms:
+        stats[b0 + ST_RMS_COUNT] += 1.0
+    for i in range(n):
+        e = X[i] - ref[0, i]
+        ae = abs(e)
+        if in_rms:
+            stats[ST_SUM_E2 * n + i] += e * e
+        if ae > stats[ST_MAX_ABS_E * n + i]:
+            stats[ST_MAX_ABS_E * n + i] = ae
+        if e <= bnd[0, i] or e >= bnd[3, i]:
+            stats[ST_VIOL_STEPS * n + i] += 1.0
+        r = e / bnd[3, i] if e >= 0.0 else e / bnd[0, i]
+        if r > stats[ST_MAX_RATIO * n + i]:
+            stats[ST_MAX_RATIO * n + i] = r
+        au = abs(d.ucmd[i])
+        if au > stats[ST_PEAK_U * n + i]:
+            stats[ST_PEAK_U * n + i] = au
+        if au > m.plant_p[UMAX * n + i]:
+            stats[ST_SAT_STEPS * n + i] += 1.0
+        if evaluated and d.gflag[i]:
+            stats[ST_GUARD_JOINT * n + i] += 1.0
+        at = abs(d.tau[i])
+        if at > stats[ST_PEAK_TAU * n + i]:
+            stats[ST_PEAK_TAU * n + i] = at
+    if k % log_every == 0:
+        log_row(li, t, X, m, d, log)
+        li += 1
+    return li
+
+
+@kernel
+def log_row(li, t, X, m, d, log):  # pragma: no cover - compiled
+    """Write row ``li`` of the log at time t from the state X and the buffers at (t, X)."""
+    ref = d.ref
+    bnd = d.bnd
+    n = d.q.shape[0]
+    # lumped disturbance of eq. (2) from the nominal model at the true state
+    robot_dynamics(m.nom_kind, m.nom_ip, m.nom_fp, d.q, d.qd, d.Mt, d.Ct, d.Gt)
+    for i in range(n):
+        dl = d.usat[i] - d.Gt[i]
+        for j in range(n):
+            dl -= d.Mt[i, j] * d.qdd[j] + d.Ct[i, j] * d.qd[j]
+        d.rhs[i] = dl
+    cholesky_solve(d.Mt, d.rhs, d.L, d.acc)
+    log[li, 0] = t
+    for i in range(n):
+        log[li, 1 + LOG_Q * n + i] = X[i]
+        log[li, 1 + LOG_QD * n + i] = X[n + i]
+        log[li, 1 + LOG_Y * n + i] = d.y[i]
+        log[li, 1 + LOG_XD * n + i] = ref[0, i]
+        log[li, 1 + LOG_E * n + i] = X[i] - ref[0, i]
+        log[li, 1 + LOG_EL * n + i] = bnd[0, i]
+        log[li, 1 + LOG_EU * n + i] = bnd[3, i]
+        log[li, 1 + LOG_UCMD * n + i] = d.ucmd[i]
+        log[li, 1 + LOG_USAT * n + i] = d.usat[i]
+        log[li, 1 + LOG_TAU * n + i] = d.tau[i]
+        log[li, 1 + LOG_DELTA * n + i] = d.rhs[i]
+        log[li, 1 + LOG_X3 * n + i] = -d.acc[i]
+        log[li, 1 + LOG_Z * n + i] = d.z[i]
+        log[li, 1 + LOG_ALPHA1 * n + i] = d.alpha[i]
+        for r in range(3):
+            log[li, 1 + (LOG_XHAT1 + r) * n + i] = X[2 * n + r * n + i] if m.has_obs \
+                else np.nan
