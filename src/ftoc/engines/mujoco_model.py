@@ -52,11 +52,12 @@ URDF robots (:class:`~ftoc.robots.urdf.UrdfRobot`)
 1. ``MjSpec.from_file(path)``: MuJoCo's own URDF parser (visual elements discarded, one body
    per link, fixed joints as bodies without joints, continuous joints as unlimited hinges,
    ``<mimic>`` as joint equality constraints);
-2. meshes: ``"drop"`` (default) deletes the mesh geoms and mesh assets, so that no mesh file
-   is read (``package://`` paths rarely resolve); ``"keep"`` resolves each mesh file
-   (``package://<pkg>/...`` below an ancestor folder of the URDF named ``<pkg>``, then
-   example-robot-data's installed folder; relative paths from the URDF's folder).  Meshes
-   never carry mass or collide;
+2. geoms: ``meshes="drop"`` (default) deletes the mesh geoms and mesh assets, so that no
+   mesh file is read (``package://`` paths rarely resolve), and lets the compiler discard
+   the other geoms (``discardvisual``: they are all visual-only); ``"keep"`` keeps every
+   geom and resolves each mesh file (``package://<pkg>/...`` below an ancestor folder of
+   the URDF named ``<pkg>``, then example-robot-data's installed folder; relative paths
+   from the URDF's folder), for rendering.  Geoms never carry mass or collide;
 3. equality constraints (``<mimic>``) deleted: ftoc's plant, like Pinocchio's URDF parser,
    treats a mimic joint as an independent joint (or it is locked);
 4. locked joints: the joint is deleted and its child body posed at the locked position
@@ -501,6 +502,8 @@ def _urdf_spec(mj, robot: UrdfRobot, damping: np.ndarray, meshes: str):
             spec.delete(mesh)
         else:
             mesh.file = str(_resolve_mesh(mesh.file, urdf_dir))
+    # visual-only geoms (all of them: none collides) are discarded by the compiler unless kept
+    spec.compiler.discardvisual = meshes == "drop"
     # 3. no constraint in ftoc's plant
     for eq in list(spec.equalities):
         spec.delete(eq)
