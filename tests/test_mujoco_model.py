@@ -18,6 +18,7 @@ millimetre, a finger locked at another position) shows at 1e-6 or above.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import warnings
 
@@ -190,6 +191,7 @@ def test_arm3_spec_model_equals_the_mjcf_model(name):
                                atol=1.01 * POINT_INERTIA)
     d_old, d_new = mujoco.MjData(old), mm.make_data()
     ee_old = old.site("ee").id
+    ee_body_old = old.body("ee").id
     for q, qd, f, sign in _states(3, 20, 7):
         d_old.qpos[:], d_old.qvel[:] = q, qd
         mujoco.mj_forward(old, d_old)
@@ -204,6 +206,14 @@ def test_arm3_spec_model_equals_the_mjcf_model(name):
         np.testing.assert_allclose(p, d_old.site_xpos[ee_old], rtol=0, atol=1e-12)
         np.testing.assert_allclose(J, J_old, rtol=0, atol=1e-12)
         np.testing.assert_allclose(d_new.qacc, d_old.qacc, rtol=0, atol=1e-9)
+        if arm.payload > 0.0:  # the MJCF ee body's centre of mass is the tip only then
+            d_old.xfrc_applied[ee_body_old, :3] = -sign * f
+            mujoco.mj_forward(old, d_old)
+            forced = d_old.qfrc_smooth.copy()
+            d_old.xfrc_applied[ee_body_old] = 0.0
+            mujoco.mj_forward(old, d_old)
+            np.testing.assert_allclose(_qfrc_of_xfrc(mm, d_new, q, qd, f, sign),
+                                       forced - d_old.qfrc_smooth, rtol=0, atol=1e-12)
 
 
 # --- URDF details ---------------------------------------------------------------------------
@@ -254,7 +264,9 @@ def test_what_the_urdf_model_keeps_and_drops():
 
 def test_meshes_can_be_kept_without_changing_the_dynamics():
     robot = _robot("panda+1kg")
-    kept = build_model(robot, dt=1e-4, meshes="keep")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        kept = build_model(robot, dt=1e-4, meshes="keep")
     dropped = build_model(robot, dt=1e-4)
     m = kept.model
     assert m.nmesh > 0 and np.any(m.geom_type == mujoco.mjtGeom.mjGEOM_MESH)
@@ -269,11 +281,12 @@ def _urdf(body: str) -> str:
     return f'<?xml version="1.0"?>\n<robot name="r">\n{body}</robot>\n'
 
 
-def _link(name, mass=None, com="0 0 0", inertia="0 0 0"):
+def _link(name, mass=None, com="0 0 0", inertia="0 0 0", rpy="0 0 0"):
     if mass is None:
         return f'<link name="{name}"/>\n'
     ixx, iyy, izz = inertia.split()
-    return (f'<link name="{name}"><inertial><origin xyz="{com}"/><mass value="{mass}"/>'
+    return (f'<link name="{name}"><inertial><origin xyz="{com}" rpy="{rpy}"/>'
+            f'<mass value="{mass}"/>'
             f'<inertia ixx="{ixx}" iyy="{iyy}" izz="{izz}" ixy="0" ixz="0" iyz="0"/>'
             '</inertial></link>\n')
 
@@ -285,12 +298,12 @@ def _joint(name, kind, parent, child, xyz="0 0 0", rpy="0 0 0", axis="0 0 1"):
 
 
 def test_branching_tree_with_point_masses_and_a_massless_link(tmp_path):
-    """Joint order by name on a tree, slides and unaligned axes, and the mjMINVAL fixes:
-    zero inertia tensors (POINT_INERTIA) and a massless moving link (POINT_MASS)."""
+    """A tree: slides, unaligned axes, rotated inertia frames, and the mjMINVAL fixes: zero
+    inertia tensors (POINT_INERTIA) and a massless moving link (POINT_MASS)."""
     text = _urdf("".join([
         _link("base"),
         _joint("a", "continuous", "base", "l1", rpy="0.1 0.2 0.3"),
-        _link("l1", 1.5, "0.02 0.01 0.2", "0.02 0.03 0.025"),
+        _link("l1", 1.5, "0.02 0.01 0.2", "0.02 0.03 0.025", rpy="0.4 -0.3 1.1"),
         _joint("b1", "revolute", "l1", "l2", xyz="0.05 0 0.3", axis="0.3 0.5 0.8"),
         _link("l2"),  # massless moving link
         _joint("b2", "prismatic", "l2", "l3", xyz="0.3 0 0", rpy="0 0.5 0", axis="1 0 0"),
@@ -298,7 +311,7 @@ def test_branching_tree_with_point_masses_and_a_massless_link(tmp_path):
         _joint("tip", "fixed", "l3", "tool", xyz="0.1 0.02 0"),
         _link("tool", 0.2, "0.01 0 0", "1e-4 2e-4 2e-4"),
         _joint("c1", "revolute", "l1", "m2", xyz="-0.05 0.1 0.25", axis="0 -0.6 0.8"),
-        _link("m2", 0.9, "-0.1 0.05 0", "0.011 0.009 0.013"),
+        _link("m2", 0.9, "-0.1 0.05 0", "0.011 0.009 0.013", rpy="1.0 0.5 -0.7"),
         _joint("c2", "prismatic", "m2", "m3", xyz="-0.2 0 0", axis="0.2 -0.3 0.9"),
         _link("m3", 0.5, "0 0 0.05"),  # a point mass
     ]))
@@ -309,6 +322,7 @@ def test_branching_tree_with_point_masses_and_a_massless_link(tmp_path):
         warnings.simplefilter("error")
         mm = build_model(robot, dt=1e-4)
     assert set(mm.regularised) == {"l2", "m3"}
+    assert mm.joint_names == ("a", "b1", "b2", "c1", "c2") and mm.identity_order
     data = mm.make_data()
     for q, qd, f, sign in _states(robot.n, 20, 11):
         M, bias, p, J = mm.dynamics(data, q, qd)
@@ -347,3 +361,23 @@ def test_invalid_arguments_are_refused():
                     ({"dt": 1e-4, "damping": -1.0}, "damping")):
         with pytest.raises(ValueError, match=msg):
             build_spec(Arm3(), **kw)
+
+
+def test_joint_order_map():
+    """ftoc's joint i is MuJoCo's qpos_adr[i] / dof_adr[i] (here a permuted map)."""
+    robot = _robot("ur5")
+    mm = build_model(robot, dt=1e-4)
+    perm = np.array([3, 0, 5, 1, 4, 2])
+    pm = dataclasses.replace(mm, joint_names=tuple(mm.joint_names[i] for i in perm),
+                             qpos_adr=mm.qpos_adr[perm], dof_adr=mm.dof_adr[perm])
+    assert not pm.identity_order
+    d1, d2 = mm.make_data(), pm.make_data()
+    for q, qd, f, sign in _states(robot.n, 3, 6):
+        M, bias, p, J = mm.dynamics(d1, q, qd)
+        Mp, biasp, pp, Jp = pm.dynamics(d2, q[perm], qd[perm])
+        np.testing.assert_array_equal(Mp, M[np.ix_(perm, perm)])
+        np.testing.assert_array_equal(biasp, bias[perm])
+        np.testing.assert_array_equal(pp, p)
+        np.testing.assert_array_equal(Jp, J[:, perm])
+        np.testing.assert_array_equal(pm.ee_generalized_force(d2, f, sign),
+                                      mm.ee_generalized_force(d1, f, sign)[perm])
