@@ -381,3 +381,39 @@ def test_joint_order_map():
         np.testing.assert_array_equal(Jp, J[:, perm])
         np.testing.assert_array_equal(pm.ee_generalized_force(d2, f, sign),
                                       mm.ee_generalized_force(d1, f, sign)[perm])
+
+
+@pytest.mark.parametrize("name", ["arm3-point", "panda+1kg"])
+def test_rk4_steps_with_force_and_damping_are_ftocs(name):
+    """MuJoCo's RK4 (torque in qfrc_applied, damping, the ee force through set_ee_force)
+    against a classical RK4 of ftoc's ``M q'' + C q' + G + s J^T f + b q' = tau``: the force
+    is re-evaluated at every stage (its point is the ee body's centre of mass)."""
+    robot = _robot(name)
+    n, dt, steps = robot.n, 1e-3, 50
+    b = np.linspace(0.2, 0.8, n)
+    mm = build_model(robot, dt=dt, damping=b)
+    data = mm.make_data()
+    rng = np.random.default_rng(1)
+    q, qd = rng.uniform(-1.0, 1.0, n), rng.uniform(-1.0, 1.0, n)
+    q0 = q.copy()
+    tau, f, sign = rng.uniform(-2.0, 2.0, n), np.array([5.0, -3.0, 20.0]), -1.0
+
+    def accel(x, v):
+        M, C, G = robot.dynamics(x, v)
+        _, J = robot.end_effector(x)
+        return np.linalg.solve(M, tau - C @ v - G - sign * J.T @ f - b * v)
+
+    mm.set_state(data, q, qd)
+    data.qfrc_applied[mm.dof_adr] = tau
+    mm.set_ee_force(data, f, sign)
+    for _ in range(steps):
+        k1q, k1v = qd, accel(q, qd)
+        k2q, k2v = qd + dt / 2 * k1v, accel(q + dt / 2 * k1q, qd + dt / 2 * k1v)
+        k3q, k3v = qd + dt / 2 * k2v, accel(q + dt / 2 * k2q, qd + dt / 2 * k2v)
+        k4q, k4v = qd + dt * k3v, accel(q + dt * k3q, qd + dt * k3v)
+        q = q + dt / 6 * (k1q + 2 * k2q + 2 * k3q + k4q)
+        qd = qd + dt / 6 * (k1v + 2 * k2v + 2 * k3v + k4v)
+        mujoco.mj_step(mm.model, data)
+    assert np.abs(q - q0).max() > 1e-2  # the arm moved
+    np.testing.assert_allclose(data.qpos[mm.qpos_adr], q, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(data.qvel[mm.dof_adr], qd, rtol=0, atol=1e-11)
