@@ -7,9 +7,9 @@ and ``mj_jacSite``, and the generalised force of the end-effector force, by ``mj
 through ``xfrc_applied`` (what the engine uses).
 
 Tolerance: every error is measured relative to the largest entry of ftoc's value at that
-state and must be below ``RTOL = 1e-12``.  Measured (50 random states per robot): M 2e-15
+state and must be below ``RTOL = 1e-12``.  Measured (100 random states per robot): M 4e-15
 (URDF robots) and 7e-14 (Arm3: the 2e-15 kg m^2 point inertias MuJoCo needs, against entries
-down to ~0.1 kg m^2), bias 2e-15, p and J 2e-15, force 2e-15.  Both sides are exact
+down to ~0.1 kg m^2), bias 8e-15, p and J 2e-15, force 8e-15.  Both sides are exact
 rigid-body algorithms in double precision over the same parameters (MuJoCo diagonalises the
 inertia tensors and fuses static bodies, Pinocchio merges fixed links: rounding only), so the
 bound is rounding with a margin of ten; a modelling difference (a gram, a tenth of a

@@ -44,8 +44,12 @@ Bodies ``link1..link3`` with hinges ``q1..q3``: joint 1 a yaw about z at the bas
 axis ``-y`` at height ``l1`` (positive ``q2`` raises the arm), joint 3 parallel at the end of
 link 2; links along ``+z`` / ``+x`` of their frames; point masses at the distal link ends or
 uniform slender rods (inertia ``m l^2 / 12`` about the transverse axes), times
-``mass_scale``; the payload at the tip; gravity ``(0, 0, -g)``.  The same model as
-``ftoc.mujoco_plant.arm3_mjcf`` (M, bias and J agree to 1e-15, tested).
+``mass_scale``; the payload at the tip; gravity ``(0, 0, -g)``.  The same model as the MJCF
+text of ``arm3_mjcf`` (``ftoc.mujoco_plant``): without payload M, bias, J and q'' are
+bitwise equal; with one M differs by 2e-15 (the MJCF gives the payload POINT_INERTIA, this
+model exactly 0).  One deliberate difference: the MJCF ee body of an arm *without* payload
+has no ``<inertial>``, and MuJoCo then puts its centre of mass ``l3`` beyond the tip (ipos =
+its pos), where ``xfrc_applied`` acted; here ``ipos = 0`` is explicit.
 
 URDF robots (:class:`~ftoc.robots.urdf.UrdfRobot`)
 --------------------------------------------------
@@ -114,15 +118,18 @@ POINT_INERTIA = 2e-15
 #: mass (kg) given to massless moving bodies (MuJoCo needs > mjMINVAL = 1e-15)
 POINT_MASS = 2e-15
 
-_MINVAL = 1e-15  # mujoco.mjMINVAL
 
 
 def _mujoco():
-    return require("mujoco", "mujoco", "the MuJoCo plant engine")
+    mj = require("mujoco", "mujoco", "the MuJoCo plant engine")
+    if not hasattr(mj.MjSpec, "fuse_static"):  # pragma: no cover - older MuJoCo
+        raise ImportError(f"ftoc's MuJoCo models need MjSpec.fuse_static (MuJoCo 4.0 or later; "
+                          f"tested with 4.0.1), found MuJoCo {mj.__version__}")
+    return mj
 
 
 # --- the compiled model ----------------------------------------------------------------------
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class MujocoModel:
     """A compiled MuJoCo model of an ftoc robot, with the ids and maps the engine needs.
 
@@ -247,7 +254,11 @@ def build_spec(robot: RobotModel, *, dt: float, damping=None, meshes: str = "dro
 def _build_spec(robot: RobotModel, dt: float, damping, meshes: str):
     """:func:`build_spec`'s spec and the names of the regularised bodies."""
     mj = _mujoco()
-    if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+    try:
+        dt = float(dt)
+    except (TypeError, ValueError):
+        raise ValueError(f"dt must be a number, got {dt!r}") from None
+    if not (math.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be finite and > 0, got {dt!r}")
     if meshes not in MESH_MODES:
         raise ValueError(f"meshes must be one of {MESH_MODES}, got {meshes!r}")
@@ -262,7 +273,7 @@ def _build_spec(robot: RobotModel, dt: float, damping, meshes: str):
     else:
         raise TypeError(f"no MuJoCo model for a {type(robot).__name__}; "
                         "supported: Arm3, UrdfRobot")
-    _set_options(mj, spec, float(dt), gravity)
+    _set_options(mj, spec, dt, gravity)
     return spec, tuple(regularised)
 
 
@@ -371,8 +382,9 @@ def _ee_body(parent, pos, quat, mass: float):
     return ee
 
 
-def _regularise(spec) -> list[str]:
+def _regularise(mj, spec) -> list[str]:
     """Give moving bodies below mjMINVAL a point inertia (and mass); their names."""
+    minval = mj.mjMINVAL
     out = []
     for body in spec.bodies:
         if not body.joints:
@@ -384,10 +396,10 @@ def _regularise(spec) -> list[str]:
             xx, yy, zz, xy, xz, yz = full
             moments = np.linalg.eigvalsh(np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]]))
         changed = False
-        if body.mass < _MINVAL:
+        if body.mass < minval:
             body.mass = POINT_MASS
             changed = True
-        if moments.min() < _MINVAL:
+        if moments.min() < minval:
             if math.isnan(full[0]):
                 body.inertia = np.asarray(body.inertia, dtype=float) + POINT_INERTIA
             else:
@@ -428,7 +440,7 @@ def _arm3_spec(mj, arm: Arm3, damping: np.ndarray):
                              size=np.array([radius, 0.0, 0.0]))
         _visual(geom)
         parent = body
-    regularised = _regularise(spec)
+    regularised = _regularise(mj, spec)
     _ee_body(parent, (l3, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), float(arm.payload))
     return spec, regularised
 
@@ -535,7 +547,7 @@ def _urdf_spec(mj, robot: UrdfRobot, damping: np.ndarray, meshes: str):
     # 6. static bodies merged into their parents
     spec.compiler.fusestatic = False  # fuse_static acts only with the compile-time fusion off
     spec.fuse_static()
-    regularised = _regularise(spec)
+    regularised = _regularise(mj, spec)
     # 7. the end-effector body at Pinocchio's frame placement in its parent joint's frame
     pmodel, fid = robot.pinocchio_model()
     frame = pmodel.frames[fid]
