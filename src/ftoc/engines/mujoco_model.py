@@ -26,7 +26,8 @@ Common to every robot
   moment term: ``qfrc = J(q)^T F`` exactly, as ftoc's ``s J^T f`` with ``F = -s f``.
   (``xfrc_applied`` on a body whose centre of mass is elsewhere would need the moment
   ``(p_ee - com) x F``, which MuJoCo would hold constant over the step although the lever
-  arm rotates: a first-order error.)
+  arm rotates: a first-order error, 9e-6 rad after 50 steps of 1 ms on the Panda, against
+  1e-16 here.)
 
 Point masses (compiler check "mass and inertia of moving bodies must be larger than
 mjMINVAL"): MuJoCo refuses a body *with joints* whose mass or any principal moment of
@@ -45,7 +46,7 @@ axis ``-y`` at height ``l1`` (positive ``q2`` raises the arm), joint 3 parallel 
 link 2; links along ``+z`` / ``+x`` of their frames; point masses at the distal link ends or
 uniform slender rods (inertia ``m l^2 / 12`` about the transverse axes), times
 ``mass_scale``; the payload at the tip; gravity ``(0, 0, -g)``.  The same model as the MJCF
-text of ``arm3_mjcf`` (``ftoc.mujoco_plant``): without payload M, bias, J and q'' are
+text of ``arm3_mjcf`` it replaces: without payload M, bias, J and q'' are
 bitwise equal; with one M differs by 2e-15 (the MJCF gives the payload POINT_INERTIA, this
 model exactly 0).  One deliberate difference: the MJCF ee body of an arm *without* payload
 has no ``<inertial>``, and MuJoCo then puts its centre of mass ``l3`` beyond the tip (ipos =
@@ -77,8 +78,9 @@ URDF robots (:class:`~ftoc.robots.urdf.UrdfRobot`)
 7. the body ``EE_NAME`` is added to the MuJoCo body of the ee frame's parent joint (the body
    of a URDF link *is* the frame of its parent joint, in MuJoCo as in Pinocchio), at the
    frame's placement in that joint frame as Pinocchio computes it (so ``ee_frame`` may name a
-   link, a fixed or a moving joint, also below a locked joint); an ee frame on the fixed base
-   gets no payload, as in ftoc;
+   link, a fixed or a moving joint, also below a locked joint; for the Panda's TCP the site
+   coincides with MuJoCo's own unfused ``panda_hand_tcp`` body, tested); an ee frame on the
+   fixed base gets no payload, as in ftoc;
 8. gravity: ftoc's (Pinocchio's) ``(0, 0, -9.81)`` read from the robot's parameters.
 
 Joint order: MuJoCo numbers joints depth-first in body order, Pinocchio depth-first in the
@@ -137,7 +139,9 @@ class MujocoModel:
     ----------
     model : mujoco.MjModel
     spec : mujoco.MjSpec
-        The spec it was compiled from (``spec.to_xml()`` records it).
+        The spec it was compiled from.  ``spec.to_xml()`` is a readable record, not an
+        exact one: MuJoCo writes about six significant digits (the Panda's masses come back
+        5e-6 kg off), so never rebuild the plant from it.
     ee_body, ee_site : int
         Ids of the end-effector body (its centre of mass is the end-effector point) and site.
     joint_names : tuple of str
@@ -191,7 +195,8 @@ class MujocoModel:
 
     def ee_generalized_force(self, data, f, sign: float = 1.0) -> np.ndarray:
         """``J^T F`` with ``F = -s f`` at the end-effector point, by ``mj_applyFT`` (ftoc's
-        joint order), at ``data``'s current kinematics (call ``mj_kinematics`` first)."""
+        joint order), at ``data``'s current state (call ``mj_forward``, or ``mj_kinematics``
+        and ``mj_comPos``, first)."""
         mj = _mujoco()
         qfrc = np.zeros(self.model.nv)
         force = -float(sign) * np.asarray(f, dtype=float)
