@@ -292,16 +292,19 @@ def _link(name, mass=None, com="0 0 0", inertia="0 0 0", rpy="0 0 0"):
 
 
 def _joint(name, kind, parent, child, xyz="0 0 0", rpy="0 0 0", axis="0 0 1"):
+    limits = '<limit lower="-1" upper="1" effort="1" velocity="1"/>'
     return (f'<joint name="{name}" type="{kind}"><parent link="{parent}"/>'
-            f'<child link="{child}"/><origin xyz="{xyz}" rpy="{rpy}"/><axis xyz="{axis}"/>'
-            '<limit lower="-1" upper="1" effort="1" velocity="1"/></joint>\n')
+            f'<child link="{child}"/><origin xyz="{xyz}" rpy="{rpy}"/>'
+            + ("" if kind == "fixed" else f'<axis xyz="{axis}"/>{limits}') + '</joint>\n')
 
 
 def test_branching_tree_with_point_masses_and_a_massless_link(tmp_path):
-    """A tree: slides, unaligned axes, rotated inertia frames, and the mjMINVAL fixes: zero
+    """A tree on a mount: slides, unaligned axes, rotated inertia frames, the mjMINVAL fixes: zero
     inertia tensors (POINT_INERTIA) and a massless moving link (POINT_MASS)."""
     text = _urdf("".join([
-        _link("base"),
+        _link("world"),  # a URDF "world" link, the base mounted on it off the origin
+        _joint("mount", "fixed", "world", "base", xyz="0.1 -0.2 0.3", rpy="0.1 0.2 0.3"),
+        _link("base", 2.0, "0 0 0.05", "0.01 0.01 0.01"),
         _joint("a", "continuous", "base", "l1", rpy="0.1 0.2 0.3"),
         _link("l1", 1.5, "0.02 0.01 0.2", "0.02 0.03 0.025", rpy="0.4 -0.3 1.1"),
         _joint("b1", "revolute", "l1", "l2", xyz="0.05 0 0.3", axis="0.3 0.5 0.8"),
