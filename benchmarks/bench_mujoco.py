@@ -54,11 +54,11 @@ def run(name: str, runs: int, duration: float) -> dict[str, float]:
 def breakdown(steps: int = 50000) -> dict[str, float]:
     import mujoco
 
-    from ftoc.engines.mujoco import MujocoArm
+    from ftoc.engines.mujoco import MujocoPlant
     from ftoc.stepping import SteppingController
 
     sc = scenario("Proposed", 30.0)
-    arm = MujocoArm(sc.plant, 1e-4)
+    arm = MujocoPlant(sc.plant, 1e-4)
     arm.reset(sc.q0)
     m, d = arm.model, arm.data
     t0 = time.perf_counter()

@@ -5,7 +5,7 @@
 The controller (:class:`ftoc.stepping.SteppingController`) runs every ``--period`` seconds
 on the measured joint positions (and velocities for BC and FBCST); its saturated torque is
 held while MuJoCo takes ``period / dt`` RK4 steps of the Section IV arm
-(:class:`ftoc.engines.mujoco.MujocoArm`: friction, 80 % actuator efficiency, the 100 N
+(:class:`ftoc.engines.mujoco.MujocoPlant`: friction, 80 % actuator efficiency, the 100 N
 end-effector force from 15 s).  This is what :func:`ftoc.simulate` does with
 ``plant.engine = "mujoco"``, written out; at the end the RMS tracking error is printed
 beside that function's.
@@ -20,7 +20,7 @@ import numpy as np
 from mujoco import mj_step
 
 from ftoc import SimConfig, simulate
-from ftoc.engines.mujoco import MujocoArm
+from ftoc.engines.mujoco import MujocoPlant
 from ftoc.paper import reproduction_scenario
 from ftoc.stepping import SteppingController
 
@@ -38,7 +38,7 @@ def main(argv=None) -> None:
     sc = reproduction_scenario(a.controller, sim=SimConfig(
         timing="sampled", sample_period=sub * dt, dt=dt, duration=a.duration))
 
-    arm = MujocoArm(sc.plant, dt)  # the true arm (with its payload) in MuJoCo
+    arm = MujocoPlant(sc.plant, dt)  # the true arm (with its payload) in MuJoCo
     ctrl = SteppingController(sc.controller, sc.robot, sc.reference, sc.funnel,
                               sample_period=sub * dt, saturation=sc.plant.saturation)
     noise = sc.plant.noise.table(3, a.duration)  # the measurement noise of the scenario

@@ -1,4 +1,4 @@
-"""The shape of the house: no import cycles in ``ftoc``, optional dependencies in one module.
+"""The shape of the house: no import cycles in ``ftoc``, optional dependencies in one place.
 
 The imports of every module of the package, at module level and inside functions, are read
 from its source (``ast``), so that a lazy import cannot hide a cycle.
@@ -16,7 +16,8 @@ import ftoc
 PKG = Path(ftoc.__file__).parent
 
 #: optional dependencies and the one module allowed to import each (through ftoc._optional)
-OPTIONAL = {"mujoco": "ftoc.engines.mujoco", "pinocchio": "ftoc.robots.urdf"}
+OPTIONAL = {"mujoco": ["ftoc.engines.mujoco", "ftoc.engines.mujoco_model"],
+            "pinocchio": ["ftoc.robots.urdf"]}
 
 
 def _module_name(path: Path) -> str:
@@ -122,12 +123,14 @@ def test_function_level_imports_are_seen():
 def test_optional_dependency_imported_in_one_module(dep):
     _, ext = _graph()
     users = sorted(m for m, names in ext.items() if dep in names)
-    assert users == [OPTIONAL[dep]]
+    assert users == OPTIONAL[dep]
 
 
 def test_engines_do_not_import_each_other_or_the_result():
+    from ftoc.engines import ENGINES
+
     graph, _ = _graph()
-    engines = {m for m in graph if m.startswith("ftoc.engines.")}
+    engines = set(ENGINES.values())
     for e in engines:
         assert not (graph[e] & (engines - {e})), e
         assert "ftoc.result" not in graph[e] and "ftoc.run" not in graph[e], e

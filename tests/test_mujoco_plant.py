@@ -14,10 +14,10 @@ mujoco = pytest.importorskip("mujoco")
 
 from ftoc import SimConfig, SimulationError, simulate  # noqa: E402
 from ftoc.engines.mujoco import (  # noqa: E402
-    MujocoArm,
-    arm3_mjcf,
+    MujocoPlant,
     step_statistics,
 )
+from ftoc.engines.mujoco_model import build_model  # noqa: E402
 from ftoc.funnel import ExponentialBound, Funnel  # noqa: E402
 from ftoc.paper import CONTROLLERS, paper_scenario, reproduction_scenario  # noqa: E402
 from ftoc.plant import ActuatorFault, ForceProfile, Friction, Plant, plant_accel  # noqa: E402
@@ -49,7 +49,7 @@ def _states(seed: int, count: int = 20):
 @pytest.mark.parametrize("name", list(ARMS))
 def test_mass_bias_and_jacobian_agree_with_arm3(name):
     arm = ARMS[name]
-    mj = MujocoArm(Plant(robot=arm), dt=1e-4)
+    mj = MujocoPlant(Plant(robot=arm), dt=1e-4)
     for q, qd in _states(hash(name) % 1000):
         M, bias, p, J = mj.dynamics(q, qd)
         M0, C0, G0 = arm.dynamics(q, qd)
@@ -60,17 +60,21 @@ def test_mass_bias_and_jacobian_agree_with_arm3(name):
         np.testing.assert_allclose(J, J0, rtol=1e-9, atol=1e-9)
 
 
+@pytest.mark.parametrize("arm_name", ["rod+payload+scale", "point"])
 @pytest.mark.parametrize("friction", ["damping", "applied"])
 @pytest.mark.parametrize("sign", [1.0, -1.0])
-def test_acceleration_with_every_plant_input_agrees_with_ftoc(friction, sign):
-    """Friction, end-effector force (xfrc_applied at the tip), fault and the torque."""
-    arm = ARMS["rod+payload+scale"]
+def test_acceleration_with_every_plant_input_agrees_with_ftoc(friction, sign, arm_name):
+    """Friction, end-effector force (xfrc_applied at the tip), fault and the torque.
+
+    Without a payload too: the MJCF model of the first MuJoCo plant put the tip body's
+    centre of mass l3 beyond the tip, and applied the force there."""
+    arm = ARMS[arm_name]
     plant = Plant(robot=arm, friction=Friction(b=(5.0, 3.0, 2.0), c=(5.0, 4.0, 1.0),
                                                psi=(50.0, 2.0, 0.5)),
                   force=ForceProfile(times=(0.5, 1.0), values=((10.0, -20.0, 100.0),
                                                                (-30.0, 5.0, 7.0)), sign=sign),
                   fault=ActuatorFault(factor=(0.8, 0.6, 0.9), onset=0.7), saturation=50.0)
-    mj = MujocoArm(plant, dt=1e-4, friction=friction)
+    mj = MujocoPlant(plant, dt=1e-4, friction=friction)
     pfp, ft, fv = plant.compile()
     f = np.zeros(3)
     tau, qdd, rhs, G, p = (np.zeros(3) for _ in range(5))
@@ -89,7 +93,7 @@ def test_acceleration_with_every_plant_input_agrees_with_ftoc(friction, sign):
 
 
 def test_mjcf_has_no_contacts_armature_or_constraints():
-    mj = MujocoArm(Plant(robot=Arm3(payload=0.1)), dt=2e-4)
+    mj = MujocoPlant(Plant(robot=Arm3(payload=0.1)), dt=2e-4)
     m = mj.model
     assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
     assert m.opt.timestep == 2e-4
@@ -100,8 +104,8 @@ def test_mjcf_has_no_contacts_armature_or_constraints():
     assert np.all(m.geom_contype == 0) and np.all(m.geom_conaffinity == 0)
     assert m.nu == 0 and m.nv == 3
     assert mj.model.body_mass[mj.ee_body] == pytest.approx(0.1)
-    with pytest.raises(TypeError, match="Arm3"):
-        arm3_mjcf("not an arm")
+    with pytest.raises(TypeError, match="no MuJoCo model for a str"):
+        build_model("not a robot", dt=2e-4)
 
 
 # --- (b) Section IV on both plants ----------------------------------------------------------

@@ -1,10 +1,10 @@
-"""MuJoCo as an independent plant for the paper's 3-DOF arm.
+"""MuJoCo as an independent plant engine, for every robot ftoc runs.
 
-ftoc's own plant (:mod:`ftoc.plant`) integrates eq. (1) with its closed-form ``M, C, G, J``.
-This module builds the same arm as an MJCF model and lets MuJoCo's rigid-body engine compute
-the dynamics instead: mass matrix and bias forces from the bodies' masses and inertias,
-gravity from the model option, the end-effector force through ``xfrc_applied``.  Only the
-plant model's *inputs* are shared with ftoc:
+ftoc's own plant (:mod:`ftoc.plant`) integrates eq. (1) with its compiled ``M, C, G, J``.
+This engine lets MuJoCo's rigid-body engine compute the dynamics instead, on a model built by
+:mod:`ftoc.engines.mujoco_model` with ``mujoco.MjSpec``: the paper's Arm3 from its
+parameters, a URDF robot through MuJoCo's own URDF parser (locked joints welded, payload at the
+end-effector point, ``mass_scale``).  Only the plant model's *inputs* are shared with ftoc:
 
 * torque ``tau = kappa(t) sat(u)``: the controller's saturated command, times the actuators'
   remaining efficiency from the fault onset on;
@@ -21,9 +21,9 @@ plant model's *inputs* are shared with ftoc:
   on joint 3) is a first-order error, the held ``tanh`` part (slope ``c / psi = 0.1``) is
   fifty times smaller;
 * the end-effector force: ftoc's convention is ``M q'' + C q' + G + s J^T f + fric = tau``,
-  so the physical force on the end effector is ``F = -s f``.  It is applied to the body
-  ``ee`` welded at the tip of link 3, whose centre of mass is the tip itself (its only mass
-  is the payload, at its origin), so ``xfrc_applied`` needs no moment term;
+  so the physical force on the end effector is ``F = -s f``.  It is applied through
+  ``xfrc_applied`` to the body ``ftoc_ee`` at the end-effector point, whose centre of mass is
+  that point (its only mass is the payload, at its origin), so no moment term is needed;
 * measurement noise: the same table as ftoc's (:meth:`ftoc.plant.MeasurementNoise.table`),
   sample ``k // hold_steps`` at step ``k``.
 
@@ -36,12 +36,10 @@ MuJoCo can only run a *sampled* controller: the controller runs through
 hold.  A scenario with ``timing = "continuous"`` is run with the sample period equal to the
 step ``dt`` (recorded in the result's metrics as ``controller_period``).
 
-Point masses: MuJoCo refuses a moving body whose rotational inertia is below ``mjMINVAL``
-(1e-15), so every point mass (and the longitudinal axis of a slender rod) gets the rotational
-inertia :data:`POINT_INERTIA` = 2e-15 kg m^2; ``M`` then differs from the closed form by about
-1e-14.  Near the vertical (M11 -> 0) M is ill-conditioned and the accelerations feel it more:
-the relative error of q'' grows linearly with POINT_INERTIA (1.3e-8 at 1e-13, 2.5e-10 at 2e-15,
-worst of 200 random states of a rod arm).
+Small bodies: MuJoCo refuses a moving body whose mass or rotational inertia is below 1e-15,
+so point masses (and the longitudinal axis of a slender rod) get 2e-15 kg m^2
+(:data:`ftoc.engines.mujoco_model.POINT_INERTIA`); ``M`` then differs from the closed form by
+about 1e-14 (docs/design.md, "MuJoCo models").
 """
 
 from __future__ import annotations
@@ -55,114 +53,20 @@ from numba import njit
 from ftoc._jit import kernel
 from ftoc._optional import require
 from ftoc.config import Scenario
+from ftoc.engines.mujoco_model import build_model
 from ftoc.funnel import funnel_eval
 from ftoc.loop import prepare
 from ftoc.plant import PLANT_PARAMS, Plant
 from ftoc.record import SIGNALS, STATUS_OK, RawRun, stats_layout
 from ftoc.reference import reference_eval
-from ftoc.robots.arm3 import Arm3
 from ftoc.robots.model import cholesky_solve, robot_dynamics
 
-__all__ = ["FRICTION_MODES", "POINT_INERTIA", "MujocoArm", "arm3_mjcf", "run",
+__all__ = ["FRICTION_MODES", "MujocoPlant", "run",
            "step_statistics"]
 
 #: how the friction of eq. (1) is applied: viscous part as MuJoCo joint damping (per RK4
 #: stage) plus the tanh part in ``qfrc_applied``, or everything in ``qfrc_applied``
 FRICTION_MODES = ("damping", "applied")
-
-#: rotational inertia (kg m^2) given to point masses (MuJoCo needs > mjMINVAL = 1e-15)
-POINT_INERTIA = 2e-15
-
-
-def _num(x: float) -> str:
-    return format(float(x), ".17g")
-
-
-def _vec(*xs: float) -> str:
-    return " ".join(_num(x) for x in xs)
-
-
-def arm3_mjcf(arm: Arm3, dt: float = 1e-4, damping=(0.0, 0.0, 0.0)) -> str:
-    """The MJCF document of an :class:`~ftoc.robots.arm3.Arm3`.
-
-    Parameters
-    ----------
-    arm : Arm3
-        Lengths, masses (times ``mass_scale``), mass model (``"point"``: masses at the
-        distal link ends; ``"rod"``: uniform slender rods), payload at the end effector, g.
-    dt : float
-        The model's time step (s); the integrator is RK4.
-    damping : sequence of 3 floats
-        Joint damping coefficients (N.m.s/rad), MuJoCo's linear passive damping.
-
-    Returns
-    -------
-    str
-        The MJCF XML.  Bodies ``link1..link3`` carry joints ``q1..q3``; the body ``ee`` (site
-        ``ee``) is welded at the tip of link 3 with its centre of mass at the tip.
-
-    Notes
-    -----
-    Joint 1 is a yaw about the vertical z axis at the base; joint 2 a horizontal axis at
-    height l1 (axis -y, so that positive q2 raises link 2 above the horizontal); joint 3 a
-    parallel axis at the end of link 2, relative to link 2.  Links lie along +x of their
-    frames at q = 0.  The geoms are visual only (no collision, no mass).
-    """
-    if not isinstance(arm, Arm3):
-        raise TypeError(f"arm3_mjcf needs an Arm3, got {type(arm).__name__}")
-    l1, l2, l3 = arm.lengths
-    m1, m2, m3 = (m * s for m, s in zip(arm.masses, arm.mass_scale, strict=True))
-    d = np.broadcast_to(np.asarray(damping, dtype=float), (3,))
-    eps = POINT_INERTIA
-    rod = arm.mass_model == "rod"
-
-    def inertial(axis: int, length: float, mass: float) -> str:
-        """A link of ``length`` along ``axis`` (0 = x, 2 = z) from the body origin."""
-        pos = [0.0, 0.0, 0.0]
-        inertia = [eps, eps, eps]
-        if rod:
-            pos[axis] = length / 2.0
-            k = mass * length**2 / 12.0
-            inertia = [k + eps, k + eps, k + eps]
-            inertia[axis] = eps  # a slender rod has no inertia about its own axis
-        else:
-            pos[axis] = length
-        return (f'<inertial pos="{_vec(*pos)}" mass="{_num(mass)}" '
-                f'diaginertia="{_vec(*inertia)}"/>')
-
-    payload = ""
-    if arm.payload > 0.0:
-        payload = (f'<inertial pos="0 0 0" mass="{_num(arm.payload)}" '
-                   f'diaginertia="{_vec(eps, eps, eps)}"/>')
-    vis = 'contype="0" conaffinity="0" group="1"'
-    return f"""<mujoco model="ftoc_arm3">
-  <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>
-  <option timestep="{_num(dt)}" integrator="RK4" gravity="0 0 {_num(-arm.g)}">
-    <flag contact="disable" constraint="disable" autoreset="disable"/>
-  </option>
-  <worldbody>
-    <body name="link1" pos="0 0 0">
-      <joint name="q1" type="hinge" axis="0 0 1" damping="{_num(d[0])}" armature="0"/>
-      {inertial(2, l1, m1)}
-      <geom type="capsule" fromto="0 0 0 0 0 {_num(l1)}" size="0.02" {vis}/>
-      <body name="link2" pos="0 0 {_num(l1)}">
-        <joint name="q2" type="hinge" axis="0 -1 0" damping="{_num(d[1])}" armature="0"/>
-        {inertial(0, l2, m2)}
-        <geom type="capsule" fromto="0 0 0 {_num(l2)} 0 0" size="0.015" {vis}/>
-        <body name="link3" pos="{_num(l2)} 0 0">
-          <joint name="q3" type="hinge" axis="0 -1 0" damping="{_num(d[2])}" armature="0"/>
-          {inertial(0, l3, m3)}
-          <geom type="capsule" fromto="0 0 0 {_num(l3)} 0 0" size="0.01" {vis}/>
-          <body name="ee" pos="{_num(l3)} 0 0">
-            {payload}
-            <site name="ee" pos="0 0 0" size="0.01"/>
-          </body>
-        </body>
-      </body>
-    </body>
-  </worldbody>
-</mujoco>
-"""
 
 
 @kernel
@@ -173,31 +77,35 @@ def _joint_forces(kappa, usat, b, c, psi, qvel, tau, out):  # pragma: no cover -
         out[i] = tau[i] - b[i] * qvel[i] - c[i] * math.tanh(qvel[i] / psi[i])
 
 
-class MujocoArm:
-    """A MuJoCo model of the plant's true :class:`~ftoc.robots.arm3.Arm3` and its inputs.
+class MujocoPlant:
+    """A MuJoCo model of the plant's true robot (any ftoc robot) and its inputs.
+
+    The model is built with :func:`ftoc.engines.mujoco_model.build_model` (``mujoco.MjSpec``:
+    the Arm3 from its parameters, a URDF robot through MuJoCo's URDF parser with locked
+    joints welded, the payload at the end-effector point, ``mass_scale``).
 
     Parameters
     ----------
     plant : Plant
-        The true robot (an Arm3) with friction, end-effector force, fault and saturation.
+        The true robot with friction, end-effector force, fault and saturation.
     dt : float
         MuJoCo's RK4 step (s).
     friction : {"damping", "applied"}
         How ``b q'`` is applied (see :data:`FRICTION_MODES` and the module docstring).
+    meshes : {"drop", "keep"}
+        URDF mesh geoms (visual only: they carry no mass and never collide).
 
     Attributes
     ----------
     model, data : mujoco.MjModel, mujoco.MjData
-    xml : str, the MJCF document.
+    mm : the :class:`~ftoc.engines.mujoco_model.MujocoModel` (ids, joint map, spec).
     qpos, qvel, qacc : views of ``data``'s arrays (stable for the object's life).
     """
 
-    def __init__(self, plant: Plant, dt: float, friction: str = "damping"):
+    def __init__(self, plant: Plant, dt: float, friction: str = "damping",
+                 meshes: str = "drop"):
         mujoco = require("mujoco", "mujoco", "the MuJoCo plant engine")
 
-        if not isinstance(plant.robot, Arm3):
-            raise ValueError("plant.engine = 'mujoco' models the 3-DOF Arm3 only; the true "
-                             f"robot is a {type(plant.robot).__name__}")
         if friction not in FRICTION_MODES:
             raise ValueError(f"friction must be one of {FRICTION_MODES}, got {friction!r}")
         if not (math.isfinite(dt) and dt > 0):
@@ -206,7 +114,7 @@ class MujocoArm:
         self.plant = plant
         self.friction = friction
         self.dt = float(dt)
-        n = 3
+        n = plant.robot.n
         pfp, self.force_times, self.force_values = plant.compile()
         lay = PLANT_PARAMS.slices(n)
         b = pfp[lay["b"]].copy()
@@ -217,11 +125,15 @@ class MujocoArm:
         self.onset = float(pfp[lay["onset"]][0])
         self.sign = float(pfp[lay["sign"]][0])
         self.b = np.zeros(n) if friction == "damping" else b
-        self.xml = arm3_mjcf(plant.robot, dt, damping=b if friction == "damping" else 0.0)
-        self.model = mujoco.MjModel.from_xml_string(self.xml)
+        self.mm = build_model(plant.robot, dt=dt, damping=b if friction == "damping" else None,
+                              meshes=meshes)
+        if not self.mm.identity_order:
+            raise ValueError("plant.engine = 'mujoco': MuJoCo orders this robot's joints "
+                             f"differently from ftoc ({self.mm.joint_names}); not supported")
+        self.model = self.mm.model
         self.data = mujoco.MjData(self.model)
-        self.ee_body = self.model.body("ee").id
-        self.ee_site = self.model.site("ee").id
+        self.ee_body = self.mm.ee_body
+        self.ee_site = self.mm.ee_site
         d = self.data
         self.qpos = d.qpos
         self.qvel = d.qvel
@@ -438,7 +350,7 @@ class _Records:
         self.xhat = np.full((nlog, 3 * n), np.nan)
 
 
-def _loop(arm: MujocoArm, ctrl, rec: _Records, nsteps: int, sub: int, log_every: int,
+def _loop(arm: MujocoPlant, ctrl, rec: _Records, nsteps: int, sub: int, log_every: int,
           noise_tab: np.ndarray, hold_steps: int):
     """The fixed-rate loop: controller sample every ``sub`` steps, MuJoCo RK4 at each step.
 
@@ -520,9 +432,9 @@ def run(scenario: Scenario, *, friction: str = "damping") -> RawRun:
     Parameters
     ----------
     scenario : Scenario
-        Its true robot (``plant.robot``) must be an :class:`~ftoc.robots.arm3.Arm3`.
+        Any scenario the native engine runs (Arm3 or URDF true robot).
     friction : {"damping", "applied"}
-        See :class:`MujocoArm`.
+        See :class:`MujocoPlant`.
 
     Returns
     -------
@@ -542,7 +454,7 @@ def run(scenario: Scenario, *, friction: str = "damping") -> RawRun:
     noise_tab, hold_steps, x0 = mdl.noise, pr.hold_steps, pr.x0
     sub = max(pr.sub, 1)  # continuous timing: the controller samples at every step
     n = sc.robot.n
-    arm = MujocoArm(sc.plant, dt, friction=friction)
+    arm = MujocoPlant(sc.plant, dt, friction=friction)
     ctrl = SteppingController(sc.controller, sc.robot, sc.reference, sc.funnel,
                               sample_period=sub * dt, saturation=arm.umax)
     arm.reset(x0[:n], x0[n:2 * n])
