@@ -100,11 +100,28 @@ class LoopData(NamedTuple):
     alpha: np.ndarray
     alphad: np.ndarray
     gflag: np.ndarray  # per joint: the last evaluation guarded it
-    prog: np.ndarray  # int64 progress: [next step, logged rows, status, fail step, fail index]
+    prog: np.ndarray  # int64 progress (PROG_*)
+    fprog: np.ndarray  # float progress of the error-controlled integrators: [t, h]
+    # scratch of the error-controlled integrators (ftoc.engines.adaptive)
+    Ka: np.ndarray  # (7, nx) stage derivatives (Dormand-Prince) or increments (Rosenbrock)
+    Jac: np.ndarray  # (nx, nx) Jacobian of the closed loop
+    Gm: np.ndarray  # (nx, nx) its LU-factorised Rosenbrock matrix I / (h gamma) - J
+    piv: np.ndarray  # (nx,) pivots
+    Xn: np.ndarray  # new state
+    Xe: np.ndarray  # error estimate
+    Xt: np.ndarray  # trial / interpolated state
+    F0: np.ndarray  # f(t, X) at the step start
+    F1: np.ndarray  # f(t + h, X_new)
+    Fw: np.ndarray  # work
+    dFdt: np.ndarray  # df/dt at the step start
+    satw: np.ndarray  # (n,) 1 where the command at the step start exceeds the limit
 
 
-#: entries of ``LoopData.prog``
-PROG_NEXT, PROG_LOGGED, PROG_STATUS, PROG_FAIL_STEP, PROG_FAIL_INDEX = range(5)
+#: entries of ``LoopData.prog``: next step (rk4), logged rows, status, failing step and
+#: component, then (error-controlled integrators) the breakpoint interval, accepted and
+#: rejected steps, right-hand-side evaluations, Jacobians
+(PROG_NEXT, PROG_LOGGED, PROG_STATUS, PROG_FAIL_STEP, PROG_FAIL_INDEX, PROG_BP, PROG_ACCEPTED,
+ PROG_REJECTED, PROG_RHS, PROG_JAC) = range(10)
 
 
 def new_data(n: int, nx: int, x0: np.ndarray | None = None) -> LoopData:
@@ -113,7 +130,7 @@ def new_data(n: int, nx: int, x0: np.ndarray | None = None) -> LoopData:
     mem = np.zeros((2, n + 1))
     mem[0, 0] = -np.inf
     X = np.zeros(nx) if x0 is None else np.array(x0, dtype=float)
-    prog = np.zeros(5, dtype=np.int64)
+    prog = np.zeros(10, dtype=np.int64)
     prog[PROG_FAIL_STEP] = -1
     prog[PROG_FAIL_INDEX] = -1
     return LoopData(
@@ -124,7 +141,10 @@ def new_data(n: int, nx: int, x0: np.ndarray | None = None) -> LoopData:
         J=e((3, n)), L=np.zeros((n, n)), rhs=e(n), acc=e(n), M0=e((n, n)), C0=e((n, n)),
         G0=e(n), Mt=e((n, n)), Ct=e((n, n)), Gt=e(n), v=e(n), z=np.full(n, np.nan),
         phi=e(n), alpha=np.full(n, np.nan), alphad=e(n), gflag=np.zeros(n, dtype=np.bool_),
-        prog=prog)
+        prog=prog, fprog=np.zeros(2), Ka=np.zeros((7, nx)), Jac=np.zeros((nx, nx)),
+        Gm=np.zeros((nx, nx)), piv=np.zeros(nx, dtype=np.int64), Xn=np.zeros(nx),
+        Xe=np.zeros(nx), Xt=np.zeros(nx), F0=np.zeros(nx), F1=np.zeros(nx), Fw=np.zeros(nx),
+        dFdt=np.zeros(nx), satw=np.zeros(n))
 
 
 @kernel_inline
@@ -208,6 +228,9 @@ class Prepared:
     log_every, nlog : logging decimation and the number of logged rows of a complete run.
     hold_steps : steps per noise sample.
     rms_k0, rms_k1 : first and last step of the RMS window.
+    rms_t0, rms_t1 : the RMS window in s.
+    integrator, rtol, atol, max_step : the integrator and its settings (``max_step`` inf for
+        none).
     """
 
     model: LoopModel
@@ -221,6 +244,12 @@ class Prepared:
     hold_steps: int
     rms_k0: int
     rms_k1: int
+    rms_t0: float = 0.0
+    rms_t1: float = 0.0
+    integrator: str = "rk4"
+    rtol: float = 1e-6
+    atol: float = 1e-8
+    max_step: float = math.inf
 
     def new_log(self) -> np.ndarray:
         return np.full((self.nlog, 1 + len(SIGNALS) * self.n), np.nan)
@@ -269,6 +298,16 @@ def prepare(sc: Scenario) -> Prepared:
             raise ValueError(
                 f"initial error of joint {i + 1} is {e0[i]:.6g} rad, outside its bounds "
                 f"({b0[0, i]:.6g}, {b0[3, i]:.6g}) at t = 0")
+    sim = sc.sim
+    if sim.integrator != "rk4":  # what the error-controlled integrators cannot do
+        if model.ref_kind != 0 or model.fun_kind != 0:
+            raise ValueError(f"sim.integrator = {sim.integrator!r} needs analytic references "
+                             "and bounds (a tabulated reference or funnel is defined on the "
+                             "rk4 half-step grid only); use sim.integrator = 'rk4'")
+        if getattr(sc.controller, "alpha_dot", "analytic") == "backward":
+            raise ValueError(f"controller.alpha_dot = 'backward' differences alpha1 over the "
+                             f"rk4 step; it cannot be combined with sim.integrator = "
+                             f"{sim.integrator!r}")
     x0 = np.concatenate([q0, qd0])
     if model.has_obs:  # NESO starts at the measured position, zero velocity and disturbance
         x0 = np.concatenate([x0, q0 + noise_tab[0], np.zeros(n), np.zeros(n)])
@@ -278,4 +317,7 @@ def prepare(sc: Scenario) -> Prepared:
                     log_every=int(sc.sim.log_every),
                     nlog=nsteps // int(sc.sim.log_every) + 1, hold_steps=hold_steps,
                     rms_k0=int(math.ceil(t0 / dt - 1e-9)),
-                    rms_k1=int(math.floor(t1 / dt + 1e-9)))
+                    rms_k1=int(math.floor(t1 / dt + 1e-9)), rms_t0=float(t0),
+                    rms_t1=float(t1), integrator=sim.integrator, rtol=float(sim.rtol),
+                    atol=float(sim.atol),
+                    max_step=math.inf if sim.max_step is None else float(sim.max_step))

@@ -19,11 +19,13 @@ STATUS_OK = 0
 STATUS_NONFINITE_STATE = 1
 STATUS_NOT_PD = 2
 STATUS_NONFINITE_U = 3
+STATUS_STEP_UNDERFLOW = 4
 STATUS_TEXT = {
     STATUS_OK: "ok",
     STATUS_NONFINITE_STATE: "the state became non-finite",
     STATUS_NOT_PD: "a mass matrix was not positive definite",
     STATUS_NONFINITE_U: "the controller output was non-finite",
+    STATUS_STEP_UNDERFLOW: "the error-controlled step fell below its floor",
 }
 
 #: the logged signals, in the order of the log's column blocks (``n`` columns each)

@@ -29,12 +29,17 @@ import numpy as np
 
 from ftoc._jit import entry_point, kernel
 from ftoc.config import Scenario
+from ftoc.engines.adaptive import METHODS, breakpoints, integrate_adaptive
 from ftoc.engines.stage import record, stage
 from ftoc.loop import (
+    PROG_ACCEPTED,
     PROG_FAIL_INDEX,
     PROG_FAIL_STEP,
+    PROG_JAC,
     PROG_LOGGED,
     PROG_NEXT,
+    PROG_REJECTED,
+    PROG_RHS,
     PROG_STATUS,
     LoopData,
     Prepared,
@@ -42,7 +47,7 @@ from ftoc.loop import (
     prepare,
     sample_controller,
 )
-from ftoc.plant import force_at
+from ftoc.plant import PLANT_PARAMS, force_at
 from ftoc.record import (
     _STB,
     ST_FAIL_INDEX,
@@ -188,6 +193,8 @@ def advance(pr: Prepared, d: LoopData, log: np.ndarray, stats: np.ndarray, steps
 
 def run_prepared(pr: Prepared) -> RawRun:
     """Run a prepared scenario in chunks of about :data:`CHUNK_SECONDS`."""
+    if pr.integrator != "rk4":
+        return _run_adaptive(pr)
     d, log, stats = start(pr)
     kernel = entry_point(integrate, (0, 1, pr.nsteps, pr.dt, pr.sub, pr.log_every,
                                      pr.hold_steps, pr.rms_k0, pr.rms_k1, pr.model, d, log,
@@ -209,3 +216,39 @@ def run_prepared(pr: Prepared) -> RawRun:
 def run(scenario: Scenario) -> RawRun:
     """Validate, compile and run a scenario with ftoc's plant (the engine contract)."""
     return run_prepared(prepare(scenario))
+
+
+def adaptive_args(pr: Prepared):
+    """The breakpoints and settings of an error-controlled run (see ftoc.engines.adaptive)."""
+    m = pr.model
+    onset = float(m.plant_p[PLANT_PARAMS.slices(pr.n)["onset"]][0])
+    bp_t, bp_row, bp_sample = breakpoints(pr.nsteps, pr.dt, pr.sub, pr.hold_steps,
+                                          pr.hold_steps <= pr.nsteps, m.force_t.tolist(),
+                                          onset, pr.rms_t0, pr.rms_t1)
+    return (METHODS[pr.integrator], pr.nsteps, pr.dt, pr.sub, pr.log_every, pr.rtol, pr.atol,
+            pr.max_step, pr.rms_t0, pr.rms_t1, bp_t, bp_row, bp_sample)
+
+
+def _run_adaptive(pr: Prepared) -> RawRun:
+    d, log, stats = start(pr)
+    (method, nsteps, dt, sub, log_every, rtol, atol, max_step, rms_t0, rms_t1, bp_t, bp_row,
+     bp_sample) = adaptive_args(pr)
+    d.fprog[1] = min(dt, max_step)  # the first trial step
+    args = (method, 100, nsteps, dt, sub, log_every, rtol, atol, max_step, rms_t0, rms_t1,
+            bp_t, bp_row, bp_sample, pr.model, d, log, stats)
+    kernel = entry_point(integrate_adaptive, args)
+    steps = 100
+    wall = 0.0
+    done = False
+    while not done:
+        t0 = _time.perf_counter()
+        done = kernel(method, steps, *args[2:])
+        dt_wall = _time.perf_counter() - t0
+        wall += dt_wall
+        if dt_wall > 0:
+            steps = max(10, min(int(steps * CHUNK_SECONDS / dt_wall), 1_000_000))
+    extra = {"engine": "ftoc", "integrator": pr.integrator,
+             "accepted_steps": int(d.prog[PROG_ACCEPTED]),
+             "rejected_steps": int(d.prog[PROG_REJECTED]),
+             "rhs_evaluations": int(d.prog[PROG_RHS]), "jacobians": int(d.prog[PROG_JAC])}
+    return RawRun(log=log[: int(d.prog[PROG_LOGGED])], stats=stats, wall=wall, extra=extra)

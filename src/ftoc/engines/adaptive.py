@@ -1,0 +1,583 @@
+"""Error-controlled integrators of the native engine: Dormand-Prince 5(4) and Rodas4.
+
+Both run the same closed loop as the fixed-step RK4 (:func:`ftoc.engines.stage.stage`: plant,
+and in continuous timing the controller and its observer), on the same
+:class:`~ftoc.loop.LoopModel`/:class:`~ftoc.loop.LoopData` pair, in chunks.
+
+``dopri5``
+    The explicit embedded pair of J. R. Dormand and P. J. Prince, "A family of embedded
+    Runge-Kutta formulae", J. Comp. Appl. Math. 6 (1980) 19-26: order 5, error estimate of
+    order 4, seven stages (the seventh is f at the new point).
+``rodas4``
+    The L-stable, stiffly accurate Rosenbrock method of order 4 (six stages, embedded order
+    3) of E. Hairer and G. Wanner, "Solving Ordinary Differential Equations II", 2nd ed.,
+    Springer 1996, Section VI.4 (coefficients of their code RODAS, in the form
+    ``G K_i = f(t + alpha_i h, X + sum_j a_ij K_j) + sum_j c_ij / h K_j + h gamma_i f_t``,
+    ``G = I / (h gamma) - J``).  The Jacobian ``J = df/dX`` of the closed loop and ``f_t``
+    are compiled forward differences (nx + 1 evaluations a step), the linear systems an LU
+    factorisation with partial pivoting.
+
+Step control: the error is the RMS over the state of ``err_i / (atol + rtol max(|x_i|,
+|x_new_i|))``; a step is accepted when it is <= 1, the next step is ``h min(5, max(0.2,
+0.9 err^(-1/q)))`` with ``q = 5`` (dopri5) or 4 (rodas4).
+
+Breakpoints are hit, never stepped over: a step ends at the next of the force switch times,
+the fault onset, the noise hold boundaries, the sample instants (sampled timing), the ends of
+the RMS window and the end of the run (:func:`breakpoints`).  The piecewise-constant inputs are
+read at the start of the interval, so within a step they are constant.
+
+Output stays on the uniform grid ``t_j = j log_every dt``: the state there is a cubic Hermite
+interpolant of the step (X, f at both ends; third order), the other signals are the closed
+loop evaluated at that state.  Statistics are integrated over time: three-point
+Gauss-Legendre quadrature of the interpolant on every step for the RMS and the violation time
+(in units of ``dt``, so that :class:`~ftoc.result.Result` reads them as it reads the RK4
+counts), maxima over the nodes and the step ends, the command's peak and saturated time from
+the controller at each step start.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ftoc._jit import kernel
+from ftoc.engines.stage import log_row, stage
+from ftoc.funnel import funnel_eval
+from ftoc.loop import (
+    PROG_ACCEPTED,
+    PROG_BP,
+    PROG_FAIL_INDEX,
+    PROG_FAIL_STEP,
+    PROG_JAC,
+    PROG_LOGGED,
+    PROG_REJECTED,
+    PROG_RHS,
+    PROG_STATUS,
+    sample_controller,
+)
+from ftoc.plant import UMAX, force_at
+from ftoc.record import (
+    _STB,
+    ST_EVALS,
+    ST_FAIL_INDEX,
+    ST_FAIL_STEP,
+    ST_FIRST_GUARD_T,
+    ST_GUARD_EVALS,
+    ST_GUARD_JOINT,
+    ST_MAX_ABS_E,
+    ST_MAX_RATIO,
+    ST_PEAK_TAU,
+    ST_PEAK_U,
+    ST_RMS_COUNT,
+    ST_SAT_STEPS,
+    ST_STATUS,
+    ST_STEPS_DONE,
+    ST_SUM_E2,
+    ST_VIOL_STEPS,
+    STATUS_STEP_UNDERFLOW,
+)
+from ftoc.reference import reference_eval
+
+METHOD_DOPRI5 = 1
+METHOD_RODAS4 = 2
+#: method name -> kernel tag
+METHODS = {"dopri5": METHOD_DOPRI5, "rodas4": METHOD_RODAS4}
+
+# --- Dormand-Prince 5(4) -------------------------------------------------------------------
+_DP_C = np.array([0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0, 1.0])
+_DP_A = np.array([
+    [0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    [1 / 5, 0.0, 0.0, 0.0, 0.0, 0.0],
+    [3 / 40, 9 / 40, 0.0, 0.0, 0.0, 0.0],
+    [44 / 45, -56 / 15, 32 / 9, 0.0, 0.0, 0.0],
+    [19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729, 0.0, 0.0],
+    [9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656, 0.0],
+    [35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84],
+])
+#: order-5 weights (the last row of A: the seventh stage is f at the new point, FSAL)
+_DP_B = _DP_A[6].copy()
+#: b - b_hat: the difference to the order-4 solution, over the seven stages
+_DP_E = np.array([71 / 57600, 0.0, -71 / 16695, 71 / 1920, -17253 / 339200, 22 / 525,
+                  -1 / 40])
+
+# --- Rodas4 (Hairer and Wanner, RODAS) -----------------------------------------------------
+_RO_GAMMA = 0.25
+_RO_ALPHA = np.array([0.0, 0.386, 0.210, 0.630, 1.0, 1.0])
+_RO_GAMMAI = np.array([0.25, -0.1043, 0.1035, -0.0362, 0.0, 0.0])
+_RO_A = np.zeros((6, 6))
+_RO_C = np.zeros((6, 6))
+(_RO_A[1, 0], _RO_A[2, 0], _RO_A[2, 1], _RO_A[3, 0], _RO_A[3, 1], _RO_A[3, 2],
+ _RO_A[4, 0], _RO_A[4, 1], _RO_A[4, 2], _RO_A[4, 3]) = (
+    1.544, 0.9466785280815826, 0.2557011698983284, 3.314825187068521, 2.896124015972201,
+    0.9986419139977817, 1.221224509226641, 6.019134481288629, 12.53708332932087,
+    -0.6878860361058950)
+_RO_A[5, :4] = _RO_A[4, :4]
+_RO_A[5, 4] = 1.0
+(_RO_C[1, 0], _RO_C[2, 0], _RO_C[2, 1], _RO_C[3, 0], _RO_C[3, 1], _RO_C[3, 2], _RO_C[4, 0],
+ _RO_C[4, 1], _RO_C[4, 2], _RO_C[4, 3], _RO_C[5, 0], _RO_C[5, 1], _RO_C[5, 2], _RO_C[5, 3],
+ _RO_C[5, 4]) = (
+    -5.6688, -2.430093356833875, -0.2063599157091915, -0.1073529058151375,
+    -9.594562251023355, -20.47028614809616, 7.496443313967647, -10.24680431464352,
+    -33.99990352819905, 11.70890893206160, 8.083246795921522, -7.981132988064893,
+    -31.52159432874371, 16.31930543123136, -6.058818238834054)
+#: the new solution X + sum M_j K_j (stiffly accurate: the last stage's argument plus K_6)
+_RO_M = np.array([1.221224509226641, 6.019134481288629, 12.53708332932087,
+                  -0.6878860361058950, 1.0, 1.0])
+#: the error estimate sum E_j K_j = K_6
+_RO_E = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
+
+# Gauss-Legendre nodes and weights on [0, 1]
+_GL_X = np.array([0.5 - math.sqrt(15.0) / 10.0, 0.5, 0.5 + math.sqrt(15.0) / 10.0])
+_GL_W = np.array([5.0 / 18.0, 8.0 / 18.0, 5.0 / 18.0])
+
+#: a step below this fraction of the run's duration is refused (status "step underflow")
+H_FLOOR = 1e-12
+
+
+def breakpoints(nsteps: int, dt: float, sub: int, hold_steps: int, noisy: bool,
+                force_times, onset: float, rms_t0: float, rms_t1: float):
+    """The times a step must end at, with the noise row and sample flag of each interval.
+
+    Returns ``(bp_t, bp_row, bp_sample)``: sorted times from 0 to ``T = nsteps dt``; the
+    noise sample of the interval starting at ``bp_t[i]``; whether ``bp_t[i]`` is a
+    controller sample instant.  Grid times are ``k dt`` exactly as the RK4 loop computes
+    them.
+    """
+    T = nsteps * dt
+    grid = [np.array([0, nsteps])]
+    if sub > 0:
+        grid.append(np.arange(0, nsteps + 1, sub))
+    if noisy:
+        grid.append(np.arange(0, nsteps + 1, hold_steps))
+    ks = np.unique(np.concatenate(grid))
+    times = [ks.astype(float) * dt]
+    other = [t for t in (*force_times, onset, rms_t0, rms_t1) if math.isfinite(t) and 0 < t < T]
+    bp = np.unique(np.concatenate(times + [np.array(other, dtype=float)]))
+    # a breakpoint within rounding of a grid time is that grid time
+    keep = np.ones(bp.shape[0], dtype=bool)
+    keep[1:] = np.diff(bp) > 1e-12 * max(T, 1.0)
+    bp = bp[keep]
+    bp[-1] = T
+    holds = (np.arange(0, nsteps + 1, hold_steps).astype(float) * dt) if noisy else np.zeros(1)
+    row = np.searchsorted(holds, bp, side="right") - 1
+    samples = set((np.arange(0, nsteps + 1, sub).astype(float) * dt).tolist()) if sub else set()
+    flag = np.array([t in samples for t in bp], dtype=np.bool_)
+    return bp, row.astype(np.int64), flag
+
+
+@kernel
+def _rhs(t, t0, X, out, nrow, continuous, m, d):  # pragma: no cover - compiled
+    """f(t, X) of the closed loop into ``out`` (inputs of the interval starting at t0)."""
+    st, g, bad = stage(t, 0, t0, X, d.K, 0, continuous, nrow, m, d)
+    d.prog[PROG_RHS] += 1
+    for i in range(X.shape[0]):
+        out[i] = d.K[0, i]
+    return st, g, bad
+
+
+@kernel
+def _err_norm(X, Xn, E, rtol, atol):  # pragma: no cover - compiled
+    s = 0.0
+    nx = X.shape[0]
+    for i in range(nx):
+        sc = atol + rtol * max(abs(X[i]), abs(Xn[i]))
+        r = E[i] / sc
+        s += r * r
+    return math.sqrt(s / nx)
+
+
+@kernel
+def _hermite(X0, F0, X1, F1, h, th, out):  # pragma: no cover - compiled
+    """The cubic Hermite interpolant of a step at theta in [0, 1]."""
+    t2 = th * th
+    t3 = t2 * th
+    h00 = 2.0 * t3 - 3.0 * t2 + 1.0
+    h10 = t3 - 2.0 * t2 + th
+    h01 = -2.0 * t3 + 3.0 * t2
+    h11 = t3 - t2
+    for i in range(X0.shape[0]):
+        out[i] = h00 * X0[i] + h10 * h * F0[i] + h01 * X1[i] + h11 * h * F1[i]
+
+
+@kernel
+def _dopri5_step(t, h, t0, nrow, continuous, m, d):  # pragma: no cover - compiled
+    """One Dormand-Prince trial step from (t, X) with f(t, X) in d.F0: X_new, error, f_new.
+
+    Returns (status, bad component); on status 0, ``d.Xn``, ``d.Xe`` and ``d.F1`` are set.
+    """
+    X = d.X
+    Ka = d.Ka
+    Xt = d.Xt
+    nx = X.shape[0]
+    for i in range(nx):
+        Ka[0, i] = d.F0[i]
+    for s in range(1, 7):
+        for i in range(nx):
+            acc = X[i]
+            for j in range(s):
+                acc += h * _DP_A[s, j] * Ka[j, i]
+            Xt[i] = acc
+            if not math.isfinite(acc):
+                return 1, i
+        st, g, bad = _rhs(t + _DP_C[s] * h, t0, Xt, d.Fw, nrow, continuous, m, d)
+        if st != 0:
+            return st, bad
+        for i in range(nx):
+            Ka[s, i] = d.Fw[i]
+    for i in range(nx):
+        d.Xn[i] = Xt[i]  # the seventh stage's argument is the order-5 solution
+        d.F1[i] = Ka[6, i]
+        e = 0.0
+        for j in range(7):
+            e += _DP_E[j] * Ka[j, i]
+        d.Xe[i] = h * e
+    return 0, -1
+
+
+@kernel
+def _lu(A, piv):  # pragma: no cover - compiled
+    """LU factorisation with partial pivoting in place; False if A is singular."""
+    n = A.shape[0]
+    for k in range(n):
+        p = k
+        big = abs(A[k, k])
+        for i in range(k + 1, n):
+            if abs(A[i, k]) > big:
+                big = abs(A[i, k])
+                p = i
+        piv[k] = p
+        if not big > 0.0:
+            return False
+        if p != k:
+            for j in range(n):
+                tmp = A[k, j]
+                A[k, j] = A[p, j]
+                A[p, j] = tmp
+        inv = 1.0 / A[k, k]
+        for i in range(k + 1, n):
+            A[i, k] *= inv
+            f = A[i, k]
+            if f != 0.0:
+                for j in range(k + 1, n):
+                    A[i, j] -= f * A[k, j]
+    return True
+
+
+@kernel
+def _lu_solve(A, piv, b):  # pragma: no cover - compiled
+    """Solve with the factors of :func:`_lu`, in place on b."""
+    n = A.shape[0]
+    for k in range(n):
+        p = piv[k]
+        if p != k:
+            tmp = b[k]
+            b[k] = b[p]
+            b[p] = tmp
+    for i in range(n):
+        s = b[i]
+        for j in range(i):
+            s -= A[i, j] * b[j]
+        b[i] = s
+    for i in range(n - 1, -1, -1):
+        s = b[i]
+        for j in range(i + 1, n):
+            s -= A[i, j] * b[j]
+        b[i] = s / A[i, i]
+
+
+@kernel
+def _jacobian(t, t0, nrow, continuous, m, d):  # pragma: no cover - compiled
+    """Forward-difference J = df/dX and f_t at (t, X), f(t, X) being in d.F0."""
+    X = d.X
+    Xt = d.Xt
+    nx = X.shape[0]
+    d.prog[PROG_JAC] += 1
+    for i in range(nx):
+        Xt[i] = X[i]
+    for j in range(nx):
+        dx = 1.4901161193847656e-08 * max(abs(X[j]), 1e-3)
+        Xt[j] = X[j] + dx
+        dx = Xt[j] - X[j]  # the representable increment
+        st, g, bad = _rhs(t, t0, Xt, d.Fw, nrow, continuous, m, d)
+        if st != 0:
+            return st, bad
+        for i in range(nx):
+            d.Jac[i, j] = (d.Fw[i] - d.F0[i]) / dx
+        Xt[j] = X[j]
+    dt_ = 1.4901161193847656e-08 * max(abs(t), 1e-3)
+    st, g, bad = _rhs(t + dt_, t0, X, d.Fw, nrow, continuous, m, d)
+    if st != 0:
+        return st, bad
+    for i in range(nx):
+        d.dFdt[i] = (d.Fw[i] - d.F0[i]) / dt_
+    return 0, -1
+
+
+@kernel
+def _rodas4_step(t, h, t0, nrow, continuous, m, d):  # pragma: no cover - compiled
+    """One Rodas4 trial step from (t, X), with f(t, X) in d.F0 and J, f_t current.
+
+    Returns (status, bad component); on status 0, ``d.Xn``, ``d.Xe`` and ``d.F1`` are set.
+    """
+    X = d.X
+    Ka = d.Ka
+    Xt = d.Xt
+    nx = X.shape[0]
+    hg = 1.0 / (h * _RO_GAMMA)
+    for i in range(nx):
+        for j in range(nx):
+            d.Gm[i, j] = -d.Jac[i, j]
+        d.Gm[i, i] += hg
+    if not _lu(d.Gm, d.piv):
+        return 2, -1
+    for s in range(6):
+        if s == 0:
+            for i in range(nx):
+                d.Fw[i] = d.F0[i]
+        else:
+            for i in range(nx):
+                acc = X[i]
+                for j in range(s):
+                    acc += _RO_A[s, j] * Ka[j, i]
+                Xt[i] = acc
+                if not math.isfinite(acc):
+                    return 1, i
+            st, g, bad = _rhs(t + _RO_ALPHA[s] * h, t0, Xt, d.Fw, nrow, continuous, m, d)
+            if st != 0:
+                return st, bad
+        for i in range(nx):
+            acc = d.Fw[i] + h * _RO_GAMMAI[s] * d.dFdt[i]
+            for j in range(s):
+                acc += _RO_C[s, j] / h * Ka[j, i]
+            Ka[s, i] = acc
+        _lu_solve(d.Gm, d.piv, Ka[s])
+    for i in range(nx):
+        acc = X[i]
+        e = 0.0
+        for j in range(6):
+            acc += _RO_M[j] * Ka[j, i]
+            e += _RO_E[j] * Ka[j, i]
+        d.Xn[i] = acc
+        d.Xe[i] = e
+        if not math.isfinite(acc):
+            return 1, i
+    st, g, bad = _rhs(t + h, t0, d.Xn, d.F1, nrow, continuous, m, d)
+    if st != 0:
+        return st, bad
+    return 0, -1
+
+
+@kernel
+def _step_start_stats(t, guarded, m, d, stats):  # pragma: no cover - compiled
+    """The controller's statistics at a step start; ``d.satw`` flags the saturated joints
+    (their time is added once the step is accepted)."""
+    n = d.q.shape[0]
+    b0 = _STB * n
+    stats[b0 + ST_EVALS] += 1.0
+    if guarded > 0:
+        stats[b0 + ST_GUARD_EVALS] += 1.0
+        if stats[b0 + ST_FIRST_GUARD_T] != stats[b0 + ST_FIRST_GUARD_T]:
+            stats[b0 + ST_FIRST_GUARD_T] = t
+    for i in range(n):
+        au = abs(d.ucmd[i])
+        if au > stats[ST_PEAK_U * n + i]:
+            stats[ST_PEAK_U * n + i] = au
+        d.satw[i] = 1.0 if au > m.plant_p[UMAX * n + i] else 0.0
+        if d.gflag[i]:
+            stats[ST_GUARD_JOINT * n + i] += 1.0
+        at = abs(d.tau[i])
+        if at > stats[ST_PEAK_TAU * n + i]:
+            stats[ST_PEAK_TAU * n + i] = at
+
+
+@kernel
+def _error_stats(t, X, w, in_rms, m, d, stats):  # pragma: no cover - compiled
+    """The true error's statistics at (t, X) with quadrature weight w (units of dt)."""
+    n = d.q.shape[0]
+    b0 = _STB * n
+    reference_eval(m.ref_kind, m.ref_ip, m.ref_fp, m.ref_tab, t, 0, d.ref)
+    funnel_eval(m.fun_kind, m.fun_fp, m.fun_tab, t, 0, d.bnd)
+    if in_rms:
+        stats[b0 + ST_RMS_COUNT] += w
+    for i in range(n):
+        e = X[i] - d.ref[0, i]
+        ae = abs(e)
+        if in_rms:
+            stats[ST_SUM_E2 * n + i] += w * e * e
+        if ae > stats[ST_MAX_ABS_E * n + i]:
+            stats[ST_MAX_ABS_E * n + i] = ae
+        if e <= d.bnd[0, i] or e >= d.bnd[3, i]:
+            stats[ST_VIOL_STEPS * n + i] += w
+        r = e / d.bnd[3, i] if e >= 0.0 else e / d.bnd[0, i]
+        if r > stats[ST_MAX_RATIO * n + i]:
+            stats[ST_MAX_RATIO * n + i] = r
+
+
+@kernel
+def _fail(k_equiv, status, bad, d, stats):  # pragma: no cover - compiled
+    n = d.q.shape[0]
+    b0 = _STB * n
+    d.prog[PROG_STATUS] = status
+    d.prog[PROG_FAIL_STEP] = k_equiv
+    d.prog[PROG_FAIL_INDEX] = bad
+    stats[b0 + ST_STATUS] = status
+    stats[b0 + ST_FAIL_STEP] = k_equiv
+    stats[b0 + ST_FAIL_INDEX] = bad
+
+
+@kernel
+def integrate_adaptive(method, max_steps, nsteps, dt, sub, log_every, rtol, atol, max_step,
+                       rms_t0, rms_t1, bp_t, bp_row, bp_sample, m, d, log, stats):
+    # pragma: no cover - compiled
+    """Up to ``max_steps`` accepted steps of an error-controlled integrator.
+
+    Progress (time, next step size, breakpoint interval, logged rows, counts) lives in
+    ``d.prog`` and ``d.fprog``, so that consecutive calls continue one run exactly.  Returns
+    True when the run has ended (completed or failed).
+    """
+    X = d.X
+    n = d.q.shape[0]
+    nx = X.shape[0]
+    b0 = _STB * n
+    continuous = sub == 0
+    T = bp_t[bp_t.shape[0] - 1]
+    t = d.fprog[0]
+    h = d.fprog[1]
+    ib = d.prog[PROG_BP]
+    li = d.prog[PROG_LOGGED]
+    nlog = log.shape[0]
+    tlog = log_every * dt
+    q = 5.0 if method == METHOD_DOPRI5 else 4.0
+    Ts = sub * dt
+    if t == 0.0 and d.prog[PROG_ACCEPTED] == 0:
+        for i in range(stats.shape[0]):
+            stats[i] = 0.0
+        stats[b0 + ST_FIRST_GUARD_T] = np.nan
+    steps = 0
+    while steps < max_steps:
+        t_start = bp_t[ib]
+        t_end = bp_t[ib + 1] if ib + 1 < bp_t.shape[0] else T
+        nrow = bp_row[ib]
+        force_at(m.force_t, m.force_v, t_start, d.f)
+        k_equiv = int(round(t / dt))
+        guarded = 0
+        sample = not continuous and t == t_start and bp_sample[ib]
+        if sample:
+            for i in range(n):
+                d.y[i] = X[i] + m.noise[nrow, i]
+                d.qd[i] = X[n + i]
+            if m.has_obs:
+                for i in range(3 * n):
+                    d.xh[i] = X[2 * n + i]
+            st, guarded, bad = sample_controller(t, 0, d.y, d.qd, d.xh, m, d, d.ucmd_hold,
+                                                 d.usat_hold)
+            if st != 0:
+                _fail(k_equiv, st, bad, d, stats)
+                return True
+        # f at the step start; the controller's outputs at t are then in the buffers
+        st, g0, bad = _rhs(t, t_start, X, d.F0, nrow, continuous, m, d)
+        if st != 0:
+            _fail(k_equiv, st, bad, d, stats)
+            return True
+        if continuous:
+            guarded = g0
+        else:
+            for i in range(n):
+                d.ucmd[i] = d.ucmd_hold[i]
+                d.y[i] = X[i] + m.noise[nrow, i]
+        # the log at a grid time equal to this step start (the observer before its update)
+        while li < nlog and abs(li * tlog - t) <= 1e-9 * dt:
+            log_row(li, t, X, m, d, log)
+            li += 1
+        _error_stats(t, X, 0.0, False, m, d, stats)  # maxima at the step's start
+        _step_start_stats(t, guarded, m, d, stats)
+        if t >= T:  # the end
+            stats[b0 + ST_STEPS_DONE] = nsteps
+            d.prog[PROG_LOGGED] = li
+            d.fprog[0] = t
+            return True
+        if sample and m.has_obs:  # the observer: one forward-Euler step over the period
+            for i in range(3 * n):
+                X[2 * n + i] += Ts * d.dxh[i]
+        if method == METHOD_RODAS4:
+            st, bad = _jacobian(t, t_start, nrow, continuous, m, d)
+            if st != 0:
+                _fail(k_equiv, st, bad, d, stats)
+                return True
+        # trial steps until one is accepted
+        last_st = 0
+        last_bad = -1
+        while True:
+            hmax = t_end - t
+            if max_step < hmax:
+                hmax = max_step
+            last = h >= hmax
+            if last:
+                h = hmax
+            if h < H_FLOOR * T:  # report the stage failure that shrank the step, if any
+                if last_st != 0:
+                    _fail(k_equiv, last_st, last_bad, d, stats)
+                else:
+                    _fail(k_equiv, STATUS_STEP_UNDERFLOW, -1, d, stats)
+                return True
+            if method == METHOD_DOPRI5:
+                st, bad = _dopri5_step(t, h, t_start, nrow, continuous, m, d)
+            else:
+                st, bad = _rodas4_step(t, h, t_start, nrow, continuous, m, d)
+            if st == 0:
+                err = _err_norm(X, d.Xn, d.Xe, rtol, atol)
+            else:
+                err = np.inf  # a failed stage: retry with a smaller step
+                last_st = st
+                last_bad = bad
+            if err <= 1.0:
+                break
+            d.prog[PROG_REJECTED] += 1
+            if err == np.inf:
+                fac = 0.25
+            else:
+                fac = max(0.2, 0.9 * err ** (-1.0 / q))
+            h = h * fac
+        d.prog[PROG_ACCEPTED] += 1
+        t1 = t_end if last else t + h
+        hs = t1 - t
+        for i in range(n):
+            stats[ST_SAT_STEPS * n + i] += d.satw[i] * hs / dt
+        # statistics over the step: Gauss-Legendre on the Hermite interpolant
+        in_rms = t >= rms_t0 - 1e-12 * T and t1 <= rms_t1 + 1e-12 * T
+        for j in range(3):
+            _hermite(X, d.F0, d.Xn, d.F1, hs, _GL_X[j], d.Xt)
+            _error_stats(t + _GL_X[j] * hs, d.Xt, _GL_W[j] * hs / dt, in_rms, m, d, stats)
+        # the log at grid times inside the step
+        while li < nlog and li * tlog < t1 - 1e-9 * dt:
+            tg = li * tlog
+            _hermite(X, d.F0, d.Xn, d.F1, hs, (tg - t) / hs, d.Xt)
+            for i in range(nx):
+                d.Xs[i] = d.Xt[i]
+            st, g, bad = _rhs(tg, t_start, d.Xs, d.Fw, nrow, continuous, m, d)
+            if st != 0:
+                _fail(int(round(tg / dt)), st, bad, d, stats)
+                return True
+            if not continuous:
+                for i in range(n):
+                    d.ucmd[i] = d.ucmd_hold[i]
+                    d.y[i] = d.Xs[i] + m.noise[nrow, i]
+            log_row(li, tg, d.Xs, m, d, log)
+            li += 1
+        # accept
+        for i in range(nx):
+            X[i] = d.Xn[i]
+        err_ = max(err, 1e-10)
+        hn = h * min(5.0, max(0.2, 0.9 * err_ ** (-1.0 / q)))
+        t = t1
+        if last:
+            ib += 1
+        h = hn
+        stats[b0 + ST_STEPS_DONE] = int(round(t / dt))
+        steps += 1
+        d.fprog[0] = t
+        d.fprog[1] = h
+        d.prog[PROG_BP] = ib
+        d.prog[PROG_LOGGED] = li
+    return False
