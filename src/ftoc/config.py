@@ -48,6 +48,10 @@ class SimConfig:
         (0 < tol <= 1).
     max_step : largest step of the error-controlled integrators in s (> 0; ``None``: no
         limit but the breakpoints).
+    min_step : the step floor of the error-controlled integrators in s (>= 0; ``None``:
+        ``dt``).  Where the error control asks for a shorter step (at the zero crossings of
+        the |x|^beta terms of the finite-time laws, where the right-hand side is not
+        Lipschitz), the step is taken at the floor and counted (``floored_steps``).
     """
 
     duration: float = 30.0
@@ -60,6 +64,7 @@ class SimConfig:
     rtol: float = 1e-6
     atol: float = 1e-8
     max_step: float | None = None
+    min_step: float | None = None
 
     def validate(self) -> tuple[int, int]:
         """Check the settings; return ``(nsteps, sub)``."""
@@ -101,15 +106,25 @@ class SimConfig:
         if self.max_step is not None and not (math.isfinite(self.max_step)
                                               and self.max_step > 0):
             raise ValueError(f"sim.max_step must be finite and > 0, got {self.max_step}")
-        if self.integrator == "rk4" and self.max_step is not None:
-            raise ValueError("sim.max_step is only used by the error-controlled integrators "
-                             "(sim.integrator = 'dopri5' or 'rodas4'); rk4 steps by sim.dt")
+        if self.min_step is not None and not (math.isfinite(self.min_step)
+                                              and self.min_step >= 0):
+            raise ValueError(f"sim.min_step must be finite and >= 0, got {self.min_step}")
+        if (self.min_step is not None and self.max_step is not None
+                and self.min_step > self.max_step):
+            raise ValueError(f"sim.min_step = {self.min_step} must not exceed "
+                             f"sim.max_step = {self.max_step}")
+        for key in ("max_step", "min_step"):
+            if self.integrator == "rk4" and getattr(self, key) is not None:
+                raise ValueError(f"sim.{key} is only used by the error-controlled integrators "
+                                 "(sim.integrator = 'dopri5' or 'rodas4'); rk4 steps by "
+                                 "sim.dt")
 
     def to_dict(self) -> dict:
         return {"duration": self.duration, "dt": self.dt, "timing": self.timing,
                 "sample_period": self.sample_period, "log_every": self.log_every,
                 "rms_window": list(self.rms_window), "integrator": self.integrator,
-                "rtol": self.rtol, "atol": self.atol, "max_step": self.max_step}
+                "rtol": self.rtol, "atol": self.atol, "max_step": self.max_step,
+                "min_step": self.min_step}
 
 
 @dataclass(frozen=True)

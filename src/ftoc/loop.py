@@ -119,9 +119,9 @@ class LoopData(NamedTuple):
 
 #: entries of ``LoopData.prog``: next step (rk4), logged rows, status, failing step and
 #: component, then (error-controlled integrators) the breakpoint interval, accepted and
-#: rejected steps, right-hand-side evaluations, Jacobians
+#: rejected steps, right-hand-side evaluations, Jacobians, steps taken at the step floor
 (PROG_NEXT, PROG_LOGGED, PROG_STATUS, PROG_FAIL_STEP, PROG_FAIL_INDEX, PROG_BP, PROG_ACCEPTED,
- PROG_REJECTED, PROG_RHS, PROG_JAC) = range(10)
+ PROG_REJECTED, PROG_RHS, PROG_JAC, PROG_FLOORED) = range(11)
 
 
 def new_data(n: int, nx: int, x0: np.ndarray | None = None) -> LoopData:
@@ -130,7 +130,7 @@ def new_data(n: int, nx: int, x0: np.ndarray | None = None) -> LoopData:
     mem = np.zeros((2, n + 1))
     mem[0, 0] = -np.inf
     X = np.zeros(nx) if x0 is None else np.array(x0, dtype=float)
-    prog = np.zeros(10, dtype=np.int64)
+    prog = np.zeros(11, dtype=np.int64)
     prog[PROG_FAIL_STEP] = -1
     prog[PROG_FAIL_INDEX] = -1
     return LoopData(
@@ -229,8 +229,8 @@ class Prepared:
     hold_steps : steps per noise sample.
     rms_k0, rms_k1 : first and last step of the RMS window.
     rms_t0, rms_t1 : the RMS window in s.
-    integrator, rtol, atol, max_step : the integrator and its settings (``max_step`` inf for
-        none).
+    integrator, rtol, atol, max_step, min_step : the integrator and its settings
+        (``max_step`` inf for none).
     """
 
     model: LoopModel
@@ -250,6 +250,7 @@ class Prepared:
     rtol: float = 1e-6
     atol: float = 1e-8
     max_step: float = math.inf
+    min_step: float = 0.0
 
     def new_log(self) -> np.ndarray:
         return np.full((self.nlog, 1 + len(SIGNALS) * self.n), np.nan)
@@ -320,4 +321,5 @@ def prepare(sc: Scenario) -> Prepared:
                     rms_k1=int(math.floor(t1 / dt + 1e-9)), rms_t0=float(t0),
                     rms_t1=float(t1), integrator=sim.integrator, rtol=float(sim.rtol),
                     atol=float(sim.atol),
-                    max_step=math.inf if sim.max_step is None else float(sim.max_step))
+                    max_step=math.inf if sim.max_step is None else float(sim.max_step),
+                    min_step=float(sim.dt if sim.min_step is None else sim.min_step))

@@ -477,7 +477,8 @@ def _sim(value: Any) -> SimConfig:
     path = "sim"
     d = _table(value, path)
     _check_keys(d, path, ("duration", "dt", "timing", "sample_period", "log_every",
-                          "rms_window", "integrator", "rtol", "atol", "max_step"))
+                          "rms_window", "integrator", "rtol", "atol", "max_step",
+                          "min_step"))
     kw: dict[str, Any] = {}
     for key in ("duration", "dt"):
         if key in d:
@@ -495,8 +496,9 @@ def _sim(value: Any) -> SimConfig:
     for key in ("rtol", "atol"):
         if key in d:
             kw[key] = _number(d[key], f"sim.{key}")
-    if d.get("max_step") is not None:
-        kw["max_step"] = _number(d["max_step"], "sim.max_step")
+    for key in ("max_step", "min_step"):
+        if d.get(key) is not None:
+            kw[key] = _number(d[key], f"sim.{key}")
     sim = SimConfig(**kw)
     sim.validate()
     return sim

@@ -17,6 +17,14 @@ and in continuous timing the controller and its observer), on the same
     are compiled forward differences (nx + 1 evaluations a step), the linear systems an LU
     factorisation with partial pivoting.
 
+The step floor ``min_step`` (default ``dt``): at the zero crossings of the fractional
+powers |x|^beta sign(x) of the finite-time laws (beta = 7/9) the closed loop's right-hand side
+is continuous but not Lipschitz, and the error control, left alone, shrinks the step by orders
+of magnitude (measured on Section IV: 21,600 Rodas4 steps in 5 s with beta = 7/9 against 960
+with beta = 0.999).  A step the control would make shorter than the floor is taken at the
+floor and counted (``floored_steps``): the run is then at least as finely resolved there as
+the fixed-step RK4 reference at ``dt``.
+
 Step control: the error is the RMS over the state of ``err_i / (atol + rtol max(|x_i|,
 |x_new_i|))``; a step is accepted when it is <= 1, the next step is ``h min(5, max(0.2,
 0.9 err^(-1/q)))`` with ``q = 5`` (dopri5) or 4 (rodas4).
@@ -49,6 +57,7 @@ from ftoc.loop import (
     PROG_BP,
     PROG_FAIL_INDEX,
     PROG_FAIL_STEP,
+    PROG_FLOORED,
     PROG_JAC,
     PROG_LOGGED,
     PROG_REJECTED,
@@ -428,7 +437,7 @@ def _fail(k_equiv, status, bad, d, stats):  # pragma: no cover - compiled
 
 @kernel
 def integrate_adaptive(method, max_steps, nsteps, dt, sub, log_every, rtol, atol, max_step,
-                       rms_t0, rms_t1, bp_t, bp_row, bp_sample, m, d, log, stats):
+                       min_step, rms_t0, rms_t1, bp_t, bp_row, bp_sample, m, d, log, stats):
     # pragma: no cover - compiled
     """Up to ``max_steps`` accepted steps of an error-controlled integrator.
 
@@ -509,18 +518,25 @@ def integrate_adaptive(method, max_steps, nsteps, dt, sub, log_every, rtol, atol
         last_st = 0
         last_bad = -1
         while True:
-            hmax = t_end - t
-            if max_step < hmax:
-                hmax = max_step
-            last = h >= hmax
-            if last:
-                h = hmax
+            to_bp = t_end - t
+            last = h >= 0.99 * to_bp  # a step ending within 1 % of h before the breakpoint
+            if last:                  # is stretched to it, not followed by a sliver
+                h = to_bp
+            if h > max_step:
+                h = max_step
+                last = h >= to_bp
             if h < H_FLOOR * T:  # report the stage failure that shrank the step, if any
                 if last_st != 0:
                     _fail(k_equiv, last_st, last_bad, d, stats)
                 else:
                     _fail(k_equiv, STATUS_STEP_UNDERFLOW, -1, d, stats)
                 return True
+            floored = h <= min_step and not last
+            if floored:  # never past the breakpoint
+                h = min_step
+                if h >= 0.99 * to_bp:
+                    h = to_bp
+                    last = True
             if method == METHOD_DOPRI5:
                 st, bad = _dopri5_step(t, h, t_start, nrow, continuous, m, d)
             else:
@@ -533,6 +549,12 @@ def integrate_adaptive(method, max_steps, nsteps, dt, sub, log_every, rtol, atol
                 last_bad = bad
             if err <= 1.0:
                 break
+            if floored and st == 0:  # at the floor: taken as it is, and counted
+                d.prog[PROG_FLOORED] += 1
+                break
+            if floored:  # a failed stage at the floor: the run stops on it
+                _fail(k_equiv, st, bad, d, stats)
+                return True
             d.prog[PROG_REJECTED] += 1
             if err == np.inf:
                 fac = 0.25

@@ -35,6 +35,7 @@ from ftoc.loop import (
     PROG_ACCEPTED,
     PROG_FAIL_INDEX,
     PROG_FAIL_STEP,
+    PROG_FLOORED,
     PROG_JAC,
     PROG_LOGGED,
     PROG_NEXT,
@@ -226,16 +227,16 @@ def adaptive_args(pr: Prepared):
                                           pr.hold_steps <= pr.nsteps, m.force_t.tolist(),
                                           onset, pr.rms_t0, pr.rms_t1)
     return (METHODS[pr.integrator], pr.nsteps, pr.dt, pr.sub, pr.log_every, pr.rtol, pr.atol,
-            pr.max_step, pr.rms_t0, pr.rms_t1, bp_t, bp_row, bp_sample)
+            pr.max_step, pr.min_step, pr.rms_t0, pr.rms_t1, bp_t, bp_row, bp_sample)
 
 
 def _run_adaptive(pr: Prepared) -> RawRun:
     d, log, stats = start(pr)
-    (method, nsteps, dt, sub, log_every, rtol, atol, max_step, rms_t0, rms_t1, bp_t, bp_row,
-     bp_sample) = adaptive_args(pr)
+    (method, nsteps, dt, sub, log_every, rtol, atol, max_step, min_step, rms_t0, rms_t1, bp_t,
+     bp_row, bp_sample) = adaptive_args(pr)
     d.fprog[1] = min(dt, max_step)  # the first trial step
-    args = (method, 100, nsteps, dt, sub, log_every, rtol, atol, max_step, rms_t0, rms_t1,
-            bp_t, bp_row, bp_sample, pr.model, d, log, stats)
+    args = (method, 100, nsteps, dt, sub, log_every, rtol, atol, max_step, min_step, rms_t0,
+            rms_t1, bp_t, bp_row, bp_sample, pr.model, d, log, stats)
     kernel = entry_point(integrate_adaptive, args)
     steps = 100
     wall = 0.0
@@ -250,5 +251,6 @@ def _run_adaptive(pr: Prepared) -> RawRun:
     extra = {"engine": "ftoc", "integrator": pr.integrator,
              "accepted_steps": int(d.prog[PROG_ACCEPTED]),
              "rejected_steps": int(d.prog[PROG_REJECTED]),
-             "rhs_evaluations": int(d.prog[PROG_RHS]), "jacobians": int(d.prog[PROG_JAC])}
+             "rhs_evaluations": int(d.prog[PROG_RHS]), "jacobians": int(d.prog[PROG_JAC]),
+             "floored_steps": int(d.prog[PROG_FLOORED])}
     return RawRun(log=log[: int(d.prog[PROG_LOGGED])], stats=stats, wall=wall, extra=extra)
