@@ -456,7 +456,6 @@ def integrate_adaptive(method, max_steps, nsteps, dt, sub, log_every, rtol, atol
     ib = d.prog[PROG_BP]
     li = d.prog[PROG_LOGGED]
     nlog = log.shape[0]
-    tlog = log_every * dt
     q = 5.0 if method == METHOD_DOPRI5 else 4.0
     Ts = sub * dt
     if t == 0.0 and d.prog[PROG_ACCEPTED] == 0:
@@ -496,8 +495,8 @@ def integrate_adaptive(method, max_steps, nsteps, dt, sub, log_every, rtol, atol
                 d.ucmd[i] = d.ucmd_hold[i]
                 d.y[i] = X[i] + m.noise[nrow, i]
         # the log at a grid time equal to this step start (the observer before its update)
-        while li < nlog and abs(li * tlog - t) <= 1e-9 * dt:
-            log_row(li, t, X, m, d, log)
+        while li < nlog and abs((li * log_every) * dt - t) <= 1e-9 * dt:
+            log_row(li, (li * log_every) * dt, X, m, d, log)
             li += 1
         _error_stats(t, X, 0.0, False, m, d, stats)  # maxima at the step's start
         _step_start_stats(t, guarded, m, d, stats)
@@ -572,8 +571,8 @@ def integrate_adaptive(method, max_steps, nsteps, dt, sub, log_every, rtol, atol
             _hermite(X, d.F0, d.Xn, d.F1, hs, _GL_X[j], d.Xt)
             _error_stats(t + _GL_X[j] * hs, d.Xt, _GL_W[j] * hs / dt, in_rms, m, d, stats)
         # the log at grid times inside the step
-        while li < nlog and li * tlog < t1 - 1e-9 * dt:
-            tg = li * tlog
+        while li < nlog and (li * log_every) * dt < t1 - 1e-9 * dt:
+            tg = (li * log_every) * dt  # the rk4 loop's grid time, to the bit
             _hermite(X, d.F0, d.Xn, d.F1, hs, (tg - t) / hs, d.Xt)
             for i in range(nx):
                 d.Xs[i] = d.Xt[i]
