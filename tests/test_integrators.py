@@ -157,7 +157,9 @@ def test_output_grid_is_the_rk4_grid():
     a = simulate(sc)
     b = simulate(sc.with_(sim=dataclasses.replace(sc.sim, integrator="dopri5")))
     np.testing.assert_array_equal(a.signals["t"], b.signals["t"])
-    np.testing.assert_allclose(b.signals["q"], a.signals["q"], atol=1e-6)
+    # the same trajectory (FBCST's initial transient differs by up to 3e-6 rad between the
+    # two methods at their settings: the accuracy is tested against RK4 at 1e-5 below)
+    np.testing.assert_allclose(b.signals["q"], a.signals["q"], atol=1e-5)
 
 
 @pytest.mark.parametrize("name", ["BC", "FBCST", "Proposed"])
