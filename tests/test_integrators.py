@@ -157,9 +157,12 @@ def test_output_grid_is_the_rk4_grid():
     a = simulate(sc)
     b = simulate(sc.with_(sim=dataclasses.replace(sc.sim, integrator="dopri5")))
     np.testing.assert_array_equal(a.signals["t"], b.signals["t"])
-    # the same trajectory (FBCST's initial transient differs by up to 3e-6 rad between the
-    # two methods at their settings: the accuracy is tested against RK4 at 1e-5 below)
-    np.testing.assert_allclose(b.signals["q"], a.signals["q"], atol=1e-5)
+    # the same trajectory: against RK4 at 1e-5 (RK4 at 1e-4 is itself 2e-5 rad off in
+    # FBCST's initial transient, where the command is 1000 N.m)
+    fine = simulate(sc.with_(sim=dataclasses.replace(sc.sim, dt=1e-5, log_every=70)))
+    np.testing.assert_allclose(fine.signals["t"], b.signals["t"], rtol=1e-12)
+    np.testing.assert_allclose(b.signals["q"], fine.signals["q"], atol=2e-7)
+    assert np.max(np.abs(a.signals["q"] - fine.signals["q"])) > 1e-5
 
 
 @pytest.mark.parametrize("name", ["BC", "FBCST", "Proposed"])
