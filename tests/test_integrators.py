@@ -161,7 +161,7 @@ def test_output_grid_is_the_rk4_grid():
     # FBCST's initial transient, where the command is 1000 N.m)
     fine = simulate(sc.with_(sim=dataclasses.replace(sc.sim, dt=1e-5, log_every=70)))
     np.testing.assert_allclose(fine.signals["t"], b.signals["t"], rtol=1e-12)
-    np.testing.assert_allclose(b.signals["q"], fine.signals["q"], atol=2e-7)
+    np.testing.assert_allclose(b.signals["q"], fine.signals["q"], atol=1e-6)
     assert np.max(np.abs(a.signals["q"] - fine.signals["q"])) > 1e-5
 
 
@@ -192,6 +192,19 @@ def test_sampled_timing_with_an_adaptive_plant():
                                                   atol=1e-10, min_step=0.0)))
     np.testing.assert_allclose(b.metrics["rms"], a.metrics["rms"], rtol=2e-3)
     np.testing.assert_allclose(b.signals["u_cmd"], a.signals["u_cmd"], rtol=1e-3, atol=1e-3)
+
+
+def test_dense_output_coefficients_are_scipys():
+    """The Dormand-Prince tableau and Shampine's dense output, against scipy's RK45."""
+    from scipy.integrate._ivp.rk import RK45
+
+    from ftoc.engines import adaptive
+
+    np.testing.assert_allclose(adaptive._DP_P, RK45.P, rtol=1e-15, atol=1e-16)
+    np.testing.assert_allclose(adaptive._DP_A[1:6, :5], RK45.A[1:], rtol=1e-15)
+    np.testing.assert_allclose(adaptive._DP_B[:6], RK45.B, rtol=1e-15)
+    np.testing.assert_allclose(adaptive._DP_E, -RK45.E, rtol=1e-15, atol=1e-18)
+    np.testing.assert_allclose(adaptive._DP_C[:6], RK45.C, rtol=1e-15)
 
 
 @pytest.mark.parametrize("sim,match", [

@@ -22,8 +22,10 @@ powers |x|^beta sign(x) of the finite-time laws (beta = 7/9) the closed loop's r
 is continuous but not Lipschitz, and the error control, left alone, shrinks the step by orders
 of magnitude (measured on Section IV: 21,600 Rodas4 steps in 5 s with beta = 7/9 against 960
 with beta = 0.999).  A step the control would make shorter than the floor is taken at the
-floor and counted (``floored_steps``): the run is then at least as finely resolved there as
-the fixed-step RK4 reference at ``dt``.
+floor and counted (``floored_steps``) if its error norm is at most :data:`FLOOR_ERR` (100):
+the run is then at least as finely resolved there as the fixed-step RK4 reference at ``dt``.
+A larger error at the floor is a real transient (FBCST's first milliseconds, with 1000 N.m
+commands): the step then goes on shrinking below the floor.
 
 Step control: the error is the RMS over the state of ``err_i / (atol + rtol max(|x_i|,
 |x_new_i|))``; a step is accepted when it is <= 1, the next step is ``h min(5, max(0.2,
@@ -34,9 +36,10 @@ the fault onset, the noise hold boundaries, the sample instants (sampled timing)
 the RMS window and the end of the run (:func:`breakpoints`).  The piecewise-constant inputs are
 read at the start of the interval, so within a step they are constant.
 
-Output stays on the uniform grid ``t_j = j log_every dt``: the state there is a cubic Hermite
-interpolant of the step (X, f at both ends; third order), the other signals are the closed
-loop evaluated at that state.  Statistics are integrated over time: three-point
+Output stays on the uniform grid ``t_j = j log_every dt``: the state there is the method's
+interpolant of the step (Shampine's fourth-order dense output for dopri5, the cubic Hermite
+interpolant of X and f at both ends for rodas4), the other signals are the closed loop
+evaluated at that state.  Statistics are integrated over time: three-point
 Gauss-Legendre quadrature of the interpolant on every step for the RMS and the violation time
 (in units of ``dt``, so that :class:`~ftoc.result.Result` reads them as it reads the RK4
 counts), maxima over the nodes and the step ends, the command's peak and saturated time from
@@ -110,6 +113,22 @@ _DP_B = _DP_A[6].copy()
 _DP_E = np.array([71 / 57600, 0.0, -71 / 16695, 71 / 1920, -17253 / 339200, 22 / 525,
                   -1 / 40])
 
+#: Shampine's fourth-order dense output of the pair (L. F. Shampine, "Some practical
+#: Runge-Kutta formulas", Math. Comp. 46 (1986) 135-150, as in Hairer's DOPRI5 and scipy's
+#: RK45): X(t + theta h) = X + h sum_j K_j (P_j1 theta + P_j2 theta^2 + P_j3 theta^3 + P_j4
+#: theta^4)
+_DP_P = np.array([
+    [1.0, -8048581381 / 2820520608, 8663915743 / 2820520608, -12715105075 / 11282082432],
+    [0.0, 0.0, 0.0, 0.0],
+    [0.0, 131558114200 / 32700410799, -68118460800 / 10900136933,
+     87487479700 / 32700410799],
+    [0.0, -1754552775 / 470086768, 14199869525 / 1410260304, -10690763975 / 1880347072],
+    [0.0, 127303824393 / 49829197408, -318862633887 / 49829197408,
+     701980252875 / 199316789632],
+    [0.0, -282668133 / 205662961, 2019193451 / 616988883, -1453857185 / 822651844],
+    [0.0, 40617522 / 29380423, -110615467 / 29380423, 69997945 / 29380423],
+])
+
 # --- Rodas4 (Hairer and Wanner, RODAS) -----------------------------------------------------
 _RO_GAMMA = 0.25
 _RO_ALPHA = np.array([0.0, 0.386, 0.210, 0.630, 1.0, 1.0])
@@ -140,6 +159,9 @@ _RO_E = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
 _GL_X = np.array([0.5 - math.sqrt(15.0) / 10.0, 0.5, 0.5 + math.sqrt(15.0) / 10.0])
 _GL_W = np.array([5.0 / 18.0, 8.0 / 18.0, 5.0 / 18.0])
 
+#: at the step floor, a step whose error norm is at most this is taken; a larger error (a
+#: real transient, not a non-Lipschitz crossing) goes on shrinking the step below the floor
+FLOOR_ERR = 100.0
 #: a step below this fraction of the run's duration is refused (status "step underflow")
 H_FLOOR = 1e-12
 
@@ -207,6 +229,29 @@ def _hermite(X0, F0, X1, F1, h, th, out):  # pragma: no cover - compiled
     h11 = t3 - t2
     for i in range(X0.shape[0]):
         out[i] = h00 * X0[i] + h10 * h * F0[i] + h01 * X1[i] + h11 * h * F1[i]
+
+
+@kernel
+def _dopri5_dense(X0, Ka, h, th, out):  # pragma: no cover - compiled
+    """Shampine's dense output of the last Dormand-Prince step at theta in [0, 1]."""
+    for i in range(X0.shape[0]):
+        out[i] = X0[i]
+    for j in range(7):
+        bj = h * th * (_DP_P[j, 0] + th * (_DP_P[j, 1] + th * (_DP_P[j, 2]
+                                                               + th * _DP_P[j, 3])))
+        if bj != 0.0:
+            for i in range(X0.shape[0]):
+                out[i] += bj * Ka[j, i]
+
+
+@kernel
+def _interpolate(method, X0, F0, X1, F1, Ka, h, th, out):  # pragma: no cover - compiled
+    """The state inside the last accepted step: Shampine's dense output (dopri5, fourth
+    order) or the cubic Hermite interpolant (rodas4, third order)."""
+    if method == METHOD_DOPRI5:
+        _dopri5_dense(X0, Ka, h, th, out)
+    else:
+        _hermite(X0, F0, X1, F1, h, th, out)
 
 
 @kernel
@@ -516,6 +561,7 @@ def integrate_adaptive(method, max_steps, nsteps, dt, sub, log_every, rtol, atol
         # trial steps until one is accepted
         last_st = 0
         last_bad = -1
+        below = False  # the step went below the floor for a large error
         while True:
             to_bp = t_end - t
             last = h >= 0.99 * to_bp  # a step ending within 1 % of h before the breakpoint
@@ -530,7 +576,7 @@ def integrate_adaptive(method, max_steps, nsteps, dt, sub, log_every, rtol, atol
                 else:
                     _fail(k_equiv, STATUS_STEP_UNDERFLOW, -1, d, stats)
                 return True
-            floored = h <= min_step and not last
+            floored = h <= min_step and not last and not below
             if floored:  # never past the breakpoint
                 h = min_step
                 if h >= 0.99 * to_bp:
@@ -548,13 +594,15 @@ def integrate_adaptive(method, max_steps, nsteps, dt, sub, log_every, rtol, atol
                 last_bad = bad
             if err <= 1.0:
                 break
-            if floored and st == 0:  # at the floor: taken as it is, and counted
+            if floored and err <= FLOOR_ERR:  # at the floor: taken as it is, and counted
                 d.prog[PROG_FLOORED] += 1
                 break
-            if floored:  # a failed stage at the floor: the run stops on it
+            if floored and h <= H_FLOOR * T * 2.0 and st != 0:  # nothing left to shrink
                 _fail(k_equiv, st, bad, d, stats)
                 return True
             d.prog[PROG_REJECTED] += 1
+            if floored:
+                below = True
             if err == np.inf:
                 fac = 0.25
             else:
@@ -568,12 +616,12 @@ def integrate_adaptive(method, max_steps, nsteps, dt, sub, log_every, rtol, atol
         # statistics over the step: Gauss-Legendre on the Hermite interpolant
         in_rms = t >= rms_t0 - 1e-12 * T and t1 <= rms_t1 + 1e-12 * T
         for j in range(3):
-            _hermite(X, d.F0, d.Xn, d.F1, hs, _GL_X[j], d.Xt)
+            _interpolate(method, X, d.F0, d.Xn, d.F1, d.Ka, hs, _GL_X[j], d.Xt)
             _error_stats(t + _GL_X[j] * hs, d.Xt, _GL_W[j] * hs / dt, in_rms, m, d, stats)
         # the log at grid times inside the step
         while li < nlog and (li * log_every) * dt < t1 - 1e-9 * dt:
             tg = (li * log_every) * dt  # the rk4 loop's grid time, to the bit
-            _hermite(X, d.F0, d.Xn, d.F1, hs, (tg - t) / hs, d.Xt)
+            _interpolate(method, X, d.F0, d.Xn, d.F1, d.Ka, hs, (tg - t) / hs, d.Xt)
             for i in range(nx):
                 d.Xs[i] = d.Xt[i]
             st, g, bad = _rhs(tg, t_start, d.Xs, d.Fw, nrow, continuous, m, d)
