@@ -15,9 +15,9 @@ one compiled kernel, :func:`actuator_derivative`:
     (a first-order lag, then a static deadband d with asymmetric gains g+, g-).
 ``HydraulicActuator`` (:data:`ACT_HYDRAULIC`, four states per joint: spool position x_v
     (fraction of full opening), spool velocity, chamber pressures P1, P2 in Pa)
-    a valve-controlled actuator after Merritt (1967, ch. 5-6) and Jelali & Kroll (2003,
-    ch. 3): the module docstring of :class:`HydraulicActuator` gives the equations and
-    docs/digital.md every parameter with its source.
+    a valve-controlled actuator after Merritt (1967) and Jelali & Kroll (2003): the
+    docstring of :class:`HydraulicActuator` gives the equations in full and docs/digital.md
+    every parameter with its source or the reason for its value.
 
 Every parameter vector starts with the per-joint blocks ``ktv`` (the controller's assumed
 torque per volt, N.m/V) and ``vmax`` (the command limit, V), so that
@@ -125,7 +125,7 @@ class LagActuator:
     time_constant: float | Sequence[float] = 0.01
     deadband: float | Sequence[float] = 0.2
     gain_pos: float | Sequence[float] = 1.0
-    gain_neg: float | Sequence[float] = 0.8
+    gain_neg: float | Sequence[float] = 0.75
     kind: int = field(default=ACT_LAG, init=False, repr=False)
 
     def compile(self, n: int) -> np.ndarray:
@@ -161,10 +161,11 @@ class ServoValve:
     """A critically centred, matched and symmetric four-way servo valve (one per joint).
 
     Spool: x_v'' = w_v^2 (v / v_rated - x_v) - 2 zeta w_v x_v' (x_v in [-1, 1], the
-    fraction of full opening; Jelali & Kroll 2003, sec. 3.3: a second-order model of the
-    spool response).  Flow per metering land, orifice equation (Merritt 1967, eq. 5-9):
-    Q = k_q x_v sqrt(dp), k_q = Q_N / sqrt(dp_N / 2), Q_N the rated flow at the rated
-    total valve drop dp_N (two lands in series).
+    fraction of full opening): the usual second-order model of the servo valve's response
+    (Jelali & Kroll 2003, servo-valve modelling).  Flow per metering land, the turbulent
+    orifice equation (Merritt 1967, control valves): Q = k_q x_v sqrt(dp),
+    k_q = Q_N / sqrt(dp_N / 2), Q_N the rated flow at the rated total valve drop dp_N
+    (two lands in series, no load).
 
     Parameters
     ----------
@@ -282,9 +283,11 @@ class HydraulicActuator:
         P2' = beta / V2 (Q2 + a2 s' + C_i (P1 - P2) - C_e (P2 - P_t))
         tau = r (a1 P1 - a2 P2)
 
-    (Merritt 1967, eqs. 5-9 and 6-1 to 6-5; Jelali & Kroll 2003, eqs. 3.23, 3.41-3.43),
-    with x_v clipped to [-1, 1], V1 = max(V1_mid + a1 s, V_dead), V2 = max(V2_mid - a2 s,
-    V_dead) (floored at the dead volume should the joint leave its travel) and the
+    (the valve-controlled actuator of Merritt 1967, "hydraulic power elements", and Jelali
+    & Kroll 2003, cylinder and motor models: orifice flow, the continuity equation of each
+    chamber with the effective bulk modulus, internal and external leakage), with x_v
+    clipped to [-1, 1], V1 = max(V1_mid + a1 s, V_dead), V2 = max(V2_mid - a2 s, V_dead)
+    (floored at the dead volume should the joint leave its travel) and the
     sign-aware square root regularised over a transition pressure p_tr (a laminar region
     near zero drop, as in Simscape's orifice blocks, so the flow stays differentiable):
 
@@ -349,7 +352,7 @@ class HydraulicActuator:
 
     def initial_state(self, n: int) -> np.ndarray:
         """Spool centred and at rest, both chambers at the null pressure (P_s + P_t) / 2
-        (Merritt 1967, sec. 5.2: a matched, critically centred valve at null)."""
+        (a matched, critically centred valve at null, Merritt 1967)."""
         p0 = 0.5 * (self.supply_pressure + self.tank_pressure)
         return HYD_STATE.pack(n, {"xv": np.zeros(n), "vv": np.zeros(n),
                                   "p1": np.full(n, p0), "p2": np.full(n, p0)})
