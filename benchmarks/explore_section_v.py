@@ -97,6 +97,7 @@ def run(actuator: str = "hydraulic", disc: str = "euler", rate: int = 1, encoder
     xds = sc.reference.evaluate(tt)[:, 0, :]
     ebar = sc.funnel.bounds(tt, n)[:, 3, 0]
     us = np.zeros((steps, n))
+    pmin, pmax = np.inf, -np.inf
     for k in range(steps):
         t = k * ts
         measure(ep, X[:n], np.zeros(n), y)
@@ -111,6 +112,8 @@ def run(actuator: str = "hydraulic", disc: str = "euler", rate: int = 1, encoder
         volts[:] = np.clip(u / ktv_assumed, -10, 10)
         err[k] = X[:n] - xds[k]
         us[k] = volts
+        if actuator == "hydraulic":
+            pmin, pmax = min(pmin, X[2 * n + 2 * n:].min()), max(pmax, X[2 * n + 2 * n:].max())
         if not np.all(np.isfinite(X)):
             break
         _advance(nsub, dt, rob.kind, rob.iparams, rob.fparams, fb, fc, fpsi, act.kind, ap, X,
@@ -122,6 +125,7 @@ def run(actuator: str = "hydraulic", disc: str = "euler", rate: int = 1, encoder
             "max_over_bound": ratio.max(axis=0),
             "final_abs_deg": np.degrees(np.abs(err[late]).max(axis=0)),
             "sat_frac": (np.abs(us) >= 10 - 1e-9).mean(axis=0),
+            "pressure_bar": np.array([pmin, pmax]) / 1e5,
             "finite": bool(np.all(np.isfinite(X)))}
 
 
