@@ -12,6 +12,7 @@ by ``neso_step`` in place of the stepping controller's own Euler step.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 
 import numpy as np
@@ -59,8 +60,16 @@ def _advance(nsub, dt, rk, rip, rfp, fb, fc, fpsi, akind, ap, X, volts, K, Xs, M
 
 def run(actuator: str = "hydraulic", disc: str = "euler", rate: int = 1, encoder: bool = True,
         controller: str = "proposed", duration: float = 20.0, ts: float = 1e-3,
-        dt: float = 1e-4) -> dict:
+        dt: float = 1e-4, gain_scale: float = 1.0, gamma: float | None = None,
+        kp: float = 20.0) -> dict:
     sc = load_scenario("scenarios/paper_experiment.toml")
+    c = sc.controller
+    obs = c.observer if gamma is None else dataclasses.replace(c.observer, gamma=gamma)
+    c = dataclasses.replace(c, K10=np.asarray(c.K10) * gain_scale,
+                            K11=np.asarray(c.K11) * gain_scale,
+                            K20=np.asarray(c.K20) * gain_scale,
+                            K21=np.asarray(c.K21) * gain_scale, observer=obs)
+    sc = dataclasses.replace(sc, controller=c)
     n = 3
     hyd = HydraulicActuator()
     ktv = np.asarray(sc.plant.saturation, float) / 10.0  # N.m/V: the limit over 10 V
@@ -68,7 +77,7 @@ def run(actuator: str = "hydraulic", disc: str = "euler", rate: int = 1, encoder
            "ideal": IdealActuator(torque_per_volt=ktv, volt_limit=10.0)}[actuator]
     ap = act.compile(n)
     ktv_assumed = ap[:n].copy()  # the ktv block
-    ctrl = sc.controller if controller == "proposed" else BC()
+    ctrl = sc.controller if controller in ("proposed", "p") else BC()
     sat = np.asarray(sc.plant.saturation, float)
     sc_ctrl = SteppingController(ctrl, sc.robot, sc.reference, sc.funnel, sample_period=ts,
                                  saturation=sat)
@@ -103,6 +112,8 @@ def run(actuator: str = "hydraulic", disc: str = "euler", rate: int = 1, encoder
         measure(ep, X[:n], np.zeros(n), y)
         xh0 = sc_ctrl.xhat.copy()
         u = sc_ctrl.step(t, y, X[n:2 * n])
+        if controller == "p":  # a plain proportional position servo in volts (flow control)
+            u = np.clip(kp * (xds[k] - y) * ktv_assumed, -sat, sat)
         if has_obs:  # replace the controller's Euler step by the chosen discretisation
             xh = xh0
             d = sc_ctrl._data
@@ -135,11 +146,15 @@ def main() -> None:
     p.add_argument("--disc", default="euler")
     p.add_argument("--rate", type=int, default=1)
     p.add_argument("--no-encoder", action="store_true")
-    p.add_argument("--controller", default="proposed")
+    p.add_argument("--controller", default="proposed", help="proposed, bc or p")
     p.add_argument("--duration", type=float, default=20.0)
     p.add_argument("--ts", type=float, default=1e-3)
+    p.add_argument("--gain-scale", type=float, default=1.0)
+    p.add_argument("--gamma", type=float, default=None)
+    p.add_argument("--kp", type=float, default=20.0, help="V/rad of --controller p")
     a = p.parse_args()
-    r = run(a.actuator, a.disc, a.rate, not a.no_encoder, a.controller, a.duration, a.ts)
+    r = run(a.actuator, a.disc, a.rate, not a.no_encoder, a.controller, a.duration, a.ts,
+            gain_scale=a.gain_scale, gamma=a.gamma, kp=a.kp)
     for k, v in r.items():
         print(f"{k:15s} {np.round(v, 4) if not isinstance(v, bool) else v}")
 
