@@ -46,7 +46,7 @@ def lag_static(v, vmax, ktv, d, gp, gn):
 class Hyd:
     """The bench's hydraulic equations with the parameters written out again (docs table)."""
 
-    ps, pt, beta, ptr = 70e5, 0.0, 7.0e8, 1.0e5
+    ps, pt, beta, ptr, pcav = 70e5, 0.0, 7.0e8, 1.0e5, -0.95e5
     qn, dpn, fv, zeta, vr = 4.0e-3 / 60, 70e5, 80.0, 0.7, 10.0
     D, rng, vd = 7.0e-6, math.pi, 1.6e-5
     A1, A2 = math.pi / 4 * 0.02 ** 2, math.pi / 4 * (0.02 ** 2 - 0.01 ** 2)
@@ -74,7 +74,9 @@ class Hyd:
         q2 = np.where(pos, -kx * self.S(p2 - self.pt), -kx * self.S(self.ps - p2))
         return q1, q2
 
-    def pdot(self, xv, p1, p2, q, qd):
+    def pdot(self, xv, p1s, p2s, q, qd, floor=True):
+        pc = self.pcav if floor else -np.inf
+        p1, p2 = np.maximum(p1s, pc), np.maximum(p2s, pc)
         s, sd = self.lev * (q - self.qmid), self.lev * qd
         v1 = np.maximum(self.v1m + self.a1 * s, self.vd)
         v2 = np.maximum(self.v2m - self.a2 * s, self.vd)
@@ -82,6 +84,8 @@ class Hyd:
         li = self.ci * (p1 - p2)
         dp1 = self.beta / v1 * (q1 - self.a1 * sd - li - self.ce * (p1 - self.pt))
         dp2 = self.beta / v2 * (q2 + self.a2 * sd + li - self.ce * (p2 - self.pt))
+        dp1 = np.where((p1s <= pc) & (dp1 < 0), 0.0, dp1)
+        dp2 = np.where((p2s <= pc) & (dp2 < 0), 0.0, dp2)
         return dp1, dp2
 
     def rhs(self, x, v, q, qd):
@@ -89,7 +93,8 @@ class Hyd:
         cmd = np.clip(v, -self.vr, self.vr) / self.vr
         dvv = self.wv ** 2 * (cmd - xv) - 2 * self.zeta * self.wv * vv
         dp1, dp2 = self.pdot(xv, p1, p2, q, qd)
-        tau = self.lev * (self.a1 * p1 - self.a2 * p2)
+        tau = self.lev * (self.a1 * np.maximum(p1, self.pcav)
+                          - self.a2 * np.maximum(p2, self.pcav))
         return np.concatenate([vv, dvv, dp1, dp2]), tau
 
     def static(self, v, q, qd):
@@ -100,13 +105,14 @@ class Hyd:
         for i in range(3):
             def f(p, i=i):  # unknowns P / P_s, residuals: the net flows over k_q sqrt(P_s)
                 a, b = self.pdot(xv, np.full(3, p[0] * self.ps), np.full(3, p[1] * self.ps),
-                                 q, qd)
+                                 q, qd, floor=False)
                 return np.array([a[i], b[i]]) / self.beta * self.vd / (self.kq
                                                                        * math.sqrt(self.ps))
             guess = [0.9, 0.1] if xv[i] >= 0 else [0.1, 0.9]
             sol = fsolve(f, guess, xtol=1e-13)
             assert np.max(np.abs(f(sol))) < 1e-12, f(sol)
             sol = sol * self.ps
+            assert np.all(sol > self.pcav)  # the floor is inactive at this steady state
             out[i] = self.lev[i] * (self.a1[i] * sol[0] - self.a2[i] * sol[1])
         return out
 
@@ -288,7 +294,24 @@ def test_hydraulic_step_response_matches_solve_ivp():
     assert np.all(np.abs(xr[:3]) > 0.2) and np.ptp(xr[6:]) > 1e6
 
 
+def test_cavitation_floor_holds_an_expanding_chamber():
+    """Valve closed, joint driven so that chamber 1 expands: without a floor its pressure
+    would fall without bound (beta / V * a1 s' t); it stops at the cavitation pressure."""
+    act = HydraulicActuator()
+    ap = act.compile(N)
+    q, qd = H.qmid.copy(), np.array([1.0, 1.0, 1.0])  # s' > 0: chamber 1 expands
+    x = rk4(ACT_HYDRAULIC, ap, act.initial_state(N), np.zeros(N), lambda t: (q, qd), 0.05,
+            1e-5)
+    p1 = x[6:9]
+    assert np.all(p1 >= H.pcav - 1e3) and np.all(p1 <= H.pcav + 1e-6), p1
+    dx, tau = kernel_rhs(ACT_HYDRAULIC, ap, x, np.zeros(N), q, qd)
+    assert np.all(dx[6:9] == 0.0)
+    np.testing.assert_allclose(tau, H.lev * (H.a1 * H.pcav - H.a2 * x[9:]), rtol=1e-12)
+
+
 @pytest.mark.parametrize("kw, key", [
+    ({"cavitation_pressure": -2e5}, "plant.actuator.cavitation_pressure"),
+    ({"cavitation_pressure": 1e5}, "plant.actuator.cavitation_pressure"),
     ({"bulk_modulus": 0.0}, "plant.actuator.bulk_modulus"),
     ({"bulk_modulus": -1e9}, "plant.actuator.bulk_modulus"),
     ({"supply_pressure": 0.0}, "plant.actuator.supply_pressure"),

@@ -46,12 +46,12 @@ LAG_PARAMS = Layout(per_joint=("ktv", "vmax", "tc", "dead", "gpos", "gneg"))
 HYD_PARAMS = Layout(
     per_joint=("ktv", "vmax", "a1", "a2", "lever", "qmid", "v1mid", "v2mid", "vd1", "vd2",
                "kq", "wv", "zeta", "ci", "ce"),
-    scalars=("ps", "pt", "beta", "ptr"))
+    scalars=("ps", "pt", "beta", "ptr", "pcav"))
 A_KTV, A_VMAX = IDEAL_PARAMS.blocks()
 _, _, L_TC, L_DEAD, L_GPOS, L_GNEG = LAG_PARAMS.blocks()
 (_, _, H_A1, H_A2, H_LEVER, H_QMID, H_V1MID, H_V2MID, H_VD1, H_VD2, H_KQ, H_WV, H_ZETA, H_CI,
  H_CE) = HYD_PARAMS.blocks()
-H_PS, H_PT, H_BETA, H_PTR = HYD_PARAMS.scalar_index()
+H_PS, H_PT, H_BETA, H_PTR, H_PCAV = HYD_PARAMS.scalar_index()
 _HNB = HYD_PARAMS.nblocks
 for _lay in (LAG_PARAMS, HYD_PARAMS):  # the common head of every actuator vector
     assert _lay.per_joint[:2] == ("ktv", "vmax")
@@ -293,6 +293,9 @@ class HydraulicActuator:
 
         S(dp) = dp / (dp^2 + p_tr^2)^(1/4)   (-> sign(dp) sqrt(|dp|) for |dp| >> p_tr).
 
+    Cavitation, crudely: the equations use max(P, p_cav) for each chamber pressure, and a
+    chamber at or below p_cav does not fall further (P' = max(P', 0) there).
+
     Parameters
     ----------
     joints : one :class:`HydraulicJoint` per joint (default: the Section V bench).
@@ -300,6 +303,9 @@ class HydraulicActuator:
     supply_pressure, tank_pressure : P_s > P_t >= 0, Pa (gauge).
     bulk_modulus : effective beta, Pa (> 0).
     transition_pressure : p_tr, Pa (> 0).
+    cavitation_pressure : p_cav, Pa gauge, in [-1.01325e5, P_t): the floor of the chamber
+        pressures (-0.95e5 Pa gauge is about 6 kPa absolute, near the oil's vapour
+        pressure; air release, which starts at higher pressures, is not modelled).
     torque_per_volt : the controller's assumed k_tv, N.m/V; ``None``: each joint's stall
         torque at full opening with no leakage, r (a1 P_s - a2 P_t), over the rated volts.
     """
@@ -310,6 +316,7 @@ class HydraulicActuator:
     tank_pressure: float = 0.0
     bulk_modulus: float = 7.0e8
     transition_pressure: float = 1.0e5
+    cavitation_pressure: float = -0.95e5
     torque_per_volt: float | Sequence[float] | None = None
     kind: int = field(default=ACT_HYDRAULIC, init=False, repr=False)
 
@@ -333,6 +340,11 @@ class HydraulicActuator:
             raise ValueError(f"plant.actuator.tank_pressure must be >= 0 and < "
                              f"supply_pressure, got {pt}")
         ptr = _scalar("plant.actuator.transition_pressure", self.transition_pressure)
+        pcav = _scalar("plant.actuator.cavitation_pressure", self.cavitation_pressure,
+                       positive=False)
+        if not -1.01325e5 <= pcav < pt:
+            raise ValueError(f"plant.actuator.cavitation_pressure must be >= -1.01325e5 Pa "
+                             f"(vacuum, gauge) and < tank_pressure, got {pcav}")
         rows = [j.arrays(f"plant.actuator.joints[{i}]") for i, j in enumerate(self.joints)]
         vals = {k: np.array([r[k] for r in rows]) for k in rows[0]}
         valves = self._valves(n)
@@ -344,7 +356,7 @@ class HydraulicActuator:
             vals["ktv"] = vals["lever"] * (vals["a1"] * ps - vals["a2"] * pt) / vals["vmax"]
         else:
             vals["ktv"] = _pos("plant.actuator.torque_per_volt", self.torque_per_volt, n)
-        vals.update(ps=ps, pt=pt, beta=beta, ptr=ptr)
+        vals.update(ps=ps, pt=pt, beta=beta, ptr=ptr, pcav=pcav)
         return HYD_PARAMS.pack(n, vals)
 
     def state_size(self, n: int) -> int:
@@ -364,6 +376,7 @@ class HydraulicActuator:
                 "valve": valve, "supply_pressure": self.supply_pressure,
                 "tank_pressure": self.tank_pressure, "bulk_modulus": self.bulk_modulus,
                 "transition_pressure": self.transition_pressure,
+                "cavitation_pressure": self.cavitation_pressure,
                 "torque_per_volt": _plain(self.torque_per_volt)}
 
 
@@ -440,11 +453,12 @@ def actuator_derivative(kind, ap, xa, u_volts, q, qd, dxa, tau):  # pragma: no c
         pt = ap[b + H_PT]
         beta = ap[b + H_BETA]
         ptr = ap[b + H_PTR]
+        pcav = ap[b + H_PCAV]
         for i in range(n):
             xv = xa[S_XV * n + i]
             vv = xa[S_VV * n + i]
-            p1 = xa[S_P1 * n + i]
-            p2 = xa[S_P2 * n + i]
+            p1 = max(xa[S_P1 * n + i], pcav)
+            p2 = max(xa[S_P2 * n + i], pcav)
             wv = ap[H_WV * n + i]
             vmax = ap[A_VMAX * n + i]
             cmd = _clip(u_volts[i], vmax) / vmax
@@ -466,8 +480,11 @@ def actuator_derivative(kind, ap, xa, u_volts, q, qd, dxa, tau):  # pragma: no c
                 q2 = -kx * _ssqrt(ps - p2, ptr)
             li = ap[H_CI * n + i] * (p1 - p2)
             ce = ap[H_CE * n + i]
-            dxa[S_P1 * n + i] = beta / v1 * (q1 - a1 * sd - li - ce * (p1 - pt))
-            dxa[S_P2 * n + i] = beta / v2 * (q2 + a2 * sd + li - ce * (p2 - pt))
+            d1 = beta / v1 * (q1 - a1 * sd - li - ce * (p1 - pt))
+            d2 = beta / v2 * (q2 + a2 * sd + li - ce * (p2 - pt))
+            # cavitation: a chamber at the floor does not fall further (it fills with vapour)
+            dxa[S_P1 * n + i] = 0.0 if (xa[S_P1 * n + i] <= pcav and d1 < 0.0) else d1
+            dxa[S_P2 * n + i] = 0.0 if (xa[S_P2 * n + i] <= pcav and d2 < 0.0) else d2
             tau[i] = r * (a1 * p1 - a2 * p2)
     else:
         raise ValueError("unknown actuator kind")
