@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ftoc.provenance import provenance
 from ftoc.record import SIGNALS, STATUS_OK, STATUS_TEXT, stats_layout
 
 
@@ -111,6 +112,7 @@ class Result:
             "steps": steps_done,
             "wall_time_s": wall,
             "mass_model": sc.plant.robot.to_dict().get("mass_model"),
+            "provenance": provenance(),  # ftoc.provenance: versions, commit, command, time
         }
         if status != STATUS_OK:
             fs = int(s("fail_step")[0])

@@ -193,10 +193,10 @@ def _urdf(d: dict, path: str) -> RobotModel:
     if ("path" in d) == ("example_robot_data" in d):
         raise ValueError(f"{path} needs exactly one of '{path}.path' (a URDF file) and "
                          f"'{path}.example_robot_data' (a file of that package)")
-    try:
-        from ftoc.robots.urdf import UrdfRobot, example_robot_data_path
-    except ImportError as err:  # pragma: no cover - depends on the environment
-        raise ValueError(f"{path}.type = 'urdf' cannot be loaded: {err}") from None
+    from ftoc._optional import require
+
+    require("pinocchio", "urdf", f"{path}.type = 'urdf'")
+    from ftoc.robots.urdf import UrdfRobot, example_robot_data_path
     if "path" in d:
         file = _string(d["path"], f"{path}.path")
     else:
@@ -575,7 +575,8 @@ def read_document(path: str | Path) -> dict:
 
 
 def load_scenario(path_or_dict: str | Path | Mapping) -> Scenario:
-    """Load a scenario from a TOML/JSON file, a run folder, or an already parsed mapping.
+    """Load a scenario from a TOML/JSON file, a run folder, a shipped scenario's name
+    (``"paper_reproduction"``, see :func:`ftoc.catalog.shipped`) or a parsed mapping.
 
     A file's stem is the scenario's name unless the file sets ``name``.  See
     :func:`scenario_from_dict` for the accepted content; a file's errors start with its path
@@ -583,7 +584,9 @@ def load_scenario(path_or_dict: str | Path | Mapping) -> Scenario:
     """
     if isinstance(path_or_dict, Mapping):
         return scenario_from_dict(path_or_dict)
-    p = Path(path_or_dict)
+    from ftoc.catalog import resolve
+
+    p = resolve(path_or_dict)  # a file or folder, else a shipped scenario's name
     doc = read_document(p)
     try:
         return scenario_from_dict(doc, default_name=p.stem if p.is_file() else p.name)

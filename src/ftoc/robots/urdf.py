@@ -53,11 +53,9 @@ _PRISMATIC = {"JointModelPX", "JointModelPY", "JointModelPZ", "JointModelPrismat
 
 
 def _pinocchio():
-    try:
-        import pinocchio
-    except ImportError as exc:  # pragma: no cover - depends on the environment
-        raise ImportError("UrdfRobot needs Pinocchio: pip install pin "
-                          "(or the 'oracles' extra of ftoc)") from exc
+    from ftoc._optional import require
+
+    pinocchio = require("pinocchio", "urdf", "UrdfRobot (a URDF robot)")
     return pinocchio
 
 
