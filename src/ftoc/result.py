@@ -168,6 +168,27 @@ class Result:
             sig = {k: z[k] for k in z.files}
         return cls(sig, doc["metrics"], doc["scenario"])
 
+    # -- data out (ftoc.export) ------------------------------------------------------------
+    def to_pandas(self, form: str = "wide", columns: str = "flat"):
+        """The signals as a pandas DataFrame indexed by time; see :func:`ftoc.export.to_pandas`.
+
+        ``form="wide"`` (columns ``q[1]``, ... or, with ``columns="multi"``, a MultiIndex
+        ``(signal, joint)``) or ``form="long"`` (one row per time and joint).  Needs the
+        ``data`` extra.
+        """
+        from ftoc.export import to_pandas
+
+        return to_pandas(self, form=form, columns=columns)
+
+    def to_xarray(self):
+        """The signals as an xarray Dataset ``(time, joint)`` with units and descriptions.
+
+        See :func:`ftoc.export.to_xarray`.  Needs the ``data`` extra.
+        """
+        from ftoc.export import to_xarray
+
+        return to_xarray(self)
+
     # -- plots ---------------------------------------------------------------------------
     def plot(self, path=None, signals=("e", "u_cmd")):
         """Plot the tracking errors against their bounds and the command, per joint.

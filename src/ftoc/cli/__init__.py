@@ -23,13 +23,14 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from ftoc.cli import reproduce, simulate, sweep
+from ftoc.cli import compare, export, plot, reproduce, scenarios, simulate, sweep, warmup
 from ftoc.cli.common import (
     EXIT_INPUT,
     EXIT_OK,
     EXIT_SIMULATION,
     EXIT_USAGE,
     Failure,
+    add_version,
     format_metrics,
 )
 
@@ -37,7 +38,7 @@ __all__ = ["EXIT_INPUT", "EXIT_OK", "EXIT_SIMULATION", "EXIT_USAGE", "build_pars
            "format_metrics", "main"]
 
 #: the command modules, in the order of ``ftoc --help``
-COMMANDS = (simulate, sweep, reproduce)
+COMMANDS = (simulate, scenarios, plot, compare, export, sweep, reproduce, warmup)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -50,6 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for mod in COMMANDS:
         mod.register(sub)
+    add_version(p, *sub.choices.values())  # --version on ftoc and on every command
     return p
 
 
@@ -60,7 +62,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if extra and args.command != "reproduce":
         parser.error(f"unrecognized arguments: {' '.join(extra)}")
     args.args = extra
+    from ftoc._optional import MissingExtra
+    from ftoc.provenance import set_command_line
     from ftoc.record import SimulationError
+
+    set_command_line(["ftoc", *(sys.argv[1:] if argv is None else argv)])
 
     try:
         return args.func(args)
@@ -70,7 +76,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SimulationError as err:
         print(f"ftoc: error: {_one_line(err)}", file=sys.stderr)
         return EXIT_SIMULATION
-    except (ValueError, OSError) as err:
+    except (ValueError, OSError, MissingExtra) as err:
         print(f"ftoc: error: {_one_line(err)}", file=sys.stderr)
         return EXIT_INPUT
 

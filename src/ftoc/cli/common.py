@@ -20,6 +20,15 @@ class Failure(Exception):
         self.code = code
 
 
+def add_version(*parsers: argparse.ArgumentParser) -> None:
+    """Give each parser a ``--version`` option printing ftoc's and its libraries' versions."""
+    from ftoc.provenance import version_string
+
+    for p in parsers:
+        p.add_argument("--version", action="version", version=version_string(),
+                       help="print the versions of ftoc, Python, numpy and numba and exit")
+
+
 def positive(text: str) -> float:
     """argparse type: a finite number > 0."""
     try:

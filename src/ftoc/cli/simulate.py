@@ -16,8 +16,13 @@ def register(sub) -> None:
                        description="Run a scenario (.toml, .json, a run's metrics.json or a "
                        "run folder), save signals.npz and metrics.json to --out and print "
                        "the metrics.")
-    s.add_argument("scenario", metavar="SCENARIO", help="scenario file (.toml or .json)")
+    s.add_argument("scenario", metavar="SCENARIO", help="a scenario file (.toml or .json), a "
+                   "run folder, or the name of a shipped scenario (see `ftoc scenarios`)")
     s.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="change one value of the scenario, as if the file were edited: a "
+                   "dotted key of docs/scenarios.md and a JSON value, e.g. "
+                   "controller.observer.gamma=800 or controller.type=fbcst; repeatable")
     s.add_argument("--controller", type=str.lower, choices=("bc", "fbcst", "proposed"),
                    help="replace the scenario's controller (another law gets the paper's "
                    "parameters; FBCST <-> proposed keep the shared gains)")
@@ -86,9 +91,9 @@ def _shares_gains(old, new) -> bool:
 def _cmd_simulate(args) -> int:
     from ftoc.record import SimulationError
     from ftoc.run import simulate
-    from ftoc.scenario import load_scenario
+    from ftoc.overrides import load_with_sets
 
-    sc = load_scenario(args.scenario)
+    sc = load_with_sets(args.scenario, args.set)
     sc, notes = _apply_overrides(sc, args)
     for note in notes:
         print(note, file=sys.stderr)

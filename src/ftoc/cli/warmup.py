@@ -1,0 +1,37 @@
+"""``ftoc warmup``: compile the simulation kernels ahead of time (for CI or cluster images)."""
+
+from __future__ import annotations
+
+import sys
+import time
+
+from ftoc.cli.common import EXIT_OK
+
+
+def register(sub) -> None:
+    """Add the ``warmup`` command to the subparsers ``sub``."""
+    w = sub.add_parser("warmup", help="compile the simulation kernels now, once per machine",
+                       description="Run one very short simulation per controller (BC, FBCST, "
+                       "proposed) so that numba compiles and caches its kernels; later runs "
+                       "then start without the compile pause. Useful when building a CI or "
+                       "cluster image.")
+    w.set_defaults(func=_cmd_warmup)
+
+
+def _cmd_warmup(args) -> int:
+    from dataclasses import replace
+
+    from ftoc.paper import CONTROLLERS, reproduction_scenario
+    from ftoc.run import simulate
+
+    total = time.perf_counter()
+    for name in CONTROLLERS:
+        sc = reproduction_scenario(name)
+        sc = sc.with_(sim=replace(sc.sim, duration=0.01, rms_window=(0.0, None)))
+        sc = sc.with_(plant=replace(sc.plant, noise=replace(sc.plant.noise, hold=0.01)))
+        print(f"{name:9s}", end="", file=sys.stderr, flush=True)
+        t0 = time.perf_counter()
+        simulate(sc)
+        print(f" ready in {time.perf_counter() - t0:5.1f} s", file=sys.stderr)
+    print(f"kernels compiled and cached in {time.perf_counter() - total:.1f} s")
+    return EXIT_OK
