@@ -5,7 +5,8 @@ Each override sets one dotted key (``controller.observer.gamma``, ``plant.robot.
 it is validated, so that a run with ``--set`` is the run of the edited file, and bad keys or
 values get the same named errors (``unknown key 'plant.frictoin'``, ``sim.duration must be a
 number``).  Values are JSON (``500``, ``[1, 2, 3]``, ``true``, ``"fbcst"``); a value that is not
-JSON is taken as a string, so ``controller.type=fbcst`` works without quotes.
+JSON is taken as a string, so ``controller.type=fbcst`` works without quotes; ``null``
+removes the key (as deleting its line would), e.g. ``controller.observer=null``.
 """
 
 from __future__ import annotations
@@ -70,7 +71,10 @@ def apply_sets(doc: Mapping, sets: Iterable[tuple[str, Any] | str]) -> dict:
                 where = ".".join(parts[:i + 1])
                 raise ValueError(f"--set {key}: '{where}' is a value, not a table")
             node = nxt
-        node[parts[-1]] = value
+        if value is None:  # TOML has no null: null removes the key, as deleting its line
+            node.pop(parts[-1], None)
+        else:
+            node[parts[-1]] = value
     return out
 
 

@@ -1,5 +1,46 @@
-"""stub"""
+"""``ftoc plot``: the standard figures of one saved run."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ftoc.cli.common import EXIT_OK, Failure
 
 
 def register(sub) -> None:
-    pass
+    """Add the ``plot`` command to the subparsers ``sub``."""
+    p = sub.add_parser("plot", help="draw the standard figures of a saved run",
+                       description="Draw the figures of one run, for any number of joints: "
+                       "tracking errors with their bounds (with a zoom once the bounds have "
+                       "closed), joint positions against the references, commanded and "
+                       "applied torques, and the observer's velocity error when the "
+                       "controller has an observer. Each figure is written as PNG (200 dpi) "
+                       "and PDF.")
+    p.add_argument("run", metavar="RUN_DIR", help="a run folder written by ftoc simulate")
+    p.add_argument("--out", metavar="DIR", help="where to write the figures (default: RUN_DIR)")
+    p.add_argument("--svg", action="store_true", help="also write SVG files")
+    p.set_defaults(func=_cmd_plot)
+
+
+def load_run(folder: str | Path):
+    """A saved run, or a one-line error naming what is missing."""
+    from ftoc.result import Result
+
+    run = Path(folder)
+    if not run.is_dir():
+        raise Failure(f"{run}: no such run folder")
+    missing = [f for f in ("metrics.json", "signals.npz") if not (run / f).is_file()]
+    if missing:
+        raise Failure(f"{run}: not a run folder (missing {' and '.join(missing)}; "
+                      f"ftoc simulate writes them)")
+    return Result.load(run)
+
+
+def _cmd_plot(args) -> int:
+    from ftoc.plots import run_figures
+
+    res = load_run(args.run)
+    out = Path(args.out) if args.out else Path(args.run)
+    for p in run_figures(res, out, svg=args.svg):
+        print(f"wrote {p}")
+    return EXIT_OK

@@ -1,0 +1,352 @@
+"""One figure style for every figure ftoc writes, and the standard figures of runs.
+
+* :func:`style` is the style (fonts, line widths, grid, 200 dpi); every figure of ftoc is
+  drawn inside it.
+* :func:`joint_grid` lays out panels for any number of joints as a grid that wraps (at most
+  :data:`MAX_ROWS` joints per column), optionally several panels per joint side by side.
+* :func:`save` writes a figure as PNG (200 dpi) and PDF, and SVG on request.
+* :func:`run_figures` (``ftoc plot``, :meth:`ftoc.result.Result.plot`) and
+  :func:`compare_figure` (``ftoc compare``) are the standard figures of one run and of
+  several runs.
+
+Units: angles and errors in rad (mrad in zooms), velocities rad/s, torques N.m, time s.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import math
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["DPI", "MAX_ROWS", "RC", "style", "joint_grid", "legend_outside", "save",
+           "add_zoom", "run_figures", "compare_figure", "color_of"]
+
+#: resolution of every PNG (dots per inch)
+DPI = 200
+#: joints per column of a :func:`joint_grid` before it wraps into another column
+MAX_ROWS = 4
+#: the rcParams of :func:`style`
+RC = {
+    "font.size": 9, "axes.titlesize": 9, "axes.labelsize": 9, "xtick.labelsize": 8,
+    "ytick.labelsize": 8, "legend.fontsize": 8, "figure.titlesize": 10,
+    "lines.linewidth": 1.0, "axes.grid": True, "grid.alpha": 0.3, "grid.linewidth": 0.5,
+    "axes.spines.top": False, "axes.spines.right": False, "legend.frameon": False,
+    "savefig.dpi": DPI, "figure.dpi": 100, "pdf.fonttype": 42, "svg.fonttype": "none",
+    "axes.formatter.limits": (-3, 4), "axes.formatter.use_mathtext": True,
+}
+#: line styles of the paper's three controllers (colour-blind safe, distinct dashes)
+CONTROLLER_STYLE = {"BC": {"color": "#0072B2", "ls": "--"},
+                    "FBCST": {"color": "#CC79A7", "ls": "-."},
+                    "Proposed": {"color": "#D55E00", "ls": "-"}}
+_CYCLE = ["#0072B2", "#D55E00", "#009E73", "#CC79A7", "#E69F00", "#56B4E9", "#000000",
+          "#F0E442"]
+_DASHES = ["-", "--", "-.", ":"]
+BOUND_STYLE = {"color": "0.25", "ls": (0, (4, 2)), "lw": 0.9}
+
+
+def _plt():
+    import matplotlib
+
+    if matplotlib.get_backend().lower() not in ("agg", "pdf", "svg", "cairo"):
+        with contextlib.suppress(Exception):
+            matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+@contextlib.contextmanager
+def style() -> Iterator[None]:
+    """Draw inside ftoc's figure style (a ``matplotlib.rc_context`` of :data:`RC`)."""
+    import matplotlib
+
+    with matplotlib.rc_context(RC):
+        yield
+
+
+def color_of(i: int, name: str | None = None) -> dict:
+    """Line style of the ``i``-th run (the paper's controllers keep their own)."""
+    if name in CONTROLLER_STYLE:
+        return dict(CONTROLLER_STYLE[name])
+    return {"color": _CYCLE[i % len(_CYCLE)], "ls": _DASHES[(i // len(_CYCLE)) % 4]}
+
+
+def joint_grid(n: int, per_joint: Sequence[str] = ("",), *, panel=(3.4, 1.9),
+               max_rows: int = MAX_ROWS, sharex: bool = True):
+    """A figure with panels for ``n`` joints, wrapping after ``max_rows`` joints per column.
+
+    Parameters
+    ----------
+    n : int
+        Number of joints (>= 1).
+    per_joint : sequence of str
+        One panel per entry for each joint, side by side (e.g. ``("error", "torque")``).
+    panel : (width, height)
+        Size of one panel in inches.
+
+    Returns
+    -------
+    fig : matplotlib Figure (constrained layout)
+    axes : dict
+        ``axes[(joint, kind)]`` for joint ``0 .. n-1`` and each entry of ``per_joint``.
+    spare : list of Axes
+        The grid's unused cells, hidden (a legend can go into the first).
+    """
+    if n < 1:
+        raise ValueError(f"need at least one joint, got {n}")
+    plt = _plt()
+    k = len(per_joint)
+    rows = min(n, max_rows)
+    jcols = math.ceil(n / rows)
+    fig, ax = plt.subplots(rows, jcols * k, figsize=(panel[0] * jcols * k, panel[1] * rows + 0.6),
+                           squeeze=False, layout="constrained", sharex=sharex)
+    axes = {}
+    used = set()
+    for j in range(n):
+        r, c = j % rows, (j // rows) * k
+        for i, kind in enumerate(per_joint):
+            axes[(j, kind)] = ax[r, c + i]
+            used.add((r, c + i))
+    spare = []
+    for r in range(rows):
+        for c in range(jcols * k):
+            if (r, c) not in used:
+                ax[r, c].set_axis_off()
+                spare.append(ax[r, c])
+    # time labels on the lowest used panel of each column
+    for c in range(jcols * k):
+        col = [r for r in range(rows) if (r, c) in used]
+        if col:
+            ax[max(col), c].set_xlabel("time t (s)")
+            ax[max(col), c].tick_params(labelbottom=True)
+    return fig, axes, spare
+
+
+def legend_outside(fig, handles, labels, spare=None, ncol: int | None = None) -> None:
+    """Put the legend off the data: in a spare grid cell if there is one, else below."""
+    if spare:
+        spare[0].legend(handles, labels, loc="center", ncol=1)
+        return
+    fig.legend(handles, labels, loc="outside lower center",
+               ncol=ncol or min(len(labels), 5))
+
+
+def add_zoom(ax, t, lines, t0: float, ylim: tuple[float, float], *, scale: float = 1.0,
+             unit: str = "", loc=(0.52, 0.52, 0.45, 0.42)):
+    """An inset of ``ax`` showing ``t >= t0`` at ``ylim`` (values times ``scale``).
+
+    ``lines`` is a list of ``(y, kwargs)``; the inset redraws them.  Returns the inset axes.
+    """
+    ins = ax.inset_axes(loc)
+    sel = t >= t0
+    for y, kw in lines:
+        ins.plot(t[sel], scale * np.asarray(y)[sel], **kw)
+    ins.set_xlim(t0, t[-1])
+    ins.set_ylim(*ylim)
+    ins.tick_params(labelsize=6.5, pad=1)
+    ins.grid(alpha=0.3, lw=0.4)
+    ins.set_facecolor("white")
+    if unit:
+        ins.set_title(f"t >= {t0:g} s ({unit})", fontsize=6.5, pad=2)
+    for s in ("top", "right"):
+        ins.spines[s].set_visible(True)
+    return ins
+
+
+def save(fig, path: str | Path, *, svg: bool = False, formats: Sequence[str] | None = None,
+         close: bool = True) -> list[Path]:
+    """Write ``fig`` as ``path`` with the suffixes .png (at :data:`DPI`) and .pdf (+ .svg).
+
+    ``path``'s own suffix, if any, is replaced; files are written atomically.  Returns the
+    paths written.
+    """
+    from ftoc.result import atomic_write_bytes
+
+    path = Path(path)
+    base = path.with_suffix("") if path.suffix.lower() in (".png", ".pdf", ".svg") else path
+    fmts = list(formats) if formats is not None else ["png", "pdf"] + (["svg"] if svg else [])
+    out = []
+    for fmt in fmts:
+        buf = io.BytesIO()
+        fig.savefig(buf, format=fmt, dpi=DPI)
+        p = base.with_name(base.name + "." + fmt)
+        atomic_write_bytes(p, buf.getvalue())
+        out.append(p)
+    if close:
+        _plt().close(fig)
+    return out
+
+
+# --- the standard figures ------------------------------------------------------------------
+def _zoom_start(t, el, eu) -> float | None:
+    """Time after which the bounds are within 3 times their final width (None: no funnel)."""
+    w = eu - el
+    if not np.all(np.isfinite(w)) or w[0] <= 3 * w[-1]:
+        return None
+    late = np.nonzero(w <= 3 * w[-1])[0]
+    return float(t[late[0]]) if len(late) else None
+
+
+def _run_styles(runs) -> list[dict]:
+    """A line style per run: the paper's controller styles when the controllers differ."""
+    names = [res.metrics.get("controller") for _, res in runs]
+    own = len(runs) > 1 and len(set(names)) == len(names)
+    return [color_of(i, names[i] if own else None) for i in range(len(runs))]
+
+
+def _error_panel(ax, runs, j, *, bounds_from=0, inset=True) -> None:
+    """Errors of every run on joint ``j`` with the bounds, and a zoom once they have closed."""
+    s0 = runs[bounds_from][1].signals
+    t = s0["t"]
+    lines = []
+    styles = _run_styles(runs)
+    for i, (label, res) in enumerate(runs):
+        s = res.signals
+        kw = dict(styles[i], lw=0.9, label=label)
+        ax.plot(s["t"], s["e"][:, j], **kw)
+        lines.append((s["e"][:, j], kw))
+    finite = np.isfinite(s0["eu"][:, j]).all() and np.isfinite(s0["el"][:, j]).all()
+    if finite:
+        ax.plot(t, s0["eu"][:, j], **BOUND_STYLE, label="bounds")
+        ax.plot(t, s0["el"][:, j], **BOUND_STYLE)
+        lines += [(s0["eu"][:, j], BOUND_STYLE), (s0["el"][:, j], BOUND_STYLE)]
+    ax.set_ylabel(f"error e{j + 1} (rad)")
+    t0 = _zoom_start(t, s0["el"][:, j], s0["eu"][:, j]) if finite else None
+    if inset and t0 is not None:
+        same_t = all(len(r.signals["t"]) == len(t) for _, r in runs)
+        if same_t:
+            sel = t >= t0
+            lim = 1e3 * max(np.abs(s0["el"][sel, j]).max(), np.abs(s0["eu"][sel, j]).max())
+            emax = max(1e3 * np.abs(r.signals["e"][sel, j]).max() for _, r in runs)
+            lim = 1.35 * max(lim, min(emax, 4 * lim))
+            add_zoom(ax, t, [(y, {**kw, "label": None}) for y, kw in lines], t0, (-lim, lim),
+                     scale=1e3, unit="mrad")
+
+
+def run_figures(result, out_dir: str | Path, *, svg: bool = False,
+                label: str | None = None) -> list[Path]:
+    """The standard figures of one run, written to ``out_dir`` (PNG + PDF each, SVG opt.).
+
+    ``errors``: the tracking error of each joint with its bounds and a zoom (mrad) once the
+    bounds have closed; ``positions``: joint positions and references; ``torques``: the
+    commanded and the applied torque; ``observer`` (runs with an observer): velocity
+    estimation error.  Any number of joints (a wrapping grid).
+
+    Returns the paths written.
+    """
+    out = Path(out_dir)
+    s = result.signals
+    n = s["q"].shape[1]
+    name = label or result.metrics.get("controller", "run")
+    title = f"{result.scenario.get('name', '')}: {name}".strip(": ")
+    paths: list[Path] = []
+    t = s["t"]
+    with style():
+        fig, axes, spare = joint_grid(n)
+        for j in range(n):
+            _error_panel(axes[(j, "")], [(name, result)], j)
+            axes[(j, "")].set_title(f"joint {j + 1}", loc="left")
+        h, lab = axes[(0, "")].get_legend_handles_labels()
+        legend_outside(fig, h, lab, spare)
+        fig.suptitle(f"{title}: tracking errors and bounds")
+        paths += save(fig, out / "errors", svg=svg)
+
+        fig, axes, spare = joint_grid(n)
+        for j in range(n):
+            ax = axes[(j, "")]
+            ax.plot(t, s["xd"][:, j], color="0.2", ls=":", lw=1.3, label="reference xd")
+            ax.plot(t, s["q"][:, j], color=_CYCLE[1], lw=0.9, label="position q")
+            ax.set_ylabel(f"q{j + 1} (rad)")
+            ax.set_title(f"joint {j + 1}", loc="left")
+        h, lab = axes[(0, "")].get_legend_handles_labels()
+        legend_outside(fig, h, lab, spare)
+        fig.suptitle(f"{title}: joint positions and references")
+        paths += save(fig, out / "positions", svg=svg)
+
+        fig, axes, spare = joint_grid(n)
+        for j in range(n):
+            ax = axes[(j, "")]
+            ax.plot(t, s["u_cmd"][:, j], color=_CYCLE[0], lw=0.8, label="commanded u")
+            ax.plot(t, s["tau"][:, j], color=_CYCLE[1], lw=0.8, ls="--",
+                    label="applied tau (after saturation and fault)")
+            ax.set_ylabel(f"torque {j + 1} (N.m)")
+            ax.set_title(f"joint {j + 1}", loc="left")
+            _fit_late(ax, t, s["u_cmd"][:, j], s["tau"][:, j])
+        h, lab = axes[(0, "")].get_legend_handles_labels()
+        legend_outside(fig, h, lab, spare)
+        fig.suptitle(f"{title}: torques (y axes fit t >= 2 % of the run; "
+                     "peaks in metrics.json)")
+        paths += save(fig, out / "torques", svg=svg)
+
+        if np.any(s["xhat2"] != 0):
+            fig, axes, spare = joint_grid(n)
+            for j in range(n):
+                ax = axes[(j, "")]
+                ax.plot(t, s["xhat2"][:, j] - s["qd"][:, j], color=_CYCLE[2], lw=0.8,
+                        label="velocity estimation error xhat2 - qd")
+                ax.set_ylabel(f"joint {j + 1} (rad/s)")
+                ax.set_title(f"joint {j + 1}", loc="left")
+                _fit_late(ax, t, s["xhat2"][:, j] - s["qd"][:, j])
+            h, lab = axes[(0, "")].get_legend_handles_labels()
+            legend_outside(fig, h, lab, spare)
+            fig.suptitle(f"{title}: observer velocity error (y axes fit t >= 2 % of the run)")
+            paths += save(fig, out / "observer", svg=svg)
+    return paths
+
+
+def _fit_late(ax, t, *ys, frac: float = 0.02) -> None:
+    """Fit the y axis to the data after the first ``frac`` of the run (start-up off chart)."""
+    sel = t >= t[0] + frac * (t[-1] - t[0])
+    vals = np.concatenate([np.asarray(y)[sel] for y in ys])
+    vals = vals[np.isfinite(vals)]
+    if vals.size == 0:
+        return
+    lo, hi = float(vals.min()), float(vals.max())
+    pad = 0.08 * (hi - lo) if hi > lo else max(abs(hi), 1.0) * 0.1
+    ax.set_ylim(lo - pad, hi + pad)
+
+
+def compare_figure(runs: Sequence[tuple[str, object]], path: str | Path, *,
+                   svg: bool = False) -> list[Path]:
+    """Overlay several runs: per joint, the errors with the bounds and the applied torques.
+
+    Parameters
+    ----------
+    runs : sequence of (label, Result)
+        At least one run; all with the same number of joints.
+    path : str or Path
+        Written as ``path.png`` and ``path.pdf`` (and ``.svg``), its suffix replaced.
+
+    Raises
+    ------
+    ValueError
+        If the runs have different numbers of joints.
+    """
+    ns = {res.signals["q"].shape[1] for _, res in runs}
+    if len(ns) != 1:
+        detail = ", ".join(f"{lab}: {res.signals['q'].shape[1]}" for lab, res in runs)
+        raise ValueError(f"cannot compare runs with different numbers of joints ({detail})")
+    n = ns.pop()
+    with style():
+        fig, axes, spare = joint_grid(n, ("error", "torque"), panel=(3.3, 1.9))
+        for j in range(n):
+            _error_panel(axes[(j, "error")], runs, j)
+            axes[(j, "error")].set_title(f"joint {j + 1}: error", loc="left")
+            ax = axes[(j, "torque")]
+            for (label, res), kw in zip(runs, _run_styles(runs), strict=True):
+                s = res.signals
+                ax.plot(s["t"], s["tau"][:, j], lw=0.8, label=label, **kw)
+            ax.set_ylabel(f"applied tau{j + 1} (N.m)")
+            ax.set_title(f"joint {j + 1}: applied torque", loc="left")
+            t = runs[0][1].signals["t"]
+            _fit_late(ax, t, *[r.signals["tau"][:, j] for _, r in runs
+                               if len(r.signals["t"]) == len(t)])
+        h, lab = axes[(0, "error")].get_legend_handles_labels()
+        legend_outside(fig, h, lab, spare, ncol=min(len(lab), 6))
+        fig.suptitle("Tracking errors with bounds (insets: after the bounds have closed) "
+                     "and applied torques")
+        return save(fig, path, svg=svg)
