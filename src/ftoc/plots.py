@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["DPI", "MAX_ROWS", "RC", "style", "joint_grid", "legend_outside", "save",
-           "add_zoom", "run_figures", "compare_figure", "color_of"]
+           "add_zoom", "run_figures", "compare_figure", "signals_figure", "color_of"]
 
 #: resolution of every PNG (dots per inch)
 DPI = 200
@@ -136,7 +136,7 @@ def legend_outside(fig, handles, labels, spare=None, ncol: int | None = None) ->
 
 
 def add_zoom(ax, t, lines, t0: float, ylim: tuple[float, float], *, scale: float = 1.0,
-             unit: str = "", loc=(0.52, 0.52, 0.45, 0.42)):
+             unit: str = "", loc=(0.45, 0.6, 0.53, 0.33)):
     """An inset of ``ax`` showing ``t >= t0`` at ``ylim`` (values times ``scale``).
 
     ``lines`` is a list of ``(y, kwargs)``; the inset redraws them.  Returns the inset axes.
@@ -167,7 +167,8 @@ def save(fig, path: str | Path, *, svg: bool = False, formats: Sequence[str] | N
     from ftoc.result import atomic_write_bytes
 
     path = Path(path)
-    base = path.with_suffix("") if path.suffix.lower() in (".png", ".pdf", ".svg") else path
+    image = {".png", ".pdf", ".svg", ".eps", ".ps", ".jpg", ".jpeg", ".tif", ".tiff", ".webp"}
+    base = path.with_suffix("") if path.suffix.lower() in image else path
     fmts = list(formats) if formats is not None else ["png", "pdf"] + (["svg"] if svg else [])
     out = []
     for fmt in fmts:
@@ -216,15 +217,20 @@ def _error_panel(ax, runs, j, *, bounds_from=0, inset=True) -> None:
         lines += [(s0["eu"][:, j], BOUND_STYLE), (s0["el"][:, j], BOUND_STYLE)]
     ax.set_ylabel(f"error e{j + 1} (rad)")
     t0 = _zoom_start(t, s0["el"][:, j], s0["eu"][:, j]) if finite else None
-    if inset and t0 is not None:
-        same_t = all(len(r.signals["t"]) == len(t) for _, r in runs)
-        if same_t:
-            sel = t >= t0
-            lim = 1e3 * max(np.abs(s0["el"][sel, j]).max(), np.abs(s0["eu"][sel, j]).max())
-            emax = max(1e3 * np.abs(r.signals["e"][sel, j]).max() for _, r in runs)
-            lim = 1.35 * max(lim, min(emax, 4 * lim))
-            add_zoom(ax, t, [(y, {**kw, "label": None}) for y, kw in lines], t0, (-lim, lim),
-                     scale=1e3, unit="mrad")
+    if inset and t0 is not None and all(len(r.signals["t"]) == len(t) for _, r in runs):
+        t0 = float(np.ceil(t0))
+        sel = t >= t0
+        if sel.sum() < 2:
+            return
+        # the zoom frames the final bounds and every run's late error (not the early bounds)
+        final = 1e3 * max(abs(s0["el"][-1, j]), abs(s0["eu"][-1, j]))
+        early = 1e3 * max(np.abs(s0["el"][sel, j]).max(), np.abs(s0["eu"][sel, j]).max())
+        emax = max(1e3 * np.abs(r.signals["e"][sel, j]).max() for _, r in runs)
+        lim = min(max(2.5 * final, 1.15 * emax), 1.1 * max(early, emax))
+        add_zoom(ax, t, [(y, {**kw, "label": None}) for y, kw in lines], t0, (-lim, lim),
+                 scale=1e3, unit="mrad")
+        lo, hi = ax.get_ylim()  # headroom above the data for the inset
+        ax.set_ylim(lo, hi + 0.9 * (hi - lo))
 
 
 def run_figures(result, out_dir: str | Path, *, svg: bool = False,
@@ -308,6 +314,47 @@ def _fit_late(ax, t, *ys, frac: float = 0.02) -> None:
     lo, hi = float(vals.min()), float(vals.max())
     pad = 0.08 * (hi - lo) if hi > lo else max(abs(hi), 1.0) * 0.1
     ax.set_ylim(lo - pad, hi + pad)
+
+
+_SIGNAL_LABEL = {"e": "error e{j} (rad)", "u_cmd": "commanded u{j} (N.m)",
+                 "u_sat": "saturated u{j} (N.m)", "tau": "applied tau{j} (N.m)",
+                 "q": "position q{j} (rad)", "qd": "velocity qd{j} (rad/s)"}
+
+
+def signals_figure(result, signals: Sequence[str] = ("e", "u_cmd")):
+    """One panel per joint and signal (side by side), errors with their bounds and a zoom.
+
+    Returns the figure (drawn in :func:`style`); :meth:`ftoc.result.Result.plot` saves it.
+    """
+    from ftoc.export import SIGNAL_INFO
+
+    s = result.signals
+    for name in signals:
+        if name not in s:
+            raise ValueError(f"unknown signal {name!r}; the signals are "
+                             f"{', '.join(k for k in s if k != 't')}")
+    n = s["q"].shape[1]
+    label = str(result.metrics.get("controller", "run"))
+    with style():
+        fig, axes, spare = joint_grid(n, tuple(signals))
+        for j in range(n):
+            for name in signals:
+                ax = axes[(j, name)]
+                if name == "e":
+                    _error_panel(ax, [(label, result)], j)
+                else:
+                    ax.plot(s["t"], s[name][:, j], color=_CYCLE[0], lw=0.8, label=label)
+                    _fit_late(ax, s["t"], s[name][:, j])
+                unit = SIGNAL_INFO.get(name, ("", ""))[0]
+                ax.set_ylabel(_SIGNAL_LABEL.get(name, name + "{j} (" + unit + ")")
+                              .format(j=j + 1))
+                ax.set_title(f"joint {j + 1}", loc="left")
+        h, lab = axes[(0, signals[0])].get_legend_handles_labels()
+        legend_outside(fig, h, lab, spare)
+        rms = ", ".join(f"{x:.3g}" for x in result.metrics.get("rms", []))
+        fig.suptitle(f"{result.scenario.get('name', '')}: {label}, RMS error {rms} rad"
+                     .strip(": "))
+    return fig
 
 
 def compare_figure(runs: Sequence[tuple[str, object]], path: str | Path, *,

@@ -191,39 +191,27 @@ class Result:
 
     # -- plots ---------------------------------------------------------------------------
     def plot(self, path=None, signals=("e", "u_cmd")):
-        """Plot the tracking errors against their bounds and the command, per joint.
+        """Plot each joint's tracking error with its bounds, and other signals beside it.
 
-        Returns the matplotlib figure; writes it to ``path`` when given.
+        Parameters
+        ----------
+        path : str or Path, optional
+            Where to write the figure (format from the suffix, 200 dpi); a ``.png`` is
+            accompanied by a ``.pdf`` of the same name.  Nothing is written when None.
+        signals : sequence of str
+            The panels of each joint, side by side (names of ``Result.signals``).  ``"e"``
+            gets the bounds and, once they have closed, a zoom in mrad.
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+            The figure (left open when ``path`` is None, closed after writing otherwise).
         """
-        import matplotlib
+        from ftoc.plots import save, signals_figure
 
-        matplotlib.use("Agg", force=False)
-        import matplotlib.pyplot as plt
-
-        t = self.signals["t"]
-        n = self.signals["q"].shape[1]
-        fig, axes = plt.subplots(len(signals), n, figsize=(4 * n, 2.6 * len(signals)),
-                                 sharex=True, squeeze=False)
-        for r, name in enumerate(signals):
-            for i in range(n):
-                ax = axes[r, i]
-                ax.plot(t, self.signals[name][:, i], lw=0.8, label=name)
-                if name == "e":
-                    ax.plot(t, self.signals["el"][:, i], "k--", lw=0.7, label="bounds")
-                    ax.plot(t, self.signals["eu"][:, i], "k--", lw=0.7)
-                ax.set_title(f"joint {i + 1}: {name}")
-                ax.grid(alpha=0.3)
-            axes[r, 0].legend(loc="best", fontsize=7)
-        for i in range(n):
-            axes[-1, i].set_xlabel("t (s)")
-        fig.suptitle(f"{self.metrics['controller']}: rms = "
-                     + ", ".join(f"{x:.3g}" for x in self.metrics["rms"]) + " rad")
-        fig.tight_layout()
+        fig = signals_figure(self, tuple(signals))
         if path is not None:
-            import io
-
-            buf = io.BytesIO()
-            fig.savefig(buf, format=Path(path).suffix.lstrip(".") or "png", dpi=110)
-            atomic_write_bytes(Path(path), buf.getvalue())
-            plt.close(fig)
+            p = Path(path)
+            fmt = p.suffix.lower().lstrip(".") or "png"
+            save(fig, p, formats=[fmt, "pdf"] if fmt == "png" else [fmt])
         return fig
