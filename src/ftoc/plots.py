@@ -36,7 +36,7 @@ RC = {
     "lines.linewidth": 1.0, "axes.grid": True, "grid.alpha": 0.3, "grid.linewidth": 0.5,
     "axes.spines.top": False, "axes.spines.right": False, "legend.frameon": False,
     "savefig.dpi": DPI, "figure.dpi": 100, "pdf.fonttype": 42, "svg.fonttype": "none",
-    "axes.formatter.limits": (-3, 4), "axes.formatter.use_mathtext": True,
+    "axes.formatter.limits": (-3, 4),
 }
 #: line styles of the paper's three controllers (colour-blind safe, distinct dashes)
 CONTROLLER_STYLE = {"BC": {"color": "#0072B2", "ls": "--"},
