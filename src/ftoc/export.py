@@ -238,8 +238,8 @@ def export(result: Result, path: str | Path, format: str | None = None,
     -----
     CSV holds the shortest decimal that reads back to the same double, so
     ``pandas.read_csv(path, index_col="t")`` gives the signals exactly (pandas >= 3; add
-    ``float_precision="round_trip"`` on pandas 2); a Parquet file reads back exactly with ``pandas.read_parquet``, a netCDF file with
-    ``xarray.open_dataset``.
+    ``float_precision="round_trip"`` on pandas 2); a Parquet file reads back exactly with
+    ``pandas.read_parquet``, a netCDF file with ``xarray.open_dataset``.
     """
     path = Path(path)
     if format is None:

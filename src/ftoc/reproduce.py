@@ -15,12 +15,17 @@ from pathlib import Path
 import numpy as np
 
 from ftoc.paper import CONTROLLERS, FORCE_ONSET, PAPER_TABLE1, reproduction_scenario
+from ftoc.plots import (
+    BOUND_STYLE,
+    CONTROLLER_STYLE,
+    color_of,
+    joint_grid,
+    legend_outside,
+    save,
+    style,
+)
 from ftoc.result import Result, _clean, atomic_write_bytes
 from ftoc.run import simulate
-
-STYLE = {"BC": dict(color="tab:blue", ls="--"),
-         "FBCST": dict(color="tab:pink", ls="-."),
-         "Proposed": dict(color="tab:red", ls="-")}
 
 
 def run_all(out_dir: Path | None = None, progress=print, **overrides) -> dict[str, Result]:
@@ -100,153 +105,223 @@ def format_table(rows: dict) -> str:
     return "\n".join(lines)
 
 
-# --- figures -------------------------------------------------------------------------------
-def _save(fig, path: Path, data: dict) -> None:
+# --- figures ---------------------------------------------------------------------------
+STYLE = {name: dict(kw) for name, kw in CONTROLLER_STYLE.items()}
+
+
+def _save(fig, path: Path, data: dict, svg: bool = False) -> list[Path]:
+    """Write ``fig`` as PNG (200 dpi) and PDF (and SVG), and the arrays behind it as NPZ."""
     import io
 
-    import matplotlib.pyplot as plt
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
+    written = save(fig, path, svg=svg)
     dbuf = io.BytesIO()
     np.savez_compressed(dbuf, **data)
     atomic_write_bytes(path.with_suffix(".npz"), dbuf.getvalue())
+    return written
+
+
+def _late_limits(t, arrays, t0: float, pad: float = 0.08, scale: float = 1.0):
+    """y limits holding every array from ``t0`` on (scaled), with a margin."""
+    sel = t >= t0
+    vals = np.concatenate([scale * np.ravel(a[sel]) for a in arrays])
+    vals = vals[np.isfinite(vals)]
+    lo, hi = float(vals.min()), float(vals.max())
+    d = pad * (hi - lo) if hi > lo else max(abs(hi), 1e-12)
+    return lo - d, hi + d
 
 
 def _focus(ax, t, *arrays, t0: float = 0.5) -> None:
     """Scale the y axis to the data after t0 (the start-up transient is off the chart)."""
-    sel = t >= t0
-    vals = np.concatenate([np.ravel(a[sel]) for a in arrays])
-    lo, hi = float(np.nanmin(vals)), float(np.nanmax(vals))
-    pad = 0.08 * (hi - lo) if hi > lo else 1.0
-    ax.set_ylim(lo - pad, hi + pad)
+    ax.set_ylim(*_late_limits(t, arrays, t0))
 
 
-def figures(results: dict[str, Result], out_dir: Path, nominal=None) -> list[Path]:
-    """Write Figures 3-7 (PNG) and the arrays behind each (NPZ of the same name).
+def _nominal_of(res: Result):
+    from ftoc.scenario import scenario_from_dict
 
-    ``nominal`` is the controller's model (for Delta^ = -M0 x3^ in Fig. 7); default: the
-    reproduction scenario's.
+    return scenario_from_dict(res.scenario).robot
+
+
+def _legend(fig, axes, key, spare) -> None:
+    h, lab = axes[key].get_legend_handles_labels()
+    legend_outside(fig, h, lab, spare)
+
+
+def figures(results: dict[str, Result], out_dir: Path, nominal=None, *,
+            svg: bool = False) -> list[Path]:
+    """Write Figures 3-7 as PNG (200 dpi) and PDF (and SVG), with the arrays behind each (NPZ).
+
+    Any number of joints: each figure is a grid of joints that wraps after
+    :data:`ftoc.plots.MAX_ROWS` rows.  ``results`` maps controller names (``BC``, ``FBCST``,
+    ``Proposed``; Figs. 5-7 need ``Proposed``) to runs of the same scenario.  ``nominal`` is
+    the controller's model (for the estimate -M0 x3^ of Fig. 7); default: the nominal robot of
+    the proposed run's scenario.  Returns the PNG paths.
+
+    * Fig. 3, positions and references (deg), beside each the absolute tracking error on a
+      log scale, which is where the controllers differ.
+    * Fig. 4, errors against the bounds: the whole run, and from 5 s on (mrad) with limits
+      that hold every controller's excursion (BC's included).
+    * Fig. 5, NESO velocity estimate against the true velocity, and the estimation error.
+    * Fig. 6, the extended state x3 and its NESO estimate.
+    * Fig. 7, the lumped uncertainty Delta and its estimate -M0 x3^, and the estimation error.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     out_dir = Path(out_dir)
-    paths = []
-    t = results["Proposed"].signals["t"]
-    n = results["Proposed"].signals["q"].shape[1]
-    deg = np.degrees
-
-    # Figure 3: joint positions against references
-    fig, axes = plt.subplots(n, 1, figsize=(9, 2.4 * n), sharex=True)
-    data = {"t": t, "xd": results["Proposed"].signals["xd"]}
-    for i, ax in enumerate(axes):
-        ax.plot(t, deg(data["xd"][:, i]), "k:", lw=1.2, label="reference")
-        for name, res in results.items():
-            ax.plot(res.signals["t"], deg(res.signals["q"][:, i]), lw=0.9, label=name,
-                    **STYLE[name])
-            data[f"q_{name}"] = res.signals["q"]
-        ax.set_ylabel(f"q{i + 1} (deg)")
-        ax.grid(alpha=0.3)
-    axes[0].legend(ncol=4, fontsize=8, loc="upper right")
-    axes[-1].set_xlabel("t (s)")
-    fig.suptitle("Fig. 3: joint positions and references (0.5 Hz)")
-    fig.tight_layout()
-    paths.append(out_dir / "fig3_positions.png")
-    _save(fig, paths[-1], data)
-
-    # Figure 4: errors against the bounds (full run, and a zoom after the funnel has closed)
-    fig, axes = plt.subplots(n, 2, figsize=(12, 2.4 * n), sharex="col")
+    paths: list[Path] = []
+    if "Proposed" not in results:
+        raise ValueError("figures needs the proposed controller's run (Figs. 5-7)")
     res_p = results["Proposed"].signals
-    data = {"t": t, "el": res_p["el"], "eu": res_p["eu"]}
-    for i in range(n):
-        for col, (t0, scale) in enumerate(((0.0, 1.0), (5.0, 1e3))):
-            ax = axes[i, col]
-            sel = t >= t0
+    t = res_p["t"]
+    n = res_p["q"].shape[1]
+    deg = np.degrees
+    styles = {name: STYLE.get(name, color_of(i)) for i, name in enumerate(results)}
+
+    def add(fig, stem, data):
+        written = _save(fig, out_dir / stem, data, svg=svg)
+        paths.append(written[0])
+
+    with style():
+        # Figure 3: positions against the references, and |e| on a log scale
+        fig, axes, spare = joint_grid(n, ("q", "err"), panel=(3.6, 1.9))
+        data = {"t": t, "xd": res_p["xd"]}
+        for j in range(n):
+            ax = axes[(j, "q")]
+            ax.plot(t, deg(res_p["xd"][:, j]), color="0.1", ls=":", lw=1.6, label="reference xd")
             for name, res in results.items():
                 s = res.signals
-                ax.plot(s["t"][sel], scale * s["e"][sel, i], lw=0.8, label=name, **STYLE[name])
-                data[f"e_{name}"] = s["e"]
-            ax.plot(t[sel], scale * res_p["el"][sel, i], "k-.", lw=0.9, label="bounds")
-            ax.plot(t[sel], scale * res_p["eu"][sel, i], "k-.", lw=0.9)
-            if col == 1:
-                lim = 2.5 * scale * res_p["eu"][-1, i]
-                ax.set_ylim(-lim, lim)
-            ax.axvline(FORCE_ONSET, color="gray", lw=0.6, alpha=0.6)
-            ax.set_ylabel(f"e{i + 1} ({'rad' if scale == 1 else 'mrad'})")
-            ax.grid(alpha=0.3)
-    axes[0, 0].legend(ncol=4, fontsize=7, loc="upper right")
-    axes[0, 0].set_title("whole run")
-    axes[0, 1].set_title("zoom, t >= 5 s (force from 15 s)")
-    for ax in axes[-1]:
-        ax.set_xlabel("t (s)")
-    fig.suptitle("Fig. 4: tracking errors and the time-varying bounds")
-    fig.tight_layout()
-    paths.append(out_dir / "fig4_errors.png")
-    _save(fig, paths[-1], data)
+                ax.plot(s["t"], deg(s["q"][:, j]), lw=0.9, label=name, **styles[name])
+                data[f"q_{name}"] = s["q"]
+            ax.set_ylabel(f"q{j + 1} (deg)")
+            ax.set_title(f"joint {j + 1}: position", loc="left")
+            ax = axes[(j, "err")]
+            for name, res in results.items():
+                s = res.signals
+                ax.semilogy(s["t"], np.maximum(deg(np.abs(s["q"][:, j] - s["xd"][:, j])), 1e-6),
+                            lw=0.7, label=name, **styles[name])
+            ax.set_ylabel(f"|q{j + 1} - xd{j + 1}| (deg)")
+            ax.set_ylim(bottom=max(1e-5, ax.get_ylim()[0]))
+            ax.axvline(FORCE_ONSET, color="0.5", lw=0.6)
+            ax.set_title(f"joint {j + 1}: tracking error", loc="left")
+        _legend(fig, axes, (0, "q"), spare)
+        fig.suptitle(f"Fig. 3: joint positions and references; tracking errors on a log scale "
+                     f"(force from {FORCE_ONSET:g} s)")
+        add(fig, "fig3_positions", data)
 
-    # Figure 5: estimated against true velocities (proposed controller's NESO)
-    fig, axes = plt.subplots(n, 1, figsize=(9, 2.4 * n), sharex=True)
-    data = {"t": t, "qd": res_p["qd"], "xhat2": res_p["xhat2"]}
-    for i, ax in enumerate(axes):
-        ax.plot(t, res_p["qd"][:, i], "k-", lw=1.4, label="true velocity")
-        ax.plot(t, res_p["xhat2"][:, i], "r--", lw=0.8, label="NESO estimate")
-        _focus(ax, t, res_p["qd"][:, i], res_p["xhat2"][:, i])
-        ax.set_ylabel(f"qd{i + 1} (rad/s)")
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8, loc="upper right")
-    axes[-1].set_xlabel("t (s)")
-    fig.suptitle("Fig. 5: velocities estimated by the NESO (proposed controller; "
-                 "y axes fit t >= 0.5 s)")
-    fig.tight_layout()
-    paths.append(out_dir / "fig5_velocities.png")
-    _save(fig, paths[-1], data)
+        # Figure 4: errors against the bounds, whole run and from 5 s on (mrad), unclipped
+        t_zoom = 5.0
+        fig, axes, spare = joint_grid(n, ("all", "zoom"), panel=(3.6, 1.9))
+        data = {"t": t, "el": res_p["el"], "eu": res_p["eu"]}
+        for j in range(n):
+            for col, (t0, scale) in (("all", (0.0, 1.0)), ("zoom", (t_zoom, 1e3))):
+                ax = axes[(j, col)]
+                sel = t >= t0
+                for name, res in results.items():
+                    s = res.signals
+                    ss = s["t"] >= t0
+                    ax.plot(s["t"][ss], scale * s["e"][ss, j], lw=0.8, label=name,
+                            **styles[name])
+                    data[f"e_{name}"] = s["e"]
+                ax.plot(t[sel], scale * res_p["eu"][sel, j], **BOUND_STYLE, label="bounds")
+                ax.plot(t[sel], scale * res_p["el"][sel, j], **BOUND_STYLE)
+                if col == "zoom":
+                    final = scale * max(abs(res_p["eu"][-1, j]), abs(res_p["el"][-1, j]))
+                    lo, hi = _late_limits(t, [r.signals["e"][:, j] for r in results.values()]
+                                          + [res_p["el"][:, j] * 0 - final / scale,
+                                             res_p["eu"][:, j] * 0 + final / scale],
+                                          t0, pad=0.12, scale=scale)
+                    ax.set_ylim(lo, hi)
+                    ax.set_xlim(t0, t[-1])
+                ax.axvline(FORCE_ONSET, color="0.5", lw=0.6)
+                ax.set_ylabel(f"e{j + 1} ({'rad' if scale == 1 else 'mrad'})")
+                ax.set_title(f"joint {j + 1}: " + ("whole run" if col == "all" else
+                                                   f"t >= {t_zoom:g} s"), loc="left")
+        _legend(fig, axes, (0, "all"), spare)
+        fig.suptitle("Fig. 4: tracking errors and the time-varying bounds "
+                     f"(force from {FORCE_ONSET:g} s)")
+        add(fig, "fig4_errors", data)
 
-    # Figure 6: estimated disturbances x3^ per joint
-    fig, ax = plt.subplots(1, 1, figsize=(9, 3.4))
-    data = {"t": t, "xhat3": res_p["xhat3"], "x3": res_p["x3"]}
-    for i, st in enumerate(("b--", "k-.", "r--")[:n]):
-        ax.plot(t, res_p["xhat3"][:, i], st, lw=0.9, label=f"x3^ joint {i + 1}")
-    ax.axvline(FORCE_ONSET, color="gray", lw=0.6, alpha=0.6)
-    _focus(ax, t, res_p["xhat3"])
-    ax.set_xlabel("t (s)")
-    ax.set_ylabel("x3^ (rad/s^2)")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title("Fig. 6: disturbance x3^ estimated by the NESO (y axis fits t >= 0.5 s)")
-    fig.tight_layout()
-    paths.append(out_dir / "fig6_disturbance_estimates.png")
-    _save(fig, paths[-1], data)
+        # Figure 5: NESO velocity estimates, and their error
+        fig, axes, spare = joint_grid(n, ("v", "err"), panel=(3.6, 1.9))
+        data = {"t": t, "qd": res_p["qd"], "xhat2": res_p["xhat2"]}
+        for j in range(n):
+            ax = axes[(j, "v")]
+            ax.plot(t, res_p["qd"][:, j], color="0.1", lw=1.5, label="true velocity qd")
+            ax.plot(t, res_p["xhat2"][:, j], color=STYLE["Proposed"]["color"], ls="--", lw=0.8,
+                    label="NESO estimate xhat2")
+            _focus(ax, t, res_p["qd"][:, j], res_p["xhat2"][:, j])
+            ax.set_ylabel(f"qd{j + 1} (rad/s)")
+            ax.set_title(f"joint {j + 1}: velocity", loc="left")
+            ax = axes[(j, "err")]
+            ax.plot(t, res_p["xhat2"][:, j] - res_p["qd"][:, j], color="#009E73", lw=0.7,
+                    label="estimation error xhat2 - qd")
+            _focus(ax, t, res_p["xhat2"][:, j] - res_p["qd"][:, j])
+            ax.set_ylabel(f"xhat2 - qd, {j + 1} (rad/s)")
+            ax.set_title(f"joint {j + 1}: estimation error", loc="left")
+        h1, l1 = axes[(0, "v")].get_legend_handles_labels()
+        h2, l2 = axes[(0, "err")].get_legend_handles_labels()
+        legend_outside(fig, h1 + h2, l1 + l2, spare)
+        fig.suptitle("Fig. 5: velocities estimated by the NESO (proposed controller; "
+                     "y axes fit t >= 0.5 s)")
+        add(fig, "fig5_velocities", data)
 
-    # Figure 7: lumped against estimated uncertainty, in torque units: Delta and -M0 x3^
-    if nominal is None:
-        nominal = reproduction_scenario("Proposed").robot
-    delta_hat = np.array([-nominal.mass(q) @ x3 for q, x3 in zip(res_p["q"], res_p["xhat3"],
-                                                                 strict=True)])
-    fig, axes = plt.subplots(n, 1, figsize=(9, 2.4 * n), sharex=True)
-    data = {"t": t, "delta": res_p["delta"], "delta_hat": delta_hat}
-    for i, ax in enumerate(axes):
-        ax.plot(t, res_p["delta"][:, i], "k-", lw=1.4, label="lumped Delta (true)")
-        ax.plot(t, delta_hat[:, i], "r--", lw=0.8, label="estimated -M0 x3^")
-        _focus(ax, t, res_p["delta"][:, i], delta_hat[:, i])
-        ax.set_ylabel(f"joint {i + 1} (N.m)")
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8, loc="upper right")
-    axes[-1].set_xlabel("t (s)")
-    fig.suptitle("Fig. 7: lumped uncertainty Delta (eq. 2) and its NESO estimate "
-                 "(y axes fit t >= 0.5 s)")
-    fig.tight_layout()
-    paths.append(out_dir / "fig7_uncertainty.png")
-    _save(fig, paths[-1], data)
+        # Figure 6: the extended state x3 and its estimate, per joint
+        fig, axes, spare = joint_grid(n, panel=(4.2, 1.9))
+        data = {"t": t, "xhat3": res_p["xhat3"], "x3": res_p["x3"]}
+        for j in range(n):
+            ax = axes[(j, "")]
+            ax.plot(t, res_p["x3"][:, j], color="0.1", lw=1.5, label="true x3")
+            ax.plot(t, res_p["xhat3"][:, j], color=STYLE["Proposed"]["color"], ls="--", lw=0.8,
+                    label="NESO estimate xhat3")
+            ax.axvline(FORCE_ONSET, color="0.5", lw=0.6)
+            _focus(ax, t, res_p["x3"][:, j], res_p["xhat3"][:, j])
+            ax.set_ylabel(f"x3, joint {j + 1} (rad/s$^2$)")
+            ax.set_title(f"joint {j + 1}", loc="left")
+        _legend(fig, axes, (0, ""), spare)
+        fig.suptitle("Fig. 6: disturbance x3 = -M0^-1 Delta estimated by the NESO "
+                     "(y axes fit t >= 0.5 s)")
+        add(fig, "fig6_disturbance_estimates", data)
+
+        # Figure 7: lumped uncertainty Delta and its estimate -M0 x3^, and the error
+        if nominal is None:
+            nominal = _nominal_of(results["Proposed"])
+        delta_hat = np.array([-nominal.mass(q) @ x3 for q, x3 in
+                              zip(res_p["q"], res_p["xhat3"], strict=True)])
+        fig, axes, spare = joint_grid(n, ("d", "err"), panel=(3.6, 1.9))
+        data = {"t": t, "delta": res_p["delta"], "delta_hat": delta_hat}
+        for j in range(n):
+            ax = axes[(j, "d")]
+            ax.plot(t, res_p["delta"][:, j], color="0.1", lw=1.5, label="lumped Delta (true)")
+            ax.plot(t, delta_hat[:, j], color=STYLE["Proposed"]["color"], ls="--", lw=0.8,
+                    label="estimate -M0 xhat3")
+            _focus(ax, t, res_p["delta"][:, j], delta_hat[:, j])
+            ax.set_ylabel(f"Delta{j + 1} (N.m)")
+            ax.set_title(f"joint {j + 1}: lumped uncertainty", loc="left")
+            ax = axes[(j, "err")]
+            ax.plot(t, delta_hat[:, j] - res_p["delta"][:, j], color="#009E73", lw=0.7,
+                    label="estimation error")
+            _focus(ax, t, delta_hat[:, j] - res_p["delta"][:, j])
+            ax.set_ylabel(f"error, joint {j + 1} (N.m)")
+            ax.set_title(f"joint {j + 1}: estimation error", loc="left")
+        h1, l1 = axes[(0, "d")].get_legend_handles_labels()
+        h2, l2 = axes[(0, "err")].get_legend_handles_labels()
+        legend_outside(fig, h1 + h2, l1 + l2, spare)
+        fig.suptitle("Fig. 7: lumped uncertainty Delta (eq. 2) and its NESO estimate "
+                     "(y axes fit t >= 0.5 s)")
+        add(fig, "fig7_uncertainty", data)
     return paths
 
 
-def main(out_dir="results/paper", stream=sys.stdout, **overrides) -> dict:
-    """Run the reproduction, print Table 1 and the verdicts, write figures and data."""
+def main(out_dir="results/paper", stream=sys.stdout, argv=None, svg: bool = False,
+         **overrides) -> dict:
+    """Run the reproduction, print Table 1 and the verdicts, write figures and data.
+
+    ``argv`` holds the extra arguments of ``ftoc reproduce`` (``--svg``: also write SVG
+    figures); ``overrides`` go to :func:`ftoc.paper.reproduction_scenario`.
+    """
+    if argv:
+        import argparse
+
+        ap = argparse.ArgumentParser(prog="ftoc reproduce")
+        ap.add_argument("--svg", action="store_true", help="also write SVG figures")
+        svg = ap.parse_args(list(argv)).svg or svg
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
 
@@ -265,7 +340,8 @@ def main(out_dir="results/paper", stream=sys.stdout, **overrides) -> dict:
     atomic_write_bytes(out / "table1.json", json.dumps(_clean(rows), indent=2).encode())
     progress("")
     progress("writing figures ... ", end="")
-    paths = figures(results, out, nominal=reproduction_scenario("Proposed", **overrides).robot)
+    paths = figures(results, out, nominal=reproduction_scenario("Proposed", **overrides).robot,
+                    svg=svg)
     progress("done")
     for p in paths:
         progress(f"  {p}")

@@ -89,9 +89,9 @@ def _shares_gains(old, new) -> bool:
 
 
 def _cmd_simulate(args) -> int:
+    from ftoc.overrides import load_with_sets
     from ftoc.record import SimulationError
     from ftoc.run import simulate
-    from ftoc.overrides import load_with_sets
 
     sc = load_with_sets(args.scenario, args.set)
     sc, notes = _apply_overrides(sc, args)
