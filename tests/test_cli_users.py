@@ -229,3 +229,12 @@ def test_export_formats(tmp_path, capsys):
         main(["export", str(a), "--format", "xlsx"])
     assert exc.value.code == EXIT_USAGE
     assert "invalid choice: 'xlsx'" in capsys.readouterr().err
+
+
+def test_bare_import_error_of_an_optional_module_names_the_extra(monkeypatch, capsys, tmp_path):
+    """A library path that imports MuJoCo directly still ends in the one-line message."""
+    monkeypatch.setitem(sys.modules, "mujoco", None)
+    code, _, err = run(capsys, "simulate", "paper_reproduction", "--duration", "0.2", "--set",
+                       "plant.engine=mujoco", "--out", tmp_path / "m")
+    assert code == EXIT_INPUT
+    assert "Traceback" not in err and "pip install 'ftoc[mujoco]'" in err

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["DPI", "MAX_ROWS", "RC", "style", "joint_grid", "legend_outside", "save",
-           "add_zoom", "run_figures", "compare_figure", "signals_figure", "color_of"]
+           "add_zoom", "suptitle", "run_figures", "compare_figure", "signals_figure", "color_of"]
 
 #: resolution of every PNG (dots per inch)
 DPI = 200
@@ -76,7 +76,7 @@ def color_of(i: int, name: str | None = None) -> dict:
 
 
 def joint_grid(n: int, per_joint: Sequence[str] = ("",), *, panel=(3.4, 1.9),
-               max_rows: int = MAX_ROWS, sharex: bool = True):
+               max_rows: int = MAX_ROWS, sharex: bool | str = "col"):
     """A figure with panels for ``n`` joints, wrapping after ``max_rows`` joints per column.
 
     Parameters
@@ -87,6 +87,8 @@ def joint_grid(n: int, per_joint: Sequence[str] = ("",), *, panel=(3.4, 1.9),
         One panel per entry for each joint, side by side (e.g. ``("error", "torque")``).
     panel : (width, height)
         Size of one panel in inches.
+    sharex : bool or str
+        Passed to ``plt.subplots``: by default each column shares its time axis.
 
     Returns
     -------
@@ -124,6 +126,14 @@ def joint_grid(n: int, per_joint: Sequence[str] = ("",), *, panel=(3.4, 1.9),
             ax[max(col), c].set_xlabel("time t (s)")
             ax[max(col), c].tick_params(labelbottom=True)
     return fig, axes, spare
+
+
+def suptitle(fig, text: str) -> None:
+    """A figure title, wrapped to the figure's width."""
+    import textwrap
+
+    width = max(30, int(fig.get_figwidth() * 13))
+    fig.suptitle("\n".join(textwrap.wrap(text, width)))
 
 
 def legend_outside(fig, handles, labels, spare=None, ncol: int | None = None) -> None:
@@ -258,7 +268,7 @@ def run_figures(result, out_dir: str | Path, *, svg: bool = False,
             axes[(j, "")].set_title(f"joint {j + 1}", loc="left")
         h, lab = axes[(0, "")].get_legend_handles_labels()
         legend_outside(fig, h, lab, spare)
-        fig.suptitle(f"{title}: tracking errors and bounds")
+        suptitle(fig, f"{title}: tracking errors and bounds")
         paths += save(fig, out / "errors", svg=svg)
 
         fig, axes, spare = joint_grid(n)
@@ -270,7 +280,7 @@ def run_figures(result, out_dir: str | Path, *, svg: bool = False,
             ax.set_title(f"joint {j + 1}", loc="left")
         h, lab = axes[(0, "")].get_legend_handles_labels()
         legend_outside(fig, h, lab, spare)
-        fig.suptitle(f"{title}: joint positions and references")
+        suptitle(fig, f"{title}: joint positions and references")
         paths += save(fig, out / "positions", svg=svg)
 
         fig, axes, spare = joint_grid(n)
@@ -284,7 +294,7 @@ def run_figures(result, out_dir: str | Path, *, svg: bool = False,
             _fit_late(ax, t, s["u_cmd"][:, j], s["tau"][:, j])
         h, lab = axes[(0, "")].get_legend_handles_labels()
         legend_outside(fig, h, lab, spare)
-        fig.suptitle(f"{title}: torques (y axes fit t >= 2 % of the run; "
+        suptitle(fig, f"{title}: torques (y axes fit t >= 2 % of the run; "
                      "peaks in metrics.json)")
         paths += save(fig, out / "torques", svg=svg)
 
@@ -299,7 +309,7 @@ def run_figures(result, out_dir: str | Path, *, svg: bool = False,
                 _fit_late(ax, t, s["xhat2"][:, j] - s["qd"][:, j])
             h, lab = axes[(0, "")].get_legend_handles_labels()
             legend_outside(fig, h, lab, spare)
-            fig.suptitle(f"{title}: observer velocity error (y axes fit t >= 2 % of the run)")
+            suptitle(fig, f"{title}: observer velocity error (y axes fit t >= 2 % of the run)")
             paths += save(fig, out / "observer", svg=svg)
     return paths
 
@@ -352,7 +362,7 @@ def signals_figure(result, signals: Sequence[str] = ("e", "u_cmd")):
         h, lab = axes[(0, signals[0])].get_legend_handles_labels()
         legend_outside(fig, h, lab, spare)
         rms = ", ".join(f"{x:.3g}" for x in result.metrics.get("rms", []))
-        fig.suptitle(f"{result.scenario.get('name', '')}: {label}, RMS error {rms} rad"
+        suptitle(fig, f"{result.scenario.get('name', '')}: {label}, RMS error {rms} rad"
                      .strip(": "))
     return fig
 
@@ -394,6 +404,6 @@ def compare_figure(runs: Sequence[tuple[str, object]], path: str | Path, *,
                                if len(r.signals["t"]) == len(t)])
         h, lab = axes[(0, "error")].get_legend_handles_labels()
         legend_outside(fig, h, lab, spare, ncol=min(len(lab), 6))
-        fig.suptitle("Tracking errors with bounds (insets: after the bounds have closed) "
+        suptitle(fig, "Tracking errors with bounds (insets: after the bounds have closed) "
                      "and applied torques")
         return save(fig, path, svg=svg)

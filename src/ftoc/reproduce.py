@@ -23,6 +23,7 @@ from ftoc.plots import (
     legend_outside,
     save,
     style,
+    suptitle,
 )
 from ftoc.result import Result, _clean, atomic_write_bytes
 from ftoc.run import simulate
@@ -194,14 +195,14 @@ def figures(results: dict[str, Result], out_dir: Path, nominal=None, *,
             ax = axes[(j, "err")]
             for name, res in results.items():
                 s = res.signals
-                ax.semilogy(s["t"], np.maximum(deg(np.abs(s["q"][:, j] - s["xd"][:, j])), 1e-6),
+                ax.semilogy(s["t"], np.maximum(deg(np.abs(s["q"][:, j] - s["xd"][:, j])), 1e-5),
                             lw=0.7, label=name, **styles[name])
             ax.set_ylabel(f"|q{j + 1} - xd{j + 1}| (deg)")
-            ax.set_ylim(bottom=max(1e-5, ax.get_ylim()[0]))
+            ax.set_ylim(bottom=max(1e-4, ax.get_ylim()[0]))
             ax.axvline(FORCE_ONSET, color="0.5", lw=0.6)
             ax.set_title(f"joint {j + 1}: tracking error", loc="left")
         _legend(fig, axes, (0, "q"), spare)
-        fig.suptitle(f"Fig. 3: joint positions and references; tracking errors on a log scale "
+        suptitle(fig, f"Fig. 3: joint positions and references; tracking errors on a log scale "
                      f"(force from {FORCE_ONSET:g} s)")
         add(fig, "fig3_positions", data)
 
@@ -234,7 +235,7 @@ def figures(results: dict[str, Result], out_dir: Path, nominal=None, *,
                 ax.set_title(f"joint {j + 1}: " + ("whole run" if col == "all" else
                                                    f"t >= {t_zoom:g} s"), loc="left")
         _legend(fig, axes, (0, "all"), spare)
-        fig.suptitle("Fig. 4: tracking errors and the time-varying bounds "
+        suptitle(fig, "Fig. 4: tracking errors and the time-varying bounds "
                      f"(force from {FORCE_ONSET:g} s)")
         add(fig, "fig4_errors", data)
 
@@ -253,17 +254,17 @@ def figures(results: dict[str, Result], out_dir: Path, nominal=None, *,
             ax.plot(t, res_p["xhat2"][:, j] - res_p["qd"][:, j], color="#009E73", lw=0.7,
                     label="estimation error xhat2 - qd")
             _focus(ax, t, res_p["xhat2"][:, j] - res_p["qd"][:, j])
-            ax.set_ylabel(f"xhat2 - qd, {j + 1} (rad/s)")
+            ax.set_ylabel(f"xhat2{j + 1} - qd{j + 1} (rad/s)")
             ax.set_title(f"joint {j + 1}: estimation error", loc="left")
         h1, l1 = axes[(0, "v")].get_legend_handles_labels()
         h2, l2 = axes[(0, "err")].get_legend_handles_labels()
         legend_outside(fig, h1 + h2, l1 + l2, spare)
-        fig.suptitle("Fig. 5: velocities estimated by the NESO (proposed controller; "
+        suptitle(fig, "Fig. 5: velocities estimated by the NESO (proposed controller; "
                      "y axes fit t >= 0.5 s)")
         add(fig, "fig5_velocities", data)
 
         # Figure 6: the extended state x3 and its estimate, per joint
-        fig, axes, spare = joint_grid(n, panel=(4.2, 1.9))
+        fig, axes, spare = joint_grid(n, panel=(7.2, 1.9))
         data = {"t": t, "xhat3": res_p["xhat3"], "x3": res_p["x3"]}
         for j in range(n):
             ax = axes[(j, "")]
@@ -275,7 +276,7 @@ def figures(results: dict[str, Result], out_dir: Path, nominal=None, *,
             ax.set_ylabel(f"x3, joint {j + 1} (rad/s$^2$)")
             ax.set_title(f"joint {j + 1}", loc="left")
         _legend(fig, axes, (0, ""), spare)
-        fig.suptitle("Fig. 6: disturbance x3 = -M0^-1 Delta estimated by the NESO "
+        suptitle(fig, "Fig. 6: disturbance x3 = -M0^-1 Delta estimated by the NESO "
                      "(y axes fit t >= 0.5 s)")
         add(fig, "fig6_disturbance_estimates", data)
 
@@ -298,12 +299,12 @@ def figures(results: dict[str, Result], out_dir: Path, nominal=None, *,
             ax.plot(t, delta_hat[:, j] - res_p["delta"][:, j], color="#009E73", lw=0.7,
                     label="estimation error")
             _focus(ax, t, delta_hat[:, j] - res_p["delta"][:, j])
-            ax.set_ylabel(f"error, joint {j + 1} (N.m)")
+            ax.set_ylabel(f"estimate - Delta{j + 1} (N.m)")
             ax.set_title(f"joint {j + 1}: estimation error", loc="left")
         h1, l1 = axes[(0, "d")].get_legend_handles_labels()
         h2, l2 = axes[(0, "err")].get_legend_handles_labels()
         legend_outside(fig, h1 + h2, l1 + l2, spare)
-        fig.suptitle("Fig. 7: lumped uncertainty Delta (eq. 2) and its NESO estimate "
+        suptitle(fig, "Fig. 7: lumped uncertainty Delta (eq. 2) and its NESO estimate "
                      "(y axes fit t >= 0.5 s)")
         add(fig, "fig7_uncertainty", data)
     return paths

@@ -32,6 +32,7 @@ from ftoc.cli.common import (
     Failure,
     add_version,
     format_metrics,
+    missing_extra_message,
 )
 
 __all__ = ["EXIT_INPUT", "EXIT_OK", "EXIT_SIMULATION", "EXIT_USAGE", "build_parser",
@@ -78,6 +79,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_SIMULATION
     except (ValueError, OSError, MissingExtra) as err:
         print(f"ftoc: error: {_one_line(err)}", file=sys.stderr)
+        return EXIT_INPUT
+    except ImportError as err:  # an optional module imported without ftoc._optional.require
+        msg = missing_extra_message(err)
+        if msg is None:
+            raise
+        print(f"ftoc: error: {msg}", file=sys.stderr)
         return EXIT_INPUT
 
 

@@ -20,6 +20,22 @@ class Failure(Exception):
         self.code = code
 
 
+#: optional modules and the extra that installs each (for a bare ImportError from a library)
+EXTRA_OF_MODULE = {"pinocchio": "urdf", "mujoco": "mujoco", "dask": "studies",
+                   "distributed": "studies", "cma": "studies", "rich": "studies",
+                   "optuna": "tuning", "pandas": "data", "xarray": "data", "pyarrow": "data"}
+
+
+def missing_extra_message(err: ImportError) -> str | None:
+    """The "install extra" message for a bare ImportError of an optional module, or None."""
+    name = (getattr(err, "name", None) or "").split(".")[0]
+    extra = EXTRA_OF_MODULE.get(name)
+    if extra is None:
+        return None
+    return (f"this feature needs the optional package {name!r}, which is not installed: "
+            f"pip install 'ftoc[{extra}]'")
+
+
 def add_version(*parsers: argparse.ArgumentParser) -> None:
     """Give each parser a ``--version`` option printing ftoc's and its libraries' versions."""
     from ftoc.provenance import version_string
