@@ -2,19 +2,27 @@
 
 ::
 
-    ftoc simulate SCENARIO.(toml|json) --out DIR [--controller bc|fbcst|proposed]
+    ftoc simulate SCENARIO --out DIR [--set KEY=VALUE ...] [--controller bc|fbcst|proposed]
                   [--duration S] [--timing continuous|sampled] [--sample-period S] [--plot]
     ftoc show METRICS.json [--scenario]
+    ftoc scenarios [--print NAME]
+    ftoc plot RUN_DIR [--out DIR] [--svg]
+    ftoc compare RUN_DIR RUN_DIR ... --out FIG [--label TEXT ...] [--svg]
+    ftoc export RUN_DIR --format parquet|csv|netcdf [--out FILE] [--long]
     ftoc sweep SCENARIO --set KEY=[V1,...] --out DIR [--workers N]
-    ftoc reproduce --out DIR [ARGS...]
+    ftoc reproduce --out DIR [--svg]
+    ftoc warmup
 
-One module per command (``ftoc.cli.simulate``, ``ftoc.cli.sweep``, ``ftoc.cli.reproduce``), each
+SCENARIO is a .toml/.json file, a run folder or the name of a shipped scenario.  Every command
+takes ``--version``.
+
+One module per command (``ftoc.cli.simulate``, ``ftoc.cli.plot``, ...; see :data:`COMMANDS`), each
 with a ``register(subparsers)`` function; this module assembles them and maps errors to exit
 codes.
 
 Exit status: 0 on success, 1 on bad input (a ``ValueError`` from the scenario, a missing
-file), 2 on a command-line usage error, 3 when a simulation stops on numerical trouble
-(its partial result is still saved).  Errors are one line on stderr, without a traceback.
+file, a missing optional extra), 2 on a command-line usage error, 3 when a simulation stops
+on numerical trouble (its partial result is still saved).  Errors are one line on stderr, without a traceback.
 """
 
 from __future__ import annotations
