@@ -22,7 +22,8 @@ codes.
 
 Exit status: 0 on success, 1 on bad input (a ``ValueError`` from the scenario, a missing
 file, a missing optional extra), 2 on a command-line usage error, 3 when a simulation stops
-on numerical trouble (its partial result is still saved).  Errors are one line on stderr, without a traceback.
+on numerical trouble (its partial result is still saved).  Errors are one line on stderr,
+without a traceback.
 """
 
 from __future__ import annotations
