@@ -17,18 +17,13 @@ from __future__ import annotations
 import io
 import json
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
+from ftoc._files import atomic_write, json_safe
 from ftoc._optional import require
 from ftoc.record import SIGNALS
-
-if TYPE_CHECKING:  # pragma: no cover
-    import pandas as pd
-    import xarray as xr
-
-    from ftoc.result import Result
 
 __all__ = ["SIGNAL_INFO", "FORMATS", "to_pandas", "to_xarray", "signals_from_pandas",
            "signals_from_xarray", "export"]
@@ -73,7 +68,7 @@ def _pd():
     return require("pandas", "data", "exporting to pandas")
 
 
-def to_pandas(result: Result | dict, form: str = "wide", columns: str = "flat") -> pd.DataFrame:
+def to_pandas(result, form: str = "wide", columns: str = "flat"):
     """The signals of a run as a DataFrame indexed by time ``t`` (s).
 
     Parameters
@@ -129,7 +124,7 @@ def to_pandas(result: Result | dict, form: str = "wide", columns: str = "flat") 
     return df
 
 
-def signals_from_pandas(df: pd.DataFrame) -> dict[str, np.ndarray]:
+def signals_from_pandas(df) -> dict[str, np.ndarray]:
     """The ``signals`` dict back from a DataFrame of :func:`to_pandas` (any form)."""
     pd = _pd()
     if "joint" in df.columns and not isinstance(df.columns, pd.MultiIndex):  # long
@@ -161,18 +156,16 @@ def _attrs(result) -> dict[str, Any]:
     """Global attributes: scenario name, controller, and the metrics/scenario as JSON."""
     if not hasattr(result, "metrics"):
         return {}
-    from ftoc.result import _clean
-
     return {"title": f"ftoc run: {result.scenario.get('name', '?')}, "
                      f"{result.metrics.get('controller', '?')}",
             "controller": str(result.metrics.get("controller", "?")),
             "scenario_name": str(result.scenario.get("name", "?")),
-            "metrics_json": json.dumps(_clean(result.metrics)),
-            "scenario_json": json.dumps(_clean(result.scenario)),
+            "metrics_json": json.dumps(json_safe(result.metrics)),
+            "scenario_json": json.dumps(json_safe(result.scenario)),
             "source": "ftoc (https://doi.org/10.1109/ACCESS.2022.3220237)"}
 
 
-def to_xarray(result: Result | dict) -> xr.Dataset:
+def to_xarray(result):
     """The signals of a run as an :class:`xarray.Dataset` with dimensions ``time`` and ``joint``.
 
     Every signal is a variable ``(time, joint)`` with attributes ``units`` and ``long_name``
@@ -200,7 +193,7 @@ def to_xarray(result: Result | dict) -> xr.Dataset:
     return xr.Dataset(data_vars, coords=coords, attrs=_attrs(result))
 
 
-def signals_from_xarray(ds: xr.Dataset) -> dict[str, np.ndarray]:
+def signals_from_xarray(ds) -> dict[str, np.ndarray]:
     """The ``signals`` dict back from a Dataset of :func:`to_xarray` (or its netCDF file)."""
     sig = {"t": np.asarray(ds["time"].values)}
     for name in ds.data_vars:
@@ -208,7 +201,7 @@ def signals_from_xarray(ds: xr.Dataset) -> dict[str, np.ndarray]:
     return sig
 
 
-def export(result: Result, path: str | Path, format: str | None = None,
+def export(result, path: str | Path, format: str | None = None,
            form: str = "wide") -> Path:
     """Write a run's signals to ``path`` as Parquet, CSV or netCDF.
 
@@ -251,12 +244,10 @@ def export(result: Result, path: str | Path, format: str | None = None,
     if format not in FORMATS:
         raise ValueError(f"unknown export format {format!r}: expected one of "
                          f"{', '.join(FORMATS)}")
-    from ftoc.result import atomic_write_bytes
-
     if format == "netcdf":
         ds = to_xarray(result)
         data = ds.to_netcdf(None, engine="scipy")  # netCDF3 in memory, scipy is core
-        atomic_write_bytes(path, bytes(data))
+        atomic_write(path, bytes(data))
         return path
     df = to_pandas(result, form=form)
     df.attrs = {}  # pyarrow would store attrs as JSON metadata; units go in the metadata below
@@ -267,5 +258,5 @@ def export(result: Result, path: str | Path, format: str | None = None,
     else:
         text = df.to_csv(index=True)
         buf.write(text.encode())
-    atomic_write_bytes(path, buf.getvalue())
+    atomic_write(path, buf.getvalue())
     return path

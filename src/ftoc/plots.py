@@ -174,7 +174,7 @@ def save(fig, path: str | Path, *, svg: bool = False, formats: Sequence[str] | N
     ``path``'s own suffix, if any, is replaced; files are written atomically.  Returns the
     paths written.
     """
-    from ftoc.result import atomic_write_bytes
+    from ftoc._files import atomic_write
 
     path = Path(path)
     image = {".png", ".pdf", ".svg", ".eps", ".ps", ".jpg", ".jpeg", ".tif", ".tiff", ".webp"}
@@ -185,7 +185,7 @@ def save(fig, path: str | Path, *, svg: bool = False, formats: Sequence[str] | N
         buf = io.BytesIO()
         fig.savefig(buf, format=fmt, dpi=DPI)
         p = base.with_name(base.name + "." + fmt)
-        atomic_write_bytes(p, buf.getvalue())
+        atomic_write(p, buf.getvalue())
         out.append(p)
     if close:
         _plt().close(fig)

@@ -193,10 +193,9 @@ def _urdf(d: dict, path: str) -> RobotModel:
     if ("path" in d) == ("example_robot_data" in d):
         raise ValueError(f"{path} needs exactly one of '{path}.path' (a URDF file) and "
                          f"'{path}.example_robot_data' (a file of that package)")
-    from ftoc._optional import require
+    from ftoc.robots.urdf import UrdfRobot, _pinocchio, example_robot_data_path
 
-    require("pinocchio", "urdf", f"{path}.type = 'urdf'")
-    from ftoc.robots.urdf import UrdfRobot, example_robot_data_path
+    _pinocchio(f"{path}.type = 'urdf'")  # without Pinocchio: MissingExtra naming the extra
     if "path" in d:
         file = _string(d["path"], f"{path}.path")
     else:

@@ -52,10 +52,10 @@ _REVOLUTE = {
 _PRISMATIC = {"JointModelPX", "JointModelPY", "JointModelPZ", "JointModelPrismaticUnaligned"}
 
 
-def _pinocchio():
+def _pinocchio(feature: str = "UrdfRobot (a URDF robot)"):
     from ftoc._optional import require
 
-    pinocchio = require("pinocchio", "urdf", "UrdfRobot (a URDF robot)")
+    pinocchio = require("pinocchio", "urdf", feature)
     return pinocchio
 
 
