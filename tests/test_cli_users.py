@@ -238,3 +238,11 @@ def test_bare_import_error_of_an_optional_module_names_the_extra(monkeypatch, ca
                        "plant.engine=mujoco", "--out", tmp_path / "m")
     assert code == EXIT_INPUT
     assert "Traceback" not in err and "pip install 'ftoc[mujoco]'" in err
+
+
+def test_warmup_runs_every_controller(capsys):
+    code, out, err = run(capsys, "warmup")
+    assert code == EXIT_OK
+    assert "kernels compiled and cached" in out
+    for name in ("BC", "FBCST", "Proposed"):
+        assert name in err

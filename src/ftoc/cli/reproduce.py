@@ -11,9 +11,11 @@ from ftoc.cli.common import EXIT_OK, EXIT_USAGE, Failure
 
 def register(sub) -> None:
     """Add the ``reproduce`` command to the subparsers ``sub``."""
-    r = sub.add_parser("reproduce", help="reproduce the paper's Section IV (ftoc.reproduce)",
-                       description="Run ftoc.reproduce.main(DIR); any other arguments are "
-                       "passed on to it as main(DIR, argv=[...]).")
+    r = sub.add_parser("reproduce", help="reproduce the paper's Table 1 and Figures 3-7",
+                       description="Run BC, FBCST and the proposed controller on the paper's "
+                       "Section IV scenario (30 s each), print Table 1 beside the paper's and "
+                       "the constraint verdicts, and write to DIR the figures (PNG at 200 dpi "
+                       "and PDF; add --svg for SVG), the data behind them and each run.")
     r.add_argument("--out", required=True, metavar="DIR", help="output folder")
     r.set_defaults(func=_cmd_reproduce)
 
