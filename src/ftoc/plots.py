@@ -261,8 +261,9 @@ def run_figures(result, out_dir: str | Path, *, svg: bool = False,
     title = f"{result.scenario.get('name', '')}: {name}".strip(": ")
     paths: list[Path] = []
     t = s["t"]
+    panel = (6.4, 1.9) if n <= MAX_ROWS else (3.4, 1.9)  # one column: use a page's width
     with style():
-        fig, axes, spare = joint_grid(n)
+        fig, axes, spare = joint_grid(n, panel=panel)
         for j in range(n):
             _error_panel(axes[(j, "")], [(name, result)], j)
             axes[(j, "")].set_title(f"joint {j + 1}", loc="left")
@@ -271,7 +272,7 @@ def run_figures(result, out_dir: str | Path, *, svg: bool = False,
         suptitle(fig, f"{title}: tracking errors and bounds")
         paths += save(fig, out / "errors", svg=svg)
 
-        fig, axes, spare = joint_grid(n)
+        fig, axes, spare = joint_grid(n, panel=panel)
         for j in range(n):
             ax = axes[(j, "")]
             ax.plot(t, s["xd"][:, j], color="0.2", ls=":", lw=1.3, label="reference xd")
@@ -283,7 +284,7 @@ def run_figures(result, out_dir: str | Path, *, svg: bool = False,
         suptitle(fig, f"{title}: joint positions and references")
         paths += save(fig, out / "positions", svg=svg)
 
-        fig, axes, spare = joint_grid(n)
+        fig, axes, spare = joint_grid(n, panel=panel)
         for j in range(n):
             ax = axes[(j, "")]
             ax.plot(t, s["u_cmd"][:, j], color=_CYCLE[0], lw=0.8, label="commanded u")
@@ -299,17 +300,18 @@ def run_figures(result, out_dir: str | Path, *, svg: bool = False,
         paths += save(fig, out / "torques", svg=svg)
 
         if np.any(s["xhat2"] != 0):
-            fig, axes, spare = joint_grid(n)
+            fig, axes, spare = joint_grid(n, panel=panel)
             for j in range(n):
                 ax = axes[(j, "")]
                 ax.plot(t, s["xhat2"][:, j] - s["qd"][:, j], color=_CYCLE[2], lw=0.8,
                         label="velocity estimation error xhat2 - qd")
-                ax.set_ylabel(f"joint {j + 1} (rad/s)")
+                ax.set_ylabel(f"xhat2{j + 1} - qd{j + 1} (rad/s)")
                 ax.set_title(f"joint {j + 1}", loc="left")
                 _fit_late(ax, t, s["xhat2"][:, j] - s["qd"][:, j])
             h, lab = axes[(0, "")].get_legend_handles_labels()
             legend_outside(fig, h, lab, spare)
-            suptitle(fig, f"{title}: observer velocity error (y axes fit t >= 2 % of the run)")
+            suptitle(fig, f"{title}: velocity estimation error of the observer "
+                     "(y axes fit t >= 2 % of the run)")
             paths += save(fig, out / "observer", svg=svg)
     return paths
 
