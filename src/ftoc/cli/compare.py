@@ -24,13 +24,15 @@ def register(sub) -> None:
     c.set_defaults(func=_cmd_compare)
 
 
-#: metrics of the side-by-side table: key, label, format (one format per row)
-_ROWS = (("rms", "rms (rad)", ".3e"), ("max_abs_error", "max |e| (rad)", ".3e"),
-         ("max_error_over_bound", "max |e|/bound", ".3f"),
-         ("violation_time", "violation time (s)", ".4f"),
-         ("peak_u", "peak commanded |u| (N.m)", ".4g"),
-         ("peak_tau", "peak applied |tau| (N.m)", ".4g"),
-         ("saturation_fraction", "saturated fraction", ".4f"))
+#: metrics of the side-by-side table: key and label; every number is written as ``.3e``, so
+#: that each column (one run) has one number format
+_ROWS = (("rms", "rms (rad)"), ("max_abs_error", "max |e| (rad)"),
+         ("max_error_over_bound", "max |e|/bound"),
+         ("violation_time", "violation time (s)"),
+         ("peak_u", "peak commanded |u| (N.m)"),
+         ("peak_tau", "peak applied |tau| (N.m)"),
+         ("saturation_fraction", "saturated fraction"))
+_FMT = ".3e"
 
 
 def _f(v, fmt: str) -> str:
@@ -54,14 +56,14 @@ def metrics_table(runs) -> str:
         f"{str(res.metrics.get('controller', '?')):>{w}}" for _, res in runs))
     lines.append(f"{'status':<{lw}}" + "".join(
         f"{str(res.metrics.get('status', '?'))[:w - 2]:>{w}}" for _, res in runs))
-    for key, label, fmt in _ROWS:
+    for key, label in _ROWS:
         if not any(key in res.metrics for _, res in runs):
             continue
         for j in range(n):
             cells = []
             for _, res in runs:
                 vals = res.metrics.get(key)
-                cells.append(_f(vals[j], fmt) if isinstance(vals, list) and j < len(vals)
+                cells.append(_f(vals[j], _FMT) if isinstance(vals, list) and j < len(vals)
                              else "-")
             lines.append(f"{label + ', joint ' + str(j + 1):<{lw}}"
                          + "".join(f"{c:>{w}}" for c in cells))
