@@ -181,9 +181,11 @@ def save(fig, path: str | Path, *, svg: bool = False, formats: Sequence[str] | N
     base = path.with_suffix("") if path.suffix.lower() in image else path
     fmts = list(formats) if formats is not None else ["png", "pdf"] + (["svg"] if svg else [])
     out = []
-    for fmt in fmts:
+    for i, fmt in enumerate(fmts):
         buf = io.BytesIO()
         fig.savefig(buf, format=fmt, dpi=DPI)
+        if i == 0 and len(fmts) > 1:  # the layout is done: the other formats reuse it
+            fig.set_layout_engine("none")
         p = base.with_name(base.name + "." + fmt)
         atomic_write(p, buf.getvalue())
         out.append(p)
