@@ -74,3 +74,23 @@ def test_paper_figures_any_number_of_joints(tmp_path, monkeypatch, n):
     zooms = lims[1::2][:n]
     for lo, hi in zooms:
         assert lo <= -0.99 * bc and hi >= 0.99 * bc
+
+
+def test_table1_of_another_robot_has_no_paper_column():
+    results = _results(7)
+    n = 7
+    for res in results.values():
+        res.metrics.update({"rms": [1e-3] * n, "rms_deg": [0.06] * n,
+                            "violation_time": [0.0] * n, "max_error_over_bound": [0.5] * n,
+                            "guarded_evaluations": 0})
+    rows = reproduce.table1(results)
+    assert all(np.isnan(rows["BC"]["paper"])) and len(rows["BC"]["ratio_rad"]) == 7
+    text = reproduce.format_table(rows)
+    assert "nan" in text and "Proposed       7" in text
+
+
+def test_run_all_on_a_given_scenario(short_scenario):
+    sc = short_scenario("FBCST")
+    results = reproduce.run_all(None, progress=lambda *a, **k: None, scenario=sc)
+    assert [r.metrics["controller"] for r in results.values()] == ["BC", "FBCST", "Proposed"]
+    assert results["FBCST"].scenario["sim"]["duration"] == sc.sim.duration

@@ -8,6 +8,7 @@ Table 1 beside the paper's, the constraint verdicts, and writes the figures and 
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -29,13 +30,27 @@ from ftoc.result import Result, _clean, atomic_write_bytes
 from ftoc.run import simulate
 
 
-def run_all(out_dir: Path | None = None, progress=print, **overrides) -> dict[str, Result]:
-    """Run the three controllers; save each run under ``out_dir/runs/<name>`` if given."""
+def run_all(out_dir: Path | None = None, progress=print, scenario=None,
+            **overrides) -> dict[str, Result]:
+    """Run the three controllers; save each run under ``out_dir/runs/<name>`` if given.
+
+    ``scenario`` (a :class:`~ftoc.config.Scenario`, any robot): run the three controllers on
+    it instead of the paper's (its own controller is replaced through
+    :func:`ftoc.scenario.controller_for`, keeping the gains FBCST and the proposed controller
+    share); default: :func:`ftoc.paper.reproduction_scenario` with ``overrides``.
+    """
     results = {}
     for i, name in enumerate(CONTROLLERS, 1):
         progress(f"[{i}/{len(CONTROLLERS)}] {name:8s} ... ", end="")
         t0 = time.perf_counter()
-        res = simulate(reproduction_scenario(name, **overrides))
+        if scenario is None:
+            sc = reproduction_scenario(name, **overrides)
+        else:
+            from ftoc.scenario import controller_for
+
+            sc = scenario.with_(controller=controller_for(name, scenario.controller,
+                                                          n=scenario.robot.n))
+        res = simulate(sc)
         progress(f"done in {time.perf_counter() - t0:5.1f} s "
                  f"({res.metrics['steps']} steps, {res.metrics['wall_time_s']:.2f} s in the loop)")
         if out_dir is not None:
@@ -59,10 +74,13 @@ def table1(results: dict[str, Result]) -> dict:
     for name, res in results.items():
         before, after = violation_split(res)
         m = res.metrics
+        paper = list(PAPER_TABLE1[name]) if len(m["rms"]) == len(PAPER_TABLE1[name]) else None
+        nan = [math.nan] * len(m["rms"])  # another robot than the paper's: no paper numbers
         rows[name] = {
-            "rms_rad": m["rms"], "rms_deg": m["rms_deg"], "paper": list(PAPER_TABLE1[name]),
-            "ratio_rad": [o / p for o, p in zip(m["rms"], PAPER_TABLE1[name], strict=True)],
-            "ratio_deg": [o / p for o, p in zip(m["rms_deg"], PAPER_TABLE1[name], strict=True)],
+            "rms_rad": m["rms"], "rms_deg": m["rms_deg"], "paper": paper or nan,
+            "ratio_rad": [o / p for o, p in zip(m["rms"], paper, strict=True)] if paper else nan,
+            "ratio_deg": ([o / p for o, p in zip(m["rms_deg"], paper, strict=True)] if paper
+                          else nan),
             "violation_time": m["violation_time"], "violation_before_force": before.tolist(),
             "violation_after_force": after.tolist(),
             "max_error_over_bound": m["max_error_over_bound"],
@@ -317,12 +335,21 @@ def main(out_dir="results/paper", stream=sys.stdout, argv=None, svg: bool = Fals
     ``argv`` holds the extra arguments of ``ftoc reproduce`` (``--svg``: also write SVG
     figures); ``overrides`` go to :func:`ftoc.paper.reproduction_scenario`.
     """
+    scenario = None
     if argv:
         import argparse
 
         ap = argparse.ArgumentParser(prog="ftoc reproduce")
         ap.add_argument("--svg", action="store_true", help="also write SVG figures")
-        svg = ap.parse_args(list(argv)).svg or svg
+        ap.add_argument("--scenario", metavar="SCENARIO",
+                        help="run the three controllers on this scenario (a file or a shipped "
+                        "name, any robot) instead of the paper's")
+        opts = ap.parse_args(list(argv))
+        svg = opts.svg or svg
+        if opts.scenario is not None:
+            from ftoc.scenario import load_scenario
+
+            scenario = load_scenario(opts.scenario)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
 
@@ -330,9 +357,10 @@ def main(out_dir="results/paper", stream=sys.stdout, argv=None, svg: bool = Fals
         print(msg, end=end, file=stream, flush=True)
 
     t0 = time.perf_counter()
-    progress("Reproducing Section IV (Tran et al. 2022): "
-             + reproduction_scenario("Proposed", **overrides).describe())
-    results = run_all(out, progress=progress, **overrides)
+    base = scenario if scenario is not None else reproduction_scenario("Proposed", **overrides)
+    progress(("Reproducing Section IV (Tran et al. 2022): " if scenario is None else
+              "BC, FBCST and the proposed controller on: ") + base.describe())
+    results = run_all(out, progress=progress, scenario=scenario, **overrides)
     rows = table1(results)
     text = format_table(rows)
     progress("")
@@ -341,8 +369,7 @@ def main(out_dir="results/paper", stream=sys.stdout, argv=None, svg: bool = Fals
     atomic_write_bytes(out / "table1.json", json.dumps(_clean(rows), indent=2).encode())
     progress("")
     progress("writing figures ... ", end="")
-    paths = figures(results, out, nominal=reproduction_scenario("Proposed", **overrides).robot,
-                    svg=svg)
+    paths = figures(results, out, nominal=base.robot, svg=svg)
     progress("done")
     for p in paths:
         progress(f"  {p}")

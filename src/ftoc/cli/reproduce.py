@@ -15,7 +15,9 @@ def register(sub) -> None:
                        description="Run BC, FBCST and the proposed controller on the paper's "
                        "Section IV scenario (30 s each), print Table 1 beside the paper's and "
                        "the constraint verdicts, and write to DIR the figures (PNG at 200 dpi "
-                       "and PDF; add --svg for SVG), the data behind them and each run.")
+                       "and PDF; add --svg for SVG), the data behind them and each run. "
+                       "--scenario NAME_OR_FILE runs the three controllers on another scenario "
+                       "(any robot) instead.")
     r.add_argument("--out", required=True, metavar="DIR", help="output folder")
     r.set_defaults(func=_cmd_reproduce)
 
