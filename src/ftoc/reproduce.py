@@ -211,7 +211,7 @@ def figures(results: dict[str, Result], out_dir: Path, nominal=None, *,
             ax.set_ylabel(f"q{j + 1} (deg)")
             ax.set_title(f"joint {j + 1}: position", loc="left")
             ax = axes[(j, "err")]
-            for name, res in results.items():
+            for name, res in reversed(results.items()):  # the noisiest (smallest) first, below
                 s = res.signals
                 ax.semilogy(s["t"], np.maximum(deg(np.abs(s["q"][:, j] - s["xd"][:, j])), 1e-5),
                             lw=0.7, label=name, **styles[name])
