@@ -12,9 +12,10 @@ def register(sub) -> None:
     """Add the ``compare`` command to the subparsers ``sub``."""
     c = sub.add_parser("compare", help="overlay several saved runs in one figure",
                        description="Overlay two or more runs with the same number of joints: "
-                       "per joint, the tracking errors with the bounds (zoomed once the "
-                       "bounds have closed) and the applied torques; print their metrics side "
-                       "by side. Writes FIG.png (200 dpi), FIG.pdf and FIG_metrics.txt.")
+                       "per joint, the tracking errors with the bounds of the first run (zoomed "
+                       "once the bounds have closed) and the applied torques; print their "
+                       "metrics side by side. Writes FIG.png (200 dpi), FIG.pdf and "
+                       "FIG_metrics.txt.")
     c.add_argument("runs", nargs="+", metavar="RUN_DIR", help="run folders (ftoc simulate)")
     c.add_argument("--out", required=True, metavar="FIG", help="figure file (any suffix "
                    "is replaced by .png and .pdf)")
