@@ -246,3 +246,15 @@ def test_warmup_runs_every_controller(capsys):
     assert "kernels compiled and cached" in out
     for name in ("BC", "FBCST", "Proposed"):
         assert name in err
+
+
+def test_set_on_a_run_folder(short_file, tmp_path, capsys):
+    """A run's metrics.json is a scenario too: --set applies to its scenario entry."""
+    a = tmp_path / "a"
+    assert run(capsys, "simulate", short_file, "--out", a)[0] == 0
+    code, out, _ = run(capsys, "simulate", a, "--out", tmp_path / "b", "--set",
+                       "controller.observer.gamma=900")
+    assert code == 0
+    doc = json.loads((tmp_path / "b" / "metrics.json").read_text())
+    assert doc["scenario"]["controller"]["observer"]["gamma"] == 900.0
+    assert doc["metrics"]["provenance"]["command_line"][-1] == "controller.observer.gamma=900"
