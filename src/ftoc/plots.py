@@ -398,7 +398,8 @@ def compare_figure(runs: Sequence[tuple[str, object]], path: str | Path, *,
             _error_panel(axes[(j, "error")], runs, j)
             axes[(j, "error")].set_title(f"joint {j + 1}: error", loc="left")
             ax = axes[(j, "torque")]
-            for (label, res), kw in zip(runs, _run_styles(runs), strict=True):
+            pairs = list(zip(runs, _run_styles(runs), strict=True))
+            for (label, res), kw in reversed(pairs):  # the first run drawn last, on top
                 s = res.signals
                 ax.plot(s["t"], s["tau"][:, j], lw=0.8, label=label, **kw)
             ax.set_ylabel(f"applied tau{j + 1} (N.m)")
