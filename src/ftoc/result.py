@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ftoc.provenance import provenance
 from ftoc.record import SIGNALS, STATUS_OK, STATUS_TEXT, stats_layout
 
 
@@ -111,6 +112,7 @@ class Result:
             "steps": steps_done,
             "wall_time_s": wall,
             "mass_model": sc.plant.robot.to_dict().get("mass_model"),
+            "provenance": provenance(),  # ftoc.provenance: versions, commit, command, time
         }
         if status != STATUS_OK:
             fs = int(s("fail_step")[0])
@@ -166,41 +168,50 @@ class Result:
             sig = {k: z[k] for k in z.files}
         return cls(sig, doc["metrics"], doc["scenario"])
 
+    # -- data out (ftoc.export) ------------------------------------------------------------
+    def to_pandas(self, form: str = "wide", columns: str = "flat"):
+        """The signals as a pandas DataFrame indexed by time; see :func:`ftoc.export.to_pandas`.
+
+        ``form="wide"`` (columns ``q[1]``, ... or, with ``columns="multi"``, a MultiIndex
+        ``(signal, joint)``) or ``form="long"`` (one row per time and joint).  Needs the
+        ``data`` extra.
+        """
+        from ftoc.export import to_pandas
+
+        return to_pandas(self, form=form, columns=columns)
+
+    def to_xarray(self):
+        """The signals as an xarray Dataset ``(time, joint)`` with units and descriptions.
+
+        See :func:`ftoc.export.to_xarray`.  Needs the ``data`` extra.
+        """
+        from ftoc.export import to_xarray
+
+        return to_xarray(self)
+
     # -- plots ---------------------------------------------------------------------------
     def plot(self, path=None, signals=("e", "u_cmd")):
-        """Plot the tracking errors against their bounds and the command, per joint.
+        """Plot each joint's tracking error with its bounds, and other signals beside it.
 
-        Returns the matplotlib figure; writes it to ``path`` when given.
+        Parameters
+        ----------
+        path : str or Path, optional
+            Where to write the figure (format from the suffix, 200 dpi); a ``.png`` is
+            accompanied by a ``.pdf`` of the same name.  Nothing is written when None.
+        signals : sequence of str
+            The panels of each joint, side by side (names of ``Result.signals``).  ``"e"``
+            gets the bounds and, once they have closed, a zoom in mrad.
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+            The figure (left open when ``path`` is None, closed after writing otherwise).
         """
-        import matplotlib
+        from ftoc.plots import save, signals_figure
 
-        matplotlib.use("Agg", force=False)
-        import matplotlib.pyplot as plt
-
-        t = self.signals["t"]
-        n = self.signals["q"].shape[1]
-        fig, axes = plt.subplots(len(signals), n, figsize=(4 * n, 2.6 * len(signals)),
-                                 sharex=True, squeeze=False)
-        for r, name in enumerate(signals):
-            for i in range(n):
-                ax = axes[r, i]
-                ax.plot(t, self.signals[name][:, i], lw=0.8, label=name)
-                if name == "e":
-                    ax.plot(t, self.signals["el"][:, i], "k--", lw=0.7, label="bounds")
-                    ax.plot(t, self.signals["eu"][:, i], "k--", lw=0.7)
-                ax.set_title(f"joint {i + 1}: {name}")
-                ax.grid(alpha=0.3)
-            axes[r, 0].legend(loc="best", fontsize=7)
-        for i in range(n):
-            axes[-1, i].set_xlabel("t (s)")
-        fig.suptitle(f"{self.metrics['controller']}: rms = "
-                     + ", ".join(f"{x:.3g}" for x in self.metrics["rms"]) + " rad")
-        fig.tight_layout()
+        fig = signals_figure(self, tuple(signals))
         if path is not None:
-            import io
-
-            buf = io.BytesIO()
-            fig.savefig(buf, format=Path(path).suffix.lstrip(".") or "png", dpi=110)
-            atomic_write_bytes(Path(path), buf.getvalue())
-            plt.close(fig)
+            p = Path(path)
+            fmt = p.suffix.lower().lstrip(".") or "png"
+            save(fig, p, formats=[fmt, "pdf"] if fmt == "png" else [fmt])
         return fig

@@ -2,19 +2,28 @@
 
 ::
 
-    ftoc simulate SCENARIO.(toml|json) --out DIR [--controller bc|fbcst|proposed]
+    ftoc simulate SCENARIO --out DIR [--set KEY=VALUE ...] [--controller bc|fbcst|proposed]
                   [--duration S] [--timing continuous|sampled] [--sample-period S] [--plot]
     ftoc show METRICS.json [--scenario]
+    ftoc scenarios [--print NAME]
+    ftoc plot RUN_DIR [--out DIR] [--svg]
+    ftoc compare RUN_DIR RUN_DIR ... --out FIG [--label TEXT ...] [--svg]
+    ftoc export RUN_DIR --format parquet|csv|netcdf [--out FILE] [--long]
     ftoc sweep SCENARIO --set KEY=[V1,...] --out DIR [--workers N]
-    ftoc reproduce --out DIR [ARGS...]
+    ftoc reproduce --out DIR [--svg]
+    ftoc warmup
 
-One module per command (``ftoc.cli.simulate``, ``ftoc.cli.sweep``, ``ftoc.cli.reproduce``), each
+SCENARIO is a .toml/.json file, a run folder or the name of a shipped scenario.  Every command
+takes ``--version``.
+
+One module per command (``ftoc.cli.simulate``, ``ftoc.cli.plot``, ...; see :data:`COMMANDS`), each
 with a ``register(subparsers)`` function; this module assembles them and maps errors to exit
 codes.
 
 Exit status: 0 on success, 1 on bad input (a ``ValueError`` from the scenario, a missing
-file), 2 on a command-line usage error, 3 when a simulation stops on numerical trouble
-(its partial result is still saved).  Errors are one line on stderr, without a traceback.
+file, a missing optional extra), 2 on a command-line usage error, 3 when a simulation stops
+on numerical trouble (its partial result is still saved).  Errors are one line on stderr,
+without a traceback.
 """
 
 from __future__ import annotations
@@ -23,21 +32,23 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from ftoc.cli import reproduce, simulate, sweep
+from ftoc.cli import compare, export, plot, reproduce, scenarios, simulate, sweep, warmup
 from ftoc.cli.common import (
     EXIT_INPUT,
     EXIT_OK,
     EXIT_SIMULATION,
     EXIT_USAGE,
     Failure,
+    add_version,
     format_metrics,
+    missing_extra_message,
 )
 
 __all__ = ["EXIT_INPUT", "EXIT_OK", "EXIT_SIMULATION", "EXIT_USAGE", "build_parser",
            "format_metrics", "main"]
 
 #: the command modules, in the order of ``ftoc --help``
-COMMANDS = (simulate, sweep, reproduce)
+COMMANDS = (simulate, scenarios, plot, compare, export, sweep, reproduce, warmup)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -50,6 +61,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for mod in COMMANDS:
         mod.register(sub)
+    add_version(p, *sub.choices.values())  # --version on ftoc and on every command
     return p
 
 
@@ -60,7 +72,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if extra and args.command != "reproduce":
         parser.error(f"unrecognized arguments: {' '.join(extra)}")
     args.args = extra
+    from ftoc._optional import MissingExtra
+    from ftoc.provenance import set_command_line
     from ftoc.record import SimulationError
+
+    set_command_line(["ftoc", *(sys.argv[1:] if argv is None else argv)])
 
     try:
         return args.func(args)
@@ -70,8 +86,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SimulationError as err:
         print(f"ftoc: error: {_one_line(err)}", file=sys.stderr)
         return EXIT_SIMULATION
-    except (ValueError, OSError) as err:
+    except (ValueError, OSError, MissingExtra) as err:
         print(f"ftoc: error: {_one_line(err)}", file=sys.stderr)
+        return EXIT_INPUT
+    except ImportError as err:  # an optional module imported without ftoc._optional.require
+        msg = missing_extra_message(err)
+        if msg is None:
+            raise
+        print(f"ftoc: error: {msg}", file=sys.stderr)
         return EXIT_INPUT
 
 

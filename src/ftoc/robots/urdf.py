@@ -52,12 +52,10 @@ _REVOLUTE = {
 _PRISMATIC = {"JointModelPX", "JointModelPY", "JointModelPZ", "JointModelPrismaticUnaligned"}
 
 
-def _pinocchio():
-    try:
-        import pinocchio
-    except ImportError as exc:  # pragma: no cover - depends on the environment
-        raise ImportError("UrdfRobot needs Pinocchio: pip install pin "
-                          "(or the 'oracles' extra of ftoc)") from exc
+def _pinocchio(feature: str = "UrdfRobot (a URDF robot)"):
+    from ftoc._optional import require
+
+    pinocchio = require("pinocchio", "urdf", feature)
     return pinocchio
 
 
