@@ -130,21 +130,3 @@ def _cmd_show(args) -> int:
         return EXIT_OK
     print(format_metrics(doc["metrics"], doc.get("scenario")))
     return EXIT_OK
-
-
-def _cmd_show(args) -> int:
-    p = Path(args.metrics)
-    if p.is_dir():
-        p = p / "metrics.json"
-    doc = json.loads(p.read_text())
-    if not isinstance(doc, dict) or "metrics" not in doc:
-        raise Failure(f"{p}: not a run's metrics.json (no 'metrics' entry)")
-    if args.scenario:
-        from ftoc.scenario import scenario_to_toml
-
-        if "scenario" not in doc:
-            raise Failure(f"{p}: no 'scenario' entry")
-        print(scenario_to_toml(doc["scenario"]), end="")
-        return EXIT_OK
-    print(format_metrics(doc["metrics"], doc.get("scenario")))
-    return EXIT_OK
