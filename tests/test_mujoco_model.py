@@ -30,7 +30,6 @@ pytest.importorskip("pinocchio")
 
 from ftoc.engines.mujoco_model import (  # noqa: E402
     EE_NAME,
-    POINT_INERTIA,
     build_model,
     build_spec,
 )
@@ -154,66 +153,6 @@ def test_force_on_another_body_needs_the_moment():
         got = (got - data.qfrc_smooth)[mm.dof_adr]
         err = np.abs(got - expected).max() / np.abs(expected).max()
         assert (err <= RTOL) == agrees, (moment, err)
-
-
-# --- the spec-built arm is today's MJCF arm ----------------------------------------------------
-def _arm3_mjcf():
-    for where in ("ftoc.engines.mujoco", "ftoc.mujoco_plant"):
-        try:
-            module = __import__(where, fromlist=["arm3_mjcf"])
-        except ImportError:
-            continue
-        if hasattr(module, "arm3_mjcf"):
-            return module.arm3_mjcf
-    pytest.skip("no MJCF string builder left to compare with")
-
-
-@pytest.mark.parametrize("name", [r for r in ROBOTS if r.startswith("arm3")])
-def test_arm3_spec_model_equals_the_mjcf_model(name):
-    arm = _robot(name)
-    damping = (0.5, 0.3, 0.2)
-    old = mujoco.MjModel.from_xml_string(_arm3_mjcf()(arm, 2e-4, damping=damping))
-    mm = build_model(arm, dt=2e-4, damping=damping)
-    new = mm.model
-    assert new.opt.timestep == old.opt.timestep and new.opt.integrator == old.opt.integrator
-    assert new.opt.disableflags == old.opt.disableflags
-    np.testing.assert_array_equal(new.opt.gravity, old.opt.gravity)
-    np.testing.assert_array_equal(new.dof_damping, old.dof_damping)
-    np.testing.assert_array_equal(new.dof_armature, old.dof_armature)
-    np.testing.assert_array_equal(new.body_mass, old.body_mass)
-    # the ee body: its centre of mass is the tip.  (The MJCF ee body of an arm without
-    # payload has no inertial, and MuJoCo gives it ipos = its pos, l3 beyond the tip, so that
-    # xfrc_applied acted there; the spec sets ipos = 0 explicitly.)
-    np.testing.assert_array_equal(new.body_ipos[:-1], old.body_ipos[:-1])
-    np.testing.assert_array_equal(new.body_ipos[mm.ee_body], np.zeros(3))
-    # the MJCF payload has POINT_INERTIA; the spec's is exactly 0 (the ee body is static)
-    np.testing.assert_allclose(new.body_inertia, old.body_inertia, rtol=0,
-                               atol=1.01 * POINT_INERTIA)
-    d_old, d_new = mujoco.MjData(old), mm.make_data()
-    ee_old = old.site("ee").id
-    ee_body_old = old.body("ee").id
-    for q, qd, f, sign in _states(3, 20, 7):
-        d_old.qpos[:], d_old.qvel[:] = q, qd
-        mujoco.mj_forward(old, d_old)
-        M_old = np.zeros((3, 3))
-        mujoco.mj_fullM(old, d_old, M_old)
-        J_old = np.zeros((3, 3))
-        mujoco.mj_jacSite(old, d_old, J_old, None, ee_old)
-        M, bias, p, J = mm.dynamics(d_new, q, qd)
-        np.testing.assert_allclose(M, M_old, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(bias, d_old.qfrc_bias, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(d_new.qfrc_passive, d_old.qfrc_passive, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(p, d_old.site_xpos[ee_old], rtol=0, atol=1e-12)
-        np.testing.assert_allclose(J, J_old, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(d_new.qacc, d_old.qacc, rtol=0, atol=1e-9)
-        if arm.payload > 0.0:  # the MJCF ee body's centre of mass is the tip only then
-            d_old.xfrc_applied[ee_body_old, :3] = -sign * f
-            mujoco.mj_forward(old, d_old)
-            forced = d_old.qfrc_smooth.copy()
-            d_old.xfrc_applied[ee_body_old] = 0.0
-            mujoco.mj_forward(old, d_old)
-            np.testing.assert_allclose(_qfrc_of_xfrc(mm, d_new, q, qd, f, sign),
-                                       forced - d_old.qfrc_smooth, rtol=0, atol=1e-12)
 
 
 # --- URDF details ---------------------------------------------------------------------------

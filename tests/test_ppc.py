@@ -125,3 +125,15 @@ def test_scenario_file_round_trip_and_named_errors():
     bad = {**d, "controller": {**d["controller"], "K10": 1.0}}
     with pytest.raises(ValueError, match="K10"):
         scenario_from_dict(bad)
+
+
+def test_reproduce_table_marks_ppc_as_not_in_the_paper():
+    from ftoc.reproduce import format_table, table1
+
+    sim = SimConfig(duration=0.2, rms_window=(0.0, None))
+    rows = table1({"BC": simulate(reproduction_scenario("BC", sim=sim)),
+                   "PPC": simulate(reproduction_scenario("BC", sim=sim).with_(controller=PPC()))})
+    assert rows["BC"]["in_paper"] and not rows["PPC"]["in_paper"]
+    assert all(math.isnan(x) for x in rows["PPC"]["paper"])
+    text = format_table(rows)
+    assert "PPC *" in text and "* not in the paper" in text and "BC *" not in text

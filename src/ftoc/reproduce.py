@@ -74,7 +74,9 @@ def table1(results: dict[str, Result]) -> dict:
     for name, res in results.items():
         before, after = violation_split(res)
         m = res.metrics
-        paper = list(PAPER_TABLE1[name]) if len(m["rms"]) == len(PAPER_TABLE1[name]) else None
+        in_paper = name in PAPER_TABLE1
+        paper = (list(PAPER_TABLE1[name]) if in_paper
+                 and len(m["rms"]) == len(PAPER_TABLE1[name]) else None)
         nan = [math.nan] * len(m["rms"])  # another robot than the paper's: no paper numbers
         rows[name] = {
             "rms_rad": m["rms"], "rms_deg": m["rms_deg"], "paper": paper or nan,
@@ -86,6 +88,7 @@ def table1(results: dict[str, Result]) -> dict:
             "max_error_over_bound": m["max_error_over_bound"],
             "max_error_over_bound_after_5s": _ratio_after(res, 5.0).tolist(),
             "guarded_evaluations": m["guarded_evaluations"],
+            "in_paper": in_paper,
         }
     return rows
 
@@ -93,6 +96,8 @@ def table1(results: dict[str, Result]) -> dict:
 def _ratio_after(res: Result, t0: float) -> np.ndarray:
     s = res.signals
     sel = s["t"] >= t0
+    if not sel.any():  # a run shorter than t0
+        return np.full(s["e"].shape[1], np.nan)
     e = s["e"][sel]
     r = np.where(e >= 0, e / s["eu"][sel], e / s["el"][sel])
     return r.max(axis=0)
@@ -106,17 +111,23 @@ def format_table(rows: dict) -> str:
           f"{'paper':>10s} {'rad/paper':>10s} {'deg/paper':>10s}"
     lines += [hdr, "-" * len(hdr)]
     for name, r in rows.items():
+        label = name if r.get("in_paper", True) else name + " *"
         for j in range(len(r["rms_rad"])):
-            lines.append(f"{name:10s} {j + 1:5d} {r['rms_rad'][j]:11.3e} {r['rms_deg'][j]:11.3e} "
+            lines.append(f"{label:10s} {j + 1:5d} {r['rms_rad'][j]:11.3e} {r['rms_deg'][j]:11.3e} "
                          f"{r['paper'][j]:10.3e} {r['ratio_rad'][j]:10.3f} "
                          f"{r['ratio_deg'][j]:10.3f}")
+    if not all(r.get("in_paper", True) for r in rows.values()):
+        lines += ["", "* not in the paper: the low-complexity prescribed-performance controller "
+                  "of Bechlioulis and Rovithakis (Automatica 2014), its ftoc defaults, on the "
+                  "same scenario (docs/scenarios.md)"]
     lines += ["", "Constraint verdicts (true error against its bounds)", ""]
     hdr = f"{'controller':10s} {'joint':>5s} {'outside (s)':>12s} {'before 15 s':>12s} " \
           f"{'after 15 s':>11s} {'max|e|/bound':>13s} {'(t >= 5 s)':>11s}"
     lines += [hdr, "-" * len(hdr)]
     for name, r in rows.items():
+        label = name if r.get("in_paper", True) else name + " *"
         for j in range(len(r["rms_rad"])):
-            lines.append(f"{name:10s} {j + 1:5d} {r['violation_time'][j]:12.4f} "
+            lines.append(f"{label:10s} {j + 1:5d} {r['violation_time'][j]:12.4f} "
                          f"{r['violation_before_force'][j]:12.3f} "
                          f"{r['violation_after_force'][j]:11.3f} "
                          f"{r['max_error_over_bound'][j]:13.3f} "
@@ -361,7 +372,14 @@ def main(out_dir="results/paper", stream=sys.stdout, argv=None, svg: bool = Fals
     progress(("Reproducing Section IV (Tran et al. 2022): " if scenario is None else
               "BC, FBCST and the proposed controller on: ") + base.describe())
     results = run_all(out, progress=progress, scenario=scenario, **overrides)
-    rows = table1(results)
+    # a fourth line, not in the paper: the best-known peer for the same constraint problem
+    from ftoc.controllers import PPC
+
+    progress("[+]   PPC (not in the paper) ... ", end="")
+    peer = simulate(base.with_(controller=PPC()))
+    peer.save(out / "runs" / "PPC")
+    progress(f"done ({peer.metrics['wall_time_s']:.2f} s in the loop)")
+    rows = table1({**results, "PPC": peer})
     text = format_table(rows)
     progress("")
     progress(text)
