@@ -15,7 +15,7 @@ from typing import ClassVar
 import numpy as np
 
 from ftoc._jit import kernel
-from ftoc.controllers.common import Gain, plain, vector
+from ftoc.controllers.common import Gain, LawConfig, plain, vector
 from ftoc.layout import Layout
 
 #: BC's parameter vector: per-joint K1, K2
@@ -26,7 +26,7 @@ CTRL_BC = 0
 
 
 @dataclass(frozen=True)
-class BC:
+class BC(LawConfig):
     """Backstepping baseline; the paper's gains K1 = 15 diag(3, 5, 4), K2 = 75 I by default."""
 
     K1: Gain = (45.0, 75.0, 60.0)
@@ -40,15 +40,8 @@ class BC:
         return BC_PARAMS.pack(n, {"K1": vector("controller.K1", self.K1, n, positive=True),
                                   "K2": vector("controller.K2", self.K2, n, positive=True)})
 
-    def state_size(self, n: int) -> int:
-        return 0
-
     @property
     def uses_funnel(self) -> bool:
-        return False
-
-    @property
-    def has_observer(self) -> bool:
         return False
 
     def to_dict(self) -> dict:

@@ -8,7 +8,7 @@ import numpy as np
 
 from ftoc.checks import vector
 
-__all__ = ["Gain", "plain", "vector"]
+__all__ = ["Gain", "LawConfig", "plain", "vector"]
 
 #: a per-joint gain: a scalar, a length-n vector or a diagonal n x n matrix
 Gain = float | Sequence[float] | Sequence[Sequence[float]]
@@ -18,3 +18,25 @@ def plain(v):
     """A gain as a float or a (nested) list, for files."""
     a = np.asarray(v, dtype=float)
     return float(a) if a.ndim == 0 else a.tolist()
+
+
+class LawConfig:
+    """What every controller configuration answers, with the common answers.
+
+    A law without states of its own that reads the funnel and has no observer; override
+    where a law differs (BC ignores the funnel; the proposed controller has the NESO).
+    """
+
+    def state_size(self, n: int) -> int:
+        """Integrated controller states (the observer's) for ``n`` joints."""
+        return 0
+
+    @property
+    def uses_funnel(self) -> bool:
+        """The law reads the bounds (their guarded evaluations are then counted)."""
+        return True
+
+    @property
+    def has_observer(self) -> bool:
+        """The law runs an observer (``observer_params`` gives its parameter vector)."""
+        return False

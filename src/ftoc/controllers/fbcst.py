@@ -24,7 +24,7 @@ from typing import ClassVar
 import numpy as np
 
 from ftoc._jit import kernel, kernel_inline
-from ftoc.controllers.common import Gain, plain, vector
+from ftoc.controllers.common import Gain, LawConfig, plain, vector
 from ftoc.funnel import guard_error, transform
 from ftoc.layout import Layout
 
@@ -43,7 +43,7 @@ CTRL_FBCST = 1
 
 
 @dataclass(frozen=True)
-class FBCST:
+class FBCST(LawConfig):
     """Full-state finite-time controller of eqs. (29)-(30) with the paper's gains by default.
 
     Parameters
@@ -88,17 +88,6 @@ class FBCST:
         return FBCST_PARAMS.pack(n, {**vals, "beta": b, "z_reg": self.z_reg,
                                      "guard": self.guard,
                                      "alpha_mode": modes[self.alpha_dot]})
-
-    def state_size(self, n: int) -> int:
-        return 0
-
-    @property
-    def uses_funnel(self) -> bool:
-        return True
-
-    @property
-    def has_observer(self) -> bool:
-        return False
 
     def to_dict(self) -> dict:
         return {"type": "fbcst", "K10": plain(self.K10), "K11": plain(self.K11),

@@ -31,7 +31,7 @@ from typing import ClassVar
 import numpy as np
 
 from ftoc._jit import kernel
-from ftoc.controllers.common import Gain, plain, vector
+from ftoc.controllers.common import Gain, LawConfig, plain, vector
 from ftoc.layout import Layout
 
 #: PPC's parameter vector
@@ -44,7 +44,7 @@ CTRL_PPC = 3
 
 
 @dataclass(frozen=True)
-class PPC:
+class PPC(LawConfig):
     """Low-complexity prescribed-performance controller (Bechlioulis and Rovithakis, 2014).
 
     Parameters
@@ -79,17 +79,6 @@ class PPC:
         if not (0.0 < self.guard < 0.5):
             raise ValueError(f"controller.guard must satisfy 0 < guard < 0.5, got {self.guard}")
         return PPC_PARAMS.pack(n, {**vals, "guard": self.guard})
-
-    def state_size(self, n: int) -> int:
-        return 0
-
-    @property
-    def uses_funnel(self) -> bool:
-        return True
-
-    @property
-    def has_observer(self) -> bool:
-        return False
 
     def to_dict(self) -> dict:
         return {"type": "ppc", "k1": plain(self.k1), "k2": plain(self.k2),

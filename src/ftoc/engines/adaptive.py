@@ -53,7 +53,7 @@ import math
 import numpy as np
 
 from ftoc._jit import kernel
-from ftoc.engines.stage import log_row, stage
+from ftoc.engines.stage import log_row, stage, take_sample
 from ftoc.funnel import funnel_eval
 from ftoc.loop import (
     PROG_ACCEPTED,
@@ -66,7 +66,6 @@ from ftoc.loop import (
     PROG_REJECTED,
     PROG_RHS,
     PROG_STATUS,
-    sample_controller,
 )
 from ftoc.plant import UMAX, force_at
 from ftoc.record import (
@@ -517,14 +516,7 @@ def integrate_adaptive(method, max_steps, nsteps, dt, sub, log_every, rtol, atol
         guarded = 0
         sample = not continuous and t == t_start and bp_sample[ib]
         if sample:
-            for i in range(n):
-                d.y[i] = X[i] + m.noise[nrow, i]
-                d.qd[i] = X[n + i]
-            if m.has_obs:
-                for i in range(3 * n):
-                    d.xh[i] = X[2 * n + i]
-            st, guarded, bad = sample_controller(t, 0, d.y, d.qd, d.xh, m, d, d.ucmd_hold,
-                                                 d.usat_hold)
+            st, guarded, bad = take_sample(t, 0, X, nrow, m, d)
             if st != 0:
                 _fail(k_equiv, st, bad, d, stats)
                 return True

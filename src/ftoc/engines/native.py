@@ -30,7 +30,7 @@ import numpy as np
 from ftoc._jit import entry_point, kernel
 from ftoc.config import Scenario
 from ftoc.engines.adaptive import METHODS, breakpoints, integrate_adaptive
-from ftoc.engines.stage import record, stage
+from ftoc.engines.stage import record, stage, take_sample
 from ftoc.loop import (
     PROG_ACCEPTED,
     PROG_FAIL_INDEX,
@@ -46,7 +46,6 @@ from ftoc.loop import (
     Prepared,
     new_data,
     prepare,
-    sample_controller,
 )
 from ftoc.plant import PLANT_PARAMS, force_at
 from ftoc.record import (
@@ -98,14 +97,7 @@ def integrate(k0, k1, nsteps, dt, sub, log_every, hold_steps, rms_k0, rms_k1, m,
         evaluated = continuous
         if not continuous and k % sub == 0:
             # sample: controller on the measurement, observer stepped by Euler over Ts
-            for i in range(n):
-                d.y[i] = X[i] + m.noise[nrow, i]
-                d.qd[i] = X[n + i]
-            if m.has_obs:
-                for i in range(3 * n):
-                    d.xh[i] = X[2 * n + i]
-            status, guarded, fail_index = sample_controller(t, 2 * k, d.y, d.qd, d.xh, m, d,
-                                                            d.ucmd_hold, d.usat_hold)
+            status, guarded, fail_index = take_sample(t, 2 * k, X, nrow, m, d)
             if status != 0:
                 fail_step = k
                 break

@@ -11,7 +11,7 @@ import numpy as np
 
 from ftoc._jit import kernel, kernel_inline
 from ftoc.funnel import funnel_eval
-from ftoc.loop import control_at
+from ftoc.loop import control_at, sample_controller
 from ftoc.plant import UMAX, plant_accel
 from ftoc.record import (
     _STB,
@@ -174,3 +174,19 @@ def log_row(li, t, X, m, d, log):  # pragma: no cover - compiled
         for r in range(3):
             log[li, 1 + (LOG_XHAT1 + r) * n + i] = X[2 * n + r * n + i] if m.has_obs \
                 else np.nan
+
+
+@kernel
+def take_sample(t, h, X, nrow, m, d):  # pragma: no cover - compiled
+    """A controller sample of the sampled timing: the law on the measurement y = q + noise
+    (and the measured velocity), the command held in ``d.ucmd_hold``/``d.usat_hold``, the
+    observer's derivative in ``d.dxh`` (the caller steps the observer).  ``h`` is the
+    half-step index of tabulated references and bounds.  Returns (status, guarded, bad)."""
+    n = d.q.shape[0]
+    for i in range(n):
+        d.y[i] = X[i] + m.noise[nrow, i]
+        d.qd[i] = X[n + i]
+    if m.has_obs:
+        for i in range(3 * n):
+            d.xh[i] = X[2 * n + i]
+    return sample_controller(t, h, d.y, d.qd, d.xh, m, d, d.ucmd_hold, d.usat_hold)
