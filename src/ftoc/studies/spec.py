@@ -1,0 +1,597 @@
+"""Study files: parsing, checking and the distributions of ``[random]``.
+
+A study file is a TOML document (``docs/studies.md``)::
+
+    [study]
+    name = "quick"
+    base = "paper_reproduction"      # a shipped scenario by name, or a path
+    metrics = ["rms", "max_error_over_bound"]   # optional; default: DEFAULT_METRICS
+    signals = ["e", "u_sat"]         # optional; logged signals stored per point
+
+    [set]                            # fixed overrides of the base scenario
+    "sim.duration" = 2.0
+
+    [grid]                           # axes, combined as a product
+    "controller.type" = ["bc", "fbcst", "proposed"]
+    timing = [{"sim.timing" = "continuous"},
+              {"sim.timing" = "sampled", "sim.sample_period" = 1e-4}]
+
+    [random]                         # samples per grid cell
+    samples = 20
+    seed = 2022
+    "plant.robot.payload" = {dist = "uniform", low = 0.0, high = 1.5}
+    "plant.noise.seed" = {dist = "seed"}
+
+    [worst_case]                     # CMA-ES over a box, per grid cell
+    budget = 40
+    "plant.robot.payload" = [0.0, 1.5]
+
+Every error is a :class:`StudyError` (a ``ValueError``) naming the file and the key.
+"""
+
+from __future__ import annotations
+
+import difflib
+import importlib
+import json
+import math
+import re
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["StudyError", "MissingDependency", "require", "Distribution", "Uniform",
+           "LogUniform", "Normal", "Choice", "Integer", "Seed", "WorstCaseSpec", "StudySpec",
+           "load_study", "study_from_dict", "resolve_base", "DEFAULT_METRICS",
+           "PER_JOINT_METRICS", "SCALAR_METRICS", "SIGNAL_NAMES", "SCENARIO_DIR"]
+
+#: per-joint metrics of a run that a study can record (one value per joint)
+PER_JOINT_METRICS = ("rms", "rms_deg", "max_abs_error", "violation_time",
+                     "max_error_over_bound", "peak_u", "saturation_fraction")
+#: scalar metrics that a study can record
+SCALAR_METRICS = ("guarded_fraction", "guarded_evaluations", "controller_evaluations", "steps")
+#: recorded when ``study.metrics`` is not given
+DEFAULT_METRICS = ("rms", "max_abs_error", "violation_time", "max_error_over_bound", "peak_u",
+                   "saturation_fraction", "guarded_fraction")
+#: logged signals of a run (``Result.signals``) that ``study.signals`` may name
+SIGNAL_NAMES = ("t", "q", "qd", "y", "xd", "e", "el", "eu", "u_cmd", "u_sat", "tau", "delta",
+                "x3", "z", "alpha1", "xhat1", "xhat2", "xhat3")
+#: the shipped scenarios (``base = "paper_reproduction"`` names one of these)
+SCENARIO_DIR = Path(__file__).resolve().parents[3] / "scenarios"
+
+
+class StudyError(ValueError):
+    """Bad study input: the message names the file and the key."""
+
+
+class MissingDependency(ImportError):
+    """An optional dependency of the studies package is not installed."""
+
+
+def require(module: str, what: str = "ftoc studies"):
+    """Import ``module`` or raise :class:`MissingDependency` with the install hint.
+
+    Parameters
+    ----------
+    module : str
+        The module to import (``"distributed"``, ``"cma"``, ``"pandas"``, ``"rich"``).
+    what : str
+        What needs it, for the message.
+
+    Returns
+    -------
+    module
+    """
+    try:
+        return importlib.import_module(module)
+    except ImportError as err:
+        raise MissingDependency(f"{what} needs the package '{module.split('.')[0]}' "
+                                f"({err}); install it with: pip install 'ftoc[studies]'"
+                                ) from None
+
+
+def _check_keys(d: Mapping, path: str, allowed: Sequence[str]) -> None:
+    for key in d:
+        if key not in allowed:
+            hint = difflib.get_close_matches(str(key), list(allowed), n=1)
+            extra = (f" (did you mean '{hint[0]}'?)" if hint
+                     else f" (expected one of: {', '.join(allowed)})")
+            raise StudyError(f"unknown key '{path}.{key}'{extra}")
+
+
+def _num(v: Any, key: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise StudyError(f"{key} must be a finite number, got {v!r}")
+    return float(v)
+
+
+def _int(v: Any, key: str, minimum: int | None = None) -> int:
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise StudyError(f"{key} must be an integer, got {v!r}")
+    if minimum is not None and v < minimum:
+        raise StudyError(f"{key} must be >= {minimum}, got {v}")
+    return int(v)
+
+
+# --- distributions -------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Distribution:
+    """A distribution of ``[random]``; :meth:`sample` draws one value from ``rng``."""
+
+    def sample(self, rng: np.random.Generator) -> Any:  # pragma: no cover - abstract
+        """One draw (a plain Python value)."""
+        raise NotImplementedError
+
+    def to_dict(self) -> dict:
+        """The file form, ``{"dist": ..., ...}``."""
+        d = {"dist": _DIST_NAMES[type(self)]}
+        d.update({k: (list(v) if isinstance(v, tuple) else v)
+                  for k, v in self.__dict__.items() if v is not None})
+        return d
+
+
+@dataclass(frozen=True)
+class Uniform(Distribution):
+    """Uniform on ``[low, high)``."""
+
+    low: float
+    high: float
+
+    def sample(self, rng: np.random.Generator) -> float:
+        return float(rng.uniform(self.low, self.high))
+
+
+@dataclass(frozen=True)
+class LogUniform(Distribution):
+    """``exp(U(log low, log high))``, ``0 < low < high``."""
+
+    low: float
+    high: float
+
+    def sample(self, rng: np.random.Generator) -> float:
+        return float(math.exp(rng.uniform(math.log(self.low), math.log(self.high))))
+
+
+@dataclass(frozen=True)
+class Normal(Distribution):
+    """Normal ``N(mean, std**2)``, optionally truncated to ``[low, high]`` (inverse CDF)."""
+
+    mean: float
+    std: float
+    low: float | None = None
+    high: float | None = None
+
+    def sample(self, rng: np.random.Generator) -> float:
+        if self.low is None and self.high is None:
+            return float(rng.normal(self.mean, self.std))
+        from scipy.stats import truncnorm
+
+        a = -math.inf if self.low is None else (self.low - self.mean) / self.std
+        b = math.inf if self.high is None else (self.high - self.mean) / self.std
+        return float(truncnorm.ppf(rng.random(), a, b, loc=self.mean, scale=self.std))
+
+
+@dataclass(frozen=True)
+class Choice(Distribution):
+    """One of ``values`` (with optional ``weights``, normalised)."""
+
+    values: tuple
+    weights: tuple | None = None
+
+    def sample(self, rng: np.random.Generator) -> Any:
+        p = None if self.weights is None else np.asarray(self.weights) / sum(self.weights)
+        return self.values[int(rng.choice(len(self.values), p=p))]
+
+
+@dataclass(frozen=True)
+class Integer(Distribution):
+    """A uniform integer in ``[low, high]`` (both included)."""
+
+    low: int
+    high: int
+
+    def sample(self, rng: np.random.Generator) -> int:
+        return int(rng.integers(self.low, self.high, endpoint=True))
+
+
+@dataclass(frozen=True)
+class Seed(Distribution):
+    """A random seed in ``[0, 2**31)``: for ``plant.noise.seed``."""
+
+    def sample(self, rng: np.random.Generator) -> int:
+        return int(rng.integers(0, 2**31))
+
+
+_DIST_NAMES = {Uniform: "uniform", LogUniform: "loguniform", Normal: "normal", Choice: "choice",
+               Integer: "integer", Seed: "seed"}
+
+
+def parse_distribution(v: Any, key: str) -> Distribution:
+    """A :class:`Distribution` from its table ``{dist = ..., ...}``; errors name ``key``."""
+    if not isinstance(v, Mapping):
+        raise StudyError(f"{key} must be a table like {{dist = \"uniform\", low = 0, high = 1}}"
+                         f", got {v!r}")
+    dist = v.get("dist")
+    names = {name: cls for cls, name in _DIST_NAMES.items()}
+    if dist not in names:
+        raise StudyError(f"{key}.dist must be one of {', '.join(names)}, got {dist!r}")
+    fields = {"uniform": ("low", "high"), "loguniform": ("low", "high"),
+              "normal": ("mean", "std", "low", "high"), "choice": ("values", "weights"),
+              "integer": ("low", "high"), "seed": ()}[dist]
+    _check_keys(v, key, ("dist", *fields))
+    required = {"normal": ("mean", "std"), "choice": ("values",)}.get(dist, fields)
+    for f in required:
+        if f not in v:
+            raise StudyError(f"{key}: missing '{f}' for dist = \"{dist}\"")
+    if dist in ("uniform", "loguniform"):
+        lo, hi = _num(v["low"], f"{key}.low"), _num(v["high"], f"{key}.high")
+        if not lo < hi:
+            raise StudyError(f"{key}: needs low < high, got low = {lo}, high = {hi}")
+        if dist == "loguniform" and lo <= 0:
+            raise StudyError(f"{key}: loguniform needs 0 < low, got low = {lo}")
+        return names[dist](lo, hi)
+    if dist == "normal":
+        mean, std = _num(v["mean"], f"{key}.mean"), _num(v["std"], f"{key}.std")
+        if std <= 0:
+            raise StudyError(f"{key}.std must be > 0, got {std}")
+        lo = _num(v["low"], f"{key}.low") if "low" in v else None
+        hi = _num(v["high"], f"{key}.high") if "high" in v else None
+        if lo is not None and hi is not None and not lo < hi:
+            raise StudyError(f"{key}: needs low < high, got low = {lo}, high = {hi}")
+        return Normal(mean, std, lo, hi)
+    if dist == "choice":
+        vals = v["values"]
+        if not isinstance(vals, list) or not vals:
+            raise StudyError(f"{key}.values must be a non-empty list, got {vals!r}")
+        w = v.get("weights")
+        if w is not None:
+            if not isinstance(w, list) or len(w) != len(vals):
+                raise StudyError(f"{key}.weights must be a list of {len(vals)} numbers")
+            w = tuple(_num(x, f"{key}.weights[{i}]") for i, x in enumerate(w))
+            if min(w) < 0 or sum(w) <= 0:
+                raise StudyError(f"{key}.weights must be >= 0 with a positive sum, got {w}")
+        return Choice(tuple(vals), w)
+    if dist == "integer":
+        lo, hi = _int(v["low"], f"{key}.low"), _int(v["high"], f"{key}.high")
+        if lo > hi:
+            raise StudyError(f"{key}: needs low <= high, got low = {lo}, high = {hi}")
+        return Integer(lo, hi)
+    return Seed()
+
+
+# --- the study -----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class WorstCaseSpec:
+    """``[worst_case]``: maximise ``max over joints of metric`` over a box, by CMA-ES.
+
+    Attributes
+    ----------
+    box : dict
+        Dotted key -> (low, high).
+    budget : int
+        Runs per grid cell.
+    metric : str
+        A per-joint metric (default ``max_error_over_bound``); its maximum over the joints is
+        maximised.
+    popsize : int or None
+        CMA-ES population (``None``: cma's default ``4 + 3 ln(dim)``).
+    sigma0 : float
+        Initial step size, in units of the box width.
+    seed : int
+        CMA-ES seed.
+    """
+
+    box: dict
+    budget: int
+    metric: str = "max_error_over_bound"
+    popsize: int | None = None
+    sigma0: float = 0.3
+    seed: int = 1
+
+
+@dataclass(frozen=True)
+class StudySpec:
+    """A parsed, checked study (see the module docstring).
+
+    ``grid`` maps an axis name to its values; a plain axis is a dotted key with values, a
+    compound axis (any name) has tables ``{dotted key: value}`` as values.
+    """
+
+    name: str
+    base: str
+    base_doc: dict
+    overrides: dict = field(default_factory=dict)
+    grid: dict = field(default_factory=dict)
+    random: dict = field(default_factory=dict)
+    samples: int = 1
+    seed: int = 0
+    worst_case: WorstCaseSpec | None = None
+    metrics: tuple = DEFAULT_METRICS
+    signals: tuple = ()
+    source: str | None = None
+
+    def to_dict(self) -> dict:
+        """The study as a JSON-able dict (the store keeps it; :func:`study_from_dict` reads
+        it back with the base scenario embedded)."""
+        d: dict[str, Any] = {"study": {"name": self.name, "base": self.base,
+                                       "metrics": list(self.metrics),
+                                       "signals": list(self.signals)},
+                             "base_scenario": self.base_doc}
+        if self.overrides:
+            d["set"] = dict(self.overrides)
+        if self.grid:
+            d["grid"] = {k: list(v) for k, v in self.grid.items()}
+        if self.random:
+            d["random"] = {"samples": self.samples, "seed": self.seed,
+                           **{k: dist.to_dict() for k, dist in self.random.items()}}
+        if self.worst_case is not None:
+            wc = self.worst_case
+            d["worst_case"] = {"budget": wc.budget, "metric": wc.metric, "sigma0": wc.sigma0,
+                               "seed": wc.seed, **{k: list(v) for k, v in wc.box.items()}}
+            if wc.popsize is not None:
+                d["worst_case"]["popsize"] = wc.popsize
+        return d
+
+    def fingerprint(self) -> str:
+        """A hash of the definition: a resumed study must have the same one."""
+        import hashlib
+
+        text = json.dumps(self.to_dict(), sort_keys=True, default=str)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def resolve_base(base: str, relative_to: Path | None = None) -> Path:
+    """The scenario file of ``study.base``: a path (relative to the study file, then to the
+    working folder), or the name of a shipped scenario (``scenarios/NAME.toml``)."""
+    p = Path(base)
+    candidates = []
+    if p.suffix.lower() in (".toml", ".json") or "/" in base or p.is_dir():
+        if not p.is_absolute() and relative_to is not None:
+            candidates.append(relative_to / p)
+        candidates.append(p)
+    else:
+        candidates += [SCENARIO_DIR / f"{base}.toml", SCENARIO_DIR / f"{base}.json"]
+    for c in candidates:
+        if c.exists():
+            return c
+    shipped = sorted(x.stem for x in SCENARIO_DIR.glob("*.toml"))
+    raise StudyError(f"study.base: no scenario {base!r} (not a file; shipped scenarios: "
+                     f"{', '.join(shipped)})")
+
+
+def _json_clean(obj):
+    """Plain JSON types (non-finite floats as "inf"/"-inf"/"nan" strings, as files hold)."""
+    if isinstance(obj, Mapping):
+        return {str(k): _json_clean(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_json_clean(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _json_clean(obj.tolist())
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, float | np.floating):
+        f = float(obj)
+        if math.isnan(f):
+            return "nan"
+        if math.isinf(f):
+            return "inf" if f > 0 else "-inf"
+        return f
+    return obj
+
+
+_KEY_RE = re.compile(r"^[A-Za-z_]\w*(\[\d+\])*(\.[A-Za-z_]\w*(\[\d+\])*)*$")
+
+
+def _dotted(key: str, where: str) -> str:
+    if not isinstance(key, str) or not _KEY_RE.match(key):
+        raise StudyError(f"{where}: {key!r} is not a dotted scenario key like "
+                         f"'plant.robot.payload' or 'plant.force.values[0][2]'")
+    return key
+
+
+def study_from_dict(d: Mapping, *, source: str | Path | None = None,
+                    base_doc: Mapping | None = None) -> StudySpec:
+    """Parse and check a study document.
+
+    Parameters
+    ----------
+    d : mapping
+        The parsed TOML (or :meth:`StudySpec.to_dict`, which embeds ``base_scenario``).
+    source : path, optional
+        The study file: ``study.base`` paths are relative to its folder; errors start with it.
+    base_doc : mapping, optional
+        The base scenario's dict, instead of reading ``study.base``.
+
+    Returns
+    -------
+    StudySpec
+
+    Raises
+    ------
+    StudyError
+        Naming the file and the key, for any bad entry; every point of the study is also built
+        and checked with :func:`ftoc.scenario.scenario_from_dict` before anything runs.
+    """
+    prefix = f"{source}: " if source is not None else ""
+    try:
+        return _parse(d, source, base_doc)
+    except StudyError as err:
+        raise StudyError(prefix + str(err)) from None
+    except ValueError as err:
+        raise StudyError(prefix + str(err)) from err
+
+
+def _parse(d: Mapping, source, base_doc) -> StudySpec:
+    from ftoc.scenario import read_document, scenario_from_dict
+
+    if not isinstance(d, Mapping):
+        raise StudyError("a study must be a table")
+    top = ("study", "set", "grid", "random", "worst_case", "base_scenario")
+    for key in d:
+        if key not in top:
+            hint = difflib.get_close_matches(str(key), list(top), n=1)
+            raise StudyError(f"unknown table '[{key}]'"
+                             + (f" (did you mean '[{hint[0]}]'?)" if hint else
+                                f" (expected: {', '.join(top[:5])})"))
+    st = d.get("study")
+    if not isinstance(st, Mapping):
+        raise StudyError("missing table '[study]' (with at least 'base')")
+    _check_keys(st, "study", ("name", "base", "metrics", "signals"))
+    if "base" not in st or not isinstance(st["base"], str):
+        raise StudyError("study.base must name a scenario (a path or a shipped name)")
+    base = st["base"]
+    src = Path(source) if source is not None else None
+    name = st.get("name", src.stem if src is not None else "study")
+    if not isinstance(name, str) or not name:
+        raise StudyError(f"study.name must be a non-empty string, got {name!r}")
+    if base_doc is None:
+        base_doc = d.get("base_scenario")
+    if base_doc is None:
+        path = resolve_base(base, src.parent if src is not None else None)
+        try:
+            raw = read_document(path)
+            sc = scenario_from_dict(raw, default_name=path.stem)
+        except ValueError as err:
+            raise StudyError(f"study.base = {base!r} ({path}): {err}") from None
+        base_doc = sc.to_dict()
+    base_doc = _json_clean(base_doc)
+
+    metrics = st.get("metrics", list(DEFAULT_METRICS))
+    allowed = PER_JOINT_METRICS + SCALAR_METRICS
+    if not isinstance(metrics, list) or not metrics:
+        raise StudyError(f"study.metrics must be a non-empty list of: {', '.join(allowed)}")
+    for i, m in enumerate(metrics):
+        if m not in allowed:
+            hint = difflib.get_close_matches(str(m), allowed, n=1)
+            raise StudyError(f"study.metrics[{i}]: unknown metric {m!r}"
+                             + (f" (did you mean {hint[0]!r}?)" if hint else
+                                f" (expected one of: {', '.join(allowed)})"))
+    signals = st.get("signals", [])
+    if signals is True:
+        signals = list(SIGNAL_NAMES)
+    elif signals is False:
+        signals = []
+    if not isinstance(signals, list):
+        raise StudyError("study.signals must be a list of signal names or true/false")
+    for i, s in enumerate(signals):
+        if s not in SIGNAL_NAMES:
+            raise StudyError(f"study.signals[{i}]: unknown signal {s!r} "
+                             f"(expected one of: {', '.join(SIGNAL_NAMES)})")
+
+    overrides = d.get("set", {})
+    if not isinstance(overrides, Mapping):
+        raise StudyError("[set] must be a table of dotted keys")
+    overrides = {_dotted(k, "[set]"): v for k, v in overrides.items()}
+
+    grid: dict[str, list] = {}
+    g = d.get("grid", {})
+    if not isinstance(g, Mapping):
+        raise StudyError("[grid] must be a table")
+    if "grid" in d and not g:
+        raise StudyError("[grid] is empty: give at least one axis, or remove the table")
+    for axis, values in g.items():
+        where = f"grid.{axis}" if "." not in axis else f"grid '{axis}'"
+        if not isinstance(values, list) or not values:
+            raise StudyError(f"{where} needs a non-empty list of values, got {values!r}")
+        if all(isinstance(v, Mapping) for v in values):
+            for i, entry in enumerate(values):
+                if not entry:
+                    raise StudyError(f"{where}[{i}] is an empty table")
+                for k in entry:
+                    _dotted(k, f"{where}[{i}]")
+        elif any(isinstance(v, Mapping) for v in values):
+            raise StudyError(f"{where}: mixes tables and plain values")
+        else:
+            _dotted(axis, "[grid]")
+        grid[axis] = list(values)
+
+    random: dict[str, Distribution] = {}
+    samples, seed = 1, 0
+    r = d.get("random")
+    if r is not None:
+        if not isinstance(r, Mapping):
+            raise StudyError("[random] must be a table")
+        if "samples" not in r:
+            raise StudyError("random.samples is required (points per grid cell)")
+        samples = _int(r["samples"], "random.samples", 1)
+        seed = _int(r.get("seed", 0), "random.seed", 0)
+        for k, v in r.items():
+            if k in ("samples", "seed"):
+                continue
+            if "." not in k:
+                _check_keys({k: v}, "random", ("samples", "seed"))
+            random[_dotted(k, "[random]")] = parse_distribution(v, f"random '{k}'")
+        if not random:
+            raise StudyError("[random] names no key: add e.g. "
+                             "\"plant.robot.payload\" = {dist = \"uniform\", low = 0, high = 1}")
+
+    wc = None
+    w = d.get("worst_case")
+    if w is not None:
+        if not isinstance(w, Mapping):
+            raise StudyError("[worst_case] must be a table")
+        reserved = ("budget", "metric", "popsize", "sigma0", "seed")
+        if "budget" not in w:
+            raise StudyError("worst_case.budget is required (runs per grid cell)")
+        budget = _int(w["budget"], "worst_case.budget")
+        if budget < 1:
+            raise StudyError(f"worst_case.budget must be >= 1 run, got {budget}")
+        metric = w.get("metric", "max_error_over_bound")
+        if metric not in PER_JOINT_METRICS:
+            raise StudyError(f"worst_case.metric must be one of {', '.join(PER_JOINT_METRICS)}"
+                             f", got {metric!r}")
+        popsize = w.get("popsize")
+        if popsize is not None:
+            popsize = _int(popsize, "worst_case.popsize", 2)
+        sigma0 = _num(w.get("sigma0", 0.3), "worst_case.sigma0")
+        if not 0 < sigma0 <= 1:
+            raise StudyError(f"worst_case.sigma0 must be in (0, 1] (box widths), got {sigma0}")
+        box = {}
+        for k, v in w.items():
+            if k in reserved:
+                continue
+            if "." not in k:
+                _check_keys({k: v}, "worst_case", reserved)
+            _dotted(k, "[worst_case]")
+            if not isinstance(v, list) or len(v) != 2:
+                raise StudyError(f"worst_case '{k}' must be [low, high], got {v!r}")
+            lo, hi = _num(v[0], f"worst_case '{k}'[0]"), _num(v[1], f"worst_case '{k}'[1]")
+            if not lo < hi:
+                raise StudyError(f"worst_case '{k}': needs low < high, got [{lo}, {hi}]")
+            box[k] = (lo, hi)
+        if not box:
+            raise StudyError("[worst_case] names no key: add e.g. "
+                             "\"plant.robot.payload\" = [0.0, 1.5]")
+        wc = WorstCaseSpec(box=box, budget=budget, metric=metric, popsize=popsize,
+                           sigma0=sigma0, seed=_int(w.get("seed", 1), "worst_case.seed", 0))
+
+    spec = StudySpec(name=name, base=base, base_doc=base_doc, overrides=overrides, grid=grid,
+                     random=random, samples=samples, seed=seed, worst_case=wc,
+                     metrics=tuple(metrics), signals=tuple(signals),
+                     source=str(source) if source is not None else None)
+    from ftoc.studies.points import check_study
+
+    check_study(spec)
+    return spec
+
+
+def load_study(path: str | Path) -> StudySpec:
+    """Read and check a study file (see :func:`study_from_dict`); errors start with its path.
+
+    Raises
+    ------
+    StudyError
+        Bad content, or the file is missing or not TOML.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise StudyError(f"{p}: no such study file")
+    try:
+        doc = tomllib.loads(p.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+        raise StudyError(f"{p}: not valid TOML: {err}") from None
+    return study_from_dict(doc, source=p)
