@@ -1,0 +1,492 @@
+"""Running a study on Dask ``distributed``, recording every point in the store.
+
+The default cluster is a :class:`distributed.LocalCluster` on 127.0.0.1: processes, one
+thread each, as many workers as cores (``workers``).  ``scheduler="tcp://host:port"`` uses
+an existing cluster (``dask scheduler`` / ``dask worker``); it must answer within
+:data:`CONNECT_TIMEOUT` seconds.  Each worker process imports ftoc and loads the compiled
+loop once (a warm-up run when it starts, :func:`warmup_plugin`), then runs points.
+
+The client keeps at most ``2 x threads`` points in flight and commits each finished point
+at once.  SIGINT/SIGTERM stop submitting, cancel what is in flight, close the client and the
+cluster (no process left) and raise :class:`StudyInterrupted`; the points that were in flight
+stay ``pending`` and ``resume=True`` runs them.  A worker that dies has its points rerun
+elsewhere by the scheduler; a point whose workers keep dying is recorded as ``error``.
+"""
+
+from __future__ import annotations
+
+import io
+import logging
+import math
+import os
+import signal
+import socket
+import threading
+import time
+import traceback
+import uuid
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ftoc.studies.points import Point, base_doc, cells, generate_points, n_points, point_doc
+from ftoc.studies.spec import DEFAULT_METRICS, StudyError, StudySpec, require
+from ftoc.studies.store import StudyStore, check_out_dir
+
+__all__ = ["run_point", "run_study", "StudyInterrupted", "RunSummary", "CONNECT_TIMEOUT",
+           "default_workers", "metric_value", "open_client"]
+
+#: seconds to wait for an external scheduler
+CONNECT_TIMEOUT = 10.0
+
+
+class StudyInterrupted(KeyboardInterrupt):
+    """The study was stopped by SIGINT or SIGTERM (``signum``); what finished is stored."""
+
+    def __init__(self, signum: int):
+        super().__init__(f"study interrupted by {signal.Signals(signum).name}")
+        self.signum = signum
+
+
+def default_workers() -> int:
+    """The number of cores this process may use."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+# --- the worker side -----------------------------------------------------------------------
+def run_point(doc: Mapping, metrics: Sequence[str] = DEFAULT_METRICS,
+              signals: Sequence[str] = ()) -> dict:
+    """Run one point's scenario and return its outcome (never raises for a bad run).
+
+    Parameters
+    ----------
+    doc : mapping
+        The scenario dict.
+    metrics : sequence of str
+        The metrics to keep (``controller``, ``status`` and ``status_code`` always are).
+    signals : sequence of str
+        Logged signals to return as an ``.npz`` blob.
+
+    Returns
+    -------
+    dict
+        ``status`` (``ok``, ``diverged`` or ``error``), ``status_code``, ``metrics`` (``None``
+        on error), ``error`` (message or ``None``), ``wall_time`` (the whole call, s),
+        ``loop_time`` (the simulation loop, s), ``worker`` (host:pid), ``signals`` (bytes or
+        ``None``).
+    """
+    from ftoc import simulate
+    from ftoc.scenario import scenario_from_dict
+
+    t0 = time.perf_counter()
+    worker = f"{socket.gethostname()}:{os.getpid()}"
+    try:
+        res = simulate(scenario_from_dict(doc), raise_on_failure=False)
+    except Exception as err:  # a point that raises is recorded, the study goes on
+        tb = traceback.format_exception_only(type(err), err)[-1].strip()
+        return {"status": "error", "status_code": None, "metrics": None, "error": tb,
+                "wall_time": time.perf_counter() - t0, "loop_time": None, "worker": worker,
+                "signals": None}
+    m = res.metrics
+    kept: dict[str, Any] = {"controller": m.get("controller"), "status": m.get("status"),
+                            "status_code": m.get("status_code")}
+    for name in metrics:
+        if name in m:
+            kept[name] = _plain(m[name])
+    if "failure" in m:
+        kept["failure"] = _plain(m["failure"])
+    ok = m.get("status_code") == 0
+    error = None
+    if not ok:
+        f = m.get("failure", {}) or {}
+        error = f"{m.get('status')} at t = {f.get('time')} s (step {f.get('step')})"
+    blob = None
+    if signals:
+        import numpy as np
+
+        buf = io.BytesIO()
+        np.savez_compressed(buf, **{s: np.asarray(res.signals[s]) for s in signals
+                                    if s in res.signals})
+        blob = buf.getvalue()
+    return {"status": "ok" if ok else "diverged", "status_code": m.get("status_code"),
+            "metrics": kept, "error": error, "wall_time": time.perf_counter() - t0,
+            "loop_time": _plain(m.get("wall_time_s")), "worker": worker, "signals": blob}
+
+
+def _plain(v):
+    import numpy as np
+
+    if isinstance(v, dict):
+        return {k: _plain(x) for k, x in v.items()}
+    if isinstance(v, list | tuple | np.ndarray):
+        return [_plain(x) for x in v]
+    if isinstance(v, np.integer):
+        return int(v)
+    if isinstance(v, np.floating):
+        return float(v)
+    return v
+
+
+def _tiny(doc: Mapping) -> dict:
+    from ftoc.studies.points import set_key
+
+    d = set_key(doc, "sim.duration", 10 * float(doc["sim"]["dt"]))
+    d = set_key(d, "sim.rms_window", [0.0, None])
+    return set_key(d, "sim.log_every", 1)
+
+
+def warmup_plugin(doc: Mapping):
+    """A ``WorkerPlugin`` that runs a 10-step version of ``doc`` when a worker starts (or
+    joins later), so that each worker loads the compiled loop once, before its first point."""
+    plugin = require("distributed.diagnostics.plugin", "ftoc study run")
+
+    class WarmUp(plugin.WorkerPlugin):
+        name = "ftoc-warmup"
+
+        def __init__(self, doc: Mapping):
+            self.doc = dict(doc)
+
+        def setup(self, worker=None) -> None:
+            run_point(self.doc, ())
+
+    return WarmUp(_tiny(doc))
+
+
+def metric_value(outcome: Mapping | None, metric: str) -> float:
+    """The worst-case score of an outcome: the largest ``metric`` over the joints
+    (``inf`` for a diverged run, ``nan`` for an error)."""
+    if outcome is None or outcome.get("status") == "error":
+        return math.nan
+    if outcome.get("status") != "ok":
+        return math.inf
+    vals = outcome["metrics"].get(metric)
+    if vals is None:
+        return math.nan
+    vals = [float(x) for x in (vals if isinstance(vals, list) else [vals])]
+    return max(vals) if vals else math.nan
+
+
+# --- the client side -----------------------------------------------------------------------
+@dataclass
+class RunSummary:
+    """What a call of :func:`run_study` did."""
+
+    out_dir: Path
+    total: int
+    ran: int
+    counts: dict
+    elapsed: float
+    workers: int
+    loop_time: float = 0.0
+    wall_time: float = 0.0
+    worst_case: dict = field(default_factory=dict)
+
+
+def open_client(workers: int | None = None, scheduler: str | None = None):
+    """A ``distributed.Client`` and the ``LocalCluster`` it owns (``None`` for an external
+    scheduler).
+
+    Raises
+    ------
+    StudyError
+        The scheduler does not answer within :data:`CONNECT_TIMEOUT` s, or ``workers`` < 1.
+    """
+    distributed = require("distributed", "ftoc study run")
+    if scheduler is not None:
+        addr = scheduler if "://" in scheduler else f"tcp://{scheduler}"
+        try:
+            client = distributed.Client(addr, timeout=CONNECT_TIMEOUT,
+                                        set_as_default=False)
+        except (OSError, TimeoutError, ValueError) as err:
+            raise StudyError(f"--scheduler {scheduler}: no Dask scheduler answered within "
+                             f"{CONNECT_TIMEOUT:g} s ({type(err).__name__}: {err}); start one "
+                             f"with 'dask scheduler' (docs/studies.md)") from None
+        return client, None
+    n = default_workers() if workers is None else int(workers)
+    if n < 1:
+        raise StudyError(f"--workers must be >= 1, got {n}")
+    cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                       host="127.0.0.1", dashboard_address=None,
+                                       silence_logs=logging.ERROR)
+    try:
+        client = distributed.Client(cluster, set_as_default=False)
+    except BaseException:
+        cluster.close()
+        raise
+    return client, cluster
+
+
+
+class _Signals:
+    """Turn SIGINT/SIGTERM into a flag while a study runs (main thread only)."""
+
+    def __init__(self):
+        self.signum: int | None = None
+        self._old: dict[int, Any] = {}
+
+    def __enter__(self) -> _Signals:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, frame) -> None:
+        self.signum = signum
+
+    def __exit__(self, *exc) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+
+class _Runner:
+    """Submit points, keep a bounded number in flight, commit each result."""
+
+    def __init__(self, client, store: StudyStore, spec: StudySpec, stop: _Signals,
+                 progress: Callable[[dict], None] | None, max_in_flight: int | None):
+        distributed = require("distributed")
+        self.distributed = distributed
+        self.client = client
+        self.store = store
+        self.spec = spec
+        self.stop = stop
+        self.progress = progress
+        self.max_in_flight = max_in_flight
+        self.base = base_doc(spec)
+        self.cell_docs: dict[int, dict] = {}
+        self.token = uuid.uuid4().hex[:8]
+        self.in_flight: dict[Any, int] = {}
+        self.done = 0
+        self.failed = 0
+        self.loop_time = 0.0
+        self.wall_time = 0.0
+        self._limit_at = 0.0
+        self._limit = 2
+
+    def limit(self) -> int:
+        if self.max_in_flight is not None:
+            return self.max_in_flight
+        now = time.monotonic()
+        if now > self._limit_at:
+            threads = sum(self.client.nthreads().values())
+            self._limit = max(2, 2 * threads)
+            self._limit_at = now + 2.0
+        return self._limit
+
+    def doc(self, cell: int, params: Mapping) -> dict:
+        if cell not in self.cell_docs:
+            cell_params = next(c.params for c in cells(self.spec) if c.index == cell)
+            self.cell_docs[cell] = point_doc(self.spec, cell_params, _base=self.base)
+        return point_doc(self.spec, params, _base=self.cell_docs[cell])
+
+    def submit(self, index: int, doc: Mapping) -> None:
+        fut = self.client.submit(run_point, doc, list(self.spec.metrics),
+                                 list(self.spec.signals), key=f"ftoc-{self.token}-{index}",
+                                 pure=False)
+        self.in_flight[fut] = index
+
+    def _check_stop(self) -> None:
+        if self.stop.signum is not None:
+            raise StudyInterrupted(self.stop.signum)
+
+    def wait_some(self) -> dict[int, dict]:
+        """Wait for at least one future; commit and return the finished outcomes."""
+        while True:
+            self._check_stop()
+            try:
+                res = self.distributed.wait(list(self.in_flight), timeout=0.5,
+                                            return_when="FIRST_COMPLETED")
+            except TimeoutError:
+                continue
+            if res.done:
+                break
+        out = {}
+        for fut in res.done:
+            index = self.in_flight.pop(fut)
+            try:
+                outcome = fut.result()
+            except Exception as err:  # KilledWorker after repeated deaths, cancellation
+                outcome = {"status": "error", "status_code": None, "metrics": None,
+                           "error": f"{type(err).__name__}: {err}", "wall_time": None,
+                           "loop_time": None, "worker": None, "signals": None}
+            self.store.record(index, outcome)
+            self.done += 1
+            self.failed += outcome["status"] != "ok"
+            self.loop_time += outcome.get("loop_time") or 0.0
+            self.wall_time += outcome.get("wall_time") or 0.0
+            out[index] = outcome
+        self.report()
+        return out
+
+    def report(self) -> None:
+        if self.progress is not None:
+            self.progress({"done": self.done, "failed": self.failed,
+                           "in_flight": len(self.in_flight)})
+
+    def run_all(self, todo: list[tuple[int, int, dict]]) -> dict[int, dict]:
+        """Run ``(index, cell, params)`` points; return their outcomes by index."""
+        out: dict[int, dict] = {}
+        it = iter(todo)
+        exhausted = False
+        while True:
+            while not exhausted and len(self.in_flight) < self.limit():
+                self._check_stop()
+                try:
+                    index, cell, params = next(it)
+                except StopIteration:
+                    exhausted = True
+                    break
+                self.submit(index, self.doc(cell, params))
+            if not self.in_flight:
+                return out
+            out.update(self.wait_some())
+
+
+def run_study(spec: StudySpec, out_dir: str | Path, *, workers: int | None = None,
+              scheduler: str | None = None, resume: bool = False,
+              progress: Callable[[dict], None] | None = None,
+              study_text: str | None = None, max_in_flight: int | None = None) -> RunSummary:
+    """Run every point of ``spec`` not yet in the store of ``out_dir``.
+
+    Parameters
+    ----------
+    spec : StudySpec
+        A checked study (:func:`ftoc.studies.load_study`).
+    out_dir : path
+        The output folder; ``study.sqlite`` is created there.
+    workers : int, optional
+        Workers of the local cluster (default: the number of cores).
+    scheduler : str, optional
+        Address of an existing Dask scheduler instead of a local cluster.
+    resume : bool
+        Continue the study already in ``out_dir`` (finished points are skipped).
+    progress : callable, optional
+        Called with ``{"total", "done", "failed", "in_flight", "skipped"}`` as points finish
+        (``"total"`` and ``"skipped"`` once first, with ``"start": True``).
+    study_text : str, optional
+        The study file's text, kept in the store.
+    max_in_flight : int, optional
+        Points submitted at a time (default: twice the cluster's threads).
+
+    Returns
+    -------
+    RunSummary
+
+    Raises
+    ------
+    StudyError
+        Bad output folder, unreachable scheduler, a store of another study.
+    StudyInterrupted
+        On SIGINT/SIGTERM, after the cluster is shut down.
+    """
+    out = Path(out_dir)
+    check_out_dir(out)
+    if resume is False and (out / "study.sqlite").exists():
+        StudyStore.open_for_run(out, spec, resume=False)  # raises the named error
+    t0 = time.perf_counter()
+    with _Signals() as stop:
+        client, cluster = open_client(workers, scheduler)
+        try:
+            store = StudyStore.open_for_run(out, spec, resume=resume, study_text=study_text)
+            try:
+                with client.as_current():
+                    return _run(spec, store, client, stop, progress, max_in_flight, t0, out)
+            finally:
+                store.close()
+        finally:
+            _shutdown(client, cluster)
+
+
+def _shutdown(client, cluster) -> None:
+    try:
+        client.close(timeout=10)
+    except Exception:  # noqa: BLE001 - closing is best effort; the cluster must still close
+        pass
+    if cluster is not None:
+        cluster.close(timeout=20)
+
+
+def _run(spec, store, client, stop, progress, max_in_flight, t0, out) -> RunSummary:
+    store.add_cells(cells(spec))
+    store.add_points(generate_points(spec))
+    client.register_plugin(warmup_plugin(base_doc(spec)), name="ftoc-warmup")
+    todo = [(i, p_cell, params) for (i, params), p_cell in _with_cells(store)]
+    total = n_points(spec) + (len(cells(spec)) * spec.worst_case.budget
+                              if spec.worst_case is not None else 0)
+    skipped = total - len(todo) - (_wc_pending(spec, store))
+    if progress is not None:
+        progress({"start": True, "total": total, "skipped": skipped, "done": 0, "failed": 0,
+                  "in_flight": 0})
+    runner = _Runner(client, store, spec, stop, progress, max_in_flight)
+    runner.run_all(todo)
+    wc = {}
+    if spec.worst_case is not None:
+        wc = _worst_case(spec, store, runner)
+    nthreads = sum(client.nthreads().values())
+    return RunSummary(out_dir=out, total=total, ran=runner.done, counts=store.counts(),
+                      elapsed=time.perf_counter() - t0, workers=nthreads,
+                      loop_time=runner.loop_time, wall_time=runner.wall_time, worst_case=wc)
+
+
+def _with_cells(store: StudyStore):
+    rows = store.conn.execute("SELECT idx, cell, params FROM points WHERE status = 'pending' "
+                              "AND phase != 'worst_case' ORDER BY idx").fetchall()
+    import json
+
+    return [((i, json.loads(p)), c) for i, c, p in rows]
+
+
+def _wc_pending(spec: StudySpec, store: StudyStore) -> int:
+    if spec.worst_case is None:
+        return 0
+    done = store.conn.execute("SELECT COUNT(*) FROM points WHERE phase = 'worst_case' AND "
+                              "status != 'pending'").fetchone()[0]
+    return len(cells(spec)) * spec.worst_case.budget - done
+
+
+def _worst_case(spec: StudySpec, store: StudyStore, runner: _Runner) -> dict:
+    """CMA-ES per grid cell, all cells' populations in parallel; replays stored results."""
+    import json
+
+    from ftoc.studies.search import CmaSearch
+
+    wc = spec.worst_case
+    first = n_points(spec)
+    searches = {c.index: CmaSearch(wc.box, wc.budget, sigma0=wc.sigma0, popsize=wc.popsize,
+                                   seed=wc.seed) for c in cells(spec)}
+    cell_params = {c.index: c.params for c in cells(spec)}
+    while any(not s.done for s in searches.values()):
+        asked: dict[int, list[tuple[int, dict]]] = {}
+        todo = []
+        for ci, s in searches.items():
+            if s.done:
+                continue
+            pts = []
+            for k, x in enumerate(s.ask()):
+                index = first + ci * wc.budget + s.used + k
+                params = {**cell_params[ci], **x}
+                pts.append((index, params))
+                row = store.get(index)
+                if row is None:
+                    store.add_points([Point(index=index, phase="worst_case", cell=ci,
+                                            params=params, sample=s.used + k)])
+                elif row["status"] != "pending":
+                    if json.dumps(row["params"]) != json.dumps(json.loads(
+                            json.dumps(params))):
+                        raise StudyError(f"{store.path}: stored worst-case point {index} has "
+                                         f"other parameters than this run's search")
+                    continue
+                todo.append((index, ci, params))
+            asked[ci] = pts
+        runner.run_all(todo)
+        for ci, pts in asked.items():
+            values = [metric_value(store.get(i), wc.metric) for i, _ in pts]
+            searches[ci].tell([0.0 if math.isnan(v) else v for v in values])
+    out = {}
+    for ci, s in searches.items():
+        r = s.result()
+        out[ci] = {"x": r.x, "value": r.value}
+    return out
