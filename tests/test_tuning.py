@@ -1,12 +1,15 @@
 """Tuning: the optimum found is no worse than a grid over the same interval."""
 
+import json
+
 import numpy as np
 import pytest
 
 from ftoc import SimConfig
-from ftoc.batch import sweep
 from ftoc.paper import reproduction_scenario
-from ftoc.tuning import tune
+from ftoc.studies.points import set_key
+from ftoc.studies.spec import json_clean
+from ftoc.tuning import _run_point, tune
 
 
 @pytest.fixture(scope="module")
@@ -19,8 +22,10 @@ def noisy():
 def test_tune_beats_grid(noisy):
     res = tune(noisy, {"controller.observer.gamma": (50.0, 3000.0)})
     assert 50.0 <= res.point["controller.observer.gamma"] <= 3000.0
-    grid = sweep(noisy, {"controller.observer.gamma": list(np.geomspace(50.0, 3000.0, 7))})
-    best_grid = min(max(m["rms"]) for m in grid.metrics)
+    base = json.loads(json.dumps(json_clean(noisy.to_dict())))
+    grid = [_run_point(set_key(base, "controller.observer.gamma", float(g)))
+            for g in np.geomspace(50.0, 3000.0, 7)]
+    best_grid = min(max(m["rms"]) for m in grid)
     assert res.value <= best_grid * 1.02
     assert res.value == max(res.metrics["rms"])
     assert res.evaluations == len(res.history) <= 45

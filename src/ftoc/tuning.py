@@ -4,7 +4,7 @@
     best = tune(scenario, {"controller.observer.gamma": (50.0, 3000.0)})
     best.point, best.value, best.metrics
 
-Parameters are dotted scenario keys (as :mod:`ftoc.batch` uses them) with an interval
+Parameters are dotted scenario keys (as :mod:`ftoc.studies` uses them) with an interval
 ``(low, high)``, both > 0; the search runs in log space (gains and bandwidths span decades).
 The objective is a function of a run's metrics (default: the largest per-joint RMS); a point
 whose run leaves the bounds (``require_inside``) or stops on numerical trouble is infeasible
@@ -22,9 +22,20 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import minimize, minimize_scalar
 
-from ftoc.batch import _run_point, set_key
 from ftoc.config import Scenario
-from ftoc.result import _clean
+from ftoc.studies.execute import run_point
+from ftoc.studies.points import set_key
+from ftoc.studies.spec import json_clean as _clean
+
+
+def _run_point(doc: dict) -> dict:
+    """Run one scenario dict (:func:`ftoc.studies.execute.run_point`); its metrics."""
+    out = run_point(doc, metrics=("rms", "violation_time", "max_error_over_bound",
+                                  "max_abs_error", "peak_u", "saturation_fraction"))
+    if out["status"] == "error":
+        raise ValueError(f"tune: a run raised: {out['error']}")
+    return out["metrics"]
+
 
 OBJECTIVES: dict[str, Callable[[dict], float]] = {
     "max_rms": lambda m: max(m["rms"]),

@@ -9,7 +9,8 @@
     ftoc plot RUN_DIR [--out DIR] [--svg]
     ftoc compare RUN_DIR RUN_DIR ... --out FIG [--label TEXT ...] [--svg]
     ftoc export RUN_DIR --format parquet|csv|netcdf [--out FILE] [--long]
-    ftoc sweep SCENARIO --set KEY=[V1,...] --out DIR [--workers N]
+    ftoc study run|show|export|plot ...   (ftoc.studies.cli, docs/studies.md)
+    ftoc sweep SCENARIO --set KEY=[V1,...] --out DIR [--workers N]   (a grid study)
     ftoc reproduce --out DIR [--svg]
     ftoc warmup
 
@@ -32,7 +33,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from ftoc.cli import compare, export, plot, reproduce, scenarios, simulate, sweep, warmup
+from ftoc.cli import compare, export, plot, reproduce, scenarios, simulate, warmup
 from ftoc.cli.common import (
     EXIT_INPUT,
     EXIT_OK,
@@ -43,12 +44,13 @@ from ftoc.cli.common import (
     format_metrics,
     missing_extra_message,
 )
+from ftoc.studies import cli as studies_cli
 
 __all__ = ["EXIT_INPUT", "EXIT_OK", "EXIT_SIMULATION", "EXIT_USAGE", "build_parser",
            "format_metrics", "main"]
 
 #: the command modules, in the order of ``ftoc --help``
-COMMANDS = (simulate, scenarios, plot, compare, export, sweep, reproduce, warmup)
+COMMANDS = (simulate, scenarios, plot, compare, export, studies_cli, reproduce, warmup)
 
 
 def build_parser() -> argparse.ArgumentParser:

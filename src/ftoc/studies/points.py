@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from ftoc.studies.spec import StudyError, StudySpec, _json_clean
+from ftoc.studies.spec import StudyError, StudySpec, json_clean
 
 __all__ = ["set_key", "get_key", "apply_params", "Point", "Cell", "cells", "point_rng",
            "generate_points", "point_doc", "check_study", "n_points"]
@@ -143,7 +143,7 @@ def _switch_controller(doc: Mapping, kind: Any) -> dict:
     if ctrl is None:
         sc = scenario_from_dict(doc)
         new = controller_for(kind, sc.controller, n=sc.robot.n)
-        ctrl = _json_clean(sc.with_(controller=new).to_dict()["controller"])
+        ctrl = json_clean(sc.with_(controller=new).to_dict()["controller"])
         if len(_SWITCH_CACHE) > 64:
             _SWITCH_CACHE.clear()
         _SWITCH_CACHE[key] = ctrl
@@ -228,7 +228,7 @@ def point_rng(seed: int, sample: int) -> np.random.Generator:
 def draw(spec: StudySpec, sample: int) -> dict:
     """The ``[random]`` values of sample ``sample`` (key order of the file)."""
     rng = point_rng(spec.seed, sample)
-    return {k: _json_clean(dist.sample(rng)) for k, dist in spec.random.items()}
+    return {k: json_clean(dist.sample(rng)) for k, dist in spec.random.items()}
 
 
 def base_doc(spec: StudySpec) -> dict:

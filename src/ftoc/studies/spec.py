@@ -47,7 +47,7 @@ import numpy as np
 __all__ = ["StudyError", "MissingDependency", "require", "Distribution", "Uniform",
            "LogUniform", "Normal", "Choice", "Integer", "Seed", "WorstCaseSpec", "StudySpec",
            "load_study", "study_from_dict", "resolve_base", "DEFAULT_METRICS",
-           "PER_JOINT_METRICS", "SCALAR_METRICS", "SIGNAL_NAMES", "SCENARIO_DIR"]
+           "PER_JOINT_METRICS", "SCALAR_METRICS", "SIGNAL_NAMES", "SCENARIO_DIR", "json_clean"]
 
 #: per-joint metrics of a run that a study can record (one value per joint)
 PER_JOINT_METRICS = ("rms", "rms_deg", "max_abs_error", "violation_time",
@@ -363,14 +363,14 @@ def resolve_base(base: str, relative_to: Path | None = None) -> Path:
                      f"{', '.join(shipped)})")
 
 
-def _json_clean(obj):
+def json_clean(obj):
     """Plain JSON types (non-finite floats as "inf"/"-inf"/"nan" strings, as files hold)."""
     if isinstance(obj, Mapping):
-        return {str(k): _json_clean(v) for k, v in obj.items()}
+        return {str(k): json_clean(v) for k, v in obj.items()}
     if isinstance(obj, list | tuple):
-        return [_json_clean(v) for v in obj]
+        return [json_clean(v) for v in obj]
     if isinstance(obj, np.ndarray):
-        return _json_clean(obj.tolist())
+        return json_clean(obj.tolist())
     if isinstance(obj, np.integer):
         return int(obj)
     if isinstance(obj, float | np.floating):
@@ -458,7 +458,7 @@ def _parse(d: Mapping, source, base_doc) -> StudySpec:
         except ValueError as err:
             raise StudyError(f"study.base = {base!r} ({path}): {err}") from None
         base_doc = sc.to_dict()
-    base_doc = _json_clean(base_doc)
+    base_doc = json_clean(base_doc)
 
     metrics = st.get("metrics", list(DEFAULT_METRICS))
     allowed = PER_JOINT_METRICS + SCALAR_METRICS

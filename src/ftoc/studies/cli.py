@@ -1,0 +1,202 @@
+"""The ``ftoc study`` commands (and the ``ftoc sweep`` alias), self-contained.
+
+::
+
+    ftoc study run STUDY.toml --out DIR [--workers N | --scheduler ADDR] [--resume]
+    ftoc study show DIR
+    ftoc study export DIR [--to DEST]
+    ftoc study plot DIR [--to DEST]
+    ftoc sweep SCENARIO --set KEY=[V1,...] [--set ...] --out DIR [--workers N]
+
+Wire into a CLI with ``register(subparsers)``: each command sets ``func`` (taking the parsed
+arguments, returning the exit status).  Bad input raises :class:`ValueError` (the CLI's
+exit 1), a missing optional dependency prints the ``pip install 'ftoc[studies]'`` hint
+(exit 1), SIGINT/SIGTERM end the run with status 128 + signal number after the cluster is
+shut down.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+__all__ = ["register", "cmd_run", "cmd_show", "cmd_export", "cmd_plot", "cmd_sweep"]
+
+
+def _guard(func):
+    """Map a missing dependency and an interruption to an exit status."""
+
+    def run(args) -> int:
+        from ftoc.studies.execute import StudyInterrupted
+        from ftoc.studies.spec import MissingDependency
+
+        try:
+            return func(args)
+        except MissingDependency as err:
+            print(f"ftoc: error: {err}", file=sys.stderr)
+            return 1
+        except StudyInterrupted as err:
+            print(f"ftoc: {err}; finished points are stored, run again with --resume",
+                  file=sys.stderr)
+            return 128 + err.signum
+
+    run.__doc__ = func.__doc__
+    return run
+
+
+def _run_spec(spec, args, study_text: str | None) -> int:
+    from ftoc.studies.execute import run_study
+    from ftoc.studies.progress import StudyProgress
+    from ftoc.studies.report import format_report, open_store
+
+    prog = StudyProgress(live=False if args.quiet else None)
+    try:
+        summary = run_study(spec, args.out, workers=args.workers, scheduler=args.scheduler,
+                            resume=args.resume, progress=prog, study_text=study_text)
+    finally:
+        prog.close()
+    rate = summary.ran / summary.elapsed if summary.elapsed > 0 else float("nan")
+    print(f"ran {summary.ran} points on {summary.workers} worker threads in "
+          f"{summary.elapsed:.1f} s ({rate:.2f} points/s); store: "
+          f"{Path(args.out) / 'study.sqlite'}")
+    with open_store(args.out) as store:
+        print(format_report(store, Path(args.out) / "worst"))
+    return 0
+
+
+@_guard
+def cmd_run(args) -> int:
+    """``ftoc study run``."""
+    from ftoc.studies.spec import load_study
+
+    spec = load_study(args.study)
+    return _run_spec(spec, args, Path(args.study).read_text(encoding="utf-8"))
+
+
+@_guard
+def cmd_show(args) -> int:
+    """``ftoc study show``: the report; the worst points go to DIR/worst/."""
+    from ftoc.studies.report import format_report, open_store
+
+    with open_store(args.dir) as store:
+        print(format_report(store, Path(args.dir) / "worst"))
+    return 0
+
+
+@_guard
+def cmd_export(args) -> int:
+    """``ftoc study export``: points.parquet and points.csv."""
+    from ftoc.studies.report import export
+
+    for p in export(args.dir, args.to):
+        print(f"wrote {p}")
+    return 0
+
+
+@_guard
+def cmd_plot(args) -> int:
+    """``ftoc study plot``: ECDF and scatter plots (PNG and PDF)."""
+    from ftoc.studies.plot import plot_study
+
+    for p in plot_study(args.dir, args.to):
+        print(f"wrote {p}")
+    return 0
+
+
+def _parse_set(text: str) -> tuple[str, list]:
+    key, sep, values = text.partition("=")
+    if not sep or not key.strip():
+        raise argparse.ArgumentTypeError(f"--set takes KEY=[V1, V2, ...], got {text!r}")
+    try:
+        vals = json.loads(values)
+    except json.JSONDecodeError:
+        raise argparse.ArgumentTypeError(f"--set {key}: the values must be a JSON list, e.g. "
+                                         f"[100, 500], got {values!r}") from None
+    if not isinstance(vals, list) or not vals:
+        raise argparse.ArgumentTypeError(f"--set {key}: the values must be a non-empty JSON "
+                                         f"list, got {values!r}")
+    return key.strip(), vals
+
+
+@_guard
+def cmd_sweep(args) -> int:
+    """``ftoc sweep``: a grid study over ``--set`` values of one scenario."""
+    from ftoc.studies.spec import study_from_dict
+
+    doc = {"study": {"name": Path(args.scenario).stem, "base": str(Path(args.scenario))},
+           "grid": dict(args.set)}
+    spec = study_from_dict(doc)
+    return _run_spec(spec, args, None)
+
+
+def _workers(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {n}")
+    return n
+
+
+def _cluster_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder (study.sqlite)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=_workers, metavar="N",
+                   help="workers of the local Dask cluster (default: the number of cores)")
+    g.add_argument("--scheduler", metavar="ADDR",
+                   help="address of a running Dask scheduler (tcp://HOST:PORT) instead")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the study in DIR: finished points are skipped")
+    p.add_argument("--quiet", action="store_true",
+                   help="plain progress lines even on a terminal")
+
+
+def register(subparsers) -> None:
+    """Add ``study`` (``run``, ``show``, ``export``, ``plot``) and ``sweep`` to a CLI."""
+    st = subparsers.add_parser(
+        "study", help="Monte Carlo, grid and worst-case studies on Dask (docs/studies.md)",
+        description="Run a study file on a Dask cluster and report on its store.")
+    sub = st.add_subparsers(dest="study_command", required=True, metavar="STUDY_COMMAND")
+
+    r = sub.add_parser("run", help="run a study file",
+                       description="Run every point of STUDY.toml, each committed to "
+                       "DIR/study.sqlite as it finishes; then print the report.")
+    r.add_argument("study", metavar="STUDY.toml", help="study file (docs/studies.md)")
+    _cluster_options(r)
+    r.set_defaults(func=cmd_run)
+
+    s = sub.add_parser("show", help="print a study's report",
+                       description="Per cell and controller: probability of holding the "
+                       "bounds (Wilson 95 %), quantiles of RMS and max |e|/bound, peak torque, "
+                       "saturation; the worst points written to DIR/worst/*.toml.")
+    s.add_argument("dir", metavar="DIR", help="the study's output folder")
+    s.set_defaults(func=cmd_show)
+
+    e = sub.add_parser("export", help="write points.parquet and points.csv",
+                       description="One row per point, one column per parameter, metric "
+                       "and joint.")
+    e.add_argument("dir", metavar="DIR", help="the study's output folder")
+    e.add_argument("--to", metavar="DEST", help="folder to write to (default DIR)")
+    e.set_defaults(func=cmd_export)
+
+    pl = sub.add_parser("plot", help="ECDF and scatter plots (PNG and PDF)",
+                        description="ECDF of max |e|/bound per cell and controller; "
+                        "max |e|/bound against each random key.")
+    pl.add_argument("dir", metavar="DIR", help="the study's output folder")
+    pl.add_argument("--to", metavar="DEST", help="folder to write to (default DIR)")
+    pl.set_defaults(func=cmd_plot)
+
+    w = subparsers.add_parser(
+        "sweep", help="run a scenario over a grid of values (a grid study)",
+        description="A grid study: run SCENARIO at every combination of the --set values "
+        "(dotted keys of docs/scenarios.md, e.g. plant.force.values[0][2]) on Dask, stored "
+        "in DIR/study.sqlite; 'ftoc study show/export/plot DIR' read it.")
+    w.add_argument("scenario", metavar="SCENARIO", help="scenario file (.toml or .json)")
+    w.add_argument("--set", action="append", required=True, type=_parse_set,
+                   metavar="KEY=[V1,...]", help="a key and its values as a JSON list; repeat "
+                   "for a grid")
+    _cluster_options(w)
+    w.set_defaults(func=cmd_sweep)
