@@ -59,7 +59,7 @@ def default_workers() -> int:
 
 # --- the worker side -----------------------------------------------------------------------
 def run_point(doc: Mapping, metrics: Sequence[str] = DEFAULT_METRICS,
-              signals: Sequence[str] = ()) -> dict:
+              signals: Sequence[str] = (), window: Sequence | None = None) -> dict:
     """Run one point's scenario and return its outcome (never raises for a bad run).
 
     Parameters
@@ -70,6 +70,9 @@ def run_point(doc: Mapping, metrics: Sequence[str] = DEFAULT_METRICS,
         The metrics to keep (``controller``, ``status`` and ``status_code`` always are).
     signals : sequence of str
         Logged signals to return as an ``.npz`` blob.
+    window : (start, end or None), optional
+        Also compute ``window_max_error_over_bound`` (per joint, the largest ``e / eu`` or
+        ``e / el`` over the logged samples with ``start <= t <= end``).
 
     Returns
     -------
@@ -99,6 +102,8 @@ def run_point(doc: Mapping, metrics: Sequence[str] = DEFAULT_METRICS,
             kept[name] = _plain(m[name])
     if "failure" in m:
         kept["failure"] = _plain(m["failure"])
+    if window is not None and "window_max_error_over_bound" in metrics:
+        kept["window_max_error_over_bound"] = _window_ratio(res.signals, window)
     ok = m.get("status_code") == 0
     error = None
     if not ok:
@@ -115,6 +120,19 @@ def run_point(doc: Mapping, metrics: Sequence[str] = DEFAULT_METRICS,
     return {"status": "ok" if ok else "diverged", "status_code": m.get("status_code"),
             "metrics": kept, "error": error, "wall_time": time.perf_counter() - t0,
             "loop_time": _plain(m.get("wall_time_s")), "worker": worker, "signals": blob}
+
+
+def _window_ratio(sig: Mapping, window: Sequence) -> list[float]:
+    import numpy as np
+
+    t, e, lo, hi = (np.asarray(sig[k]) for k in ("t", "e", "el", "eu"))
+    t1 = np.inf if len(window) < 2 or window[1] is None else window[1]
+    sel = (t >= window[0]) & (t <= t1) & np.all(np.isfinite(e), axis=1)
+    if not sel.any():
+        return [float("nan")] * e.shape[1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(e[sel] >= 0, e[sel] / hi[sel], e[sel] / lo[sel])
+    return [float(v) for v in ratio.max(axis=0)]
 
 
 def _plain(v):
@@ -284,8 +302,8 @@ class _Runner:
 
     def submit(self, index: int, doc: Mapping) -> None:
         fut = self.client.submit(run_point, doc, list(self.spec.metrics),
-                                 list(self.spec.signals), key=f"ftoc-{self.token}-{index}",
-                                 pure=False)
+                                 list(self.spec.signals), self.spec.window,
+                                 key=f"ftoc-{self.token}-{index}", pure=False)
         self.in_flight[fut] = index
 
     def _check_stop(self) -> None:

@@ -146,14 +146,17 @@ def _score(r: dict) -> float:
     if r["status"] != "ok":
         return -math.inf
     m = r["metrics"]
+    if "window_max_error_over_bound" in m:
+        return max(m["window_max_error_over_bound"])
     if "max_error_over_bound" in m:
         return max(m["max_error_over_bound"])
     return max(m.get("rms", [-math.inf]))
 
 
 def worst_point(store: StudyStore, cell: int | None = None) -> dict | None:
-    """The row with the largest max |e|/bound (a diverged run first), of a cell or of all,
-    among every finished point including the worst-case search."""
+    """The row with the largest max |e|/bound (over ``study.window`` if the study has one; a
+    diverged run first), of a cell or of all, among every finished point including the
+    worst-case search."""
     rows = [r for r in store.rows() if r["status"] in ("ok", "diverged")
             and (cell is None or r["cell"] == cell)]
     if not rows:
@@ -213,6 +216,8 @@ def format_report(store: StudyStore, worst_dir: str | Path | None = None) -> str
         lines.append(f"  {'quantile 50 / 95 / max':<28}" + "".join(
             f" {'joint ' + str(j + 1):>29}" for j in range(n_joints)))
         for name, label in (("rms", "rms (rad)"), ("max_error_over_bound", "max |e|/bound"),
+                            ("window_max_error_over_bound",
+                             f"max |e|/bound {_window_text(spec.window)}"),
                             ("peak_u", "peak |u| (N.m)"),
                             ("saturation_fraction", "saturated fraction")):
             if not any(name in (r["metrics"] or {}) for r in g.rows):
@@ -242,6 +247,12 @@ def format_report(store: StudyStore, worst_dir: str | Path | None = None) -> str
                      + (f"; search best {_f(best_wc, 4)}" if best_wc is not None else "")
                      + f"; {_params_text(row['params'], cells[ci]['axes'])}{where}")
     return "\n".join(lines)
+
+
+def _window_text(window) -> str:
+    if not window:
+        return ""
+    return f"t>={window[0]:g}" + (f",<={window[1]:g}" if window[1] is not None else "")
 
 
 def _params_text(params: dict, axes: dict) -> str:

@@ -7,6 +7,7 @@ A study file is a TOML document (``docs/studies.md``)::
     base = "paper_reproduction"      # a shipped scenario by name, or a path
     metrics = ["rms", "max_error_over_bound"]   # optional; default: DEFAULT_METRICS
     signals = ["e", "u_sat"]         # optional; logged signals stored per point
+    window = [15.0]                  # optional; adds window_max_error_over_bound (t >= 15 s)
 
     [set]                            # fixed overrides of the base scenario
     "sim.duration" = 2.0
@@ -51,7 +52,10 @@ __all__ = ["StudyError", "MissingDependency", "require", "Distribution", "Unifor
 
 #: per-joint metrics of a run that a study can record (one value per joint)
 PER_JOINT_METRICS = ("rms", "rms_deg", "max_abs_error", "violation_time",
-                     "max_error_over_bound", "peak_u", "saturation_fraction")
+                     "max_error_over_bound", "peak_u", "saturation_fraction",
+                     "window_max_error_over_bound")
+#: computed by the study from the logged signals over ``study.window`` (needs the window)
+WINDOW_METRIC = "window_max_error_over_bound"
 #: scalar metrics that a study can record
 SCALAR_METRICS = ("guarded_fraction", "guarded_evaluations", "controller_evaluations", "steps")
 #: recorded when ``study.metrics`` is not given
@@ -312,6 +316,7 @@ class StudySpec:
     worst_case: WorstCaseSpec | None = None
     metrics: tuple = DEFAULT_METRICS
     signals: tuple = ()
+    window: tuple | None = None
     source: str | None = None
 
     def to_dict(self) -> dict:
@@ -319,7 +324,9 @@ class StudySpec:
         it back with the base scenario embedded)."""
         d: dict[str, Any] = {"study": {"name": self.name, "base": self.base,
                                        "metrics": list(self.metrics),
-                                       "signals": list(self.signals)},
+                                       "signals": list(self.signals),
+                                       **({"window": [w for w in self.window if w is not None]}
+                                          if self.window else {})},
                              "base_scenario": self.base_doc}
         if self.overrides:
             d["set"] = dict(self.overrides)
@@ -440,7 +447,7 @@ def _parse(d: Mapping, source, base_doc) -> StudySpec:
     st = d.get("study")
     if not isinstance(st, Mapping):
         raise StudyError("missing table '[study]' (with at least 'base')")
-    _check_keys(st, "study", ("name", "base", "metrics", "signals"))
+    _check_keys(st, "study", ("name", "base", "metrics", "signals", "window"))
     if "base" not in st or not isinstance(st["base"], str):
         raise StudyError("study.base must name a scenario (a path or a shipped name)")
     base = st["base"]
@@ -470,6 +477,20 @@ def _parse(d: Mapping, source, base_doc) -> StudySpec:
             raise StudyError(f"study.metrics[{i}]: unknown metric {m!r}"
                              + (f" (did you mean {hint[0]!r}?)" if hint else
                                 f" (expected one of: {', '.join(allowed)})"))
+    window = None
+    if "window" in st:
+        w = st["window"]
+        if not isinstance(w, list) or len(w) not in (1, 2):
+            raise StudyError(f"study.window must be [start] or [start, end] in s, got {w!r}")
+        t0 = _num(w[0], "study.window[0]")
+        t1 = _num(w[1], "study.window[1]") if len(w) == 2 else None
+        if t0 < 0 or (t1 is not None and not t0 < t1):
+            raise StudyError(f"study.window needs 0 <= start < end, got {w!r}")
+        window = (t0, t1)
+        if WINDOW_METRIC not in metrics:
+            metrics = [*metrics, WINDOW_METRIC]
+    elif WINDOW_METRIC in metrics:
+        raise StudyError(f"study.metrics: {WINDOW_METRIC!r} needs study.window = [start, end]")
     signals = st.get("signals", [])
     if signals is True:
         signals = list(SIGNAL_NAMES)
@@ -541,6 +562,8 @@ def _parse(d: Mapping, source, base_doc) -> StudySpec:
         if budget < 1:
             raise StudyError(f"worst_case.budget must be >= 1 run, got {budget}")
         metric = w.get("metric", "max_error_over_bound")
+        if metric == WINDOW_METRIC and window is None:
+            raise StudyError(f"worst_case.metric = {metric!r} needs study.window")
         if metric not in PER_JOINT_METRICS:
             raise StudyError(f"worst_case.metric must be one of {', '.join(PER_JOINT_METRICS)}"
                              f", got {metric!r}")
@@ -571,7 +594,7 @@ def _parse(d: Mapping, source, base_doc) -> StudySpec:
 
     spec = StudySpec(name=name, base=base, base_doc=base_doc, overrides=overrides, grid=grid,
                      random=random, samples=samples, seed=seed, worst_case=wc,
-                     metrics=tuple(metrics), signals=tuple(signals),
+                     metrics=tuple(metrics), signals=tuple(signals), window=window,
                      source=str(source) if source is not None else None)
     from ftoc.studies.points import check_study
 
