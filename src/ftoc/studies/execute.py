@@ -38,7 +38,7 @@ __all__ = ["run_point", "run_study", "StudyInterrupted", "RunSummary", "CONNECT_
            "default_workers", "metric_value", "open_client"]
 
 #: seconds to wait for an external scheduler
-CONNECT_TIMEOUT = 10.0
+CONNECT_TIMEOUT = 8.0
 
 
 class StudyInterrupted(KeyboardInterrupt):

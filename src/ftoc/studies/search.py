@@ -1,7 +1,8 @@
 """Worst-case search: CMA-ES (the ``cma`` package) maximising a metric over a box.
 
-The search runs in the unit cube (each key scaled to its ``[low, high]``), with ``cma``'s
-bound handling, a fixed seed and an ask/tell interface (:class:`CmaSearch`), so that a study
+The search runs in the unit cube (each key scaled to its ``[low, high]``; a sample outside
+is evaluated at the nearest point of the cube, with a tiny penalty, so that a maximum on a
+face, common for physical parameters, is reached exactly), a fixed seed and an ask/tell interface (:class:`CmaSearch`), so that a study
 can evaluate a whole population in parallel and replay a search on ``--resume``: the same seed
 asks for the same points, whose stored results are then reused.
 """
@@ -20,6 +21,9 @@ __all__ = ["CmaSearch", "maximize", "SearchResult", "FAIL_VALUE"]
 
 #: the score of a run that diverged (worse than any finite metric value)
 FAIL_VALUE = 1e6
+#: weight of the squared distance outside the unit box (a sample outside is evaluated at the
+#: nearest point of the box, so that the search reaches the box's faces exactly)
+PENALTY = 1e-9
 
 
 @dataclass
@@ -58,8 +62,7 @@ class CmaSearch:
         self.hi = np.array([box[k][1] for k in self.keys], dtype=float)
         self.budget = int(budget)
         self.used = 0
-        opts = {"bounds": [0.0, 1.0], "seed": int(seed) + 1, "verbose": -9,
-                "CMA_active": True}
+        opts = {"seed": int(seed) + 1, "verbose": -9, "CMA_active": True}
         if popsize is not None:
             opts["popsize"] = int(popsize)
         dim = len(self.keys)
@@ -102,7 +105,8 @@ class CmaSearch:
                 self.best = (p, float(v))
         self.used += len(values)
         if len(values) == len(self._asked):
-            self.es.tell(self._asked, [-_score(v) for v in values])
+            self.es.tell(self._asked, [-_score(v) + PENALTY * _outside(x)
+                                       for x, v in zip(xs, values, strict=True)])
         self._asked = None
 
     def result(self) -> SearchResult:
@@ -110,6 +114,11 @@ class CmaSearch:
         if self.best is None:
             raise StudyError("the search has not evaluated any point")
         return SearchResult(x=self.best[0], value=self.best[1], history=list(self.history))
+
+
+def _outside(x) -> float:
+    u = np.asarray(x, dtype=float)
+    return float(np.sum((u - np.clip(u, 0.0, 1.0)) ** 2))
 
 
 def _score(v: float) -> float:

@@ -344,10 +344,13 @@ class StudySpec:
         return d
 
     def fingerprint(self) -> str:
-        """A hash of the definition: a resumed study must have the same one."""
+        """A hash of what determines the points and their records (not the name, nor how
+        the base scenario was named: its content counts): a resumed study must match."""
         import hashlib
 
-        text = json.dumps(self.to_dict(), sort_keys=True, default=str)
+        d = self.to_dict()
+        d["study"] = {k: v for k, v in d["study"].items() if k not in ("name", "base")}
+        text = json.dumps(d, sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 

@@ -1,0 +1,485 @@
+"""Studies: parsing with named errors, deterministic points, statistics against independent
+oracles, the SQLite store, and real Dask clusters (LocalCluster; dask scheduler + workers)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ftoc import simulate
+from ftoc.scenario import controller_for, load_scenario, scenario_from_dict
+from ftoc.studies import StudyError, generate_points, study_from_dict
+from ftoc.studies.points import cells, point_doc, point_rng, set_key
+from ftoc.studies.report import open_store, quantiles, wilson, worst_point, write_worst
+
+ROOT = Path(__file__).resolve().parents[1]
+SRC = ROOT / "src"
+BIN = Path(sys.executable).parent
+
+
+def _study(**tables) -> dict:
+    d = {"study": {"base": "paper_reproduction", "metrics": ["rms", "violation_time",
+                                                             "max_error_over_bound", "peak_u",
+                                                             "saturation_fraction"]},
+         "set": {"sim.duration": 0.5, "plant.force.times": [0.2], "sim.log_every": 50}}
+    d.update(tables)
+    return d
+
+
+SMALL = _study(grid={"controller.type": ["bc", "proposed"]},
+               random={"samples": 5, "seed": 11,
+                       "plant.robot.payload": {"dist": "uniform", "low": 0.0, "high": 1.5},
+                       "plant.force.values[0][2]": {"dist": "uniform", "low": 50, "high": 200},
+                       "plant.noise.seed": {"dist": "seed"}})
+
+
+def _metrics(out_dir) -> dict[int, str]:
+    with open_store(out_dir) as st:
+        return {r["idx"]: json.dumps(r["metrics"]) for r in st.rows()
+                if r["status"] != "pending"}
+
+
+# --- parsing and points --------------------------------------------------------------------
+@pytest.mark.parametrize("tables, match", [
+    ({"grid": {}}, r"\[grid\] is empty"),
+    ({"grid": {"controller.tpye": ["bc"]}}, r"unknown key 'controller.tpye'"),
+    ({"grid": {"plant.robot.payload": []}}, r"needs a non-empty list"),
+    ({"random": {"samples": 2, "plant.robot.payload": {"dist": "uniform", "low": 2, "high": 1}}},
+     r"random 'plant.robot.payload': needs low < high"),
+    ({"random": {"samples": 2, "plant.robot.payload": {"dist": "loguniform", "low": 0,
+                                                       "high": 1}}}, r"0 < low"),
+    ({"random": {"samples": 2, "plant.robot.payload": {"dist": "normal", "mean": 0,
+                                                       "std": -1}}}, r"std must be > 0"),
+    ({"random": {"samples": 2, "plant.robot.payload": {"dist": "gauss"}}}, r"dist must be one"),
+    ({"random": {"samples": 2, "plant.robot.payloda": {"dist": "uniform", "low": 0,
+                                                       "high": 1}}},
+     r"unknown key 'plant.robot.payloda'"),
+    ({"random": {"samples": 2, "plant.force.values[3][2]": {"dist": "uniform", "low": 0,
+                                                            "high": 1}}}, r"index \[3\]"),
+    ({"random": {"samples": 0, "plant.robot.payload": {"dist": "seed"}}}, r"random.samples"),
+    ({"random": {"samples": 2, "plant.robot.payload": {"dist": "uniform", "low": -5.0,
+                                                       "high": -1.0}}}, r"payload"),
+    ({"worst_case": {"budget": 0, "plant.robot.payload": [0, 1]}}, r"budget must be >= 1"),
+    ({"worst_case": {"budget": 3, "plant.robot.payload": [1, 0]}}, r"low < high"),
+    ({"grdi": {}}, r"unknown table '\[grdi\]'"),
+])
+def test_bad_study_named_errors(tables, match):
+    with pytest.raises(StudyError, match=match) as info:
+        study_from_dict(_study(**tables), source="bad.toml")
+    assert str(info.value).startswith("bad.toml: ")
+
+
+def test_bad_study_files(tmp_path):
+    from ftoc.studies import load_study
+
+    with pytest.raises(StudyError, match="no such study file"):
+        load_study(tmp_path / "none.toml")
+    f = tmp_path / "s.toml"
+    f.write_text("[study]\nbase = 'nope'\n")
+    with pytest.raises(StudyError, match=r"s.toml: study.base: no scenario 'nope'"):
+        load_study(f)
+    f.write_text("[study]\nbase = 'paper_reproduction'\nmetrics = ['rsm']\n")
+    with pytest.raises(StudyError, match=r"study.metrics\[0\]: unknown metric 'rsm'"):
+        load_study(f)
+
+
+def test_points_deterministic_from_seed_sequence():
+    spec = study_from_dict(SMALL)
+    pts = list(generate_points(spec))
+    assert [p.index for p in pts] == list(range(10))
+    keys = list(spec.random)
+    for p in pts:  # oracle: numpy directly, sample j of each cell from SeedSequence(seed, (j,))
+        rng = np.random.default_rng(np.random.SeedSequence(11, spawn_key=(p.sample,)))
+        want = [rng.uniform(0.0, 1.5), rng.uniform(50, 200), int(rng.integers(0, 2**31))]
+        assert [p.params[k] for k in keys] == want
+    # same draws whatever the order in which points are asked for, and across cells
+    assert pts[3].params["plant.robot.payload"] == pts[8].params["plant.robot.payload"]
+    again = study_from_dict(SMALL)
+    assert [p.params for p in generate_points(again)] == [p.params for p in pts]
+    other = study_from_dict({**SMALL, "random": {**SMALL["random"], "seed": 12}})
+    assert next(generate_points(other)).params != pts[0].params
+    assert point_rng(11, 3).random() == point_rng(11, 3).random()
+
+
+def test_controller_type_axis_keeps_shared_gains():
+    d = _study(set={"controller.K21": 33.0}, grid={"controller.type": ["fbcst", "bc"]})
+    spec = study_from_dict(d)
+    c_fb, c_bc = cells(spec)
+    doc = point_doc(spec, c_fb.params)
+    assert doc["controller"]["type"] == "fbcst" and doc["controller"]["K21"] == 33.0
+    base = load_scenario(ROOT / "scenarios" / "paper_reproduction.toml")
+    sc = scenario_from_dict(set_key(base.to_dict(), "controller.K21", 33.0))
+
+    def ctrl(s):
+        return json.dumps(s.to_dict()["controller"])
+
+    for cell in (c_fb, c_bc):  # as `ftoc simulate --controller` switches it
+        want = sc.with_(controller=controller_for(cell.params["controller.type"],
+                                                  sc.controller, 3))
+        assert ctrl(scenario_from_dict(point_doc(spec, cell.params))) == ctrl(want)
+
+
+def test_set_key_index_paths():
+    d = {"plant": {"force": {"values": [[0.0, 0.0, 100.0]]}}}
+    out = set_key(d, "plant.force.values[0][2]", 150.0)
+    assert out["plant"]["force"]["values"] == [[0.0, 0.0, 150.0]]
+    assert d["plant"]["force"]["values"][0][2] == 100.0
+    with pytest.raises(ValueError, match=r"index \[1\]"):
+        set_key(d, "plant.force.values[1][2]", 1.0)
+    with pytest.raises(ValueError, match="unknown key 'plant.forse'"):
+        set_key(d, "plant.forse.values", 1.0)
+
+
+# --- statistics: independent oracles ------------------------------------------------------
+@pytest.mark.parametrize("k, n", [(0, 10), (3, 10), (10, 10), (187, 200), (1, 1), (50, 51)])
+def test_wilson_against_scipy_quadratic(k, n):
+    from scipy.stats import norm
+
+    z = norm.ppf(0.975)
+    # the Wilson bounds are the roots of |p_hat - p| = z sqrt(p (1 - p) / n)
+    a, b, c = 1 + z * z / n, -(2 * k / n + z * z / n), (k / n) ** 2
+    roots = np.sort(np.roots([a, b, c]).real)
+    lo, hi = wilson(k, n)
+    assert lo == pytest.approx(max(0.0, roots[0]), abs=1e-12)
+    assert hi == pytest.approx(min(1.0, roots[1]), abs=1e-12)
+    assert all(math.isnan(v) for v in wilson(0, 0))
+
+
+def test_quantiles_against_numpy():
+    x = np.random.default_rng(0).lognormal(size=101).tolist() + [math.inf, math.nan]
+    got = quantiles(x, (0.5, 0.95, 1.0))
+    finite = np.asarray(x[:101])
+    assert got == [np.percentile(finite, 50), np.percentile(finite, 95), finite.max()]
+    assert all(math.isnan(v) for v in quantiles([]))
+
+
+def test_cma_finds_known_maximum():
+    from ftoc.studies.search import maximize
+
+    def f(p):  # maximum 3 at (0.7, -1.3, 2.0)
+        return 3 - (p["a"] - 0.7) ** 2 - 2 * (p["b"] + 1.3) ** 2 - 0.5 * (p["c"] - 2.0) ** 2
+
+    res = maximize(f, {"a": (-2, 2), "b": (-3, 1), "c": (0, 4)}, 300, seed=3)
+    assert res.value == pytest.approx(3.0, abs=1e-4)
+    assert res.x["a"] == pytest.approx(0.7, abs=0.02)
+    assert res.x["b"] == pytest.approx(-1.3, abs=0.02)
+    assert len(res.history) == 300
+    edge = maximize(lambda p: p["x"], {"x": (0.0, 1.5)}, 30, seed=1)  # on the boundary
+    assert edge.value > 1.49
+
+
+# --- output folder and scheduler errors ----------------------------------------------------
+def test_bad_output_folder_and_unreachable_scheduler(tmp_path):
+    from ftoc.studies.execute import run_study
+
+    spec = study_from_dict(SMALL)
+    f = tmp_path / "afile"
+    f.write_text("x")
+    with pytest.raises(StudyError, match="is a file"):
+        run_study(spec, f, workers=1)
+    with pytest.raises(StudyError, match="not writable"):
+        run_study(spec, f / "sub", workers=1)
+    with socket.socket() as s:  # a free port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    t0 = time.monotonic()
+    with pytest.raises(StudyError, match=rf"--scheduler 127.0.0.1:{port}: no Dask scheduler"):
+        run_study(spec, tmp_path / "out", scheduler=f"127.0.0.1:{port}")
+    assert time.monotonic() - t0 < 12.0
+    assert not (tmp_path / "out" / "study.sqlite").exists()
+
+
+# --- real clusters -------------------------------------------------------------------------
+def _direct(spec) -> dict[int, dict]:
+    """Oracle: every point run with ``simulate`` one by one, in this process."""
+    out = {}
+    for p in generate_points(spec):
+        m = simulate(scenario_from_dict(point_doc(spec, p.params)), raise_on_failure=False).metrics
+        out[p.index] = {k: m[k] for k in spec.metrics}
+    return out
+
+
+def _assert_identical(out_dir, oracle, *, complete=True):
+    with open_store(out_dir) as st:
+        rows = [r for r in st.rows() if r["status"] != "pending"]
+    if complete:
+        assert len(rows) == len(oracle)
+    for r in rows:
+        for k, v in oracle[r["idx"]].items():
+            assert r["metrics"][k] == v, (r["idx"], k)  # bit-identical floats
+    return rows
+
+
+def _session_procs(sid: int) -> list[int]:
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                stat = (d / "stat").read_text()
+            except OSError:
+                continue
+            fields = stat[stat.rindex(")") + 2:].split()
+            if int(fields[3]) == sid and fields[0] != "Z":
+                out.append(int(d.name))
+    return out
+
+
+def _env() -> dict:
+    return {**os.environ, "PYTHONPATH": str(SRC) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+
+
+@pytest.fixture(scope="module")
+def small():
+    spec = study_from_dict(SMALL)
+    return spec, _direct(spec)
+
+
+@pytest.mark.parametrize("workers", [2, 1])
+def test_local_cluster_identical_to_simulate(small, workers, tmp_path):
+    from ftoc.studies.execute import run_study
+
+    spec, oracle = small
+    summary = run_study(spec, tmp_path, workers=workers)
+    assert summary.counts == {"ok": 10} and summary.workers == workers
+    rows = _assert_identical(tmp_path, oracle)
+    assert all(r["attempts"] == 1 for r in rows)
+    # a resume of a finished study runs nothing and changes nothing
+    before = _metrics(tmp_path)
+    assert run_study(spec, tmp_path, workers=1, resume=True).ran == 0
+    assert _metrics(tmp_path) == before
+    with pytest.raises(StudyError, match="already exists: pass --resume"):
+        run_study(spec, tmp_path, workers=1)
+    other = study_from_dict({**SMALL, "random": {**SMALL["random"], "seed": 5}})
+    with pytest.raises(StudyError, match="different study definition"):
+        run_study(other, tmp_path, workers=1, resume=True)
+
+
+def test_faults_recorded_per_point(tmp_path):
+    from ftoc.studies.execute import run_study
+
+    d = _study(set={"sim.duration": 0.05, "plant.saturation": "inf", "sim.log_every": 10,
+                    "sim.rms_window": [0.0, None], "controller.type": "bc",
+                    "plant.noise.power": 0.0},
+               grid={"case": [
+                   {"label": "good", "sim.timing": "sampled", "sim.sample_period": 1e-4},
+                   {"label": "diverges", "sim.timing": "sampled", "sim.sample_period": 5e-3},
+                   {"label": "raises", "initial.q0": [1.2, 0.4, 0.5]}]})
+    spec = study_from_dict(d)
+    run_study(spec, tmp_path, workers=1)
+    with open_store(tmp_path) as st:
+        rows = st.rows()
+    assert [r["status"] for r in rows] == ["ok", "diverged", "error"]
+    assert rows[1]["status_code"] != 0 and "t =" in rows[1]["error"]
+    assert rows[2]["metrics"] is None and "outside its bounds" in rows[2]["error"]
+
+
+@pytest.fixture
+def external_cluster(tmp_path):
+    """A ``dask scheduler`` and two ``dask worker`` processes (no nanny) on 127.0.0.1."""
+    sf = tmp_path / "scheduler.json"
+    procs = [subprocess.Popen([str(BIN / "dask"), "scheduler", "--host", "127.0.0.1",
+                               "--port", "0", "--no-dashboard", "--scheduler-file", str(sf)],
+                              env=_env(), start_new_session=True, stderr=subprocess.DEVNULL)]
+    t0 = time.monotonic()
+    while not sf.exists() and time.monotonic() - t0 < 30:
+        time.sleep(0.1)
+    for name in ("wa", "wb"):
+        procs.append(subprocess.Popen(
+            [str(BIN / "dask"), "worker", "--scheduler-file", str(sf), "--nthreads", "1",
+             "--no-nanny", "--host", "127.0.0.1", "--no-dashboard", "--name", name],
+            env=_env(), start_new_session=True, stderr=subprocess.DEVNULL))
+    addr = json.loads(sf.read_text())["address"]
+    from distributed import Client
+
+    with Client(addr, timeout=30) as c:
+        c.wait_for_workers(2, timeout=60)
+    yield addr, procs
+    for p in procs:
+        if p.poll() is None:
+            p.terminate()
+    for p in procs:
+        try:
+            p.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            p.kill()
+
+
+def test_external_scheduler_and_killed_worker(external_cluster, tmp_path):
+    import threading
+
+    from ftoc.studies.execute import run_study
+
+    addr, procs = external_cluster
+    d = _study(set={"sim.duration": 2.0, "plant.force.times": [1.0], "sim.log_every": 50},
+               random={"samples": 24, "seed": 3,
+                       "plant.robot.payload": {"dist": "uniform", "low": 0.0, "high": 1.5},
+                       "plant.noise.seed": {"dist": "seed"}})
+    spec = study_from_dict(d)
+    oracle = _direct(spec)
+    box: dict = {}
+    th = threading.Thread(target=lambda: box.update(s=run_study(spec, tmp_path,
+                                                                scheduler=addr)))
+    th.start()
+    db = tmp_path / "study.sqlite"
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 60:
+        if db.exists():
+            with open_store(tmp_path) as st:
+                if st.counts().get("ok", 0) >= 4:
+                    break
+        time.sleep(0.02)
+    procs[1].send_signal(signal.SIGKILL)  # worker "wa" dies with points in flight
+    th.join(timeout=120)
+    assert not th.is_alive() and box["s"].counts == {"ok": 24}
+    assert procs[1].wait(timeout=5) == -signal.SIGKILL
+    rows = _assert_identical(tmp_path, oracle)
+    assert len({r["worker"] for r in rows}) == 2  # both workers ran points
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM,
+                                 pytest.param(signal.SIGINT, marks=pytest.mark.slow)])
+def test_signal_then_resume_identical(sig, tmp_path):
+    from ftoc.studies.execute import run_study
+
+    d = _study(set={"sim.duration": 2.0, "plant.force.times": [1.0], "sim.log_every": 50},
+               random={"samples": 30, "seed": 9,
+                       "plant.fault.factor": {"dist": "uniform", "low": 0.5, "high": 1.0},
+                       "plant.noise.seed": {"dist": "seed"}})
+    f = tmp_path / "s.toml"
+    from ftoc.studies.spec import SCENARIO_DIR
+
+    spec = study_from_dict(d)
+    toml_lines = ["[study]", f"base = '{SCENARIO_DIR / 'paper_reproduction.toml'}'",
+                  f"metrics = {json.dumps(d['study']['metrics'])}", "[set]"]
+    toml_lines += [f'"{k}" = {json.dumps(v)}' for k, v in d["set"].items()]
+    toml_lines += ["[random]", "samples = 30", "seed = 9",
+                   '"plant.fault.factor" = {dist = "uniform", low = 0.5, high = 1.0}',
+                   '"plant.noise.seed" = {dist = "seed"}']
+    f.write_text("\n".join(toml_lines) + "\n")
+    from ftoc.studies import load_study
+
+    spec = load_study(f)
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-c", "import sys; from ftoc.cli import main; "
+                             "sys.exit(main())", "study", "run", str(f), "--out", str(out),
+                             "--workers", "2", "--quiet"], env=_env(), start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    t0 = time.monotonic()
+    done = 0
+    while time.monotonic() - t0 < 90 and proc.poll() is None:
+        if (out / "study.sqlite").exists():
+            try:
+                with open_store(out) as st:
+                    done = st.counts().get("ok", 0)
+            except Exception:  # noqa: BLE001 - the file may be being created
+                done = 0
+            if done >= 3:
+                break
+        time.sleep(0.02)
+    assert proc.poll() is None, proc.stderr.read().decode()
+    proc.send_signal(sig)
+    err = proc.communicate(timeout=60)[1].decode()
+    assert proc.returncode == 128 + sig, err
+    assert "--resume" in err
+    time.sleep(0.5)
+    assert _session_procs(proc.pid) == []  # no worker, nanny or scheduler left behind
+    with open_store(out) as st:
+        stored = st.counts()
+    assert 3 <= stored.get("ok", 0) < 30 and stored["ok"] + stored["pending"] == 30
+    oracle = _direct(spec)
+    _assert_identical(out, oracle, complete=False)
+    summary = run_study(spec, out, workers=1, resume=True)
+    assert summary.ran == stored["pending"]
+    rows = _assert_identical(out, oracle)
+    assert all(r["attempts"] == 1 for r in rows)  # nothing committed was run again
+
+
+def test_cli_run_show_export_plot_and_worst_case(tmp_path, capsys):
+    import pandas as pd
+
+    from ftoc.cli import main
+    from ftoc.studies.execute import run_point
+
+    f = tmp_path / "wc.toml"
+    f.write_text("""
+[study]
+base = "paper_reproduction"
+window = [1.0]                 # after the force
+[set]
+"sim.duration" = 2.0
+"plant.force.times" = [1.0]
+"sim.log_every" = 20
+[random]
+samples = 3
+seed = 1
+"plant.robot.payload" = {dist = "uniform", low = 0.0, high = 1.5}
+[worst_case]
+budget = 18
+metric = "window_max_error_over_bound"
+"plant.robot.payload" = [0.0, 1.5]
+""")
+    out = tmp_path / "out"
+    assert main(["study", "run", str(f), "--out", str(out), "--workers", "2", "--quiet"]) == 0
+    text = capsys.readouterr().out
+    assert "inside the bounds: 3/3" in text and "Wilson 95 %" in text
+    # the search's maximum on the payload axis is at least a grid's over the same interval
+    spec = study_from_dict(json.loads(open_store(out).meta("study")))
+    grid = [max(run_point(point_doc(spec, {"plant.robot.payload": m}), spec.metrics, (),
+                          spec.window)["metrics"]["window_max_error_over_bound"])
+            for m in np.linspace(0.0, 1.5, 4)]
+    with open_store(out) as st:
+        wc = [max(r["metrics"]["window_max_error_over_bound"]) for r in st.rows()
+              if r["phase"] == "worst_case"]
+        assert len(wc) == 18 and max(wc) >= max(grid)
+        row = worst_point(st)
+        assert row["phase"] == "worst_case"
+    assert main(["study", "show", str(out)]) == 0
+    assert "worst point of cell 0" in capsys.readouterr().out
+    # the worst point's TOML reproduces its metrics exactly with simulate
+    res = simulate(load_scenario(out / "worst" / "worst_cell0.toml"), raise_on_failure=False)
+    for k in ("rms", "max_error_over_bound", "peak_u", "violation_time"):
+        assert res.metrics[k] == row["metrics"][k]
+    assert main(["study", "export", str(out)]) == 0
+    df = pd.read_parquet(out / "points.parquet")
+    csv = pd.read_csv(out / "points.csv")
+    assert len(df) == len(csv) == 21
+    assert {"plant.robot.payload", "rms_1", "rms_3", "max_error_over_bound_2", "status",
+            "window_max_error_over_bound_3", "cell_label"} <= set(df.columns)
+    assert df["rms_2"].tolist() == pytest.approx(csv["rms_2"].tolist(), rel=1e-15)
+    assert main(["study", "plot", str(out)]) == 0
+    for name in ("ecdf.png", "ecdf.pdf", "scatter.png", "scatter.pdf"):
+        assert (out / name).stat().st_size > 0
+    assert main(["study", "show", str(tmp_path / "nothing")]) == 1
+
+
+def test_sweep_alias_is_a_grid_study(tmp_path, capsys):
+    from ftoc.cli import main
+
+    sc = tmp_path / "sc.toml"
+    from ftoc.scenario import scenario_to_toml
+
+    doc = point_doc(study_from_dict(_study()), {"controller.type": "fbcst"})
+    sc.write_text(scenario_to_toml(doc))
+    out = tmp_path / "out"
+    assert main(["sweep", str(sc), "--set", "controller.K21=[30.0, 60.0]", "--out", str(out),
+                 "--workers", "1", "--quiet"]) == 0
+    assert "controller.K21=30.0" in capsys.readouterr().out
+    with open_store(out) as st:
+        assert [r["params"] for r in st.rows()] == [{"controller.K21": 30.0},
+                                                    {"controller.K21": 60.0}]
+    with pytest.raises(SystemExit):
+        main(["sweep", str(sc), "--set", "controller.K21=30", "--out", str(tmp_path / "o2")])
+    assert main(["sweep", str(sc), "--set", "controller.K2l=[1.0]", "--out",
+                 str(tmp_path / "o3")]) == 1
+    assert "unknown key 'controller.K2l'" in capsys.readouterr().err
+    assert not (tmp_path / "o3").exists()
