@@ -20,7 +20,7 @@ from ftoc import simulate
 from ftoc.scenario import controller_for, load_scenario, scenario_from_dict
 from ftoc.studies import StudyError, generate_points, study_from_dict
 from ftoc.studies.points import cells, point_doc, point_rng, set_key
-from ftoc.studies.report import open_store, quantiles, wilson, worst_point, write_worst
+from ftoc.studies.report import open_store, quantiles, wilson, worst_point
 
 ROOT = Path(__file__).resolve().parents[1]
 SRC = ROOT / "src"

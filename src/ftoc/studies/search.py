@@ -2,9 +2,10 @@
 
 The search runs in the unit cube (each key scaled to its ``[low, high]``; a sample outside
 is evaluated at the nearest point of the cube, with a tiny penalty, so that a maximum on a
-face, common for physical parameters, is reached exactly), a fixed seed and an ask/tell interface (:class:`CmaSearch`), so that a study
-can evaluate a whole population in parallel and replay a search on ``--resume``: the same seed
-asks for the same points, whose stored results are then reused.
+face, common for physical parameters, is reached exactly), a fixed seed and an ask/tell
+interface (:class:`CmaSearch`), so that a study can evaluate a whole population in parallel
+and replay a search on ``--resume``: the same seed asks for the same points, whose stored
+results are then reused.
 """
 
 from __future__ import annotations
