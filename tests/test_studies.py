@@ -178,6 +178,25 @@ def test_cma_finds_known_maximum():
     assert edge.value > 1.49
 
 
+def test_missing_dependency_and_plain_progress(capsys):
+    import io
+
+    from ftoc.studies import MissingDependency, require
+    from ftoc.studies.progress import StudyProgress
+
+    with pytest.raises(MissingDependency, match=r"pip install 'ftoc\[studies\]'"):
+        require("no_such_module_for_ftoc")
+    buf = io.StringIO()  # not a terminal: plain lines
+    p = StudyProgress(stream=buf, every=0.0)
+    p({"start": True, "total": 4, "skipped": 1, "done": 0, "failed": 0, "in_flight": 0})
+    p({"done": 1, "failed": 1, "in_flight": 2})
+    p({"done": 3, "failed": 1, "in_flight": 0})
+    lines = buf.getvalue().splitlines()
+    assert lines[0] == "[study] 3 points to run (1 of 4 already stored)"
+    assert lines[1].startswith("[study] 1/3 done (1 already stored), 1 failed, 2 in flight")
+    assert "ETA" in lines[-1] and lines[-1].startswith("[study] 3/3 done")
+
+
 # --- output folder and scheduler errors ----------------------------------------------------
 def test_bad_output_folder_and_unreachable_scheduler(tmp_path):
     from ftoc.studies.execute import run_study
@@ -274,11 +293,16 @@ def test_faults_recorded_per_point(tmp_path):
                    {"label": "good", "sim.timing": "sampled", "sim.sample_period": 1e-4},
                    {"label": "diverges", "sim.timing": "sampled", "sim.sample_period": 5e-3},
                    {"label": "raises", "initial.q0": [1.2, 0.4, 0.5]}]})
+    d["study"]["signals"] = ["t", "e"]
     spec = study_from_dict(d)
     run_study(spec, tmp_path, workers=1)
     with open_store(tmp_path) as st:
-        rows = st.rows()
+        rows = st.rows(signals=True)
     assert [r["status"] for r in rows] == ["ok", "diverged", "error"]
+    import io
+
+    sig = np.load(io.BytesIO(rows[0]["signals"]))
+    assert sig["e"].shape == (51, 3) and sig["t"][-1] == pytest.approx(0.05)
     assert rows[1]["status_code"] != 0 and "t =" in rows[1]["error"]
     assert rows[2]["metrics"] is None and "outside its bounds" in rows[2]["error"]
 
