@@ -457,7 +457,8 @@ metric = "window_max_error_over_bound"
     text = capsys.readouterr().out
     assert "inside the bounds: 3/3" in text and "Wilson 95 %" in text
     # the search's maximum on the payload axis is at least a grid's over the same interval
-    spec = study_from_dict(json.loads(open_store(out).meta("study")))
+    with open_store(out) as st:
+        spec = st.spec()
     grid = [max(run_point(point_doc(spec, {"plant.robot.payload": m}), spec.metrics, (),
                           spec.window)["metrics"]["window_max_error_over_bound"])
             for m in np.linspace(0.0, 1.5, 4)]
@@ -484,6 +485,14 @@ metric = "window_max_error_over_bound"
     for name in ("ecdf.png", "ecdf.pdf", "scatter.png", "scatter.pdf"):
         assert (out / name).stat().st_size > 0
     assert main(["study", "show", str(tmp_path / "nothing")]) == 1
+    # resume replays the seeded search: runs lost mid-search are rerun at the same points
+    before = _metrics(out)
+    with open_store(out) as st:
+        st.conn.execute("UPDATE points SET status = 'pending', metrics = NULL WHERE idx >= 15")
+    from ftoc.studies.execute import run_study
+
+    assert run_study(spec, out, workers=1, resume=True).ran == 6
+    assert _metrics(out) == before
 
 
 def test_sweep_alias_is_a_grid_study(tmp_path, capsys):
