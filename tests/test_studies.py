@@ -214,7 +214,7 @@ def test_bad_output_folder_and_unreachable_scheduler(tmp_path):
     t0 = time.monotonic()
     with pytest.raises(StudyError, match=rf"--scheduler 127.0.0.1:{port}: no Dask scheduler"):
         run_study(spec, tmp_path / "out", scheduler=f"127.0.0.1:{port}")
-    assert time.monotonic() - t0 < 12.0
+    assert time.monotonic() - t0 < 10.0
     assert not (tmp_path / "out" / "study.sqlite").exists()
 
 

@@ -46,17 +46,27 @@ def _guard(func):
     return run
 
 
-def _run_spec(spec, args, study_text: str | None) -> int:
-    from ftoc.studies.execute import run_study
+def _run_spec(load, args) -> int:
+    """Connect to ``--scheduler`` first (a clear error within seconds), then ``load()`` the
+    study (which checks every point) and run it."""
+    from ftoc.studies.execute import open_client, run_study
     from ftoc.studies.progress import StudyProgress
     from ftoc.studies.report import format_report, open_store
 
-    prog = StudyProgress(live=False if args.quiet else None)
+    client = None
+    if args.scheduler is not None:
+        client, _ = open_client(scheduler=args.scheduler)
     try:
-        summary = run_study(spec, args.out, workers=args.workers, scheduler=args.scheduler,
-                            resume=args.resume, progress=prog, study_text=study_text)
+        spec, study_text = load()
+        prog = StudyProgress(live=False if args.quiet else None)
+        try:
+            summary = run_study(spec, args.out, workers=args.workers, resume=args.resume,
+                                progress=prog, study_text=study_text, client=client)
+        finally:
+            prog.close()
     finally:
-        prog.close()
+        if client is not None:
+            client.close(timeout=10)
     rate = summary.ran / summary.elapsed if summary.elapsed > 0 else float("nan")
     print(f"ran {summary.ran} points on {summary.workers} worker threads in "
           f"{summary.elapsed:.1f} s ({rate:.2f} points/s); store: "
@@ -71,8 +81,8 @@ def cmd_run(args) -> int:
     """``ftoc study run``."""
     from ftoc.studies.spec import load_study
 
-    spec = load_study(args.study)
-    return _run_spec(spec, args, Path(args.study).read_text(encoding="utf-8"))
+    return _run_spec(lambda: (load_study(args.study),
+                              Path(args.study).read_text(encoding="utf-8")), args)
 
 
 @_guard
@@ -127,8 +137,7 @@ def cmd_sweep(args) -> int:
 
     doc = {"study": {"name": Path(args.scenario).stem, "base": str(Path(args.scenario))},
            "grid": dict(args.set)}
-    spec = study_from_dict(doc)
-    return _run_spec(spec, args, None)
+    return _run_spec(lambda: (study_from_dict(doc), None), args)
 
 
 def _workers(text: str) -> int:

@@ -3,8 +3,9 @@
 The default cluster is a :class:`distributed.LocalCluster` on 127.0.0.1: processes, one
 thread each, as many workers as cores (``workers``).  ``scheduler="tcp://host:port"`` uses
 an existing cluster (``dask scheduler`` / ``dask worker``); it must answer within
-:data:`CONNECT_TIMEOUT` seconds.  Each worker process imports ftoc and loads the compiled
-loop once (a warm-up run when it starts, :func:`warmup_plugin`), then runs points.
+:data:`CONNECT_TIMEOUT` seconds (a refused connection fails at once).  Each worker process
+imports ftoc and loads the compiled loop once (a warm-up run when it starts,
+:func:`warmup_plugin`), then runs points.
 
 The client keeps at most ``2 x threads`` points in flight and commits each finished point
 at once.  SIGINT/SIGTERM stop submitting, cancel what is in flight, close the client and the
@@ -36,10 +37,10 @@ from ftoc.studies.spec import DEFAULT_METRICS, StudyError, StudySpec, require
 from ftoc.studies.store import StudyStore, check_out_dir
 
 __all__ = ["run_point", "run_study", "StudyInterrupted", "RunSummary", "CONNECT_TIMEOUT",
-           "default_workers", "metric_value", "open_client"]
+           "default_workers", "metric_value", "open_client", "probe_scheduler"]
 
 #: seconds to wait for an external scheduler
-CONNECT_TIMEOUT = 8.0
+CONNECT_TIMEOUT = 6.0
 
 
 class StudyInterrupted(KeyboardInterrupt):
@@ -205,6 +206,53 @@ class RunSummary:
     worst_case: dict = field(default_factory=dict)
 
 
+def probe_scheduler(scheduler: str, timeout: float = 5.0) -> str:
+    """Check that something listens at a ``tcp://HOST:PORT`` scheduler address; return the
+    address with its ``tcp://``.  A refused connection fails at once, an address that does
+    not answer within ``timeout`` s fails then.
+
+    Raises
+    ------
+    StudyError
+        Naming the address.
+    """
+    addr = scheduler if "://" in scheduler else f"tcp://{scheduler}"
+    proto, _, rest = addr.partition("://")
+    host, sep, port = rest.rpartition(":")
+    if proto != "tcp" or not sep or not port.isdigit() or not host:
+        raise StudyError(f"--scheduler {scheduler}: expected tcp://HOST:PORT")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
+            pass
+    except OSError as err:
+        raise StudyError(f"--scheduler {scheduler}: no Dask scheduler answered "
+                         f"({type(err).__name__}: {err}); start one with 'dask scheduler' "
+                         f"(docs/studies.md)") from None
+    return addr
+
+
+def _connect(distributed, addr: str):
+    """``distributed.Client(addr)``, given up after :data:`CONNECT_TIMEOUT` s even if the
+    other end accepts the connection but never completes Dask's handshake."""
+    box: dict[str, Any] = {}
+
+    def target():
+        try:
+            box["client"] = distributed.Client(addr, timeout=CONNECT_TIMEOUT - 1.0,
+                                               set_as_default=False)
+        except BaseException as err:  # noqa: BLE001 - handed to the caller
+            box["error"] = err
+
+    th = threading.Thread(target=target, name="ftoc-connect", daemon=True)
+    th.start()
+    th.join(CONNECT_TIMEOUT)
+    if "client" in box:
+        return box["client"]
+    if "error" in box:
+        raise box["error"]
+    raise TimeoutError(f"no Dask handshake from {addr} within {CONNECT_TIMEOUT:g} s")
+
+
 def open_client(workers: int | None = None, scheduler: str | None = None):
     """A ``distributed.Client`` and the ``LocalCluster`` it owns (``None`` for an external
     scheduler).
@@ -216,13 +264,13 @@ def open_client(workers: int | None = None, scheduler: str | None = None):
     """
     distributed = require("distributed", "ftoc study run")
     if scheduler is not None:
-        addr = scheduler if "://" in scheduler else f"tcp://{scheduler}"
+        addr = probe_scheduler(scheduler)
         try:
-            client = distributed.Client(addr, timeout=CONNECT_TIMEOUT,
-                                        set_as_default=False)
-        except (OSError, TimeoutError, ValueError) as err:
+            client = _connect(distributed, addr)
+        except Exception as err:  # noqa: BLE001 - timeouts, refusals, a non-Dask service
+            msg = " ".join(str(err).split())[:200]
             raise StudyError(f"--scheduler {scheduler}: no Dask scheduler answered within "
-                             f"{CONNECT_TIMEOUT:g} s ({type(err).__name__}: {err}); start one "
+                             f"{CONNECT_TIMEOUT:g} s ({type(err).__name__}: {msg}); start one "
                              f"with 'dask scheduler' (docs/studies.md)") from None
         return client, None
     n = default_workers() if workers is None else int(workers)
@@ -369,7 +417,8 @@ class _Runner:
 def run_study(spec: StudySpec, out_dir: str | Path, *, workers: int | None = None,
               scheduler: str | None = None, resume: bool = False,
               progress: Callable[[dict], None] | None = None,
-              study_text: str | None = None, max_in_flight: int | None = None) -> RunSummary:
+              study_text: str | None = None, max_in_flight: int | None = None,
+              client=None) -> RunSummary:
     """Run every point of ``spec`` not yet in the store of ``out_dir``.
 
     Parameters
@@ -391,6 +440,9 @@ def run_study(spec: StudySpec, out_dir: str | Path, *, workers: int | None = Non
         The study file's text, kept in the store.
     max_in_flight : int, optional
         Points submitted at a time (default: twice the cluster's threads).
+    client : distributed.Client, optional
+        An already connected client (:func:`open_client`) to use instead of ``workers`` /
+        ``scheduler``; it is left open.
 
     Returns
     -------
@@ -409,7 +461,9 @@ def run_study(spec: StudySpec, out_dir: str | Path, *, workers: int | None = Non
         StudyStore.open_for_run(out, spec, resume=False)  # raises the named error
     t0 = time.perf_counter()
     with _Signals() as stop:
-        client, cluster = open_client(workers, scheduler)
+        own = client is None
+        if own:
+            client, cluster = open_client(workers, scheduler)
         try:
             store = StudyStore.open_for_run(out, spec, resume=resume, study_text=study_text)
             try:
@@ -418,7 +472,8 @@ def run_study(spec: StudySpec, out_dir: str | Path, *, workers: int | None = Non
             finally:
                 store.close()
         finally:
-            _shutdown(client, cluster)
+            if own:
+                _shutdown(client, cluster)
 
 
 def _shutdown(client, cluster) -> None:
