@@ -218,6 +218,38 @@ def test_bad_output_folder_and_unreachable_scheduler(tmp_path):
     assert not (tmp_path / "out" / "study.sqlite").exists()
 
 
+def test_non_dask_service_at_scheduler_address(tmp_path):
+    import threading
+
+    from ftoc.studies.execute import run_study
+
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen()
+    conns = []
+
+    def serve():  # accepts, sends garbage, never completes a handshake
+        while True:
+            try:
+                c, _ = srv.accept()
+            except OSError:
+                return
+            c.sendall(b"\xff" * 64)
+            conns.append(c)
+
+    threading.Thread(target=serve, daemon=True).start()
+    t0 = time.monotonic()
+    try:
+        with pytest.raises(StudyError, match="no Dask scheduler answered within"):
+            run_study(study_from_dict(SMALL), tmp_path / "out",
+                      scheduler=f"127.0.0.1:{srv.getsockname()[1]}")
+    finally:
+        srv.close()
+        for c in conns:
+            c.close()
+    assert time.monotonic() - t0 < 10.0
+
+
 # --- real clusters -------------------------------------------------------------------------
 def _direct(spec) -> dict[int, dict]:
     """Oracle: every point run with ``simulate`` one by one, in this process."""
