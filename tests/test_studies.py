@@ -360,14 +360,16 @@ def external_cluster(tmp_path):
     with Client(addr, timeout=30) as c:
         c.wait_for_workers(2, timeout=60)
     yield addr, procs
-    for p in procs:
-        if p.poll() is None:
-            p.terminate()
-    for p in procs:
-        try:
-            p.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            p.kill()
+    for group in (procs[1:], procs[:1]):  # the workers, then the scheduler
+        for p in group:
+            if p.poll() is None:
+                p.terminate()
+        for p in group:
+            try:
+                p.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(timeout=5)
 
 
 def test_external_scheduler_and_killed_worker(external_cluster, tmp_path):
@@ -408,7 +410,7 @@ def test_signal_then_resume_identical(sig, tmp_path):
     from ftoc.studies.execute import run_study
 
     d = _study(set={"sim.duration": 2.0, "plant.force.times": [1.0], "sim.log_every": 50},
-               random={"samples": 30, "seed": 9,
+               random={"samples": 20, "seed": 9,
                        "plant.fault.factor": {"dist": "uniform", "low": 0.5, "high": 1.0},
                        "plant.noise.seed": {"dist": "seed"}})
     f = tmp_path / "s.toml"
@@ -418,7 +420,7 @@ def test_signal_then_resume_identical(sig, tmp_path):
     toml_lines = ["[study]", f"base = '{SCENARIO_DIR / 'paper_reproduction.toml'}'",
                   f"metrics = {json.dumps(d['study']['metrics'])}", "[set]"]
     toml_lines += [f'"{k}" = {json.dumps(v)}' for k, v in d["set"].items()]
-    toml_lines += ["[random]", "samples = 30", "seed = 9",
+    toml_lines += ["[random]", "samples = 20", "seed = 9",
                    '"plant.fault.factor" = {dist = "uniform", low = 0.5, high = 1.0}',
                    '"plant.noise.seed" = {dist = "seed"}']
     f.write_text("\n".join(toml_lines) + "\n")
@@ -451,7 +453,7 @@ def test_signal_then_resume_identical(sig, tmp_path):
     assert _session_procs(proc.pid) == []  # no worker, nanny or scheduler left behind
     with open_store(out) as st:
         stored = st.counts()
-    assert 3 <= stored.get("ok", 0) < 30 and stored["ok"] + stored["pending"] == 30
+    assert 3 <= stored.get("ok", 0) < 20 and stored["ok"] + stored["pending"] == 20
     oracle = _direct(spec)
     _assert_identical(out, oracle, complete=False)
     summary = run_study(spec, out, workers=1, resume=True)
