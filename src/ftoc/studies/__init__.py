@@ -15,14 +15,8 @@ Only :mod:`ftoc.studies.spec` and :mod:`ftoc.studies.points` are light; Dask (``
 from __future__ import annotations
 
 from ftoc.studies.points import Point, apply_params, generate_points, set_key
-from ftoc.studies.spec import (
-    MissingDependency,
-    StudyError,
-    StudySpec,
-    load_study,
-    require,
-    study_from_dict,
-)
+from ftoc.studies.spec import MissingDependency, StudyError, StudySpec, require
+from ftoc.studies.study import load_study, study_from_dict
 
 __all__ = ["Point", "apply_params", "generate_points", "set_key", "MissingDependency",
            "StudyError", "StudySpec", "load_study", "study_from_dict", "require",

@@ -79,7 +79,7 @@ def _run_spec(load, args) -> int:
 @_guard
 def cmd_run(args) -> int:
     """``ftoc study run``."""
-    from ftoc.studies.spec import load_study
+    from ftoc.studies.study import load_study
 
     return _run_spec(lambda: (load_study(args.study),
                               Path(args.study).read_text(encoding="utf-8")), args)
@@ -133,7 +133,7 @@ def _parse_set(text: str) -> tuple[str, list]:
 @_guard
 def cmd_sweep(args) -> int:
     """``ftoc sweep``: a grid study over ``--set`` values of one scenario."""
-    from ftoc.studies.spec import study_from_dict
+    from ftoc.studies.study import study_from_dict
 
     doc = {"study": {"name": Path(args.scenario).stem, "base": str(Path(args.scenario))},
            "grid": dict(args.set)}

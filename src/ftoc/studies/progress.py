@@ -75,20 +75,18 @@ class StudyProgress:
             print(f"[study] {self.todo} points to run ({self.skipped} of {self.total} already "
                   f"stored)", file=self.stream, flush=True)
             return
+        from ftoc.studies.spec import MissingDependency, require
+
         try:
-            from rich.console import Console
-            from rich.progress import (
-                BarColumn,
-                MofNCompleteColumn,
-                Progress,
-                TextColumn,
-                TimeElapsedColumn,
-                TimeRemainingColumn,
-            )
-        except ImportError:
+            console = require("rich.console", "the live progress bar")
+            rp = require("rich.progress", "the live progress bar")
+        except MissingDependency:
             self.live = False
             self._start()
             return
+        Console, Progress, TextColumn = console.Console, rp.Progress, rp.TextColumn
+        BarColumn, MofNCompleteColumn = rp.BarColumn, rp.MofNCompleteColumn
+        TimeElapsedColumn, TimeRemainingColumn = rp.TimeElapsedColumn, rp.TimeRemainingColumn
         self._bar = Progress(
             TextColumn("[bold]study"), BarColumn(), MofNCompleteColumn(),
             TextColumn("failed {task.fields[failed]}, in flight {task.fields[in_flight]}"),

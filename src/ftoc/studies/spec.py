@@ -28,16 +28,15 @@ A study file is a TOML document (``docs/studies.md``)::
     "plant.robot.payload" = [0.0, 1.5]
 
 Every error is a :class:`StudyError` (a ``ValueError``) naming the file and the key.
+:func:`ftoc.studies.study.load_study` reads a file, parses it here and checks every point.
 """
 
 from __future__ import annotations
 
 import difflib
-import importlib
 import json
 import math
 import re
-import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -45,9 +44,11 @@ from typing import Any
 
 import numpy as np
 
+from ftoc._optional import MissingExtra as MissingDependency
+
 __all__ = ["StudyError", "MissingDependency", "require", "Distribution", "Uniform",
            "LogUniform", "Normal", "Choice", "Integer", "Seed", "WorstCaseSpec", "StudySpec",
-           "load_study", "study_from_dict", "resolve_base", "DEFAULT_METRICS",
+           "parse_study", "resolve_base", "DEFAULT_METRICS",
            "PER_JOINT_METRICS", "SCALAR_METRICS", "SIGNAL_NAMES", "SCENARIO_DIR", "json_clean"]
 
 #: per-joint metrics of a run that a study can record (one value per joint)
@@ -72,12 +73,8 @@ class StudyError(ValueError):
     """Bad study input: the message names the file and the key."""
 
 
-class MissingDependency(ImportError):
-    """An optional dependency of the studies package is not installed."""
-
-
 def require(module: str, what: str = "ftoc studies"):
-    """Import ``module`` or raise :class:`MissingDependency` with the install hint.
+    """Import ``module`` or raise :class:`MissingDependency` (``pip install 'ftoc[studies]'``).
 
     Parameters
     ----------
@@ -90,12 +87,9 @@ def require(module: str, what: str = "ftoc studies"):
     -------
     module
     """
-    try:
-        return importlib.import_module(module)
-    except ImportError as err:
-        raise MissingDependency(f"{what} needs the package '{module.split('.')[0]}' "
-                                f"({err}); install it with: pip install 'ftoc[studies]'"
-                                ) from None
+    from ftoc._optional import require as _require
+
+    return _require(module, "studies", what)
 
 
 def _check_keys(d: Mapping, path: str, allowed: Sequence[str]) -> None:
@@ -403,39 +397,9 @@ def _dotted(key: str, where: str) -> str:
     return key
 
 
-def study_from_dict(d: Mapping, *, source: str | Path | None = None,
-                    base_doc: Mapping | None = None) -> StudySpec:
-    """Parse and check a study document.
-
-    Parameters
-    ----------
-    d : mapping
-        The parsed TOML (or :meth:`StudySpec.to_dict`, which embeds ``base_scenario``).
-    source : path, optional
-        The study file: ``study.base`` paths are relative to its folder; errors start with it.
-    base_doc : mapping, optional
-        The base scenario's dict, instead of reading ``study.base``.
-
-    Returns
-    -------
-    StudySpec
-
-    Raises
-    ------
-    StudyError
-        Naming the file and the key, for any bad entry; every point of the study is also built
-        and checked with :func:`ftoc.scenario.scenario_from_dict` before anything runs.
-    """
-    prefix = f"{source}: " if source is not None else ""
-    try:
-        return _parse(d, source, base_doc)
-    except StudyError as err:
-        raise StudyError(prefix + str(err)) from None
-    except ValueError as err:
-        raise StudyError(prefix + str(err)) from err
-
-
-def _parse(d: Mapping, source, base_doc) -> StudySpec:
+def parse_study(d: Mapping, source=None, base_doc: Mapping | None = None) -> StudySpec:
+    """Parse a study document into a :class:`StudySpec` (no point is built here: see
+    :func:`ftoc.studies.study.study_from_dict`, which also checks every point)."""
     from ftoc.scenario import read_document, scenario_from_dict
 
     if not isinstance(d, Mapping):
@@ -595,29 +559,7 @@ def _parse(d: Mapping, source, base_doc) -> StudySpec:
         wc = WorstCaseSpec(box=box, budget=budget, metric=metric, popsize=popsize,
                            sigma0=sigma0, seed=_int(w.get("seed", 1), "worst_case.seed", 0))
 
-    spec = StudySpec(name=name, base=base, base_doc=base_doc, overrides=overrides, grid=grid,
+    return StudySpec(name=name, base=base, base_doc=base_doc, overrides=overrides, grid=grid,
                      random=random, samples=samples, seed=seed, worst_case=wc,
                      metrics=tuple(metrics), signals=tuple(signals), window=window,
                      source=str(source) if source is not None else None)
-    from ftoc.studies.points import check_study
-
-    check_study(spec)
-    return spec
-
-
-def load_study(path: str | Path) -> StudySpec:
-    """Read and check a study file (see :func:`study_from_dict`); errors start with its path.
-
-    Raises
-    ------
-    StudyError
-        Bad content, or the file is missing or not TOML.
-    """
-    p = Path(path)
-    if not p.is_file():
-        raise StudyError(f"{p}: no such study file")
-    try:
-        doc = tomllib.loads(p.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
-        raise StudyError(f"{p}: not valid TOML: {err}") from None
-    return study_from_dict(doc, source=p)

@@ -27,7 +27,8 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-from ftoc.studies.spec import StudyError, StudySpec, study_from_dict
+from ftoc.studies.spec import StudyError, StudySpec
+from ftoc.studies.study import study_from_dict
 
 __all__ = ["StudyStore", "STORE_NAME", "versions", "check_out_dir"]
 

@@ -1,0 +1,65 @@
+"""Loading a study: parse the file (:mod:`ftoc.studies.spec`), then build and check every
+point (:func:`ftoc.studies.points.check_study`) before anything runs."""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+
+from ftoc.studies.points import check_study
+from ftoc.studies.spec import StudyError, StudySpec, parse_study
+
+__all__ = ["study_from_dict", "load_study"]
+
+
+def study_from_dict(d: Mapping, *, source: str | Path | None = None,
+                    base_doc: Mapping | None = None) -> StudySpec:
+    """Parse and check a study document.
+
+    Parameters
+    ----------
+    d : mapping
+        The parsed TOML (or :meth:`StudySpec.to_dict`, which embeds ``base_scenario``).
+    source : path, optional
+        The study file: ``study.base`` paths are relative to its folder; errors start with it.
+    base_doc : mapping, optional
+        The base scenario's dict, instead of reading ``study.base``.
+
+    Returns
+    -------
+    StudySpec
+
+    Raises
+    ------
+    StudyError
+        Naming the file and the key, for any bad entry; every point of the study is also built
+        and checked with :func:`ftoc.scenario.scenario_from_dict` before anything runs.
+    """
+    prefix = f"{source}: " if source is not None else ""
+    try:
+        spec = parse_study(d, source, base_doc)
+        check_study(spec)
+        return spec
+    except StudyError as err:
+        raise StudyError(prefix + str(err)) from None
+    except ValueError as err:
+        raise StudyError(prefix + str(err)) from err
+
+
+def load_study(path: str | Path) -> StudySpec:
+    """Read and check a study file (see :func:`study_from_dict`); errors start with its path.
+
+    Raises
+    ------
+    StudyError
+        Bad content, or the file is missing or not TOML.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise StudyError(f"{p}: no such study file")
+    try:
+        doc = tomllib.loads(p.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+        raise StudyError(f"{p}: not valid TOML: {err}") from None
+    return study_from_dict(doc, source=p)
