@@ -17,7 +17,10 @@ PKG = Path(ftoc.__file__).parent
 
 #: optional dependencies and the one module allowed to import each (through ftoc._optional)
 OPTIONAL = {"mujoco": ["ftoc.engines.mujoco", "ftoc.engines.mujoco_model"],
-            "pinocchio": ["ftoc.robots.urdf"]}
+            "pinocchio": ["ftoc.robots.urdf"],
+            "distributed": ["ftoc.studies.execute"], "cma": ["ftoc.studies.search"],
+            "pandas": ["ftoc.studies.report"], "pyarrow": ["ftoc.studies.report"],
+            "rich": ["ftoc.studies.progress"]}
 
 
 def _module_name(path: Path) -> str:
