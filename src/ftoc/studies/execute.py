@@ -27,7 +27,7 @@ import time
 import traceback
 import uuid
 import warnings
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -395,8 +395,10 @@ class _Runner:
             self.progress({"done": self.done, "failed": self.failed,
                            "in_flight": len(self.in_flight)})
 
-    def run_all(self, todo: list[tuple[int, int, dict]]) -> dict[int, dict]:
-        """Run ``(index, cell, params)`` points; return their outcomes by index."""
+    def run_all(self, todo: Iterable[tuple[int, int, dict]], keep: bool = True
+                ) -> dict[int, dict]:
+        """Run ``(index, cell, params)`` points; return their outcomes by index (none unless
+        ``keep``)."""
         out: dict[int, dict] = {}
         it = iter(todo)
         exhausted = False
@@ -411,7 +413,9 @@ class _Runner:
                 self.submit(index, self.doc(cell, params))
             if not self.in_flight:
                 return out
-            out.update(self.wait_some())
+            done = self.wait_some()
+            if keep:
+                out.update(done)
 
 
 def run_study(spec: StudySpec, out_dir: str | Path, *, workers: int | None = None,
@@ -489,15 +493,16 @@ def _run(spec, store, client, stop, progress, max_in_flight, t0, out) -> RunSumm
     store.add_cells(cells(spec))
     store.add_points(generate_points(spec))
     client.register_plugin(warmup_plugin(base_doc(spec)), name="ftoc-warmup")
-    todo = [(i, p_cell, params) for (i, params), p_cell in _with_cells(store)]
+    n_todo = store.conn.execute("SELECT COUNT(*) FROM points WHERE status = 'pending' AND "
+                                "phase != 'worst_case'").fetchone()[0]
     total = n_points(spec) + (len(cells(spec)) * spec.worst_case.budget
                               if spec.worst_case is not None else 0)
-    skipped = total - len(todo) - (_wc_pending(spec, store))
+    skipped = total - n_todo - (_wc_pending(spec, store))
     if progress is not None:
         progress({"start": True, "total": total, "skipped": skipped, "done": 0, "failed": 0,
                   "in_flight": 0})
     runner = _Runner(client, store, spec, stop, progress, max_in_flight)
-    runner.run_all(todo)
+    runner.run_all(_pending_points(store), keep=False)
     wc = {}
     if spec.worst_case is not None:
         wc = _worst_case(spec, store, runner)
@@ -507,12 +512,21 @@ def _run(spec, store, client, stop, progress, max_in_flight, t0, out) -> RunSumm
                       loop_time=runner.loop_time, wall_time=runner.wall_time, worst_case=wc)
 
 
-def _with_cells(store: StudyStore):
-    rows = store.conn.execute("SELECT idx, cell, params FROM points WHERE status = 'pending' "
-                              "AND phase != 'worst_case' ORDER BY idx").fetchall()
+def _pending_points(store: StudyStore, chunk: int = 1000):
+    """``(index, cell, params)`` of the pending grid/random points, read page by page (a
+    study of millions of points is never held in memory)."""
     import json
 
-    return [((i, json.loads(p)), c) for i, c, p in rows]
+    last = -1
+    while True:
+        rows = store.conn.execute(
+            "SELECT idx, cell, params FROM points WHERE status = 'pending' AND "
+            "phase != 'worst_case' AND idx > ? ORDER BY idx LIMIT ?", (last, chunk)).fetchall()
+        if not rows:
+            return
+        for i, c, p in rows:
+            yield i, c, json.loads(p)
+        last = rows[-1][0]
 
 
 def _wc_pending(spec: StudySpec, store: StudyStore) -> int:

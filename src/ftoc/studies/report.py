@@ -111,11 +111,12 @@ def _inside(metrics: dict) -> bool:
                      "no probability of holding the bounds")
 
 
-def summarise(store: StudyStore) -> list[Group]:
-    """One :class:`Group` per (grid cell, controller), from the grid/random points."""
+def summarise(store: StudyStore, rows: list[dict] | None = None) -> list[Group]:
+    """One :class:`Group` per (grid cell, controller), from the grid/random points
+    (``rows``: the store's rows, if already read)."""
     cells = store.cells()
     groups: dict[tuple[int, str], Group] = {}
-    for r in store.rows():
+    for r in store.rows() if rows is None else rows:
         if r["phase"] == "worst_case":
             continue
         ctrl = (r["metrics"] or {}).get("controller") or "?"
@@ -153,12 +154,13 @@ def _score(r: dict) -> float:
     return max(m.get("rms", [-math.inf]))
 
 
-def worst_point(store: StudyStore, cell: int | None = None) -> dict | None:
+def worst_point(store: StudyStore, cell: int | None = None,
+                rows: list[dict] | None = None) -> dict | None:
     """The row with the largest max |e|/bound (over ``study.window`` if the study has one; a
     diverged run first), of a cell or of all, among every finished point including the
     worst-case search."""
-    rows = [r for r in store.rows() if r["status"] in ("ok", "diverged")
-            and (cell is None or r["cell"] == cell)]
+    rows = [r for r in (store.rows() if rows is None else rows)
+            if r["status"] in ("ok", "diverged") and (cell is None or r["cell"] == cell)]
     if not rows:
         return None
     return max(rows, key=lambda r: (_score(r), -r["idx"]))
@@ -194,10 +196,11 @@ def format_report(store: StudyStore, worst_dir: str | Path | None = None) -> str
     written there as ``worst_cell<i>.toml``."""
     spec = store.spec()
     counts = store.counts()
+    all_rows = store.rows()
     total = sum(counts.values())
     lines = [f"study {spec.name!r}: {total} points; " + ", ".join(
         f"{v} {k}" for k, v in sorted(counts.items()))]
-    for g in summarise(store):
+    for g in summarise(store, all_rows):
         lo, hi = g.interval
         n_joints = max((len(r["metrics"].get("rms", [])) for r in g.rows if r["metrics"]),
                        default=0)
@@ -232,14 +235,17 @@ def format_report(store: StudyStore, worst_dir: str | Path | None = None) -> str
         lines.append(f"worst-case search (CMA-ES, {spec.worst_case.budget} runs per cell, "
                      f"max over joints of {spec.worst_case.metric}):")
     cells = store.cells()
+    by_cell: dict[int, list[dict]] = {}
+    for r in all_rows:
+        by_cell.setdefault(r["cell"], []).append(r)
     for ci in sorted(cells):
-        row = worst_point(store, ci)
+        row = worst_point(store, ci, by_cell.get(ci, []))
         if row is None:
             continue
         where = ""
         if worst_dir is not None:
             where = f" -> {write_worst(store, row, Path(worst_dir) / f'worst_cell{ci}.toml')}"
-        wc_rows = [r for r in store.rows() if r["cell"] == ci and r["phase"] == "worst_case"
+        wc_rows = [r for r in by_cell.get(ci, []) if r["phase"] == "worst_case"
                    and r["status"] in ("ok", "diverged")]
         best_wc = max((_score(r) for r in wc_rows), default=None)
         lines.append(f"worst point of cell {ci} ({cells[ci]['label']}): point {row['idx']} "
