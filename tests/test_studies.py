@@ -129,6 +129,19 @@ def test_controller_type_axis_keeps_shared_gains():
         assert ctrl(scenario_from_dict(point_doc(spec, cell.params))) == ctrl(want)
 
 
+@pytest.mark.parametrize("name", ["quick", pytest.param("robustness", marks=pytest.mark.slow),
+                                  pytest.param("robustness_reduced", marks=pytest.mark.slow)])
+def test_shipped_studies_load(name):
+    from ftoc.studies import load_study
+
+    spec = load_study(ROOT / "studies" / f"{name}.toml")
+    assert [c.params["controller.type"] for c in cells(spec)][::3] == ["bc", "fbcst",
+                                                                       "proposed"]
+    assert set(spec.random) == {"plant.robot.payload", "plant.force.values[0][2]",
+                                "plant.fault.factor", "plant.noise.seed"}
+    assert spec.worst_case is not None and spec.window is not None
+
+
 def test_set_key_index_paths():
     d = {"plant": {"force": {"values": [[0.0, 0.0, 100.0]]}}}
     out = set_key(d, "plant.force.values[0][2]", 150.0)

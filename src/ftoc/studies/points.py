@@ -13,6 +13,7 @@ file order (the last axis varies fastest).
 from __future__ import annotations
 
 import copy
+import functools
 import itertools
 import json
 import re
@@ -130,26 +131,23 @@ def apply_params(doc: Mapping, params: Mapping[str, Any]) -> dict:
     return out
 
 
-_SWITCH_CACHE: dict[tuple[str, str], dict] = {}
-
-
 def _switch_controller(doc: Mapping, kind: Any) -> dict:
-    from ftoc.scenario import controller_for, scenario_from_dict
-
     if not isinstance(kind, str):
         raise ValueError(f"controller.type must be 'bc', 'fbcst' or 'proposed', got {kind!r}")
-    key = (kind.lower(), json.dumps(doc, sort_keys=True))
-    ctrl = _SWITCH_CACHE.get(key)
-    if ctrl is None:
-        sc = scenario_from_dict(doc)
-        new = controller_for(kind, sc.controller, n=sc.robot.n)
-        ctrl = json_clean(sc.with_(controller=new).to_dict()["controller"])
-        if len(_SWITCH_CACHE) > 64:
-            _SWITCH_CACHE.clear()
-        _SWITCH_CACHE[key] = ctrl
     out = copy.deepcopy(dict(doc))
-    out["controller"] = copy.deepcopy(ctrl)
+    out["controller"] = json.loads(_switched(kind.lower(), json.dumps(doc, sort_keys=True)))
     return out
+
+
+@functools.lru_cache(maxsize=64)
+def _switched(kind: str, doc_json: str) -> str:
+    """The controller table (JSON) of ``doc`` switched to ``kind`` (cached: a study switches
+    the same few base documents many times)."""
+    from ftoc.scenario import controller_for, scenario_from_dict
+
+    sc = scenario_from_dict(json.loads(doc_json))
+    new = controller_for(kind, sc.controller, n=sc.robot.n)
+    return json.dumps(json_clean(sc.with_(controller=new).to_dict()["controller"]))
 
 
 @dataclass(frozen=True)
