@@ -308,7 +308,8 @@ def small():
     return spec, _direct(spec)
 
 
-@pytest.mark.parametrize("workers", [2, 1])
+# 1 worker is also checked, in the default run, by the resume of the signal test
+@pytest.mark.parametrize("workers", [2, pytest.param(1, marks=pytest.mark.slow)])
 def test_local_cluster_identical_to_simulate(small, workers, tmp_path):
     from ftoc.studies.execute import run_study
 
