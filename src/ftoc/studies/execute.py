@@ -348,8 +348,8 @@ class _Runner:
     def doc(self, cell: int, params: Mapping) -> dict:
         if cell not in self.cell_docs:
             cell_params = next(c.params for c in cells(self.spec) if c.index == cell)
-            self.cell_docs[cell] = point_doc(self.spec, cell_params, _base=self.base)
-        return point_doc(self.spec, params, _base=self.cell_docs[cell])
+            self.cell_docs[cell] = point_doc(self.spec, cell_params, base=self.base)
+        return point_doc(self.spec, params, base=self.cell_docs[cell])
 
     def submit(self, index: int, doc: Mapping) -> None:
         fut = self.client.submit(run_point, doc, list(self.spec.metrics),

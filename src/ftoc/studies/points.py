@@ -247,9 +247,9 @@ def generate_points(spec: StudySpec) -> Iterator[Point]:
                         params=params, sample=j)
 
 
-def point_doc(spec: StudySpec, params: Mapping[str, Any], *, _base: dict | None = None) -> dict:
+def point_doc(spec: StudySpec, params: Mapping[str, Any], *, base: dict | None = None) -> dict:
     """The scenario dict of a point with parameters ``params``."""
-    return apply_params(_base if _base is not None else base_doc(spec), params)
+    return apply_params(base if base is not None else base_doc(spec), params)
 
 
 def check_study(spec: StudySpec) -> None:
@@ -273,7 +273,7 @@ def check_study(spec: StudySpec) -> None:
     cell_docs = {}
     for cell in cells(spec):
         try:
-            doc = point_doc(spec, cell.params, _base=base)
+            doc = point_doc(spec, cell.params, base=base)
             scenario_from_dict(doc)
         except ValueError as err:
             raise StudyError(f"[grid] cell {cell.index} ({cell.label}): {err}") from None

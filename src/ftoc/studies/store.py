@@ -19,7 +19,6 @@ writes; readers (``study show``) may read while it runs.
 from __future__ import annotations
 
 import json
-import math
 import os
 import sqlite3
 import time
@@ -238,11 +237,3 @@ class StudyStore:
         return {i: {"label": lab, "axes": json.loads(p)}
                 for i, lab, p in self.conn.execute("SELECT * FROM cells ORDER BY idx")}
 
-
-def finite(x: Any) -> float:
-    """``x`` as a float (``nan`` for anything that is not a number)."""
-    try:
-        v = float(x)
-    except (TypeError, ValueError):
-        return math.nan
-    return v
