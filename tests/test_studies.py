@@ -303,6 +303,17 @@ def _env() -> dict:
 
 
 @pytest.fixture(scope="module")
+def one_worker():
+    """A real 1-worker LocalCluster (``open_client``), shared by the tests that only need
+    some cluster, so that each does not pay for starting one."""
+    from ftoc.studies.execute import _shutdown, open_client
+
+    client, cluster = open_client(workers=1)
+    yield client
+    _shutdown(client, cluster)
+
+
+@pytest.fixture(scope="module")
 def small():
     spec = study_from_dict(SMALL)
     return spec, _direct(spec)
@@ -310,7 +321,7 @@ def small():
 
 # 1 worker is also checked, in the default run, by the resume of the signal test
 @pytest.mark.parametrize("workers", [2, pytest.param(1, marks=pytest.mark.slow)])
-def test_local_cluster_identical_to_simulate(small, workers, tmp_path):
+def test_local_cluster_identical_to_simulate(small, workers, tmp_path, one_worker):
     from ftoc.studies.execute import run_study
 
     spec, oracle = small
@@ -320,16 +331,16 @@ def test_local_cluster_identical_to_simulate(small, workers, tmp_path):
     assert all(r["attempts"] == 1 for r in rows)
     # a resume of a finished study runs nothing and changes nothing
     before = _metrics(tmp_path)
-    assert run_study(spec, tmp_path, workers=1, resume=True).ran == 0
+    assert run_study(spec, tmp_path, resume=True, client=one_worker).ran == 0
     assert _metrics(tmp_path) == before
     with pytest.raises(StudyError, match="already exists: pass --resume"):
-        run_study(spec, tmp_path, workers=1)
+        run_study(spec, tmp_path, client=one_worker)
     other = study_from_dict({**SMALL, "random": {**SMALL["random"], "seed": 5}})
     with pytest.raises(StudyError, match="different study definition"):
-        run_study(other, tmp_path, workers=1, resume=True)
+        run_study(other, tmp_path, resume=True, client=one_worker)
 
 
-def test_faults_recorded_per_point(tmp_path):
+def test_faults_recorded_per_point(tmp_path, one_worker):
     from ftoc.studies.execute import run_study
 
     d = _study(set={"sim.duration": 0.05, "plant.saturation": "inf", "sim.log_every": 10,
@@ -341,7 +352,7 @@ def test_faults_recorded_per_point(tmp_path):
                    {"label": "raises", "initial.q0": [1.2, 0.4, 0.5]}]})
     d["study"]["signals"] = ["t", "e"]
     spec = study_from_dict(d)
-    run_study(spec, tmp_path, workers=1)
+    run_study(spec, tmp_path, client=one_worker)
     with open_store(tmp_path) as st:
         rows = st.rows(signals=True)
     assert [r["status"] for r in rows] == ["ok", "diverged", "error"]
@@ -420,7 +431,7 @@ def test_external_scheduler_and_killed_worker(external_cluster, tmp_path):
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM,
                                  pytest.param(signal.SIGINT, marks=pytest.mark.slow)])
-def test_signal_then_resume_identical(sig, tmp_path):
+def test_signal_then_resume_identical(sig, tmp_path, one_worker):
     from ftoc.studies.execute import run_study
 
     d = _study(set={"sim.duration": 2.0, "plant.force.times": [1.0], "sim.log_every": 50},
@@ -470,13 +481,13 @@ def test_signal_then_resume_identical(sig, tmp_path):
     assert 3 <= stored.get("ok", 0) < 20 and stored["ok"] + stored["pending"] == 20
     oracle = _direct(spec)
     _assert_identical(out, oracle, complete=False)
-    summary = run_study(spec, out, workers=1, resume=True)
-    assert summary.ran == stored["pending"]
+    summary = run_study(spec, out, resume=True, client=one_worker)  # 1 worker
+    assert summary.ran == stored["pending"] and summary.workers == 1
     rows = _assert_identical(out, oracle)
     assert all(r["attempts"] == 1 for r in rows)  # nothing committed was run again
 
 
-def test_cli_run_show_export_plot_and_worst_case(tmp_path, capsys):
+def test_cli_run_show_export_plot_and_worst_case(tmp_path, capsys, one_worker):
     import pandas as pd
 
     from ftoc.cli import main
@@ -539,7 +550,7 @@ metric = "window_max_error_over_bound"
         st.conn.execute("UPDATE points SET status = 'pending', metrics = NULL WHERE idx >= 15")
     from ftoc.studies.execute import run_study
 
-    assert run_study(spec, out, workers=1, resume=True).ran == 6
+    assert run_study(spec, out, resume=True, client=one_worker).ran == 6
     assert _metrics(out) == before
 
 
