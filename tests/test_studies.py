@@ -403,7 +403,7 @@ def test_external_scheduler_and_killed_worker(external_cluster, tmp_path):
     from ftoc.studies.execute import run_study
 
     addr, procs = external_cluster
-    d = _study(set={"sim.duration": 2.0, "plant.force.times": [1.0], "sim.log_every": 50},
+    d = _study(set={"sim.duration": 3.0, "plant.force.times": [1.0], "sim.log_every": 50},
                random={"samples": 24, "seed": 3,
                        "plant.robot.payload": {"dist": "uniform", "low": 0.0, "high": 1.5},
                        "plant.noise.seed": {"dist": "seed"}})
@@ -421,12 +421,14 @@ def test_external_scheduler_and_killed_worker(external_cluster, tmp_path):
                 if st.counts().get("ok", 0) >= 4:
                     break
         time.sleep(0.02)
+    killed_at = time.time()
     procs[1].send_signal(signal.SIGKILL)  # worker "wa" dies with points in flight
     th.join(timeout=120)
     assert not th.is_alive() and box["s"].counts == {"ok": 24}
     assert procs[1].wait(timeout=5) == -signal.SIGKILL
     rows = _assert_identical(tmp_path, oracle)
-    assert len({r["worker"] for r in rows}) == 2  # both workers ran points
+    late = [r for r in rows if r["finished_at"] > killed_at + 0.3]
+    assert late and all(r["worker"].endswith(f":{procs[2].pid}") for r in late)  # on "wb"
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM,
