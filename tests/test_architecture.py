@@ -19,7 +19,8 @@ PKG = Path(ftoc.__file__).parent
 OPTIONAL = {"mujoco": ["ftoc.engines.mujoco", "ftoc.engines.mujoco_model"],
             "pinocchio": ["ftoc.robots.urdf"],
             "distributed": ["ftoc.studies.execute"], "cma": ["ftoc.studies.search"],
-            "pandas": ["ftoc.studies.report"], "pyarrow": ["ftoc.studies.report"],
+            "pandas": ["ftoc.export", "ftoc.studies.report"],
+            "pyarrow": ["ftoc.export", "ftoc.studies.report"],
             "rich": ["ftoc.studies.progress"]}
 
 

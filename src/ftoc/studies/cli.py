@@ -163,6 +163,15 @@ def _cluster_options(p: argparse.ArgumentParser) -> None:
                    help="plain progress lines even on a terminal")
 
 
+def _add_version(*parsers: argparse.ArgumentParser) -> None:
+    """``--version`` on each parser, as every ftoc command has it."""
+    from ftoc.provenance import version_string
+
+    for p in parsers:
+        p.add_argument("--version", action="version", version=version_string(),
+                       help="print the versions of ftoc, Python, numpy and numba and exit")
+
+
 def register(subparsers) -> None:
     """Add ``study`` (``run``, ``show``, ``export``, ``plot``) and ``sweep`` to a CLI."""
     st = subparsers.add_parser(
@@ -209,3 +218,4 @@ def register(subparsers) -> None:
                    "for a grid")
     _cluster_options(w)
     w.set_defaults(func=cmd_sweep)
+    _add_version(r, s, e, pl)  # the CLI adds it to `study` and `sweep` themselves
