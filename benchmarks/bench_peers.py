@@ -335,7 +335,6 @@ def run_peer(kind, method, name, timing, period, rtol, duration, budget, noise):
 
 def run_ftoc(method, name, timing, period, setting, duration):
     """One timed ftoc run. Returns (wall, evals, rms or None, status, t_reached)."""
-    import ftoc
 
     if method == "rk4":
         sim = dict(dt=setting)
@@ -343,7 +342,7 @@ def run_ftoc(method, name, timing, period, setting, duration):
         sim = dict(dt=1e-4, integrator=method, rtol=setting, atol=1e-2 * setting)
     sc = scenario(name, timing, period, duration, **sim)
     t0 = time.perf_counter()
-    res = ftoc.simulate(sc)
+    res = _simulate(sc)
     wall = time.perf_counter() - t0
     m = res.metrics
     if method == "rk4":
@@ -354,6 +353,17 @@ def run_ftoc(method, name, timing, period, setting, duration):
         t_fail = m.get("failure", {}).get("time", math.nan)
         return wall, evals, None, "diverged", t_fail
     return wall, evals, list(m["rms"]), "ok", duration
+
+
+def _simulate(sc):
+    """``ftoc.simulate``, returning the failed run's result instead of raising."""
+    import ftoc
+    from ftoc.record import SimulationError
+
+    try:
+        return ftoc.simulate(sc)
+    except SimulationError as exc:
+        return exc.result
 
 
 def fmt_setting(method, s):
@@ -410,10 +420,9 @@ def reference_rms(name, timing, period, duration, cache):
     key = f"{name}|{timing}|{period}|{duration}|{REF_DT}"
     if key in cache:
         return cache[key]
-    import ftoc
 
     t0 = time.perf_counter()
-    res = ftoc.simulate(scenario(name, timing, period, duration, dt=REF_DT, log_every=10000))
+    res = _simulate(scenario(name, timing, period, duration, dt=REF_DT, log_every=10000))
     wall = time.perf_counter() - t0
     val = {"rms": list(res.metrics["rms"]) if res.ok else None, "wall": wall,
            "status": res.metrics["status"],
@@ -466,8 +475,9 @@ def row_label(name, timing, period):
 
 def markdown(rows):
     """The table as Markdown: one line per row, one cell per column."""
-    cols = [e.column for e in rows[0]["entries"]]
-    lines = ["| row | " + " | ".join(cols) + " | ftoc / best peer |",
+    cols = ["python-control" if e.column.startswith("control") else e.column
+            for e in rows[0]["entries"]]
+    lines = ["| row | " + " | ".join(cols) + " | best peer / best ftoc |",
              "|" + "---|" * (len(cols) + 2)]
     for r in rows:
         ents = r["entries"]
@@ -475,10 +485,19 @@ def markdown(rows):
         peer_ok = [e for e in ents if not e.column.startswith("ftoc") and e.status == "ok"]
         bf = min(ftoc_ok, key=lambda e: e.wall) if ftoc_ok else None
         bp = min(peer_ok, key=lambda e: e.wall) if peer_ok else None
+        est = ""
+        if bp is None:  # every peer timed out: compare with the smallest estimate
+            peer_to = [e for e in ents if not e.column.startswith("ftoc")
+                       and e.status == "timeout"]
+            bp = min(peer_to, key=lambda e: e.wall) if peer_to else None
+            est = " (vs estimates)"
         cells = []
         for e in ents:
+            setting = e.setting
+            if e.column.startswith("control ("):  # the method python-control ran
+                setting = e.column[len("control ("):-1] + ", " + setting
             if e.status == "ok":
-                c = f"{e.wall:.3g} s, {e.evals:,} f ({e.setting})"
+                c = f"{e.wall:.3g} s, {e.evals:,} f ({setting})"
                 if bp is not None:
                     c += f", x{e.wall / bp.wall:.2g}"
                 if e is bf:
@@ -490,9 +509,9 @@ def markdown(rows):
             elif e.status == "diverged":
                 c = f"diverged {e.wall:.3g} s ({e.note})"
             else:
-                c = f"{e.status} {e.wall:.3g} s ({e.setting})"
+                c = f"{e.status} {e.wall:.3g} s ({setting})"
             cells.append(c)
-        speed = f"{bp.wall / bf.wall:.3g}" if bf and bp else "n/a"
+        speed = f"{bp.wall / bf.wall:.3g}{est}" if bf and bp else "n/a"
         ref = r["reference"]
         lab = r["label"] + ("" if ref["rms"] else " (reference diverged)")
         lines.append(f"| {lab} | " + " | ".join(cells) + f" | {speed} |")
@@ -505,20 +524,30 @@ def main(argv=None):
                     help="0.5 s runs of three rows, short ladders, fewer repeats (< 1 min)")
     ap.add_argument("--duration", type=float, default=None, help="override the duration (s)")
     ap.add_argument("--budget", type=float, default=None,
-                    help="wall-clock budget per peer run (s); default 120, quick 10")
+                    help="wall-clock budget per peer run (s); default 120, quick 5")
     ap.add_argument("--rows", default=None,
                     help="comma-separated rows, e.g. 'BC:continuous,FBCST:sampled:1e-4'")
     ap.add_argument("--out", default=None, help="write the table as JSON here")
     ap.add_argument("--ref-cache", default=None, help="JSON file caching reference runs")
     ap.add_argument("--skip-checks", action="store_true")
+    ap.add_argument("--merge", nargs="+", default=None, metavar="JSON",
+                    help="print the Markdown table of earlier --out files and exit")
     args = ap.parse_args(argv)
+    if args.merge:
+        merged = []
+        for f in args.merge:
+            for r in json.loads(Path(f).read_text())["rows"]:
+                r["entries"] = [Entry(**e) for e in r["entries"]]
+                merged.append(r)
+        print(markdown(merged))
+        return
     warnings.filterwarnings("ignore", category=RuntimeWarning)  # overflow on diverging trials
 
     global REPEAT_BELOW
     duration = args.duration or (0.5 if args.quick else 30.0)
     if args.quick:
         REPEAT_BELOW = 0.2
-    budget = args.budget or (10.0 if args.quick else 120.0)
+    budget = args.budget or (5.0 if args.quick else 120.0)
     if args.rows:
         rows = []
         for spec in args.rows.split(","):
