@@ -521,10 +521,10 @@ def markdown(rows):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true",
-                    help="0.5 s runs of three rows, short ladders, fewer repeats (< 1 min)")
+                    help="0.3 s runs of three rows, short ladders, fewer repeats (< 1 min)")
     ap.add_argument("--duration", type=float, default=None, help="override the duration (s)")
     ap.add_argument("--budget", type=float, default=None,
-                    help="wall-clock budget per peer run (s); default 120, quick 5")
+                    help="wall-clock budget per peer run (s); default 120, quick 2")
     ap.add_argument("--rows", default=None,
                     help="comma-separated rows, e.g. 'BC:continuous,FBCST:sampled:1e-4'")
     ap.add_argument("--out", default=None, help="write the table as JSON here")
@@ -544,10 +544,10 @@ def main(argv=None):
     warnings.filterwarnings("ignore", category=RuntimeWarning)  # overflow on diverging trials
 
     global REPEAT_BELOW
-    duration = args.duration or (0.5 if args.quick else 30.0)
+    duration = args.duration or (0.3 if args.quick else 30.0)
     if args.quick:
-        REPEAT_BELOW = 0.2
-    budget = args.budget or (5.0 if args.quick else 120.0)
+        REPEAT_BELOW = 0.1
+    budget = args.budget or (2.0 if args.quick else 120.0)
     if args.rows:
         rows = []
         for spec in args.rows.split(","):
