@@ -6,22 +6,70 @@ Engines (:mod:`ftoc.engines`) take a :class:`Scenario`; :func:`ftoc.simulate` ru
 
 from __future__ import annotations
 
+import decimal
 import math
+import os
 from dataclasses import dataclass, field, replace
 
 from ftoc.controllers import Controller
+from ftoc.errors import ScenarioError
 from ftoc.funnel import Funnel
 from ftoc.plant import Plant
 from ftoc.reference import Reference
 from ftoc.robots.base import RobotModel
 
+#: absolute tolerance of "a multiple of dt", in units of dt (issue 11: at most 1e-9 dt)
+MULTIPLE_TOL = 1e-9
+
 
 def multiple_of_dt(name: str, value: float, dt: float) -> int:
-    r = value / dt
-    k = round(r)
-    if k < 1 or abs(r - k) > 1e-6 * max(1.0, r):
-        raise ValueError(f"{name} = {value} must be a positive multiple of the step dt = {dt}")
-    return int(k)
+    """The number ``k >= 1`` of steps ``dt`` in ``value``, which must be ``k dt`` exactly.
+
+    Both numbers are read as the decimals they print as (``repr``), so ``30.0 / 1e-4`` is
+    exactly 300000 steps while ``100.00005 / 1e-4`` is refused rather than rounded; the
+    tolerance is absolute, ``|value - k dt| <= MULTIPLE_TOL dt``, at any ``k``.
+
+    Raises
+    ------
+    ScenarioError
+        Naming ``name`` when ``value`` is not a positive multiple of ``dt``.
+    """
+    try:
+        with decimal.localcontext() as ctx:
+            ctx.prec = 60
+            r = decimal.Decimal(repr(float(value))) / decimal.Decimal(repr(float(dt)))
+            k = int(r.to_integral_value(rounding=decimal.ROUND_HALF_EVEN))
+            off = abs(r - k)
+    except (decimal.InvalidOperation, ValueError, OverflowError, ZeroDivisionError):
+        k, off, r = 0, decimal.Decimal(1), decimal.Decimal("nan")
+    if k < 1 or off > decimal.Decimal(repr(MULTIPLE_TOL)):
+        raise ScenarioError(f"{name} = {value} must be a positive multiple of the step "
+                            f"dt = {dt} (it is {float(r):.12g} steps; durations and periods "
+                            f"are never rounded)", key=name)
+    return k
+
+
+def available_memory() -> int | None:
+    """Bytes of memory available to a new allocation (``MemAvailable``), or None if unknown."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def _size(nbytes: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if nbytes < 1024 or unit == "PiB":
+            return f"{nbytes:.3g} {unit}"
+        nbytes /= 1024
+    return f"{nbytes:.3g} PiB"  # pragma: no cover
 
 
 #: the integrators of the native engine (``sim.integrator``)
@@ -69,55 +117,95 @@ class SimConfig:
     def validate(self) -> tuple[int, int]:
         """Check the settings; return ``(nsteps, sub)``."""
         if not (math.isfinite(self.dt) and self.dt > 0):
-            raise ValueError(f"sim.dt must be finite and > 0, got {self.dt}")
+            raise ScenarioError(f"sim.dt must be finite and > 0, got {self.dt}")
         if not (math.isfinite(self.duration) and self.duration > 0):
-            raise ValueError(f"sim.duration must be finite and > 0, got {self.duration}")
+            raise ScenarioError(f"sim.duration must be finite and > 0, got {self.duration}")
         nsteps = multiple_of_dt("sim.duration", self.duration, self.dt)
         if self.timing not in ("continuous", "sampled"):
-            raise ValueError(f"sim.timing must be 'continuous' or 'sampled', got {self.timing!r}")
+            raise ScenarioError(f"sim.timing must be 'continuous' or 'sampled', "
+                                f"got {self.timing!r}")
         sub = 0
         if self.timing == "sampled":
             if self.sample_period is None:
-                raise ValueError("sim.sample_period is required with timing = 'sampled'")
+                raise ScenarioError("sim.sample_period is required with timing = 'sampled'")
             if not (math.isfinite(self.sample_period) and self.sample_period > 0):
-                raise ValueError(f"sim.sample_period must be > 0, got {self.sample_period}")
+                raise ScenarioError(f"sim.sample_period must be > 0, got {self.sample_period}")
             sub = multiple_of_dt("sim.sample_period", self.sample_period, self.dt)
         elif self.sample_period is not None:
-            raise ValueError("sim.sample_period is only used with timing = 'sampled'")
-        if int(self.log_every) != self.log_every or self.log_every < 1:
-            raise ValueError(f"sim.log_every must be an integer >= 1, got {self.log_every}")
+            raise ScenarioError("sim.sample_period is only used with timing = 'sampled'")
+        le = self.log_every
+        if (isinstance(le, bool) or not isinstance(le, int | float) or not math.isfinite(le)
+                or int(le) != le or le < 1):
+            raise ScenarioError(f"sim.log_every must be an integer >= 1, got {self.log_every}")
         t0, t1 = self.rms_window
         t1 = self.duration if t1 is None else t1
         if not (0 <= t0 < t1 <= self.duration + 1e-12):
-            raise ValueError(f"sim.rms_window must satisfy 0 <= start < end <= duration, "
-                             f"got {self.rms_window}")
+            raise ScenarioError(f"sim.rms_window must satisfy 0 <= start < end <= duration, "
+                                f"got {self.rms_window}")
         self.validate_integrator()
         return nsteps, sub
 
     def validate_integrator(self) -> None:
         """Check ``integrator``, ``rtol``, ``atol`` and ``max_step``."""
         if self.integrator not in INTEGRATORS:
-            raise ValueError(f"sim.integrator must be one of {INTEGRATORS}, "
-                             f"got {self.integrator!r}")
+            raise ScenarioError(f"sim.integrator must be one of {INTEGRATORS}, "
+                                f"got {self.integrator!r}")
         for key in ("rtol", "atol"):
             v = getattr(self, key)
             if not (isinstance(v, int | float) and math.isfinite(v) and 0 < v <= 1):
-                raise ValueError(f"sim.{key} must satisfy 0 < {key} <= 1, got {v!r}")
+                raise ScenarioError(f"sim.{key} must satisfy 0 < {key} <= 1, got {v!r}")
         if self.max_step is not None and not (math.isfinite(self.max_step)
                                               and self.max_step > 0):
-            raise ValueError(f"sim.max_step must be finite and > 0, got {self.max_step}")
+            raise ScenarioError(f"sim.max_step must be finite and > 0, got {self.max_step}")
         if self.min_step is not None and not (math.isfinite(self.min_step)
                                               and self.min_step >= 0):
-            raise ValueError(f"sim.min_step must be finite and >= 0, got {self.min_step}")
+            raise ScenarioError(f"sim.min_step must be finite and >= 0, got {self.min_step}")
         if (self.min_step is not None and self.max_step is not None
                 and self.min_step > self.max_step):
-            raise ValueError(f"sim.min_step = {self.min_step} must not exceed "
-                             f"sim.max_step = {self.max_step}")
+            raise ScenarioError(f"sim.min_step = {self.min_step} must not exceed "
+                                f"sim.max_step = {self.max_step}")
         for key in ("max_step", "min_step"):
             if self.integrator == "rk4" and getattr(self, key) is not None:
-                raise ValueError(f"sim.{key} is only used by the error-controlled integrators "
-                                 "(sim.integrator = 'dopri5' or 'rodas4'); rk4 steps by "
-                                 "sim.dt")
+                raise ScenarioError(f"sim.{key} is only used by the error-controlled "
+                                    "integrators (sim.integrator = 'dopri5' or 'rodas4'); "
+                                    "rk4 steps by sim.dt")
+
+    def log_bytes(self, n: int) -> int:
+        """Estimated bytes of the logged signals of a run of ``n`` joints.
+
+        ``(steps // log_every + 1) x (1 + 17 n) x 8``: the time column and the 17 signals of
+        :data:`ftoc.record.SIGNALS`, ``n`` columns each, as float64.
+        """
+        nsteps, _ = self.validate()
+        rows = nsteps // int(self.log_every) + 1
+        return rows * (1 + 17 * int(n)) * 8
+
+    def check_memory(self, n: int, available: int | None = None) -> int:
+        """Refuse a run whose logged signals cannot fit in memory; return the estimate.
+
+        The run needs the log once (the result's signals are views of it) plus a margin of
+        25 % for the copies made while saving; that must fit in ``available`` bytes
+        (default: :func:`available_memory`).
+
+        Raises
+        ------
+        ScenarioError
+            Naming ``sim.log_every`` (and the smallest value that fits) when it does not fit.
+        """
+        need = self.log_bytes(n)
+        avail = available_memory() if available is None else available
+        if avail is None or need * 1.25 <= avail:
+            return need
+        nsteps, _ = self.validate()
+        per_row = (1 + 17 * int(n)) * 8 * 1.25
+        rows_ok = max(int(avail / per_row) - 1, 1)
+        hint = (f"raise sim.log_every (now {self.log_every}) to at least "
+                f"{-(-nsteps // rows_ok)}" if rows_ok > 1 else "shorten sim.duration")
+        raise ScenarioError(
+            f"sim.log_every: the logged signals of this run need {_size(need)} "
+            f"({nsteps // int(self.log_every) + 1} rows x {1 + 17 * int(n)} columns x 8 bytes) "
+            f"and {_size(avail)} of memory is available; {hint}, or shorten sim.duration",
+            key="sim.log_every")
 
     def to_dict(self) -> dict:
         return {"duration": self.duration, "dt": self.dt, "timing": self.timing,

@@ -134,8 +134,9 @@ class MeasurementNoise:
             raise ValueError(f"noise.hold must be finite and > 0, got {self.hold}")
         if self.unit not in ("rad", "deg"):
             raise ValueError(f"noise.unit must be 'rad' or 'deg', got {self.unit!r}")
-        if int(self.seed) != self.seed:
-            raise ValueError(f"noise.seed must be an integer, got {self.seed}")
+        if (isinstance(self.seed, bool) or not isinstance(self.seed, int | float | np.integer)
+                or not math.isfinite(self.seed) or int(self.seed) != self.seed):
+            raise ValueError(f"noise.seed must be an integer, got {self.seed!r}")
 
     @property
     def sigma_rad(self) -> float:
@@ -147,12 +148,21 @@ class MeasurementNoise:
         """Samples (rad) for a run of ``duration`` s: shape (floor(duration / hold) + 1, n)."""
         self.validate()
         count = int(math.floor(duration / self.hold + 1e-9)) + 1
-        rng = np.random.default_rng(int(self.seed))
+        rng = np.random.default_rng(_seed_entropy(int(self.seed)))
         return rng.standard_normal((count, n)) * self.sigma_rad
 
     def to_dict(self) -> dict:
         return {"power": self.power, "hold": self.hold, "seed": int(self.seed),
                 "unit": self.unit}
+
+
+def _seed_entropy(seed: int) -> int:
+    """A non-negative entropy for numpy from any integer seed (negative seeds are valid).
+
+    Non-negative seeds are used as they are (so existing runs are unchanged); a negative seed
+    is taken modulo 2**128.
+    """
+    return seed if seed >= 0 else seed % (1 << 128)
 
 
 #: what can integrate the true robot (``Plant.engine``)

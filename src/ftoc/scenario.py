@@ -31,8 +31,9 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from ftoc.config import INTEGRATORS, Scenario, SimConfig
+from ftoc.config import INTEGRATORS, Scenario, SimConfig, multiple_of_dt
 from ftoc.controllers import CONTROLLERS, FBCST
+from ftoc.errors import ScenarioError, key_in
 from ftoc.funnel import ExponentialBound, Funnel
 from ftoc.observers import NESO, LinearESO
 from ftoc.plant import ENGINES, ActuatorFault, ForceProfile, Friction, MeasurementNoise, Plant
@@ -40,7 +41,11 @@ from ftoc.reference import Reference
 from ftoc.robots import Arm3, RobotModel
 
 __all__ = ["load_scenario", "scenario_from_dict", "scenario_to_toml", "read_document",
-           "controller_for", "CONTROLLER_TYPES", "ROBOT_TYPES"]
+           "controller_for", "check_scenario", "ScenarioError", "CONTROLLER_TYPES",
+           "ROBOT_TYPES", "MAX_DEPTH"]
+
+#: deepest nesting of tables and lists a scenario document may have (the real ones have 4)
+MAX_DEPTH = 32
 
 #: file spelling of each controller type -> name used by :func:`ftoc.paper.paper_controller`
 CONTROLLER_TYPES = {typ: cls.name for typ, cls in CONTROLLERS.items()}
@@ -225,8 +230,41 @@ def _urdf(d: dict, path: str) -> RobotModel:
             kw[key] = _number(d[key], f"{path}.{key}")
     if not Path(file).is_file():
         raise ValueError(f"{path}.path: no such URDF file: {file}")
-    with _named({"UrdfRobot.": f"{path}."}):
+    with _named({"UrdfRobot.": f"{path}."}), _quiet_fd2():
         return UrdfRobot.from_urdf(file, **kw)
+
+
+@contextmanager
+def _quiet_fd2() -> Iterator[None]:
+    """Hold back what C/C++ code writes to file descriptor 2 (Pinocchio's URDF parser).
+
+    On success the text is passed on to stderr; on an error it is dropped, so the error is
+    the one line the caller raises (which names the file).
+    """
+    import os
+    import sys
+    import tempfile
+
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError):  # no usable fd 2: nothing to hold back
+        yield
+        return
+    with tempfile.TemporaryFile() as tmp:
+        os.dup2(tmp.fileno(), 2)
+        ok = False
+        try:
+            yield
+            ok = True
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            if ok:
+                tmp.seek(0)
+                text = tmp.read()
+                if text:
+                    os.write(2, text)
 
 
 #: robot builders by ``type``; each takes (table, dotted path) and returns a RobotModel
@@ -312,6 +350,10 @@ def _plant(value: Any, robot_table: dict, nominal: RobotModel) -> Plant:
             nk["unit"] = _string(t["unit"], f"{p}.unit", ("rad", "deg"))
         kw["noise"] = MeasurementNoise(**nk)
     plant = Plant(**kw)
+    if plant.robot.n != nominal.n:
+        raise ScenarioError(f"plant.robot has {plant.robot.n} joints and robot {nominal.n}: "
+                            f"the true and the nominal robot must have the same joints",
+                            key="plant.robot")
     with _named({"friction.": "plant.friction.", "fault.": "plant.fault.",
                  "force.": "plant.force.", "noise.": "plant.noise.",
                  "saturation": "plant.saturation"}):
@@ -525,51 +567,152 @@ def scenario_from_dict(d: Mapping, *, default_name: str = "scenario") -> Scenari
 
     Raises
     ------
-    ValueError
-        On an unknown or missing key, a value of the wrong type, shape or range; the message
-        names the full dotted key (``plant.friction.b``).
+    ScenarioError
+        (a ``ValueError``) On an unknown or missing key, a value of the wrong type, shape or
+        range, a document nested deeper than :data:`MAX_DEPTH`, or settings that do not fit
+        together (:func:`check_scenario`); the message and ``.key`` name the full dotted key
+        (``plant.friction.b``).  No other exception escapes for any input.
     """
-    d = _table(d, "scenario")
-    if "scenario" in d and "metrics" in d:  # a run's metrics.json
-        _check_keys(d, "", ("metrics", "scenario"))
-        d = _table(d["scenario"], "scenario")
-    _check_keys(d, "", _TOP_KEYS)
-    name = _get(d, "name", "", _string, default_name)
-    robot_table = _table(d.get("robot", {}), "robot")
-    robot = _robot(robot_table, "robot")
-    robot_table = robot.to_dict()  # the nominal robot's full table: the base of plant.robot
-    n = robot.n
-    plant = _plant(d.get("plant", {}), robot_table, robot)
-    sim = _sim(d.get("sim", {}))
-    for key in ("reference", "funnel", "controller", "initial"):
-        if key not in d:
-            raise ValueError(f"missing table '[{key}]'")
-    reference = _reference(d["reference"], n)
-    funnel = _funnel(d["funnel"], n)
-    controller = _controller(d["controller"], n)
-    q0, qd0 = _initial(d["initial"], n)
-    return Scenario(robot=robot, plant=plant, reference=reference, funnel=funnel,
-                    controller=controller, q0=q0, qd0=qd0, sim=sim, name=name)
+    section = "scenario"
+    try:
+        d = _table(d, "scenario")
+        _check_depth(d)
+        if "scenario" in d and "metrics" in d:  # a run's metrics.json
+            _check_keys(d, "", ("metrics", "scenario"))
+            d = _table(d["scenario"], "scenario")
+        _check_keys(d, "", _TOP_KEYS)
+        section = "name"
+        name = _get(d, "name", "", _string, default_name)
+        section = "robot"
+        robot_table = _table(d.get("robot", {}), "robot")
+        robot = _robot(robot_table, "robot")
+        robot_table = robot.to_dict()  # the nominal robot's full table: base of plant.robot
+        n = robot.n
+        section = "plant"
+        plant = _plant(d.get("plant", {}), robot_table, robot)
+        section = "sim"
+        sim = _sim(d.get("sim", {}))
+        for key in ("reference", "funnel", "controller", "initial"):
+            if key not in d:
+                raise ScenarioError(f"missing table '[{key}]'", key=key)
+        section = "reference"
+        reference = _reference(d["reference"], n)
+        section = "funnel"
+        funnel = _funnel(d["funnel"], n)
+        section = "controller"
+        controller = _controller(d["controller"], n)
+        section = "initial"
+        q0, qd0 = _initial(d["initial"], n)
+        section = "scenario"
+        sc = Scenario(robot=robot, plant=plant, reference=reference, funnel=funnel,
+                      controller=controller, q0=q0, qd0=qd0, sim=sim, name=name)
+        check_scenario(sc)
+        return sc
+    except ScenarioError:
+        raise
+    except ValueError as err:
+        msg = " ".join(str(err).split())
+        raise ScenarioError(msg, key=key_in(msg) or section) from err
+    except (TypeError, OverflowError, KeyError, IndexError, AttributeError, ArithmeticError,
+            RecursionError, MemoryError) as err:  # a value no check anticipated
+        msg = " ".join(str(err).split())[:200]
+        raise ScenarioError(f"{section}: invalid value ({type(err).__name__}: {msg})",
+                            key=section) from err
+
+
+def _check_depth(d: Mapping) -> None:
+    """Refuse a document nested deeper than :data:`MAX_DEPTH` (iteratively: no recursion)."""
+    stack: list[tuple[Any, str, int]] = [(d, "", 0)]
+    while stack:
+        v, path, depth = stack.pop()
+        if depth > MAX_DEPTH:
+            top = path.split(".")[0].split("[")[0] or "scenario"
+            raise ScenarioError(f"{path or 'scenario'} is nested deeper than {MAX_DEPTH} "
+                                f"levels (a scenario has at most 4)", key=top)
+        if isinstance(v, Mapping):
+            stack.extend((x, _join(path, str(k)), depth + 1) for k, x in v.items())
+        elif isinstance(v, list | tuple):
+            stack.extend((x, f"{path}[{i}]", depth + 1) for i, x in enumerate(v))
+
+
+def check_scenario(sc: Scenario) -> None:
+    """Check what only the whole scenario can tell, before any computation.
+
+    The true and nominal robots, the reference and the initial state have the same joints;
+    the initial state is finite and its error lies strictly inside the bounds at t = 0;
+    the noise's hold is a multiple of ``sim.dt``.  The command line calls it again after its
+    overrides (``--duration``, ``--sample-period``).
+
+    Raises
+    ------
+    ScenarioError
+        Naming the key at fault (``initial.q0``, ``plant.noise.hold``, ...).
+    """
+    import numpy as np
+
+    n = sc.robot.n
+    sc.sim.validate()
+    if sc.plant.robot.n != n:
+        raise ScenarioError(f"plant.robot has {sc.plant.robot.n} joints and robot {n}",
+                            key="plant.robot")
+    if sc.reference.n != n:
+        raise ScenarioError(f"reference has {sc.reference.n} joints and robot {n}",
+                            key="reference")
+    for key, v in (("initial.q0", sc.q0), ("initial.qd0", sc.qd0)):
+        if v is None:
+            continue
+        a = np.asarray(v, dtype=float)
+        if a.shape != (n,):
+            raise ScenarioError(f"{key} must have {n} entries, got {a.size}", key=key)
+        if not np.all(np.isfinite(a)):
+            raise ScenarioError(f"{key} must be finite, got {a.tolist()}", key=key)
+    noise = sc.plant.noise
+    if noise.power > 0:
+        multiple_of_dt("plant.noise.hold", noise.hold, sc.sim.dt)
+    if sc.reference.kind == 0 and sc.funnel.kind == 0:  # file-loadable parts: cheap at t = 0
+        r0 = np.asarray(sc.reference.evaluate(0.0))[0]
+        b0 = np.asarray(sc.funnel.bounds(0.0, n))
+        e0 = np.asarray(sc.q0, dtype=float) - np.reshape(r0, (-1, n))[0]
+        lo, hi = np.reshape(b0, (-1, n))[0], np.reshape(b0, (-1, n))[3]
+        for i in range(n):
+            if not (lo[i] < e0[i] < hi[i]):
+                raise ScenarioError(
+                    f"initial.q0: the initial error of joint {i + 1} is {e0[i]:.6g} rad, "
+                    f"outside its bounds ({lo[i]:.6g}, {hi[i]:.6g}) at t = 0", key="initial.q0")
 
 
 def read_document(path: str | Path) -> dict:
-    """Parse a scenario file: ``.toml``, ``.json`` or a run folder holding ``metrics.json``."""
+    """Parse a scenario file: ``.toml``, ``.json`` or a run folder holding ``metrics.json``.
+
+    Raises
+    ------
+    ScenarioError
+        Naming the file when it is not TOML/JSON, not an object, or nested too deeply.
+    OSError
+        When the file cannot be read.
+    """
     p = Path(path)
     if p.is_dir():
         p = p / "metrics.json"
     suffix = p.suffix.lower()
     if suffix not in (".toml", ".json"):
-        raise ValueError(f"{p}: a scenario file must end in .toml or .json")
+        raise ScenarioError("a scenario file must end in .toml or .json", key="", file=p)
     with open(p, "rb") as fh:
         data = fh.read()
     try:
         if suffix == ".toml":
-            return tomllib.loads(data.decode("utf-8"))
-        doc = json.loads(data)
+            doc = tomllib.loads(data.decode("utf-8"))
+        else:
+            doc = json.loads(data)
     except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise ValueError(f"{p}: not valid {suffix[1:].upper()}: {err}") from None
+        msg = " ".join(str(err).split())
+        raise ScenarioError(f"not valid {suffix[1:].upper()}: {msg}", key="",
+                            file=p) from None
+    except RecursionError:
+        raise ScenarioError(f"not valid {suffix[1:].upper()}: nested too deeply (a scenario "
+                            f"has at most {MAX_DEPTH} levels)", key="", file=p) from None
     if not isinstance(doc, dict):
-        raise ValueError(f"{p}: a scenario must be a JSON object")
+        raise ScenarioError("a scenario must be a JSON object", key="", file=p)
     return doc
 
 
@@ -578,8 +721,10 @@ def load_scenario(path_or_dict: str | Path | Mapping) -> Scenario:
     (``"paper_reproduction"``, see :func:`ftoc.catalog.shipped`) or a parsed mapping.
 
     A file's stem is the scenario's name unless the file sets ``name``.  See
-    :func:`scenario_from_dict` for the accepted content; a file's errors start with its path
-    (``"x.toml: unknown key 'plant.frictoin'"``).  A missing file raises ``OSError``.
+    :func:`scenario_from_dict` for the accepted content; a file's errors are
+    :class:`ScenarioError` whose message starts with its path
+    (``"x.toml: unknown key 'plant.frictoin'"``) and whose ``.file`` is that path.  A missing
+    or unreadable file raises ``OSError``.
     """
     if isinstance(path_or_dict, Mapping):
         return scenario_from_dict(path_or_dict)
@@ -589,8 +734,8 @@ def load_scenario(path_or_dict: str | Path | Mapping) -> Scenario:
     doc = read_document(p)
     try:
         return scenario_from_dict(doc, default_name=p.stem if p.is_file() else p.name)
-    except ValueError as err:
-        raise ValueError(f"{p}: {err}") from err
+    except ScenarioError as err:
+        raise err.with_file(p) from err
 
 
 # --- writing TOML --------------------------------------------------------------------------
