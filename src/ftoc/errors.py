@@ -13,7 +13,7 @@ import re
 #: the top-level tables of a scenario document (a key named in a message starts with one)
 TOP_KEYS = ("name", "robot", "plant", "reference", "funnel", "controller", "initial", "sim")
 
-_KEY_RE = re.compile(r"(?<![\w.])((?:%s)(?:\.[A-Za-z_]\w*|\[\d+\])*)" % "|".join(TOP_KEYS))
+_KEY_RE = re.compile(r"(?<![\w.])((?:" + "|".join(TOP_KEYS) + r")(?:\.[A-Za-z_]\w*|\[\d+\])*)")
 
 
 def key_in(message: str) -> str | None:
@@ -48,3 +48,18 @@ class ScenarioError(ValueError):
         err = ScenarioError(self.detail, key=self.key, file=file)
         err.__cause__ = self.__cause__
         return err
+
+
+class ResultError(ScenarioError):
+    """A saved run's files are malformed, truncated, or of two different runs.
+
+    ``.key`` names the entry (``metrics.rms``, ``signals``, ``run_id``) and ``.file`` the file.
+    """
+
+
+class OutputError(ValueError):
+    """A run cannot be saved to the folder it was given (``.path``)."""
+
+    def __init__(self, message: str, path=None):
+        super().__init__(message)
+        self.path = None if path is None else str(path)

@@ -21,33 +21,44 @@ One module per command (``ftoc.cli.simulate``, ``ftoc.cli.plot``, ...; see :data
 with a ``register(subparsers)`` function; this module assembles them and maps errors to exit
 codes.
 
-Exit status: 0 on success, 1 on bad input (a ``ValueError`` from the scenario, a missing
-file, a missing optional extra), 2 on a command-line usage error, 3 when a simulation stops
-on numerical trouble (its partial result is still saved).  Errors are one line on stderr,
-without a traceback.
+Exit status (``docs/reliability.md``): 0 ok; 1 bad input (a scenario or result file, a
+missing file, a missing optional extra, an output folder that cannot be written, too little
+memory); 2 command-line
+usage; 3 the simulation stopped on numerical trouble (its partial result is saved); 4 the run
+finished but is meaningless (outside its bounds by far; saved); 5 an internal error (a bug:
+please report it); 130 interrupted by SIGINT, 143 by SIGTERM.  Every error is one line on
+stderr, ``ftoc: error: ...``, naming the file and the key; ``--debug`` (anywhere on the line,
+or ``FTOC_DEBUG=1``) also prints the traceback.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import signal
 import sys
+import threading
 from collections.abc import Sequence
 
 from ftoc.cli import compare, export, plot, reproduce, scenarios, simulate, warmup
 from ftoc.cli.common import (
     EXIT_INPUT,
+    EXIT_INTERNAL,
+    EXIT_MEANINGLESS,
     EXIT_OK,
     EXIT_SIMULATION,
     EXIT_USAGE,
     Failure,
+    Interrupted,
     add_version,
     format_metrics,
     missing_extra_message,
 )
 from ftoc.studies import cli as studies_cli
 
-__all__ = ["EXIT_INPUT", "EXIT_OK", "EXIT_SIMULATION", "EXIT_USAGE", "build_parser",
-           "format_metrics", "main"]
+__all__ = ["EXIT_INPUT", "EXIT_INTERNAL", "EXIT_MEANINGLESS", "EXIT_OK", "EXIT_SIMULATION",
+           "EXIT_USAGE", "Interrupted", "build_parser", "format_metrics", "install_signal_handlers",
+           "main"]
 
 #: the command modules, in the order of ``ftoc --help``
 COMMANDS = (simulate, scenarios, plot, compare, export, studies_cli, reproduce, warmup)
@@ -59,7 +70,9 @@ def build_parser() -> argparse.ArgumentParser:
         prog="ftoc", description="Finite-time output control of manipulators with "
         "time-varying output constraints (Tran et al., IEEE Access 2022).",
         epilog="exit status: 0 ok, 1 bad input, 2 usage error, 3 simulation stopped on "
-        "numerical trouble. Scenario keys: docs/scenarios.md.")
+        "numerical trouble, 4 meaningless run (outside its bounds by far), 5 internal error, "
+        "130/143 interrupted by SIGINT/SIGTERM. --debug (anywhere) shows tracebacks. "
+        "Scenario keys: docs/scenarios.md.")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for mod in COMMANDS:
         mod.register(sub)
@@ -67,39 +80,98 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _on_signal(signum, frame):
+    raise Interrupted(signum)
+
+
+def install_signal_handlers() -> None:
+    """SIGINT and SIGTERM raise :class:`Interrupted` (in the main thread), so a run stops at
+    the next return to Python (between the engine's chunks) and cleans up on the way out."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _on_signal)
+
+
+def _quiet_exit() -> None:
+    """After the first interrupt: further SIGINT/SIGTERM cannot cut the exit short."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_IGN)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the ``ftoc`` command line; return the exit status."""
+    in_main = threading.current_thread() is threading.main_thread()
+    if in_main:
+        install_signal_handlers()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    command_line = list(argv)
+    debug = os.environ.get("FTOC_DEBUG", "") not in ("", "0")
+    if "--debug" in argv[: argv.index("--") if "--" in argv else len(argv)]:
+        argv.remove("--debug")
+        debug = True
+    try:
+        return _run(argv, debug, command_line)
+    except Interrupted as sig:
+        if in_main:
+            _quiet_exit()
+        print(f"ftoc: interrupted by {sig.name}", file=sys.stderr)
+        return sig.exit_code
+    except KeyboardInterrupt:  # SIGINT before the handlers (or outside the main thread)
+        print("ftoc: interrupted by SIGINT", file=sys.stderr)
+        return 128 + signal.SIGINT
+
+
+def _run(argv: list[str], debug: bool, command_line: list[str] | None = None) -> int:
     parser = build_parser()
     args, extra = parser.parse_known_args(argv)
     if extra and args.command != "reproduce":
         parser.error(f"unrecognized arguments: {' '.join(extra)}")
     args.args = extra
+    args.debug = debug
     from ftoc._optional import MissingExtra
     from ftoc.provenance import set_command_line
     from ftoc.record import SimulationError
 
-    set_command_line(["ftoc", *(sys.argv[1:] if argv is None else argv)])
+    set_command_line(["ftoc", *(argv if command_line is None else command_line)])
 
     try:
         return args.func(args)
+    except (Interrupted, KeyboardInterrupt, SystemExit):
+        raise
     except Failure as err:
-        print(f"ftoc: error: {_one_line(err)}", file=sys.stderr)
-        return err.code
+        return _error(err, err.code, debug)
     except SimulationError as err:
-        print(f"ftoc: error: {_one_line(err)}", file=sys.stderr)
-        return EXIT_SIMULATION
+        return _error(err, EXIT_SIMULATION, debug)
+    except MemoryError as err:
+        return _error(err, EXIT_INPUT, debug, "out of memory; raise sim.log_every or shorten "
+                      "sim.duration")
+    except RecursionError as err:
+        return _error(err, EXIT_INPUT, debug, "input nested too deeply")
     except (ValueError, OSError, MissingExtra) as err:
-        print(f"ftoc: error: {_one_line(err)}", file=sys.stderr)
-        return EXIT_INPUT
+        return _error(err, EXIT_INPUT, debug)
     except ImportError as err:  # an optional module imported without ftoc._optional.require
         msg = missing_extra_message(err)
         if msg is None:
-            raise
-        print(f"ftoc: error: {msg}", file=sys.stderr)
-        return EXIT_INPUT
+            return _error(err, EXIT_INTERNAL, debug,
+                          f"internal error (ImportError: {_one_line(err)}); run with --debug "
+                          f"for the traceback and please report it")
+        return _error(err, EXIT_INPUT, debug, msg)
+    except Exception as err:  # a bug: still one line, and the traceback on request
+        return _error(err, EXIT_INTERNAL, debug,
+                      f"internal error ({type(err).__name__}: {_one_line(err)}); run with "
+                      f"--debug for the traceback and please report it")
 
 
-def _one_line(err: Exception) -> str:
+def _error(err: BaseException, code: int, debug: bool, text: str | None = None) -> int:
+    if debug:
+        import traceback
+
+        traceback.print_exception(err, file=sys.stderr)
+    print(f"ftoc: error: {text or _one_line(err)}", file=sys.stderr)
+    return code
+
+
+def _one_line(err: BaseException) -> str:
     if isinstance(err, OSError) and err.filename is not None:
         return f"{err.filename}: {err.strerror or err}"
-    return " ".join(str(err).split())
+    text = " ".join(str(err).split())
+    return text or type(err).__name__

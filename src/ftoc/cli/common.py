@@ -10,6 +10,27 @@ EXIT_OK = 0
 EXIT_INPUT = 1
 EXIT_USAGE = 2
 EXIT_SIMULATION = 3
+EXIT_MEANINGLESS = 4
+EXIT_INTERNAL = 5
+
+
+class Interrupted(BaseException):
+    """Raised by the command line's SIGINT/SIGTERM handlers (a ``BaseException``, like
+    ``KeyboardInterrupt``, so that no ``except Exception`` swallows it)."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = int(signum)
+
+    @property
+    def name(self) -> str:
+        import signal
+
+        return signal.Signals(self.signum).name
+
+    @property
+    def exit_code(self) -> int:
+        return 128 + self.signum
 
 
 class Failure(Exception):
@@ -98,7 +119,8 @@ def format_metrics(metrics: dict, scenario: dict | None = None) -> str:
         ("max |e| (rad)", metrics.get("max_abs_error")),
         ("max |e|/bound", metrics.get("max_error_over_bound")),
         ("violation time (s)", metrics.get("violation_time")),
-        ("peak |u| (N.m)", metrics.get("peak_u")),
+        ("peak |u| (N.m)", metrics.get("peak_u_cmd", metrics.get("peak_u"))),
+        ("peak |kappa sat(u)| (N.m)", metrics.get("peak_u_applied")),
         ("saturated fraction", metrics.get("saturation_fraction")),
     ]
     width = 12
@@ -121,8 +143,34 @@ def format_metrics(metrics: dict, scenario: dict | None = None) -> str:
         tail.append(f"{metrics['steps']} steps in {_fmt(metrics.get('wall_time_s'))} s")
     if tail:
         lines.append("; ".join(tail))
-    if "failure" in metrics:
+    verdict = _verdict_line(metrics)
+    if verdict:
+        lines.append(verdict)
+    if metrics.get("rms_note"):
+        lines.append(f"rms {metrics['rms_note']}")
+    if isinstance(metrics.get("failure"), dict):
         f = metrics["failure"]
+        model = metrics.get("failing_component") or metrics.get("failing_model")
         lines.append(f"FAILED at t = {_fmt(f.get('time'))} s (step {f.get('step')}): "
-                     f"{metrics.get('status')}")
+                     f"{metrics.get('numerics_reason') or metrics.get('status')}"
+                     + (f"; failing: {model}" if model else ""))
+    if metrics.get("meaningless"):
+        reasons = metrics.get("meaningless_reasons") or []
+        lines.append("MEANINGLESS: " + ("; ".join(map(str, reasons)) if isinstance(reasons, list)
+                                        else str(reasons)))
     return "\n".join(lines)
+
+
+def _verdict_line(metrics: dict) -> str:
+    """``verdict ok: numerics ok, bounds inside`` (empty for results without a verdict)."""
+    if "verdict" not in metrics:
+        return ""
+    viol = [_float(v) for v in (metrics.get("violation_time") or [])]
+    bounds = str(metrics.get("constraint", "?"))
+    if bounds == "violated" and viol:
+        j = max(range(len(viol)), key=lambda i: viol[i] if not math.isnan(viol[i]) else -1)
+        bounds += f" (up to {_fmt(viol[j])} s, joint {j + 1})"
+    end = metrics.get("end_time")
+    tail = f", ended at t = {_fmt(end)} s" if metrics.get("numerics") == "diverged" else ""
+    return (f"verdict {metrics['verdict']}: numerics {metrics.get('numerics', '?')}, "
+            f"bounds {bounds}{tail}")

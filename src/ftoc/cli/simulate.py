@@ -2,12 +2,19 @@
 
 from __future__ import annotations
 
-import json
 import sys
 from dataclasses import replace
 from pathlib import Path
 
-from ftoc.cli.common import EXIT_OK, EXIT_SIMULATION, EXIT_USAGE, Failure, format_metrics, positive
+from ftoc.cli.common import (
+    EXIT_MEANINGLESS,
+    EXIT_OK,
+    EXIT_SIMULATION,
+    EXIT_USAGE,
+    Failure,
+    format_metrics,
+    positive,
+)
 
 
 def register(sub) -> None:
@@ -88,45 +95,75 @@ def _shares_gains(old, new) -> bool:
     return isinstance(old, FBCST) and isinstance(new, FBCST)
 
 
+def _preflight(sc, args):
+    """The checks made before any computation: the scenario after the overrides, the
+    output folder, the memory of the logged signals, the plot's dependency.
+
+    Returns the output folder (absolute). Errors name the file (or option) and the key.
+    """
+    from ftoc.errors import ScenarioError
+    from ftoc.result import check_output
+    from ftoc.scenario import check_scenario
+
+    try:
+        check_scenario(sc)
+        sc.sim.check_memory(sc.robot.n)
+    except ScenarioError as err:
+        opt = {"sim.duration": args.duration, "sim.sample_period": args.sample_period}
+        if opt.get(err.key) is not None:  # the value came from the command line
+            flag = "--duration" if err.key == "sim.duration" else "--sample-period"
+            raise ScenarioError(f"{flag}: {err.detail}", key=err.key) from None
+        raise err.with_file(args.scenario) from None
+    out = check_output(args.out)
+    if args.plot:
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError:
+            raise Failure("--plot needs matplotlib (pip install matplotlib)") from None
+    return out
+
+
 def _cmd_simulate(args) -> int:
     from ftoc.overrides import load_with_sets
-    from ftoc.record import SimulationError
     from ftoc.run import simulate
 
     sc = load_with_sets(args.scenario, args.set)
     sc, notes = _apply_overrides(sc, args)
+    _preflight(sc, args)
     for note in notes:
         print(note, file=sys.stderr)
     out = Path(args.out)
-    try:
-        res = simulate(sc)
-    except SimulationError as err:
-        if err.result is not None:
-            err.result.save(out)
-            print(format_metrics(err.result.metrics, err.result.scenario))
-        raise Failure(f"{err} (partial result saved to {out})", EXIT_SIMULATION) from None
-    res.save(out)
-    if args.plot:
-        res.plot(out / "plot.png")
+    res = simulate(sc, raise_on_failure=False)
+    extra = (lambda d: res.plot(d / "plot.png")) if args.plot else None
+    res.save(out, extra=extra)
     print(format_metrics(res.metrics, res.scenario))
+    if not res.ok:
+        raise Failure(f"{res.failure_message()} (partial result saved to {out})",
+                      EXIT_SIMULATION)
     print(f"saved to {out}")
+    if res.metrics.get("meaningless"):
+        raise Failure(f"the run is meaningless: {'; '.join(res.metrics['meaningless_reasons'])}"
+                      f" (result saved to {out})", EXIT_MEANINGLESS)
     return EXIT_OK
 
 
 # --- show ----------------------------------------------------------------------------------
 def _cmd_show(args) -> int:
-    p = Path(args.metrics)
-    if p.is_dir():
-        p = p / "metrics.json"
-    doc = json.loads(p.read_text())
-    if not isinstance(doc, dict) or "metrics" not in doc:
-        raise Failure(f"{p}: not a run's metrics.json (no 'metrics' entry)")
+    from ftoc.errors import ResultError
+    from ftoc.result import inspect_run
+
+    doc, _, mfile = inspect_run(args.metrics)
     if args.scenario:
         from ftoc.scenario import scenario_to_toml
 
-        if "scenario" not in doc:
-            raise Failure(f"{p}: no 'scenario' entry")
-        print(scenario_to_toml(doc["scenario"]), end="")
+        if not isinstance(doc.get("scenario"), dict):
+            raise ResultError("no 'scenario' entry", key="scenario", file=mfile)
+        try:
+            text = scenario_to_toml(doc["scenario"])
+        except (ValueError, TypeError, RecursionError, AttributeError) as err:
+            raise ResultError(f"the scenario cannot be written as TOML: {err}",
+                              key="scenario", file=mfile) from None
+        print(text, end="")
         return EXIT_OK
     print(format_metrics(doc["metrics"], doc.get("scenario")))
     return EXIT_OK
