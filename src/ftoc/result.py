@@ -268,6 +268,12 @@ def _commit(tmp: Path, target: Path) -> None:
         else:  # pragma: no cover - a thousand concurrent writers
             raise OSError(errno.EBUSY, "too many concurrent writers", str(target))
         _fsync_dir(target.parent)
+    except BaseException:
+        # the new run is not in place: put the last old one back where it was
+        if asides and not os.path.lexists(target):
+            with contextlib.suppress(OSError):
+                os.rename(asides.pop(), target)
+        raise
     finally:
         for aside in asides:
             shutil.rmtree(aside, ignore_errors=True)
@@ -616,7 +622,7 @@ class Result:
             else:
                 what = f" (joint {idx + 1})"
         model = self.metrics.get("failing_model")
-        who = f"; {model}" if model else ""
+        who = f"; failing model: {model}" if model else ""
         return (f"simulation stopped at t = {f['time']:.6g} s (step {f['step']}): "
                 f"{self.metrics['status']}{what}{who}")
 

@@ -147,7 +147,7 @@ def format_metrics(metrics: dict, scenario: dict | None = None) -> str:
     if verdict:
         lines.append(verdict)
     if metrics.get("rms_note"):
-        lines.append(f"rms {metrics['rms_note']}")
+        lines.append(f"rms: {metrics['rms_note']}")
     if isinstance(metrics.get("failure"), dict):
         f = metrics["failure"]
         model = metrics.get("failing_component") or metrics.get("failing_model")
