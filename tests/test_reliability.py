@@ -86,7 +86,7 @@ def test_interrupt_while_saving_keeps_the_old_run_whole(saved_run, monkeypatch):
     for after in range(3):  # interrupt after 0, 1, 2 files were written
         calls = []
 
-        def flaky(folder, name, write):
+        def flaky(folder, name, write, calls=calls, after=after):
             if len(calls) == after:
                 raise KeyboardInterrupt
             calls.append(name)

@@ -24,6 +24,7 @@ import shutil
 import signal
 import tempfile
 import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -397,6 +398,12 @@ def read_metrics(path) -> tuple[dict, Path]:
     return check_metrics(doc, p), p
 
 
+#: what reading a damaged ``.npz`` can raise (zip, zlib, numpy's header parser)
+_ZIP_ERRORS = (zipfile.BadZipFile, zipfile.LargeZipFile, zlib.error, ValueError, OSError,
+               EOFError, KeyError, NotImplementedError, SyntaxError, TypeError, OverflowError,
+               MemoryError, UnicodeDecodeError)
+
+
 def _npz_members(fh, file) -> dict[str, tuple]:
     """Shapes of the arrays of an open ``.npz`` after checking every member's CRC."""
     try:
@@ -419,8 +426,7 @@ def _npz_members(fh, file) -> dict[str, tuple]:
             return shapes
     except ResultError:
         raise
-    except (zipfile.BadZipFile, zipfile.LargeZipFile, ValueError, OSError, EOFError,
-            KeyError, NotImplementedError) as err:
+    except _ZIP_ERRORS as err:
         msg = " ".join(str(err).split())[:120]
         raise ResultError(f"not a complete .npz file ({type(err).__name__}: {msg})",
                           key="signals", file=file) from None
@@ -480,7 +486,7 @@ def inspect_run(path, *, need_signals: bool | None = None) -> tuple[dict, dict |
             fh.seek(0)
             try:
                 rid = _read_run_id(fh)
-            except (ValueError, OSError, zipfile.BadZipFile, EOFError) as err:
+            except _ZIP_ERRORS as err:
                 raise ResultError(f"unreadable run id ({err})", key="signals._run_id",
                                   file=sfile) from None
             if rid != m.get("run_id"):
@@ -712,7 +718,7 @@ class Result:
                     try:
                         with np.load(fh, allow_pickle=False) as z:
                             sig = {k: z[k] for k in z.files}
-                    except (ValueError, OSError, zipfile.BadZipFile, EOFError) as err:
+                    except _ZIP_ERRORS as err:
                         raise ResultError(f"cannot be read ({err})", key="signals",
                                           file=folder / "signals.npz") from None
             except FileNotFoundError:
