@@ -99,19 +99,6 @@ def _umask_mode(base: int = 0o666) -> int:
     return base & ~mask
 
 
-def _fsync_dir(path: Path) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:  # pragma: no cover - e.g. no permission to open the folder
-        return
-    try:
-        os.fsync(fd)
-    except OSError:  # pragma: no cover - some file systems refuse fsync on folders
-        pass
-    finally:
-        os.close(fd)
-
-
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` atomically (temporary file in the same folder + rename).
 
@@ -240,11 +227,15 @@ def remove_stale(parent, name: str | None = None) -> list[Path]:
 
 
 def _write_file(folder: Path, name: str, write) -> None:
+    """A new file (umask permissions) written by ``write(fh)``.
+
+    Not fsync'ed: the commit is atomic against interrupts and crashes of the process; after a
+    power loss a run may be incomplete, which :meth:`Result.load` and ``ftoc show`` detect
+    (CRC, row counts, run id) and refuse. fsync costs seconds per save on slow disks.
+    """
     fd = os.open(folder / name, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
     with os.fdopen(fd, "wb") as fh:
         write(fh)
-        fh.flush()
-        os.fsync(fh.fileno())
 
 
 def _commit(tmp: Path, target: Path) -> None:
@@ -268,7 +259,6 @@ def _commit(tmp: Path, target: Path) -> None:
                 continue
         else:  # pragma: no cover - a thousand concurrent writers
             raise OSError(errno.EBUSY, "too many concurrent writers", str(target))
-        _fsync_dir(target.parent)
     except BaseException:
         # the new run is not in place: put the last old one back where it was
         if asides and not os.path.lexists(target):
@@ -675,7 +665,6 @@ class Result:
             _write_file(tmp, "metrics.json", lambda fh: fh.write(text))
             if extra is not None:
                 extra(tmp)
-            _fsync_dir(tmp)
             with signals_held():
                 _commit(tmp, target)
                 created = False

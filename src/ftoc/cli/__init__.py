@@ -80,44 +80,100 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+#: a signal received during an import, raised as soon as the import is done
+_pending: list[int] = []
+_RETRY = 0.01  # s between checks for the end of an import
+
+
+def _importing(frame) -> bool:
+    """True when ``frame`` runs inside the import machinery (a module being initialised)."""
+    while frame is not None:
+        if frame.f_code.co_filename.startswith("<frozen importlib"):
+            return True
+        frame = frame.f_back
+    return False
+
+
 def _on_signal(signum, frame):
+    """SIGINT/SIGTERM: raise :class:`Interrupted` here, or, inside an import (where an
+    exception would leave a module half initialised, and C extensions turn it into an
+    ImportError), as soon as the import is done."""
+    if _importing(frame):
+        if not _pending:
+            _pending.append(signum)
+            signal.setitimer(signal.ITIMER_REAL, _RETRY)
+        return
+    _pending.clear()
     raise Interrupted(signum)
+
+
+def _on_alarm(signum, frame):
+    if not _pending:
+        return
+    if _importing(frame):
+        signal.setitimer(signal.ITIMER_REAL, _RETRY)
+        return
+    raise Interrupted(_pending.pop())
 
 
 def install_signal_handlers() -> None:
     """SIGINT and SIGTERM raise :class:`Interrupted` (in the main thread), so a run stops at
     the next return to Python (between the engine's chunks) and cleans up on the way out."""
+    _pending.clear()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, _on_signal)
+    signal.signal(signal.SIGALRM, _on_alarm)
 
 
 def _quiet_exit() -> None:
     """After the first interrupt: further SIGINT/SIGTERM cannot cut the exit short."""
-    for sig in (signal.SIGINT, signal.SIGTERM):
+    signal.setitimer(signal.ITIMER_REAL, 0)
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGALRM):
         signal.signal(sig, signal.SIG_IGN)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the ``ftoc`` command line; return the exit status."""
+    """Run the ``ftoc`` command line; return the exit status.
+
+    SIGINT and SIGTERM stop it with status 130 and 143 and one line on stderr (see
+    ``docs/reliability.md``); called as a function (``argv`` given), it restores the caller's
+    signal handlers on return.
+    """
     in_main = threading.current_thread() is threading.main_thread()
-    if in_main:
-        install_signal_handlers()
-    argv = list(sys.argv[1:] if argv is None else argv)
-    command_line = list(argv)
-    debug = os.environ.get("FTOC_DEBUG", "") not in ("", "0")
-    if "--debug" in argv[: argv.index("--") if "--" in argv else len(argv)]:
-        argv.remove("--debug")
-        debug = True
+    as_program = argv is None  # the console script / python -m ftoc.cli
+    previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGALRM)}
     try:
-        return _run(argv, debug, command_line)
+        if in_main:
+            install_signal_handlers()
+        return _main(sys.argv[1:] if argv is None else argv)
     except Interrupted as sig:
         if in_main:
             _quiet_exit()
         print(f"ftoc: interrupted by {sig.name}", file=sys.stderr)
         return sig.exit_code
-    except KeyboardInterrupt:  # SIGINT before the handlers (or outside the main thread)
+    except KeyboardInterrupt:  # SIGINT outside the main thread, or re-raised by a library
+        if in_main:
+            _quiet_exit()
         print("ftoc: interrupted by SIGINT", file=sys.stderr)
         return 128 + signal.SIGINT
+    finally:
+        if in_main and as_program:
+            _quiet_exit()  # the work is done: a late signal cannot turn into a traceback
+        elif in_main:  # called as a function: give the caller its handlers back
+            signal.setitimer(signal.ITIMER_REAL, 0)
+            _pending.clear()
+            for s, h in previous.items():
+                signal.signal(s, h if h is not None else signal.SIG_DFL)
+
+
+def _main(argv) -> int:
+    argv = list(argv)
+    command_line = list(argv)
+    debug = os.environ.get("FTOC_DEBUG", "") not in ("", "0")
+    if "--debug" in argv[: argv.index("--") if "--" in argv else len(argv)]:
+        argv.remove("--debug")
+        debug = True
+    return _run(argv, debug, command_line)
 
 
 def _run(argv: list[str], debug: bool, command_line: list[str] | None = None) -> int:

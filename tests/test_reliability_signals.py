@@ -1,0 +1,268 @@
+"""Interruptions and concurrency, on real processes: ``python -m ftoc.cli simulate`` gets
+SIGINT/SIGTERM at random moments (issue 11: at least 30 trials), two runs write to the same
+``--out``, a reader loads while a writer replaces, a writer is SIGKILLed.
+
+In every trial the output folder is absent or holds one complete, consistent run (the
+metrics' scenario and step count match the signals, the run ids match), and no other file is
+left anywhere.  ``-m slow`` runs 200 trials.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections import Counter
+from pathlib import Path
+
+import pytest
+
+from ftoc.result import RUN_FILES, Result
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER_TOML = ROOT / "scenarios" / "paper_sim.toml"
+SRC = ROOT / "src"
+DURATION = 2.0  # s of simulated time per trial
+TRIALS, SLOW_TRIALS = 30, 200
+
+
+def scenario_file(folder: Path, duration: float = DURATION, log_every: int = 2) -> Path:
+    """The Section IV scenario, short, every other step logged (a save of ~4 MB, long
+    enough to be hit)."""
+    text = PAPER_TOML.read_text().replace("duration = 30.0", f"duration = {duration}")
+    text = text.replace("log_every = 10", f"log_every = {log_every}")
+    assert f"log_every = {log_every}" in text
+    p = folder / f"s{duration:g}.toml"
+    p.write_text(text)
+    return p
+
+
+def start(scenario: Path, out: Path, ready: bool = False) -> subprocess.Popen:
+    """``python -m ftoc.cli simulate SCENARIO --out OUT``; with ``ready``, return once ftoc's
+    signal handlers are installed (before that, Python's start-up: no ftoc code has run)."""
+    env = dict(os.environ, PYTHONPATH=str(SRC))
+    proc = subprocess.Popen([sys.executable, "-m", "ftoc.cli", "simulate", str(scenario),
+                             "--out", str(out)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=env)
+    if ready:
+        wait_for_handlers(proc)
+    return proc
+
+
+def wait_for_handlers(proc: subprocess.Popen, timeout: float = 60.0) -> None:
+    """Poll ``/proc/PID/status`` until the process catches SIGTERM (ftoc's handler)."""
+    bit = 1 << (signal.SIGTERM - 1)
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end and proc.poll() is None:
+        try:
+            with open(f"/proc/{proc.pid}/status") as fh:
+                for line in fh:
+                    if line.startswith("SigCgt:") and int(line.split()[1], 16) & bit:
+                        return
+        except OSError:
+            pass
+        time.sleep(0.002)
+
+
+def check_folder(out: Path, allowed_ids: set, duration_of: dict) -> str | None:
+    """The run in ``out`` is complete and consistent; returns its run id (None if absent)."""
+    if not out.exists():
+        return None
+    assert set(os.listdir(out)) <= set(RUN_FILES), os.listdir(out)
+    res = Result.load(out)  # run ids and row counts checked
+    m, sc = res.metrics, res.scenario
+    rid = m["run_id"]
+    if allowed_ids:
+        assert rid in allowed_ids, (rid, allowed_ids)
+    duration = sc["sim"]["duration"]
+    if rid in duration_of:
+        assert duration == duration_of[rid]
+    dt = sc["sim"]["dt"]
+    assert m["steps"] == round(duration / dt)
+    assert len(res.signals["t"]) == m["rows"] == m["steps"] // sc["sim"]["log_every"] + 1
+    assert res.signals["t"][-1] == pytest.approx(duration)
+    return rid
+
+
+def no_stray(parent: Path, expected: set) -> None:
+    assert set(os.listdir(parent)) <= expected, sorted(set(os.listdir(parent)) - expected)
+
+
+@pytest.fixture(scope="module")
+def bench(tmp_path_factory):
+    """A scenario file and the wall time of a complete warm run (the fastest of three: the
+    machine is shared, so most runs take longer and most signals land inside a run)."""
+    folder = tmp_path_factory.mktemp("bench")
+    sc = scenario_file(folder)
+    walls = []
+    for _ in range(3):  # the first also warms numba's cache; the others replace a run
+        t0 = time.perf_counter()
+        proc = start(sc, folder / "warm")
+        _, err = proc.communicate(timeout=300)
+        assert proc.returncode == 0, err
+        walls.append(time.perf_counter() - t0)
+    return sc, max(min(walls[1:]), 0.3), folder / "warm"
+
+
+def run_trials(bench, tmp_path, n, seed):
+    """``n`` trials; the delay is drawn from the moment ftoc's handlers are in place, over
+    the run's expected length (shrunk whenever a run is faster than expected)."""
+    import shutil
+
+    sc_file, wall, old_run = bench
+    rng = random.Random(seed)
+    phases = Counter()
+    for i in range(n):
+        parent = tmp_path / f"t{i}"
+        parent.mkdir()
+        out = parent / "out"
+        old_id = None
+        if i % 2:  # half of the trials replace an existing run
+            shutil.copytree(old_run, out)
+            old_id = Result.load(out).metrics["run_id"]
+        sig = rng.choice([signal.SIGINT, signal.SIGTERM])
+        # uniform over the run, or within its last 40 % (the save)
+        frac = rng.uniform(0.0, 1.0) if rng.random() < 0.5 else rng.uniform(0.6, 1.0)
+        proc = start(sc_file, out, ready=True)
+        t0 = time.monotonic()
+        time.sleep(frac * wall)
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=300)
+        rc = proc.returncode
+        if rc == 0:
+            phases["finished before the signal"] += 1
+            wall = min(wall, 0.9 * (time.monotonic() - t0))
+        else:
+            assert rc == 128 + sig, (rc, err)
+            assert err == f"ftoc: interrupted by {signal.Signals(sig).name}\n", err
+        rid = check_folder(out, set(), {})
+        if rc == 0:
+            assert rid is not None and rid != old_id
+        elif rid is None:
+            assert old_id is None
+            phases["interrupted, nothing saved"] += 1
+        elif rid == old_id:
+            phases["interrupted, old run kept"] += 1
+        else:
+            phases["interrupted after the commit"] += 1
+        no_stray(parent, {"out"})
+    return phases
+
+
+def test_random_interrupts(bench, tmp_path):
+    phases = run_trials(bench, tmp_path, TRIALS, seed=11)
+    print(f"\n{TRIALS} trials: {dict(phases)}")
+    assert sum(phases.values()) == TRIALS
+    # the trials are worth something: most of them interrupted the run
+    assert phases["finished before the signal"] <= TRIALS // 2
+
+
+@pytest.mark.slow
+def test_random_interrupts_slow(bench, tmp_path):
+    phases = run_trials(bench, tmp_path, SLOW_TRIALS, seed=1111)
+    print(f"\n{SLOW_TRIALS} trials: {dict(phases)}")
+
+
+def test_two_runs_into_the_same_out(tmp_path):
+    """Both finish; the folder holds one of them, whole; nothing else is left."""
+    a = scenario_file(tmp_path, duration=1.0)
+    b = scenario_file(tmp_path, duration=0.5)
+    for i in range(2):
+        out = tmp_path / f"same{i}"
+        procs = [start(a, out), start(b, out)]
+        for p in procs:
+            _, err = p.communicate(timeout=300)
+            assert p.returncode == 0, err
+        res = Result.load(out)
+        assert res.scenario["sim"]["duration"] in (1.0, 0.5)
+        check_folder(out, set(), {})
+    no_stray(tmp_path, {a.name, b.name, "same0", "same1"})
+
+
+def test_reader_never_sees_two_runs_mixed(tmp_path, short_scenario):
+    """A reader loading while a writer replaces the run: run A or run B, never a mix."""
+    from ftoc import simulate
+
+    ra = simulate(short_scenario("BC", duration=0.02))
+    rb = simulate(short_scenario("BC", duration=0.04))
+    out = tmp_path / "run"
+    ra.save(out)
+    rows = {len(ra.signals["t"]), len(rb.signals["t"])}
+    stop = threading.Event()
+    errors = []
+
+    def writer():
+        try:
+            for k in range(40):
+                res = (ra, rb)[k % 2]
+                res.metrics.pop("run_id", None)
+                res.save(out)
+        except BaseException as err:  # pragma: no cover - reported below
+            errors.append(err)
+        finally:
+            stop.set()
+
+    seen = Counter()
+    th = threading.Thread(target=writer)
+    th.start()
+    while not stop.is_set():
+        try:
+            res = Result.load(out)
+        except FileNotFoundError:  # between "old aside" and "new in place": absent, not mixed
+            seen["absent"] += 1
+            continue
+        assert len(res.signals["t"]) == res.metrics["rows"] in rows
+        assert res.metrics["steps"] == round(res.scenario["sim"]["duration"] / 1e-4)
+        seen[res.metrics["rows"]] += 1
+    th.join()
+    assert not errors, errors
+    assert sum(seen.values()) > 0
+    no_stray(tmp_path, {"run"})
+
+
+def test_sigkill_leaves_only_obviously_named_leftovers(bench, tmp_path):
+    """SIGKILL cannot be handled: what is left is named .out.ftoc-tmp-PID-*, ignored by show,
+    and removed by the next save."""
+    sc_file, wall, _ = bench
+    killed = 0
+    for i in range(4):
+        out = tmp_path / "out"
+        proc = start(sc_file, out, ready=True)
+        time.sleep(wall * (0.7 + 0.1 * i))
+        proc.kill()
+        proc.communicate(timeout=60)
+        left = [x for x in os.listdir(tmp_path) if x != "out"]
+        assert all(x.startswith(".out.ftoc-tmp-") or x.startswith(".out.ftoc-old-")
+                   for x in left), left
+        killed += bool(left)
+        check_folder(out, set(), {})
+    proc = start(sc_file, out)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err
+    no_stray(tmp_path, {"out"})
+    print(f"\nSIGKILL left a temporary folder in {killed} of 4 trials; all removed")
+
+
+def test_signal_stops_the_compiled_loop_within_half_a_second(bench, tmp_path):
+    """The contract with the engine: the loop returns to Python every ~0.1 s, so a signal
+    stops a run within 0.5 s. Only the timing is xfail until the chunked engine is on main;
+    the exit code, the one line and the absence of any file are asserted always."""
+    sc_file = scenario_file(tmp_path, duration=60.0, log_every=10)
+    out = tmp_path / "long"
+    proc = start(sc_file, out)
+    time.sleep(4.0)  # well inside the loop (numba's cache is loaded by then)
+    assert proc.poll() is None
+    t0 = time.perf_counter()
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=300)
+    stopped = time.perf_counter() - t0
+    assert proc.returncode == 130 and err == "ftoc: interrupted by SIGINT\n"
+    assert not out.exists()
+    no_stray(tmp_path, {sc_file.name})
+    if stopped >= 0.5:
+        pytest.xfail(f"stopped {stopped:.2f} s after SIGINT: needs the chunked native engine "
+                     f"(the compiled loop returning to Python every ~0.1 s)")
