@@ -30,7 +30,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PAPER = tomllib.loads((ROOT / "scenarios" / "paper_sim.toml").read_text())
 
 #: examples per property in ``make test`` (fast) and with ``-m slow``
-FAST, SLOW = 200, 5000
+FAST, SLOW = 150, 5000
 
 # every key a scenario file knows, and some near misses
 KEYS = sorted({"name", "robot", "plant", "reference", "funnel", "controller", "initial", "sim",

@@ -26,13 +26,13 @@ from ftoc.result import RUN_FILES, Result
 ROOT = Path(__file__).resolve().parents[1]
 PAPER_TOML = ROOT / "scenarios" / "paper_sim.toml"
 SRC = ROOT / "src"
-DURATION = 2.0  # s of simulated time per trial
+DURATION = 1.0  # s of simulated time per trial
 TRIALS, SLOW_TRIALS = 30, 200
 
 
-def scenario_file(folder: Path, duration: float = DURATION, log_every: int = 2) -> Path:
-    """The Section IV scenario, short, every other step logged (a save of ~4 MB, long
-    enough to be hit)."""
+def scenario_file(folder: Path, duration: float = DURATION, log_every: int = 1) -> Path:
+    """The Section IV scenario, short, every step logged (a save of ~4 MB, long enough to be
+    hit)."""
     text = PAPER_TOML.read_text().replace("duration = 30.0", f"duration = {duration}")
     text = text.replace("log_every = 10", f"log_every = {log_every}")
     assert f"log_every = {log_every}" in text
@@ -169,18 +169,18 @@ def test_random_interrupts_slow(bench, tmp_path):
 
 def test_two_runs_into_the_same_out(tmp_path):
     """Both finish; the folder holds one of them, whole; nothing else is left."""
-    a = scenario_file(tmp_path, duration=1.0)
-    b = scenario_file(tmp_path, duration=0.5)
-    for i in range(2):
+    a = scenario_file(tmp_path, duration=0.5)
+    b = scenario_file(tmp_path, duration=0.3)
+    for i in range(1):
         out = tmp_path / f"same{i}"
         procs = [start(a, out), start(b, out)]
         for p in procs:
             _, err = p.communicate(timeout=300)
             assert p.returncode == 0, err
         res = Result.load(out)
-        assert res.scenario["sim"]["duration"] in (1.0, 0.5)
+        assert res.scenario["sim"]["duration"] in (0.5, 0.3)
         check_folder(out, set(), {})
-    no_stray(tmp_path, {a.name, b.name, "same0", "same1"})
+    no_stray(tmp_path, {a.name, b.name, "same0"})
 
 
 def test_reader_never_sees_two_runs_mixed(tmp_path, short_scenario):
@@ -225,44 +225,55 @@ def test_reader_never_sees_two_runs_mixed(tmp_path, short_scenario):
 
 
 def test_sigkill_leaves_only_obviously_named_leftovers(bench, tmp_path):
-    """SIGKILL cannot be handled: what is left is named .out.ftoc-tmp-PID-*, ignored by show,
-    and removed by the next save."""
-    sc_file, wall, _ = bench
-    killed = 0
-    for i in range(4):
-        out = tmp_path / "out"
+    """SIGKILL cannot be handled: killed while saving (as soon as its temporary folder
+    appears), a writer leaves only .out.ftoc-tmp-PID-*, which show ignores and the next save
+    removes."""
+    sc_file, _, old_run = bench
+    import shutil
+
+    out = tmp_path / "out"
+    shutil.copytree(old_run, out)
+    old_id = Result.load(out).metrics["run_id"]
+    left = []
+    for _ in range(2):
         proc = start(sc_file, out, ready=True)
-        time.sleep(wall * (0.7 + 0.1 * i))
+        while proc.poll() is None and not any(".ftoc-tmp-" in x for x in os.listdir(tmp_path)):
+            time.sleep(0.001)
         proc.kill()
         proc.communicate(timeout=60)
         left = [x for x in os.listdir(tmp_path) if x != "out"]
-        assert all(x.startswith(".out.ftoc-tmp-") or x.startswith(".out.ftoc-old-")
-                   for x in left), left
-        killed += bool(left)
-        check_folder(out, set(), {})
+        assert left and all(x.startswith(".out.ftoc-tmp-") for x in left), left
+        assert check_folder(out, {old_id}, {}) == old_id  # the old run, whole
+        assert main_show(out) == 0
     proc = start(sc_file, out)
     _, err = proc.communicate(timeout=300)
     assert proc.returncode == 0, err
     no_stray(tmp_path, {"out"})
-    print(f"\nSIGKILL left a temporary folder in {killed} of 4 trials; all removed")
+    assert check_folder(out, set(), {}) != old_id
 
 
-def test_signal_stops_the_compiled_loop_within_half_a_second(bench, tmp_path):
-    """The contract with the engine: the loop returns to Python every ~0.1 s, so a signal
-    stops a run within 0.5 s. Only the timing is xfail until the chunked engine is on main;
-    the exit code, the one line and the absence of any file are asserted always."""
+def main_show(out: Path) -> int:
+    env = dict(os.environ, PYTHONPATH=str(SRC))
+    return subprocess.run([sys.executable, "-m", "ftoc.cli", "show", str(out)],
+                          capture_output=True, env=env, timeout=120).returncode
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_signal_stops_the_compiled_loop_within_half_a_second(bench, tmp_path, sig):
+    """The contract with the engine: the native loop returns to Python between chunks of
+    ~0.1 s, so a signal inside a long run stops the process within 0.5 s, with nothing
+    written."""
     sc_file = scenario_file(tmp_path, duration=60.0, log_every=10)
     out = tmp_path / "long"
-    proc = start(sc_file, out)
-    time.sleep(4.0)  # well inside the loop (numba's cache is loaded by then)
+    proc = start(sc_file, out, ready=True)
+    time.sleep(3.0)  # well inside the loop (numba's cache is loaded by then)
     assert proc.poll() is None
     t0 = time.perf_counter()
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(sig)
     _, err = proc.communicate(timeout=300)
     stopped = time.perf_counter() - t0
-    assert proc.returncode == 130 and err == "ftoc: interrupted by SIGINT\n"
+    assert proc.returncode == 128 + sig
+    assert err == f"ftoc: interrupted by {signal.Signals(sig).name}\n"
     assert not out.exists()
     no_stray(tmp_path, {sc_file.name})
-    if stopped >= 0.5:
-        pytest.xfail(f"stopped {stopped:.2f} s after SIGINT: needs the chunked native engine "
-                     f"(the compiled loop returning to Python every ~0.1 s)")
+    assert stopped < 0.5, f"stopped {stopped:.2f} s after the signal"

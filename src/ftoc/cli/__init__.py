@@ -142,6 +142,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     in_main = threading.current_thread() is threading.main_thread()
     as_program = argv is None  # the console script / python -m ftoc.cli
     previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGALRM)}
+    _command[0] = None
     try:
         if in_main:
             install_signal_handlers()
@@ -150,6 +151,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if in_main:
             _quiet_exit()
         print(f"ftoc: interrupted by {sig.name}", file=sys.stderr)
+        if as_program and _command[0] in _FAST_EXIT:
+            _fast_exit(sig.exit_code)
         return sig.exit_code
     except KeyboardInterrupt:  # SIGINT outside the main thread, or re-raised by a library
         if in_main:
@@ -166,6 +169,20 @@ def main(argv: Sequence[str] | None = None) -> int:
                 signal.signal(s, h if h is not None else signal.SIG_DFL)
 
 
+#: commands whose interrupt exits at once (their clean-up is done when the exception reaches
+#: ``main``; the interpreter's teardown of numba/llvmlite would take ~1 s more)
+_FAST_EXIT = {None, "simulate", "show"}
+_command: list = [None]
+
+
+def _fast_exit(code: int) -> None:
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    finally:
+        os._exit(code)
+
+
 def _main(argv) -> int:
     argv = list(argv)
     command_line = list(argv)
@@ -179,6 +196,7 @@ def _main(argv) -> int:
 def _run(argv: list[str], debug: bool, command_line: list[str] | None = None) -> int:
     parser = build_parser()
     args, extra = parser.parse_known_args(argv)
+    _command[0] = args.command
     if extra and args.command != "reproduce":
         parser.error(f"unrecognized arguments: {' '.join(extra)}")
     args.args = extra
