@@ -162,6 +162,30 @@ def test_stale_temporary_folders_are_removed_and_ignored(saved_run, capsys):
     assert remove_stale(saved_run.parent) == []
 
 
+def test_leftovers_of_older_versions_and_of_atomic_writes(saved_run, tmp_path):
+    """Defect 7: the 98 MB ``.signals.npz.XXXX.tmp`` an old interrupted save left in a run
+    folder does not block the next save, which removes it with the old run; a killed
+    ``atomic_write_bytes`` leaves ``.NAME.ftoc-tmp-PID-*.tmp``, removed by the next write."""
+    from ftoc.result import atomic_write_bytes
+
+    legacy = saved_run / ".signals.npz.k3j_x9a2.tmp"
+    legacy.write_bytes(b"\0" * 1000)
+    Result.load(saved_run).save(saved_run)
+    assert sorted(os.listdir(saved_run)) == ["metrics.json", "signals.npz"]
+    dead = 2 ** 22 + 7
+    stale = tmp_path / f".table.txt.ftoc-tmp-{dead}-ab_c12.tmp"
+    stale.write_text("half")
+    atomic_write_bytes(tmp_path / "table.txt", b"whole")
+    assert not stale.exists() and (tmp_path / "table.txt").read_bytes() == b"whole"
+    assert (tmp_path / "table.txt").stat().st_mode & 0o777 == 0o666 & ~_umask()
+
+
+def _umask() -> int:
+    m = os.umask(0)
+    os.umask(m)
+    return m
+
+
 def test_result_files_follow_the_umask(toml, tmp_path, capsys):
     old = os.umask(0o022)
     try:

@@ -49,7 +49,10 @@ MEANINGLESS_RATIO = 10.0
 #: ... or when its RMS error on some joint reaches this many rad (half a revolution)
 MEANINGLESS_RMS = math.pi
 
-_TMP_RE = re.compile(r"^\.(?P<name>.+)\.ftoc-(?:tmp|old)-(?P<pid>\d+)-[0-9a-f]+(?:-\d+)?$")
+_TMP_RE = re.compile(r"^\.(?P<name>.+)\.ftoc-(?:tmp|old)-(?P<pid>\d+)-[0-9a-z_]+(?:-\d+)?"
+                     r"(?:\.tmp)?$")
+#: temporary files of ftoc before issue 11 (``atomic_write_bytes``'s mkstemp names)
+_LEGACY_TMP_RE = re.compile(r"^\.(?:metrics\.json|signals\.npz|plot\.png)\.[0-9a-z_]+\.tmp$")
 
 
 def _clean(obj):
@@ -109,8 +112,10 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = None
     try:
+        remove_stale(path.parent, path.name)
         with signals_held():
-            fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.ftoc-tmp-",
+            fd, tmp = tempfile.mkstemp(dir=path.parent,
+                                       prefix=f".{path.name}.ftoc-tmp-{os.getpid()}-",
                                        suffix=".tmp")
         os.fchmod(fd, _umask_mode())
         with os.fdopen(fd, "wb") as fh:
@@ -134,8 +139,9 @@ def check_output(out, *, option: str = "--out") -> Path:
     The path is not empty, is not a file (nor below one), is not the current folder or one
     that contains it, and its nearest existing parent accepts a new folder (tried for
     real: a probe folder is made and removed at once). An existing ``out`` must be a
-    previous run (only the files of :data:`RUN_FILES`) or empty, because saving replaces it
-    as a whole.  Nothing is left behind.
+    previous run (only the files of :data:`RUN_FILES`, and temporary files that older versions
+    of ftoc left there) or empty, because saving replaces it as a whole.  Nothing is left
+    behind.
 
     Returns
     -------
@@ -163,7 +169,7 @@ def check_output(out, *, option: str = "--out") -> Path:
         except OSError as err:
             raise OutputError(f"{option} {text}: cannot be read ({err.strerror})",
                               path=text) from None
-        foreign = [x for x in names if x not in RUN_FILES]
+        foreign = [x for x in names if x not in RUN_FILES and not _LEGACY_TMP_RE.match(x)]
         if foreign:
             shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
             raise OutputError(f"{option} {text}: holds files that are not a ftoc run ({shown}); "
