@@ -94,12 +94,12 @@ def no_stray(parent: Path, expected: set) -> None:
 
 @pytest.fixture(scope="module")
 def bench(tmp_path_factory):
-    """A scenario file and the wall time of a complete warm run (the fastest of three: the
-    machine is shared, so most runs take longer and most signals land inside a run)."""
+    """A scenario file and the wall time of a complete warm run (the machine is shared: the
+    trials shrink it when a run is faster)."""
     folder = tmp_path_factory.mktemp("bench")
     sc = scenario_file(folder)
     walls = []
-    for _ in range(3):  # the first also warms numba's cache; the others replace a run
+    for _ in range(2):  # the first also warms numba's cache; the second replaces a run
         t0 = time.perf_counter()
         proc = start(sc, folder / "warm")
         _, err = proc.communicate(timeout=300)
@@ -108,49 +108,66 @@ def bench(tmp_path_factory):
     return sc, max(min(walls[1:]), 0.3), folder / "warm"
 
 
-def run_trials(bench, tmp_path, n, seed):
-    """``n`` trials; the delay is drawn from the moment ftoc's handlers are in place, over
-    the run's expected length (shrunk whenever a run is faster than expected)."""
+def one_trial(sc_file: Path, old_run: Path, parent: Path, rng: random.Random, wall: float,
+              replace: bool) -> tuple[str, float | None]:
+    """One interrupted run in ``parent``; returns its phase and, if it finished before the
+    signal, how long it took."""
     import shutil
 
-    sc_file, wall, old_run = bench
-    rng = random.Random(seed)
-    phases = Counter()
-    for i in range(n):
-        parent = tmp_path / f"t{i}"
-        parent.mkdir()
-        out = parent / "out"
-        old_id = None
-        if i % 2:  # half of the trials replace an existing run
-            shutil.copytree(old_run, out)
-            old_id = Result.load(out).metrics["run_id"]
-        sig = rng.choice([signal.SIGINT, signal.SIGTERM])
-        # uniform over the run, or within its last 40 % (the save)
-        frac = rng.uniform(0.0, 1.0) if rng.random() < 0.5 else rng.uniform(0.6, 1.0)
-        proc = start(sc_file, out, ready=True)
-        t0 = time.monotonic()
-        time.sleep(frac * wall)
-        proc.send_signal(sig)
-        _, err = proc.communicate(timeout=300)
-        rc = proc.returncode
-        if rc == 0:
-            phases["finished before the signal"] += 1
-            wall = min(wall, 0.9 * (time.monotonic() - t0))
-        else:
-            assert rc == 128 + sig, (rc, err)
-            assert err == f"ftoc: interrupted by {signal.Signals(sig).name}\n", err
-        rid = check_folder(out, set(), {})
-        if rc == 0:
-            assert rid is not None and rid != old_id
-        elif rid is None:
-            assert old_id is None
-            phases["interrupted, nothing saved"] += 1
-        elif rid == old_id:
-            phases["interrupted, old run kept"] += 1
-        else:
-            phases["interrupted after the commit"] += 1
-        no_stray(parent, {"out"})
-    return phases
+    parent.mkdir()
+    out = parent / "out"
+    old_id = None
+    if replace:
+        shutil.copytree(old_run, out)
+        old_id = Result.load(out).metrics["run_id"]
+    sig = rng.choice([signal.SIGINT, signal.SIGTERM])
+    # uniform over the run, or within its last 40 % (the save)
+    frac = rng.uniform(0.0, 1.0) if rng.random() < 0.5 else rng.uniform(0.6, 1.0)
+    proc = start(sc_file, out, ready=True)
+    t0 = time.monotonic()
+    time.sleep(frac * wall)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=300)
+    took = time.monotonic() - t0
+    rc = proc.returncode
+    if rc != 0:
+        assert rc == 128 + sig, (rc, err)
+        assert err == f"ftoc: interrupted by {signal.Signals(sig).name}\n", err
+    rid = check_folder(out, set(), {})
+    no_stray(parent, {"out"})
+    if rc == 0:
+        assert rid is not None and rid != old_id
+        return "finished before the signal", took
+    if rid is None:
+        assert old_id is None
+        return "interrupted, nothing saved", None
+    if rid == old_id:
+        return "interrupted, old run kept", None
+    return "interrupted after the commit", None
+
+
+def run_trials(bench, tmp_path, n, seed, lanes=2):
+    """``n`` trials in ``lanes`` parallel lanes; the delay is drawn from the moment ftoc's
+    handlers are in place, over the run's expected length (shrunk whenever a run finishes
+    before its signal)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    sc_file, wall0, old_run = bench
+
+    def lane(j):
+        rng = random.Random(seed * 100 + j)
+        wall = wall0
+        phases = Counter()
+        for i in range(j, n, lanes):
+            phase, took = one_trial(sc_file, old_run, tmp_path / f"t{i}", rng, wall,
+                                    replace=bool(i % 2))
+            phases[phase] += 1
+            if took is not None:
+                wall = min(wall, 0.9 * took)
+        return phases
+
+    with ThreadPoolExecutor(lanes) as pool:
+        return sum(pool.map(lane, range(lanes)), Counter())
 
 
 def test_random_interrupts(bench, tmp_path):
