@@ -197,6 +197,16 @@ def test_result_files_follow_the_umask(toml, tmp_path, capsys):
     assert (tmp_path / "r").stat().st_mode & 0o777 == 0o755
 
 
+def test_save_through_a_link_replaces_the_linked_folder(saved_run, tmp_path):
+    link = tmp_path / "link"
+    link.symlink_to(saved_run)
+    res = Result.load(saved_run)
+    res.metrics.pop("run_id")
+    res.save(link)
+    assert link.is_symlink() and Result.load(link).metrics["run_id"] == res.metrics["run_id"]
+    assert sorted(os.listdir(tmp_path)) == ["link", "run", "s.toml"]
+
+
 def test_save_refuses_a_folder_of_other_files(tmp_path, saved_run):
     res = Result.load(saved_run)
     other = tmp_path / "mine"

@@ -146,7 +146,7 @@ def check_output(out, *, option: str = "--out") -> Path:
     Returns
     -------
     Path
-        ``out`` as an absolute path.
+        ``out`` as an absolute path (the folder it links to, for a link to a folder).
 
     Raises
     ------
@@ -157,6 +157,8 @@ def check_output(out, *, option: str = "--out") -> Path:
     if not str(text).strip():
         raise OutputError(f"{option} must name a folder, got an empty path", path=text)
     target = Path(os.path.abspath(text))
+    if target.is_symlink() and target.is_dir():  # replace the folder the link points to
+        target = Path(os.path.realpath(target))
     cwd = Path(os.getcwd())
     if target == cwd or target in cwd.parents:
         raise OutputError(f"{option} {text}: is the current folder (or contains it); a run "
