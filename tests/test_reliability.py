@@ -197,6 +197,32 @@ def test_result_files_follow_the_umask(toml, tmp_path, capsys):
     assert (tmp_path / "r").stat().st_mode & 0o777 == 0o755
 
 
+def test_interrupted_save_removes_the_parents_it_made(saved_run, tmp_path, monkeypatch):
+    import ftoc.result as result
+
+    res = Result.load(saved_run)
+
+    def boom(folder, name, write):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(result, "_write_file", boom)
+    with pytest.raises(KeyboardInterrupt):
+        res.save(tmp_path / "a" / "b" / "run")
+    assert not (tmp_path / "a").exists()
+
+
+def test_engine_errors_name_the_file(toml, tmp_path, capsys, monkeypatch):
+    import ftoc.run
+
+    def picky(*a, **k):
+        raise ValueError("controller.k1 is refused by the engine")
+
+    monkeypatch.setattr(ftoc.run, "simulate", picky)
+    p = toml()
+    code, _, err = run(capsys, "simulate", p, "--out", tmp_path / "x")
+    assert code == EXIT_INPUT and one_line(err) and str(p) in err and "controller.k1" in err
+
+
 def test_save_through_a_link_replaces_the_linked_folder(saved_run, tmp_path):
     link = tmp_path / "link"
     link.symlink_to(saved_run)

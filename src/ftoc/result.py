@@ -655,6 +655,11 @@ class Result:
         """
         target = check_output(out_dir, option="output folder")
         parent = target.parent
+        made = []  # parent folders this save creates (removed again if it does not complete)
+        p = parent
+        while not p.exists():
+            made.append(p)
+            p = p.parent
         parent.mkdir(parents=True, exist_ok=True)
         remove_stale(parent, target.name)
         run_id = self.metrics.get("run_id") or secrets.token_hex(8)
@@ -680,6 +685,9 @@ class Result:
             with signals_held():
                 if created:
                     shutil.rmtree(tmp, ignore_errors=True)
+                for folder in made:
+                    with contextlib.suppress(OSError):
+                        os.rmdir(folder)
             raise
         self.metrics = metrics
         return Path(out_dir)
