@@ -113,6 +113,9 @@ def _preflight(sc, args):
         if opt.get(err.key) is not None:  # the value came from the command line
             flag = "--duration" if err.key == "sim.duration" else "--sample-period"
             raise ScenarioError(f"{flag}: {err.detail}", key=err.key) from None
+        if err.key == "sim.log_every" and args.duration is not None:
+            err = ScenarioError(f"{err.detail} (sim.duration = {args.duration:g} s from "
+                                f"--duration)", key=err.key)
         raise err.with_file(args.scenario) from None
     out = check_output(args.out)
     if args.plot:
