@@ -544,8 +544,13 @@ class Result:
         end_time = fail_step * dt if status != STATUS_OK else sc.sim.duration
         if count > 0:
             rms = np.sqrt(s("sum_e2") / count)
-            k0 = int(math.ceil(t0 / dt - 1e-9))
-            window = [t0, min((k0 + count - 1) * dt, t1)]
+            if status == STATUS_OK:
+                window = [t0, t1]
+            else:  # the completed part: steps k0.. (rk4), or a quadrature weight (in dt)
+                k0 = int(math.ceil(t0 / dt - 1e-9))
+                reached = ((k0 + count - 1) * dt if getattr(sc.sim, "integrator", "rk4") == "rk4"
+                           else t0 + count * dt)
+                window = [t0, min(reached, t1, end_time)]
             note = (None if status == STATUS_OK else
                     f"over the completed part of the window only ({window[0]:.6g} to "
                     f"{window[1]:.6g} s of {t0:.6g} to {t1:.6g} s)")
