@@ -563,3 +563,19 @@ def test_zip_check_detects_flipped_byte(saved_run, capsys):
     p.write_bytes(bytes(data))
     code, _, err = run(capsys, "show", saved_run)
     assert code == EXIT_INPUT and "signals.npz" in err
+
+
+# --- determinism ---------------------------------------------------------------------------
+def test_a_run_is_a_function_of_its_scenario(toml, tmp_path, capsys):
+    """Same scenario (noise on, seed -1), same signals bit for bit, also when repeated from
+    the saved metrics.json."""
+    p = toml(("power = 0.0", "power = 57e-8"), ("seed = 1", "seed = -1"))
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert run(capsys, "simulate", p, "--out", a)[0] == 0
+    assert run(capsys, "simulate", a / "metrics.json", "--out", b)[0] == 0
+    ra, rb = Result.load(a), Result.load(b)
+    assert ra.scenario == rb.scenario
+    for name in ra.signals:
+        np.testing.assert_array_equal(ra.signals[name], rb.signals[name], err_msg=name)
+    for key in ("rms", "max_abs_error", "peak_u_cmd", "peak_u_applied", "verdict"):
+        assert ra.metrics[key] == rb.metrics[key]
