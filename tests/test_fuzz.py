@@ -287,4 +287,4 @@ def test_untouched_run_shows_and_loads(a_run, tmp_path_factory, capsys):
     folder = _write(tmp_path_factory, *a_run)
     assert main(["show", str(folder)]) == 0
     res = Result.load(folder)
-    assert math.isfinite(res.metrics["rms"][0]) and "_run_id" not in res.signals
+    assert math.isfinite(res.metrics["rms"][0]) and "t" in res.signals

@@ -136,6 +136,16 @@ def test_mixed_pair_is_refused_by_load_and_show(toml, tmp_path, capsys):
     assert str(a / "signals.npz") in err and out == ""
 
 
+def test_signals_npz_holds_only_the_signals(saved_run):
+    """The run id is the archive's comment: np.load sees the signals and nothing else."""
+    from ftoc.record import SIGNALS
+
+    with np.load(saved_run / "signals.npz") as z:
+        assert sorted(z.files) == sorted(("t", *SIGNALS))
+    with zipfile.ZipFile(saved_run / "signals.npz") as z:
+        assert z.comment == b"ftoc-run-id:" + Result.load(saved_run).metrics["run_id"].encode()
+
+
 def test_same_rows_other_run_is_refused(toml, tmp_path, capsys):
     a, b = tmp_path / "a", tmp_path / "b"
     assert run(capsys, "simulate", toml(), "--out", a)[0] == 0
@@ -231,6 +241,15 @@ def test_save_through_a_link_replaces_the_linked_folder(saved_run, tmp_path):
     res.save(link)
     assert link.is_symlink() and Result.load(link).metrics["run_id"] == res.metrics["run_id"]
     assert sorted(os.listdir(tmp_path)) == ["link", "run", "s.toml"]
+
+
+def test_a_run_with_its_figures_and_exports_is_replaced_whole(saved_run):
+    for name in ("errors.png", "errors.pdf", "errors.svg", "signals.csv"):
+        (saved_run / name).write_text("of the old run")
+    res = Result.load(saved_run)
+    res.metrics.pop("run_id")
+    res.save(saved_run)
+    assert sorted(os.listdir(saved_run)) == ["metrics.json", "signals.npz"]
 
 
 def test_save_refuses_a_folder_of_other_files(tmp_path, saved_run):
@@ -330,8 +349,9 @@ def test_show_rejects_signals_with_another_row_count(saved_run, capsys):
     res = Result.load(saved_run)
     rid = res.metrics["run_id"]
     with open(saved_run / "signals.npz", "wb") as fh:
-        np.savez_compressed(fh, _run_id=np.array(rid),
-                            **{k: v[:-1] for k, v in res.signals.items()})
+        np.savez_compressed(fh, **{k: v[:-1] for k, v in res.signals.items()})
+    with zipfile.ZipFile(saved_run / "signals.npz", "a") as z:
+        z.comment = b"ftoc-run-id:" + rid.encode()
     code, _, err = run(capsys, "show", saved_run)
     assert code == EXIT_INPUT and "rows" in err and "two different runs" in err
 

@@ -72,7 +72,7 @@ def check_folder(out: Path, allowed_ids: set, duration_of: dict) -> str | None:
     """The run in ``out`` is complete and consistent; returns its run id (None if absent)."""
     if not out.exists():
         return None
-    assert set(os.listdir(out)) <= set(RUN_FILES), os.listdir(out)
+    assert set(os.listdir(out)) <= set(RUN_FILES), os.listdir(out)  # no export, no plot here
     res = Result.load(out)  # run ids and row counts checked
     m, sc = res.metrics, res.scenario
     rid = m["run_id"]

@@ -5,7 +5,8 @@ A saved run is a folder holding ``signals.npz`` (every logged signal, see
 set), written as one unit: both files go into a temporary folder next to the target
 (``.NAME.ftoc-tmp-PID-TOKEN``), which is then renamed into place; an existing run is first
 renamed aside (``.NAME.ftoc-old-PID-TOKEN``) and deleted only once the new one is in place.
-Both files carry the same ``run_id``, so a reader (:meth:`Result.load`, ``ftoc show``) can
+Both files carry the same ``run_id`` (``signals.npz`` as its zip archive comment, which
+``np.load`` ignores), so a reader (:meth:`Result.load`, ``ftoc show``) can
 prove they belong together.  Folders named ``.*.ftoc-tmp-*`` / ``.*.ftoc-old-*`` are
 leftovers of a writer that was killed (SIGKILL, power loss): always safe to delete, removed
 by the next save into the same parent folder, and never read.  See ``docs/reliability.md``.
@@ -51,6 +52,9 @@ MEANINGLESS_RMS = math.pi
 
 _TMP_RE = re.compile(r"^\.(?P<name>.+)\.ftoc-(?:tmp|old)-(?P<pid>\d+)-[0-9a-z_]+(?:-\d+)?"
                      r"(?:\.tmp)?$")
+#: what else a run folder may hold: figures (``ftoc plot``) and exports (``ftoc export``) of
+#: that run, which a new run into the folder replaces with the rest
+_DERIVED_RE = re.compile(r"^(?:signals\.(?:parquet|csv|nc)|[\w.+-]+\.(?:png|pdf|svg))$")
 #: temporary files of ftoc before issue 11 (``atomic_write_bytes``'s mkstemp names)
 _LEGACY_TMP_RE = re.compile(r"^\.(?:metrics\.json|signals\.npz|plot\.png)\.[0-9a-z_]+\.tmp$")
 
@@ -138,10 +142,10 @@ def check_output(out, *, option: str = "--out") -> Path:
 
     The path is not empty, is not a file (nor below one), is not the current folder or one
     that contains it, and its nearest existing parent accepts a new folder (tried for
-    real: a probe folder is made and removed at once). An existing ``out`` must be a
-    previous run (only the files of :data:`RUN_FILES`, and temporary files that older versions
-    of ftoc left there) or empty, because saving replaces it as a whole.  Nothing is left
-    behind.
+    real: a probe folder is made and removed at once). An existing ``out`` must be empty or
+    a previous run: the files of :data:`RUN_FILES`, its figures and exports (``*.png``,
+    ``*.pdf``, ``*.svg``, ``signals.parquet|csv|nc``) and temporary files that older versions
+    of ftoc left there, because saving replaces it as a whole.  Nothing is left behind.
 
     Returns
     -------
@@ -171,7 +175,8 @@ def check_output(out, *, option: str = "--out") -> Path:
         except OSError as err:
             raise OutputError(f"{option} {text}: cannot be read ({err.strerror})",
                               path=text) from None
-        foreign = [x for x in names if x not in RUN_FILES and not _LEGACY_TMP_RE.match(x)]
+        foreign = [x for x in names if x not in RUN_FILES and not _LEGACY_TMP_RE.match(x)
+                   and not (_DERIVED_RE.match(x) and (target / x).is_file())]
         if foreign:
             shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
             raise OutputError(f"{option} {text}: holds files that are not a ftoc run ({shown}); "
@@ -402,8 +407,19 @@ _ZIP_ERRORS = (zipfile.BadZipFile, zipfile.LargeZipFile, zlib.error, ValueError,
                MemoryError, UnicodeDecodeError)
 
 
-def _npz_members(fh, file) -> dict[str, tuple]:
-    """Shapes of the arrays of an open ``.npz`` after checking every member's CRC."""
+#: the archive comment of a ``signals.npz`` that names its run (invisible to ``np.load``)
+_ID_PREFIX = b"ftoc-run-id:"
+
+
+def _comment_id(comment: bytes) -> str | None:
+    if comment.startswith(_ID_PREFIX):
+        return comment[len(_ID_PREFIX):].decode("ascii", "replace")
+    return None
+
+
+def _npz_members(fh, file) -> tuple[dict[str, tuple], str | None]:
+    """Shapes of the arrays of an open ``.npz`` after checking every member's CRC, and the
+    run id of its archive comment (None when it has none)."""
     try:
         with zipfile.ZipFile(fh) as z:
             broken = z.testzip()
@@ -421,7 +437,7 @@ def _npz_members(fh, file) -> dict[str, tuple]:
                     else:
                         shape, _, dtype = np.lib.format.read_array_header_2_0(m)
                 shapes[info.filename[:-4]] = (shape, dtype)
-            return shapes
+            return shapes, _comment_id(z.comment)
     except ResultError:
         raise
     except _ZIP_ERRORS as err:
@@ -438,20 +454,13 @@ def check_pair(doc: dict, shapes: dict, folder) -> None:
         raise ResultError("has no time signal 't'", key="signals.t", file=file)
     rows = shapes["t"][0][0] if shapes["t"][0] else 0
     for name, (shape, _) in shapes.items():
-        if name != "_run_id" and (not shape or shape[0] != rows):
+        if not shape or shape[0] != rows:
             raise ResultError(f"signal {name!r} has {shape[0] if shape else 0} rows, 't' has "
                               f"{rows}", key=f"signals.{name}", file=file)
     if "rows" in m and m["rows"] != rows:
         raise ResultError(f"holds {rows} rows, but {Path(folder) / 'metrics.json'} says "
                           f"{m['rows']}: the files are of two different runs",
                           key="metrics.rows", file=file)
-
-
-def _read_run_id(fh) -> str | None:
-    with np.load(fh, allow_pickle=False) as z:
-        if "_run_id" not in z.files:
-            return None
-        return str(z["_run_id"])
 
 
 def inspect_run(path, *, need_signals: bool | None = None) -> tuple[dict, dict | None, Path]:
@@ -478,18 +487,11 @@ def inspect_run(path, *, need_signals: bool | None = None) -> tuple[dict, dict |
             raise ResultError("is missing: the run is incomplete", key="signals", file=sfile)
         return doc, None, mfile
     with open(sfile, "rb") as fh:
-        shapes = _npz_members(fh, sfile)
-        check_pair(doc, shapes, folder)
-        if "run_id" in m or "_run_id" in shapes:
-            fh.seek(0)
-            try:
-                rid = _read_run_id(fh)
-            except _ZIP_ERRORS as err:
-                raise ResultError(f"unreadable run id ({err})", key="signals._run_id",
-                                  file=sfile) from None
-            if rid != m.get("run_id"):
-                raise ResultError(f"has run id {rid}, {mfile} has {m.get('run_id')}: the files "
-                                  f"are of two different runs", key="run_id", file=sfile)
+        shapes, rid = _npz_members(fh, sfile)
+    check_pair(doc, shapes, folder)
+    if ("run_id" in m or rid is not None) and rid != m.get("run_id"):
+        raise ResultError(f"has run id {rid}, {mfile} has {m.get('run_id')}: the files are of "
+                          f"two different runs", key="run_id", file=sfile)
     return doc, shapes, mfile
 
 
@@ -677,12 +679,17 @@ class Result:
             with signals_held():
                 os.mkdir(tmp)
                 created = True
-            arrays = {k: np.asarray(v) for k, v in self.signals.items() if k != "_run_id"}
-            _write_file(tmp, "signals.npz",
-                        lambda fh: np.savez_compressed(fh, _run_id=np.array(run_id), **arrays))
+            arrays = {k: np.asarray(v) for k, v in self.signals.items()}
+            _write_file(tmp, "signals.npz", lambda fh: np.savez_compressed(fh, **arrays))
+            with zipfile.ZipFile(tmp / "signals.npz", "a") as z:  # the run id, as a comment
+                z.comment = _ID_PREFIX + run_id.encode("ascii")
             _write_file(tmp, "metrics.json", lambda fh: fh.write(text))
             if extra is not None:
                 extra(tmp)
+            mode = _umask_mode()
+            for entry in os.scandir(tmp):  # extras may come from mkstemp (0600)
+                if entry.is_file(follow_symlinks=False):
+                    os.chmod(entry.path, mode)
             with signals_held():
                 _commit(tmp, target)
                 created = False
@@ -723,7 +730,7 @@ class Result:
                 with os.fdopen(os.open("metrics.json", os.O_RDONLY, dir_fd=dfd), "rb") as fh:
                     data = fh.read()
                 with os.fdopen(os.open("signals.npz", os.O_RDONLY, dir_fd=dfd), "rb") as fh:
-                    shapes = _npz_members(fh, folder / "signals.npz")
+                    shapes, rid = _npz_members(fh, folder / "signals.npz")
                     fh.seek(0)
                     try:
                         with np.load(fh, allow_pickle=False) as z:
@@ -743,8 +750,6 @@ class Result:
                 raise ResultError(f"not valid JSON ({err})", key="metrics",
                                   file=folder / "metrics.json") from None
             check_metrics(doc, folder / "metrics.json")
-            rid = sig.pop("_run_id", None)
-            rid = None if rid is None else str(rid)
             if rid != doc["metrics"].get("run_id") and attempt < 4:
                 continue  # read across a replacement: read again
             if rid != doc["metrics"].get("run_id"):
