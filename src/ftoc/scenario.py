@@ -569,9 +569,11 @@ def scenario_from_dict(d: Mapping, *, default_name: str = "scenario") -> Scenari
     ------
     ScenarioError
         (a ``ValueError``) On an unknown or missing key, a value of the wrong type, shape or
-        range, a document nested deeper than :data:`MAX_DEPTH`, or settings that do not fit
-        together (:func:`check_scenario`); the message and ``.key`` name the full dotted key
-        (``plant.friction.b``).  No other exception escapes for any input.
+        range, or a document nested deeper than :data:`MAX_DEPTH`; the message and ``.key``
+        name the full dotted key (``plant.friction.b``).  No other exception escapes for any
+        input.  What only a run can refuse (the initial error outside the bounds, a noise hold
+        that is not a multiple of dt) is checked by :func:`check_scenario`, which the command
+        line calls before any computation, and again by the engine.
     """
     section = "scenario"
     try:
@@ -604,10 +606,8 @@ def scenario_from_dict(d: Mapping, *, default_name: str = "scenario") -> Scenari
         section = "initial"
         q0, qd0 = _initial(d["initial"], n)
         section = "scenario"
-        sc = Scenario(robot=robot, plant=plant, reference=reference, funnel=funnel,
-                      controller=controller, q0=q0, qd0=qd0, sim=sim, name=name)
-        check_scenario(sc)
-        return sc
+        return Scenario(robot=robot, plant=plant, reference=reference, funnel=funnel,
+                        controller=controller, q0=q0, qd0=qd0, sim=sim, name=name)
     except ScenarioError:
         raise
     except ValueError as err:
@@ -640,8 +640,9 @@ def check_scenario(sc: Scenario) -> None:
 
     The true and nominal robots, the reference and the initial state have the same joints;
     the initial state is finite and its error lies strictly inside the bounds at t = 0;
-    the noise's hold is a multiple of ``sim.dt``.  The command line calls it again after its
-    overrides (``--duration``, ``--sample-period``).
+    the noise's hold is a multiple of ``sim.dt``.  The command line calls it after its
+    overrides (``--duration``, ``--sample-period``, ``--set``), before any computation;
+    :func:`scenario_from_dict` does not (a study may record such a point as a failed run).
 
     Raises
     ------

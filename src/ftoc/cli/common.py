@@ -14,9 +14,10 @@ EXIT_MEANINGLESS = 4
 EXIT_INTERNAL = 5
 
 
-class Interrupted(BaseException):
-    """Raised by the command line's SIGINT/SIGTERM handlers (a ``BaseException``, like
-    ``KeyboardInterrupt``, so that no ``except Exception`` swallows it)."""
+class Interrupted(KeyboardInterrupt):
+    """Raised by the command line's SIGINT/SIGTERM handlers: a ``KeyboardInterrupt`` (so no
+    ``except Exception`` swallows it, and code that cleans up on Ctrl-C, e.g. a study's
+    cluster, does so for SIGTERM too), with the signal's number."""
 
     def __init__(self, signum: int):
         super().__init__(signum)
