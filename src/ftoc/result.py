@@ -83,21 +83,32 @@ def _clean(obj):
 _HELD = {signal.SIGINT, signal.SIGTERM}
 
 
+#: depth of the critical sections in progress (read by the command line's signal handler)
+_CRITICAL = [0]
+
+
+def in_critical_section() -> bool:
+    """True while a commit or a clean-up runs (:func:`signals_held`)."""
+    return _CRITICAL[0] > 0
+
+
 @contextlib.contextmanager
 def signals_held():
-    """Block SIGINT and SIGTERM (this thread) for a short critical section.
+    """A short critical section (a commit's renames, a clean-up) that no signal cuts in half.
 
-    A signal that arrives meanwhile is delivered when the section ends, so a commit (rename,
-    clean-up) is never cut in half.
+    SIGINT and SIGTERM are blocked in this thread, and :func:`in_critical_section` is true:
+    the command line's handler, which Python runs in the main thread even when another
+    thread received the signal, then defers its exception until the section has ended.
     """
-    if not hasattr(signal, "pthread_sigmask"):  # pragma: no cover - not POSIX
-        yield
-        return
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, _HELD)
+    _CRITICAL[0] += 1
+    old = (signal.pthread_sigmask(signal.SIG_BLOCK, _HELD)
+           if hasattr(signal, "pthread_sigmask") else None)
     try:
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        if old is not None:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        _CRITICAL[0] -= 1
 
 
 def _umask_mode(base: int = 0o666) -> int:

@@ -94,11 +94,17 @@ def _importing(frame) -> bool:
     return False
 
 
+def _defer(frame) -> bool:
+    """True when an exception must wait: inside an import, or a commit of ftoc.result."""
+    result = sys.modules.get("ftoc.result")
+    return _importing(frame) or (result is not None and result.in_critical_section())
+
+
 def _on_signal(signum, frame):
     """SIGINT/SIGTERM: raise :class:`Interrupted` here, or, inside an import (where an
     exception would leave a module half initialised, and C extensions turn it into an
-    ImportError), as soon as the import is done."""
-    if _importing(frame):
+    ImportError) or a commit of a result, as soon as that is done (checked every 10 ms)."""
+    if _defer(frame):
         if not _pending:
             _pending.append(signum)
             signal.setitimer(signal.ITIMER_REAL, _RETRY)
@@ -110,7 +116,7 @@ def _on_signal(signum, frame):
 def _on_alarm(signum, frame):
     if not _pending:
         return
-    if _importing(frame):
+    if _defer(frame):
         signal.setitimer(signal.ITIMER_REAL, _RETRY)
         return
     raise Interrupted(_pending.pop())
