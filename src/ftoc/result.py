@@ -250,6 +250,17 @@ def remove_stale(parent, name: str | None = None) -> list[Path]:
     return removed
 
 
+def _interrupt_in(err: BaseException) -> BaseException | None:
+    """The KeyboardInterrupt (or ``Interrupted``) that ``err`` was raised while handling."""
+    seen = set()
+    while err is not None and id(err) not in seen:
+        if isinstance(err, KeyboardInterrupt):
+            return err
+        seen.add(id(err))
+        err = err.__cause__ or err.__context__
+    return None
+
+
 def _write_file(folder: Path, name: str, write) -> None:
     """A new file (umask permissions) written by ``write(fh)``.
 
@@ -704,13 +715,16 @@ class Result:
             with signals_held():
                 _commit(tmp, target)
                 created = False
-        except BaseException:
+        except BaseException as err:
             with signals_held():
                 if created:
                     shutil.rmtree(tmp, ignore_errors=True)
                 for folder in made:
                     with contextlib.suppress(OSError):
                         os.rmdir(folder)
+            intr = _interrupt_in(err)
+            if intr is not None and intr is not err:  # e.g. zipfile's close() failing while
+                raise intr from None                  # an interrupt unwinds through it
             raise
         self.metrics = metrics
         return Path(out_dir)
