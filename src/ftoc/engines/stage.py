@@ -141,7 +141,7 @@ def record(k, t, evaluated, guarded, li, log_every, rms_k0, rms_k1, m, d, log, s
     return li
 
 
-@kernel
+@kernel_inline
 def log_row(li, t, X, m, d, log):  # pragma: no cover - compiled
     """Write row ``li`` of the log at time t from the state X and the buffers at (t, X)."""
     ref = d.ref
