@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 
 from ftoc import SimConfig, simulate
+from ftoc._files import json_safe
 from ftoc.controllers import BC, FBCST, Proposed
 from ftoc.funnel import ExponentialBound, Funnel
 from ftoc.observers import NESO, LinearESO
 from ftoc.paper import paper_scenario
 from ftoc.reference import Reference
-from ftoc.result import _clean
 from ftoc.robots import Arm3
 from ftoc.scenario import (
     controller_for,
@@ -57,8 +57,8 @@ def without_key(doc: dict, dotted: str) -> dict:
 
 
 def via_json(d: dict) -> dict:
-    """What a metrics.json holds: ``_clean`` (non-finite floats as strings), then JSON."""
-    return json.loads(json.dumps(_clean(d)))
+    """What a metrics.json holds: ``json_safe`` (non-finite floats as strings), then JSON."""
+    return json.loads(json.dumps(json_safe(d)))
 
 
 # --- the shipped file ----------------------------------------------------------------------

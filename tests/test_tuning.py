@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from ftoc import SimConfig
+from ftoc._files import json_safe
 from ftoc.paper import reproduction_scenario
 from ftoc.studies.points import set_key
-from ftoc.studies.spec import json_clean
 from ftoc.tuning import _run_point, tune
 
 
@@ -22,7 +22,7 @@ def noisy():
 def test_tune_beats_grid(noisy):
     res = tune(noisy, {"controller.observer.gamma": (50.0, 3000.0)})
     assert 50.0 <= res.point["controller.observer.gamma"] <= 3000.0
-    base = json.loads(json.dumps(json_clean(noisy.to_dict())))
+    base = json.loads(json.dumps(json_safe(noisy.to_dict())))
     grid = [_run_point(set_key(base, "controller.observer.gamma", float(g)))
             for g in np.geomspace(50.0, 3000.0, 7)]
     best_grid = min(max(m["rms"]) for m in grid)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import os
 import tempfile
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -21,12 +22,16 @@ __all__ = ["atomic_write", "json_safe"]
 def atomic_write(path: str | Path, data: bytes) -> Path:
     """Write ``data`` to ``path`` atomically; create the folder if needed; return the path.
 
-    Same behaviour as :func:`ftoc.result.atomic_write_bytes` (file modes included, which
-    issue 11 settles for both).
+    The file gets the permissions of the umask, as :func:`ftoc.result.atomic_write_bytes`
+    gives the run's own files (which also holds signals over the rename).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.ftoc-tmp-{os.getpid()}-",
+                               suffix=".tmp")
+    mask = os.umask(0)
+    os.umask(mask)
+    os.fchmod(fd, 0o666 & ~mask)
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
@@ -42,14 +47,14 @@ def atomic_write(path: str | Path, data: bytes) -> Path:
 
 def json_safe(obj):
     """A JSON-safe copy of ``obj`` (dicts, lists, numpy values; non-finite floats as text)."""
-    if isinstance(obj, dict):
+    if isinstance(obj, Mapping):
         return {str(k): json_safe(v) for k, v in obj.items()}
     if isinstance(obj, list | tuple):
         return [json_safe(v) for v in obj]
     if isinstance(obj, np.ndarray):
         return json_safe(obj.tolist())
-    if isinstance(obj, np.integer):
-        return int(obj)
+    if isinstance(obj, np.integer | np.bool_):
+        return obj.item()
     if isinstance(obj, float | np.floating):
         f = float(obj)
         if math.isnan(f):

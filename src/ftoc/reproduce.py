@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ftoc._files import json_safe
 from ftoc.paper import CONTROLLERS, FORCE_ONSET, PAPER_TABLE1, reproduction_scenario
 from ftoc.plots import (
     BOUND_STYLE,
@@ -26,7 +27,7 @@ from ftoc.plots import (
     style,
     suptitle,
 )
-from ftoc.result import Result, _clean, atomic_write_bytes
+from ftoc.result import Result, atomic_write_bytes
 from ftoc.run import simulate
 
 
@@ -384,7 +385,7 @@ def main(out_dir="results/paper", stream=sys.stdout, argv=None, svg: bool = Fals
     progress("")
     progress(text)
     atomic_write_bytes(out / "table1.txt", (text + "\n").encode())
-    atomic_write_bytes(out / "table1.json", json.dumps(_clean(rows), indent=2).encode())
+    atomic_write_bytes(out / "table1.json", json.dumps(json_safe(rows), indent=2).encode())
     progress("")
     progress("writing figures ... ", end="")
     paths = figures(results, out, nominal=base.robot, svg=svg)

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ftoc._files import json_safe
 from ftoc.errors import OutputError, ResultError
 from ftoc.provenance import provenance
 from ftoc.record import (
@@ -57,26 +58,6 @@ _TMP_RE = re.compile(r"^\.(?P<name>.+)\.ftoc-(?:tmp|old)-(?P<pid>\d+)-[0-9a-z_]+
 _DERIVED_RE = re.compile(r"^(?:signals\.(?:parquet|csv|nc)|[\w.+-]+\.(?:png|pdf|svg))$")
 #: temporary files of ftoc before issue 11 (``atomic_write_bytes``'s mkstemp names)
 _LEGACY_TMP_RE = re.compile(r"^\.(?:metrics\.json|signals\.npz|plot\.png)\.[0-9a-z_]+\.tmp$")
-
-
-def _clean(obj):
-    """JSON-safe copy: numpy types to Python, non-finite floats to strings."""
-    if isinstance(obj, dict):
-        return {str(k): _clean(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _clean(obj.tolist())
-    if isinstance(obj, np.integer | np.bool_):
-        return obj.item()
-    if isinstance(obj, float | np.floating):
-        f = float(obj)
-        if math.isnan(f):
-            return "nan"
-        if math.isinf(f):
-            return "inf" if f > 0 else "-inf"
-        return f
-    return obj
 
 
 # --- signals held off while files are committed or cleaned up ------------------------------
@@ -694,7 +675,7 @@ class Result:
         run_id = self.metrics.get("run_id") or secrets.token_hex(8)
         metrics = dict(self.metrics, run_id=run_id, rows=int(len(self.signals["t"])))
         doc = {"metrics": metrics, "scenario": self.scenario}
-        text = json.dumps(_clean(doc), indent=2).encode()
+        text = json.dumps(json_safe(doc), indent=2).encode()
         tmp = parent / f".{target.name}.ftoc-tmp-{os.getpid()}-{secrets.token_hex(4)}"
         created = False
         try:

@@ -22,10 +22,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import minimize, minimize_scalar
 
+from ftoc._files import json_safe
 from ftoc.config import Scenario
 from ftoc.studies.execute import run_point
 from ftoc.studies.points import set_key
-from ftoc.studies.spec import json_clean as _clean
 
 
 def _run_point(doc: dict) -> dict:
@@ -82,7 +82,7 @@ def tune(scenario: Scenario | Mapping, params: Mapping[str, tuple[float, float]]
             raise ValueError(f"tune parameter '{k}' needs 0 < low < high, got ({a}, {b})")
         lo[i], hi[i] = math.log10(a), math.log10(b)
     base = scenario.to_dict() if isinstance(scenario, Scenario) else dict(scenario)
-    base = json.loads(json.dumps(_clean(base)))
+    base = json.loads(json.dumps(json_safe(base)))
     for k in keys:  # the keys must exist and take a number: fail before any run
         scenario_from_dict(set_key(base, k, float(params[k][0])))
 

@@ -23,7 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from ftoc.studies.spec import StudyError, StudySpec, json_clean
+from ftoc._files import json_safe
+from ftoc.studies.spec import StudyError, StudySpec
 
 __all__ = ["set_key", "get_key", "apply_params", "Point", "Cell", "cells", "point_rng",
            "generate_points", "point_doc", "check_study", "n_points"]
@@ -147,7 +148,7 @@ def _switched(kind: str, doc_json: str) -> str:
 
     sc = scenario_from_dict(json.loads(doc_json))
     new = controller_for(kind, sc.controller, n=sc.robot.n)
-    return json.dumps(json_clean(sc.with_(controller=new).to_dict()["controller"]))
+    return json.dumps(json_safe(sc.with_(controller=new).to_dict()["controller"]))
 
 
 @dataclass(frozen=True)
@@ -226,7 +227,7 @@ def point_rng(seed: int, sample: int) -> np.random.Generator:
 def draw(spec: StudySpec, sample: int) -> dict:
     """The ``[random]`` values of sample ``sample`` (key order of the file)."""
     rng = point_rng(spec.seed, sample)
-    return {k: json_clean(dist.sample(rng)) for k, dist in spec.random.items()}
+    return {k: json_safe(dist.sample(rng)) for k, dist in spec.random.items()}
 
 
 def base_doc(spec: StudySpec) -> dict:

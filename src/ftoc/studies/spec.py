@@ -44,12 +44,13 @@ from typing import Any
 
 import numpy as np
 
+from ftoc._files import json_safe
 from ftoc._optional import MissingExtra as MissingDependency
 
 __all__ = ["StudyError", "MissingDependency", "require", "Distribution", "Uniform",
            "LogUniform", "Normal", "Choice", "Integer", "Seed", "WorstCaseSpec", "StudySpec",
            "parse_study", "resolve_base", "DEFAULT_METRICS",
-           "PER_JOINT_METRICS", "SCALAR_METRICS", "SIGNAL_NAMES", "SCENARIO_DIR", "json_clean"]
+           "PER_JOINT_METRICS", "SCALAR_METRICS", "SIGNAL_NAMES", "SCENARIO_DIR"]
 
 #: per-joint metrics of a run that a study can record (one value per joint)
 PER_JOINT_METRICS = ("rms", "rms_deg", "max_abs_error", "violation_time",
@@ -367,26 +368,6 @@ def resolve_base(base: str, relative_to: Path | None = None) -> Path:
                      f"{', '.join(shipped)})")
 
 
-def json_clean(obj):
-    """Plain JSON types (non-finite floats as "inf"/"-inf"/"nan" strings, as files hold)."""
-    if isinstance(obj, Mapping):
-        return {str(k): json_clean(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [json_clean(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return json_clean(obj.tolist())
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, float | np.floating):
-        f = float(obj)
-        if math.isnan(f):
-            return "nan"
-        if math.isinf(f):
-            return "inf" if f > 0 else "-inf"
-        return f
-    return obj
-
-
 _KEY_RE = re.compile(r"^[A-Za-z_]\w*(\[\d+\])*(\.[A-Za-z_]\w*(\[\d+\])*)*$")
 
 
@@ -432,7 +413,7 @@ def parse_study(d: Mapping, source=None, base_doc: Mapping | None = None) -> Stu
         except ValueError as err:
             raise StudyError(f"study.base = {base!r} ({path}): {err}") from None
         base_doc = sc.to_dict()
-    base_doc = json_clean(base_doc)
+    base_doc = json_safe(base_doc)
 
     metrics = st.get("metrics", list(DEFAULT_METRICS))
     allowed = PER_JOINT_METRICS + SCALAR_METRICS
