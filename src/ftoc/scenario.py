@@ -3,7 +3,7 @@
 A scenario file is a TOML document (``docs/scenarios.md`` lists every key) with the tables
 ``[robot]``, ``[plant]`` (and its sub-tables), ``[reference]``, ``[funnel]``,
 ``[controller]``, ``[initial]`` and ``[sim]``.  The same structure as a JSON object is what
-:meth:`ftoc.simulator.Scenario.to_dict` produces, so
+:meth:`ftoc.config.Scenario.to_dict` produces, so
 
     scenario_from_dict(sc.to_dict())
 
@@ -550,7 +550,7 @@ _TOP_KEYS = ("name", "robot", "plant", "reference", "funnel", "controller", "ini
 
 
 def scenario_from_dict(d: Mapping, *, default_name: str = "scenario") -> Scenario:
-    """Build and validate a :class:`~ftoc.simulator.Scenario` from a parsed scenario document.
+    """Build and validate a :class:`~ftoc.config.Scenario` from a parsed scenario document.
 
     Parameters
     ----------
