@@ -93,6 +93,16 @@ def log_transform(xi):  # pragma: no cover - compiled
 
 
 @kernel
+def _guard(xi, lim):  # pragma: no cover - compiled
+    """A normalised error kept within [-lim, lim]; and whether it had to be."""
+    if xi > lim:
+        return lim, True
+    if xi < -lim:
+        return -lim, True
+    return xi, False
+
+
+@kernel
 def ppc_law(cp, t, y, v, ref, bnd, z, alpha, gflag, u):  # pragma: no cover - compiled
     """PPC torque into u; ``cp`` laid out by :data:`PPC_PARAMS`. Returns the guarded count.
 
@@ -105,26 +115,14 @@ def ppc_law(cp, t, y, v, ref, bnd, z, alpha, gflag, u):  # pragma: no cover - co
         el = bnd[0, i]
         eu = bnd[3, i]
         e = y[i] - ref[0, i]
-        xi1 = (2.0 * e - (eu + el)) / (eu - el)
-        g = False
-        if xi1 > lim:
-            xi1 = lim
-            g = True
-        elif xi1 < -lim:
-            xi1 = -lim
-            g = True
+        xi1, g1 = _guard((2.0 * e - (eu + el)) / (eu - el), lim)
         eps1 = log_transform(xi1)
         al = -cp[PK1 * n + i] * eps1
         r0 = cp[RHO2_0 * n + i]
         ri = cp[RHO2_INF * n + i]
         rho2 = (r0 - ri) * math.exp(-cp[L2 * n + i] * t) + ri
-        xi2 = (v[i] - al) / rho2
-        if xi2 > lim:
-            xi2 = lim
-            g = True
-        elif xi2 < -lim:
-            xi2 = -lim
-            g = True
+        xi2, g2 = _guard((v[i] - al) / rho2, lim)
+        g = g1 or g2
         gflag[i] = g
         if g:
             guarded += 1

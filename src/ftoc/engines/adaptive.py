@@ -53,7 +53,7 @@ import math
 import numpy as np
 
 from ftoc._jit import kernel
-from ftoc.engines.stage import log_row, stage, take_sample
+from ftoc.engines.stage import command_stats, error_stats, log_row, stage, take_sample
 from ftoc.funnel import funnel_eval
 from ftoc.loop import (
     PROG_ACCEPTED,
@@ -67,25 +67,15 @@ from ftoc.loop import (
     PROG_RHS,
     PROG_STATUS,
 )
-from ftoc.plant import UMAX, force_at
+from ftoc.plant import force_at
 from ftoc.record import (
     _STB,
-    ST_EVALS,
     ST_FAIL_INDEX,
     ST_FAIL_STEP,
     ST_FIRST_GUARD_T,
-    ST_GUARD_EVALS,
-    ST_GUARD_JOINT,
-    ST_MAX_ABS_E,
-    ST_MAX_RATIO,
-    ST_PEAK_TAU,
-    ST_PEAK_U,
-    ST_RMS_COUNT,
     ST_SAT_STEPS,
     ST_STATUS,
     ST_STEPS_DONE,
-    ST_SUM_E2,
-    ST_VIOL_STEPS,
     STATUS_STEP_UNDERFLOW,
 )
 from ftoc.reference import reference_eval
@@ -422,49 +412,11 @@ def _rodas4_step(t, h, t0, nrow, continuous, m, d):  # pragma: no cover - compil
 
 
 @kernel
-def _step_start_stats(t, guarded, m, d, stats):  # pragma: no cover - compiled
-    """The controller's statistics at a step start; ``d.satw`` flags the saturated joints
-    (their time is added once the step is accepted)."""
-    n = d.q.shape[0]
-    b0 = _STB * n
-    stats[b0 + ST_EVALS] += 1.0
-    if guarded > 0:
-        stats[b0 + ST_GUARD_EVALS] += 1.0
-        if stats[b0 + ST_FIRST_GUARD_T] != stats[b0 + ST_FIRST_GUARD_T]:
-            stats[b0 + ST_FIRST_GUARD_T] = t
-    for i in range(n):
-        au = abs(d.ucmd[i])
-        if au > stats[ST_PEAK_U * n + i]:
-            stats[ST_PEAK_U * n + i] = au
-        d.satw[i] = 1.0 if au > m.plant_p[UMAX * n + i] else 0.0
-        if d.gflag[i]:
-            stats[ST_GUARD_JOINT * n + i] += 1.0
-        at = abs(d.tau[i])
-        if at > stats[ST_PEAK_TAU * n + i]:
-            stats[ST_PEAK_TAU * n + i] = at
-
-
-@kernel
 def _error_stats(t, X, w, in_rms, m, d, stats):  # pragma: no cover - compiled
     """The true error's statistics at (t, X) with quadrature weight w (units of dt)."""
-    n = d.q.shape[0]
-    b0 = _STB * n
     reference_eval(m.ref_kind, m.ref_ip, m.ref_fp, m.ref_tab, t, 0, d.ref)
     funnel_eval(m.fun_kind, m.fun_fp, m.fun_tab, t, 0, d.bnd)
-    if in_rms:
-        stats[b0 + ST_RMS_COUNT] += w
-    for i in range(n):
-        e = X[i] - d.ref[0, i]
-        ae = abs(e)
-        if in_rms:
-            stats[ST_SUM_E2 * n + i] += w * e * e
-        if ae > stats[ST_MAX_ABS_E * n + i]:
-            stats[ST_MAX_ABS_E * n + i] = ae
-        if e <= d.bnd[0, i] or e >= d.bnd[3, i]:
-            stats[ST_VIOL_STEPS * n + i] += w
-        r = e / d.bnd[3, i] if e >= 0.0 else e / d.bnd[0, i]
-        if r > stats[ST_MAX_RATIO * n + i]:
-            stats[ST_MAX_RATIO * n + i] = r
+    error_stats(X, w, in_rms, d, stats)
 
 
 @kernel
@@ -536,7 +488,8 @@ def integrate_adaptive(method, max_steps, nsteps, dt, sub, log_every, rtol, atol
             log_row(li, (li * log_every) * dt, X, m, d, log)
             li += 1
         _error_stats(t, X, 0.0, False, m, d, stats)  # maxima at the step's start
-        _step_start_stats(t, guarded, m, d, stats)
+        # the command's statistics; its saturated time is added once the step is accepted
+        command_stats(t, True, guarded, 0.0, m, d, stats)
         if t >= T:  # the end
             stats[b0 + ST_STEPS_DONE] = nsteps
             d.prog[PROG_LOGGED] = li

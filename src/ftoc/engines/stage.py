@@ -90,6 +90,58 @@ def stage(t, h, t0, X, K, s, continuous, nrow, m, d):  # pragma: no cover - comp
     return 0, guarded, -1
 
 
+@kernel_inline
+def error_stats(X, w, in_rms, d, stats):  # pragma: no cover - compiled
+    """The true error's statistics at the state X, with ``d.ref``/``d.bnd`` at its time.
+
+    ``w`` is the weight in units of ``dt``: 1 for an RK4 step, a quadrature weight for the
+    error-controlled integrators.  Adds to the RMS sums (when ``in_rms``) and the violation
+    time, updates the maxima of |e| and |e|/bound.
+    """
+    n = d.q.shape[0]
+    b0 = _STB * n
+    if in_rms:
+        stats[b0 + ST_RMS_COUNT] += w
+    for i in range(n):
+        e = X[i] - d.ref[0, i]
+        ae = abs(e)
+        if in_rms:
+            stats[ST_SUM_E2 * n + i] += w * e * e
+        if ae > stats[ST_MAX_ABS_E * n + i]:
+            stats[ST_MAX_ABS_E * n + i] = ae
+        if e <= d.bnd[0, i] or e >= d.bnd[3, i]:
+            stats[ST_VIOL_STEPS * n + i] += w
+        r = e / d.bnd[3, i] if e >= 0.0 else e / d.bnd[0, i]
+        if r > stats[ST_MAX_RATIO * n + i]:
+            stats[ST_MAX_RATIO * n + i] = r
+
+
+@kernel_inline
+def command_stats(t, evaluated, guarded, w_sat, m, d, stats):  # pragma: no cover - compiled
+    """The command's statistics from the buffers at time t: controller evaluations and
+    guarded ones, peak commanded and applied torque; ``d.satw`` flags the saturated joints,
+    whose time ``w_sat`` (units of ``dt``) is added (0: the caller adds it later)."""
+    n = d.q.shape[0]
+    b0 = _STB * n
+    if evaluated:
+        stats[b0 + ST_EVALS] += 1.0
+        if guarded > 0:
+            stats[b0 + ST_GUARD_EVALS] += 1.0
+            if stats[b0 + ST_FIRST_GUARD_T] != stats[b0 + ST_FIRST_GUARD_T]:
+                stats[b0 + ST_FIRST_GUARD_T] = t
+    for i in range(n):
+        au = abs(d.ucmd[i])
+        if au > stats[ST_PEAK_U * n + i]:
+            stats[ST_PEAK_U * n + i] = au
+        d.satw[i] = 1.0 if au > m.plant_p[UMAX * n + i] else 0.0
+        stats[ST_SAT_STEPS * n + i] += w_sat * d.satw[i]
+        if evaluated and d.gflag[i]:
+            stats[ST_GUARD_JOINT * n + i] += 1.0
+        at = abs(d.tau[i])
+        if at > stats[ST_PEAK_TAU * n + i]:
+            stats[ST_PEAK_TAU * n + i] = at
+
+
 @kernel
 def record(k, t, evaluated, guarded, li, log_every, rms_k0, rms_k1, m, d, log, stats):
     # pragma: no cover - compiled
@@ -99,42 +151,9 @@ def record(k, t, evaluated, guarded, li, log_every, rms_k0, rms_k1, m, d, log, s
     number of logged rows so far.
     """
     X = d.X
-    ref = d.ref
-    bnd = d.bnd
-    n = d.q.shape[0]
-    b0 = _STB * n
-    # statistics at t_k, on the true error
-    if evaluated:
-        stats[b0 + ST_EVALS] += 1.0
-        if guarded > 0:
-            stats[b0 + ST_GUARD_EVALS] += 1.0
-            if stats[b0 + ST_FIRST_GUARD_T] != stats[b0 + ST_FIRST_GUARD_T]:
-                stats[b0 + ST_FIRST_GUARD_T] = t
-    in_rms = k >= rms_k0 and k <= rms_k1
-    if in_rms:
-        stats[b0 + ST_RMS_COUNT] += 1.0
-    for i in range(n):
-        e = X[i] - ref[0, i]
-        ae = abs(e)
-        if in_rms:
-            stats[ST_SUM_E2 * n + i] += e * e
-        if ae > stats[ST_MAX_ABS_E * n + i]:
-            stats[ST_MAX_ABS_E * n + i] = ae
-        if e <= bnd[0, i] or e >= bnd[3, i]:
-            stats[ST_VIOL_STEPS * n + i] += 1.0
-        r = e / bnd[3, i] if e >= 0.0 else e / bnd[0, i]
-        if r > stats[ST_MAX_RATIO * n + i]:
-            stats[ST_MAX_RATIO * n + i] = r
-        au = abs(d.ucmd[i])
-        if au > stats[ST_PEAK_U * n + i]:
-            stats[ST_PEAK_U * n + i] = au
-        if au > m.plant_p[UMAX * n + i]:
-            stats[ST_SAT_STEPS * n + i] += 1.0
-        if evaluated and d.gflag[i]:
-            stats[ST_GUARD_JOINT * n + i] += 1.0
-        at = abs(d.tau[i])
-        if at > stats[ST_PEAK_TAU * n + i]:
-            stats[ST_PEAK_TAU * n + i] = at
+    # statistics at t_k, on the true error, each step counting once
+    command_stats(t, evaluated, guarded, 1.0, m, d, stats)
+    error_stats(X, 1.0, k >= rms_k0 and k <= rms_k1, d, stats)
     if k % log_every == 0:
         log_row(li, t, X, m, d, log)
         li += 1
