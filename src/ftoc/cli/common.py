@@ -140,7 +140,12 @@ def format_metrics(metrics: dict, scenario: dict | None = None) -> str:
     if "guarded_evaluations" in metrics:
         tail.append(f"guarded evaluations {metrics['guarded_evaluations']} "
                     f"({100 * _float(metrics.get('guarded_fraction', 0)):.3g} %)")
-    if "steps" in metrics:
+    if "accepted_steps" in metrics:  # an error-controlled integrator: its own steps
+        tail.append(f"{metrics['accepted_steps']} {metrics.get('integrator', '')} steps "
+                    f"({metrics.get('rejected_steps', 0)} rejected, "
+                    f"{metrics.get('floored_steps', 0)} at the floor) in "
+                    f"{_fmt(metrics.get('wall_time_s'))} s")
+    elif "steps" in metrics:
         tail.append(f"{metrics['steps']} steps in {_fmt(metrics.get('wall_time_s'))} s")
     if tail:
         lines.append("; ".join(tail))
