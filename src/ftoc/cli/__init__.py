@@ -83,12 +83,17 @@ def build_parser() -> argparse.ArgumentParser:
 #: a signal received during an import, raised as soon as the import is done
 _pending: list[int] = []
 _RETRY = 0.01  # s between checks for the end of an import
+_LLVMLITE = f"{os.sep}llvmlite{os.sep}"
 
 
 def _importing(frame) -> bool:
-    """True when ``frame`` runs inside the import machinery (a module being initialised)."""
+    """True when ``frame`` runs inside the import machinery (a module being initialised), or
+    inside llvmlite while numba compiles: llvmlite calls back into Python through ctypes
+    (its object cache), and an exception raised in a ctypes callback is printed and dropped,
+    so the run would go on as if no signal had come."""
     while frame is not None:
-        if frame.f_code.co_filename.startswith("<frozen importlib"):
+        name = frame.f_code.co_filename
+        if name.startswith("<frozen importlib") or _LLVMLITE in name:
             return True
         frame = frame.f_back
     return False
