@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from proc_util import wait_for_handlers
 
 from ftoc.cli import EXIT_INPUT, EXIT_MEANINGLESS, EXIT_SIMULATION, main
 from ftoc.errors import OutputError, ResultError, ScenarioError
@@ -368,7 +369,8 @@ def test_sigint_and_sigterm_exit_codes_one_line(tmp_path):
                                  "--out", str(tmp_path / "x"), "--duration", "60"],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                 env=env)
-        time.sleep(0.5)
+        wait_for_handlers(proc)
+        time.sleep(0.5)  # then inside the imports, the compile or the loop
         proc.send_signal(sig)
         out, err = proc.communicate(timeout=120)
         assert proc.returncode == code, err

@@ -20,6 +20,7 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
+from proc_util import wait_for_handlers
 
 from ftoc.result import RUN_FILES, Result
 
@@ -51,21 +52,6 @@ def start(scenario: Path, out: Path, ready: bool = False) -> subprocess.Popen:
     if ready:
         wait_for_handlers(proc)
     return proc
-
-
-def wait_for_handlers(proc: subprocess.Popen, timeout: float = 60.0) -> None:
-    """Poll ``/proc/PID/status`` until the process catches SIGTERM (ftoc's handler)."""
-    bit = 1 << (signal.SIGTERM - 1)
-    t_end = time.monotonic() + timeout
-    while time.monotonic() < t_end and proc.poll() is None:
-        try:
-            with open(f"/proc/{proc.pid}/status") as fh:
-                for line in fh:
-                    if line.startswith("SigCgt:") and int(line.split()[1], 16) & bit:
-                        return
-        except OSError:
-            pass
-        time.sleep(0.002)
 
 
 def check_folder(out: Path, allowed_ids: set, duration_of: dict) -> str | None:
