@@ -23,6 +23,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ftoc._jit import kernel, kernel_inline
+from ftoc.actuators import IdealActuator
 from ftoc.config import Scenario, multiple_of_dt
 from ftoc.controllers import CONTROLLERS
 from ftoc.controllers.dispatch import control_eval
@@ -57,6 +58,10 @@ class LoopModel(NamedTuple):
     ctrl_p: np.ndarray
     obs_p: np.ndarray  # observer parameters (ftoc.observers.NESO_PARAMS)
     has_obs: bool
+    # --- the actuator (ftoc.actuators; issue 9, Section V bench) ---
+    act_kind: int  # ACT_IDEAL, ACT_LAG or ACT_HYDRAULIC
+    act_p: np.ndarray  # its packed parameters (IDEAL_PARAMS, LAG_PARAMS, HYD_PARAMS)
+    act_off: int  # index of its first state in X: [q, qd, xhat, actuator state]
 
 
 class LoopData(NamedTuple):
@@ -115,6 +120,9 @@ class LoopData(NamedTuple):
     Fw: np.ndarray  # work
     dFdt: np.ndarray  # df/dt at the step start
     satw: np.ndarray  # (n,) 1 where the command at the step start exceeds the limit
+    # --- the actuator (issue 9, Section V bench) ---
+    volts: np.ndarray  # (n,) the voltage sent: clip(usat / k_tv, +-v_max)
+    tau_act: np.ndarray  # (n,) the actuator's torque, before the efficiency fault
 
 
 #: entries of ``LoopData.prog``: next step (rk4), logged rows, status, failing step and
@@ -144,7 +152,8 @@ def new_data(n: int, nx: int, x0: np.ndarray | None = None) -> LoopData:
         prog=prog, fprog=np.zeros(2), Ka=np.zeros((7, nx)), Jac=np.zeros((nx, nx)),
         Gm=np.zeros((nx, nx)), piv=np.zeros(nx, dtype=np.int64), Xn=np.zeros(nx),
         Xe=np.zeros(nx), Xt=np.zeros(nx), F0=np.zeros(nx), F1=np.zeros(nx), Fw=np.zeros(nx),
-        dFdt=np.zeros(nx), satw=np.zeros(n))
+        dFdt=np.zeros(nx), satw=np.zeros(n),
+        volts=np.zeros(n), tau_act=np.zeros(n))
 
 
 @kernel_inline
@@ -189,9 +198,13 @@ def sample_controller(t, h, y, qd, xh, m, d, ucmd, usat):  # pragma: no cover - 
 
 
 def controller_model(controller, robot, reference, funnel, saturation, *, n: int,
-                     true_robot=None, plant_p=None, force=None, noise=None, grid=None
-                     ) -> LoopModel:
-    """A :class:`LoopModel` from its parts (the plant parts default to an ideal actuator)."""
+                     true_robot=None, plant_p=None, force=None, noise=None, grid=None,
+                     actuator=None) -> LoopModel:
+    """A :class:`LoopModel` from its parts (the plant parts default to an ideal actuator).
+
+    ``actuator`` is ``(kind, packed parameters, offset of its state in X)``; default: the
+    pass-through :class:`~ftoc.actuators.IdealActuator` (tau = sat(u)) with no state.
+    """
     from ftoc.plant import PLANT_PARAMS
 
     if type(controller) not in CONTROLLERS.values():
@@ -208,12 +221,17 @@ def controller_model(controller, robot, reference, funnel, saturation, *, n: int
     rk, rip, rfp, rtab = reference.compile(grid if grid is not None else np.zeros(1))
     fk, ffp, ftab = funnel.compile(n, grid if grid is not None else np.zeros(1))
     tr = true_robot if true_robot is not None else robot
+    if actuator is None:
+        ideal = IdealActuator()
+        actuator = (ideal.kind, ideal.compile(n), 2 * n + (3 * n if controller.has_observer
+                                                           else 0))
     return LoopModel(
         true_kind=tr.kind, true_ip=tr.iparams, true_fp=tr.fparams, nom_kind=robot.kind,
         nom_ip=robot.iparams, nom_fp=robot.fparams, plant_p=plant_p, force_t=ft, force_v=fv,
         noise=noise if noise is not None else np.zeros((1, n)), ref_kind=rk, ref_ip=rip,
         ref_fp=rfp, ref_tab=rtab, fun_kind=fk, fun_fp=ffp, fun_tab=ftab,
-        ctrl_kind=controller.kind, ctrl_p=cp, obs_p=op, has_obs=controller.has_observer)
+        ctrl_kind=controller.kind, ctrl_p=cp, obs_p=op, has_obs=controller.has_observer,
+        act_kind=int(actuator[0]), act_p=actuator[1], act_off=int(actuator[2]))
 
 
 @dataclass(frozen=True)
@@ -223,7 +241,8 @@ class Prepared:
     Attributes
     ----------
     model : the compiled parameters.
-    x0 : initial integrated state [q0, qd0] (+ the NESO's [y(0), 0, 0]).
+    x0 : initial integrated state [q0, qd0] (+ the NESO's [y(0), 0, 0]) (+ the actuator's
+        initial state, from ``model.act_off`` on).
     nsteps, dt, sub : steps of ``dt``; ``sub`` = controller period in steps (0: continuous).
     log_every, nlog : logging decimation and the number of logged rows of a complete run.
     hold_steps : steps per noise sample.
@@ -287,9 +306,12 @@ def prepare(sc: Scenario) -> Prepared:
         noise_tab = np.zeros((1, n))
     needs_grid = sc.reference.kind != 0 or sc.funnel.kind != 0
     grid = np.arange(2 * nsteps + 1) * (dt / 2) if needs_grid else None
+    act = sc.plant.actuator
+    act_off = 2 * n + (3 * n if sc.controller.has_observer else 0)
     model = controller_model(sc.controller, sc.robot, sc.reference, sc.funnel, None, n=n,
                              true_robot=sc.plant.robot, plant_p=pfp, force=(ft, fv),
-                             noise=noise_tab, grid=grid)
+                             noise=noise_tab, grid=grid,
+                             actuator=(act.kind, sc.plant.compile_actuator(), act_off))
     # the initial true error must lie strictly inside the bounds
     r0 = sc.reference.evaluate(0.0)[0] if model.ref_kind == 0 else model.ref_tab[0]
     b0 = sc.funnel.bounds(0.0, n)[0] if model.fun_kind == 0 else model.fun_tab[0]
@@ -312,6 +334,10 @@ def prepare(sc: Scenario) -> Prepared:
     x0 = np.concatenate([q0, qd0])
     if model.has_obs:  # NESO starts at the measured position, zero velocity and disturbance
         x0 = np.concatenate([x0, q0 + noise_tab[0], np.zeros(n), np.zeros(n)])
+    # the actuator's state follows (issue 9): spool at rest and null pressures, or the lag
+    # at zero; none for the ideal actuator
+    x0 = np.concatenate([x0, act.initial_state(n)])
+    assert x0.shape[0] == act_off + act.state_size(n)
     t0, t1 = sc.sim.rms_window
     t1 = sc.sim.duration if t1 is None else t1
     return Prepared(model=model, x0=x0, n=n, nsteps=nsteps, dt=dt, sub=sub,

@@ -1,13 +1,18 @@
 """The true robot and what the controller does not know (eq. 1 and Section IV).
 
     M(q) q'' + C(q, q') q' + G(q) + s_f J(q)^T f(t) + tau_fric(q') = tau,            (1)
-    tau = kappa(t) sat(u),     tau_fric = b q' + c tanh(q' / psi),
+    tau = kappa(t) A(v, x_a, q, q'),   v = clip(sat(u) / k_tv, +-v_max),
+    tau_fric = b q' + c tanh(q' / psi),
 
 with ``M, C, G, J`` of the *true* robot (which may differ from the controller's nominal
 model), ``f(t)`` a piecewise-constant Cartesian force at the end effector, ``s_f = +1`` the
 paper's convention (+J^T f on the left-hand side of eq. 1; ``-1`` for a force applied *to*
 the robot), ``kappa`` the actuators' remaining efficiency after the fault onset (1 before),
-and ``sat`` the input saturation of eq. (35).  Only the measured position carries noise.
+and ``sat`` the input saturation of eq. (35).  ``A`` is the actuator (``Plant.actuator``,
+:mod:`ftoc.actuators`) with its own state x_a, driven by the voltage v the controller sends
+through its assumed linear map ``k_tv``: the default :class:`~ftoc.actuators.IdealActuator`
+(k_tv = 1, no volt limit) gives A = sat(u) exactly, i.e. tau = kappa sat(u).  Only the
+measured position carries noise.
 
 The lumped disturbance of eq. (2), seen from the controller's nominal model and the input it
 believes reaches the joints (``sat(u)``: the controller knows its limits, not the fault), is
@@ -24,6 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ftoc._jit import kernel, kernel_inline
+from ftoc.actuators import A_VMAX, ACT_IDEAL, Actuator, IdealActuator, actuator_derivative, command_volts
 from ftoc.checks import vector
 from ftoc.layout import Layout
 from ftoc.robots.base import RobotModel
@@ -188,6 +194,10 @@ class Plant:
     saturation : per-joint limit on |u| in N.m (> 0; ``inf`` for none). Eq. (35).
     engine : what integrates the true robot: ``"ftoc"`` (the compiled loop's closed-form
         model) or ``"mujoco"`` (MuJoCo, :mod:`ftoc.engines.mujoco`; an Arm3 only).
+    actuator : between the saturated command and the joint torque (:mod:`ftoc.actuators`):
+        ``IdealActuator()`` (default: tau = sat(u)), ``LagActuator`` or
+        ``HydraulicActuator``; its state joins the integrated state.  The MuJoCo engine
+        takes the default only.
     """
 
     robot: RobotModel
@@ -197,12 +207,14 @@ class Plant:
     saturation: float | Sequence[float] = math.inf
     noise: MeasurementNoise = field(default_factory=MeasurementNoise)
     engine: str = "ftoc"
+    actuator: Actuator = field(default_factory=IdealActuator)
 
     def compile(self):
         """Return ``(fparams, force_times, force_values)`` for the compiled loop."""
         if self.engine not in ENGINES:
             raise ValueError(f"plant.engine must be one of {ENGINES}, got {self.engine!r}")
         n = self.robot.n
+        self.compile_actuator()
         b, c, psi = self.friction.arrays(n)
         kappa = self.fault.arrays(n)
         umax = vector("saturation", self.saturation, n, positive=True, allow_inf=True)
@@ -212,11 +224,32 @@ class Plant:
                                    "onset": self.fault.onset, "sign": float(self.force.sign)})
         return fp, ft, fv
 
+    def compile_actuator(self) -> np.ndarray:
+        """The actuator's packed parameters (validated; errors name ``plant.actuator.*``).
+
+        The MuJoCo engine applies sat(u) itself: it takes only the pass-through ideal
+        actuator (no volt limit), and refuses any other with a named error.
+        """
+        act = self.actuator
+        if not isinstance(act, Actuator):
+            raise ValueError(f"plant.actuator must be an IdealActuator, LagActuator or "
+                             f"HydraulicActuator, got {type(act).__name__}")
+        n = self.robot.n
+        ap = act.compile(n)
+        if self.engine == "mujoco" and (act.kind != ACT_IDEAL
+                                        or np.any(np.isfinite(ap[A_VMAX * n:(A_VMAX + 1) * n]))):
+            name = act.to_dict()["type"]
+            raise ValueError(f"plant.actuator.type = {name!r} (with its own dynamics or volt "
+                             f"limit) cannot run with plant.engine = 'mujoco', which applies "
+                             f"sat(u) directly; use plant.engine = 'ftoc' or the default "
+                             f"ideal actuator")
+        return ap
+
     def to_dict(self) -> dict:
         return {"robot": self.robot.to_dict(), "friction": self.friction.to_dict(),
                 "force": self.force.to_dict(), "fault": self.fault.to_dict(),
                 "saturation": _plain(self.saturation), "noise": self.noise.to_dict(),
-                "engine": self.engine}
+                "engine": self.engine, "actuator": self.actuator.to_dict()}
 
 
 # --- compiled kernels ----------------------------------------------------------------------
@@ -256,7 +289,8 @@ def saturate(pfp, u, usat):  # pragma: no cover - compiled
 @kernel_inline
 def plant_accel(rk, rip, rfp, pfp, t, f, q, qd, usat, tau, M, C, G, p, J, L, rhs, qdd):
     # pragma: no cover - compiled
-    """True joint acceleration of eq. (1) for the saturated command ``usat``.
+    """True joint acceleration of eq. (1) for the actuator torque ``usat`` (before the fault;
+    the saturated command itself with the ideal actuator).
 
     ``t`` is the start of the integration step: the fault onset is read there, like the force.
 
@@ -283,3 +317,21 @@ def plant_accel(rk, rip, rfp, pfp, t, f, q, qd, usat, tau, M, C, G, p, J, L, rhs
             s -= sgn * (J[0, i] * f[0] + J[1, i] * f[1] + J[2, i] * f[2])
         rhs[i] = s
     return cholesky_solve(M, rhs, L, qdd)
+
+
+@kernel_inline
+def plant_derivative(rk, rip, rfp, pfp, ak, ap, t, f, q, qd, usat, volts, xa, dxa, tau_a, tau,
+                     M, C, G, p, J, L, rhs, qdd):  # pragma: no cover - compiled
+    """The plant's derivative with its actuator: q'' of eq. (1) and the actuator state's.
+
+    The saturated command ``usat`` (N.m) becomes the voltage ``volts`` = clip(usat / k_tv,
+    +-v_max) through the controller's assumed linear map (:func:`command_volts`); the
+    actuator (kind ``ak``, parameters ``ap``) at its state ``xa`` writes its state
+    derivative into ``dxa`` and its torque into ``tau_a``; :func:`plant_accel` then applies
+    ``tau_a`` (after the efficiency fault) to the robot.  With the default ideal actuator
+    (k_tv = 1, v_max = inf) tau_a = usat to the bit.  Returns False if M is not positive
+    definite.
+    """
+    command_volts(ap, usat, volts)
+    actuator_derivative(ak, ap, xa, volts, q, qd, dxa, tau_a)
+    return plant_accel(rk, rip, rfp, pfp, t, f, q, qd, tau_a, tau, M, C, G, p, J, L, rhs, qdd)

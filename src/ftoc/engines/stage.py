@@ -1,7 +1,7 @@
 """The closed loop at one instant, shared by the native engine's integrators.
 
-:func:`stage` is the right-hand side of the closed-loop ODE (plant, and in continuous timing
-the controller and its observer); :func:`record` updates the statistics and writes a logged
+:func:`stage` is the right-hand side of the closed-loop ODE (plant and its actuator, and in
+continuous timing the controller and its observer); :func:`record` updates the statistics and writes a logged
 row at a step start; :func:`log_row` writes a row from the buffers :func:`stage` left.
 """
 
@@ -12,7 +12,7 @@ import numpy as np
 from ftoc._jit import kernel, kernel_inline
 from ftoc.funnel import funnel_eval
 from ftoc.loop import control_at, sample_controller
-from ftoc.plant import UMAX, plant_accel
+from ftoc.plant import UMAX, plant_derivative
 from ftoc.record import (
     _STB,
     LOG_ALPHA1,
@@ -79,10 +79,13 @@ def stage(t, h, t0, X, K, s, continuous, nrow, m, d):  # pragma: no cover - comp
     else:
         for i in range(n):
             d.usat[i] = d.usat_hold[i]
-        for i in range(2 * n, X.shape[0]):
+        for i in range(2 * n, m.act_off):  # the observer is stepped at the samples
             K[s, i] = 0.0
-    if not plant_accel(m.true_kind, m.true_ip, m.true_fp, m.plant_p, t0, d.f, q, qd, d.usat,
-                       d.tau, d.M, d.C, d.G, d.p, d.J, d.L, d.rhs, d.qdd):
+    # the plant with its actuator, whose state X[act_off:] is integrated in both timings
+    off = m.act_off
+    if not plant_derivative(m.true_kind, m.true_ip, m.true_fp, m.plant_p, m.act_kind,
+                            m.act_p, t0, d.f, q, qd, d.usat, d.volts, X[off:], K[s, off:],
+                            d.tau_act, d.tau, d.M, d.C, d.G, d.p, d.J, d.L, d.rhs, d.qdd):
         return 2, guarded, -1
     for i in range(n):
         K[s, i] = qd[i]
