@@ -390,6 +390,21 @@ def _plain(v):
 Actuator = IdealActuator | LagActuator | HydraulicActuator
 
 
+def volts_sent(actuator: Actuator, u_sat: np.ndarray) -> np.ndarray:
+    """The voltage the loop sends for logged saturated commands ``u_sat`` (rows of n, N.m).
+
+    The loop converts sat(u) by :func:`command_volts` (a static map), so the volts of every
+    logged row follow from the logged ``u_sat`` through the same kernel (Fig. 10).
+    """
+    u = np.ascontiguousarray(np.atleast_2d(u_sat), dtype=float)
+    n = u.shape[1]
+    ap = actuator.compile(n)
+    out = np.empty_like(u)
+    for k in range(u.shape[0]):
+        command_volts(ap, u[k], out[k])
+    return out.reshape(np.shape(u_sat))
+
+
 # --- compiled kernels ----------------------------------------------------------------------
 @kernel
 def command_volts(ap, u, v):  # pragma: no cover - compiled

@@ -31,6 +31,14 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from ftoc.actuators import (
+    Actuator,
+    HydraulicActuator,
+    HydraulicJoint,
+    IdealActuator,
+    LagActuator,
+    ServoValve,
+)
 from ftoc.config import INTEGRATORS, Scenario, SimConfig, multiple_of_dt
 from ftoc.controllers import CONTROLLERS, FBCST
 from ftoc.errors import ScenarioError, key_in
@@ -296,7 +304,7 @@ def _plant(value: Any, robot_table: dict, nominal: RobotModel) -> Plant:
     path = "plant"
     d = _table(value, path)
     _check_keys(d, path, ("robot", "friction", "force", "fault", "saturation", "noise",
-                          "engine"))
+                          "engine", "actuator"))
     kw: dict[str, Any] = {}
     if "engine" in d:
         kw["engine"] = _string(d["engine"], "plant.engine", ENGINES)
@@ -349,6 +357,8 @@ def _plant(value: Any, robot_table: dict, nominal: RobotModel) -> Plant:
         if "unit" in t:
             nk["unit"] = _string(t["unit"], f"{p}.unit", ("rad", "deg"))
         kw["noise"] = MeasurementNoise(**nk)
+    if "actuator" in d:
+        kw["actuator"] = _actuator(d["actuator"])
     plant = Plant(**kw)
     if plant.robot.n != nominal.n:
         raise ScenarioError(f"plant.robot has {plant.robot.n} joints and robot {nominal.n}: "
@@ -359,6 +369,70 @@ def _plant(value: Any, robot_table: dict, nominal: RobotModel) -> Plant:
                  "saturation": "plant.saturation"}):
         plant.compile()
     return plant
+
+
+# --- the actuator (issue 9: [plant.actuator], ftoc.actuators) -------------------------------
+_ACTUATOR_KEYS = {
+    "ideal": ("torque_per_volt", "volt_limit"),
+    "lag": ("torque_per_volt", "volt_limit", "time_constant", "deadband", "gain_pos",
+            "gain_neg"),
+    "hydraulic": ("torque_per_volt", "supply_pressure", "tank_pressure", "bulk_modulus",
+                  "transition_pressure", "cavitation_pressure", "valve", "joints"),
+}
+_VALVE_KEYS = ("rated_flow", "rated_drop", "natural_frequency_hz", "damping", "rated_volts")
+_HJOINT_KEYS = ("type", "displacement", "angle_range", "area_a", "area_b", "stroke", "lever",
+                "q_mid", "dead_volume", "leak_internal", "leak_external")
+
+
+def _valve(value: Any, path: str) -> ServoValve:
+    t = _table(value, path)
+    _check_keys(t, path, _VALVE_KEYS)
+    return ServoValve(**{k: _number(v, _join(path, k)) for k, v in t.items()})
+
+
+def _actuator(value: Any) -> Actuator:
+    """``[plant.actuator]``: ``type`` = "ideal" (default), "lag" or "hydraulic"
+    (docs/scenarios.md); value ranges are checked by the classes (``compile``)."""
+    path = "plant.actuator"
+    d = _table(value, path)
+    typ = _get(d, "type", path, _string, "ideal", choices=tuple(_ACTUATOR_KEYS))
+    _check_keys(d, path, ("type", *_ACTUATOR_KEYS[typ]))
+    kw: dict[str, Any] = {}
+    for key in ("torque_per_volt", "volt_limit", "time_constant", "deadband", "gain_pos",
+                "gain_neg"):
+        if key in d:
+            kw[key] = _array(d[key], _join(path, key), 1)
+    if typ == "ideal":
+        return IdealActuator(**kw)
+    if typ == "lag":
+        return LagActuator(**kw)
+    for key in ("supply_pressure", "tank_pressure", "bulk_modulus", "transition_pressure",
+                "cavitation_pressure"):
+        if key in d:
+            kw[key] = _number(d[key], _join(path, key))
+    if "valve" in d:  # one table for every joint, or an array of tables (one per joint)
+        v = d["valve"]
+        if isinstance(v, list | tuple):
+            kw["valve"] = tuple(_valve(x, f"{path}.valve[{i}]") for i, x in enumerate(v))
+        else:
+            kw["valve"] = _valve(v, f"{path}.valve")
+    if "joints" in d:
+        js = d["joints"]
+        if not isinstance(js, list | tuple):
+            raise ValueError(f"{path}.joints must be an array of tables ([[{path}.joints]]), "
+                             f"got {type(js).__name__} {js!r}")
+        joints = []
+        for i, j in enumerate(js):
+            p = f"{path}.joints[{i}]"
+            t = _table(j, p)
+            _check_keys(t, p, _HJOINT_KEYS)
+            jk: dict[str, Any] = {}
+            for k, x in t.items():
+                jk[k] = (_string(x, _join(p, k), ("rotary", "cylinder")) if k == "type"
+                         else _number(x, _join(p, k)))
+            joints.append(HydraulicJoint(**jk))
+        kw["joints"] = tuple(joints)
+    return HydraulicActuator(**kw)
 
 
 # --- reference and funnel ------------------------------------------------------------------
@@ -760,15 +834,30 @@ def _toml_value(v) -> str:
     raise ValueError(f"cannot write {v!r} to TOML")
 
 
+def _is_table_array(v) -> bool:
+    return isinstance(v, list | tuple) and len(v) > 0 and all(isinstance(x, Mapping) for x in v)
+
+
 def _toml_table(d: Mapping, path: str, out: list[str]) -> None:
-    scalars = {k: v for k, v in d.items() if not isinstance(v, Mapping) and v is not None}
+    scalars = {k: v for k, v in d.items() if not isinstance(v, Mapping) and v is not None
+               and not _is_table_array(v)}
     tables = {k: v for k, v in d.items() if isinstance(v, Mapping)}
-    if path and (scalars or not tables):
+    arrays = {k: v for k, v in d.items() if _is_table_array(v)}  # [[path.k]]
+    if path and (scalars or not (tables or arrays)):
         out.append(f"\n[{path}]")
     for k, v in scalars.items():
         out.append(f"{k} = {_toml_value(v)}")
     for k, v in tables.items():
         _toml_table(v, _join(path, k), out)
+    for k, v in arrays.items():
+        for x in v:
+            out.append(f"\n[[{_join(path, k)}]]")
+            for kk, vv in x.items():
+                if isinstance(vv, Mapping) or _is_table_array(vv):
+                    raise ValueError(f"cannot write the nested table {_join(path, k)}.{kk} "
+                                     f"to TOML")
+                if vv is not None:
+                    out.append(f"{kk} = {_toml_value(vv)}")
 
 
 def scenario_to_toml(scenario: Scenario | Mapping) -> str:
