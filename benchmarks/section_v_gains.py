@@ -76,7 +76,8 @@ def main() -> None:
     a = ap.parse_args()
     sc = load_scenario("scenarios/paper_experiment.toml")
     print(f"proposed controller on the hydraulic bench, Ts = {a.ts:g} s, {a.duration:g} s")
-    print(f"{'k_tv':>5s} {'scale':>5s} {'gamma':>6s} {'status':>6s} {'RMS deg':>20s} {'max|e|/bound':>20s} "
+    print(f"{'k_tv':>5s} {'scale':>5s} {'gamma':>6s} {'status':>6s} {'RMS deg':>20s} "
+          f"{'max|e|/bound':>20s} "
           f"{'at 10 V (t>1s)':>20s} {'chatter (t>5s)':>20s} {'wall':>5s}")
     for ktv, scale, gamma in itertools.product(a.ktvs, a.scales, a.gammas):
         t0 = time.perf_counter()

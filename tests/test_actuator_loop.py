@@ -238,6 +238,7 @@ def test_scenario_writer_round_trip(bench, act):
     back = scenario_from_dict(tomllib.loads(scenario_to_toml(sc)))
     assert back.plant.actuator == act
     assert back.to_dict() == sc.to_dict()
+    assert scenario_from_dict(sc.to_dict()).plant.actuator == act  # and a run's metrics.json
 
 
 @pytest.mark.parametrize("table, key", [

@@ -1,10 +1,10 @@
-"""scenarios/paper_experiment.toml: Section V's conditions, read back and run (ideal actuator)."""
+"""scenarios/paper_experiment.toml: Section V's conditions, read back, run on the simulated
+hydraulic bench, and its verdicts (``ftoc reproduce``, Section V)."""
 
 from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +12,8 @@ import pytest
 
 from ftoc import simulate
 from ftoc.actuators import HYD_PARAMS, HydraulicActuator
+from ftoc.paper import STEADY_WINDOW_S
+from ftoc.reproduce import format_section_v, run_section_v, section_v_verdicts
 from ftoc.scenario import load_scenario
 
 FILE = Path(__file__).resolve().parents[1] / "scenarios" / "paper_experiment.toml"
@@ -42,21 +44,60 @@ def test_bounds_initial_state_and_timing_are_the_papers(sc):
     assert sc.sim.timing == "sampled" and sc.sim.sample_period == 1e-3
 
 
+def test_the_bench_is_the_documented_hydraulic_actuator(sc):
+    assert sc.plant.actuator == HydraulicActuator()
+    assert "encoder" not in sc.plant.to_dict()  # the encoder keys come with the digital work
+
+
 def test_command_limit_is_ten_volts_of_the_hydraulic_map(sc):
-    ktv = HYD_PARAMS.unpack(3, HydraulicActuator().compile(3))["ktv"]
+    ktv = HYD_PARAMS.unpack(3, sc.plant.actuator.compile(3))["ktv"]
     np.testing.assert_allclose(sc.plant.saturation, 10.0 * ktv, rtol=2e-3)
 
 
-def test_intended_keys_are_commented_out():
-    data = tomllib.loads(FILE.read_text())
-    assert "actuator" not in data["plant"] and "encoder" not in data["plant"]
-    assert "[plant.actuator]" in FILE.read_text()
+def _short(sc, duration):
+    return sc.with_(sim=dataclasses.replace(sc.sim, duration=duration))
 
 
-def test_runs_one_second_with_the_ideal_actuator(sc):
-    one = dataclasses.replace(sc, sim=dataclasses.replace(sc.sim, duration=1.0))
-    res = simulate(one)
-    m = res.metrics
-    assert m["status"] == "ok"
-    assert m["controller_evaluations"] == 1001  # 1 ms samples over 1 s
-    assert max(m["max_error_over_bound"]) < 1.0  # inside the bounds for the first second
+def test_one_second_on_the_bench_runs_and_reports(sc):
+    """Not slow: 1 s of BC and the proposed controller on the bench, the verdict rows."""
+    res = run_section_v(progress=lambda *a, **k: None, scenario=_short(sc, 1.0))
+    m = res["Proposed"].metrics
+    assert m["status"] == "ok" and m["controller_evaluations"] == 1001
+    rows = section_v_verdicts(res)
+    for name in ("BC", "Proposed"):
+        r = rows[name]
+        s = res[name].signals
+        late = s["t"] >= 1.0 - STEADY_WINDOW_S
+        np.testing.assert_allclose(r["steady_max_abs_deg"],
+                                   np.degrees(np.abs(s["e"][late]).max(axis=0)), rtol=1e-12)
+        out = (s["e"] <= s["el"]) | (s["e"] >= s["eu"])
+        assert r["inside"] == (~out.any(axis=0)).tolist()
+    # the first second: both inside the (wide) bounds
+    assert all(rows["Proposed"]["inside"]) and all(rows["BC"]["inside"])
+    assert "verdicts:" in format_section_v(rows)
+
+
+def test_the_applied_torque_is_not_the_assumed_map(sc):
+    """The bench's point: the actuator's torque differs from k_tv v (the NESO's input)."""
+    res = simulate(_short(sc, 0.2))
+    s = res.signals
+    assert np.abs(s["tau"] - s["u_sat"]).max() > 10.0  # N.m
+
+
+@pytest.mark.slow
+def test_section_v_verdicts(sc):
+    """The 20 s bench (measured, docs/reproduction.md Section V): BC leaves the bounds on
+    joints 1 and 3; the proposed controller keeps joints 2 and 3 inside and leaves them on
+    joint 1 (max |e| / bound 1.11: the 1 ms bench limit-cycles between the +-10 V limits,
+    joint 1 near the valve's null, where its pressure gain is highest); RMS and the
+    steady-state error (max |e| over the last 2 s) as measured, the paper's 1.9 deg beside."""
+    rows = section_v_verdicts(run_section_v(progress=lambda *a, **k: None, scenario=sc))
+    bc, p = rows["BC"], rows["Proposed"]
+    assert bc["status"] == p["status"] == "ok"
+    assert bc["inside"] == [False, True, False]
+    assert p["inside"] == [False, True, True]
+    assert p["max_error_over_bound"][0] < 1.2 and max(p["max_error_over_bound"][1:]) < 0.85
+    assert bc["max_error_over_bound"][2] > 3.0
+    np.testing.assert_allclose(p["rms_deg"], [2.18, 0.53, 0.44], rtol=0.05)
+    np.testing.assert_allclose(p["steady_max_abs_deg"], [1.22, 0.87, 0.83], rtol=0.1)
+    assert max(p["steady_max_abs_deg"]) < 1.9  # below the paper's 1.9 deg

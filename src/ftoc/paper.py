@@ -1,4 +1,5 @@
-"""Section IV of the paper as a scenario (Table 1 and Figures 3-7 build on it)."""
+"""Section IV of the paper as a scenario (Table 1 and Figures 3-7 build on it); Section V's
+constants (its scenario is the shipped file ``paper_experiment.toml``)."""
 
 from __future__ import annotations
 
@@ -97,3 +98,12 @@ def reproduction_scenario(controller: str = "Proposed", **overrides) -> Scenario
               gamma=PAPER_GAMMA)
     kw.update(overrides)
     return paper_scenario(controller, **kw)
+
+
+#: Section V (the hydraulic bench): the shipped scenario, the controllers it compares, the
+#: steady-state error the paper reports for the proposed controller (deg) and the window over
+#: which ftoc measures it: the last full period of the 0.5 Hz references
+EXPERIMENT_SCENARIO = "paper_experiment"
+EXPERIMENT_CONTROLLERS = ("BC", "Proposed")
+PAPER_STEADY_STATE_DEG = 1.9
+STEADY_WINDOW_S = 2.0

@@ -29,7 +29,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ftoc._jit import kernel, kernel_inline
-from ftoc.actuators import A_VMAX, ACT_IDEAL, Actuator, IdealActuator, actuator_derivative, command_volts
+from ftoc.actuators import (
+    A_VMAX,
+    ACT_IDEAL,
+    Actuator,
+    IdealActuator,
+    actuator_derivative,
+    command_volts,
+)
 from ftoc.checks import vector
 from ftoc.layout import Layout
 from ftoc.robots.base import RobotModel

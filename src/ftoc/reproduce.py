@@ -1,8 +1,11 @@
-"""``ftoc reproduce``: Section IV of the paper, Table 1 and Figures 3-7, in one command.
+"""``ftoc reproduce``: Sections IV and V of the paper in one command.
 
-Runs BC, FBCST and the proposed controller on the Section IV scenario with the defaults of
-:func:`ftoc.paper.reproduction_scenario` (documented in ``docs/reproduction.md``), prints
-Table 1 beside the paper's, the constraint verdicts, and writes the figures and their data.
+Section IV: runs BC, FBCST and the proposed controller on the Section IV scenario with the
+defaults of :func:`ftoc.paper.reproduction_scenario` (documented in ``docs/reproduction.md``),
+prints Table 1 beside the paper's, the constraint verdicts, and writes Figures 3-7 and their
+data.  Section V: runs BC and the proposed controller on the simulated hydraulic bench
+(``scenarios/paper_experiment.toml``), prints the verdicts (inside the bounds, steady-state
+error, RMS per joint) and writes Figures 9 and 10 (:func:`section_v`).
 """
 
 from __future__ import annotations
@@ -16,7 +19,16 @@ from pathlib import Path
 import numpy as np
 
 from ftoc._files import json_safe
-from ftoc.paper import CONTROLLERS, FORCE_ONSET, PAPER_TABLE1, reproduction_scenario
+from ftoc.paper import (
+    CONTROLLERS,
+    EXPERIMENT_CONTROLLERS,
+    EXPERIMENT_SCENARIO,
+    FORCE_ONSET,
+    PAPER_STEADY_STATE_DEG,
+    PAPER_TABLE1,
+    STEADY_WINDOW_S,
+    reproduction_scenario,
+)
 from ftoc.plots import (
     BOUND_STYLE,
     CONTROLLER_STYLE,
@@ -27,6 +39,7 @@ from ftoc.plots import (
     style,
     suptitle,
 )
+from ftoc.record import SimulationError
 from ftoc.result import Result, atomic_write_bytes
 from ftoc.run import simulate
 
@@ -340,6 +353,183 @@ def figures(results: dict[str, Result], out_dir: Path, nominal=None, *,
     return paths
 
 
+# --- Section V: the simulated hydraulic bench -------------------------------------------
+def run_section_v(out_dir: Path | None = None, progress=print, scenario=None
+                  ) -> dict[str, Result]:
+    """BC and the proposed controller on the bench (default: the shipped
+    ``paper_experiment`` scenario, whose controller is the proposed one with the bench's
+    gains); BC takes the paper's Section IV gains.  A run that fails (non-finite state)
+    keeps its partial result (``metrics["status"]`` says why).  Saved under
+    ``out_dir/section_v/runs/<name>`` if given."""
+    from ftoc.scenario import controller_for, load_scenario
+
+    base = scenario if scenario is not None else load_scenario(EXPERIMENT_SCENARIO)
+    results = {}
+    for i, name in enumerate(EXPERIMENT_CONTROLLERS, 1):
+        progress(f"[{i}/{len(EXPERIMENT_CONTROLLERS)}] {name:8s} ... ", end="")
+        t0 = time.perf_counter()
+        sc = base if name == "Proposed" else base.with_(
+            controller=controller_for(name.lower(), base.controller, n=base.robot.n))
+        try:
+            res = simulate(sc)
+        except SimulationError as err:
+            res = err.result
+        progress(f"done in {time.perf_counter() - t0:5.1f} s ({res.metrics['status']})")
+        if out_dir is not None:
+            res.save(Path(out_dir) / "section_v" / "runs" / name)
+        results[name] = res
+    return results
+
+
+def section_v_verdicts(results: dict[str, Result]) -> dict:
+    """Per controller and joint: inside the bounds (the true error never on or outside
+    them over the logged samples), max |e| / bound, seconds outside, RMS (deg, the run's
+    RMS window), the steady-state error (deg: max |e| over the last
+    :data:`~ftoc.paper.STEADY_WINDOW_S` s, the last full period of the references) and the
+    RMS over that window (deg); the paper's 1.9 deg beside it."""
+    rows = {}
+    for name, res in results.items():
+        s = res.signals
+        m = res.metrics
+        t = s["t"]
+        e = s["e"]
+        out = (e <= s["el"]) | (e >= s["eu"])
+        dt_log = t[1] - t[0] if t.shape[0] > 1 else 0.0
+        ratio = np.where(e >= 0, e / s["eu"], e / s["el"])
+        late = t >= t[-1] - STEADY_WINDOW_S - 1e-9
+        rows[name] = {
+            "status": m["status"], "duration_s": float(t[-1]),
+            "inside": (~out.any(axis=0)).tolist(),
+            "max_error_over_bound": ratio.max(axis=0).tolist(),
+            "time_outside_s": (out.sum(axis=0) * dt_log).tolist(),
+            "rms_deg": m["rms_deg"],
+            "steady_max_abs_deg": np.degrees(np.abs(e[late]).max(axis=0)).tolist(),
+            "steady_rms_deg": np.degrees(np.sqrt(np.mean(e[late] ** 2, axis=0))).tolist(),
+            "final_bound_deg": float(np.degrees(s["eu"][-1].max())),
+            "paper_steady_deg": PAPER_STEADY_STATE_DEG if name == "Proposed" else None,
+        }
+    return rows
+
+
+def format_section_v(rows: dict) -> str:
+    lines = ["Section V: the simulated hydraulic bench (docs/reproduction.md, Section V)", "",
+             f"steady state: max |e| over the last {STEADY_WINDOW_S:g} s (the last period of "
+             f"the references); the paper reports {PAPER_STEADY_STATE_DEG:g} deg for the "
+             "proposed controller", ""]
+    hdr = (f"{'controller':10s} {'joint':>5s} {'inside':>7s} {'max|e|/bound':>13s} "
+           f"{'outside (s)':>12s} {'RMS (deg)':>10s} {'steady max':>11s} {'steady RMS':>11s}")
+    lines += [hdr, "-" * len(hdr)]
+    for name, r in rows.items():
+        for j in range(len(r["rms_deg"])):
+            lines.append(f"{name:10s} {j + 1:5d} {'yes' if r['inside'][j] else 'NO':>7s} "
+                         f"{r['max_error_over_bound'][j]:13.3f} {r['time_outside_s'][j]:12.3f} "
+                         f"{r['rms_deg'][j]:10.3f} {r['steady_max_abs_deg'][j]:11.3f} "
+                         f"{r['steady_rms_deg'][j]:11.3f}")
+        if r["status"] != "ok":
+            lines.append(f"{'':10s} (run stopped at {r['duration_s']:.3f} s: {r['status']})")
+    verdicts = []
+    for name, r in rows.items():
+        bad = [str(j + 1) for j, ok in enumerate(r["inside"]) if not ok]
+        verdicts.append(f"{name} " + ("inside the bounds on every joint" if not bad else
+                                      "outside the bounds on joint(s) " + ", ".join(bad)))
+    lines += ["", "verdicts: " + "; ".join(verdicts)]
+    return "\n".join(lines)
+
+
+def section_v_figures(results: dict[str, Result], out_dir: Path, *,
+                      svg: bool = False) -> list[Path]:
+    """Fig. 9 (tracking errors of BC and the proposed controller with the bounds, deg; the
+    whole run and from 5 s on) and Fig. 10 (the proposed controller's control signals in
+    volts), PNG (200 dpi) and PDF (and SVG), with the arrays behind each (NPZ)."""
+    from ftoc.actuators import volts_sent
+    from ftoc.scenario import scenario_from_dict
+
+    out_dir = Path(out_dir)
+    paths: list[Path] = []
+    prop = results["Proposed"]
+    sp = prop.signals
+    t = sp["t"]
+    n = sp["e"].shape[1]
+    deg = np.degrees
+    # the paper's colours: BC black, the proposed controller red (drawn translucent on top)
+    styles = {"BC": {"color": "0.1", "ls": "-"},
+              "Proposed": {"color": "#D55E00", "ls": "-", "alpha": 0.75}}
+    with style():
+        fig, axes, spare = joint_grid(n, ("all", "zoom"), panel=(3.6, 1.9))
+        data = {"t": t, "el": sp["el"], "eu": sp["eu"]}
+        t_zoom = 5.0
+        for j in range(n):
+            for col, t0 in (("all", 0.0), ("zoom", t_zoom)):
+                ax = axes[(j, col)]
+                for name, res in results.items():
+                    s = res.signals
+                    ss = s["t"] >= t0
+                    ax.plot(s["t"][ss], deg(s["e"][ss, j]), lw=0.8 if name == "BC" else 0.9,
+                            label=name, **styles.get(name, color_of(0)))
+                    data[f"e_{name}"] = s["e"]
+                sel = t >= t0
+                ax.plot(t[sel], deg(sp["eu"][sel, j]), **BOUND_STYLE, label="bounds")
+                ax.plot(t[sel], deg(sp["el"][sel, j]), **BOUND_STYLE)
+                if col == "zoom":
+                    lo, hi = _late_limits(t, [deg(r.signals["e"][:, j]) for r in
+                                              results.values()]
+                                          + [deg(sp["el"][:, j]), deg(sp["eu"][:, j])],
+                                          t0, pad=0.12)
+                    ax.set_ylim(lo, hi)
+                    ax.set_xlim(t0, t[-1])
+                ax.set_ylabel(f"e{j + 1} (deg)")
+                ax.set_title(f"joint {j + 1}: " + ("whole run" if col == "all"
+                                                   else f"t >= {t_zoom:g} s"), loc="left")
+        _legend(fig, axes, (0, "all"), spare)
+        suptitle(fig, "Fig. 9: tracking errors of BC and the proposed controller on the "
+                      "simulated hydraulic bench, with the bounds")
+        paths.append(_save(fig, out_dir / "fig9_bench_errors", data, svg=svg)[0])
+
+        act = scenario_from_dict(prop.scenario).plant.actuator
+        volts = volts_sent(act, sp["u_sat"])
+        fig, axes, spare = joint_grid(n, ("all", "zoom"), panel=(3.6, 1.9))
+        for j in range(n):
+            for col, (t0, t1) in (("all", (0.0, t[-1])), ("zoom", (t[-1] - 0.25, t[-1]))):
+                ax = axes[(j, col)]
+                sel = (t >= t0) & (t <= t1)
+                ax.plot(t[sel], volts[sel, j], color=styles["Proposed"]["color"], lw=0.6,
+                        label="proposed: command (V)")
+                ax.set_xlim(t0, t1)
+                ax.set_ylim(-10.8, 10.8)
+                ax.set_ylabel(f"u{j + 1} (V)")
+                ax.set_title(f"joint {j + 1}: " + ("whole run" if col == "all" else
+                                                   f"last {t1 - t0:g} s"), loc="left")
+        _legend(fig, axes, (0, "all"), spare)
+        suptitle(fig, "Fig. 10: control signals of the proposed controller (volts to the "
+                      "servo valves, limit +-10 V; right: the last 0.25 s)")
+        paths.append(_save(fig, out_dir / "fig10_bench_volts", {"t": t, "volts": volts},
+                           svg=svg)[0])
+    return paths
+
+
+def section_v(out_dir: Path, progress=print, svg: bool = False) -> dict:
+    """Section V: run the bench, print and write the verdicts, write Figs. 9-10."""
+    out = Path(out_dir)
+    from ftoc.scenario import load_scenario
+
+    base = load_scenario(EXPERIMENT_SCENARIO)
+    progress("Section V, the simulated hydraulic bench: " + base.describe())
+    results = run_section_v(out, progress=progress, scenario=base)
+    rows = section_v_verdicts(results)
+    text = format_section_v(rows)
+    progress("")
+    progress(text)
+    atomic_write_bytes(out / "section_v.txt", (text + "\n").encode())
+    atomic_write_bytes(out / "section_v.json", json.dumps(json_safe(rows), indent=2).encode())
+    progress("")
+    progress("writing figures 9-10 ... ", end="")
+    paths = section_v_figures(results, out, svg=svg)
+    progress("done")
+    for p in paths:
+        progress(f"  {p}")
+    return rows
+
+
 def main(out_dir="results/paper", stream=sys.stdout, argv=None, svg: bool = False,
          **overrides) -> dict:
     """Run the reproduction, print Table 1 and the verdicts, write figures and data.
@@ -348,6 +538,7 @@ def main(out_dir="results/paper", stream=sys.stdout, argv=None, svg: bool = Fals
     figures); ``overrides`` go to :func:`ftoc.paper.reproduction_scenario`.
     """
     scenario = None
+    sections = "all"
     if argv:
         import argparse
 
@@ -356,8 +547,12 @@ def main(out_dir="results/paper", stream=sys.stdout, argv=None, svg: bool = Fals
         ap.add_argument("--scenario", metavar="SCENARIO",
                         help="run the three controllers on this scenario (a file or a shipped "
                         "name, any robot) instead of the paper's")
+        ap.add_argument("--section", choices=("all", "iv", "v"), default="all",
+                        help="the paper's Section IV (simulations), V (the simulated "
+                        "hydraulic bench) or both (default)")
         opts = ap.parse_args(list(argv))
         svg = opts.svg or svg
+        sections = opts.section
         if opts.scenario is not None:
             from ftoc.scenario import load_scenario
 
@@ -369,6 +564,11 @@ def main(out_dir="results/paper", stream=sys.stdout, argv=None, svg: bool = Fals
         print(msg, end=end, file=stream, flush=True)
 
     t0 = time.perf_counter()
+    if sections == "v" and scenario is None:
+        rows = section_v(out, progress=progress, svg=svg)
+        progress(f"total {time.perf_counter() - t0:.1f} s; runs saved under "
+                 f"{out / 'section_v' / 'runs'}")
+        return rows
     base = scenario if scenario is not None else reproduction_scenario("Proposed", **overrides)
     progress(("Reproducing Section IV (Tran et al. 2022): " if scenario is None else
               "BC, FBCST and the proposed controller on: ") + base.describe())
@@ -392,5 +592,9 @@ def main(out_dir="results/paper", stream=sys.stdout, argv=None, svg: bool = Fals
     progress("done")
     for p in paths:
         progress(f"  {p}")
-    progress(f"total {time.perf_counter() - t0:.1f} s; runs saved under {out / 'runs'}")
+    if scenario is None and sections == "all":  # another scenario: Section IV's table only
+        progress("")
+        section_v(out, progress=progress, svg=svg)
+    progress(f"total {time.perf_counter() - t0:.1f} s; runs saved under {out / 'runs'}"
+             + (f" and {out / 'section_v' / 'runs'}" if scenario is None else ""))
     return rows

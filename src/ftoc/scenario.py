@@ -400,7 +400,7 @@ def _actuator(value: Any) -> Actuator:
     kw: dict[str, Any] = {}
     for key in ("torque_per_volt", "volt_limit", "time_constant", "deadband", "gain_pos",
                 "gain_neg"):
-        if key in d:
+        if d.get(key) is not None:  # the hydraulic default k_tv is None (to_dict writes it)
             kw[key] = _array(d[key], _join(path, key), 1)
     if typ == "ideal":
         return IdealActuator(**kw)

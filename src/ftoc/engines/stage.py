@@ -1,8 +1,9 @@
 """The closed loop at one instant, shared by the native engine's integrators.
 
 :func:`stage` is the right-hand side of the closed-loop ODE (plant and its actuator, and in
-continuous timing the controller and its observer); :func:`record` updates the statistics and writes a logged
-row at a step start; :func:`log_row` writes a row from the buffers :func:`stage` left.
+continuous timing the controller and its observer); :func:`record` updates the statistics
+and writes a logged row at a step start; :func:`log_row` writes a row from the buffers
+:func:`stage` left.
 """
 
 from __future__ import annotations
