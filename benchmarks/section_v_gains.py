@@ -36,12 +36,21 @@ def with_ktv(sc, ktv: float | None):
                                               saturation=tuple(10.0 * ktv)))
 
 
+#: Section IV's gains (eqs. 33-34), the base every scale multiplies
+K10, K11, K20, K21 = np.array([15.0, 25.0, 20.0]), np.array([30.0, 50.0, 40.0]), 15.0, 60.0
+
+
 def measure(sc, scale: float, gamma: float, duration: float, ts: float,
-            ktv: float | None = None) -> dict:
+            ktv: float | None = None, k2_scale: float | None = None,
+            beta: float | None = None) -> dict:
+    """One point: K10, K11 = ``scale`` x Section IV's, K20, K21 = ``k2_scale`` (default
+    ``scale``) x Section IV's, the NESO's gamma, the fractional power beta (default the
+    file's)."""
     sc = with_ktv(sc, ktv)
     c = sc.controller
-    c = dataclasses.replace(c, K10=np.asarray(c.K10) * scale, K11=np.asarray(c.K11) * scale,
-                            K20=np.asarray(c.K20) * scale, K21=np.asarray(c.K21) * scale,
+    s2 = scale if k2_scale is None else k2_scale
+    c = dataclasses.replace(c, K10=K10 * scale, K11=K11 * scale, K20=K20 * s2, K21=K21 * s2,
+                            beta=c.beta if beta is None else beta,
                             observer=dataclasses.replace(c.observer, gamma=gamma))
     sim = dataclasses.replace(sc.sim, duration=duration, sample_period=ts,
                               log_every=int(round(ts / sc.sim.dt)))
@@ -71,21 +80,26 @@ def main() -> None:
     ap.add_argument("--gammas", type=float, nargs="+", default=[180.0, 60.0, 20.0])
     ap.add_argument("--ktvs", type=float, nargs="+", default=[0.0],
                     help="the controller's assumed N.m/V (0: the file's)")
+    ap.add_argument("--k2-scales", type=float, nargs="+", default=[0.0],
+                    help="scales of K20, K21 (0: the same as --scales)")
+    ap.add_argument("--betas", type=float, nargs="+", default=[0.0],
+                    help="fractional power beta (0: the file's)")
     ap.add_argument("--ktv-joints", type=float, nargs=3, default=None,
                     help="per-joint k_tv, multiplied by each of --ktvs")
     a = ap.parse_args()
     sc = load_scenario("scenarios/paper_experiment.toml")
     print(f"proposed controller on the hydraulic bench, Ts = {a.ts:g} s, {a.duration:g} s")
-    print(f"{'k_tv':>5s} {'scale':>5s} {'gamma':>6s} {'status':>6s} {'RMS deg':>20s} "
+    print(f"{'beta':>5s} {'k_tv':>5s} {'K1 x':>5s} {'K2 x':>5s} {'gamma':>6s} {'status':>6s} {'RMS deg':>20s} "
           f"{'max|e|/bound':>20s} "
           f"{'at 10 V (t>1s)':>20s} {'chatter (t>5s)':>20s} {'wall':>5s}")
-    for ktv, scale, gamma in itertools.product(a.ktvs, a.scales, a.gammas):
+    for beta, ktv, scale, s2, gamma in itertools.product(a.betas, a.ktvs, a.scales,
+                                                          a.k2_scales, a.gammas):
         t0 = time.perf_counter()
         k = (None if not ktv else ktv if a.ktv_joints is None
              else ktv * np.asarray(a.ktv_joints))
-        r = measure(sc, scale, gamma, a.duration, a.ts, k)
+        r = measure(sc, scale, gamma, a.duration, a.ts, k, s2 or None, beta or None)
         f = " ".join
-        print(f"{ktv:5.1f} {scale:5.2f} {gamma:6.0f} {r['status']:>6s} "
+        print(f"{beta:5.2f} {ktv:5.1f} {scale:5.2f} {s2 or scale:5.2f} {gamma:6.0f} {r['status']:>6s} "
               f"{f(f'{x:6.2f}' for x in r['rms_deg']):>20s} "
               f"{f(f'{x:6.2f}' for x in r['ratio']):>20s} "
               f"{f(f'{x:6.2f}' for x in r['at_limit']):>20s} "
