@@ -276,3 +276,11 @@ def test_the_documented_defaults_reach_the_loop(bench):
     ap = HYD_PARAMS.unpack(3, act.compile(3))
     stall = [7e-6 * 70e5, 7e-6 * 70e5, 0.025 * math.pi / 4 * 0.02 ** 2 * 70e5]  # N.m
     np.testing.assert_allclose(ap["ktv"], np.array(stall) / 10.0, rtol=1e-12)
+
+
+def test_the_default_actuator_is_not_written(bench):
+    """A scenario without an actuator writes (and saves) the same table as before."""
+    sc = bench.with_(plant=dataclasses.replace(bench.plant, actuator=IdealActuator()))
+    assert "actuator" not in sc.to_dict()["plant"]
+    assert scenario_from_dict(sc.to_dict()).plant.actuator == IdealActuator()
+    assert "actuator" in bench.to_dict()["plant"]

@@ -253,10 +253,15 @@ class Plant:
         return ap
 
     def to_dict(self) -> dict:
-        return {"robot": self.robot.to_dict(), "friction": self.friction.to_dict(),
-                "force": self.force.to_dict(), "fault": self.fault.to_dict(),
-                "saturation": _plain(self.saturation), "noise": self.noise.to_dict(),
-                "engine": self.engine, "actuator": self.actuator.to_dict()}
+        """The plant as a scenario table; ``actuator`` only when it is not the default
+        (so that the files and results of runs without one are as they were)."""
+        d = {"robot": self.robot.to_dict(), "friction": self.friction.to_dict(),
+             "force": self.force.to_dict(), "fault": self.fault.to_dict(),
+             "saturation": _plain(self.saturation), "noise": self.noise.to_dict(),
+             "engine": self.engine}
+        if self.actuator != IdealActuator():
+            d["actuator"] = self.actuator.to_dict()
+        return d
 
 
 # --- compiled kernels ----------------------------------------------------------------------
