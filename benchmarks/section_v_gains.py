@@ -89,8 +89,8 @@ def main() -> None:
     a = ap.parse_args()
     sc = load_scenario("scenarios/paper_experiment.toml")
     print(f"proposed controller on the hydraulic bench, Ts = {a.ts:g} s, {a.duration:g} s")
-    print(f"{'beta':>5s} {'k_tv':>5s} {'K1 x':>5s} {'K2 x':>5s} {'gamma':>6s} {'status':>6s} {'RMS deg':>20s} "
-          f"{'max|e|/bound':>20s} "
+    print(f"{'beta':>5s} {'k_tv':>5s} {'K1 x':>5s} {'K2 x':>5s} {'gamma':>6s} {'status':>6s} "
+          f"{'RMS deg':>20s} {'max|e|/bound':>20s} "
           f"{'at 10 V (t>1s)':>20s} {'chatter (t>5s)':>20s} {'wall':>5s}")
     for beta, ktv, scale, s2, gamma in itertools.product(a.betas, a.ktvs, a.scales,
                                                           a.k2_scales, a.gammas):
@@ -99,7 +99,8 @@ def main() -> None:
              else ktv * np.asarray(a.ktv_joints))
         r = measure(sc, scale, gamma, a.duration, a.ts, k, s2 or None, beta or None)
         f = " ".join
-        print(f"{beta:5.2f} {ktv:5.1f} {scale:5.2f} {s2 or scale:5.2f} {gamma:6.0f} {r['status']:>6s} "
+        print(f"{beta:5.2f} {ktv:5.1f} {scale:5.2f} {s2 or scale:5.2f} {gamma:6.0f} "
+              f"{r['status']:>6s} "
               f"{f(f'{x:6.2f}' for x in r['rms_deg']):>20s} "
               f"{f(f'{x:6.2f}' for x in r['ratio']):>20s} "
               f"{f(f'{x:6.2f}' for x in r['at_limit']):>20s} "
