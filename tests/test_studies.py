@@ -166,6 +166,10 @@ def test_wilson_against_scipy_quadratic(k, n):
     assert lo == pytest.approx(max(0.0, roots[0]), abs=1e-12)
     assert hi == pytest.approx(min(1.0, roots[1]), abs=1e-12)
     assert all(math.isnan(v) for v in wilson(0, 0))
+    if k == 0:  # the root is exactly 0, and so is the bound printed (not 1.7e-18)
+        assert lo == 0.0
+    if k == n:
+        assert hi == 1.0
 
 
 def test_quantiles_against_numpy():
