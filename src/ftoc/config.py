@@ -100,6 +100,12 @@ class SimConfig:
         ``dt``).  Where the error control asks for a shorter step (at the zero crossings of
         the |x|^beta terms of the finite-time laws, where the right-hand side is not
         Lipschitz), the step is taken at the floor and counted (``floored_steps``).
+    delay : computation delay of the sampled controller, in sample periods (>= 0; default
+        0): the command computed at the sample t_k = k Ts reaches the plant at
+        t_k + delay Ts, the plant keeping the previous command until then (zero before the
+        first one arrives).  An integer, or any number whose delay * Ts is a whole number
+        of steps dt (0.3 at Ts = 10 dt is 3 steps); sampled timing and ``rk4`` only.  The
+        controller (law and observer) does not know about it (docs/digital.md).
     """
 
     duration: float = 30.0
@@ -113,6 +119,37 @@ class SimConfig:
     atol: float = 1e-8
     max_step: float | None = None
     min_step: float | None = None
+    delay: float = 0
+
+    def delay_steps(self) -> int:
+        """The computation delay in steps dt (validated; 0 without a delay)."""
+        return self._delay(self.validate()[1])
+
+    def _delay(self, sub: int) -> int:
+        v = self.delay
+        if (isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v)
+                or v < 0):
+            raise ScenarioError(f"sim.delay must be a number of samples >= 0, got {v!r}",
+                                key="sim.delay")
+        if v == 0:
+            return 0
+        if sub == 0:
+            raise ScenarioError(f"sim.delay = {v} needs sim.timing = 'sampled' (a "
+                                f"continuous controller has no samples to delay)",
+                                key="sim.delay")
+        if self.integrator != "rk4":
+            raise ScenarioError(f"sim.delay = {v} needs sim.integrator = 'rk4', got "
+                                f"{self.integrator!r}", key="sim.delay")
+        with decimal.localcontext() as ctx:
+            ctx.prec = 60
+            r = decimal.Decimal(repr(float(v))) * sub
+            k = int(r.to_integral_value(rounding=decimal.ROUND_HALF_EVEN))
+            off = abs(r - k)
+        if k < 1 or off > decimal.Decimal(repr(MULTIPLE_TOL)):
+            raise ScenarioError(f"sim.delay = {v} samples is {float(r):.12g} steps of "
+                                f"dt = {self.dt}: it must be a whole number of steps (an "
+                                f"integer number of samples always is)", key="sim.delay")
+        return k
 
     def validate(self) -> tuple[int, int]:
         """Check the settings; return ``(nsteps, sub)``."""
@@ -143,6 +180,7 @@ class SimConfig:
             raise ScenarioError(f"sim.rms_window must satisfy 0 <= start < end <= duration, "
                                 f"got {self.rms_window}")
         self.validate_integrator()
+        self._delay(sub)
         return nsteps, sub
 
     def validate_integrator(self) -> None:
@@ -212,7 +250,7 @@ class SimConfig:
                 "sample_period": self.sample_period, "log_every": self.log_every,
                 "rms_window": list(self.rms_window), "integrator": self.integrator,
                 "rtol": self.rtol, "atol": self.atol, "max_step": self.max_step,
-                "min_step": self.min_step}
+                "min_step": self.min_step, "delay": self.delay}
 
 
 @dataclass(frozen=True)
@@ -255,3 +293,33 @@ class Scenario:
                             "qd0": list(map(float, self.qd0)) if self.qd0 is not None
                             else [0.0] * len(self.q0)},
                 "sim": self.sim.to_dict()}
+
+
+def check_digital(sc: Scenario) -> None:
+    """The digital controller's keys (``plant.encoder``, a non-default
+    ``controller.observer.discretisation`` or ``rate``) need the sampled timing and the
+    ``rk4`` loop; ``sim.delay`` is checked by :meth:`SimConfig.validate`.
+
+    Raises
+    ------
+    ScenarioError
+        Naming the key otherwise.
+    """
+    sub = sc.sim.validate()[1]
+    obs = getattr(sc.controller, "observer", None) if sc.controller.has_observer else None
+    used = []
+    if sc.plant.encoder is not None:
+        used.append("plant.encoder")
+    if obs is not None and not obs.is_default_step:
+        used.append(f"controller.observer.discretisation = {obs.discretisation!r} / "
+                    f"rate = {obs.rate}")
+    if not used:
+        return
+    if sub == 0:
+        raise ScenarioError(f"{used[0]} needs sim.timing = 'sampled' (the encoders and the "
+                            f"observer's discretisation belong to a digital controller; "
+                            f"continuous timing measures q + noise and integrates the "
+                            f"observer with the plant)", key=used[0].split(" ")[0])
+    if sc.sim.integrator != "rk4":
+        raise ScenarioError(f"{used[0]} needs sim.integrator = 'rk4', got "
+                            f"{sc.sim.integrator!r}", key=used[0].split(" ")[0])

@@ -56,11 +56,19 @@ import numpy as np
 
 from ftoc._jit import kernel
 from ftoc.layout import Layout
-from ftoc.observers import EPS, GAMMA, LAM, NESO_PARAMS, eso_derivative, g_fal
+from ftoc.observers import (
+    DISCRETISATIONS,
+    EPS,
+    GAMMA,
+    LAM,
+    NESO,
+    NESO_PARAMS,
+    eso_derivative,
+    g_fal,
+)
 from ftoc.robots.model import robot_dynamics
 
-#: the discretisations, by file spelling; their kind tags are the indices
-DISCRETISATIONS = ("euler", "rk4", "zoh")
+#: the discretisations (:data:`ftoc.observers.DISCRETISATIONS`); their kind tags:
 DISC_EULER, DISC_RK4, DISC_ZOH = range(3)
 
 #: the packed parameter vector: per joint the ZOH transition Phi (row-major 3x3), the input
@@ -114,12 +122,17 @@ class ObserverDiscretisation:
     discretisation : ``"euler"`` (today's), ``"rk4"`` or ``"zoh"`` (module docstring).
     rate : substeps per controller period, an integer >= 1 (the NESO rate m).
 
-    Scenario keys (to be wired): ``controller.observer.discretisation`` and
-    ``controller.observer.rate``; the errors name them.
+    Scenario keys: ``controller.observer.discretisation`` and ``controller.observer.rate``
+    (fields of :class:`ftoc.observers.NESO`; :meth:`of` reads them); the errors name them.
     """
 
     discretisation: str = "euler"
     rate: int = 1
+
+    @classmethod
+    def of(cls, observer: NESO) -> ObserverDiscretisation:
+        """The discretisation a NESO configuration asks for."""
+        return cls(observer.discretisation, observer.rate)
 
     def validate(self) -> None:
         if not isinstance(self.discretisation, str) or \

@@ -24,14 +24,17 @@ import numpy as np
 
 from ftoc._jit import kernel, kernel_inline
 from ftoc.actuators import IdealActuator
-from ftoc.config import Scenario, multiple_of_dt
+from ftoc.config import Scenario, check_digital, multiple_of_dt
 from ftoc.controllers import CONTROLLERS
 from ftoc.controllers.dispatch import control_eval
+from ftoc.controllers.proposed import CTRL_PROPOSED
+from ftoc.discrete import ObserverDiscretisation, neso_step, new_work
 from ftoc.funnel import funnel_eval
 from ftoc.observers import eso_derivative
 from ftoc.plant import saturate
 from ftoc.record import SIGNALS, STATS
 from ftoc.reference import reference_eval
+from ftoc.sensors import Encoder, measure
 
 
 class LoopModel(NamedTuple):
@@ -62,6 +65,11 @@ class LoopModel(NamedTuple):
     act_kind: int  # ACT_IDEAL, ACT_LAG or ACT_HYDRAULIC
     act_p: np.ndarray  # its packed parameters (IDEAL_PARAMS, LAG_PARAMS, HYD_PARAMS)
     act_off: int  # index of its first state in X: [q, qd, xhat, actuator state]
+    # the digital controller (issue 9; docs/digital.md)
+    disc_p: np.ndarray  # the observer's step over a sample (ftoc.discrete.DISC_PARAMS)
+    euler_obs: bool  # one forward-Euler step per sample: xh += Ts dxh (the default)
+    enc_p: np.ndarray  # the encoders (ftoc.sensors.ENCODER_PARAMS; delta 0: unquantised)
+    delay_steps: int  # computation delay in steps dt (sampled timing)
 
 
 class LoopData(NamedTuple):
@@ -123,6 +131,12 @@ class LoopData(NamedTuple):
     # --- the actuator (issue 9, Section V bench) ---
     volts: np.ndarray  # (n,) the voltage sent: clip(usat / k_tv, +-v_max)
     tau_act: np.ndarray  # (n,) the actuator's torque, before the efficiency fault
+    # the digital controller (issue 9)
+    uq: np.ndarray  # (slots, n) commands computed and not yet applied (delay), raw
+    sq: np.ndarray  # (slots, n) and saturated
+    ys: np.ndarray  # (n,) the measurement of the last sample
+    ov: np.ndarray  # (n,) scratch of the observer step (ftoc.discrete.neso_step)
+    ow: np.ndarray  # (WORK_ROWS, 3n) its work rows
 
 
 #: entries of ``LoopData.prog``: next step (rk4), logged rows, status, failing step and
@@ -132,8 +146,12 @@ class LoopData(NamedTuple):
  PROG_REJECTED, PROG_RHS, PROG_JAC, PROG_FLOORED) = range(11)
 
 
-def new_data(n: int, nx: int, x0: np.ndarray | None = None) -> LoopData:
-    """Zeroed work buffers for ``n`` joints and an integrated state of size ``nx``."""
+def new_data(n: int, nx: int, x0: np.ndarray | None = None, delay_slots: int = 1
+              ) -> LoopData:
+    """Zeroed work buffers for ``n`` joints and an integrated state of size ``nx``.
+
+    ``delay_slots`` commands can be in flight between their sample and the plant
+    (:func:`delay_slots`)."""
     e = np.empty
     mem = np.zeros((2, n + 1))
     mem[0, 0] = -np.inf
@@ -153,7 +171,17 @@ def new_data(n: int, nx: int, x0: np.ndarray | None = None) -> LoopData:
         Gm=np.zeros((nx, nx)), piv=np.zeros(nx, dtype=np.int64), Xn=np.zeros(nx),
         Xe=np.zeros(nx), Xt=np.zeros(nx), F0=np.zeros(nx), F1=np.zeros(nx), Fw=np.zeros(nx),
         dFdt=np.zeros(nx), satw=np.zeros(n),
-        volts=np.zeros(n), tau_act=np.zeros(n))
+        volts=np.zeros(n), tau_act=np.zeros(n), uq=np.zeros((delay_slots, n)),
+        sq=np.zeros((delay_slots, n)), ys=np.zeros(n), ov=np.zeros(n), ow=new_work(n))
+
+
+def delay_slots(delay_steps: int, sub: int) -> int:
+    """Commands in flight with a delay of ``delay_steps`` at ``sub`` steps per sample.
+
+    The command of sample j is applied at step j sub + D; when it is, the samples up to
+    floor((j sub + D) / sub) = j + D // sub have been computed: D // sub + 1 slots.
+    """
+    return delay_steps // sub + 1 if sub > 0 else 1
 
 
 @kernel_inline
@@ -197,13 +225,62 @@ def sample_controller(t, h, y, qd, xh, m, d, ucmd, usat):  # pragma: no cover - 
     return 0, guarded, -1
 
 
+@kernel_inline
+def observer_step(Ts, y, xh, usat, m, d):  # pragma: no cover - compiled
+    """Advance the observer state ``xh`` (3n) over one sample, after :func:`sample_controller`.
+
+    The default (``m.euler_obs``) is one forward-Euler step with the derivative the sample
+    left in ``d.dxh``, ``xh += Ts dxh``; otherwise :func:`ftoc.discrete.neso_step` with the
+    held measurement ``y`` and input ``usat`` (the proposed controller left the nominal
+    model at (y, x^2) in ``d.M0``, ``d.C0``, ``d.G0``; they and ``d.L``, ``d.rhs``,
+    ``d.acc`` are overwritten).  Returns False if a nominal mass matrix was not positive
+    definite.
+    """
+    if m.euler_obs:
+        for i in range(xh.shape[0]):
+            xh[i] += Ts * d.dxh[i]
+        return True
+    return neso_step(m.disc_p, m.obs_p, y, xh, usat, m.nom_kind, m.nom_ip, m.nom_fp,
+                     m.ctrl_kind == CTRL_PROPOSED, d.M0, d.C0, d.G0, d.ov, d.L, d.rhs, d.acc,
+                     d.ow)
+
+
+@kernel
+def sample_and_observe(t, h, y, qd, xh, Ts, m, d, ucmd, usat):  # pragma: no cover
+    """:func:`sample_controller`, then the observer stepped over ``Ts`` in place.
+
+    Returns (status, guarded joints, bad joint); status 2 if the observer step met a
+    nominal mass matrix that was not positive definite.
+    """
+    st, guarded, bad = sample_controller(t, h, y, qd, xh, m, d, ucmd, usat)
+    if st != 0:
+        return st, guarded, bad
+    if m.has_obs:
+        if not observer_step(Ts, y, xh, usat, m, d):
+            return 2, guarded, -1
+    return 0, guarded, -1
+
+
+@kernel
+def measure_and_sample(t, q, qd, xh, Ts, m, d, ucmd, usat):  # pragma: no cover
+    """The encoders (``m.enc_p``, noise row 0) on ``q`` into ``d.ys``, then
+    :func:`sample_and_observe` at ``t`` (the entry point of
+    :class:`ftoc.stepping.SteppingController`)."""
+    measure(m.enc_p, q, m.noise[0], d.ys)
+    return sample_and_observe(t, 0, d.ys, qd, xh, Ts, m, d, ucmd, usat)
+
+
 def controller_model(controller, robot, reference, funnel, saturation, *, n: int,
                      true_robot=None, plant_p=None, force=None, noise=None, grid=None,
-                     actuator=None) -> LoopModel:
+                     actuator=None, sample_period: float | None = None,
+                     encoder: Encoder | None = None, delay_steps: int = 0) -> LoopModel:
     """A :class:`LoopModel` from its parts (the plant parts default to an ideal actuator).
 
     ``actuator`` is ``(kind, packed parameters, offset of its state in X)``; default: the
     pass-through :class:`~ftoc.actuators.IdealActuator` (tau = sat(u)) with no state.
+    ``sample_period`` (s) is the period over which the observer is stepped (sampled timing;
+    ``None``: continuous, the observer's discretisation must then be the default);
+    ``encoder`` quantises the measurement; ``delay_steps`` is the computation delay.
     """
     from ftoc.plant import PLANT_PARAMS
 
@@ -225,13 +302,26 @@ def controller_model(controller, robot, reference, funnel, saturation, *, n: int
         ideal = IdealActuator()
         actuator = (ideal.kind, ideal.compile(n), 2 * n + (3 * n if controller.has_observer
                                                            else 0))
+    obs = getattr(controller, "observer", None) if controller.has_observer else None
+    euler_obs = obs is None or obs.is_default_step
+    if obs is not None and sample_period is not None:
+        disc_p = ObserverDiscretisation.of(obs).compile(op, n, sample_period)
+    elif not euler_obs:
+        raise ValueError(f"controller.observer.discretisation = {obs.discretisation!r}, "
+                         f"rate = {obs.rate}: the observer's step over a sample needs "
+                         f"sim.timing = 'sampled' (continuous timing integrates the observer "
+                         f"with the plant)")
+    else:
+        disc_p = np.zeros(1)
+    enc_p = (encoder if encoder is not None else Encoder(counts_per_rev=math.inf)).compile(n)
     return LoopModel(
         true_kind=tr.kind, true_ip=tr.iparams, true_fp=tr.fparams, nom_kind=robot.kind,
         nom_ip=robot.iparams, nom_fp=robot.fparams, plant_p=plant_p, force_t=ft, force_v=fv,
         noise=noise if noise is not None else np.zeros((1, n)), ref_kind=rk, ref_ip=rip,
         ref_fp=rfp, ref_tab=rtab, fun_kind=fk, fun_fp=ffp, fun_tab=ftab,
         ctrl_kind=controller.kind, ctrl_p=cp, obs_p=op, has_obs=controller.has_observer,
-        act_kind=int(actuator[0]), act_p=actuator[1], act_off=int(actuator[2]))
+        act_kind=int(actuator[0]), act_p=actuator[1], act_off=int(actuator[2]),
+        disc_p=disc_p, euler_obs=euler_obs, enc_p=enc_p, delay_steps=int(delay_steps))
 
 
 @dataclass(frozen=True)
@@ -270,6 +360,12 @@ class Prepared:
     atol: float = 1e-8
     max_step: float = math.inf
     min_step: float = 0.0
+    delay_steps: int = 0
+
+    def new_data(self) -> LoopData:
+        """Fresh buffers for a run, the integrated state at ``x0``."""
+        return new_data(self.n, self.x0.shape[0], self.x0,
+                        delay_slots(self.delay_steps, self.sub))
 
     def new_log(self) -> np.ndarray:
         return np.full((self.nlog, 1 + len(SIGNALS) * self.n), np.nan)
@@ -288,6 +384,8 @@ def prepare(sc: Scenario) -> Prepared:
         raise ValueError(f"reference has {sc.reference.n} joints, the robot {n}")
     nsteps, sub = sc.sim.validate()
     dt = sc.sim.dt
+    delay_steps = sc.sim.delay_steps()
+    check_digital(sc)
     q0 = np.asarray(sc.q0, dtype=float)
     qd0 = np.zeros(n) if sc.qd0 is None else np.asarray(sc.qd0, dtype=float)
     for name, a in (("initial.q0", q0), ("initial.qd0", qd0)):
@@ -311,7 +409,9 @@ def prepare(sc: Scenario) -> Prepared:
     model = controller_model(sc.controller, sc.robot, sc.reference, sc.funnel, None, n=n,
                              true_robot=sc.plant.robot, plant_p=pfp, force=(ft, fv),
                              noise=noise_tab, grid=grid,
-                             actuator=(act.kind, sc.plant.compile_actuator(), act_off))
+                             actuator=(act.kind, sc.plant.compile_actuator(), act_off),
+                             sample_period=sub * dt if sub > 0 else None,
+                             encoder=sc.plant.encoder, delay_steps=delay_steps)
     # the initial true error must lie strictly inside the bounds
     r0 = sc.reference.evaluate(0.0)[0] if model.ref_kind == 0 else model.ref_tab[0]
     b0 = sc.funnel.bounds(0.0, n)[0] if model.fun_kind == 0 else model.fun_tab[0]
@@ -333,7 +433,10 @@ def prepare(sc: Scenario) -> Prepared:
                              f"{sim.integrator!r}")
     x0 = np.concatenate([q0, qd0])
     if model.has_obs:  # NESO starts at the measured position, zero velocity and disturbance
-        x0 = np.concatenate([x0, q0 + noise_tab[0], np.zeros(n), np.zeros(n)])
+        y0 = q0 + noise_tab[0]
+        if sc.plant.encoder is not None:  # (without encoders: y0 as it always was)
+            measure(model.enc_p, q0, np.ascontiguousarray(noise_tab[0]), y0)
+        x0 = np.concatenate([x0, y0, np.zeros(n), np.zeros(n)])
     # the actuator's state follows (issue 9): spool at rest and null pressures, or the lag
     # at zero; none for the ideal actuator
     x0 = np.concatenate([x0, act.initial_state(n)])
@@ -348,4 +451,6 @@ def prepare(sc: Scenario) -> Prepared:
                     rms_t1=float(t1), integrator=sim.integrator, rtol=float(sim.rtol),
                     atol=float(sim.atol),
                     max_step=math.inf if sim.max_step is None else float(sim.max_step),
-                    min_step=float(sim.dt if sim.min_step is None else sim.min_step))
+                    min_step=float(sim.dt if sim.min_step is None else sim.min_step),
+                    delay_steps=delay_steps)
+

@@ -33,6 +33,10 @@ from ftoc.robots.model import cholesky_solve
 NESO_PARAMS = Layout(per_joint=("gamma", "eps", "lam"))
 GAMMA, EPS, LAM = NESO_PARAMS.blocks()
 
+#: how a sampled controller steps the observer over a sample (:mod:`ftoc.discrete`); the
+#: kind tags of ``ftoc.discrete`` are the indices
+DISCRETISATIONS = ("euler", "rk4", "zoh")
+
 
 @kernel
 def g_fal(x, lam, eps):  # pragma: no cover - compiled
@@ -73,13 +77,35 @@ class NESO:
     gamma : bandwidth (> 0), scalar or per joint; Gamma = [3 gamma, 3 gamma^2, gamma^3].
     eps : switching threshold on |x~1| in rad (> 0; ``inf`` gives the linear ESO).
     lam : exponent lambda of eq. (18), 0 < lambda < 1.
+    discretisation : how a *sampled* controller advances the observer over a sample:
+        ``"euler"`` (forward Euler, the default), ``"rk4"`` or ``"zoh"``
+        (:mod:`ftoc.discrete`, docs/digital.md).  Continuous timing integrates (17) with
+        the plant and refuses anything but the default.
+    rate : observer substeps per controller period (an integer >= 1, the NESO rate m;
+        sampled timing only).
     """
 
     gamma: float | Sequence[float] = 500.0
     eps: float | Sequence[float] = 2.8
     lam: float | Sequence[float] = 0.91
+    discretisation: str = "euler"
+    rate: int = 1
+
+    @property
+    def is_default_step(self) -> bool:
+        """True for one forward-Euler step per sample (the sampled loop's historical path)."""
+        return self.discretisation == "euler" and self.rate == 1
 
     def compile(self, n: int) -> np.ndarray:
+        if not isinstance(self.discretisation, str) or \
+                self.discretisation not in DISCRETISATIONS:
+            raise ValueError(f"observer.discretisation must be one of {DISCRETISATIONS}, "
+                             f"got {self.discretisation!r}")
+        r = self.rate
+        if (isinstance(r, bool) or not isinstance(r, int | float | np.integer | np.floating)
+                or not math.isfinite(r) or int(r) != r or r < 1):
+            raise ValueError(f"observer.rate must be an integer >= 1 (substeps per "
+                             f"controller period), got {r!r}")
         g = vector("observer.gamma", self.gamma, n, positive=True)
         e = vector("observer.eps", self.eps, n, positive=True, allow_inf=True)
         lam = vector("observer.lam", self.lam, n, positive=True)
@@ -92,9 +118,11 @@ class NESO:
             a = np.asarray(v, dtype=float)
             return float(a) if a.ndim == 0 else a.tolist()
         return {"type": "neso", "gamma": plain(self.gamma), "eps": plain(self.eps),
-                "lam": plain(self.lam)}
+                "lam": plain(self.lam), "discretisation": self.discretisation,
+                "rate": int(self.rate)}
 
 
-def LinearESO(gamma: float | Sequence[float] = 500.0) -> NESO:
+def LinearESO(gamma: float | Sequence[float] = 500.0, discretisation: str = "euler",
+              rate: int = 1) -> NESO:
     """The linear ESO: the NESO with a switching threshold that is never crossed."""
-    return NESO(gamma=gamma, eps=math.inf, lam=0.5)
+    return NESO(gamma=gamma, eps=math.inf, lam=0.5, discretisation=discretisation, rate=rate)

@@ -41,6 +41,7 @@ from ftoc.checks import vector
 from ftoc.layout import Layout
 from ftoc.robots.base import RobotModel
 from ftoc.robots.model import cholesky_solve, robot_all, robot_dynamics
+from ftoc.sensors import Encoder
 
 
 def _plain(v):
@@ -205,6 +206,8 @@ class Plant:
         ``IdealActuator()`` (default: tau = sat(u)), ``LagActuator`` or
         ``HydraulicActuator``; its state joins the integrated state.  The MuJoCo engine
         takes the default only.
+    encoder : joint encoders quantising the measured position (:class:`ftoc.sensors.Encoder`,
+        sampled timing only); ``None`` (default): the measurement is q + noise.
     """
 
     robot: RobotModel
@@ -215,6 +218,7 @@ class Plant:
     noise: MeasurementNoise = field(default_factory=MeasurementNoise)
     engine: str = "ftoc"
     actuator: Actuator = field(default_factory=IdealActuator)
+    encoder: Encoder | None = None
 
     def compile(self):
         """Return ``(fparams, force_times, force_values)`` for the compiled loop."""
@@ -227,6 +231,8 @@ class Plant:
         umax = vector("saturation", self.saturation, n, positive=True, allow_inf=True)
         ft, fv = self.force.arrays()
         self.noise.validate()
+        if self.encoder is not None:
+            self.encoder.compile(n)
         fp = PLANT_PARAMS.pack(n, {"b": b, "c": c, "psi": psi, "kappa": kappa, "umax": umax,
                                    "onset": self.fault.onset, "sign": float(self.force.sign)})
         return fp, ft, fv
@@ -261,6 +267,8 @@ class Plant:
              "engine": self.engine}
         if self.actuator != IdealActuator():
             d["actuator"] = self.actuator.to_dict()
+        if self.encoder is not None:  # (none: the key is absent, as in files)
+            d["encoder"] = self.encoder.to_dict()
         return d
 
 

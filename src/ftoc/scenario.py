@@ -39,14 +39,15 @@ from ftoc.actuators import (
     LagActuator,
     ServoValve,
 )
-from ftoc.config import INTEGRATORS, Scenario, SimConfig, multiple_of_dt
+from ftoc.config import INTEGRATORS, Scenario, SimConfig, check_digital, multiple_of_dt
 from ftoc.controllers import CONTROLLERS, FBCST
 from ftoc.errors import ScenarioError, key_in
 from ftoc.funnel import ExponentialBound, Funnel
-from ftoc.observers import NESO, LinearESO
+from ftoc.observers import DISCRETISATIONS, NESO, LinearESO
 from ftoc.plant import ENGINES, ActuatorFault, ForceProfile, Friction, MeasurementNoise, Plant
 from ftoc.reference import Reference
 from ftoc.robots import Arm3, RobotModel
+from ftoc.sensors import ORDERS, ROUNDINGS, Encoder
 
 __all__ = ["load_scenario", "scenario_from_dict", "scenario_to_toml", "read_document",
            "controller_for", "check_scenario", "ScenarioError", "CONTROLLER_TYPES",
@@ -304,7 +305,7 @@ def _plant(value: Any, robot_table: dict, nominal: RobotModel) -> Plant:
     path = "plant"
     d = _table(value, path)
     _check_keys(d, path, ("robot", "friction", "force", "fault", "saturation", "noise",
-                          "engine", "actuator"))
+                          "engine", "actuator", "encoder"))
     kw: dict[str, Any] = {}
     if "engine" in d:
         kw["engine"] = _string(d["engine"], "plant.engine", ENGINES)
@@ -359,6 +360,8 @@ def _plant(value: Any, robot_table: dict, nominal: RobotModel) -> Plant:
         kw["noise"] = MeasurementNoise(**nk)
     if "actuator" in d:
         kw["actuator"] = _actuator(d["actuator"])
+    if "encoder" in d:
+        kw["encoder"] = _encoder(d["encoder"], nominal.n)
     plant = Plant(**kw)
     if plant.robot.n != nominal.n:
         raise ScenarioError(f"plant.robot has {plant.robot.n} joints and robot {nominal.n}: "
@@ -433,6 +436,22 @@ def _actuator(value: Any) -> Actuator:
             joints.append(HydraulicJoint(**jk))
         kw["joints"] = tuple(joints)
     return HydraulicActuator(**kw)
+def _encoder(value: Any, n: int) -> Encoder:
+    """``[plant.encoder]``: ftoc.sensors.Encoder (docs/digital.md, docs/scenarios.md)."""
+    p = "plant.encoder"
+    t = _table(value, p)
+    _check_keys(t, p, ("counts_per_rev", "zero", "rounding", "order"))
+    ek: dict[str, Any] = {}
+    for key in ("counts_per_rev", "zero"):
+        if key in t:
+            ek[key] = _array(t[key], f"{p}.{key}", 1)
+    if "rounding" in t:
+        ek["rounding"] = _string(t["rounding"], f"{p}.rounding", ROUNDINGS)
+    if "order" in t:
+        ek["order"] = _string(t["order"], f"{p}.order", ORDERS)
+    enc = Encoder(**ek)
+    enc.compile(n)  # counts and zeros, named plant.encoder.<key>
+    return enc
 
 
 # --- reference and funnel ------------------------------------------------------------------
@@ -497,16 +516,22 @@ _CONTROLLER_KEYS = {typ: cls.FILE_KEYS for typ, cls in CONTROLLERS.items()}
 def _observer(value: Any, base: NESO) -> NESO:
     path = "controller.observer"
     d = _table(value, path)
-    _check_keys(d, path, ("type", "gamma", "eps", "lam"))
+    _check_keys(d, path, ("type", "gamma", "eps", "lam", "discretisation", "rate"))
     typ = _get(d, "type", path, _string, "neso", choices=("neso", "linear"))
     kw = {k: _array(d[k], _join(path, k), 1) for k in ("gamma", "eps", "lam") if k in d}
+    step: dict[str, Any] = {}
+    if "discretisation" in d:
+        step["discretisation"] = _string(d["discretisation"], f"{path}.discretisation",
+                                         DISCRETISATIONS)
+    if "rate" in d:
+        step["rate"] = _integer(d["rate"], f"{path}.rate")
     if typ == "linear":
         for k in ("eps", "lam"):
             if k in kw:
                 raise ValueError(f"{path}.{k} is not used with {path}.type = 'linear' "
                                  f"(the linear ESO never switches)")
-        return LinearESO(gamma=kw.get("gamma", base.gamma))
-    return replace(base, **kw)
+        return LinearESO(gamma=kw.get("gamma", base.gamma), **step)
+    return replace(base, **kw, **step)
 
 
 def _controller(value: Any, n: int):
@@ -593,7 +618,7 @@ def _sim(value: Any) -> SimConfig:
     d = _table(value, path)
     _check_keys(d, path, ("duration", "dt", "timing", "sample_period", "log_every",
                           "rms_window", "integrator", "rtol", "atol", "max_step",
-                          "min_step"))
+                          "min_step", "delay"))
     kw: dict[str, Any] = {}
     for key in ("duration", "dt"):
         if key in d:
@@ -614,6 +639,8 @@ def _sim(value: Any) -> SimConfig:
     for key in ("max_step", "min_step"):
         if d.get(key) is not None:
             kw[key] = _number(d[key], f"sim.{key}")
+    if "delay" in d:
+        kw["delay"] = _number(d["delay"], "sim.delay")
     sim = SimConfig(**kw)
     sim.validate()
     return sim
@@ -727,6 +754,7 @@ def check_scenario(sc: Scenario) -> None:
 
     n = sc.robot.n
     sc.sim.validate()
+    check_digital(sc)
     if sc.plant.robot.n != n:
         raise ScenarioError(f"plant.robot has {sc.plant.robot.n} joints and robot {n}",
                             key="plant.robot")

@@ -63,8 +63,8 @@ class Encoder:
     rounding : ``"floor"`` (an incremental counter: the count below) or ``"nearest"``.
     order : ``"noise_then_quantise"`` or ``"quantise_then_noise"``.
 
-    Scenario keys (to be wired): ``plant.encoder.counts_per_rev`` and siblings; the errors
-    name them.
+    Scenario keys: the table ``[plant.encoder]`` (``Plant.encoder``; sampled timing), with
+    ``counts_per_rev``, ``zero``, ``rounding``, ``order``; the errors name them.
     """
 
     counts_per_rev: float | Sequence[float] = E40H6_5000_X4
@@ -86,12 +86,12 @@ class Encoder:
             raise ValueError(f"plant.encoder.counts_per_rev must be a scalar or {n} values, "
                              f"got {self.counts_per_rev}")
         if np.any(np.isnan(c)) or np.any(c <= 0):
-            raise ValueError(f"plant.encoder.counts_per_rev must be > 0, got "
-                             f"{self.counts_per_rev}")
+            raise ValueError(f"plant.encoder.counts_per_rev must be a positive integer (or "
+                             f"inf), got {self.counts_per_rev}")
         fin = np.isfinite(c)
         if np.any(c[fin] != np.floor(c[fin])):
-            raise ValueError(f"plant.encoder.counts_per_rev must be whole counts, got "
-                             f"{self.counts_per_rev}")
+            raise ValueError(f"plant.encoder.counts_per_rev must be a positive integer "
+                             f"(whole counts), got {self.counts_per_rev}")
         z = np.asarray(self.zero, dtype=float)
         z = np.full(n, float(z)) if z.ndim == 0 else z
         if z.shape != (n,) or not np.all(np.isfinite(z)):

@@ -468,7 +468,8 @@ def integrate_adaptive(method, max_steps, nsteps, dt, sub, log_every, rtol, atol
         guarded = 0
         sample = not continuous and t == t_start and bp_sample[ib]
         if sample:
-            st, guarded, bad = take_sample(t, 0, X, nrow, m, d)
+            st, guarded, bad = take_sample(t, 0, X, nrow, Ts, m, d, d.ucmd_hold,
+                                           d.usat_hold)
             if st != 0:
                 _fail(k_equiv, st, bad, d, stats)
                 return True
@@ -495,9 +496,9 @@ def integrate_adaptive(method, max_steps, nsteps, dt, sub, log_every, rtol, atol
             d.prog[PROG_LOGGED] = li
             d.fprog[0] = t
             return True
-        if sample and m.has_obs:  # the observer: one forward-Euler step over the period
+        if sample and m.has_obs:  # the observer, advanced over the period by take_sample
             for i in range(3 * n):
-                X[2 * n + i] += Ts * d.dxh[i]
+                X[2 * n + i] = d.xh[i]
         if method == METHOD_RODAS4:
             st, bad = _jacobian(t, t_start, nrow, continuous, m, d)
             if st != 0:

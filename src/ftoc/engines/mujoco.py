@@ -54,12 +54,14 @@ from ftoc._jit import kernel
 from ftoc._optional import require
 from ftoc.config import Scenario
 from ftoc.engines.mujoco_model import build_model
+from ftoc.errors import ScenarioError
 from ftoc.funnel import funnel_eval
 from ftoc.loop import prepare
 from ftoc.plant import PLANT_PARAMS, Plant
 from ftoc.record import SIGNALS, STATUS_OK, RawRun, stats_layout
 from ftoc.reference import reference_eval
 from ftoc.robots.model import cholesky_solve, robot_dynamics
+from ftoc.sensors import measure
 
 __all__ = ["FRICTION_MODES", "MujocoPlant", "run",
            "step_statistics"]
@@ -351,7 +353,7 @@ class _Records:
 
 
 def _loop(arm: MujocoPlant, ctrl, rec: _Records, nsteps: int, sub: int, log_every: int,
-          noise_tab: np.ndarray, hold_steps: int):
+          noise_tab: np.ndarray, hold_steps: int, enc_p: np.ndarray | None = None):
     """The fixed-rate loop: controller sample every ``sub`` steps, MuJoCo RK4 at each step.
 
     Returns ``(last step, status, fail_step, fail_index, samples, logged rows)``; a
@@ -388,7 +390,10 @@ def _loop(arm: MujocoPlant, ctrl, rec: _Records, nsteps: int, sub: int, log_ever
             next_ev = events[ev_i] if ev_i < len(events) else -1
         logging = k % log_every == 0
         if k % sub == 0:
-            np.add(qpos, noise_tab[k // hold_steps], out=y)
+            if enc_p is None:
+                np.add(qpos, noise_tab[k // hold_steps], out=y)
+            else:  # the encoders, as in the native loop (ftoc.sensors.measure)
+                measure(enc_p, qpos, noise_tab[k // hold_steps], y)
             if logging:
                 rec.xhat[li] = xhat  # the observer state at t_k, before its update
             g0 = ctrl.guarded_steps
@@ -454,15 +459,23 @@ def run(scenario: Scenario, *, friction: str = "damping") -> RawRun:
     noise_tab, hold_steps, x0 = mdl.noise, pr.hold_steps, pr.x0
     sub = max(pr.sub, 1)  # continuous timing: the controller samples at every step
     n = sc.robot.n
+    if pr.delay_steps % sub:
+        raise ScenarioError(f"sim.delay = {sc.sim.delay} samples is not a whole number of "
+                            f"samples, which the MuJoCo engine needs (its controller is a "
+                            f"SteppingController); use plant.engine = 'ftoc'", key="sim.delay")
     arm = MujocoPlant(sc.plant, dt, friction=friction)
     ctrl = SteppingController(sc.controller, sc.robot, sc.reference, sc.funnel,
-                              sample_period=sub * dt, saturation=arm.umax)
+                              sample_period=sub * dt, saturation=arm.umax,
+                              delay=pr.delay_steps // sub)
     arm.reset(x0[:n], x0[n:2 * n])
-    ctrl.reset(x0[:n] + noise_tab[0])  # the NESO starts at the measurement, as in ftoc
+    # the NESO starts at the measurement (through the encoders), as in ftoc
+    ctrl.reset(x0[2 * n:3 * n] if mdl.has_obs else x0[:n] + noise_tab[0])
     rec = _Records(nsteps, sub, log.shape[0], n)
     t_start = _time.perf_counter()
+    enc_p = mdl.enc_p if sc.plant.encoder is not None else None
     k, status, fail_step, fail_index, nsamp, nlogged = _loop(arm, ctrl, rec, nsteps, sub,
-                                                             log_every, noise_tab, hold_steps)
+                                                             log_every, noise_tab, hold_steps,
+                                                             enc_p)
     wall = _time.perf_counter() - t_start
     # steps with statistics: 0..K-1.  A non-finite state (checked once, vectorised) stops the
     # run at the step whose integration produced it, as in the compiled loop.
@@ -500,7 +513,11 @@ def run(scenario: Scenario, *, friction: str = "damping") -> RawRun:
         dd, xx = np.empty((int(ok.sum()), n)), np.empty((int(ok.sum()), n))
         _disturbance(mdl.nom_kind, mdl.nom_ip, mdl.nom_fp, q[ok], qd[ok], qdd[ok], usat[ok], dd, xx)
         delta[ok], x3[ok] = dd, xx
-    cols = {"q": q, "qd": qd, "y": q + noise_tab[kl // hold_steps], "xd": xd[kl],
+    ylog = q + noise_tab[kl // hold_steps]
+    if enc_p is not None:
+        for r in range(nrows):
+            measure(enc_p, q[r], noise_tab[kl[r] // hold_steps], ylog[r])
+    cols = {"q": q, "qd": qd, "y": ylog, "xd": xd[kl],
             "e": e[kl], "el": el[kl], "eu": eu[kl], "u_cmd": rec.u_cmd[:nrows], "u_sat": usat,
             "tau": rec.tau[:nrows], "delta": delta, "x3": x3, "z": rec.z[:nrows],
             "alpha1": rec.alpha1[:nrows]}

@@ -7,8 +7,10 @@ Timing
     integrated with the plant's: one ODE of dimension 2n + 3n.
 ``sampled``
     Zero-order hold at period ``Ts = sub * dt``: at each sample the controller reads the
-    measurement, its command is held for ``sub`` plant steps, and the observer is stepped
-    once by forward Euler over Ts.
+    measurement (through the encoders, ``plant.encoder``), its command is held for ``sub``
+    plant steps (from ``sim.delay`` later on, the computation delay), and the observer is
+    stepped over Ts (forward Euler by default; ``controller.observer.discretisation`` and
+    ``rate``: :mod:`ftoc.discrete`).
 
 Exogenous piecewise-constant inputs (measurement noise, end-effector force, fault onset) are
 read at the start of each step and held over its four stages.
@@ -44,7 +46,6 @@ from ftoc.loop import (
     PROG_STATUS,
     LoopData,
     Prepared,
-    new_data,
     prepare,
 )
 from ftoc.plant import PLANT_PARAMS, force_at
@@ -57,6 +58,7 @@ from ftoc.record import (
     ST_STEPS_DONE,
     RawRun,
 )
+from ftoc.sensors import measure
 
 #: wall-clock time one chunk of the loop aims at (s): the latency of a signal
 CHUNK_SECONDS = 0.05
@@ -95,13 +97,27 @@ def integrate(k0, k1, nsteps, dt, sub, log_every, hold_steps, rms_k0, rms_k1, m,
         nrow = k // hold_steps
         guarded = 0
         evaluated = continuous
-        if not continuous and k % sub == 0:
-            # sample: controller on the measurement, observer stepped by Euler over Ts
-            status, guarded, fail_index = take_sample(t, 2 * k, X, nrow, m, d)
+        sample = not continuous and k % sub == 0
+        if sample:
+            # sample: controller on the measurement, observer stepped over Ts (into d.xh);
+            # with a delay the command waits in slot j of d.uq / d.sq
+            if m.delay_steps == 0:
+                status, guarded, fail_index = take_sample(t, 2 * k, X, nrow, Ts, m, d,
+                                                          d.ucmd_hold, d.usat_hold)
+            else:
+                j = (k // sub) % d.uq.shape[0]
+                status, guarded, fail_index = take_sample(t, 2 * k, X, nrow, Ts, m, d,
+                                                          d.uq[j], d.sq[j])
             if status != 0:
                 fail_step = k
                 break
             evaluated = True
+        if not continuous and m.delay_steps > 0 and k >= m.delay_steps and \
+                (k - m.delay_steps) % sub == 0:  # the command of sample j reaches the plant
+            j = ((k - m.delay_steps) // sub) % d.uq.shape[0]
+            for i in range(n):
+                d.ucmd_hold[i] = d.uq[j, i]
+                d.usat_hold[i] = d.sq[j, i]
         # RK4; the first stage also provides the outputs at t_k (statistics and log)
         last = False
         st = 0
@@ -127,15 +143,15 @@ def integrate(k0, k1, nsteps, dt, sub, log_every, hold_steps, rms_k0, rms_k1, m,
                 else:
                     for i in range(n):
                         d.ucmd[i] = d.ucmd_hold[i]
-                        d.y[i] = X[i] + m.noise[nrow, i]
+                    measure(m.enc_p, d.q, m.noise[nrow], d.y)
                 li = record(k, t, evaluated, guarded, li, log_every, rms_k0, rms_k1, m, d,
                              log, stats)
                 if k == nsteps:
                     last = True
                     break
-                if not continuous and k % sub == 0 and m.has_obs:
+                if sample and m.has_obs:  # the observer, advanced at the sample
                     for i in range(3 * n):
-                        X[2 * n + i] += Ts * d.dxh[i]
+                        X[2 * n + i] = d.xh[i]
         if st != 0:
             status = st
             fail_step = k
@@ -168,7 +184,7 @@ def integrate(k0, k1, nsteps, dt, sub, log_every, hold_steps, rms_k0, rms_k1, m,
 
 def start(pr: Prepared) -> tuple[LoopData, np.ndarray, np.ndarray]:
     """Fresh data, log and statistics for a prepared run."""
-    return new_data(pr.n, pr.x0.shape[0], pr.x0), pr.new_log(), pr.new_stats()
+    return pr.new_data(), pr.new_log(), pr.new_stats()
 
 
 def advance(pr: Prepared, d: LoopData, log: np.ndarray, stats: np.ndarray, steps: int,

@@ -12,7 +12,7 @@ import numpy as np
 
 from ftoc._jit import kernel, kernel_inline
 from ftoc.funnel import funnel_eval
-from ftoc.loop import control_at, sample_controller
+from ftoc.loop import control_at, sample_and_observe
 from ftoc.plant import UMAX, plant_derivative
 from ftoc.record import (
     _STB,
@@ -46,6 +46,7 @@ from ftoc.record import (
 )
 from ftoc.reference import reference_eval
 from ftoc.robots.model import cholesky_solve, robot_dynamics
+from ftoc.sensors import measure
 
 
 @kernel_inline
@@ -200,16 +201,22 @@ def log_row(li, t, X, m, d, log):  # pragma: no cover - compiled
 
 
 @kernel
-def take_sample(t, h, X, nrow, m, d):  # pragma: no cover - compiled
-    """A controller sample of the sampled timing: the law on the measurement y = q + noise
-    (and the measured velocity), the command held in ``d.ucmd_hold``/``d.usat_hold``, the
-    observer's derivative in ``d.dxh`` (the caller steps the observer).  ``h`` is the
-    half-step index of tabulated references and bounds.  Returns (status, guarded, bad)."""
+def take_sample(t, h, X, nrow, Ts, m, d, ucmd, usat):  # pragma: no cover - compiled
+    """A controller sample of the sampled timing at the state X.
+
+    The measurement y = Q(q + noise) (``m.enc_p``: the encoders, or q + noise without them;
+    :func:`ftoc.sensors.measure`) into ``d.ys``, the measured velocity into ``d.qd``, the
+    law's command into ``ucmd`` (raw) and ``usat`` (saturated), and the observer state
+    copied into ``d.xh`` and advanced there over ``Ts`` (:func:`ftoc.loop.observer_step`):
+    the caller writes ``d.xh`` back into X once the step start has been recorded.  ``h`` is
+    the half-step index of tabulated references and bounds.  Returns (status, guarded, bad).
+    """
     n = d.q.shape[0]
     for i in range(n):
-        d.y[i] = X[i] + m.noise[nrow, i]
+        d.q[i] = X[i]
         d.qd[i] = X[n + i]
+    measure(m.enc_p, d.q, m.noise[nrow], d.ys)
     if m.has_obs:
         for i in range(3 * n):
             d.xh[i] = X[2 * n + i]
-    return sample_controller(t, h, d.y, d.qd, d.xh, m, d, d.ucmd_hold, d.usat_hold)
+    return sample_and_observe(t, h, d.ys, d.qd, d.xh, Ts, m, d, ucmd, usat)
