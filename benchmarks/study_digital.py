@@ -175,7 +175,6 @@ def linear_prediction(dt: float, s_max: int) -> str:
     s (Ts = s dt) with spectral radius < 1.
     """
     base = load_scenario(SCENARIO)
-    n = base.robot.n
     lines = ["| controller | Phi at rho_inf (1/rad) | linear Ts_max (ms), delay 0 | delay 1 |",
              "|---|---|---|---|"]
     for ctrl in ("bc", "fbcst"):
