@@ -46,7 +46,8 @@ def test_bounds_initial_state_and_timing_are_the_papers(sc):
 
 def test_the_bench_is_the_documented_hydraulic_actuator(sc):
     assert sc.plant.actuator == HydraulicActuator()
-    assert "encoder" not in sc.plant.to_dict()  # the encoder keys come with the digital work
+    enc = sc.plant.encoder  # E40H6-5000 with x4 decoding
+    assert enc is not None and enc.to_dict()["counts_per_rev"] in (20000, [20000] * 3)
 
 
 def test_command_limit_is_ten_volts_of_the_hydraulic_map(sc):
@@ -88,7 +89,7 @@ def test_the_applied_torque_is_not_the_assumed_map(sc):
 def test_section_v_verdicts(sc):
     """The 20 s bench (measured, docs/reproduction.md Section V): BC leaves the bounds on
     joints 1 and 3; the proposed controller keeps joints 2 and 3 inside and leaves them on
-    joint 1 (max |e| / bound 1.11: the 1 ms bench limit-cycles between the +-10 V limits,
+    joint 1 (max |e| / bound 1.13: the 1 ms bench limit-cycles between the +-10 V limits,
     joint 1 near the valve's null, where its pressure gain is highest); RMS and the
     steady-state error (max |e| over the last 2 s) as measured, the paper's 1.9 deg beside."""
     rows = section_v_verdicts(run_section_v(progress=lambda *a, **k: None, scenario=sc))
@@ -99,5 +100,5 @@ def test_section_v_verdicts(sc):
     assert p["max_error_over_bound"][0] < 1.2 and max(p["max_error_over_bound"][1:]) < 0.85
     assert bc["max_error_over_bound"][2] > 3.0
     np.testing.assert_allclose(p["rms_deg"], [2.18, 0.53, 0.44], rtol=0.05)
-    np.testing.assert_allclose(p["steady_max_abs_deg"], [1.22, 0.87, 0.83], rtol=0.1)
+    np.testing.assert_allclose(p["steady_max_abs_deg"], [1.23, 0.88, 0.89], rtol=0.1)
     assert max(p["steady_max_abs_deg"]) < 1.9  # below the paper's 1.9 deg
