@@ -45,7 +45,10 @@ SIGS = ("q", "qd", "u_cmd", "u_sat", "tau", "e", "xhat1", "xhat3")
 
 @pytest.fixture(scope="module")
 def bench():
-    return load_scenario(FILE)
+    """The Section V bench without its encoders: these tests are about the actuator (and
+    some run it in continuous timing, where encoders are refused)."""
+    sc = load_scenario(FILE)
+    return sc.with_(plant=dataclasses.replace(sc.plant, encoder=None))
 
 
 def _short(sc, actuator, duration=0.3, log_every=1, **sim):
