@@ -46,7 +46,8 @@ class FiniteTimeBound:
     """Theorem 2 with the settling-time lemma applied correctly (see docs/analysis.md).
 
     ``residual``: the set V <= residual the errors reach; ``T``: the time to reach it;
-    ``T_paper``: eq. (32) as printed, for comparison.
+    ``T_paper``: the larger of eqs. (48) and (50) as printed, for comparison
+    (:func:`paper_reaching_times` gives each printed variant, and (32)'s).
     """
 
     residual: float
@@ -72,12 +73,35 @@ def theorem2_bound(V0: float, kappa1: float, kappa2: float, beta: float, delta0:
     r2 = (delta0 / ((1.0 - phi0) * kappa2)) ** (1.0 / p)
     T = max(settling_time(V0, phi0 * kappa1, kappa2, p),
             settling_time(V0, kappa1, phi0 * kappa2, p))
-    # eq. (32) as printed: prefactor without kappa1 in case 1, exponent (1 + beta)/2
-    vp = V0 ** p
-    T_paper = max(2.0 / (phi0 * (1.0 - beta)) * math.log((phi0 * kappa1 * vp + kappa2) / kappa2),
-                  2.0 / (kappa1 * (1.0 - beta))
-                  * math.log((kappa1 * vp + phi0 * kappa2) / (phi0 * kappa2)))
+    T_paper = max(paper_reaching_times(V0, kappa1, kappa2, beta, phi0)[k]
+                  for k in ("(48)", "(50)"))
     return FiniteTimeBound(residual=min(r1, r2), T=T, T_paper=T_paper)
+
+
+def paper_reaching_times(V0: float, kappa1: float, kappa2: float, beta: float,
+                         phi0: float = 0.5) -> dict:
+    """The reaching times of Theorem 2 as the paper prints them (t0 = 0), by equation.
+
+    * ``"(48)"``: 2/(phi0 (1 - beta)) ln((phi0 kappa1 V0^((1+beta)/2) + kappa2) / kappa2);
+    * ``"(50)"``: 2/(kappa1 (1 - beta)) ln((kappa1 V0^((1+beta)/2) + phi0 kappa2)
+      / (phi0 kappa2));
+    * ``"(32)"``: max of (48) and of (50) with V0^(1-beta) in place of V0^((1+beta)/2)
+      (the two printed forms of the second case differ);
+    * ``"(48) corrected"``, ``"(50) corrected"``: the settling times of (47) and (49),
+      2/(phi0 kappa1 (1 - beta)) ln((phi0 kappa1 V0^((1-beta)/2) + kappa2) / kappa2) and
+      2/(kappa1 (1 - beta)) ln((kappa1 V0^((1-beta)/2) + phi0 kappa2) / (phi0 kappa2))
+      (:func:`settling_time`).
+    """
+    vp = V0 ** (0.5 * (1.0 + beta))
+    t48 = 2.0 / (phi0 * (1.0 - beta)) * math.log((phi0 * kappa1 * vp + kappa2) / kappa2)
+    t50 = 2.0 / (kappa1 * (1.0 - beta)) * math.log((kappa1 * vp + phi0 * kappa2)
+                                                   / (phi0 * kappa2))
+    t50_32 = 2.0 / (kappa1 * (1.0 - beta)) * math.log((kappa1 * V0 ** (1.0 - beta)
+                                                       + phi0 * kappa2) / (phi0 * kappa2))
+    p = 0.5 * (1.0 + beta)
+    return {"(48)": t48, "(50)": t50, "(32)": max(t48, t50_32),
+            "(48) corrected": settling_time(V0, phi0 * kappa1, kappa2, p),
+            "(50) corrected": settling_time(V0, kappa1, phi0 * kappa2, p)}
 
 
 def nominal_kappas(K10, K11, K20, K21, beta: float, lam_max_M: float) -> tuple[float, float]:
@@ -127,7 +151,7 @@ class NesoAnalysis:
     ----------
     A : A_n1;  P : the solution of A'P + PA = -2I (eq. 37);  eigenvalues : of A;
     hurwitz : all eigenvalues in the open left half-plane;  negative_definite : A + A' < 0
-    (the paper's claim);  lam_max_P : largest eigenvalue of P.
+    (the paper's claim);  lam_max_P, lam_min_P : largest and smallest eigenvalues of P.
     """
 
     A: np.ndarray
@@ -137,20 +161,46 @@ class NesoAnalysis:
     negative_definite: bool
     lam_max_P: float
 
-    def gamma_min(self, c: float) -> float:
-        """Smallest bandwidth with gamma - c lam_max(P) / gamma > 0 (Appendix A, C)."""
-        return math.sqrt(max(c, 0.0) * self.lam_max_P)
+    lam_min_P: float
 
-    def sigma_bound(self, gamma: float, c: float, delta_bar: float) -> float:
-        """Ultimate bound on ||sigma||: delta_bar lam_max(P) / (gamma (gamma^2 - c lam_max(P)))."""
-        den = gamma * (gamma * gamma - c * self.lam_max_P)
+    def gamma_min(self, L: float) -> float:
+        """Smallest bandwidth of Theorem 1: gamma > lam_max(P) L (Appendix A, corrected).
+
+        The paper's c of (20) bounds |phi~| <= c |sigma|; with sigma2 = x~2 / gamma and L the
+        Lipschitz constant of F in x2 (Assumption 4), |phi~| <= L |x~2| = gamma L |sigma2|,
+        so c = gamma L.  (38)'s condition gamma - c lam_max(P) / gamma > 0 is then linear in
+        gamma: gamma > lam_max(P) L, not gamma > sqrt(lam_max(P) c).
+        """
+        return max(float(L), 0.0) * self.lam_max_P
+
+    def gamma_min_54(self, L: float) -> float:
+        """Smallest bandwidth of the first condition of (54), gamma - c lam_max(P) / gamma -
+        c / 2 > 0 with c = gamma L: gamma (1 - L / 2) > lam_max(P) L (``inf`` for L >= 2)."""
+        L = max(float(L), 0.0)
+        return math.inf if L >= 2.0 else self.lam_max_P * L / (1.0 - 0.5 * L)
+
+    def decrease_radius(self, gamma: float, L: float, delta_bar: float) -> float:
+        """Radius of ||sigma|| outside which V0 decreases, from (38) with c = gamma L:
+        delta_bar lam_max(P) / (gamma^2 (gamma - lam_max(P) L)) (``inf`` if gamma <=
+        lam_max(P) L).  This is the paper's delta_bar lam_max(P) / (gamma (gamma^2 - c
+        lam_max(P))) with c = gamma L; it is not yet the ultimate bound
+        (:meth:`sigma_bound`)."""
+        den = gamma * gamma * (gamma - self.lam_max_P * max(float(L), 0.0))
         if den <= 0:
             return math.inf
         return delta_bar * self.lam_max_P / den
 
-    def error_bounds(self, gamma: float, c: float, delta_bar: float) -> np.ndarray:
+    def sigma_bound(self, gamma: float, L: float, delta_bar: float) -> float:
+        """Ultimate bound on ||sigma||: sqrt(lam_max(P) / lam_min(P)) times
+        :meth:`decrease_radius`.  V0 = sigma' P sigma / 2 decreases outside the ball of
+        that radius r, so sigma ends in the smallest level set of V0 holding the ball,
+        V0 <= lam_max r^2 / 2, whose points have ||sigma|| <= sqrt(lam_max / lam_min) r."""
+        return math.sqrt(self.lam_max_P / self.lam_min_P) * self.decrease_radius(
+            gamma, L, delta_bar)
+
+    def error_bounds(self, gamma: float, L: float, delta_bar: float) -> np.ndarray:
         """Bounds on |x~1|, |x~2|, |x~3| implied by ||sigma|| (sigma_i = x~i / gamma^(i-1))."""
-        s = self.sigma_bound(gamma, c, delta_bar)
+        s = self.sigma_bound(gamma, L, delta_bar)
         return np.array([s, gamma * s, gamma * gamma * s])
 
 
@@ -163,4 +213,91 @@ def neso_analysis(mu: float = 1.0) -> NesoAnalysis:
     sym = np.linalg.eigvalsh(A + A.T)
     return NesoAnalysis(A=A, P=P, eigenvalues=ev, hurwitz=bool(np.all(ev.real < 0)),
                         negative_definite=bool(np.all(sym < 0)),
-                        lam_max_P=float(np.max(np.linalg.eigvalsh(P))))
+                        lam_max_P=float(np.max(np.linalg.eigvalsh(P))),
+                        lam_min_P=float(np.min(np.linalg.eigvalsh(P))))
+
+
+# --- conditions of a design ------------------------------------------------------------------
+def lipschitz_F_x2(robot, q, qd, h: float = 1e-6) -> float:
+    """The Lipschitz constant L of F(x1, x2) = -M^-1 (C(x1, x2) x2 + G) in x2 (Assumption
+    4, eq. 15) over the points ``(q[k], qd[k])``: the largest spectral norm of dF/dx2,
+    by central differences of step ``h`` (F is quadratic in x2, so they are exact up to
+    rounding)."""
+    q = np.atleast_2d(np.asarray(q, dtype=float))
+    qd = np.atleast_2d(np.asarray(qd, dtype=float))
+    n = q.shape[1]
+    L = 0.0
+    for qk, vk in zip(q, qd, strict=True):
+        Minv = np.linalg.inv(robot.mass(qk))
+        J = np.empty((n, n))
+        for i in range(n):
+            d = np.zeros(n)
+            d[i] = h
+            fp = robot.coriolis(qk, vk + d) @ (vk + d)
+            fm = robot.coriolis(qk, vk - d) @ (vk - d)
+            J[:, i] = -Minv @ (fp - fm) / (2.0 * h)
+        L = max(L, float(np.linalg.norm(J, 2)))
+    return L
+
+
+def stability_conditions(scenario, points: int = 400) -> dict:
+    """The paper's conditions for a design, evaluated on its nominal model along its
+    reference over ``[0, duration]`` (the "practical range" of Assumption 4).
+
+    Returns ``{name: {"text", "value", "holds"}}`` (``holds`` is ``None`` for a value that
+    is reported, not a condition):
+
+    * ``kappa1``, ``kappa2`` (Theorem 2, undisturbed, :func:`nominal_kappas`), with
+      lam_max(M0) along the reference; both > 0 for positive gains and 0 < beta < 1;
+    * ``L``: the Lipschitz constant of F in x2 (:func:`lipschitz_F_x2`);
+    * proposed controller only: ``theorem1`` gamma / (lam_max(P) L) > 1 (Theorem 1,
+      corrected); ``eq54a`` gamma (1 - L/2) - lam_max(P) L > 0; ``eq54b`` min K20 -
+      (gamma L + lam_max(M0)^2) / 2 > 0 (both with c = gamma L; lam_max(M0' M0) =
+      lam_max(M0)^2); and, for a sampled controller, ``euler`` gamma Ts < 2: the forward-
+      Euler NESO on its linear branch has the triple eigenvalue 1 - gamma Ts.
+    """
+    ctrl = scenario.controller
+    out: dict[str, dict] = {}
+    kind = getattr(ctrl, "kind", None)
+    name = getattr(ctrl, "name", type(ctrl).__name__)
+    if not hasattr(ctrl, "K10"):
+        return {"law": {"text": f"{name}: no condition of Theorems 1-3", "value": math.nan,
+                        "holds": None}}
+    robot = scenario.robot
+    t = np.linspace(0.0, scenario.sim.duration, points)
+    ref = scenario.reference.evaluate(t)
+    q, qd = ref[:, 0, :], ref[:, 1, :]
+    lam_M = max(float(np.max(np.linalg.eigvalsh(robot.mass(qk)))) for qk in q)
+    n = robot.n
+    from ftoc.checks import vector
+
+    K10, K11, K20, K21 = (np.asarray(vector(k, getattr(ctrl, k), n)) for k in
+                          ("K10", "K11", "K20", "K21"))
+    beta = float(np.max(np.atleast_1d(ctrl.beta)))
+    k1, k2 = nominal_kappas(K10, K11, K20, K21, beta, lam_M)
+    out["kappa1"] = {"text": "Theorem 2: kappa1 = min(2 min K10, 2 min K20 / lam_max(M0))",
+                     "value": k1, "holds": k1 > 0}
+    out["kappa2"] = {"text": "Theorem 2: kappa2 = min(2^p min K11, (2/lam_max(M0))^p min K21)",
+                     "value": k2, "holds": k2 > 0}
+    L = lipschitz_F_x2(robot, q, qd)
+    out["L"] = {"text": "L: Lipschitz constant of F in x2 along the reference (1/s)",
+                "value": L, "holds": None}
+    obs = getattr(ctrl, "observer", None)
+    if obs is not None and hasattr(obs, "gamma"):
+        gamma = float(np.min(np.atleast_1d(obs.gamma)))
+        a = neso_analysis()
+        out["theorem1"] = {"text": "Theorem 1: gamma / (lam_max(P) L) > 1",
+                           "value": gamma / a.gamma_min(L) if L > 0 else math.inf,
+                           "holds": gamma > a.gamma_min(L)}
+        v = gamma * (1.0 - 0.5 * L) - a.lam_max_P * L
+        out["eq54a"] = {"text": "(54): gamma (1 - L/2) - lam_max(P) L > 0", "value": v,
+                        "holds": v > 0}
+        v = float(np.min(K20)) - 0.5 * (gamma * L + lam_M ** 2)
+        out["eq54b"] = {"text": "(54): min K20 - (gamma L + lam_max(M0)^2)/2 > 0",
+                        "value": v, "holds": v > 0}
+        if scenario.sim.timing == "sampled" and scenario.sim.sample_period:
+            v = gamma * float(scenario.sim.sample_period)
+            out["euler"] = {"text": "sampled NESO (forward Euler): gamma Ts < 2", "value": v,
+                            "holds": v < 2.0}
+    del kind
+    return out

@@ -11,6 +11,7 @@
     ftoc export RUN_DIR --format parquet|csv|netcdf [--out FILE] [--long]
     ftoc study run|show|export|plot ...   (ftoc.studies.cli, docs/studies.md)
     ftoc sweep SCENARIO --set KEY=[V1,...] --out DIR [--workers N]   (a grid study)
+    ftoc tune TUNE.toml --out DIR [--workers N | --scheduler ADDR] [--resume]   (ftoc.tuning)
     ftoc reproduce --out DIR [--svg]
     ftoc warmup
 
@@ -40,7 +41,7 @@ import sys
 import threading
 from collections.abc import Sequence
 
-from ftoc.cli import compare, export, plot, reproduce, scenarios, simulate, warmup
+from ftoc.cli import compare, export, plot, reproduce, scenarios, simulate, tune, warmup
 from ftoc.cli.common import (
     EXIT_INPUT,
     EXIT_INTERNAL,
@@ -61,7 +62,7 @@ __all__ = ["EXIT_INPUT", "EXIT_INTERNAL", "EXIT_MEANINGLESS", "EXIT_OK", "EXIT_S
            "main"]
 
 #: the command modules, in the order of ``ftoc --help``
-COMMANDS = (simulate, scenarios, plot, compare, export, studies_cli, reproduce, warmup)
+COMMANDS = (simulate, scenarios, plot, compare, export, studies_cli, tune, reproduce, warmup)
 
 
 def build_parser() -> argparse.ArgumentParser:

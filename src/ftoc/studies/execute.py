@@ -106,6 +106,8 @@ def run_point(doc: Mapping, metrics: Sequence[str] = DEFAULT_METRICS,
         kept["failure"] = _plain(m["failure"])
     if window is not None and "window_max_error_over_bound" in metrics:
         kept["window_max_error_over_bound"] = _window_ratio(res.signals, window)
+    if "du_rms" in metrics:
+        kept["du_rms"] = _du_rms(res.signals, window)
     ok = m.get("status_code") == 0
     error = None
     if not ok:
@@ -135,6 +137,24 @@ def _window_ratio(sig: Mapping, window: Sequence) -> list[float]:
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = np.where(e[sel] >= 0, e[sel] / hi[sel], e[sel] / lo[sel])
     return [float(v) for v in ratio.max(axis=0)]
+
+
+def _du_rms(sig: Mapping, window: Sequence | None) -> list[float]:
+    """Per joint, the RMS rate of the command: ``sqrt(mean(((u[k+1] - u[k]) / dt_k)**2))``
+    over consecutive logged samples of ``u_cmd`` (every ``sim.log_every`` steps) whose two
+    times lie in ``window`` (the whole run without one), in N.m/s.  A noise-sensitivity
+    measure: measurement noise amplified by the law shows as a fast-changing command."""
+    import numpy as np
+
+    t, u = np.asarray(sig["t"]), np.asarray(sig["u_cmd"])
+    t0 = 0.0 if window is None else window[0]
+    t1 = np.inf if window is None or len(window) < 2 or window[1] is None else window[1]
+    sel = (t >= t0) & (t <= t1)
+    t, u = t[sel], u[sel]
+    if len(t) < 2:
+        return [float("nan")] * u.shape[1]
+    rate = np.diff(u, axis=0) / np.diff(t)[:, None]
+    return [float(v) for v in np.sqrt(np.mean(rate * rate, axis=0))]
 
 
 def _plain(v):

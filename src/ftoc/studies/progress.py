@@ -24,10 +24,13 @@ class StudyProgress:
         Seconds between plain lines.
     live : bool, optional
         Force the rich bar on or off (default: when ``stream`` is a terminal).
+    label : str
+        The word before the bar and the lines (``ftoc tune`` shows ``tune``).
     """
 
     def __init__(self, stream: IO[str] | None = None, every: float = 5.0,
-                 live: bool | None = None):
+                 live: bool | None = None, label: str = "study"):
+        self.label = label
         self.stream = stream if stream is not None else sys.stderr
         self.every = every
         self.live = self.stream.isatty() if live is None else live
@@ -67,13 +70,13 @@ class StudyProgress:
         el = time.monotonic() - self.t0
         eta = el / done * (self.todo - done) if done else float("nan")
         eta_s = f"{eta:.0f} s" if eta == eta else "?"
-        return (f"[study] {done}/{self.todo} done ({self.skipped} already stored), {failed} "
+        return (f"[{self.label}] {done}/{self.todo} done ({self.skipped} already stored), {failed} "
                 f"failed, {fl} in flight, {el:.0f} s elapsed, ETA {eta_s}")
 
     def _start(self) -> None:
         if not self.live:
-            print(f"[study] {self.todo} points to run ({self.skipped} of {self.total} already "
-                  f"stored)", file=self.stream, flush=True)
+            print(f"[{self.label}] {self.todo} points to run ({self.skipped} of {self.total} "
+                  f"already stored)", file=self.stream, flush=True)
             return
         from ftoc.studies.spec import MissingDependency, require
 
@@ -88,7 +91,7 @@ class StudyProgress:
         BarColumn, MofNCompleteColumn = rp.BarColumn, rp.MofNCompleteColumn
         TimeElapsedColumn, TimeRemainingColumn = rp.TimeElapsedColumn, rp.TimeRemainingColumn
         self._bar = Progress(
-            TextColumn("[bold]study"), BarColumn(), MofNCompleteColumn(),
+            TextColumn(f"[bold]{self.label}"), BarColumn(), MofNCompleteColumn(),
             TextColumn("failed {task.fields[failed]}, in flight {task.fields[in_flight]}"),
             TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
             console=Console(file=self.stream), transient=False)

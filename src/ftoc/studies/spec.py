@@ -55,7 +55,7 @@ __all__ = ["StudyError", "MissingDependency", "require", "Distribution", "Unifor
 #: per-joint metrics of a run that a study can record (one value per joint)
 PER_JOINT_METRICS = ("rms", "rms_deg", "max_abs_error", "violation_time",
                      "max_error_over_bound", "peak_u", "saturation_fraction",
-                     "window_max_error_over_bound")
+                     "window_max_error_over_bound", "du_rms")
 #: computed by the study from the logged signals over ``study.window`` (needs the window)
 WINDOW_METRIC = "window_max_error_over_bound"
 #: scalar metrics that a study can record
