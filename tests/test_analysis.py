@@ -98,13 +98,13 @@ def test_neso_bound_covers_exact_ramp_response(gamma):
     # exact steady state of the linear ESO for x3' = delta (tests/test_observers.py)
     delta = 3.0
     exact = np.array([delta / gamma**3, 3 * delta / gamma**2, 3 * delta / gamma])
-    bounds = neso_analysis().error_bounds(gamma, c=0.0, delta_bar=delta)
+    bounds = neso_analysis().error_bounds(gamma, L=0.0, delta_bar=delta)
     assert np.all(exact <= bounds)
     assert np.all(neso_analysis().error_bounds(2 * gamma, 0.0, delta) < bounds)
 
 
 def test_neso_gamma_condition():
     a = neso_analysis()
-    g = a.gamma_min(c=10.0)
+    g = a.gamma_min(L=10.0)
     assert math.isinf(a.sigma_bound(0.99 * g, 10.0, 1.0))
     assert math.isfinite(a.sigma_bound(1.01 * g, 10.0, 1.0))

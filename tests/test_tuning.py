@@ -1,53 +1,265 @@
-"""Tuning: the optimum found is no worse than a grid over the same interval."""
+"""ftoc tune: the tuner on cheap problems with known answers, on a real Dask LocalCluster.
+
+* a monotone trade-off (FBCST: the RMS falls and the peak torque rises with K20) whose
+  optimum under peak |u| <= 2000 N.m sits on the constraint, found independently by
+  bisection with run_point;
+* infeasible candidates (BC with a fast funnel: a small K1 leaves the bounds) are recorded
+  as infeasible with their finite worst ratio, in trials.json and in optuna's storage;
+* an interrupted and resumed tuning gives the trials and the best design of an
+  uninterrupted one;
+* bad tuning files get named errors before anything runs.
+"""
 
 import json
+import math
 
 import numpy as np
 import pytest
 
-from ftoc import SimConfig
-from ftoc._files import json_safe
-from ftoc.paper import reproduction_scenario
-from ftoc.studies.points import set_key
-from ftoc.tuning import _run_point, tune
+from ftoc.studies.execute import StudyInterrupted, open_client, run_point
+from ftoc.studies.points import point_doc
+from ftoc.tuning import (
+    FAIL_RATIO,
+    OPTUNA_DB,
+    TuneError,
+    evaluate_samples,
+    load_tuning,
+    pareto_front,
+    parse_tuning,
+    run_tuning,
+)
+
+pytest.importorskip("optuna")
+pytest.importorskip("distributed")
+
+FAST = {"sim.duration": 1.0, "plant.force.times": [0.5], "sim.log_every": 100}
+
+
+def tuning(params, *, set_=None, tune=None, objective=None, constraints=None, samples=2):
+    d = {"tune": {"base": "paper_reproduction", "trials": 12, "batch": 4, "startup": 4,
+                  "seed": 3, **(tune or {})},
+         "set": {**FAST, **(set_ or {})},
+         "parameters": params,
+         "random": {"samples": samples, "seed": 5,
+                    "plant.robot.payload": {"dist": "uniform", "low": 0.0, "high": 1.5}}}
+    if objective:
+        d["objective"] = objective
+    if constraints:
+        d["constraints"] = constraints
+    return d
 
 
 @pytest.fixture(scope="module")
-def noisy():
-    # noise read in rad: a real trade-off for the NESO bandwidth
-    return reproduction_scenario("Proposed", noise_unit="rad",
-                                 sim=SimConfig(duration=3.0, dt=1e-4, log_every=100))
+def client():
+    c, cluster = open_client(workers=1)
+    yield c
+    c.close()
+    cluster.close()
 
 
-def test_tune_beats_grid(noisy):
-    res = tune(noisy, {"controller.observer.gamma": (50.0, 3000.0)})
-    assert 50.0 <= res.point["controller.observer.gamma"] <= 3000.0
-    base = json.loads(json.dumps(json_safe(noisy.to_dict())))
-    grid = [_run_point(set_key(base, "controller.observer.gamma", float(g)))
-            for g in np.geomspace(50.0, 3000.0, 7)]
-    best_grid = min(max(m["rms"]) for m in grid)
-    assert res.value <= best_grid * 1.02
-    assert res.value == max(res.metrics["rms"])
-    assert res.evaluations == len(res.history) <= 45
+def _peak_and_rms(spec, k20):
+    outs = [run_point(point_doc(spec.study, {**p.params, "controller.K20": k20}),
+                      metrics=("rms", "peak_u")) for p in _points(spec)]
+    return (max(max(o["metrics"]["peak_u"]) for o in outs),
+            max(max(o["metrics"]["rms"]) for o in outs))
 
 
-def test_tune_two_parameters(noisy):
-    res = tune(noisy, {"controller.observer.gamma": (100.0, 2000.0),
-                       "controller.K21": (20.0, 120.0)}, objective="sum_rms", maxiter=3)
-    assert set(res.point) == {"controller.observer.gamma", "controller.K21"}
-    assert res.value == pytest.approx(sum(res.metrics["rms"]))
+def _points(spec):
+    from ftoc.studies.points import generate_points
+
+    return list(generate_points(spec.study))
 
 
-def test_tune_refuses_bad_input_and_reports_infeasible(noisy, monkeypatch):
-    with pytest.raises(ValueError, match="0 < low < high"):
-        tune(noisy, {"controller.observer.gamma": (0.0, 10.0)})
-    with pytest.raises(ValueError, match="unknown key"):
-        tune(noisy, {"controller.obs.gamma": (1.0, 10.0)})
-    with pytest.raises(ValueError, match="objective"):
-        tune(noisy, {"controller.observer.gamma": (1.0, 10.0)}, objective="mean")
-    import ftoc.tuning as tuning
+def test_finds_the_constrained_optimum(client, tmp_path):
+    spec = parse_tuning(tuning({"controller.K20": {"low": 5.0, "high": 400.0}},
+                               set_={"controller.type": "fbcst"},
+                               tune={"trials": 16, "startup": 4},
+                               constraints={"peak_u": 2000.0}))
+    # the oracle: peak |u| rises and the RMS falls with K20, so the optimum is the K20 where
+    # the worst peak reaches 2000 N.m: bisection in log K20 with direct runs
+    lo, hi = math.log(5.0), math.log(400.0)
+    assert _peak_and_rms(spec, 5.0)[0] < 2000.0 < _peak_and_rms(spec, 400.0)[0]
+    for _ in range(8):  # log width 4.4 / 2^8: K20 to 1.7 %
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if _peak_and_rms(spec, math.exp(mid))[0] <= 2000.0 else (lo, mid)
+    k_opt = math.exp(lo)  # feasible side
+    rms_opt = _peak_and_rms(spec, k_opt)[1]
+    res = run_tuning(spec, tmp_path / "t", client=client)
+    assert res.best is not None
+    k = res.best["params"]["controller.K20"]
+    ev = res.best["evaluation"]
+    assert ev["stats"]["peak_u_max"] <= 2000.0  # the active constraint is respected
+    assert k <= math.exp(hi)  # no feasible design above the optimum's bracket
+    # 16 TPE trials in one dimension: within 15 % of the optimum (measured: 37.2 against
+    # 41.9, 11 %), its RMS within 8 % (the RMS falls as about K20^-0.5 here)
+    assert k == pytest.approx(k_opt, rel=0.15)
+    assert ev["values"][0] == pytest.approx(rms_opt, rel=0.08)
+    assert ev["values"][0] >= _peak_and_rms(spec, math.exp(hi))[1]  # nor beats it
+    # infeasible trials (K20 above the optimum) are there, with their constraint values
+    assert any(not r["evaluation"]["feasible"] for r in res.trials)
+    for name in ("best.toml", "report.md", "history.png", "history.pdf", "trials.json"):
+        assert (tmp_path / "t" / name).is_file()
+    # best.toml is a scenario that ftoc simulate runs, with the tuned gain
+    from ftoc.scenario import load_scenario
 
-    outside = {"status": "ok", "rms": [1.0, 1.0, 1.0], "violation_time": [0.0, 0.3, 0.0]}
-    monkeypatch.setattr(tuning, "_run_point", lambda doc: outside)
-    with pytest.raises(ValueError, match="no feasible point"):
-        tune(noisy, {"controller.observer.gamma": (100.0, 1000.0)}, maxiter=5)
+    sc = load_scenario(tmp_path / "t" / "best.toml")
+    assert float(np.atleast_1d(sc.controller.K20)[0]) == pytest.approx(k)
+    text = (tmp_path / "t" / "report.md").read_text()
+    assert "Theorem 1" not in text or "gamma" in text  # FBCST: no observer condition
+    assert "kappa1" in text and "inside the bounds" in text
+
+
+BC = tuning({"controller.K1": {"low": 2.0, "high": 400.0, "scale": "log"}},
+            set_={"controller.type": "bc", "funnel.upper.rate": 5.0},
+            tune={"trials": 6, "batch": 2, "startup": 2})
+
+
+@pytest.fixture(scope="module")
+def bc_run(client, tmp_path_factory):
+    """The BC tuning, uninterrupted (with its outputs)."""
+    out = tmp_path_factory.mktemp("bc") / "bc"
+    return out, run_tuning(parse_tuning(BC), out, client=client)
+
+
+def test_infeasible_candidates_are_recorded(bc_run):
+    out, res = bc_run
+    bad = [r for r in res.trials if not r["evaluation"]["feasible"]]
+    assert bad, "a K1 below ~10 leaves the bounds: some of 6 trials should"
+    for r in bad:
+        ev = r["evaluation"]
+        assert 1.0 < ev["worst_ratio"] < FAIL_RATIO and math.isfinite(ev["values"][0])
+        assert ev["inside"] < ev["n"] and ev["constraints"]["inside"] > 0
+    good = [r for r in res.trials if r["evaluation"]["feasible"]]
+    assert res.best in good
+    assert res.best["params"]["controller.K1"] > 10.0
+    # optuna holds them as completed trials with a positive constraint (not inf, not failed)
+    import optuna
+
+    st = optuna.load_study(study_name="ftoc-tune",
+                           storage=f"sqlite:///{out / OPTUNA_DB}")
+    assert len(st.trials) == 6
+    for t in st.trials:
+        assert t.state == optuna.trial.TrialState.COMPLETE and math.isfinite(t.value)
+        feas = t.user_attrs["evaluation"]["feasible"]
+        assert (max(t.system_attrs["constraints"]) <= 0) == feas
+    saved = json.loads((out / "trials.json").read_text())
+    assert [r["evaluation"]["feasible"] for r in saved["trials"]] == \
+        [r["evaluation"]["feasible"] for r in res.trials]
+
+
+def test_resume_gives_the_uninterrupted_designs(client, bc_run, tmp_path):
+    spec = parse_tuning(BC)
+    whole = bc_run[1]
+    calls = []
+
+    def stop_in_second_batch(info):
+        calls.append(info)
+        # _report is called before and after each batch: stop with batch 2 asked, not told
+        if len(calls) == 4:
+            raise StudyInterrupted(15)
+
+    with pytest.raises(StudyInterrupted):
+        run_tuning(spec, tmp_path / "cut", client=client, progress=stop_in_second_batch)
+    import optuna
+
+    st = optuna.load_study(study_name="ftoc-tune",
+                           storage=f"sqlite:///{tmp_path / 'cut' / OPTUNA_DB}")
+    states = [t.state.name for t in st.trials]
+    assert states == ["COMPLETE", "COMPLETE", "RUNNING", "RUNNING"]
+    with pytest.raises(TuneError, match="already exists"):
+        run_tuning(spec, tmp_path / "cut", client=client)
+    again = run_tuning(spec, tmp_path / "cut", client=client, resume=True, write=False)
+    assert [r["params"] for r in again.trials] == [r["params"] for r in whole.trials]
+    assert [r["evaluation"]["values"] for r in again.trials] == \
+        [r["evaluation"]["values"] for r in whole.trials]
+    assert again.best == whole.best
+    # a resumed tuning with another definition is refused
+    other = parse_tuning({**BC, "tune": {**BC["tune"], "seed": 4}})
+    with pytest.raises(TuneError, match="different"):
+        run_tuning(other, tmp_path / "cut", client=client, resume=True)
+
+
+def test_evaluate_samples_scores_and_constraints():
+    spec = parse_tuning(tuning({"controller.K20": [5.0, 50.0]},
+                               objective={"statistic": "quantile", "q": 0.5},
+                               constraints={"peak_u": "saturation", "du_rms": 1e4}))
+
+    def ok(rms, ratio, peak, du, vt=0.0):
+        return {"status": "ok", "metrics": {"rms": [rms, rms / 2, 0.0],
+                                            "max_error_over_bound": [ratio, 0.1, 0.1],
+                                            "violation_time": [vt, 0.0, 0.0],
+                                            "peak_u": [peak, 1.0, 1.0], "du_rms": [du, 0, 0],
+                                            "saturation_fraction": [0, 0, 0]}}
+
+    ev = evaluate_samples([ok(1.0, 0.5, 1000.0, 5e3), ok(3.0, 0.7, 1500.0, 2e3)], spec)
+    assert ev.feasible and ev.values == [2.0] and ev.inside == 2
+    assert ev.constraints["inside"] == pytest.approx(-0.3)
+    assert ev.constraints["peak_u"] == pytest.approx(1500.0 / 2000.0 - 1)
+    assert ev.constraints["du_rms"] == pytest.approx(-0.5)
+    ev = evaluate_samples([ok(1.0, 2.5, 1000.0, 5e3, vt=0.2),
+                           {"status": "diverged", "metrics": {"rms": [float("nan")] * 3}}],
+                          spec)
+    assert not ev.feasible and ev.diverged == 1 and ev.inside == 0
+    assert ev.worst_ratio == FAIL_RATIO and math.isfinite(ev.values[0])
+    front = pareto_front([{"evaluation": {"values": v}} for v in
+                          ([1, 5], [2, 3], [3, 4], [4, 1], [2, 3])])
+    assert [r["evaluation"]["values"] for r in front] == [[1, 5], [2, 3], [2, 3], [4, 1]]
+
+
+@pytest.mark.parametrize("change, match", [
+    ({"tune": {"base": "paper_reproduction", "trails": 3}}, "unknown key 'tune.trails'"),
+    ({"objectve": {}}, "unknown table"),
+    ({"parameters": {"controller.K20": {"low": 5.0, "high": 5.0}}}, "low < high"),
+    ({"parameters": {"controller.K20": {"low": 0.0, "high": 5.0}}}, "log.*0 < low"),
+    ({"parameters": {"controller.K20": {"low": -1.0, "high": 5.0, "scale": "log"}}},
+     "scale = \"log\""),
+    ({"parameters": {"controller.K20": {"low": 1.0, "high": 5.0, "step": 1}}},
+     "unknown key 'parameters 'controller.K20'.step'"),
+    ({"parameters": {"sim.timing": {"low": 1.0, "high": 5.0}}}, "not numeric"),
+    ({"parameters": {"controller.observer.gama": {"low": 1.0, "high": 5.0}}}, "gama"),
+    ({"parameters": {"controler.K20": {"low": 1.0, "high": 5.0}}}, "controler"),
+    ({"parameters": {}}, "names no key"),
+    ({"random": None}, "uncertainty set is empty"),
+    ({"random": {"samples": 0, "seed": 1,
+                 "plant.robot.payload": {"dist": "uniform", "low": 0, "high": 1}}},
+     "random.samples"),
+    ({"random": {"samples": 3, "seed": 1}}, "names no key"),
+    ({"random": {"samples": 3,
+                 "plant.robot.payload": {"dist": "uniform", "low": 0, "high": 1}}},
+     "random.seed is required"),
+    ({"objective": {"metric": "rmss"}}, "unknown metric 'rmss'"),
+    ({"objective": {"statistic": "median"}}, "objective.statistic"),
+    ({"constraints": {"peak_u": -3.0}}, "constraints.peak_u"),
+    ({"constraints": {"peak": 3.0}}, "unknown key 'constraints.peak'"),
+    ({"parameters": {"plant.robot.payload": {"low": 0.1, "high": 1.0}}}, "uncertainty set"),
+])
+def test_bad_input_named_errors(change, match, tmp_path):
+    d = tuning({"controller.K20": {"low": 5.0, "high": 50.0}})
+    for k, v in change.items():
+        if v is None:
+            d.pop(k)
+        elif k == "tune":
+            d["tune"] = v
+        else:
+            d[k] = v
+    path = tmp_path / "bad.toml"
+    with pytest.raises(TuneError, match=match) as err:
+        parse_tuning(d, source=path)
+    assert str(err.value).startswith(str(path))
+    assert not (tmp_path / OPTUNA_DB).exists()
+
+
+def test_load_tuning_file_errors(tmp_path):
+    with pytest.raises(TuneError, match="no such tuning file"):
+        load_tuning(tmp_path / "none.toml")
+    (tmp_path / "x.toml").write_text("[tune\n")
+    with pytest.raises(TuneError, match="not valid TOML"):
+        load_tuning(tmp_path / "x.toml")
+
+
+def test_shipped_example_parses():
+    from pathlib import Path
+
+    spec = load_tuning(Path(__file__).resolve().parents[1] / "tuning" / "payload.toml")
+    assert spec.n_samples == 50 and spec.screen == 10
+    assert spec.study.base_doc["controller"]["type"] == "proposed"

@@ -190,6 +190,7 @@ class TuneSpec:
     seed: int = 1
     startup: int = 10
     sigma0: float = 0.3
+    screen: int = 0
     source: str | None = None
     text: str | None = None
 
@@ -224,7 +225,8 @@ class TuneSpec:
                            for p in self.parameters},
             "objective": self.objective.__dict__, "constraints": self.constraints.__dict__,
             "tune": {"trials": self.trials, "batch": self.batch, "sampler": self.sampler,
-                     "seed": self.seed, "startup": self.startup, "sigma0": self.sigma0}})
+                     "seed": self.seed, "startup": self.startup, "sigma0": self.sigma0,
+                     "screen": self.screen}})
 
     def fingerprint(self) -> str:
         """A hash of everything that determines the candidates and their scores (not the
@@ -311,7 +313,7 @@ def _parse(d: Mapping, source, text) -> TuneSpec:
     if not isinstance(t, Mapping):
         raise TuneError("missing table '[tune]' (with 'base' or 'study')")
     _keys(t, "tune", ("name", "base", "study", "trials", "batch", "sampler", "seed",
-                      "startup", "sigma0", "window"))
+                      "startup", "sigma0", "window", "screen"))
     src = Path(source) if source is not None else None
     name = t.get("name", src.stem if src is not None else "tune")
     if not isinstance(name, str) or not name:
@@ -385,7 +387,8 @@ def _parse(d: Mapping, source, text) -> TuneSpec:
                     constraints=cons, trials=trials, batch=batch, sampler=sampler,
                     seed=_integer(t.get("seed", 1), "tune.seed", 0),
                     startup=_integer(t.get("startup", 10), "tune.startup", 1),
-                    sigma0=sigma0, source=str(source) if source is not None else None,
+                    sigma0=sigma0, screen=_integer(t.get("screen", 0), "tune.screen", 0),
+                    source=str(source) if source is not None else None,
                     text=text)
 
 
@@ -514,10 +517,13 @@ class Evaluation:
         The largest max |e|/bound over samples and joints (finite: :data:`FAIL_RATIO` for a
         sample that did not finish without a finite ratio).
     n, inside, diverged, errors : int
-        Samples, samples inside their bounds for the whole run, diverged, raised.
+        Samples run, samples inside their bounds for the whole run, diverged, raised.
     stats : dict
         ``rms_max``, ``rms_q95``, ``peak_u_max``, ``peak_u_q95``, ``saturation_fraction_max``,
         ``du_rms_max`` (when recorded): over the finished samples, largest joint per sample.
+    screened : bool
+        True for a trial that failed ``tune.screen`` (only the screening samples ran: its
+        worst ratio is a lower bound of the one over all samples).
     """
 
     values: list
@@ -528,6 +534,7 @@ class Evaluation:
     diverged: int
     errors: int
     stats: dict
+    screened: bool = False
 
     @property
     def feasible(self) -> bool:
@@ -682,12 +689,15 @@ class _Tuner:
                                               multivariate=True, constant_liar=True)
 
     # evaluation on the cluster ----------------------------------------------------------
-    def evaluate(self, designs: Sequence[tuple[int, Mapping[str, float]]]) -> list[Evaluation]:
-        """Run the samples of every design (``(slot, params)``; slot -1 is the base design,
-        slot k >= 0 trial k) on the cluster at once; reuse the stored ones."""
+    def run_designs(self, designs: Sequence[tuple[int, Mapping[str, float]]],
+                    samples: Sequence[int]) -> list[Evaluation]:
+        """Run samples ``samples`` of every design (``(slot, params)``; slot -1 is the base
+        design, slot k >= 0 trial k) on the cluster at once, reusing the stored ones; the
+        designs' evaluations on those samples."""
         todo, new = [], []
         for slot, params in designs:
-            for j, pt in enumerate(self.points):
+            for j in samples:
+                pt = self.points[j]
                 idx = (slot + 1) * self.S + j
                 full = {**pt.params, **dict(params)}
                 row = self.store.get(idx)
@@ -705,10 +715,47 @@ class _Tuner:
             self.store.add_points(new)
         self.runner.run_all(todo, keep=False)
         self.ran += len(todo)
+        return [evaluate_samples([self.store.get((slot + 1) * self.S + j) for j in samples],
+                                 self.spec) for slot, _ in designs]
+
+    def screen_samples(self) -> list[int] | None:
+        """The ``tune.screen`` samples a candidate runs first (``None``: no screening): those
+        the base design failed, largest max |e|/bound first, then the others by the base
+        design's objective metric, largest first (ties: sample order)."""
+        k = self.spec.screen
+        if k <= 0 or k >= self.S:
+            return None
+        metric = self.spec.objective.metric
+        keyed = []
+        for j in range(self.S):
+            row = self.store.get(j)
+            ev = evaluate_samples([row], self.spec)
+            outside = ev.inside == 0
+            val = _joint_max(row.get("metrics"), metric)
+            keyed.append((0 if outside else 1, -ev.worst_ratio if outside else
+                          -(val if math.isfinite(val) else FAIL_VALUE), j))
+        return sorted(j for *_, j in sorted(keyed)[:k])
+
+    def evaluate(self, designs: Sequence[tuple[int, Mapping[str, float]]]) -> list[Evaluation]:
+        """Evaluate designs on the uncertainty set.  With ``tune.screen``, a trial runs its
+        screening samples first and the rest only if it is feasible on them; a trial that
+        fails the screen is recorded infeasible with its evaluation on the screening samples
+        (``screened = True``).  Deterministic: the screen depends on the base design only."""
+        everything = list(range(self.S))
+        screen = self.screen_samples() if all(slot >= 0 for slot, _ in designs) else None
+        if screen is None:
+            return self.run_designs(designs, everything)
+        first = self.run_designs(designs, screen)
+        passed = [d for d, ev in zip(designs, first, strict=True) if ev.feasible]
+        full = dict(zip([d[0] for d in passed], self.run_designs(passed, everything),
+                        strict=True)) if passed else {}
         out = []
-        for slot, _ in designs:
-            rows = [self.store.get((slot + 1) * self.S + j) for j in range(self.S)]
-            out.append(evaluate_samples(rows, self.spec))
+        for (slot, _), ev in zip(designs, first, strict=True):
+            if slot in full:
+                out.append(full[slot])
+            else:
+                ev.screened = True
+                out.append(ev)
         return out
 
     def tell(self, trial, ev: Evaluation) -> None:
@@ -1074,6 +1121,8 @@ def _design_rows(spec: TuneSpec, name: str, ev: Mapping) -> str:
     from ftoc.studies.report import wilson
 
     lo, hi = wilson(ev["inside"], ev["n"])
+    if ev.get("screened"):
+        name += f" (screened: {ev['n']} samples)"
     st = ev["stats"]
     return (f"| {name} | {ev['inside']}/{ev['n']} = {ev['inside'] / ev['n']:.2f} "
             f"[{lo:.2f}, {hi:.2f}] | {_fmt(st.get('rms_max'))} | {_fmt(st.get('rms_q95'))} | "
