@@ -82,6 +82,12 @@ def test_undisturbed_fbcst_stays_below_comparison_solution():
     assert np.all(V <= np.maximum(W * (1 + 1e-6), V_floor))
     after = res.signals["t"] > T
     assert 0 < np.max(V[after]) < V_floor < 1e-3 * V[0]
+    # V2 is not below W at every logged time: it crosses W just before W reaches 0 (at
+    # 0.189 s, T = 0.200 s), by about 5.7e-11, at the floor (docs/analysis.md)
+    t = res.signals["t"]
+    above = V > W
+    assert 0.18 < t[above][0] < T
+    assert 1e-11 < np.max((V - W)[t <= T]) < 1e-10
 
 
 def test_neso_error_matrix_is_hurwitz_not_negative_definite():
