@@ -263,3 +263,17 @@ def test_shipped_example_parses():
     spec = load_tuning(Path(__file__).resolve().parents[1] / "tuning" / "payload.toml")
     assert spec.n_samples == 50 and spec.screen == 10
     assert spec.study.base_doc["controller"]["type"] == "proposed"
+
+
+def test_cmaes_sampler_records_and_replays(client, tmp_path):
+    d = {**BC, "tune": {**BC["tune"], "sampler": "cmaes", "trials": 4, "batch": 2}}
+    spec = parse_tuning(d)
+    res = run_tuning(spec, tmp_path / "cma", client=client, write=False)
+    assert [r["number"] for r in res.trials] == [0, 1, 2, 3]
+    assert all(2.0 <= r["params"]["controller.K1"] <= 400.0 for r in res.trials)
+    assert res.ran == 5 * 2  # base design + 4 trials, 2 samples each
+    # a resumed CMA-ES replays the same asks and reuses every stored trial and run
+    again = run_tuning(spec, tmp_path / "cma", client=client, resume=True, write=False)
+    assert again.ran == 0
+    assert [r["params"] for r in again.trials] == [r["params"] for r in res.trials]
+    assert again.best == res.best

@@ -116,11 +116,12 @@ def _inside(metrics: dict) -> bool:
 
 def summarise(store: StudyStore, rows: list[dict] | None = None) -> list[Group]:
     """One :class:`Group` per (grid cell, controller), from the grid/random points
-    (``rows``: the store's rows, if already read)."""
+    (``rows``: the store's rows, if already read; the points of ``ftoc tune``'s trials,
+    phase ``tune``, are left out like the worst-case search's)."""
     cells = store.cells()
     groups: dict[tuple[int, str], Group] = {}
     for r in store.rows() if rows is None else rows:
-        if r["phase"] == "worst_case":
+        if r["phase"] in ("worst_case", "tune"):
             continue
         ctrl = (r["metrics"] or {}).get("controller") or "?"
         label = cells.get(r["cell"], {}).get("label", str(r["cell"]))
