@@ -1005,10 +1005,17 @@ def atomic_write_text(path: Path, text: str) -> Path:
 def write_outputs(spec: TuneSpec, result: TuneResult) -> list[Path]:
     """``best.toml`` (if a feasible design was found), ``trials.json``, ``history.png/pdf``,
     ``pareto.png/pdf`` (Pareto mode) and ``report.md`` in ``result.out_dir``."""
-    from ftoc.scenario import scenario_to_toml
+    from ftoc.analysis import stability_conditions
+    from ftoc.scenario import scenario_from_dict, scenario_to_toml
 
     out = result.out_dir
     files: list[Path] = []
+    for r in result.trials:  # the paper's conditions of every design, beside its verdict
+        try:
+            r["conditions"] = stability_conditions(scenario_from_dict(design_doc(
+                spec, r["params"])))
+        except ValueError as err:
+            r["conditions"] = {"error": {"text": str(err), "value": math.nan, "holds": None}}
     if result.best is not None:
         doc = design_doc(spec, result.best["params"])
         doc["name"] = f"{spec.name}_best"
@@ -1207,8 +1214,23 @@ def format_report(spec: TuneSpec, result: TuneResult) -> str:
         lines.append(f"| {conds[0][key]['text']} | " + " | ".join(cells_) + " |")
     lines += ["", "The conditions are sufficient, not necessary: a design may hold its bounds "
               "on every sample while failing them (and the simulated verdicts above are "
-              "what was measured).", "", "## Optimisation history", "",
-              "![history](history.png)", ""]
+              "what was measured).", ""]
+    lines += ["## Every trial: simulated verdict and conditions", "",
+              "| trial | feasible | inside | worst max \\|e\\|/bound | objective | "
+              + " | ".join(k for k in conds[0] if k != "L") + " | "
+              + " | ".join(f"`{k}`" for k in spec.keys) + " |",
+              "|---|---|---|---|---|" + "---|" * (len(conds[0]) - ("L" in conds[0]))
+              + "---|" * len(spec.keys)]
+    for r in result.trials:
+        ev = r["evaluation"]
+        c = r.get("conditions", {})
+        cells_ = [_fmt(c[k]["value"]) if k in c else "-" for k in conds[0] if k != "L"]
+        lines.append(f"| {r['number']} | {'yes' if ev['feasible'] else 'no'} | "
+                     f"{ev['inside']}/{ev['n']}{' (screened)' if ev.get('screened') else ''}"
+                     f" | {_fmt(ev['worst_ratio'])} | {_fmt(ev['values'][0])} | "
+                     + " | ".join(cells_) + " | "
+                     + " | ".join(_fmt(r["params"][k]) for k in spec.keys) + " |")
+    lines += ["", "## Optimisation history", "", "![history](history.png)", ""]
     return "\n".join(lines)
 
 
