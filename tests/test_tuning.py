@@ -277,3 +277,17 @@ def test_cmaes_sampler_records_and_replays(client, tmp_path):
     assert again.ran == 0
     assert [r["params"] for r in again.trials] == [r["params"] for r in res.trials]
     assert again.best == res.best
+
+
+def test_du_rms_is_the_rms_command_rate():
+    from ftoc.studies.execute import _du_rms
+
+    t = np.linspace(0.0, 2.0, 201)
+    u = np.stack([3.0 * t, np.sin(2 * np.pi * t), np.where(t < 1.0, 0.0, 5.0)], axis=1)
+    du = _du_rms({"t": t, "u_cmd": u}, None)
+    assert du[0] == pytest.approx(3.0)
+    # sin: rate 2 pi cos, RMS 2 pi / sqrt(2) (difference quotients: second order in dt)
+    assert du[1] == pytest.approx(2 * np.pi / np.sqrt(2), rel=1e-3)
+    # one step of 5 over dt = 0.01 in 200 intervals: sqrt((5 / 0.01)^2 / 200)
+    assert du[2] == pytest.approx(500.0 / np.sqrt(200.0))
+    assert _du_rms({"t": t, "u_cmd": u}, (1.5, None))[2] == 0.0
