@@ -291,3 +291,18 @@ def test_du_rms_is_the_rms_command_rate():
     # one step of 5 over dt = 0.01 in 200 intervals: sqrt((5 / 0.01)^2 / 200)
     assert du[2] == pytest.approx(500.0 / np.sqrt(200.0))
     assert _du_rms({"t": t, "u_cmd": u}, (1.5, None))[2] == 0.0
+
+
+def test_pareto_mode_front_and_plot(client, tmp_path):
+    d = {**BC, "tune": {**BC["tune"], "trials": 4, "batch": 4, "startup": 4},
+         "objective": {"metric": "rms", "effort": "peak_u"}}
+    res = run_tuning(parse_tuning(d), tmp_path / "p", client=client)
+    feas = [r for r in res.trials if r["evaluation"]["feasible"]]
+    assert res.front and all(r in feas for r in res.front)
+    for r in feas:  # no feasible trial dominates a front member
+        for f in res.front:
+            a, b = r["evaluation"]["values"], f["evaluation"]["values"]
+            assert not (a[0] <= b[0] and a[1] <= b[1] and a != b)
+    assert all(len(r["evaluation"]["values"]) == 2 for r in res.trials)
+    assert (tmp_path / "p" / "pareto.png").is_file() and (tmp_path / "p" / "pareto.pdf").is_file()
+    assert "Pareto front" in (tmp_path / "p" / "report.md").read_text()
