@@ -3,9 +3,8 @@ max |e|/bound against each ``[random]`` key (PNG and PDF)."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import re
+from pathlib import Path
 
 import numpy as np
 
