@@ -151,8 +151,24 @@ def test_conditions_of_the_paper_design():
     assert c["eq54a"]["holds"] is False
     assert c["eq54b"]["value"] < 0
     assert c["kappa1"]["value"] == pytest.approx(30.0)
-    assert "euler" not in c
+    assert "sampled_neso" not in c
     sampled = sc.with_(sim=sc.sim.__class__(**{**sc.sim.__dict__, "timing": "sampled",
                                                 "sample_period": 1e-3}))
-    e = stability_conditions(sampled)["euler"]
+    e = stability_conditions(sampled)["sampled_neso"]
     assert e["value"] == pytest.approx(0.5) and e["holds"]
+
+
+def test_sampled_neso_condition_follows_the_discretisation():
+    from dataclasses import replace
+
+    sc = reproduction_scenario("Proposed")
+    sc = sc.with_(sim=replace(sc.sim, timing="sampled", sample_period=2e-3))
+    obs = sc.controller.observer
+    for disc, rate, holds in (("euler", 1, True), ("euler", 1, False), ("rk4", 2, True),
+                              ("zoh", 1, True)):
+        gamma = 500.0 if holds else 1200.0  # gamma Ts = 1 or 2.4
+        ctrl = replace(sc.controller, observer=replace(obs, gamma=gamma,
+                                                       discretisation=disc, rate=rate))
+        e = stability_conditions(sc.with_(controller=ctrl))["sampled_neso"]
+        assert e["value"] == pytest.approx(gamma * 2e-3 / rate)
+        assert e["holds"] is holds

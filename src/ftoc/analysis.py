@@ -218,6 +218,11 @@ def neso_analysis(mu: float = 1.0) -> NesoAnalysis:
 
 
 # --- conditions of a design ------------------------------------------------------------------
+#: the bound on gamma h under which each NESO discretisation's linear part is stable
+#: (ftoc.discrete: forward Euler |1 - gamma h| < 1; RK4's interval on the negative real axis;
+#: the exact zero-order hold is stable for every h)
+_DISC_LIMIT = {"euler": 2.0, "rk4": 2.785, "zoh": None}
+
 def lipschitz_F_x2(robot, q, qd, h: float = 1e-6) -> float:
     """The Lipschitz constant L of F(x1, x2) = -M^-1 (C(x1, x2) x2 + G) in x2 (Assumption
     4, eq. 15) over the points ``(q[k], qd[k])``: the largest spectral norm of dF/dx2,
@@ -253,8 +258,10 @@ def stability_conditions(scenario, points: int = 400) -> dict:
     * proposed controller only: ``theorem1`` gamma / (lam_max(P) L) > 1 (Theorem 1,
       corrected); ``eq54a`` gamma (1 - L/2) - lam_max(P) L > 0; ``eq54b`` min K20 -
       (gamma L + lam_max(M0)^2) / 2 > 0 (both with c = gamma L; lam_max(M0' M0) =
-      lam_max(M0)^2); and, for a sampled controller, ``euler`` gamma Ts < 2: the forward-
-      Euler NESO on its linear branch has the triple eigenvalue 1 - gamma Ts.
+      lam_max(M0)^2); and, for a sampled controller, ``sampled_neso``: with h = Ts / m
+      (``observer.rate`` m), gamma h < 2 for forward Euler (on its linear branch the error
+      matrix has the triple eigenvalue 1 - gamma h), < 2.785 for RK4, always for the exact
+      zero-order hold (``observer.discretisation``).
     """
     ctrl = scenario.controller
     out: dict[str, dict] = {}
@@ -296,8 +303,15 @@ def stability_conditions(scenario, points: int = 400) -> dict:
         out["eq54b"] = {"text": "(54): min K20 - (gamma L + lam_max(M0)^2)/2 > 0",
                         "value": v, "holds": v > 0}
         if scenario.sim.timing == "sampled" and scenario.sim.sample_period:
-            v = gamma * float(scenario.sim.sample_period)
-            out["euler"] = {"text": "sampled NESO (forward Euler): gamma Ts < 2", "value": v,
-                            "holds": v < 2.0}
+            disc = getattr(obs, "discretisation", "euler")
+            m = int(getattr(obs, "rate", 1))
+            h = float(scenario.sim.sample_period) / m
+            gamma_max = max(float(np.max(np.atleast_1d(obs.gamma))), gamma)
+            limit = _DISC_LIMIT.get(disc)
+            text = (f"sampled NESO ({disc}, h = Ts/{m}): gamma h < {limit:g}" if limit
+                    else f"sampled NESO ({disc}, h = Ts/{m}): stable for every gamma h")
+            v = gamma_max * h
+            out["sampled_neso"] = {"text": text, "value": v,
+                            "holds": True if limit is None else v < limit}
     del kind
     return out
