@@ -1010,12 +1010,14 @@ def write_outputs(spec: TuneSpec, result: TuneResult) -> list[Path]:
 
     out = result.out_dir
     files: list[Path] = []
+    conds: dict[int, dict] = {}
     for r in result.trials:  # the paper's conditions of every design, beside its verdict
         try:
-            r["conditions"] = stability_conditions(scenario_from_dict(design_doc(
+            conds[r["number"]] = stability_conditions(scenario_from_dict(design_doc(
                 spec, r["params"])))
         except ValueError as err:
-            r["conditions"] = {"error": {"text": str(err), "value": math.nan, "holds": None}}
+            conds[r["number"]] = {"error": {"text": str(err), "value": math.nan,
+                                            "holds": None}}
     if result.best is not None:
         doc = design_doc(spec, result.best["params"])
         doc["name"] = f"{spec.name}_best"
@@ -1032,13 +1034,15 @@ def write_outputs(spec: TuneSpec, result: TuneResult) -> list[Path]:
     atomic_write_text(p, json.dumps(json_safe({
         "tuning": spec.name, "fingerprint": spec.fingerprint(),
         "baseline": result.baseline.to_dict(), "best": result.best,
-        "front": [r["number"] for r in result.front], "trials": result.trials}), indent=1))
+        "front": [r["number"] for r in result.front],
+        "trials": [{**r, "conditions": conds[r["number"]]} for r in result.trials]}),
+        indent=1))
     files.append(p)
     files += plot_history(spec, result)
     if spec.pareto:
         files += plot_pareto(spec, result)
     p = out / "report.md"
-    atomic_write_text(p, format_report(spec, result))
+    atomic_write_text(p, format_report(spec, result, conds))
     files.append(p)
     return files
 
@@ -1137,8 +1141,10 @@ def _design_rows(spec: TuneSpec, name: str, ev: Mapping) -> str:
             f"{'yes' if ev['feasible'] else 'no'} | {ev['diverged']} |")
 
 
-def format_report(spec: TuneSpec, result: TuneResult) -> str:
-    """The text of ``DIR/report.md``."""
+def format_report(spec: TuneSpec, result: TuneResult,
+                  trial_conditions: Mapping[int, dict] | None = None) -> str:
+    """The text of ``DIR/report.md`` (``trial_conditions``: each trial's
+    :func:`ftoc.analysis.stability_conditions`, by trial number)."""
     from ftoc.analysis import stability_conditions
     from ftoc.scenario import scenario_from_dict
 
@@ -1223,7 +1229,7 @@ def format_report(spec: TuneSpec, result: TuneResult) -> str:
               + "---|" * len(spec.keys)]
     for r in result.trials:
         ev = r["evaluation"]
-        c = r.get("conditions", {})
+        c = (trial_conditions or {}).get(r["number"], {})
         cells_ = [_fmt(c[k]["value"]) if k in c else "-" for k in conds[0] if k != "L"]
         lines.append(f"| {r['number']} | {'yes' if ev['feasible'] else 'no'} | "
                      f"{ev['inside']}/{ev['n']}{' (screened)' if ev.get('screened') else ''}"
