@@ -21,7 +21,7 @@ OPTIONAL = {"mujoco": ["ftoc.engines.mujoco", "ftoc.engines.mujoco_model"],
             "distributed": ["ftoc.studies.execute"], "cma": ["ftoc.studies.search"],
             "pandas": ["ftoc.export", "ftoc.studies.report"],
             "pyarrow": ["ftoc.export", "ftoc.studies.report"],
-            "rich": ["ftoc.studies.progress"]}
+            "rich": ["ftoc.studies.progress"], "optuna": ["ftoc.tuning"]}
 
 
 def _module_name(path: Path) -> str:

@@ -60,7 +60,7 @@ from typing import Any
 import numpy as np
 
 from ftoc._files import atomic_write, json_safe
-from ftoc._optional import require as _require
+from ftoc._optional import require
 from ftoc.studies.points import Point, apply_params, base_doc, cells, get_key, n_points
 from ftoc.studies.spec import PER_JOINT_METRICS, StudyError, StudySpec
 from ftoc.studies.study import load_study, study_from_dict
@@ -91,7 +91,7 @@ class TuneError(StudyError):
 
 
 def _optuna():
-    return _require("optuna", "tuning", "ftoc tune")
+    return require("optuna", "tuning", "ftoc tune")
 
 
 # --- the tuning file ---------------------------------------------------------------------
