@@ -45,8 +45,8 @@ def run(name: str, runs: int, duration: float) -> dict[str, float]:
         t0 = time.perf_counter()
         res = simulate_mujoco(sc)
         total.append(time.perf_counter() - t0)
-        loop.append(res.metrics["wall_time_s"])
-        ftoc.append(simulate(sc).metrics["wall_time_s"])
+        loop.append(res.metrics["loop_time_s"])
+        ftoc.append(simulate(sc).metrics["loop_time_s"])
     return {"steps": res.metrics["steps"], "total": statistics.median(total),
             "loop": statistics.median(loop), "ftoc": statistics.median(ftoc)}
 

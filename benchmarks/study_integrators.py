@@ -47,7 +47,7 @@ def main() -> None:
             rel = np.max(np.abs(np.array(m["rms"]) / rref - 1))
             same = (np.array(m["violation_time"]) > 0).tolist() == vref
             print(f"| {name} | {integ} | {rtol if rtol else 'dt = 1e-4'} | "
-                  f"{m['wall_time_s']:.3f} | {steps} | {evals} | {m.get('floored_steps', '')} "
+                  f"{m['loop_time_s']:.3f} | {steps} | {evals} | {m.get('floored_steps', '')} "
                   f"| {rel:.1e} | {'same' if same else 'DIFFER'} |", flush=True)
 
 

@@ -37,7 +37,7 @@ def compare(base, label: str) -> None:
         sc = base.with_(controller=controller_for(name, base.controller, n=base.robot.n))
         runs[sc.controller.name] = res = simulate(sc)
         m = res.metrics
-        print(f"## {sc.controller.name}: loop {m['wall_time_s']:.2f} s for {m['steps']} steps")
+        print(f"## {sc.controller.name}: loop {m['loop_time_s']:.2f} s for {m['steps']} steps")
         print(f"  rms 1-30 s   (rad): {fmt(m['rms'])}")
         print(f"  rms 0.1-30 s (rad): {fmt(window_rms(res, 0.1))}")
         print(f"  outside (s):        {' '.join(f'{x:.2f}' for x in m['violation_time'])}")

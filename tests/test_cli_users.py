@@ -74,7 +74,7 @@ def _arrays(folder):
 
 def _metrics(folder):
     m = json.loads((folder / "metrics.json").read_text())["metrics"]
-    for k in ("wall_time_s", "provenance", "run_id"):  # run-specific: when, how, which save
+    for k in ("loop_time_s", "provenance", "run_id"):  # run-specific: when, how, which save
         m.pop(k, None)
     return m
 

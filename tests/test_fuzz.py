@@ -173,7 +173,7 @@ class Files(tuple):
 METRIC_KEYS = ["rms", "rms_deg", "max_abs_error", "violation_time", "max_error_over_bound",
                "peak_u", "peak_u_cmd", "peak_u_applied", "saturation_fraction", "status",
                "controller", "failure", "rms_window", "steps", "rows", "run_id",
-               "guarded_evaluations", "guarded_fraction", "wall_time_s", "verdict",
+               "guarded_evaluations", "guarded_fraction", "loop_time_s", "verdict",
                "meaningless", "meaningless_reasons", "end_time", "rms_note", "mass_model"]
 
 

@@ -9,7 +9,10 @@ buffers are allocated in Python (:func:`ftoc.loop.new_data`), so every kernel of
 :func:`ftoc.engines.native.integrate` included, runs without NRT.
 """
 
+import time
+
 from numba import njit
+from numba.core import event as _event
 
 kernel = njit(cache=True, _nrt=False)
 
@@ -32,3 +35,61 @@ def entry_point(dispatcher, args: tuple):
     if sig not in dispatcher.overloads:
         dispatcher.compile(sig)
     return dispatcher.overloads[sig].entry_point
+
+
+# --- compilation, watched: how long numba compiles, and a notice when it starts ------------
+class CompileWatch(_event.Listener):
+    """What :func:`watch_compilation` measured: numba's compilations inside its block.
+
+    Attributes
+    ----------
+    seconds : wall time spent compiling (nested compilations counted once); a kernel loaded
+        from numba's on-disk cache is not a compilation and costs nothing here.
+    compiled : the kernels compiled, by qualified name, outermost first.
+    """
+
+    def __init__(self, on_start=None, on_end=None):
+        self.seconds = 0.0
+        self.compiled: list[str] = []
+        self._depth = 0
+        self._t0 = 0.0
+        self._on_start = on_start
+        self._on_end = on_end
+
+    def on_start(self, event) -> None:
+        disp = event.data.get("dispatcher") if event.data else None
+        fn = getattr(disp, "py_func", None)
+        self.compiled.append(f"{fn.__module__}.{fn.__qualname__}" if fn else "?")
+        if self._depth == 0:
+            self._t0 = time.perf_counter()
+            if self._on_start is not None:
+                self._on_start()
+        self._depth += 1
+
+    def on_end(self, event) -> None:
+        self._depth -= 1
+        if self._depth == 0:
+            self.seconds += time.perf_counter() - self._t0
+            if self._on_end is not None:
+                self._on_end()
+
+
+class watch_compilation:  # noqa: N801 - used as a context manager, like open()
+    """Context manager: time numba's compilations inside the block (nothing else changes).
+
+    numba announces every compilation with its event API (``numba.core.event``, event
+    ``"numba:compile"``), after its on-disk cache missed and before it compiles; the
+    callbacks ``on_start`` / ``on_end`` run when compilation starts from idle and when it
+    returns to idle (the command line shows its notice there).  Yields a
+    :class:`CompileWatch`.  Blocks may nest.
+    """
+
+    def __init__(self, on_start=None, on_end=None):
+        self._watch = CompileWatch(on_start, on_end)
+
+    def __enter__(self) -> CompileWatch:
+        _event.register("numba:compile", self._watch)
+        return self._watch
+
+    def __exit__(self, *exc) -> None:
+        _event.unregister("numba:compile", self._watch)

@@ -66,7 +66,7 @@ def run_all(out_dir: Path | None = None, progress=print, scenario=None,
                                                           n=scenario.robot.n))
         res = simulate(sc)
         progress(f"done in {time.perf_counter() - t0:5.1f} s "
-                 f"({res.metrics['steps']} steps, {res.metrics['wall_time_s']:.2f} s in the loop)")
+                 f"({res.metrics['steps']} steps, {res.metrics['loop_time_s']:.2f} s in the loop)")
         if out_dir is not None:
             res.save(Path(out_dir) / "runs" / name)
         results[name] = res
@@ -579,7 +579,7 @@ def main(out_dir="results/paper", stream=sys.stdout, argv=None, svg: bool = Fals
     progress("[+]   PPC (not in the paper) ... ", end="")
     peer = simulate(base.with_(controller=PPC()))
     peer.save(out / "runs" / "PPC")
-    progress(f"done ({peer.metrics['wall_time_s']:.2f} s in the loop)")
+    progress(f"done ({peer.metrics['loop_time_s']:.2f} s in the loop)")
     rows = table1({**results, "PPC": peer})
     text = format_table(rows)
     progress("")

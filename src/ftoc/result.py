@@ -289,7 +289,7 @@ def _commit(tmp: Path, target: Path) -> None:
 # --- reading -------------------------------------------------------------------------------
 _PER_JOINT = ("rms", "rms_deg", "max_abs_error", "violation_time", "max_error_over_bound",
               "peak_u", "peak_u_cmd", "peak_u_applied", "saturation_fraction")
-_NUMBERS = ("wall_time_s", "guarded_fraction", "first_guard_time", "end_time")
+_NUMBERS = ("loop_time_s", "compile_time_s", "guarded_fraction", "first_guard_time", "end_time")
 _INTEGERS = ("status_code", "guarded_evaluations", "controller_evaluations", "steps", "rows")
 _STRINGS = ("controller", "status", "verdict", "numerics", "constraint", "run_id")
 
@@ -515,7 +515,8 @@ class Result:
 
     # -- construction --------------------------------------------------------------------
     @classmethod
-    def from_run(cls, sc, log: np.ndarray, stats: np.ndarray, wall: float) -> Result:
+    def from_run(cls, sc, log: np.ndarray, stats: np.ndarray, wall: float,
+                 compile_time: float = 0.0) -> Result:
         """Signals and metrics of a raw run (see :mod:`ftoc.record`).
 
         The signals are views of ``log`` (no copy: the log is the largest allocation of a
@@ -526,7 +527,8 @@ class Result:
         ``verdict`` sums them up in one word and ``status`` is ``"ok"``, ``"meaningless"`` or
         the numerical failure. A failed run's RMS covers the completed part of the window
         only (NaN, with ``rms_note``, when none of it was reached) and ``end_time`` is the
-        time the run stopped.
+        time the run stopped.  ``loop_time_s`` is ``wall``, the engine's time in the loop, and
+        ``compile_time_s`` the time numba spent compiling for this run (0 on a warm cache).
         """
         n = sc.robot.n
         sig = {"t": log[:, 0]}
@@ -593,7 +595,8 @@ class Result:
             "steps": steps_done,
             "rows": int(log.shape[0]),
             "end_time": end_time,
-            "wall_time_s": wall,
+            "loop_time_s": wall,
+            "compile_time_s": float(compile_time),
             "mass_model": sc.plant.robot.to_dict().get("mass_model"),
             "provenance": provenance(),  # ftoc.provenance: versions, commit, command, time
         }

@@ -144,9 +144,10 @@ def format_metrics(metrics: dict, scenario: dict | None = None) -> str:
         tail.append(f"{metrics['accepted_steps']} {metrics.get('integrator', '')} steps "
                     f"({metrics.get('rejected_steps', 0)} rejected, "
                     f"{metrics.get('floored_steps', 0)} at the floor) in "
-                    f"{_fmt(metrics.get('wall_time_s'))} s")
+                    f"{_fmt(_loop_time(metrics))} s" + _compile_note(metrics))
     elif "steps" in metrics:
-        tail.append(f"{metrics['steps']} steps in {_fmt(metrics.get('wall_time_s'))} s")
+        tail.append(f"{metrics['steps']} steps in {_fmt(_loop_time(metrics))} s"
+                    + _compile_note(metrics))
     if tail:
         lines.append("; ".join(tail))
     verdict = _verdict_line(metrics)
@@ -167,6 +168,18 @@ def format_metrics(metrics: dict, scenario: dict | None = None) -> str:
     return "\n".join(lines)
 
 
+def _loop_time(metrics: dict):
+    """The loop's wall time (``loop_time_s``; files written before it was split from the
+    compile time call it ``wall_time_s``)."""
+    return metrics.get("loop_time_s", metrics.get("wall_time_s"))
+
+
+def _compile_note(metrics: dict) -> str:
+    """`` (+ 31.2 s compiling)`` when the run compiled kernels, else empty."""
+    c = _float(metrics.get("compile_time_s"))
+    return f" (+ {c:.1f} s compiling the kernels)" if c > 0 else ""
+
+
 def _verdict_line(metrics: dict) -> str:
     """``verdict ok: numerics ok, bounds inside`` (empty for results without a verdict)."""
     if "verdict" not in metrics:
@@ -180,3 +193,103 @@ def _verdict_line(metrics: dict) -> str:
     tail = f", ended at t = {_fmt(end)} s" if metrics.get("numerics") == "diverged" else ""
     return (f"verdict {metrics['verdict']}: numerics {metrics.get('numerics', '?')}, "
             f"bounds {bounds}{tail}")
+
+
+# --- the first run: a notice while numba compiles ----------------------------------------
+#: what a cold start of one run costs on the reference 2-core machine (s), the figure of
+#: ``benchmarks/bench_simulate.py`` ("cold") rounded up; the notice quotes it
+COLD_START_S = 30
+
+
+class CompileNotice:
+    """What the command line says on ``stream`` while numba compiles (it is silent on a
+    warm cache): ``compiling the simulation kernels, about N s, once per machine``, then, on
+    a terminal, a spinner with the seconds elapsed and at the end the time it took; on a
+    file or pipe that one plain line only.  Use through :func:`compile_notice`."""
+
+    def __init__(self, stream, estimate: float = COLD_START_S):
+        self.stream = stream
+        self.estimate = estimate
+        self.tty = bool(getattr(stream, "isatty", lambda: False)())
+        self.started = False
+        self._active = None  # threading.Event, set while a compilation runs
+        self._stop = None
+        self._lock = None
+        self._thread = None
+        self._t0 = 0.0
+
+    @property
+    def message(self) -> str:
+        return (f"compiling the simulation kernels, about {self.estimate:.0f} s, once per "
+                f"machine (`ftoc warmup` does it ahead of time)")
+
+    def on_start(self) -> None:
+        import threading
+        import time
+
+        if not self.started:
+            self.started = True
+            self._t0 = time.perf_counter()
+            if not self.tty:
+                print(self.message, file=self.stream, flush=True)
+                return
+            self._active = threading.Event()
+            self._stop = threading.Event()
+            self._lock = threading.Lock()
+            self._thread = threading.Thread(target=self._spin, name="ftoc-compile-notice",
+                                            daemon=True)
+            self._thread.start()
+        if self._active is not None:
+            self._active.set()
+
+    def on_end(self) -> None:
+        if self._active is not None:  # the spinner's line is cleared for other output
+            with self._lock:
+                self._active.clear()
+                self.stream.write("\r\033[K")
+                self.stream.flush()
+
+    def _spin(self) -> None:
+        import time
+
+        frames = "|/-\\"
+        i = 0
+        while not self._stop.wait(0.1):
+            with self._lock:
+                if not self._active.is_set():
+                    continue
+                i += 1
+                self.stream.write(f"\r{frames[i % 4]} {self.message}: "
+                                  f"{time.perf_counter() - self._t0:.0f} s")
+                self.stream.flush()
+
+    def close(self, seconds: float) -> None:
+        """Stop the spinner and, on a terminal, replace it with the time compiling took."""
+        if self._thread is None:
+            return
+        self._stop.set()
+        self._thread.join()
+        self.stream.write(f"\r\033[Ksimulation kernels compiled in {seconds:.1f} s and "
+                          f"cached: later runs start at once\n")
+        self.stream.flush()
+
+
+class compile_notice:  # noqa: N801 - a context manager, like open()
+    """Context manager of the commands that run simulations (``simulate``, ``reproduce``):
+    a :class:`CompileNotice` on stderr whenever numba compiles inside the block."""
+
+    def __init__(self, stream=None):
+        import sys
+
+        self.notice = CompileNotice(stream if stream is not None else sys.stderr)
+
+    def __enter__(self) -> CompileNotice:
+        from ftoc._jit import watch_compilation
+
+        self._watch = watch_compilation(self.notice.on_start, self.notice.on_end)
+        self._measured = self._watch.__enter__()
+        return self.notice
+
+    def __exit__(self, *exc) -> None:
+        self._watch.__exit__(*exc)
+        self.notice.close(self._measured.seconds)

@@ -6,7 +6,7 @@ import importlib
 import inspect
 from pathlib import Path
 
-from ftoc.cli.common import EXIT_OK, EXIT_USAGE, Failure
+from ftoc.cli.common import EXIT_OK, EXIT_USAGE, Failure, compile_notice
 
 
 def register(sub) -> None:
@@ -36,5 +36,6 @@ def _cmd_reproduce(args) -> int:
             raise Failure(f"ftoc reproduce takes no extra arguments, got {args.args}",
                            EXIT_USAGE)
         kwargs["argv"] = list(args.args)
-    rv = mod.main(Path(args.out), **kwargs)
+    with compile_notice():
+        rv = mod.main(Path(args.out), **kwargs)
     return int(rv) if isinstance(rv, int) else EXIT_OK

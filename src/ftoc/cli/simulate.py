@@ -12,6 +12,7 @@ from ftoc.cli.common import (
     EXIT_SIMULATION,
     EXIT_USAGE,
     Failure,
+    compile_notice,
     format_metrics,
     positive,
 )
@@ -137,7 +138,8 @@ def _cmd_simulate(args) -> int:
         print(note, file=sys.stderr)
     out = Path(args.out)
     try:
-        res = simulate(sc, raise_on_failure=False)
+        with compile_notice():
+            res = simulate(sc, raise_on_failure=False)
     except ValueError as err:  # an engine's own check of its input: name the file and key
         from ftoc.errors import ScenarioError, key_in
 

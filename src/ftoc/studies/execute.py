@@ -123,7 +123,7 @@ def run_point(doc: Mapping, metrics: Sequence[str] = DEFAULT_METRICS,
         blob = buf.getvalue()
     return {"status": "ok" if ok else "diverged", "status_code": m.get("status_code"),
             "metrics": kept, "error": error, "wall_time": time.perf_counter() - t0,
-            "loop_time": _plain(m.get("wall_time_s")), "worker": worker, "signals": blob}
+            "loop_time": _plain(m.get("loop_time_s")), "worker": worker, "signals": blob}
 
 
 def _window_ratio(sig: Mapping, window: Sequence) -> list[float]:
