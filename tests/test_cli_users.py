@@ -160,6 +160,28 @@ def test_scenarios_lists_and_runs_by_name(tmp_path, capsys, monkeypatch):
     assert "paper_reproduction" in err
 
 
+def test_shipped_studies_by_name_from_any_folder(tmp_path, capsys, monkeypatch):
+    from ftoc.catalog import find_study, shipped_studies
+    from ftoc.studies.spec import StudyError
+    from ftoc.studies.study import load_study
+
+    assert {"quick", "robustness", "robustness_reduced"} <= set(shipped_studies())
+    code, out, _ = run(capsys, "scenarios")
+    assert code == 0 and all(name in out for name in shipped_studies())
+    code, out, _ = run(capsys, "scenarios", "--print", "quick")
+    assert code == 0 and out == find_study("quick").read_text()
+    monkeypatch.chdir(tmp_path)  # no study or scenario file here
+    spec = load_study("quick")
+    assert spec.name == "quick" and Path(spec.source) == find_study("quick")
+    assert spec.base_doc["name"] == "paper_reproduction"
+    with pytest.raises(StudyError, match="no shipped study of that name.*quick"):
+        load_study("quikc")
+    parser = build_parser()
+    with pytest.raises(SystemExit):
+        parser.parse_args(["study", "run", "--help"])
+    assert "quick" in capsys.readouterr().out
+
+
 def test_missing_pinocchio_names_the_extra(monkeypatch, capsys, tmp_path, forbid_run):
     monkeypatch.setitem(sys.modules, "pinocchio", None)
     with pytest.raises(MissingExtra, match=r"pip install 'ftoc\[urdf\]'"):

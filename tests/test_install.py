@@ -71,6 +71,10 @@ def test_core_install_runs_the_paper_arm_from_any_folder(venv, tmp_path):
     assert typed.stdout.strip() == "True"
     out = _run([ftoc, "scenarios"], cwd=tmp_path, env=env)
     assert "paper_reproduction" in out.stdout and "panda" in out.stdout
+    assert "quick" in out.stdout and "robustness" in out.stdout  # the shipped studies
+    study = _run([py, "-c", "from ftoc.studies.study import load_study; s = load_study('quick');"
+                  " print(s.name, s.source)"], cwd=tmp_path, env=env)
+    assert study.stdout.startswith("quick ") and str(venv) in study.stdout
     ver = _run([ftoc, "simulate", "--version"], cwd=tmp_path, env=env)
     assert ver.stdout.startswith("ftoc ")
     run = _run([ftoc, "simulate", "paper_reproduction", "--duration", "1", "--out", "run"],
@@ -86,6 +90,7 @@ def test_core_install_runs_the_paper_arm_from_any_folder(venv, tmp_path):
     (["simulate", "paper_reproduction", "--duration", "0.2", "--set", "plant.engine=mujoco",
       "--out", "m"], "mujoco"),
     (["export", "run", "--format", "parquet"], "data"),
+    (["study", "run", "quick", "--out", "s"], "studies"),
 ])
 def test_optional_features_name_their_extra(venv, tmp_path, argv, extra):
     env = _env(venv)

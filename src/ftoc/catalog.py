@@ -1,8 +1,9 @@
-"""The scenarios shipped inside the package, found by name from any folder.
+"""The scenarios and studies shipped inside the package, found by name from any folder.
 
 ``ftoc simulate paper_reproduction`` and ``load_scenario("paper_reproduction")`` read
-``ftoc/scenarios/paper_reproduction.toml`` of the installed package; ``ftoc scenarios`` lists
-them (:func:`shipped`).
+``ftoc/scenarios/paper_reproduction.toml`` of the installed package; ``ftoc study run quick``
+reads ``ftoc/studies/shipped/quick.toml``; ``ftoc scenarios`` lists both (:func:`shipped`,
+:func:`shipped_studies`).
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
-__all__ = ["ShippedScenario", "shipped", "find"]
+__all__ = ["ShippedScenario", "shipped", "find", "shipped_studies", "find_study"]
 
 
 @dataclass(frozen=True)
@@ -40,6 +41,10 @@ def _folder() -> Path:
     return Path(str(resources.files("ftoc") / "scenarios"))
 
 
+def _study_folder() -> Path:
+    return Path(str(resources.files("ftoc") / "studies" / "shipped"))
+
+
 def _summary(text: str) -> str:
     lines = []
     for line in text.splitlines():
@@ -50,8 +55,9 @@ def _summary(text: str) -> str:
             break
         lines.append(body)
     para = " ".join(lines)
-    end = para.find(". ")
-    return para if end < 0 else para[:end + 1]
+    ends = [i for i in (para.find(". "), para.find("? ")) if i >= 0]
+    para = para[:min(ends) + 1] if ends else para
+    return para[:-1] + "." if para.endswith(":") else para
 
 
 def shipped() -> dict[str, ShippedScenario]:
@@ -67,10 +73,26 @@ def shipped() -> dict[str, ShippedScenario]:
 
 def find(name: str) -> Path | None:
     """The file of the shipped scenario ``name`` (with or without ``.toml``), or None."""
+    return _find(_folder(), name)
+
+
+def shipped_studies() -> dict[str, ShippedScenario]:
+    """The shipped study files by name, sorted by name (``needs`` is ``"studies"``)."""
+    return {p.stem: ShippedScenario(p.stem, p, _summary(p.read_text(encoding="utf-8")),
+                                    "studies")
+            for p in sorted(_study_folder().glob("*.toml"))}
+
+
+def find_study(name: str) -> Path | None:
+    """The file of the shipped study ``name`` (with or without ``.toml``), or None."""
+    return _find(_study_folder(), name)
+
+
+def _find(folder: Path, name: str) -> Path | None:
     stem = name[:-5] if name.endswith(".toml") else name
     if not stem or "/" in stem or "\\" in stem:
         return None
-    p = _folder() / f"{stem}.toml"
+    p = folder / f"{stem}.toml"
     return p if p.is_file() else None
 
 

@@ -81,8 +81,11 @@ def cmd_run(args) -> int:
     """``ftoc study run``."""
     from ftoc.studies.study import load_study
 
-    return _run_spec(lambda: (load_study(args.study),
-                              Path(args.study).read_text(encoding="utf-8")), args)
+    def load():
+        spec = load_study(args.study)  # a file, or a shipped study's name
+        return spec, Path(spec.source).read_text(encoding="utf-8")
+
+    return _run_spec(load, args)
 
 
 @_guard
@@ -182,7 +185,11 @@ def register(subparsers) -> None:
     r = sub.add_parser("run", help="run a study file",
                        description="Run every point of STUDY.toml, each committed to "
                        "DIR/study.sqlite as it finishes; then print the report.")
-    r.add_argument("study", metavar="STUDY.toml", help="study file (docs/studies.md)")
+    from ftoc.catalog import shipped_studies
+
+    r.add_argument("study", metavar="STUDY", help="a study file (docs/studies.md) or the name "
+                   f"of a shipped study: {', '.join(shipped_studies())} (`ftoc scenarios` "
+                   "lists them)")
     _cluster_options(r)
     r.set_defaults(func=cmd_run)
 

@@ -66,8 +66,6 @@ DEFAULT_METRICS = ("rms", "max_abs_error", "violation_time", "max_error_over_bou
 #: logged signals of a run (``Result.signals``) that ``study.signals`` may name
 SIGNAL_NAMES = ("t", "q", "qd", "y", "xd", "e", "el", "eu", "u_cmd", "u_sat", "tau", "delta",
                 "x3", "z", "alpha1", "xhat1", "xhat2", "xhat3")
-#: the shipped scenarios (``base = "paper_reproduction"`` names one of these)
-SCENARIO_DIR = Path(__file__).resolve().parents[3] / "scenarios"
 
 
 class StudyError(ValueError):
@@ -351,22 +349,30 @@ class StudySpec:
 
 def resolve_base(base: str, relative_to: Path | None = None) -> Path:
     """The scenario file of ``study.base``: a path (relative to the study file, then to the
-    working folder), or the name of a shipped scenario (``scenarios/NAME.toml``)."""
+    working folder), or the name of a shipped scenario (``ftoc scenarios`` lists them)."""
     p = Path(base)
     candidates = []
     if p.suffix.lower() in (".toml", ".json") or "/" in base or p.is_dir():
         if not p.is_absolute() and relative_to is not None:
             candidates.append(relative_to / p)
         candidates.append(p)
-    else:
-        candidates += [SCENARIO_DIR / f"{base}.toml", SCENARIO_DIR / f"{base}.json"]
+    else:  # a name: the shipped scenario (ftoc.catalog, inside the installed package)
+        from ftoc.catalog import find
+
+        found = find(base)
+        if found is not None:
+            candidates.append(found)
     for c in candidates:
         if c.exists():
             return c
-    shipped = sorted(x.stem for x in SCENARIO_DIR.glob("*.toml"))
-    raise StudyError(f"study.base: no scenario {base!r} (not a file; shipped scenarios: "
-                     f"{', '.join(shipped)})")
+    from ftoc.catalog import shipped
 
+    raise StudyError(f"study.base: no scenario {base!r} (not a file; shipped scenarios: "
+                     f"{', '.join(shipped())})")
+
+
+#: the shipped scenarios' folder inside the package (``base = "paper_reproduction"``)
+SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
 
 _KEY_RE = re.compile(r"^[A-Za-z_]\w*(\[\d+\])*(\.[A-Za-z_]\w*(\[\d+\])*)*$")
 

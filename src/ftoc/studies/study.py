@@ -48,7 +48,8 @@ def study_from_dict(d: Mapping, *, source: str | Path | None = None,
 
 
 def load_study(path: str | Path) -> StudySpec:
-    """Read and check a study file (see :func:`study_from_dict`); errors start with its path.
+    """Read and check a study file (see :func:`study_from_dict`), or the shipped study of that
+    name (``quick``, ``robustness``: ``ftoc scenarios`` lists them); errors start with its path.
 
     Raises
     ------
@@ -57,7 +58,13 @@ def load_study(path: str | Path) -> StudySpec:
     """
     p = Path(path)
     if not p.is_file():
-        raise StudyError(f"{p}: no such study file")
+        from ftoc.catalog import find_study, shipped_studies
+
+        found = find_study(str(path)) if not p.exists() else None
+        if found is None:
+            raise StudyError(f"{p}: no such study file, and no shipped study of that name "
+                             f"(shipped: {', '.join(shipped_studies())})")
+        p = found
     try:
         doc = tomllib.loads(p.read_text(encoding="utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
