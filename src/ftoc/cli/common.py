@@ -6,6 +6,8 @@ from __future__ import annotations
 import argparse
 import math
 
+from ftoc._format import format_series
+
 EXIT_OK = 0
 EXIT_INPUT = 1
 EXIT_USAGE = 2
@@ -99,7 +101,8 @@ def _fmt(x) -> str:
 
 
 def format_metrics(metrics: dict, scenario: dict | None = None) -> str:
-    """A compact, per-joint table of a run's metrics (as in ``metrics.json``)."""
+    """A compact, per-joint table of a run's metrics (as in ``metrics.json``); each metric's
+    row has one number format (:func:`ftoc._format.series_format`)."""
     rms = list(metrics.get("rms", []))
     n = len(rms)
     head = [f"controller {metrics.get('controller', '?')}",
@@ -132,7 +135,8 @@ def format_metrics(metrics: dict, scenario: dict | None = None) -> str:
     for label, vals in rows:
         if vals is None:
             continue
-        lines.append(f"{label:<{label_w}}" + "".join(f"{_fmt(v):>{width}}" for v in vals))
+        lines.append(f"{label:<{label_w}}" + "".join(f"{c:>{width}}"
+                                                    for c in format_series(vals)))
     win = metrics.get("rms_window")
     tail = []
     if win:

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from ftoc._format import series_format
 from ftoc.studies.spec import PER_JOINT_METRICS, StudyError
 from ftoc.studies.store import STORE_NAME, StudyStore
 
@@ -187,6 +188,10 @@ def write_worst(store: StudyStore, row: dict, path: str | Path) -> Path:
     return p
 
 
+def _missing(v) -> bool:
+    return v is None or (isinstance(v, float) and math.isnan(v))
+
+
 def _f(v: float, digits: int = 3) -> str:
     if v is None or (isinstance(v, float) and math.isnan(v)):
         return "-"
@@ -217,8 +222,9 @@ def format_report(store: StudyStore, worst_dir: str | Path | None = None) -> str
             extra.append(f"{g.errors} errors (not counted)")
         if g.pending:
             extra.append(f"{g.pending} pending")
-        lines.append(f"  inside the bounds: {g.inside}/{g.n} = {_f(g.probability)}  "
-                     f"Wilson 95 % [{_f(lo)}, {_f(hi)}]"
+        pf = series_format((g.probability, lo, hi))
+        lines.append(f"  inside the bounds: {g.inside}/{g.n} = {pf(g.probability)}  "
+                     f"Wilson 95 % [{pf(lo)}, {pf(hi)}]"
                      + (f"  ({', '.join(extra)})" if extra else ""))
         lines.append(f"  {'quantile 50 / 95 / max':<28}" + "".join(
             f" {'joint ' + str(j + 1):>29}" for j in range(n_joints)))
@@ -229,10 +235,9 @@ def format_report(store: StudyStore, worst_dir: str | Path | None = None) -> str
                             ("saturation_fraction", "saturated fraction")):
             if not any(name in (r["metrics"] or {}) for r in g.rows):
                 continue
-            cols = []
-            for j in range(n_joints):
-                q = quantiles(g.metric(name, j))
-                cols.append(" / ".join(_f(v) for v in q))
+            qs = [quantiles(g.metric(name, j)) for j in range(n_joints)]
+            fmt = series_format(v for q in qs for v in q)  # one format for the whole row
+            cols = [" / ".join("-" if _missing(v) else fmt(v) for v in q) for q in qs]
             lines.append(f"  {label:<28}" + "".join(f" {c:>29}" for c in cols))
     if spec.worst_case is not None:
         lines.append("")
