@@ -142,3 +142,17 @@ def test_cold_cache_cli_says_it_compiles_and_library_stays_silent(tmp_path):
                          env=dict(env, NUMBA_CACHE_DIR=str(tmp_path / "cache2")),
                          capture_output=True, text=True, check=True)
     assert lib.stderr == "" and lib.stdout == ""
+
+
+def test_readme_gives_the_cold_start_benchmark():
+    """The cold-start figure of benchmarks/bench_simulate.py is in the README's speed table."""
+    root = Path(__file__).resolve().parents[1]
+    text = (root / "README.md").read_text(encoding="utf-8")
+    speed = text[text.index("## Speed"):]
+    table = speed[speed.index("| cold start, CPU time |"):]
+    row = next(line for line in table.splitlines() if line.startswith("| BC, 3-DOF arm |"))
+    before, now = (float(c.split()[0]) for c in row.split("|")[2:4])
+    assert 0 < now < before  # measured, and the change made it shorter
+    assert "bench_simulate.py --cold BC" in speed
+    bench = (root / "benchmarks" / "bench_simulate.py").read_text(encoding="utf-8")
+    assert '"--cold"' in bench and "compile_time_s" in bench

@@ -1,4 +1,4 @@
-"""The one decorator for compiled kernels.
+"""The one decorator for compiled kernels, the compile-time kinds, and the compile watch.
 
 ``kernel`` is ``numba.njit(cache=True)`` with numba's reference-counting runtime (NRT) off:
 kernels never allocate, they only read and write the arrays they are given, so they need no
@@ -7,12 +7,21 @@ increment and decrement; in the closed loop that was about 1000 atomic operation
 step and 80 % of the run time (measured with ``perf``; see docs/design.md).  The loop's
 buffers are allocated in Python (:func:`ftoc.loop.new_data`), so every kernel of the loop,
 :func:`ftoc.engines.native.integrate` included, runs without NRT.
+
+:class:`Kind` and :func:`static_kind` let one loop body be compiled per robot and controller
+kind, with the other kinds' branches pruned (docs/design.md, "Compile only what a run uses");
+:class:`watch_compilation` times numba's compilations (``compile_time_s`` of the metrics, the
+command line's notice on a cold cache).
 """
 
+import functools
+import inspect
 import time
 
-from numba import njit
+from numba import njit, types
 from numba.core import event as _event
+from numba.core.datamodel import models
+from numba.extending import NativeValue, overload, register_model, typeof_impl, unbox
 
 kernel = njit(cache=True, _nrt=False)
 
@@ -93,3 +102,120 @@ class watch_compilation:  # noqa: N801 - used as a context manager, like open()
 
     def __exit__(self, *exc) -> None:
         _event.unregister("numba:compile", self._watch)
+
+
+# --- kinds known to the compiler: compile only the branch a run uses ------------------------
+class Kind:
+    """A kind tag (robot, controller) whose value is part of its numba type, :class:`KindType`.
+
+    The dispatch kernels branch on an integer kind (``if kind == KIND_ARM3``); handed a
+    :class:`Kind` instead (as :class:`ftoc.loop.LoopModel` does), a kernel wrapped by
+    :func:`static_kind` is compiled for that kind alone: numba specialises on the type, and
+    the other branches are pruned before type inference, so the kernels they call (another
+    law, the URDF tree) are neither typed nor compiled.  Each kind gets its own cached
+    specialisation of the loop.  Use :func:`kind_tag` to make one.
+    """
+
+    __slots__ = ("value",)
+
+    def __init__(self, value: int):
+        self.value = int(value)
+
+    def __index__(self) -> int:
+        return self.value
+
+    __int__ = __index__
+
+    def __eq__(self, other) -> bool:
+        try:
+            return self.value == int(other)
+        except (TypeError, ValueError):
+            return NotImplemented
+
+    def __hash__(self) -> int:
+        return hash(self.value)
+
+    def __repr__(self) -> str:
+        return f"kind_tag({self.value})"
+
+    def __reduce__(self):
+        return kind_tag, (self.value,)
+
+
+@functools.cache
+def kind_tag(value: int) -> Kind:
+    """The :class:`Kind` of integer ``value`` (one object per value)."""
+    return Kind(value)
+
+
+class KindType(types.Dummy):
+    """numba type of a :class:`Kind`: no data, the value is in the type."""
+
+    def __init__(self, value: int):
+        self.value = int(value)
+        super().__init__(name=f"Kind({self.value})")
+
+
+@typeof_impl.register(Kind)
+def _typeof_kind(val, c):
+    return KindType(val.value)
+
+
+register_model(KindType)(models.OpaqueModel)
+
+
+@unbox(KindType)
+def _unbox_kind(typ, obj, c):
+    return NativeValue(c.context.get_dummy_value())
+
+
+def static_value(ty) -> int | None:
+    """The kind a numba type fixes at compile time (:class:`KindType`, a literal integer),
+    or None (an integer known only at run time)."""
+    if isinstance(ty, KindType):
+        return ty.value
+    if isinstance(ty, types.IntegerLiteral):
+        return int(ty.literal_value)
+    return None
+
+
+@functools.cache
+def _case(disp, value: int | None):
+    """A Python function with the signature of kernel ``disp`` that calls it with its first
+    argument replaced by the constant ``value`` (None: passed on).  numba inlines ``disp``
+    (a :data:`kernel_inline`) into it, sees the kind bound to a constant, and prunes every
+    ``if kind == ...`` branch that does not match before it types anything."""
+    params = list(inspect.signature(disp.py_func).parameters)
+    first = "_KIND" if value is not None else params[0]
+    src = (f"def {disp.py_func.__name__}_case({', '.join(params)}):\n"
+           f"    return _KERNEL({', '.join([first] + params[1:])})\n")
+    ns = {"__name__": __name__, "_KERNEL": disp, "_KIND": value}
+    exec(compile(src, f"<ftoc._jit.static_kind {disp.py_func.__qualname__}>", "exec"), ns)
+    return ns[f"{disp.py_func.__name__}_case"]
+
+
+def static_kind(disp):
+    """Decorator of a dispatch kernel (a :data:`kernel_inline` whose first argument is a
+    kind): compiled code calling it with a :class:`Kind` (or a literal) gets that kind's
+    branch only; an integer kind keeps the run-time branch over every kind.  Python callers
+    run the kernel itself (any kind).  The one body serves both: there is no second copy of
+    any branch.  See docs/design.md, "Compile only what a run uses"."""
+    sig = inspect.signature(disp.py_func)
+
+    @functools.wraps(disp.py_func)
+    def stub(*args):
+        return disp(int(args[0]), *args[1:])
+
+    stub.__signature__ = sig
+
+    def typer(*args):
+        if not isinstance(args[0], KindType | types.Integer):
+            return None
+        return _case(disp, static_value(args[0]))
+
+    typer.__signature__ = sig
+    # the overload is compiled once on its own for numba to type it, then always inlined: that
+    # standalone copy is never run, so LLVM need not optimise it (optnone)
+    overload(stub, inline="always", jit_options={"_nrt": False, "_dbg_optnone": True})(typer)
+    stub.kernel = disp
+    return stub

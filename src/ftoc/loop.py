@@ -22,7 +22,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ftoc._jit import kernel, kernel_inline
+from ftoc._jit import kernel, kernel_inline, kind_tag
 from ftoc.actuators import IdealActuator
 from ftoc.config import Scenario, check_digital, multiple_of_dt
 from ftoc.controllers import CONTROLLERS
@@ -40,6 +40,7 @@ from ftoc.sensors import Encoder, measure
 class LoopModel(NamedTuple):
     """The compiled form of a scenario: read-only parameter vectors and tables."""
 
+    # kinds are ftoc._jit.Kind tags: the loop is compiled per kind (docs/design.md)
     true_kind: int  # the plant's true robot: kind, integer and float parameters
     true_ip: np.ndarray
     true_fp: np.ndarray
@@ -315,11 +316,13 @@ def controller_model(controller, robot, reference, funnel, saturation, *, n: int
         disc_p = np.zeros(1)
     enc_p = (encoder if encoder is not None else Encoder(counts_per_rev=math.inf)).compile(n)
     return LoopModel(
-        true_kind=tr.kind, true_ip=tr.iparams, true_fp=tr.fparams, nom_kind=robot.kind,
+        true_kind=kind_tag(tr.kind), true_ip=tr.iparams, true_fp=tr.fparams,
+        nom_kind=kind_tag(robot.kind),
         nom_ip=robot.iparams, nom_fp=robot.fparams, plant_p=plant_p, force_t=ft, force_v=fv,
         noise=noise if noise is not None else np.zeros((1, n)), ref_kind=rk, ref_ip=rip,
         ref_fp=rfp, ref_tab=rtab, fun_kind=fk, fun_fp=ffp, fun_tab=ftab,
-        ctrl_kind=controller.kind, ctrl_p=cp, obs_p=op, has_obs=controller.has_observer,
+        ctrl_kind=kind_tag(controller.kind), ctrl_p=cp, obs_p=op,
+        has_obs=controller.has_observer,
         act_kind=int(actuator[0]), act_p=actuator[1], act_off=int(actuator[2]),
         disc_p=disc_p, euler_obs=euler_obs, enc_p=enc_p, delay_steps=int(delay_steps))
 

@@ -2,7 +2,9 @@
 
 Every controller configuration compiles to ``(kind, params)``: its ``kind`` tag and a flat
 parameter vector laid out by its module's :class:`~ftoc.layout.Layout`.  One kernel,
-:func:`control_eval`, branches on the kind, so that one compiled loop serves every law.
+:func:`control_eval`, branches on the kind, so that one compiled loop serves every law; the
+loop carries the kind as a :class:`ftoc._jit.Kind`, so that each law's loop is compiled (and
+cached) with its own branch only.
 
 Adding a controller (docs/design.md): its module (configuration + law kernel), one entry in
 :data:`CONTROLLERS` and one branch in :func:`control_eval`.
@@ -12,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ftoc._jit import kernel_inline
+from ftoc._jit import kernel_inline, static_kind
 from ftoc.controllers.bc import BC, CTRL_BC, bc_law
 from ftoc.controllers.fbcst import CTRL_FBCST, FBCST, fbcst_law, virtual_control
 from ftoc.controllers.ppc import CTRL_PPC, PPC, ppc_law
@@ -25,13 +27,16 @@ CONTROLLERS = {"bc": BC, "fbcst": FBCST, "proposed": Proposed, "ppc": PPC}
 Controller = BC | FBCST | Proposed | PPC
 
 
+@static_kind
 @kernel_inline
 def control_eval(ck, cp, t, y, qdm, xh, mem, ref, bnd, nk, nip, nfp, M0, C0, G0, v,
                  z, phi, alpha, alphad, gflag, u):  # pragma: no cover - compiled
     """Evaluate controller ``ck`` at time t: torque into u. Returns the guarded-joint count.
 
     Leaves M0(y), C0(y, v), G0(y) of the nominal model in their buffers (the observer reuses
-    them), with v the velocity the law uses (measured, or the NESO's x2^).
+    them), with v the velocity the law uses (measured, or the NESO's x2^).  Given a
+    :class:`ftoc._jit.Kind` (``LoopModel.ctrl_kind``), compiled code gets the branch of that
+    controller only (:func:`ftoc._jit.static_kind`).
     """
     n = y.shape[0]
     if ck == CTRL_PPC:  # model-free: no nominal dynamics

@@ -2,14 +2,17 @@
 
 Each robot model (see :mod:`ftoc.robots.base`, which imports this module) compiles to
 ``(kind, iparams, fparams)``; these kernels branch on ``kind`` so that one compiled loop
-serves every robot.
+serves every robot.  :func:`robot_dynamics` and :func:`robot_all` take the kind as an integer
+(all branches) or as a :class:`ftoc._jit.Kind` (``LoopModel.true_kind``/``nom_kind``): compiled
+code then gets that robot's branch only, so a run of the closed-form arm does not compile the
+URDF tree kernels (:func:`ftoc._jit.static_kind`).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ftoc._jit import kernel, kernel_inline
+from ftoc._jit import kernel, kernel_inline, static_kind
 from ftoc.robots.elbow import arm3_all, arm3_dynamics, arm3_end_effector
 from ftoc.robots.tree import tree_all, tree_dynamics, tree_end_effector
 
@@ -19,6 +22,7 @@ KIND_TREE = 1  # kinematic tree parsed from a URDF (ftoc.robots.urdf, kernels in
 # --- dispatch kernels: the only entry points the compiled loop uses ------------------------
 
 
+@static_kind
 @kernel_inline
 def robot_dynamics(kind, ip, fp, q, qd, M, C, G):  # pragma: no cover - compiled
     """Write M(q), C(q, qd) (Christoffel form) and G(q) of robot ``kind`` into M, C, G."""
@@ -41,6 +45,7 @@ def robot_end_effector(kind, ip, fp, q, p, J):  # pragma: no cover - compiled
         raise ValueError("unknown robot kind")
 
 
+@static_kind
 @kernel_inline
 def robot_all(kind, ip, fp, q, qd, M, C, G, p, J):  # pragma: no cover - compiled
     """Both :func:`robot_dynamics` and :func:`robot_end_effector`, sharing work."""

@@ -1,0 +1,122 @@
+"""Kinds the compiler knows (ftoc._jit.Kind, static_kind): a loop compiled for one controller
+and robot compiles their kernels only, and gives the same numbers as the run-time branch."""
+
+from __future__ import annotations
+
+import os
+import pickle
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+from numba import njit
+
+from ftoc._jit import Kind, kind_tag
+from ftoc.controllers.dispatch import control_eval
+from ftoc.paper import paper_scenario
+from ftoc.robots.model import KIND_ARM3, robot_dynamics
+
+SRC = Path(__file__).resolve().parents[1] / "src"
+
+
+def test_kind_tags_are_interned_ints_that_pickle():
+    k = kind_tag(3)
+    assert k is kind_tag(3) and k == 3 and int(k) == 3 and hash(k) == hash(3)
+    assert k != 2 and isinstance(k, Kind)
+    assert pickle.loads(pickle.dumps(k)) is k
+    assert [10, 11, 12, 13][k] == 13  # usable as an index
+
+
+@njit(cache=True)
+def _dyn(kind, ip, fp, q, qd, M, C, G):  # pragma: no cover - compiled
+    robot_dynamics(kind, ip, fp, q, qd, M, C, G)
+
+
+@njit(cache=True)
+def _ctrl(ck, cp, t, y, qdm, xh, mem, ref, bnd, nk, nip, nfp, M0, C0, G0, v, z, phi,
+          alpha, alphad, gflag, u):  # pragma: no cover - compiled
+    return control_eval(ck, cp, t, y, qdm, xh, mem, ref, bnd, nk, nip, nfp, M0, C0, G0, v, z,
+                        phi, alpha, alphad, gflag, u)
+
+
+def test_robot_dynamics_static_and_runtime_kind_agree_bit_for_bit():
+    arm = paper_scenario("BC").robot
+    rng = np.random.default_rng(7)
+    for _ in range(5):
+        q, qd = rng.normal(size=3), rng.normal(size=3)
+        out = []
+        for kind in (kind_tag(arm.kind), int(arm.kind)):
+            M, C, G = np.empty((3, 3)), np.empty((3, 3)), np.empty(3)
+            _dyn(kind, arm.iparams, arm.fparams, q, qd, M, C, G)
+            out.append((M, C, G))
+        for a, b in zip(*out, strict=True):
+            assert np.array_equal(a, b)
+        M_ref = arm.mass(q)  # the Python path (integer kind, the kernel itself)
+        assert np.array_equal(M_ref, out[0][0])
+
+
+@pytest.mark.parametrize("name", ["BC", "FBCST", "Proposed", "PPC"])
+def test_control_eval_static_and_runtime_kind_agree_bit_for_bit(name):
+    from ftoc.loop import new_data, prepare
+    from ftoc.paper import reproduction_scenario
+
+    sc = reproduction_scenario(name) if name == "PPC" else paper_scenario(name)
+    pr = prepare(sc)
+    m = pr.model
+    n = pr.n
+    rng = np.random.default_rng(11)
+    t = 0.37
+    ref = np.ascontiguousarray(sc.reference.evaluate(t)[0])  # xd and its derivatives
+    bnd = np.ascontiguousarray(sc.funnel.bounds(t, n)[0])  # the bounds, derivatives
+    y = ref[0] + 0.2 * (bnd[3] - bnd[0]) * rng.uniform(-0.5, 0.5, size=n)
+    qdm = rng.normal(size=n) * 0.1
+    xh = np.concatenate([y, qdm, np.zeros(n)])
+    outs = []
+    for ck, nk in ((m.ctrl_kind, m.nom_kind), (int(m.ctrl_kind), int(m.nom_kind))):
+        d = new_data(n, pr.x0.shape[0], pr.x0)
+        u = np.zeros(n)
+        g = _ctrl(ck, m.ctrl_p, t, y, qdm, xh, d.mem, ref, bnd, nk, m.nom_ip, m.nom_fp,
+                  d.M0, d.C0, d.G0, d.v, d.z, d.phi, d.alpha, d.alphad, d.gflag, u)
+        M0 = d.M0.copy() if name != "PPC" else np.zeros(1)  # PPC is model-free: no M0
+        outs.append((g, u.copy(), d.z.copy(), d.alpha.copy(), M0))
+    assert isinstance(m.ctrl_kind, Kind) and m.nom_kind == KIND_ARM3
+    (g0, *a), (g1, *b) = outs
+    assert g0 == g1
+    for x, yy in zip(a, b, strict=True):
+        assert np.array_equal(x, yy, equal_nan=True)
+    assert np.all(np.isfinite(a[0]))
+
+
+def test_a_static_kind_compiles_its_branch_only(tmp_path):
+    """In a fresh interpreter with an empty cache: the arm's kind compiles the arm's kernels
+    and not the URDF tree's; BC's compiles BC's law and no other; an integer kind compiles
+    every branch."""
+    code = textwrap.dedent("""
+        import numpy as np
+        from numba import njit
+        from ftoc._jit import kind_tag
+        from ftoc.robots.model import KIND_ARM3, robot_dynamics
+        from ftoc.robots import elbow, tree
+
+        @njit
+        def dyn(kind, ip, fp, q, qd, M, C, G):
+            robot_dynamics(kind, ip, fp, q, qd, M, C, G)
+
+        a = (np.zeros(1, dtype=np.int64), np.ones(40), np.zeros(3), np.zeros(3),
+             np.empty((3, 3)), np.empty((3, 3)), np.empty(3))
+        try:
+            dyn(kind_tag(KIND_ARM3), *a)
+        except Exception:
+            pass  # the numbers do not matter, the compilation does
+        print(len(elbow.arm3_dynamics.signatures), len(tree.tree_dynamics.signatures))
+        dyn(KIND_ARM3, *a)
+        print(len(elbow.arm3_dynamics.signatures), len(tree.tree_dynamics.signatures))
+    """)
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path), PYTHONPATH=str(SRC))
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                         text=True, check=True).stdout.split("\n")
+    assert out[0] == "1 0", out  # static: the arm only
+    assert out[1] == "1 1", out  # integer kind: both branches
