@@ -22,7 +22,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ftoc._jit import kernel, kernel_inline, kind_tag
+from ftoc._jit import Kind, kernel, kernel_inline, kind_tag
 from ftoc.actuators import IdealActuator
 from ftoc.config import Scenario, check_digital, multiple_of_dt
 from ftoc.controllers import CONTROLLERS
@@ -41,10 +41,10 @@ class LoopModel(NamedTuple):
     """The compiled form of a scenario: read-only parameter vectors and tables."""
 
     # kinds are ftoc._jit.Kind tags: the loop is compiled per kind (docs/design.md)
-    true_kind: int  # the plant's true robot: kind, integer and float parameters
+    true_kind: Kind  # the plant's true robot: kind, integer and float parameters
     true_ip: np.ndarray
     true_fp: np.ndarray
-    nom_kind: int  # the controller's nominal robot
+    nom_kind: Kind  # the controller's nominal robot
     nom_ip: np.ndarray
     nom_fp: np.ndarray
     plant_p: np.ndarray  # ftoc.plant.PLANT_PARAMS
@@ -58,7 +58,7 @@ class LoopModel(NamedTuple):
     fun_kind: int  # bounds: kind, parameters, half-step table
     fun_fp: np.ndarray
     fun_tab: np.ndarray
-    ctrl_kind: int  # controller: kind and parameters (its module's layout)
+    ctrl_kind: Kind  # controller: kind and parameters (its module's layout)
     ctrl_p: np.ndarray
     obs_p: np.ndarray  # observer parameters (ftoc.observers.NESO_PARAMS)
     has_obs: bool
