@@ -23,6 +23,9 @@ SHORT = {"duration = 30.0": "duration = 0.05", "rms_window = [0.1, \"end\"]":
 def run(capsys, *argv):
     code = main([str(a) for a in argv])
     out, err = capsys.readouterr()
+    # a cold numba cache adds the first run's notice (tests/test_cli_compile.py): not a message
+    err = "".join(line for line in err.splitlines(keepends=True)
+                  if not line.startswith("compiling the simulation kernels"))
     return code, out, err
 
 
