@@ -120,3 +120,13 @@ def test_a_static_kind_compiles_its_branch_only(tmp_path):
                          text=True, check=True).stdout.split("\n")
     assert out[0] == "1 0", out  # static: the arm only
     assert out[1] == "1 1", out  # integer kind: both branches
+
+
+@njit
+def _compare(k):  # pragma: no cover - compiled
+    return k == 2, k != 2, 2 == k, k == 3
+
+
+def test_a_kind_compares_with_integers_in_compiled_code():
+    assert _compare(kind_tag(2)) == (True, False, True, False)
+    assert _compare(2) == (True, False, True, False)  # the integer path agrees

@@ -16,6 +16,7 @@ command line's notice on a cold cache).
 
 import functools
 import inspect
+import operator
 import time
 
 from numba import njit, types
@@ -167,6 +168,29 @@ register_model(KindType)(models.OpaqueModel)
 @unbox(KindType)
 def _unbox_kind(typ, obj, c):
     return NativeValue(c.context.get_dummy_value())
+
+
+def _kind_compare(op):
+    """``kind == k`` / ``kind != k`` in compiled code, a :class:`Kind` against an integer (or
+    another Kind): the Kind's value is a constant, so the comparison folds."""
+
+    def typer(a, b):
+        if isinstance(a, KindType) and isinstance(b, KindType):
+            res = op(a.value, b.value)
+            return lambda a, b: res
+        if isinstance(a, KindType) and isinstance(b, types.Integer):
+            va = a.value
+            return lambda a, b: op(va, b)
+        if isinstance(b, KindType) and isinstance(a, types.Integer):
+            vb = b.value
+            return lambda a, b: op(a, vb)
+        return None
+
+    overload(op)(typer)
+
+
+_kind_compare(operator.eq)
+_kind_compare(operator.ne)
 
 
 def static_value(ty) -> int | None:
