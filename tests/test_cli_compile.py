@@ -150,9 +150,13 @@ def test_readme_gives_the_cold_start_benchmark():
     text = (root / "README.md").read_text(encoding="utf-8")
     speed = text[text.index("## Speed"):]
     table = speed[speed.index("| cold start, CPU time |"):]
-    row = next(line for line in table.splitlines() if line.startswith("| BC, 3-DOF arm |"))
-    before, now = (float(c.split()[0]) for c in row.split("|")[2:4])
-    assert 0 < now < before  # measured, and the change made it shorter
+    lines = table.splitlines()
+    rows = lines[2:lines.index("")]  # the table ends at the first blank line
+    assert any(r.startswith("| BC") for r in rows) and any(r.startswith("| Proposed")
+                                                           for r in rows)
+    for row in rows:
+        before, now = (float(c.split()[0].split("-")[-1]) for c in row.split("|")[2:4])
+        assert 0 < now < before, row  # measured, and the change made it shorter
     assert "bench_simulate.py --cold BC" in speed
     bench = (root / "benchmarks" / "bench_simulate.py").read_text(encoding="utf-8")
     assert '"--cold"' in bench and "compile_time_s" in bench

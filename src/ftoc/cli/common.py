@@ -200,10 +200,10 @@ def _verdict_line(metrics: dict) -> str:
 
 
 # --- the first run: a notice while numba compiles ----------------------------------------
-#: what a cold start of one run costs on the reference 2-core machine (s), the figure of
-#: ``benchmarks/bench_simulate.py`` ("cold": BC 22.5 s, Proposed 26.3 s of CPU time) rounded;
-#: the notice quotes it
-COLD_START_S = 25
+#: what a cold start of one run costs on the reference 2-core machine (s): the figure of
+#: ``benchmarks/bench_simulate.py --cold`` (BC 48 s, Proposed 54 s of CPU time on
+#: 2026-12-15, README "Speed") rounded; the notice quotes it
+COLD_START_S = 50
 
 
 class CompileNotice:
