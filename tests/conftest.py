@@ -1,6 +1,13 @@
 """Shared fixtures of the foundation tests (robot model, plant, simulator)."""
 
 import dataclasses
+import os
+
+# One compiled loop for every robot and controller kind (ftoc.loop.static_kinds): the suite
+# runs every kind, and one generic specialisation compiles in a fraction of the time of one
+# per kind on CI's cold cache.  tests/test_kinds.py runs the tagged path against it.
+# Inherited by the subprocesses and the Dask workers the tests start.
+os.environ.setdefault("FTOC_STATIC_KINDS", "0")
 
 import pytest
 

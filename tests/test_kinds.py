@@ -59,9 +59,11 @@ def test_robot_dynamics_static_and_runtime_kind_agree_bit_for_bit():
 
 
 @pytest.mark.parametrize("name", ["BC", "FBCST", "Proposed", "PPC"])
-def test_control_eval_static_and_runtime_kind_agree_bit_for_bit(name):
+def test_control_eval_static_and_runtime_kind_agree_bit_for_bit(name, monkeypatch):
     from ftoc.loop import new_data, prepare
     from ftoc.paper import reproduction_scenario
+
+    monkeypatch.setenv("FTOC_STATIC_KINDS", "1")  # the suite runs with integer kinds
 
     sc = reproduction_scenario(name) if name == "PPC" else paper_scenario(name)
     pr = prepare(sc)
@@ -130,3 +132,27 @@ def _compare(k):  # pragma: no cover - compiled
 def test_a_kind_compares_with_integers_in_compiled_code():
     assert _compare(kind_tag(2)) == (True, False, True, False)
     assert _compare(2) == (True, False, True, False)  # the integer path agrees
+
+
+def test_a_whole_run_with_static_kinds_is_the_run_with_integer_kinds(monkeypatch):
+    """The switch of ftoc.loop.static_kinds (the suite runs with integer kinds, the default is
+    tags): the same closed loop, every logged signal and statistic to the bit."""
+    from ftoc import SimConfig, simulate
+    from ftoc.loop import prepare, static_kinds
+
+    sc = paper_scenario("BC", sim=SimConfig(duration=0.2, rms_window=(0.0, None)))
+    runs = {}
+    for flag in ("1", "0"):
+        monkeypatch.setenv("FTOC_STATIC_KINDS", flag)
+        assert static_kinds() is (flag == "1")
+        m = prepare(sc).model
+        assert isinstance(m.ctrl_kind, Kind) is (flag == "1")
+        runs[flag] = simulate(sc)
+    a, b = runs["1"], runs["0"]
+    assert a.signals.keys() == b.signals.keys()
+    for k in a.signals:
+        assert np.array_equal(a.signals[k], b.signals[k], equal_nan=True), k
+    assert a.metrics["rms"] == b.metrics["rms"]
+    monkeypatch.setenv("FTOC_STATIC_KINDS", "yes")
+    with pytest.raises(ValueError, match="FTOC_STATIC_KINDS must be 0 or 1"):
+        static_kinds()

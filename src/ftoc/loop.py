@@ -17,6 +17,7 @@ all run these same kernels.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -271,6 +272,23 @@ def measure_and_sample(t, q, qd, xh, Ts, m, d, ucmd, usat):  # pragma: no cover
     return sample_and_observe(t, 0, d.ys, qd, xh, Ts, m, d, ucmd, usat)
 
 
+def static_kinds() -> bool:
+    """Whether :func:`controller_model` gives the robot and controller kinds as compile-time
+    tags (:class:`ftoc._jit.Kind`), so that a run compiles only its own kinds' branches.
+
+    Set by the environment variable ``FTOC_STATIC_KINDS``: ``1`` (the default) compiles one
+    specialisation of the loop per kind combination, the fastest first run; ``0`` gives
+    integer kinds, one specialisation with every kind's branch, which is faster when a
+    process runs many kinds (the test suite sets it; docs/design.md, "Compile only what a run
+    uses").  Both run the same code body, bit for bit (tests/test_kinds.py).
+    """
+    value = os.environ.get("FTOC_STATIC_KINDS", "1")
+    if value not in ("0", "1"):
+        raise ValueError(f"the environment variable FTOC_STATIC_KINDS must be 0 or 1, got "
+                         f"{value!r}")
+    return value == "1"
+
+
 def controller_model(controller, robot, reference, funnel, saturation, *, n: int,
                      true_robot=None, plant_p=None, force=None, noise=None, grid=None,
                      actuator=None, sample_period: float | None = None,
@@ -315,13 +333,14 @@ def controller_model(controller, robot, reference, funnel, saturation, *, n: int
     else:
         disc_p = np.zeros(1)
     enc_p = (encoder if encoder is not None else Encoder(counts_per_rev=math.inf)).compile(n)
+    tag = kind_tag if static_kinds() else int
     return LoopModel(
-        true_kind=kind_tag(tr.kind), true_ip=tr.iparams, true_fp=tr.fparams,
-        nom_kind=kind_tag(robot.kind),
+        true_kind=tag(tr.kind), true_ip=tr.iparams, true_fp=tr.fparams,
+        nom_kind=tag(robot.kind),
         nom_ip=robot.iparams, nom_fp=robot.fparams, plant_p=plant_p, force_t=ft, force_v=fv,
         noise=noise if noise is not None else np.zeros((1, n)), ref_kind=rk, ref_ip=rip,
         ref_fp=rfp, ref_tab=rtab, fun_kind=fk, fun_fp=ffp, fun_tab=ftab,
-        ctrl_kind=kind_tag(controller.kind), ctrl_p=cp, obs_p=op,
+        ctrl_kind=tag(controller.kind), ctrl_p=cp, obs_p=op,
         has_obs=controller.has_observer,
         act_kind=int(actuator[0]), act_p=actuator[1], act_off=int(actuator[2]),
         disc_p=disc_p, euler_obs=euler_obs, enc_p=enc_p, delay_steps=int(delay_steps))
