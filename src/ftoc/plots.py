@@ -168,11 +168,12 @@ def add_zoom(ax, t, lines, t0: float, ylim: tuple[float, float], *, scale: float
 
 
 def save(fig, path: str | Path, *, svg: bool = False, formats: Sequence[str] | None = None,
-         close: bool = True) -> list[Path]:
+         close: bool = True, tight: bool = False) -> list[Path]:
     """Write ``fig`` as ``path`` with the suffixes .png (at :data:`DPI`) and .pdf (+ .svg).
 
-    ``path``'s own suffix, if any, is replaced; files are written atomically.  Returns the
-    paths written.
+    ``path``'s own suffix, if any, is replaced; files are written atomically.  ``tight``
+    crops to the drawn artists (``bbox_inches="tight"``: a legend placed outside the axes
+    stays in the file).  Returns the paths written.
     """
     from ftoc._files import atomic_write
 
@@ -183,7 +184,7 @@ def save(fig, path: str | Path, *, svg: bool = False, formats: Sequence[str] | N
     out = []
     for i, fmt in enumerate(fmts):
         buf = io.BytesIO()
-        fig.savefig(buf, format=fmt, dpi=DPI)
+        fig.savefig(buf, format=fmt, dpi=DPI, bbox_inches="tight" if tight else None)
         if i == 0 and len(fmts) > 1:  # the layout is done: the other formats reuse it
             fig.set_layout_engine("none")
         p = base.with_name(base.name + "." + fmt)

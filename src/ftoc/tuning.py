@@ -61,6 +61,7 @@ import numpy as np
 
 from ftoc._files import atomic_write, json_safe
 from ftoc._optional import require
+from ftoc.plots import save
 from ftoc.studies.points import Point, apply_params, base_doc, cells, get_key, n_points
 from ftoc.studies.spec import PER_JOINT_METRICS, StudyError, StudySpec
 from ftoc.studies.study import load_study, study_from_dict
@@ -1086,13 +1087,7 @@ def plot_history(spec: TuneSpec, result: TuneResult) -> list[Path]:
     ax2.set_ylabel("worst max |e|/bound")
     ax2.set_xlabel("trial")
     fig.tight_layout()
-    files = []
-    for ext in ("png", "pdf"):
-        p = result.out_dir / f"history.{ext}"
-        fig.savefig(p, dpi=130)
-        files.append(p)
-    plt.close(fig)
-    return files
+    return save(fig, result.out_dir / "history")
 
 
 def plot_pareto(spec: TuneSpec, result: TuneResult) -> list[Path]:
@@ -1119,13 +1114,7 @@ def plot_pareto(spec: TuneSpec, result: TuneResult) -> list[Path]:
     ax.set_title(f"tuning {spec.name}: accuracy against effort", fontsize=10)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    files = []
-    for ext in ("png", "pdf"):
-        p = result.out_dir / f"pareto.{ext}"
-        fig.savefig(p, dpi=130)
-        files.append(p)
-    plt.close(fig)
-    return files
+    return save(fig, result.out_dir / "pareto")
 
 
 def _design_rows(spec: TuneSpec, name: str, ev: Mapping) -> str:

@@ -69,7 +69,7 @@ def cmd_tune(args) -> int:
 
 def register(sub) -> None:
     """Add the ``tune`` command to the subparsers ``sub``."""
-    from ftoc.studies.cli import _workers
+    from ftoc.studies.cli import cluster_options
 
     t = sub.add_parser(
         "tune", help="robust controller design over an uncertainty set (docs/design-tuning.md)",
@@ -79,14 +79,6 @@ def register(sub) -> None:
         "run in parallel on Dask.  Writes DIR/best.toml, DIR/report.md, history/pareto "
         "plots; DIR/optuna.db and DIR/study.sqlite keep every candidate and run.")
     t.add_argument("tuning", metavar="TUNE.toml", help="tuning file (docs/design-tuning.md)")
-    t.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    g = t.add_mutually_exclusive_group()
-    g.add_argument("--workers", type=_workers, metavar="N",
-                   help="workers of the local Dask cluster (default: the number of cores)")
-    g.add_argument("--scheduler", metavar="ADDR",
-                   help="address of a running Dask scheduler (tcp://HOST:PORT) instead")
-    t.add_argument("--resume", action="store_true",
-                   help="continue the tuning in DIR (stored runs and trials are reused)")
-    t.add_argument("--quiet", action="store_true",
-                   help="plain progress lines even on a terminal")
+    cluster_options(t, out_help="output folder",
+                    resume_help="continue the tuning in DIR (stored runs and trials are reused)")
     t.set_defaults(func=cmd_tune)

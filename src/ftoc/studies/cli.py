@@ -153,15 +153,19 @@ def _workers(text: str) -> int:
     return n
 
 
-def _cluster_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", required=True, metavar="DIR", help="output folder (study.sqlite)")
+def cluster_options(p: argparse.ArgumentParser, *,
+                    out_help: str = "output folder (study.sqlite)",
+                    resume_help: str = "continue the study in DIR: finished points are skipped"
+                    ) -> None:
+    """``--out``, ``--workers`` | ``--scheduler``, ``--resume``, ``--quiet``: the options of
+    every command that runs points on a Dask cluster (``study run``, ``sweep``, ``tune``)."""
+    p.add_argument("--out", required=True, metavar="DIR", help=out_help)
     g = p.add_mutually_exclusive_group()
     g.add_argument("--workers", type=_workers, metavar="N",
                    help="workers of the local Dask cluster (default: the number of cores)")
     g.add_argument("--scheduler", metavar="ADDR",
                    help="address of a running Dask scheduler (tcp://HOST:PORT) instead")
-    p.add_argument("--resume", action="store_true",
-                   help="continue the study in DIR: finished points are skipped")
+    p.add_argument("--resume", action="store_true", help=resume_help)
     p.add_argument("--quiet", action="store_true",
                    help="plain progress lines even on a terminal")
 
@@ -190,7 +194,7 @@ def register(subparsers) -> None:
     r.add_argument("study", metavar="STUDY", help="a study file (docs/studies.md) or the name "
                    f"of a shipped study: {', '.join(shipped_studies())} (`ftoc scenarios` "
                    "lists them)")
-    _cluster_options(r)
+    cluster_options(r)
     r.set_defaults(func=cmd_run)
 
     s = sub.add_parser("show", help="print a study's report",
@@ -223,6 +227,6 @@ def register(subparsers) -> None:
     w.add_argument("--set", action="append", required=True, type=_parse_set,
                    metavar="KEY=[V1,...]", help="a key and its values as a JSON list; repeat "
                    "for a grid")
-    _cluster_options(w)
+    cluster_options(w)
     w.set_defaults(func=cmd_sweep)
     _add_version(r, s, e, pl)  # the CLI adds it to `study` and `sweep` themselves

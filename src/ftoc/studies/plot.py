@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ftoc.plots import save
 from ftoc.studies.report import open_store, summarise
 
 __all__ = ["plot_study"]
@@ -68,11 +69,7 @@ def plot_study(out_dir: str | Path, dest: str | Path | None = None) -> list[Path
     ax.set_title(f"study {spec.name}: ECDF of the worst error ratio")
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0)
     ax.grid(alpha=0.3, which="both")
-    for ext in ("png", "pdf"):
-        p = d / f"ecdf.{ext}"
-        fig.savefig(p, dpi=200, bbox_inches="tight")
-        written.append(p)
-    plt.close(fig)
+    written += save(fig, d / "ecdf", tight=True)
     keys = [k for k, dist in spec.random.items() if type(dist).__name__ != "Seed"]
     if keys:
         fig, axes = plt.subplots(1, len(keys), figsize=(4.2 * len(keys), 3.8), squeeze=False)
@@ -96,9 +93,5 @@ def plot_study(out_dir: str | Path, dest: str | Path | None = None) -> list[Path
         fig.tight_layout(rect=(0, 0.12, 1, 1))
         fig.legend(handles, labels, loc="lower center", ncol=min(3, max(1, len(labels))),
                    fontsize=7, frameon=False)
-        for ext in ("png", "pdf"):
-            p = d / f"scatter.{ext}"
-            fig.savefig(p, dpi=200, bbox_inches="tight")
-            written.append(p)
-        plt.close(fig)
+        written += save(fig, d / "scatter", tight=True)
     return written
