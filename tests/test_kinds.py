@@ -15,6 +15,7 @@ import pytest
 from numba import njit
 
 from ftoc._jit import Kind, kind_tag
+from ftoc.actuators import HydraulicActuator, IdealActuator, LagActuator, actuator_derivative
 from ftoc.controllers.dispatch import control_eval
 from ftoc.paper import paper_scenario
 from ftoc.robots.model import KIND_ARM3, robot_dynamics
@@ -92,6 +93,40 @@ def test_control_eval_static_and_runtime_kind_agree_bit_for_bit(name, monkeypatc
     assert np.all(np.isfinite(a[0]))
 
 
+@njit(cache=True)
+def _act(kind, ap, xa, v, q, qd, dxa, tau):  # pragma: no cover - compiled
+    actuator_derivative(kind, ap, xa, v, q, qd, dxa, tau)
+
+
+@pytest.mark.parametrize("actuator", [IdealActuator(), LagActuator(), HydraulicActuator()],
+                         ids=["ideal", "lag", "hydraulic"])
+def test_actuator_static_and_runtime_kind_agree_bit_for_bit(actuator):
+    n = 3
+    ap = actuator.compile(n)
+    rng = np.random.default_rng(5)
+    xa = actuator.initial_state(n) + rng.normal(size=actuator.state_size(n)) * 1e-3
+    v, q, qd = rng.normal(size=n) * 3.0, rng.normal(size=n), rng.normal(size=n)
+    out = []
+    for kind in (kind_tag(actuator.kind), int(actuator.kind)):
+        dxa, tau = np.zeros_like(xa), np.empty(n)
+        _act(kind, ap, xa, v, q, qd, dxa, tau)
+        out.append((dxa, tau))
+    assert np.array_equal(out[0][0], out[1][0]) and np.array_equal(out[0][1], out[1][1])
+    assert np.all(np.isfinite(out[0][1]))
+
+
+def test_the_compile_hooks_are_installed():
+    """ftoc._jit's two numba hooks (type-only static_kind cases, one copy per inlining): on
+    another numba they would be skipped silently and the cold start would grow again."""
+    from numba.core.dispatcher import Dispatcher
+    from numba.core.inline_closurecall import InlineWorker
+
+    import ftoc._jit  # noqa: F401 - installs them
+
+    assert getattr(Dispatcher.get_call_template, "_ftoc", False)
+    assert getattr(InlineWorker.inline_ir, "_ftoc", False)
+
+
 def test_a_static_kind_compiles_its_branch_only(tmp_path):
     """In a fresh interpreter with an empty cache: the arm's kind compiles the arm's kernels
     and not the URDF tree's; BC's compiles BC's law and no other; an integer kind compiles
@@ -116,12 +151,25 @@ def test_a_static_kind_compiles_its_branch_only(tmp_path):
         print(len(elbow.arm3_dynamics.signatures), len(tree.tree_dynamics.signatures))
         dyn(KIND_ARM3, *a)
         print(len(elbow.arm3_dynamics.signatures), len(tree.tree_dynamics.signatures))
+
+        # the actuator: the ideal one's tag does not compile the hydraulic model's helpers
+        from ftoc import actuators as act
+        @njit
+        def drive(kind, ap, xa, v, q, qd, dxa, tau):
+            act.actuator_derivative(kind, ap, xa, v, q, qd, dxa, tau)
+        b = (act.IdealActuator().compile(3), np.zeros(0), np.ones(3), np.zeros(3),
+             np.zeros(3), np.zeros(0), np.empty(3))
+        drive(kind_tag(act.ACT_IDEAL), *b)
+        print(len(act._ssqrt.signatures))
+        drive(act.ACT_IDEAL, *b)
+        print(len(act._ssqrt.signatures))
     """)
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path), PYTHONPATH=str(SRC))
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
                          text=True, check=True).stdout.split("\n")
     assert out[0] == "1 0", out  # static: the arm only
     assert out[1] == "1 1", out  # integer kind: both branches
+    assert out[2:4] == ["0", "1"], out  # the ideal actuator's tag, then an integer kind
 
 
 @njit
@@ -134,13 +182,27 @@ def test_a_kind_compares_with_integers_in_compiled_code():
     assert _compare(2) == (True, False, True, False)  # the integer path agrees
 
 
-def test_a_whole_run_with_static_kinds_is_the_run_with_integer_kinds(monkeypatch):
+@pytest.mark.parametrize("case", ["continuous", "sampled-lag"])
+def test_a_whole_run_with_static_kinds_is_the_run_with_integer_kinds(case, monkeypatch):
     """The switch of ftoc.loop.static_kinds (the suite runs with integer kinds, the default is
-    tags): the same closed loop, every logged signal and statistic to the bit."""
-    from ftoc import SimConfig, simulate
-    from ftoc.loop import prepare, static_kinds
+    tags): the same closed loop, every logged signal and statistic to the bit; continuous
+    timing with the ideal actuator, and sampled timing (1 ms) with a lag actuator, whose
+    tags (``LoopModel.timing``, ``act_kind``) prune the other timing's and actuators'
+    kernels."""
+    from dataclasses import replace
 
-    sc = paper_scenario("BC", sim=SimConfig(duration=0.2, rms_window=(0.0, None)))
+    from ftoc import SimConfig, simulate
+    from ftoc.loop import TIMING_SAMPLED, prepare, static_kinds
+
+    if case == "continuous":
+        sc = paper_scenario("BC", sim=SimConfig(duration=0.2, rms_window=(0.0, None)))
+    else:
+        sc = paper_scenario("BC", sim=SimConfig(duration=0.2, rms_window=(0.0, None),
+                                                timing="sampled", sample_period=1e-3))
+        lag = LagActuator(torque_per_volt=100.0, volt_limit=10.0, time_constant=0.005,
+                          deadband=0.0, gain_pos=1.1, gain_neg=0.9)
+        sc = sc.with_(plant=replace(sc.plant, actuator=lag))
+        assert prepare(sc).model.timing == TIMING_SAMPLED
     runs = {}
     for flag in ("1", "0"):
         monkeypatch.setenv("FTOC_STATIC_KINDS", flag)
@@ -153,6 +215,7 @@ def test_a_whole_run_with_static_kinds_is_the_run_with_integer_kinds(monkeypatch
     for k in a.signals:
         assert np.array_equal(a.signals[k], b.signals[k], equal_nan=True), k
     assert a.metrics["rms"] == b.metrics["rms"]
+    assert a.metrics["status"] == "ok"
     monkeypatch.setenv("FTOC_STATIC_KINDS", "yes")
     with pytest.raises(ValueError, match="FTOC_STATIC_KINDS must be 0 or 1"):
         static_kinds()

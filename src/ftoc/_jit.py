@@ -215,7 +215,95 @@ def _case(disp, value: int | None):
            f"    return _KERNEL({', '.join([first] + params[1:])})\n")
     ns = {"__name__": __name__, "_KERNEL": disp, "_KIND": value}
     exec(compile(src, f"<ftoc._jit.static_kind {disp.py_func.__qualname__}>", "exec"), ns)
-    return ns[f"{disp.py_func.__name__}_case"]
+    case = ns[f"{disp.py_func.__name__}_case"]
+    case._ftoc_inline_only = True  # typed, never compiled on its own (_type_only_templates)
+    return case
+
+
+def _type_only_templates() -> None:
+    """Let numba type the :func:`static_kind` cases without compiling them on their own.
+
+    To type a call of an ``inline="always"`` overload, numba asks the implementation's
+    dispatcher for its call template (``Dispatcher.get_call_template``), which compiles the
+    implementation, lowering and code generation included (for a ``literally`` inside it,
+    numba's comment says), and then types the implementation's IR again for the inlining.
+    For the cases of :func:`static_kind`, that standalone compilation is never run and,
+    nested (the stage's controller contains the law, which contains the robot), it was
+    about a fifth of a cold start (docs/design.md).  The dispatchers of the generated cases
+    (marked ``_ftoc_inline_only``) are told not to compile: their template then carries no
+    signature, which the always-inline path does not use (it types the IR itself).  A
+    private numba hook, checked by tests/test_kinds.py; without it (another numba), the
+    cases are compiled as before, only slower.
+    """
+    from numba.core.dispatcher import Dispatcher
+
+    original = Dispatcher.get_call_template
+    if getattr(original, "_ftoc", False):
+        return
+
+    def get_call_template(self, args, kws):
+        if self._can_compile and getattr(self.py_func, "_ftoc_inline_only", False):
+            self._can_compile = False  # never called: inlined at every call site
+        return original(self, args, kws)
+
+    get_call_template._ftoc = True
+    Dispatcher.get_call_template = get_call_template
+
+
+def _share_inline_copies() -> None:
+    """Let numba copy a callee's IR once per inlining, not once per block.
+
+    numba's ``InlineWorker.inline_ir`` copies the callee's IR block by block, each with
+    ``copy.deepcopy`` and a fresh memo, so that every block drags along its own deep copy
+    of the function's whole scope (every variable): quadratic in the callee's size, and
+    the largest single cost of a cold start (a third of the compile in ``cProfile``, for
+    the stage of the loop with the law, the robot and the plant inlined in it;
+    docs/design.md).  During one ``inline_ir`` call, the blocks of one IR (one scope) share
+    one memo here, as the blocks of the IR they are copied from share their variables and
+    scope; the next call starts afresh.  The copies are equal to numba's own (the blocks'
+    scopes were equal copies of one scope, and numba asserts there is one); numba's
+    behaviour is otherwise unchanged, and tests/test_kinds.py runs the loop bit for bit
+    against the integer kinds.  Skipped for a numba whose module differs.
+    """
+    import copy
+
+    from numba.core import inline_closurecall as icc
+    from numba.core import ir
+
+    original = getattr(icc.InlineWorker, "inline_ir", None)
+    if original is None or getattr(original, "_ftoc", False) or \
+            getattr(icc, "copy", None) is not copy:
+        return
+
+    class _BlockCopies:
+        """The ``copy`` module as ``inline_closurecall`` sees it during one ``inline_ir``."""
+
+        def __init__(self):
+            self._memos: dict[int, dict] = {}
+
+        def deepcopy(self, x, memo=None):
+            if memo is None and isinstance(x, ir.Block):
+                memo = self._memos.setdefault(id(x.scope), {})
+            return copy.deepcopy(x, memo)
+
+        def __getattr__(self, name):
+            return getattr(copy, name)
+
+    @functools.wraps(original)
+    def inline_ir(self, *args, **kwargs):
+        saved = icc.copy
+        icc.copy = _BlockCopies()
+        try:
+            return original(self, *args, **kwargs)
+        finally:
+            icc.copy = saved
+
+    inline_ir._ftoc = True
+    icc.InlineWorker.inline_ir = inline_ir
+
+
+_type_only_templates()
+_share_inline_copies()
 
 
 def static_kind(disp):

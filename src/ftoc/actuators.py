@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ftoc._jit import kernel
+from ftoc._jit import kernel, kernel_inline, static_kind
 from ftoc.checks import vector
 from ftoc.layout import Layout
 
@@ -430,9 +430,14 @@ def _ssqrt(dp, ptr):  # pragma: no cover - compiled
     return dp / math.sqrt(math.sqrt(dp * dp + ptr * ptr))
 
 
-@kernel
+@static_kind
+@kernel_inline
 def actuator_derivative(kind, ap, xa, u_volts, q, qd, dxa, tau):  # pragma: no cover
     """State derivative ``dxa`` and joint torque ``tau`` of actuator ``kind`` at state ``xa``.
+
+    Given a :class:`ftoc._jit.Kind` (``LoopModel.act_kind``), compiled code keeps that
+    actuator's branch only (:func:`ftoc._jit.static_kind`): a run with the ideal actuator
+    does not compile the hydraulic model.
 
     Parameters
     ----------

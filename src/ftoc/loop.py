@@ -37,6 +37,10 @@ from ftoc.record import SIGNALS, STATS
 from ftoc.reference import reference_eval
 from ftoc.sensors import Encoder, measure
 
+#: the ``timing`` of a :class:`LoopModel`: the controller evaluated at every RK4 stage with its
+#: observer integrated, or sampled with a zero-order hold (``sim.timing``)
+TIMING_CONTINUOUS, TIMING_SAMPLED = 0, 1
+
 
 class LoopModel(NamedTuple):
     """The compiled form of a scenario: read-only parameter vectors and tables."""
@@ -64,7 +68,7 @@ class LoopModel(NamedTuple):
     obs_p: np.ndarray  # observer parameters (ftoc.observers.NESO_PARAMS)
     has_obs: bool
     # --- the actuator (ftoc.actuators; issue 9, Section V bench) ---
-    act_kind: int  # ACT_IDEAL, ACT_LAG or ACT_HYDRAULIC
+    act_kind: Kind  # ACT_IDEAL, ACT_LAG or ACT_HYDRAULIC
     act_p: np.ndarray  # its packed parameters (IDEAL_PARAMS, LAG_PARAMS, HYD_PARAMS)
     act_off: int  # index of its first state in X: [q, qd, xhat, actuator state]
     # the digital controller (issue 9; docs/digital.md)
@@ -72,6 +76,7 @@ class LoopModel(NamedTuple):
     euler_obs: bool  # one forward-Euler step per sample: xh += Ts dxh (the default)
     enc_p: np.ndarray  # the encoders (ftoc.sensors.ENCODER_PARAMS; delta 0: unquantised)
     delay_steps: int  # computation delay in steps dt (sampled timing)
+    timing: Kind  # TIMING_CONTINUOUS or TIMING_SAMPLED (a tag, as the kinds above)
 
 
 class LoopData(NamedTuple):
@@ -342,8 +347,9 @@ def controller_model(controller, robot, reference, funnel, saturation, *, n: int
         ref_fp=rfp, ref_tab=rtab, fun_kind=fk, fun_fp=ffp, fun_tab=ftab,
         ctrl_kind=tag(controller.kind), ctrl_p=cp, obs_p=op,
         has_obs=controller.has_observer,
-        act_kind=int(actuator[0]), act_p=actuator[1], act_off=int(actuator[2]),
-        disc_p=disc_p, euler_obs=euler_obs, enc_p=enc_p, delay_steps=int(delay_steps))
+        act_kind=tag(int(actuator[0])), act_p=actuator[1], act_off=int(actuator[2]),
+        disc_p=disc_p, euler_obs=euler_obs, enc_p=enc_p, delay_steps=int(delay_steps),
+        timing=tag(TIMING_CONTINUOUS if sample_period is None else TIMING_SAMPLED))
 
 
 @dataclass(frozen=True)

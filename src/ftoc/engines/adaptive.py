@@ -66,6 +66,7 @@ from ftoc.loop import (
     PROG_REJECTED,
     PROG_RHS,
     PROG_STATUS,
+    TIMING_CONTINUOUS,
 )
 from ftoc.plant import force_at
 from ftoc.record import (
@@ -187,9 +188,9 @@ def breakpoints(nsteps: int, dt: float, sub: int, hold_steps: int, noisy: bool,
 
 
 @kernel
-def _rhs(t, t0, X, out, nrow, continuous, m, d):  # pragma: no cover - compiled
+def _rhs(t, t0, X, out, nrow, m, d):  # pragma: no cover - compiled
     """f(t, X) of the closed loop into ``out`` (inputs of the interval starting at t0)."""
-    st, g, bad = stage(t, 0, t0, X, d.K, 0, continuous, nrow, m, d)
+    st, g, bad = stage(t, 0, t0, X, d.K, 0, nrow, m, d)
     d.prog[PROG_RHS] += 1
     for i in range(X.shape[0]):
         out[i] = d.K[0, i]
@@ -244,7 +245,7 @@ def _interpolate(method, X0, F0, X1, F1, Ka, h, th, out):  # pragma: no cover - 
 
 
 @kernel
-def _dopri5_step(t, h, t0, nrow, continuous, m, d):  # pragma: no cover - compiled
+def _dopri5_step(t, h, t0, nrow, m, d):  # pragma: no cover - compiled
     """One Dormand-Prince trial step from (t, X) with f(t, X) in d.F0: X_new, error, f_new.
 
     Returns (status, bad component); on status 0, ``d.Xn``, ``d.Xe`` and ``d.F1`` are set.
@@ -263,7 +264,7 @@ def _dopri5_step(t, h, t0, nrow, continuous, m, d):  # pragma: no cover - compil
             Xt[i] = acc
             if not math.isfinite(acc):
                 return 1, i
-        st, g, bad = _rhs(t + _DP_C[s] * h, t0, Xt, d.Fw, nrow, continuous, m, d)
+        st, g, bad = _rhs(t + _DP_C[s] * h, t0, Xt, d.Fw, nrow, m, d)
         if st != 0:
             return st, bad
         for i in range(nx):
@@ -330,7 +331,7 @@ def _lu_solve(A, piv, b):  # pragma: no cover - compiled
 
 
 @kernel
-def _jacobian(t, t0, nrow, continuous, m, d):  # pragma: no cover - compiled
+def _jacobian(t, t0, nrow, m, d):  # pragma: no cover - compiled
     """Forward-difference J = df/dX and f_t at (t, X), f(t, X) being in d.F0."""
     X = d.X
     Xt = d.Xt
@@ -342,14 +343,14 @@ def _jacobian(t, t0, nrow, continuous, m, d):  # pragma: no cover - compiled
         dx = 1.4901161193847656e-08 * max(abs(X[j]), 1e-3)
         Xt[j] = X[j] + dx
         dx = Xt[j] - X[j]  # the representable increment
-        st, g, bad = _rhs(t, t0, Xt, d.Fw, nrow, continuous, m, d)
+        st, g, bad = _rhs(t, t0, Xt, d.Fw, nrow, m, d)
         if st != 0:
             return st, bad
         for i in range(nx):
             d.Jac[i, j] = (d.Fw[i] - d.F0[i]) / dx
         Xt[j] = X[j]
     dt_ = 1.4901161193847656e-08 * max(abs(t), 1e-3)
-    st, g, bad = _rhs(t + dt_, t0, X, d.Fw, nrow, continuous, m, d)
+    st, g, bad = _rhs(t + dt_, t0, X, d.Fw, nrow, m, d)
     if st != 0:
         return st, bad
     for i in range(nx):
@@ -358,7 +359,7 @@ def _jacobian(t, t0, nrow, continuous, m, d):  # pragma: no cover - compiled
 
 
 @kernel
-def _rodas4_step(t, h, t0, nrow, continuous, m, d):  # pragma: no cover - compiled
+def _rodas4_step(t, h, t0, nrow, m, d):  # pragma: no cover - compiled
     """One Rodas4 trial step from (t, X), with f(t, X) in d.F0 and J, f_t current.
 
     Returns (status, bad component); on status 0, ``d.Xn``, ``d.Xe`` and ``d.F1`` are set.
@@ -386,7 +387,7 @@ def _rodas4_step(t, h, t0, nrow, continuous, m, d):  # pragma: no cover - compil
                 Xt[i] = acc
                 if not math.isfinite(acc):
                     return 1, i
-            st, g, bad = _rhs(t + _RO_ALPHA[s] * h, t0, Xt, d.Fw, nrow, continuous, m, d)
+            st, g, bad = _rhs(t + _RO_ALPHA[s] * h, t0, Xt, d.Fw, nrow, m, d)
             if st != 0:
                 return st, bad
         for i in range(nx):
@@ -405,7 +406,7 @@ def _rodas4_step(t, h, t0, nrow, continuous, m, d):  # pragma: no cover - compil
         d.Xe[i] = e
         if not math.isfinite(acc):
             return 1, i
-    st, g, bad = _rhs(t + h, t0, d.Xn, d.F1, nrow, continuous, m, d)
+    st, g, bad = _rhs(t + h, t0, d.Xn, d.F1, nrow, m, d)
     if st != 0:
         return st, bad
     return 0, -1
@@ -445,7 +446,7 @@ def integrate_adaptive(method, max_steps, nsteps, dt, sub, log_every, rtol, atol
     n = d.q.shape[0]
     nx = X.shape[0]
     b0 = _STB * n
-    continuous = sub == 0
+    continuous = m.timing == TIMING_CONTINUOUS  # (then sub = 0: checked by the engine)
     T = bp_t[bp_t.shape[0] - 1]
     t = d.fprog[0]
     h = d.fprog[1]
@@ -468,13 +469,13 @@ def integrate_adaptive(method, max_steps, nsteps, dt, sub, log_every, rtol, atol
         guarded = 0
         sample = not continuous and t == t_start and bp_sample[ib]
         if sample:
-            st, guarded, bad = take_sample(t, 0, X, nrow, Ts, m, d, d.ucmd_hold,
-                                           d.usat_hold)
+            st, guarded, bad = take_sample(m.timing, t, 0, X, nrow, Ts, m, d,
+                                           d.ucmd_hold, d.usat_hold)
             if st != 0:
                 _fail(k_equiv, st, bad, d, stats)
                 return True
         # f at the step start; the controller's outputs at t are then in the buffers
-        st, g0, bad = _rhs(t, t_start, X, d.F0, nrow, continuous, m, d)
+        st, g0, bad = _rhs(t, t_start, X, d.F0, nrow, m, d)
         if st != 0:
             _fail(k_equiv, st, bad, d, stats)
             return True
@@ -500,7 +501,7 @@ def integrate_adaptive(method, max_steps, nsteps, dt, sub, log_every, rtol, atol
             for i in range(3 * n):
                 X[2 * n + i] = d.xh[i]
         if method == METHOD_RODAS4:
-            st, bad = _jacobian(t, t_start, nrow, continuous, m, d)
+            st, bad = _jacobian(t, t_start, nrow, m, d)
             if st != 0:
                 _fail(k_equiv, st, bad, d, stats)
                 return True
@@ -529,9 +530,9 @@ def integrate_adaptive(method, max_steps, nsteps, dt, sub, log_every, rtol, atol
                     h = to_bp
                     last = True
             if method == METHOD_DOPRI5:
-                st, bad = _dopri5_step(t, h, t_start, nrow, continuous, m, d)
+                st, bad = _dopri5_step(t, h, t_start, nrow, m, d)
             else:
-                st, bad = _rodas4_step(t, h, t_start, nrow, continuous, m, d)
+                st, bad = _rodas4_step(t, h, t_start, nrow, m, d)
             if st == 0:
                 err = _err_norm(X, d.Xn, d.Xe, rtol, atol)
             else:
@@ -570,7 +571,7 @@ def integrate_adaptive(method, max_steps, nsteps, dt, sub, log_every, rtol, atol
             _interpolate(method, X, d.F0, d.Xn, d.F1, d.Ka, hs, (tg - t) / hs, d.Xt)
             for i in range(nx):
                 d.Xs[i] = d.Xt[i]
-            st, g, bad = _rhs(tg, t_start, d.Xs, d.Fw, nrow, continuous, m, d)
+            st, g, bad = _rhs(tg, t_start, d.Xs, d.Fw, nrow, m, d)
             if st != 0:
                 _fail(int(round(tg / dt)), st, bad, d, stats)
                 return True

@@ -44,6 +44,7 @@ from ftoc.loop import (
     PROG_REJECTED,
     PROG_RHS,
     PROG_STATUS,
+    TIMING_CONTINUOUS,
     LoopData,
     Prepared,
     prepare,
@@ -79,7 +80,7 @@ def integrate(k0, k1, nsteps, dt, sub, log_every, hold_steps, rms_k0, rms_k1, m,
     Xs = d.Xs
     n = d.q.shape[0]
     nx = X.shape[0]
-    continuous = sub == 0
+    continuous = m.timing == TIMING_CONTINUOUS  # (then sub = 0: checked by run_prepared)
     b0 = _STB * n
     if k0 == 0:
         for i in range(stats.shape[0]):
@@ -102,12 +103,12 @@ def integrate(k0, k1, nsteps, dt, sub, log_every, hold_steps, rms_k0, rms_k1, m,
             # sample: controller on the measurement, observer stepped over Ts (into d.xh);
             # with a delay the command waits in slot j of d.uq / d.sq
             if m.delay_steps == 0:
-                status, guarded, fail_index = take_sample(t, 2 * k, X, nrow, Ts, m, d,
-                                                          d.ucmd_hold, d.usat_hold)
+                status, guarded, fail_index = take_sample(m.timing, t, 2 * k, X, nrow, Ts,
+                                                          m, d, d.ucmd_hold, d.usat_hold)
             else:
                 j = (k // sub) % d.uq.shape[0]
-                status, guarded, fail_index = take_sample(t, 2 * k, X, nrow, Ts, m, d,
-                                                          d.uq[j], d.sq[j])
+                status, guarded, fail_index = take_sample(m.timing, t, 2 * k, X, nrow, Ts,
+                                                          m, d, d.uq[j], d.sq[j])
             if status != 0:
                 fail_step = k
                 break
@@ -132,7 +133,7 @@ def integrate(k0, k1, nsteps, dt, sub, log_every, hold_steps, rms_k0, rms_k1, m,
                     st = 1
                     bad = i
             if st == 0:
-                st, g1, bad = stage(ts, hs, t, Xs, K, s, continuous, nrow, m, d)
+                st, g1, bad = stage(ts, hs, t, Xs, K, s, nrow, m, d)
             if st != 0:
                 break
             if s == 0:
@@ -202,6 +203,7 @@ def advance(pr: Prepared, d: LoopData, log: np.ndarray, stats: np.ndarray, steps
 
 def run_prepared(pr: Prepared) -> RawRun:
     """Run a prepared scenario in chunks of about :data:`CHUNK_SECONDS`."""
+    check_timing(pr)
     if pr.integrator != "rk4":
         return _run_adaptive(pr)
     d, log, stats = start(pr)
@@ -227,6 +229,15 @@ def run(scenario: Scenario) -> RawRun:
     return run_prepared(prepare(scenario))
 
 
+def check_timing(pr: Prepared) -> None:
+    """The kernels take the timing from the model's tag, the sample period from ``pr.sub``:
+    they must agree (``prepare`` makes them so)."""
+    if (pr.sub == 0) != (pr.model.timing == TIMING_CONTINUOUS):
+        raise ValueError(f"the model's timing ({'continuous' if pr.sub == 0 else 'sampled'} "
+                         f"expected from sub = {pr.sub}) does not match its tag "
+                         f"{pr.model.timing!r}")
+
+
 def adaptive_args(pr: Prepared):
     """The breakpoints and settings of an error-controlled run (see ftoc.engines.adaptive)."""
     m = pr.model
@@ -239,6 +250,7 @@ def adaptive_args(pr: Prepared):
 
 
 def _run_adaptive(pr: Prepared) -> RawRun:
+    check_timing(pr)
     d, log, stats = start(pr)
     (method, nsteps, dt, sub, log_every, rtol, atol, max_step, min_step, rms_t0, rms_t1, bp_t,
      bp_row, bp_sample) = adaptive_args(pr)

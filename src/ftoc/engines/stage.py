@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ftoc._jit import kernel, kernel_inline
+from ftoc._jit import kernel, kernel_inline, static_kind
 from ftoc.funnel import funnel_eval
-from ftoc.loop import control_at, sample_and_observe
+from ftoc.loop import TIMING_CONTINUOUS, control_at, sample_and_observe
 from ftoc.plant import UMAX, plant_derivative
 from ftoc.record import (
     _STB,
@@ -49,12 +49,47 @@ from ftoc.robots.model import cholesky_solve, robot_dynamics
 from ftoc.sensors import measure
 
 
+@static_kind
 @kernel_inline
-def stage(t, h, t0, X, K, s, continuous, nrow, m, d):  # pragma: no cover - compiled
+def stage_command(timing, t, X, K, s, nrow, m, d):  # pragma: no cover - compiled
+    """The command of a stage into ``d.usat`` (and ``d.ucmd``), by ``timing``.
+
+    ``TIMING_CONTINUOUS``: the controller at (t, X) on the measurement q + noise, its
+    observer's derivative into row ``s`` of K.  ``TIMING_SAMPLED``: the held command; the
+    observer is stepped at the samples (zero derivative).  Given the model's tag
+    (``m.timing``), compiled code keeps one branch only (:func:`ftoc._jit.static_kind`): a
+    continuous run does not compile the sampled path's kernels, nor a sampled run the
+    stage's controller.  Returns (status, guarded joints, bad component).
+    """
+    n = d.q.shape[0]
+    if timing == TIMING_CONTINUOUS:
+        for i in range(n):
+            d.y[i] = d.q[i] + m.noise[nrow, i]
+        if m.has_obs:
+            for i in range(3 * n):
+                d.xh[i] = X[2 * n + i]
+        st, guarded, bad = control_at(t, d.y, d.qd, d.xh, m, d, d.ucmd, d.usat)
+        if st != 0:
+            return st, guarded, bad
+        if m.has_obs:
+            for i in range(3 * n):
+                K[s, 2 * n + i] = d.dxh[i]
+        return 0, guarded, -1
+    for i in range(n):
+        d.usat[i] = d.usat_hold[i]
+    for i in range(2 * n, m.act_off):  # the observer is stepped at the samples
+        K[s, i] = 0.0
+    return 0, 0, -1
+
+
+@kernel_inline
+def stage(t, h, t0, X, K, s, nrow, m, d):  # pragma: no cover - compiled
     """One derivative evaluation of the closed loop at (t, X) into row ``s`` of K.
 
-    ``t0`` is the start of the step (piecewise-constant inputs are read there).  Returns
-    (status, guarded joints, failing component) where status is 0 or an error code.
+    ``t0`` is the start of the step (piecewise-constant inputs are read there).  The
+    command is the controller's at (t, X) in continuous timing, the held one in sampled
+    timing (``m.timing``, :func:`stage_command`).  Returns (status, guarded joints, failing
+    component) where status is 0 or an error code.
     """
     q = d.q
     qd = d.qd
@@ -65,24 +100,9 @@ def stage(t, h, t0, X, K, s, continuous, nrow, m, d):  # pragma: no cover - comp
     if s != 2:  # RK4's third stage has the second one's time: reference and bounds are kept
         reference_eval(m.ref_kind, m.ref_ip, m.ref_fp, m.ref_tab, t, h, d.ref)
         funnel_eval(m.fun_kind, m.fun_fp, m.fun_tab, t, h, d.bnd)
-    guarded = 0
-    if continuous:
-        for i in range(n):
-            d.y[i] = q[i] + m.noise[nrow, i]
-        if m.has_obs:
-            for i in range(3 * n):
-                d.xh[i] = X[2 * n + i]
-        st, guarded, bad = control_at(t, d.y, qd, d.xh, m, d, d.ucmd, d.usat)
-        if st != 0:
-            return st, guarded, bad
-        if m.has_obs:
-            for i in range(3 * n):
-                K[s, 2 * n + i] = d.dxh[i]
-    else:
-        for i in range(n):
-            d.usat[i] = d.usat_hold[i]
-        for i in range(2 * n, m.act_off):  # the observer is stepped at the samples
-            K[s, i] = 0.0
+    st, guarded, bad = stage_command(m.timing, t, X, K, s, nrow, m, d)
+    if st != 0:
+        return st, guarded, bad
     # the plant with its actuator, whose state X[act_off:] is integrated in both timings
     off = m.act_off
     if not plant_derivative(m.true_kind, m.true_ip, m.true_fp, m.plant_p, m.act_kind,
@@ -200,9 +220,10 @@ def log_row(li, t, X, m, d, log):  # pragma: no cover - compiled
                 else np.nan
 
 
-@kernel
-def take_sample(t, h, X, nrow, Ts, m, d, ucmd, usat):  # pragma: no cover - compiled
-    """A controller sample of the sampled timing at the state X.
+@static_kind
+@kernel_inline
+def take_sample(timing, t, h, X, nrow, Ts, m, d, ucmd, usat):  # pragma: no cover - compiled
+    """A controller sample of the sampled timing at the state X (``timing`` = ``m.timing``).
 
     The measurement y = Q(q + noise) (``m.enc_p``: the encoders, or q + noise without them;
     :func:`ftoc.sensors.measure`) into ``d.ys``, the measured velocity into ``d.qd``, the
@@ -210,7 +231,13 @@ def take_sample(t, h, X, nrow, Ts, m, d, ucmd, usat):  # pragma: no cover - comp
     copied into ``d.xh`` and advanced there over ``Ts`` (:func:`ftoc.loop.observer_step`):
     the caller writes ``d.xh`` back into X once the step start has been recorded.  ``h`` is
     the half-step index of tabulated references and bounds.  Returns (status, guarded, bad).
+
+    A continuous model has no samples and its callers never call this (they sample only
+    when ``m.timing`` is sampled): with its tag, the call compiles to nothing, its kernels
+    neither typed nor compiled.
     """
+    if timing == TIMING_CONTINUOUS:
+        return 0, 0, -1
     n = d.q.shape[0]
     for i in range(n):
         d.q[i] = X[i]
