@@ -23,7 +23,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ftoc._jit import Kind, kernel, kernel_inline, kind_tag
+from ftoc._jit import Kind, kernel, kernel_inline, kind_tag, static_kind
 from ftoc.actuators import IdealActuator
 from ftoc.config import Scenario, check_digital, multiple_of_dt
 from ftoc.controllers import CONTROLLERS
@@ -31,7 +31,7 @@ from ftoc.controllers.dispatch import control_eval
 from ftoc.controllers.proposed import CTRL_PROPOSED
 from ftoc.discrete import ObserverDiscretisation, neso_step, new_work
 from ftoc.funnel import funnel_eval
-from ftoc.observers import eso_derivative
+from ftoc.observers import OBS_NESO, OBS_NONE, observer_derivative
 from ftoc.plant import saturate
 from ftoc.record import SIGNALS, STATS
 from ftoc.reference import reference_eval
@@ -66,7 +66,8 @@ class LoopModel(NamedTuple):
     ctrl_kind: Kind  # controller: kind and parameters (its module's layout)
     ctrl_p: np.ndarray
     obs_p: np.ndarray  # observer parameters (ftoc.observers.NESO_PARAMS)
-    has_obs: bool
+    has_obs: bool  # obs_kind != OBS_NONE (the cheap run-time branches read this)
+    obs_kind: Kind  # OBS_NONE or OBS_NESO (ftoc.observers; a tag, as the kinds above)
     # --- the actuator (ftoc.actuators; issue 9, Section V bench) ---
     act_kind: Kind  # ACT_IDEAL, ACT_LAG or ACT_HYDRAULIC
     act_p: np.ndarray  # its packed parameters (IDEAL_PARAMS, LAG_PARAMS, HYD_PARAMS)
@@ -205,10 +206,9 @@ def control_at(t, y, qd, xh, m, d, ucmd, usat):  # pragma: no cover - compiled
         if not math.isfinite(ucmd[i]):
             return 3, guarded, i
     saturate(m.plant_p, ucmd, usat)
-    if m.has_obs:
-        if not eso_derivative(m.obs_p, y, xh, usat, d.M0, d.C0, d.G0, d.L, d.rhs, d.acc,
-                              d.dxh):
-            return 2, guarded, -1
+    if not observer_derivative(m.obs_kind, m.obs_p, y, xh, usat, d.M0, d.C0, d.G0, d.L,
+                               d.rhs, d.acc, d.dxh):
+        return 2, guarded, -1
     return 0, guarded, -1
 
 
@@ -232,9 +232,13 @@ def sample_controller(t, h, y, qd, xh, m, d, ucmd, usat):  # pragma: no cover - 
     return 0, guarded, -1
 
 
+@static_kind
 @kernel_inline
-def observer_step(Ts, y, xh, usat, m, d):  # pragma: no cover - compiled
+def observer_step(kind, Ts, y, xh, usat, m, d):  # pragma: no cover - compiled
     """Advance the observer state ``xh`` (3n) over one sample, after :func:`sample_controller`.
+
+    ``kind`` is ``m.obs_kind``: nothing to do without an observer (and, with the tag,
+    nothing compiled).
 
     The default (``m.euler_obs``) is one forward-Euler step with the derivative the sample
     left in ``d.dxh``, ``xh += Ts dxh``; otherwise :func:`ftoc.discrete.neso_step` with the
@@ -243,6 +247,8 @@ def observer_step(Ts, y, xh, usat, m, d):  # pragma: no cover - compiled
     ``d.acc`` are overwritten).  Returns False if a nominal mass matrix was not positive
     definite.
     """
+    if kind == OBS_NONE:
+        return True
     if m.euler_obs:
         for i in range(xh.shape[0]):
             xh[i] += Ts * d.dxh[i]
@@ -262,9 +268,8 @@ def sample_and_observe(t, h, y, qd, xh, Ts, m, d, ucmd, usat):  # pragma: no cov
     st, guarded, bad = sample_controller(t, h, y, qd, xh, m, d, ucmd, usat)
     if st != 0:
         return st, guarded, bad
-    if m.has_obs:
-        if not observer_step(Ts, y, xh, usat, m, d):
-            return 2, guarded, -1
+    if not observer_step(m.obs_kind, Ts, y, xh, usat, m, d):
+        return 2, guarded, -1
     return 0, guarded, -1
 
 
@@ -347,6 +352,7 @@ def controller_model(controller, robot, reference, funnel, saturation, *, n: int
         ref_fp=rfp, ref_tab=rtab, fun_kind=fk, fun_fp=ffp, fun_tab=ftab,
         ctrl_kind=tag(controller.kind), ctrl_p=cp, obs_p=op,
         has_obs=controller.has_observer,
+        obs_kind=tag(OBS_NESO if controller.has_observer else OBS_NONE),
         act_kind=tag(int(actuator[0])), act_p=actuator[1], act_off=int(actuator[2]),
         disc_p=disc_p, euler_obs=euler_obs, enc_p=enc_p, delay_steps=int(delay_steps),
         timing=tag(TIMING_CONTINUOUS if sample_period is None else TIMING_SAMPLED))

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ftoc._jit import kernel, kernel_inline
+from ftoc._jit import kernel, kernel_inline, static_kind
 from ftoc.checks import vector
 from ftoc.layout import Layout
 from ftoc.robots.model import cholesky_solve
@@ -66,6 +66,23 @@ def eso_derivative(op, y, xh, usat, M0, C0, G0, L, rhs, acc, dxh):  # pragma: no
         dxh[n + i] = acc[i] + xh[2 * n + i] + 3.0 * gam * gam * g
         dxh[2 * n + i] = gam * gam * gam * g
     return ok
+
+
+#: observer kinds of a loop (``LoopModel.obs_kind``): none (BC, FBCST, PPC) or the NESO
+OBS_NONE, OBS_NESO = 0, 1
+
+
+@static_kind
+@kernel_inline
+def observer_derivative(kind, op, y, xh, usat, M0, C0, G0, L, rhs, acc, dxh):
+    # pragma: no cover - compiled
+    """The observer's derivative into ``dxh`` (:func:`eso_derivative` for :data:`OBS_NESO`,
+    nothing for :data:`OBS_NONE`).  Given a :class:`ftoc._jit.Kind`, compiled code keeps
+    that branch only: a loop without observer does not compile the NESO.  Returns False if
+    the nominal mass matrix was not positive definite."""
+    if kind == OBS_NONE:
+        return True
+    return eso_derivative(op, y, xh, usat, M0, C0, G0, L, rhs, acc, dxh)
 
 
 @dataclass(frozen=True)
