@@ -292,6 +292,29 @@ def test_huge_runs_are_refused_with_a_named_error(toml, tmp_path, capsys, forbid
     assert not (tmp_path / "x").exists()
 
 
+@pytest.mark.parametrize("extra", [
+    ["--duration", "1e20", "--set", "sim.log_every=1000000000000000000"],  # 1e24 steps
+    ["--duration", "1e15", "--set", "sim.log_every=1000000000000000000"],  # 1e19 > 2^63
+    ["--duration", "1e300"],  # the memory message used to print a 300-digit row count
+])
+def test_step_counts_beyond_int64_are_refused_by_key(toml, tmp_path, capsys, forbid_run,
+                                                      extra):
+    """A step count the loop cannot hold in int64 was "Int value is too large" (no key) for
+    1e24 steps, and a second compile of the loop (numba's uint64) for 1e19."""
+    code, _, err = run(capsys, "simulate", toml(), "--out", tmp_path / "x", *extra)
+    assert code == EXIT_INPUT and one_line(err), err
+    assert "--duration: sim.duration" in err and "the loop can count" in err
+    assert len(err) < 200
+    from ftoc.config import MAX_STEPS, SimConfig
+
+    assert SimConfig(duration=2.0 ** 62, dt=1.0).validate()[0] == 4611686018427388000
+    with pytest.raises(ScenarioError, match="the loop can count"):
+        SimConfig(duration=2.0 ** 64, dt=1.0).validate()
+    assert SimConfig(duration=1.0, log_every=MAX_STEPS).validate()[0] == 10 ** 4
+    with pytest.raises(ScenarioError, match="sim.log_every must be an integer >= 1"):
+        SimConfig(duration=1.0, log_every=2 ** 63).validate()
+
+
 def test_memory_estimate_formula():
     from ftoc.config import SimConfig
 

@@ -20,6 +20,10 @@ from ftoc.robots.base import RobotModel
 
 #: absolute tolerance of "a multiple of dt", in units of dt (issue 11: at most 1e-9 dt)
 MULTIPLE_TOL = 1e-9
+#: the most steps (and the largest ``sim.log_every``) a run may have: the compiled loop
+#: counts in int64 (beyond it numba types the count as uint64 and compiles another loop, or
+#: refuses it with "Int value is too large", naming no key)
+MAX_STEPS = 2 ** 63 - 1
 
 
 def multiple_of_dt(name: str, value: float, dt: float) -> int:
@@ -158,6 +162,10 @@ class SimConfig:
         if not (math.isfinite(self.duration) and self.duration > 0):
             raise ScenarioError(f"sim.duration must be finite and > 0, got {self.duration}")
         nsteps = multiple_of_dt("sim.duration", self.duration, self.dt)
+        if nsteps > MAX_STEPS:
+            raise ScenarioError(f"sim.duration = {self.duration} is {nsteps:.3e} steps of "
+                                f"dt = {self.dt}: more than the {MAX_STEPS:.3e} the loop can "
+                                f"count", key="sim.duration")
         if self.timing not in ("continuous", "sampled"):
             raise ScenarioError(f"sim.timing must be 'continuous' or 'sampled', "
                                 f"got {self.timing!r}")
@@ -172,8 +180,9 @@ class SimConfig:
             raise ScenarioError("sim.sample_period is only used with timing = 'sampled'")
         le = self.log_every
         if (isinstance(le, bool) or not isinstance(le, int | float) or not math.isfinite(le)
-                or int(le) != le or le < 1):
-            raise ScenarioError(f"sim.log_every must be an integer >= 1, got {self.log_every}")
+                or int(le) != le or not 1 <= le <= MAX_STEPS):
+            raise ScenarioError(f"sim.log_every must be an integer >= 1 and <= {MAX_STEPS}, "
+                                f"got {self.log_every}")
         t0, t1 = self.rms_window
         t1 = self.duration if t1 is None else t1
         if not (0 <= t0 < t1 <= self.duration + 1e-12):
