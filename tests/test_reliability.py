@@ -222,6 +222,31 @@ def test_interrupted_save_removes_the_parents_it_made(saved_run, tmp_path, monke
     assert not (tmp_path / "a").exists()
 
 
+def test_fast_exit_discards_the_save_in_progress(saved_run, tmp_path):
+    """What ``ftoc simulate`` removes when a signal comes inside an import during a save
+    (e.g. matplotlib's, for --plot) and it exits at once: the temporary folder and the
+    parents that save made, never the committed run."""
+    import ftoc.result as result
+
+    res = Result.load(saved_run)
+    res.metrics.pop("run_id")
+    seen = []
+
+    def extra(folder):
+        assert folder in result._UNFINISHED and (folder / "signals.npz").exists()
+        result.discard_unfinished()  # what the command line's fast exit calls
+        seen.append((folder.exists(), (tmp_path / "new").exists(), dict(result._UNFINISHED)))
+        raise KeyboardInterrupt  # os._exit in the real case; here the save unwinds
+
+    with pytest.raises(KeyboardInterrupt):
+        res.save(tmp_path / "new" / "deeper" / "run", extra=extra)
+    assert seen == [(False, False, {})]  # removed by discard_unfinished itself
+    assert not (tmp_path / "new").exists()
+    assert result._UNFINISHED == {}
+    res.save(saved_run, extra=lambda d: None)
+    assert result._UNFINISHED == {} and Result.load(saved_run).metrics["run_id"]
+
+
 def test_engine_errors_name_the_file(toml, tmp_path, capsys, monkeypatch):
     import ftoc.run
 

@@ -280,3 +280,33 @@ def test_signal_stops_the_compiled_loop_within_half_a_second(bench, tmp_path, si
     assert not out.exists()
     no_stray(tmp_path, {sc_file.name})
     assert stopped < 0.5, f"stopped {stopped:.2f} s after the signal"
+
+
+#: moments after ftoc's handlers are in place, in s: inside ``import numba`` and the other
+#: imports (0.3-0.7 s on this machine), then while the cached kernels load, then the loop
+START_UP_DELAYS = (0.0, 0.05, 0.15, 0.3, 0.5, 0.8, 1.2, 1.8)
+
+
+def test_signal_during_start_up_stops_within_half_a_second(bench, tmp_path):
+    """Inside an import an exception would leave a module half initialised, so the signal
+    used to wait for the import to end: 0.1-0.5 s after it on a warm cache (``import
+    numba`` alone), 0.72 s once on a cold one.  ``simulate`` now exits there at once, having
+    nothing to clean up yet; the same 0.5 s bound as in the loop holds at every moment."""
+    sc_file = scenario_file(tmp_path, duration=60.0, log_every=10)
+    took = []
+    for i, delay in enumerate(START_UP_DELAYS):
+        sig = (signal.SIGINT, signal.SIGTERM)[i % 2]
+        out = tmp_path / f"o{i}"
+        proc = start(sc_file, out, ready=True)
+        time.sleep(delay)
+        assert proc.poll() is None
+        t0 = time.perf_counter()
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=300)
+        took.append(time.perf_counter() - t0)
+        assert proc.returncode == 128 + sig, err
+        assert err == f"ftoc: interrupted by {signal.Signals(sig).name}\n"
+        assert not out.exists()
+    no_stray(tmp_path, {sc_file.name})
+    print(f"\nstop after the signal: {', '.join(f'{t:.3f}' for t in took)} s")
+    assert max(took) < 0.5, took

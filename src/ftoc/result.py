@@ -73,6 +73,26 @@ def in_critical_section() -> bool:
     return _CRITICAL[0] > 0
 
 
+#: the saves in progress: temporary folder -> the parent folders that save created (what an
+#: interrupt must remove; read by the command line's fast exit, :func:`discard_unfinished`)
+_UNFINISHED: dict[Path, list[Path]] = {}
+
+
+def discard_unfinished() -> None:
+    """Remove the temporary folders (and the parents they needed) of the saves in progress.
+
+    For a process about to exit at once on a signal (``os._exit``, no unwinding): what an
+    interrupted :meth:`Result.save` would remove on its way out.  Never call it inside a
+    commit (:func:`in_critical_section`): the folder may be being renamed into place.
+    """
+    for tmp, made in list(_UNFINISHED.items()):
+        shutil.rmtree(tmp, ignore_errors=True)
+        for folder in made:
+            with contextlib.suppress(OSError):
+                os.rmdir(folder)
+        _UNFINISHED.pop(tmp, None)
+
+
 @contextlib.contextmanager
 def signals_held():
     """A short critical section (a commit's renames, a clean-up) that no signal cuts in half.
@@ -685,6 +705,7 @@ class Result:
             with signals_held():
                 os.mkdir(tmp)
                 created = True
+                _UNFINISHED[tmp] = made
             arrays = {k: np.asarray(v) for k, v in self.signals.items()}
             _write_file(tmp, "signals.npz", lambda fh: np.savez_compressed(fh, **arrays))
             with zipfile.ZipFile(tmp / "signals.npz", "a") as z:  # the run id, as a comment
@@ -699,6 +720,7 @@ class Result:
             with signals_held():
                 _commit(tmp, target)
                 created = False
+                _UNFINISHED.pop(tmp, None)
         except BaseException as err:
             with signals_held():
                 if created:
@@ -706,6 +728,7 @@ class Result:
                 for folder in made:
                     with contextlib.suppress(OSError):
                         os.rmdir(folder)
+                _UNFINISHED.pop(tmp, None)
             intr = _interrupt_in(err)
             if intr is not None and intr is not err:  # e.g. zipfile's close() failing while
                 raise intr from None                  # an interrupt unwinds through it

@@ -100,17 +100,46 @@ def _importing(frame) -> bool:
     return False
 
 
+def _result_module():
+    """``ftoc.result`` once it is initialised (None before, and while it is being imported:
+    no save can be in progress then)."""
+    result = sys.modules.get("ftoc.result")
+    return result if hasattr(result, "discard_unfinished") else None
+
+
+def _in_commit() -> bool:
+    result = _result_module()
+    return result is not None and result.in_critical_section()
+
+
 def _defer(frame) -> bool:
     """True when an exception must wait: inside an import, or a commit of ftoc.result."""
-    result = sys.modules.get("ftoc.result")
-    return _importing(frame) or (result is not None and result.in_critical_section())
+    return _importing(frame) or _in_commit()
+
+
+def _exit_now(signum: int) -> bool:
+    """Inside an import or llvmlite, for a command that exits at once on an interrupt
+    (:data:`_FAST_EXIT`, run as the program): discard the saves in progress, print the line
+    and exit here, rather than wait for the import to end (``import numba`` alone takes
+    0.3-0.7 s; loading the cached kernels as long).  False inside a commit, which must end
+    first, and when ``main`` was called as a function."""
+    if not (_program[0] and _command[0] in _FAST_EXIT) or _in_commit():
+        return False
+    _quiet_exit()
+    result = _result_module()
+    if result is not None:
+        result.discard_unfinished()
+    print(f"ftoc: interrupted by {signal.Signals(signum).name}", file=sys.stderr)
+    _fast_exit(128 + signum)
+    return True  # pragma: no cover - os._exit does not return
 
 
 def _on_signal(signum, frame):
     """SIGINT/SIGTERM: raise :class:`Interrupted` here, or, inside an import (where an
     exception would leave a module half initialised, and C extensions turn it into an
-    ImportError) or a commit of a result, as soon as that is done (checked every 10 ms)."""
-    if _defer(frame):
+    ImportError) or a commit of a result, as soon as that is done (checked every 10 ms).
+    ``simulate`` and ``show`` exit at once inside an import (:func:`_exit_now`)."""
+    if _defer(frame) and not _exit_now(signum):
         if not _pending:
             _pending.append(signum)
             signal.setitimer(signal.ITIMER_REAL, _RETRY)
@@ -122,7 +151,7 @@ def _on_signal(signum, frame):
 def _on_alarm(signum, frame):
     if not _pending:
         return
-    if _defer(frame):
+    if _defer(frame) and not _exit_now(_pending[0]):
         signal.setitimer(signal.ITIMER_REAL, _RETRY)
         return
     raise Interrupted(_pending.pop())
@@ -155,6 +184,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     as_program = argv is None  # the console script / python -m ftoc.cli
     previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGALRM)}
     _command[0] = None
+    _program[0] = as_program and in_main
     try:
         if in_main:
             install_signal_handlers()
@@ -185,6 +215,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 #: ``main``; the interpreter's teardown of numba/llvmlite would take ~1 s more)
 _FAST_EXIT = {None, "simulate", "show"}
 _command: list = [None]
+#: True while ``main`` runs as the program (``argv`` not given), in the main thread
+_program: list = [False]
 
 
 def _fast_exit(code: int) -> None:
