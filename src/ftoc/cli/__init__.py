@@ -129,7 +129,8 @@ def _exit_now(signum: int) -> bool:
     result = _result_module()
     if result is not None:
         result.discard_unfinished()
-    print(f"ftoc: interrupted by {signal.Signals(signum).name}", file=sys.stderr)
+    clear = "\r\033[K" if sys.stderr.isatty() else ""  # a compile notice's spinner line
+    print(f"{clear}ftoc: interrupted by {signal.Signals(signum).name}", file=sys.stderr)
     _fast_exit(128 + signum)
     return True  # pragma: no cover - os._exit does not return
 
