@@ -514,6 +514,34 @@ def test_not_positive_definite_names_the_model(true_pd, nominal_pd, expected):
     assert _failing_model(sc, STATUS_NOT_PD, -1, sig)["failing_model"] == "true"
 
 
+@pytest.mark.parametrize("model", ["true", "nominal"])
+def test_the_engine_names_the_model_whose_mass_matrix_failed(model):
+    """A real run whose true (or nominal) arm has negated inertial parameters, so that M(q)
+    (or the observer's M0(y)) is negative definite: the engine's failure index says which
+    (ftoc.record.PD_TRUE / PD_NOMINAL), and the metrics name that model, not "true or
+    nominal" (the Python re-check of the last logged row cannot see a matrix that failed
+    before the first row)."""
+    from dataclasses import replace
+
+    from ftoc import SimConfig
+    from ftoc.engines.native import run_prepared
+    from ftoc.loop import prepare
+    from ftoc.paper import paper_scenario
+    from ftoc.record import PD_NOMINAL, PD_TRUE, STATUS_NOT_PD
+    from ftoc.result import Result
+
+    sc = paper_scenario("Proposed", sim=SimConfig(duration=0.01, rms_window=(0.0, None)))
+    pr = prepare(sc)
+    field = "true_fp" if model == "true" else "nom_fp"
+    bad = replace(pr, model=pr.model._replace(**{field: -getattr(pr.model, field)}))
+    raw = run_prepared(bad)
+    res = Result.from_run(sc, raw.log, raw.stats, raw.wall)
+    assert res.status == STATUS_NOT_PD
+    assert res.metrics["failure"]["index"] == (PD_TRUE if model == "true" else PD_NOMINAL)
+    assert res.metrics["failing_model"] == model
+    assert model in res.failure_message() and "joint" not in res.failure_message()
+
+
 # --- defect 9: validation gaps ----------------------------------------------------------------
 def test_negative_seed_is_any_integer(toml, tmp_path, capsys):
     p = toml(("power = 0.0", "power = 57e-8"), ("seed = 1", "seed = -1"))

@@ -33,7 +33,7 @@ from ftoc.discrete import ObserverDiscretisation, neso_step, new_work
 from ftoc.funnel import funnel_eval
 from ftoc.observers import OBS_NESO, OBS_NONE, observer_derivative
 from ftoc.plant import saturate
-from ftoc.record import SIGNALS, STATS
+from ftoc.record import PD_NOMINAL, SIGNALS, STATS
 from ftoc.reference import reference_eval
 from ftoc.sensors import Encoder, measure
 
@@ -208,7 +208,7 @@ def control_at(t, y, qd, xh, m, d, ucmd, usat):  # pragma: no cover - compiled
     saturate(m.plant_p, ucmd, usat)
     if not observer_derivative(m.obs_kind, m.obs_p, y, xh, usat, d.M0, d.C0, d.G0, d.L,
                                d.rhs, d.acc, d.dxh):
-        return 2, guarded, -1
+        return 2, guarded, PD_NOMINAL
     return 0, guarded, -1
 
 
@@ -269,7 +269,7 @@ def sample_and_observe(t, h, y, qd, xh, Ts, m, d, ucmd, usat):  # pragma: no cov
     if st != 0:
         return st, guarded, bad
     if not observer_step(m.obs_kind, Ts, y, xh, usat, m, d):
-        return 2, guarded, -1
+        return 2, guarded, PD_NOMINAL
     return 0, guarded, -1
 
 

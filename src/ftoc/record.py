@@ -20,13 +20,19 @@ STATUS_NONFINITE_STATE = 1
 STATUS_NOT_PD = 2
 STATUS_NONFINITE_U = 3
 STATUS_STEP_UNDERFLOW = 4
+STATUS_SINGULAR_STEP = 5
 STATUS_TEXT = {
     STATUS_OK: "ok",
     STATUS_NONFINITE_STATE: "the state became non-finite",
     STATUS_NOT_PD: "a mass matrix was not positive definite",
     STATUS_NONFINITE_U: "the controller output was non-finite",
     STATUS_STEP_UNDERFLOW: "the error-controlled step fell below its floor",
+    STATUS_SINGULAR_STEP: "the Rosenbrock step's matrix I / (h gamma) - J was singular",
 }
+
+#: with :data:`STATUS_NOT_PD`, the failure index names the model whose mass matrix failed:
+#: the plant's true M(q), or the controller's nominal M0 (the observer's, at the measurement)
+PD_TRUE, PD_NOMINAL = 0, 1
 
 #: the logged signals, in the order of the log's column blocks (``n`` columns each)
 SIGNALS = ("q", "qd", "y", "xd", "e", "el", "eu", "u_cmd", "u_sat", "tau", "delta", "x3",

@@ -34,6 +34,8 @@ from ftoc._files import json_safe
 from ftoc.errors import OutputError, ResultError
 from ftoc.provenance import provenance
 from ftoc.record import (
+    PD_NOMINAL,
+    PD_TRUE,
     SIGNALS,
     STATUS_NONFINITE_STATE,
     STATUS_NONFINITE_U,
@@ -656,6 +658,8 @@ class Result:
             if self.status == STATUS_NONFINITE_STATE:
                 names = ["q", "qd", "xhat1", "xhat2", "xhat3"]
                 what = f" ({names[idx // n]}[{idx % n + 1}])" if idx // n < 5 else ""
+            elif self.status == STATUS_NOT_PD:
+                what = ""  # the index names the model (PD_TRUE, PD_NOMINAL): said below
             else:
                 what = f" (joint {idx + 1})"
         model = self.metrics.get("failing_model")
@@ -900,6 +904,12 @@ def _failing_model(sc, status: int, index: int, sig: dict) -> dict:
         return {"failing_model": "nominal",
                 "failing_component": f"the controller (nominal model), joint {index + 1}"}
     if status == STATUS_NOT_PD:
+        if index == PD_TRUE:  # the engine says which (runs of older versions: index -1)
+            return {"failing_model": "true",
+                    "failing_component": "the true robot's mass matrix M(q)"}
+        if index == PD_NOMINAL:
+            return {"failing_model": "nominal",
+                    "failing_component": "the nominal mass matrix M0 of the observer"}
         if sc.plant.engine == "ftoc" and not has_obs:
             return {"failing_model": "true",
                     "failing_component": "the true robot's mass matrix M(q) (the nominal M0 "

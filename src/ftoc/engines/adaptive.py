@@ -77,6 +77,7 @@ from ftoc.record import (
     ST_SAT_STEPS,
     ST_STATUS,
     ST_STEPS_DONE,
+    STATUS_SINGULAR_STEP,
     STATUS_STEP_UNDERFLOW,
 )
 from ftoc.reference import reference_eval
@@ -374,7 +375,7 @@ def _rodas4_step(t, h, t0, nrow, m, d):  # pragma: no cover - compiled
             d.Gm[i, j] = -d.Jac[i, j]
         d.Gm[i, i] += hg
     if not _lu(d.Gm, d.piv):
-        return 2, -1
+        return STATUS_SINGULAR_STEP, -1
     for s in range(6):
         if s == 0:
             for i in range(nx):

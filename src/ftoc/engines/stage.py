@@ -31,6 +31,7 @@ from ftoc.record import (
     LOG_XHAT1,
     LOG_Y,
     LOG_Z,
+    PD_TRUE,
     ST_EVALS,
     ST_FIRST_GUARD_T,
     ST_GUARD_EVALS,
@@ -108,7 +109,7 @@ def stage(t, h, t0, X, K, s, nrow, m, d):  # pragma: no cover - compiled
     if not plant_derivative(m.true_kind, m.true_ip, m.true_fp, m.plant_p, m.act_kind,
                             m.act_p, t0, d.f, q, qd, d.usat, d.volts, X[off:], K[s, off:],
                             d.tau_act, d.tau, d.M, d.C, d.G, d.p, d.J, d.L, d.rhs, d.qdd):
-        return 2, guarded, -1
+        return 2, guarded, PD_TRUE
     for i in range(n):
         K[s, i] = qd[i]
         K[s, n + i] = d.qdd[i]
