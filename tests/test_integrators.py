@@ -79,6 +79,56 @@ def test_error_control_tracks_the_tolerance(integrator, smooth_reference):
         assert e < 50 * tol, (tol, e)
 
 
+def _one_step(method, h):
+    """One trial step of ``method`` from the smooth loop's initial state, and the exact
+    solution there (scipy's DOP853 at rtol 1e-13 on the same compiled right-hand side).
+
+    Returns ``(X_new, estimate, exact)``; the embedded solution is ``X_new - estimate``.
+    """
+    from scipy.integrate import solve_ivp
+
+    from ftoc.engines import adaptive
+    from ftoc.loop import prepare
+    from ftoc.plant import force_at
+
+    pr = prepare(_smooth())
+    d, m = pr.new_data(), pr.model
+    force_at(m.force_t, m.force_v, 0.0, d.f)
+    adaptive._rhs(0.0, 0.0, d.X, d.F0, 0, True, m, d)
+    if method == "rodas4":
+        assert adaptive._jacobian(0.0, 0.0, 0, True, m, d)[0] == 0
+        st, _ = adaptive._rodas4_step(0.0, h, 0.0, 0, True, m, d)
+    else:
+        st, _ = adaptive._dopri5_step(0.0, h, 0.0, 0, True, m, d)
+    assert st == 0
+    x_new, est = d.Xn.copy(), d.Xe.copy()
+    out = np.zeros_like(pr.x0)
+
+    def f(t, x):
+        adaptive._rhs(t, 0.0, np.ascontiguousarray(x), out, 0, True, m, d)
+        return out.copy()
+
+    exact = solve_ivp(f, (0.0, h), pr.x0.copy(), method="DOP853", rtol=1e-13,
+                      atol=1e-15).y[:, -1]
+    return x_new, est, exact
+
+
+@pytest.mark.parametrize("integrator", ["dopri5", "rodas4"])
+def test_embedded_estimate_tracks_the_true_local_error(integrator):
+    """The estimate ``X_new - X_embedded`` of one step equals the embedded solution's true
+    error (to 15 %, parallel to it) and bounds the propagated solution's error, which is
+    far smaller.  Measured, h = 0.01 and 0.005: |estimate| / |true error of the embedded
+    solution| 1.14, 1.07 (dopri5) and 1.06, 1.03 (rodas4); the propagated solution's error
+    0.12, 0.07 (dopri5) and 0.06, 0.02 (rodas4) of the estimate."""
+    for h in (0.01, 0.005):
+        x_new, est, exact = _one_step(integrator, h)
+        low = x_new - est - exact  # the embedded (lower-order) solution's true error
+        ratio = np.linalg.norm(est) / np.linalg.norm(low)
+        cos = -np.dot(est, low) / (np.linalg.norm(est) * np.linalg.norm(low))
+        assert 0.9 < ratio < 1.15 and cos > 0.999, (h, ratio, cos)
+        assert np.linalg.norm(x_new - exact) < 0.2 * np.linalg.norm(est), h
+
+
 def test_stiff_method_takes_far_fewer_steps_on_a_stiff_loop():
     """Zero gravity, a constant reference, errors of 1e-6 rad: BC's closed loop is linear to
     rounding, e1' = e2 - K1 e1, M e2' = -K2 e2 - e1, with K1 = 1 and K2 = 1e5 M_33: its
@@ -150,6 +200,54 @@ def test_switches_off_the_grid_are_hit_exactly(integrator):
     assert err < 1e-7
     rk4 = simulate(sc)
     assert np.max(np.abs(_final(rk4) - _final(ref))) > 100 * err
+
+
+def test_noise_holds_and_rms_window_are_hit_exactly(monkeypatch):
+    """Noise held for 40 dt (sigma 2 mrad) and an RMS window whose ends are off the dt grid
+    (on the fine reference's): the error-controlled runs match RK4 at 2^-20 s (measured:
+    final state 1e-10 rad, RMS 5e-6 relative, the reference's rectangle rule).  Negative
+    controls: the same runs with the hold boundaries or the window ends taken out of the
+    breakpoints (a step then straddles them) are off by 2e-3 rad and 2e-4, or 2e-3 in the
+    RMS; RK4 at dt, which rounds the window to its grid, by 5e-4."""
+    import ftoc.engines.native as native
+
+    fine, dt = 2.0**-20, 2.0**-13
+    sc = _smooth()
+    hold = 40 * dt
+    plant = dataclasses.replace(sc.plant, noise=MeasurementNoise(power=(2e-3) ** 2 * hold,
+                                                                 hold=hold, seed=5))
+    sim = SimConfig(duration=400 * dt, dt=dt, log_every=400,
+                    rms_window=(1111 * fine, 40001 * fine))
+    sc = sc.with_(plant=plant, sim=sim)
+    ref = simulate(sc.with_(sim=dataclasses.replace(sim, dt=fine, log_every=51200)))
+    rms_ref = np.array(ref.metrics["rms"])
+
+    def deviation(res):
+        return (np.max(np.abs(_final(res) - _final(ref))),
+                np.max(np.abs(np.array(res.metrics["rms"]) / rms_ref - 1)))
+
+    assert deviation(simulate(sc))[1] > 2e-4  # RK4 at dt: the window rounded to the grid
+    exact = native.breakpoints
+
+    def no_holds(nsteps, dt, sub, hold_steps, noisy, *rest):
+        bp, _, flag = exact(nsteps, dt, sub, hold_steps, False, *rest)
+        holds = np.arange(0, nsteps + 1, hold_steps) * dt
+        return bp, (np.searchsorted(holds, bp, side="right") - 1).astype(np.int64), flag
+
+    def no_window(nsteps, dt, sub, hold_steps, noisy, force_times, onset, t0, t1):
+        return exact(nsteps, dt, sub, hold_steps, noisy, force_times, onset, 0.0, nsteps * dt)
+
+    for integrator in ("dopri5", "rodas4"):
+        s = sc.with_(sim=dataclasses.replace(sim, integrator=integrator, rtol=1e-9,
+                                             atol=1e-11, min_step=0.0))
+        dx, drms = deviation(simulate(s))
+        assert dx < 1e-8 and drms < 2e-5, (integrator, dx, drms)
+        monkeypatch.setattr(native, "breakpoints", no_holds)
+        dx_h, drms_h = deviation(simulate(s))
+        monkeypatch.setattr(native, "breakpoints", no_window)
+        drms_w = deviation(simulate(s))[1]
+        monkeypatch.setattr(native, "breakpoints", exact)
+        assert dx_h > 1e-4 and drms_h > 5 * drms and drms_w > 5 * drms, (dx_h, drms_h, drms_w)
 
 
 def test_output_grid_is_the_rk4_grid():
