@@ -332,3 +332,16 @@ def test_unsupported_combinations_are_named():
     noisy = sc.with_(plant=dataclasses.replace(sc.plant, noise=MeasurementNoise(power=1e-9,
                                                                                 hold=0.01)))
     assert simulate(noisy).ok  # noise is supported (its holds are breakpoints)
+
+
+def test_the_mujoco_engine_refuses_an_error_controlled_integrator():
+    """MuJoCo integrates with its own RK4: an error-controlled integrator is refused by name
+    instead of being ignored."""
+    pytest.importorskip("mujoco")
+    from ftoc.errors import ScenarioError
+
+    sc = paper_scenario("BC", sim=SimConfig(duration=0.01, rms_window=(0.0, None),
+                                            integrator="rodas4"))
+    with pytest.raises(ScenarioError, match="sim.integrator = 'rodas4' cannot run with "
+                                            "plant.engine = 'mujoco'"):
+        simulate(sc.with_(plant=dataclasses.replace(sc.plant, engine="mujoco")))

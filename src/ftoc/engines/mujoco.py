@@ -451,6 +451,11 @@ def run(scenario: Scenario, *, friction: str = "damping") -> RawRun:
     from ftoc.stepping import SteppingController
 
     sc = scenario
+    if sc.sim.integrator != "rk4":  # MuJoCo integrates with its own RK4 at sim.dt
+        raise ScenarioError(f"sim.integrator = {sc.sim.integrator!r} cannot run with "
+                            f"plant.engine = 'mujoco', which integrates with MuJoCo's RK4 at "
+                            f"sim.dt; use sim.integrator = 'rk4' or plant.engine = 'ftoc'",
+                            key="sim.integrator")
     # the shared validation, noise table, initial state and log layout
     pr = prepare(sc)
     mdl = pr.model
