@@ -345,3 +345,51 @@ def test_the_mujoco_engine_refuses_an_error_controlled_integrator():
     with pytest.raises(ScenarioError, match="sim.integrator = 'rodas4' cannot run with "
                                             "plant.engine = 'mujoco'"):
         simulate(sc.with_(plant=dataclasses.replace(sc.plant, engine="mujoco")))
+
+
+def test_the_step_floor_at_the_fractional_powers():
+    """FBCST (|x|^beta, beta = 7/9) on 1 s of Section IV with Rodas4 at rtol 1e-4: the floor
+    (min_step = dt) takes the steps the error control would shrink at the non-Lipschitz
+    crossings, counts them, and halves the step count (measured 581 with 118 floored against
+    1,323 without the floor); both runs keep the RMS of RK4 at 1e-5 within 1e-3."""
+    sc = reproduction_scenario("FBCST", sim=SimConfig(duration=1.0))
+    ref = np.array(simulate(sc.with_(sim=dataclasses.replace(sc.sim, dt=1e-5,
+                                                            log_every=100))).metrics["rms"])
+    runs = {}
+    for floor in (None, 0.0):
+        sim = dataclasses.replace(sc.sim, integrator="rodas4", rtol=1e-4, atol=1e-6,
+                                  min_step=floor)
+        runs[floor] = simulate(sc.with_(sim=sim)).metrics
+        np.testing.assert_allclose(runs[floor]["rms"], ref, rtol=1e-3)
+    assert runs[0.0]["floored_steps"] == 0 and runs[None]["floored_steps"] > 50
+    assert 2 * runs[None]["accepted_steps"] < runs[0.0]["accepted_steps"], runs
+
+
+@pytest.mark.parametrize("lines,match", [
+    ('integrator = "euler"', r"bad\.toml: .*sim\.integrator"),
+    ('integrator = "rodas4"\nrtol = 0.0', r"bad\.toml: .*sim\.rtol must satisfy 0 < rtol <= 1"),
+    ('integrator = "dopri5"\natol = 1.5', r"bad\.toml: .*sim\.atol must satisfy 0 < atol <= 1"),
+    ('max_step = 1e-3', r"bad\.toml: .*sim\.max_step is only used by the error-controlled"),
+])
+def test_scenario_files_name_the_file_and_the_key(tmp_path, lines, match):
+    """The integrator keys of a scenario file: a bad value names the file and the key; good
+    ones survive the round trip through the file."""
+    from pathlib import Path
+
+    from ftoc.scenario import load_scenario, scenario_to_toml
+
+    text = (Path(__file__).resolve().parents[1] / "scenarios" / "paper_sim.toml").read_text()
+    assert text.count("[sim]\n") == 1
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace("[sim]\n", "[sim]\n" + lines + "\n"))
+    with pytest.raises(ValueError, match=match):
+        load_scenario(bad)
+    good = tmp_path / "good.toml"
+    good.write_text(text.replace("[sim]\n", '[sim]\nintegrator = "rodas4"\nrtol = 1e-4\n'
+                                             "atol = 1e-6\nmax_step = 0.01\nmin_step = 0.0\n"))
+    sim = load_scenario(good).sim
+    assert (sim.integrator, sim.rtol, sim.atol, sim.max_step, sim.min_step) == (
+        "rodas4", 1e-4, 1e-6, 0.01, 0.0)
+    again = tmp_path / "again.toml"
+    again.write_text(scenario_to_toml(load_scenario(good)))
+    assert load_scenario(again).sim == sim
