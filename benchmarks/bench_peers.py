@@ -144,7 +144,7 @@ def check_derivatives(count=20, seed=3):
             K = np.zeros((4, x.shape[0]))
             nrow = int(math.floor(t / HOLD + 1e-9))
             force_at(pr.model.force_t, pr.model.force_v, t, d.f)  # inputs read at t
-            st, _g, _b = stage(t, int(round(2 * t / pr.dt)), t, x, K, 0, True, nrow,
+            st, _g, _b = stage(t, int(round(2 * t / pr.dt)), t, x, K, 0, nrow,
                                pr.model, d)
             if st != 0:
                 raise RuntimeError(f"ftoc's stage failed with status {st}")

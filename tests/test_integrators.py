@@ -94,18 +94,18 @@ def _one_step(method, h):
     pr = prepare(_smooth())
     d, m = pr.new_data(), pr.model
     force_at(m.force_t, m.force_v, 0.0, d.f)
-    adaptive._rhs(0.0, 0.0, d.X, d.F0, 0, True, m, d)
+    adaptive._rhs(0.0, 0.0, d.X, d.F0, 0, m, d)
     if method == "rodas4":
-        assert adaptive._jacobian(0.0, 0.0, 0, True, m, d)[0] == 0
-        st, _ = adaptive._rodas4_step(0.0, h, 0.0, 0, True, m, d)
+        assert adaptive._jacobian(0.0, 0.0, 0, m, d)[0] == 0
+        st, _ = adaptive._rodas4_step(0.0, h, 0.0, 0, m, d)
     else:
-        st, _ = adaptive._dopri5_step(0.0, h, 0.0, 0, True, m, d)
+        st, _ = adaptive._dopri5_step(0.0, h, 0.0, 0, m, d)
     assert st == 0
     x_new, est = d.Xn.copy(), d.Xe.copy()
     out = np.zeros_like(pr.x0)
 
     def f(t, x):
-        adaptive._rhs(t, 0.0, np.ascontiguousarray(x), out, 0, True, m, d)
+        adaptive._rhs(t, 0.0, np.ascontiguousarray(x), out, 0, m, d)
         return out.copy()
 
     exact = solve_ivp(f, (0.0, h), pr.x0.copy(), method="DOP853", rtol=1e-13,
