@@ -393,3 +393,32 @@ def test_scenario_files_name_the_file_and_the_key(tmp_path, lines, match):
     again = tmp_path / "again.toml"
     again.write_text(scenario_to_toml(load_scenario(good)))
     assert load_scenario(again).sim == sim
+
+
+@pytest.fixture(scope="module")
+def bc_outside():
+    """3 s of Section IV with BC, the force at 1.5 s and a funnel that has narrowed by then
+    (rate 4 1/s instead of 0.4; BC does not use it): joints 2 and 3 leave the bounds for
+    1.15 s and 0.095 s.  With the paper's funnel the 3 s run never leaves them."""
+    sc = reproduction_scenario("BC", sim=SimConfig(duration=3.0))
+    sc = sc.with_(plant=dataclasses.replace(sc.plant, force=dataclasses.replace(
+        sc.plant.force, times=(1.5,))), funnel=Funnel.exponential(
+            ExponentialBound(rho0=0.805, rho_inf=5e-3, rate=4.0)))
+    ref = simulate(sc.with_(sim=dataclasses.replace(sc.sim, dt=1e-5, log_every=100)))
+    return sc, ref.metrics
+
+
+@pytest.mark.parametrize("integrator,rtol", [("dopri5", 1e-6), ("rodas4", 1e-4)])
+def test_violation_time_is_integrated_over_time(bc_outside, integrator, rtol):
+    """The violation time of the error-controlled runs (quadrature of the indicator over each
+    step) against RK4 at 1e-5 (a count of its steps), where it is not zero.  Measured:
+    dopri5 (5,850 steps) within 1e-4 s; rodas4 (396 steps, 7.6 ms on average) 2.7e-3 s on
+    joint 2 and 1.9e-3 s on joint 3: three Gauss nodes place each crossing of the bound to a
+    fraction of a step."""
+    sc, ref = bc_outside
+    viol = np.array(ref["violation_time"])
+    assert viol[0] == 0.0 and viol[1] > 1.0 and viol[2] > 0.05
+    res = simulate(sc.with_(sim=dataclasses.replace(sc.sim, integrator=integrator, rtol=rtol,
+                                                    atol=rtol * 1e-2))).metrics
+    np.testing.assert_allclose(res["violation_time"], viol, rtol=0.01, atol=3e-3)
+    np.testing.assert_allclose(res["rms"], ref["rms"], rtol=1e-4)
