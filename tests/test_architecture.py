@@ -7,6 +7,7 @@ from its source (``ast``), so that a lazy import cannot hide a cycle.
 from __future__ import annotations
 
 import ast
+import functools
 from pathlib import Path
 
 import pytest
@@ -15,13 +16,46 @@ import ftoc
 
 PKG = Path(ftoc.__file__).parent
 
-#: optional dependencies and the one module allowed to import each (through ftoc._optional)
-OPTIONAL = {"mujoco": ["ftoc.engines.mujoco", "ftoc.engines.mujoco_model"],
-            "pinocchio": ["ftoc.robots.urdf"],
+#: optional dependencies (import names) and the one module allowed to import each (through
+#: ftoc._optional.require); the extras of pyproject.toml bring them
+OPTIONAL = {"mujoco": ["ftoc.engines.mujoco_model"], "pinocchio": ["ftoc.robots.urdf"],
             "distributed": ["ftoc.studies.execute"], "cma": ["ftoc.studies.search"],
-            "pandas": ["ftoc.export", "ftoc.studies.report"],
-            "pyarrow": ["ftoc.export", "ftoc.studies.report"],
+            "pandas": ["ftoc.export"], "pyarrow": ["ftoc.export"], "xarray": ["ftoc.export"],
             "rich": ["ftoc.studies.progress"], "optuna": ["ftoc.tuning"]}
+#: the required dependencies (pyproject.toml's [project] dependencies), importable anywhere
+REQUIRED = {"numpy", "scipy", "matplotlib", "numba", "llvmlite"}
+
+#: the layers of docs/design.md ("Who may import whom"), lowest first: a module may import a
+#: module of its own rank or below, never above (inside a function neither)
+LAYERS = [
+    # 1. foundations
+    ["ftoc", "ftoc._jit", "ftoc._optional", "ftoc.layout", "ftoc.checks", "ftoc.errors",
+     "ftoc._files", "ftoc._format", "ftoc.catalog", "ftoc.provenance"],
+    # 2. robots: kernels -> dispatch -> interface -> classes
+    ["ftoc.robots.elbow", "ftoc.robots.tree"], ["ftoc.robots.model"], ["ftoc.robots.base"],
+    ["ftoc.robots.arm3", "ftoc.robots.urdf"], ["ftoc.robots"],
+    # 3. the plant's parts, then the NESO's discretisation
+    ["ftoc.plant", "ftoc.reference", "ftoc.funnel", "ftoc.observers", "ftoc.sensors",
+     "ftoc.actuators"], ["ftoc.discrete"],
+    # 4. controllers: each law, then the registry
+    ["ftoc.controllers.common", "ftoc.controllers.bc", "ftoc.controllers.fbcst",
+     "ftoc.controllers.ppc", "ftoc.controllers.proposed"], ["ftoc.controllers.dispatch"],
+    ["ftoc.controllers"],
+    # 5.-6.
+    ["ftoc.config", "ftoc.record"], ["ftoc.loop"],
+    # 7. the engines (siblings, tested below) and the stepping API
+    ["ftoc.stepping", "ftoc.engines", "ftoc.engines.stage", "ftoc.engines.adaptive",
+     "ftoc.engines.native", "ftoc.engines.mujoco_model", "ftoc.engines.mujoco"],
+    # 8. the record of a run, then "run one scenario"
+    ["ftoc.export"], ["ftoc.plots"], ["ftoc.result"], ["ftoc.run"],
+    # 9.
+    ["ftoc.scenario", "ftoc.paper", "ftoc.analysis", "ftoc.reproduce", "ftoc.overrides"],
+    # 10. studies, tuning, the command line
+    ["ftoc.studies.spec"], ["ftoc.studies.points"], ["ftoc.studies.study"],
+    ["ftoc.studies.store"], ["ftoc.studies.search"], ["ftoc.studies.execute"],
+    ["ftoc.studies.report", "ftoc.studies"], ["ftoc.studies.plot", "ftoc.studies.progress"],
+    ["ftoc.studies.cli"], ["ftoc.tuning"], ["ftoc.cli.*"], ["ftoc.cli"],
+]
 
 
 def _module_name(path: Path) -> str:
@@ -32,9 +66,20 @@ def _module_name(path: Path) -> str:
     return ".".join(parts)
 
 
-def _imports(path: Path) -> tuple[set[str], set[str]]:
-    """(ftoc modules imported, top-level external names imported) by one source file."""
-    name = _module_name(path)
+#: ``from ftoc import name`` imports the module that defines ``name`` (ftoc/__init__.py)
+EXPORTS = dict(ftoc._EXPORTS)
+
+
+def _call_name(node: ast.Call) -> str | None:
+    """``f`` for ``f(...)`` and ``m.f(...)``."""
+    f = node.func
+    return f.id if isinstance(f, ast.Name) else f.attr if isinstance(f, ast.Attribute) else None
+
+
+def _imports(path: Path, name: str | None = None) -> tuple[set[str], set[str]]:
+    """(ftoc modules imported, top-level external names imported) by one source file (of the
+    module ``name``, by default the module at ``path``)."""
+    name = name or _module_name(path)
     is_pkg = path.name == "__init__.py"
     tree = ast.parse(path.read_text(), filename=str(path))
     internal: set[str] = set()
@@ -51,9 +96,15 @@ def _imports(path: Path) -> tuple[set[str], set[str]]:
             else:
                 mod = node.module or ""
             targets = [mod] + [f"{mod}.{a.name}" for a in node.names]
-        elif (isinstance(node, ast.Call) and getattr(node.func, "id", None) == "require"
+            if mod == "ftoc":  # the package's lazy public names (PEP 562): their modules
+                targets += [EXPORTS[a.name] for a in node.names if a.name in EXPORTS]
+        elif (isinstance(node, ast.Call) and _call_name(node) in ("require", "import_module")
               and node.args and isinstance(node.args[0], ast.Constant)):
-            external.add(str(node.args[0].value).split(".")[0])
+            target = str(node.args[0].value)
+            if target.split(".")[0] == "ftoc":  # importlib.import_module("ftoc.reproduce")
+                targets = [target]
+            else:
+                external.add(target.split(".")[0])
         for t in targets:
             if t.split(".")[0] == "ftoc":
                 internal.add(t)
@@ -62,6 +113,7 @@ def _imports(path: Path) -> tuple[set[str], set[str]]:
     return internal, external
 
 
+@functools.cache
 def _graph() -> tuple[dict[str, set[str]], dict[str, set[str]]]:
     files = {_module_name(p): p for p in PKG.rglob("*.py")}
     graph, ext = {}, {}
@@ -70,6 +122,10 @@ def _graph() -> tuple[dict[str, set[str]], dict[str, set[str]]]:
         # keep the names that are modules ("from ftoc.x import y" names module x, or x.y)
         graph[mod] = {t for t in internal if t in files and t != mod}
         ext[mod] = external
+    # the engine registry imports its engines by name (importlib, on first use)
+    from ftoc.engines import ENGINES
+
+    graph["ftoc.engines"] |= set(ENGINES.values())
     return graph, ext
 
 
@@ -123,11 +179,90 @@ def test_function_level_imports_are_seen():
     assert "ftoc.robots.model" in graph["ftoc.robots.base"]
 
 
+def test_lazy_imports_are_seen(tmp_path):
+    """Imports inside functions, ``from ftoc import name`` (PEP 562 exports) and
+    ``importlib.import_module("ftoc.x")`` are edges of the graph."""
+    src = tmp_path / "mod.py"
+    src.write_text("def f():\n    from ftoc import simulate\n    import importlib\n"
+                   "    importlib.import_module('ftoc.reproduce')\n"
+                   "    return require('pandas', 'data')\n")
+    internal, external = _imports(src, "ftoc.mod")
+    assert {"ftoc.run", "ftoc.reproduce"} <= internal
+    assert "pandas" in external
+    graph, _ = _graph()
+    assert "ftoc.reproduce" in graph["ftoc.cli.reproduce"]  # import_module, lazily
+    assert "ftoc.run" in graph["ftoc.studies.execute"]  # from ftoc import simulate
+    assert {"ftoc.engines.native", "ftoc.engines.mujoco"} <= graph["ftoc.engines"]
+
+
+def _rank(mod: str) -> int | None:
+    for r, names in enumerate(LAYERS):
+        for nm in names:
+            if mod == nm or (nm.endswith(".*") and mod.startswith(nm[:-1])):
+                return r
+    return None
+
+
+def test_every_module_has_a_layer():
+    graph, _ = _graph()
+    assert sorted(m for m in graph if _rank(m) is None) == []
+
+
+def _upward(graph: dict[str, set[str]]) -> list[str]:
+    """The imports of a module from a higher layer (its own parent packages excepted)."""
+    return sorted(f"{u} -> {v}" for u, vs in graph.items() for v in vs
+                  if v not in _parents(u) and _rank(v) > _rank(u))
+
+
+def test_layers_only_depend_downwards():
+    graph, _ = _graph()
+    assert _upward(graph) == []
+
+
+def test_layer_check_can_fail():
+    """An upward import (a robot reaching up into the loop) is found; sideways is allowed."""
+    assert _upward({"ftoc.robots.base": {"ftoc.loop", "ftoc.robots.model"}}) == [
+        "ftoc.robots.base -> ftoc.loop"]
+    assert _upward({"ftoc.cli.simulate": {"ftoc.cli.common", "ftoc.tuning"}}) == []
+
+
+def test_optional_dependencies_have_one_module_each():
+    assert all(len(users) == 1 for users in OPTIONAL.values())
+
+
 @pytest.mark.parametrize("dep", sorted(OPTIONAL))
 def test_optional_dependency_imported_in_one_module(dep):
     _, ext = _graph()
     users = sorted(m for m, names in ext.items() if dep in names)
     assert users == OPTIONAL[dep]
+
+
+def test_every_external_import_is_known():
+    """Only the standard library, the required dependencies and the optional ones of OPTIONAL
+    (each in its one module): a new optional import (dask, say) must be added there."""
+    import sys
+
+    _, ext = _graph()
+    allowed = set(sys.stdlib_module_names) | REQUIRED | set(OPTIONAL)
+    unknown = sorted(f"{m}: {d}" for m, names in ext.items() for d in names
+                     if d not in allowed)
+    assert unknown == []
+
+
+def test_optional_table_covers_the_extras():
+    """Every package of pyproject.toml's extras that ftoc imports is in OPTIONAL."""
+    import re
+    import tomllib
+
+    pyproject = PKG.parents[1] / "pyproject.toml"
+    if not pyproject.is_file():
+        pytest.skip("installed package: no pyproject.toml beside it")
+    extras = tomllib.loads(pyproject.read_text())["project"]["optional-dependencies"]
+    names = {re.split(r"[<>=\[ ]", req)[0] for reqs in extras.values() for req in reqs}
+    # distribution -> import name; not imported by ftoc: test, lint and data-only packages
+    imported = {"pin": "pinocchio"}
+    not_imported = {"ftoc", "example-robot-data", "control", "pytest", "ruff", "hypothesis"}
+    assert {imported.get(d, d) for d in names - not_imported} == set(OPTIONAL)
 
 
 def test_engines_do_not_import_each_other_or_the_result():

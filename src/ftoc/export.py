@@ -64,8 +64,16 @@ def _names(sig: dict) -> list[str]:
     return known + [k for k in sig if k != "t" and k not in known]
 
 
-def _pd():
-    return require("pandas", "data", "exporting to pandas")
+def pandas_module(extra: str = "data", feature: str = "exporting to pandas"):
+    """The ``pandas`` module.  ftoc imports pandas (and checks for pyarrow,
+    :func:`check_pyarrow`) in this module only, a study's export included: a missing package
+    gives ``pip install 'ftoc[extra]'`` with ``feature`` as what needs it."""
+    return require("pandas", extra, feature)
+
+
+def check_pyarrow(extra: str = "data", feature: str = "Parquet export") -> None:
+    """Raise :class:`ftoc._optional.MissingExtra` unless pyarrow (Parquet files) is installed."""
+    require("pyarrow", extra, feature)
 
 
 def to_pandas(result, form: str = "wide", columns: str = "flat"):
@@ -100,7 +108,7 @@ def to_pandas(result, form: str = "wide", columns: str = "flat"):
         raise ValueError(f"form must be 'wide' or 'long', got {form!r}")
     if columns not in ("flat", "multi"):
         raise ValueError(f"columns must be 'flat' or 'multi', got {columns!r}")
-    pd = _pd()
+    pd = pandas_module()
     sig = _signals(result)
     t = np.asarray(sig["t"])
     names = _names(sig)
@@ -126,7 +134,7 @@ def to_pandas(result, form: str = "wide", columns: str = "flat"):
 
 def signals_from_pandas(df) -> dict[str, np.ndarray]:
     """The ``signals`` dict back from a DataFrame of :func:`to_pandas` (any form)."""
-    pd = _pd()
+    pd = pandas_module()
     if "joint" in df.columns and not isinstance(df.columns, pd.MultiIndex):  # long
         n = int(df["joint"].max())
         t = df.index.to_numpy()[::n].copy()
@@ -253,7 +261,7 @@ def export(result, path: str | Path, format: str | None = None,
     df.attrs = {}  # pyarrow would store attrs as JSON metadata; units go in the metadata below
     buf = io.BytesIO()
     if format == "parquet":
-        require("pyarrow", "data", "Parquet export")
+        check_pyarrow()
         df.to_parquet(buf, engine="pyarrow", index=True)
     else:
         text = df.to_csv(index=True)

@@ -51,9 +51,8 @@ import numpy as np
 from numba import njit
 
 from ftoc._jit import kernel
-from ftoc._optional import require
 from ftoc.config import Scenario
-from ftoc.engines.mujoco_model import build_model
+from ftoc.engines.mujoco_model import build_model, mujoco_module
 from ftoc.errors import ScenarioError
 from ftoc.funnel import funnel_eval
 from ftoc.loop import prepare
@@ -106,7 +105,7 @@ class MujocoPlant:
 
     def __init__(self, plant: Plant, dt: float, friction: str = "damping",
                  meshes: str = "drop"):
-        mujoco = require("mujoco", "mujoco", "the MuJoCo plant engine")
+        mujoco = mujoco_module()
 
         if friction not in FRICTION_MODES:
             raise ValueError(f"friction must be one of {FRICTION_MODES}, got {friction!r}")
@@ -360,7 +359,7 @@ def _loop(arm: MujocoPlant, ctrl, rec: _Records, nsteps: int, sub: int, log_ever
     controller failure stops the loop at its step (status 3: non-finite command, 2: the
     observer's nominal mass matrix not positive definite).
     """
-    mujoco = require("mujoco", "mujoco", "the MuJoCo plant engine")
+    mujoco = mujoco_module()
 
     n = ctrl.n
     dt = arm.dt
@@ -447,7 +446,7 @@ def run(scenario: Scenario, *, friction: str = "damping") -> RawRun:
         The log and statistics (a non-finite state or command stops the run; the status says
         so, and :func:`ftoc.simulate` raises or returns the partial result).
     """
-    mujoco = require("mujoco", "mujoco", "the MuJoCo plant engine")
+    mujoco = mujoco_module()
     from ftoc.stepping import SteppingController
 
     sc = scenario

@@ -122,7 +122,9 @@ POINT_MASS = 2e-15
 
 
 
-def _mujoco():
+def mujoco_module():
+    """The ``mujoco`` module: ftoc imports MuJoCo here only (the ``[mujoco]`` extra, 4.0 or
+    later), so that a missing or too old MuJoCo gives one message naming the extra."""
     mj = require("mujoco", "mujoco", "the MuJoCo plant engine")
     if not hasattr(mj.MjSpec, "fuse_static"):  # pragma: no cover - older MuJoCo
         raise ImportError(f"ftoc's MuJoCo models need MjSpec.fuse_static (MuJoCo 4.0 or later; "
@@ -174,7 +176,7 @@ class MujocoModel:
 
     def make_data(self):
         """A fresh ``mujoco.MjData`` of the model."""
-        return _mujoco().MjData(self.model)
+        return mujoco_module().MjData(self.model)
 
     def set_state(self, data, q, qd) -> None:
         """Write ftoc's ``q`` (rad or m) and ``q'`` into ``data.qpos`` and ``data.qvel``."""
@@ -197,7 +199,7 @@ class MujocoModel:
         """``J^T F`` with ``F = -s f`` at the end-effector point, by ``mj_applyFT`` (ftoc's
         joint order), at ``data``'s current state (call ``mj_forward``, or ``mj_kinematics``
         and ``mj_comPos``, first)."""
-        mj = _mujoco()
+        mj = mujoco_module()
         qfrc = np.zeros(self.model.nv)
         force = -float(sign) * np.asarray(f, dtype=float)
         mj.mj_applyFT(self.model, data, force, np.zeros(3),
@@ -208,7 +210,7 @@ class MujocoModel:
         """MuJoCo's ``M`` (``mj_fullM``), bias ``C q' + G`` (``qfrc_bias``), end-effector
         position ``p`` and linear Jacobian ``J`` (``mj_jacSite``) at ``(q, q')``, in ftoc's
         joint order.  Sets ``data``'s state and runs ``mj_forward``."""
-        mj = _mujoco()
+        mj = mujoco_module()
         m = self.model
         self.set_state(data, q, qd)
         mj.mj_forward(m, data)
@@ -258,7 +260,7 @@ def build_spec(robot: RobotModel, *, dt: float, damping=None, meshes: str = "dro
 
 def _build_spec(robot: RobotModel, dt: float, damping, meshes: str):
     """:func:`build_spec`'s spec and the names of the regularised bodies."""
-    mj = _mujoco()
+    mj = mujoco_module()
     try:
         dt = float(dt)
     except (TypeError, ValueError):
@@ -292,7 +294,7 @@ def build_model(robot: RobotModel, *, dt: float, damping=None,
         As :func:`build_spec`, or if MuJoCo's compiler refuses the model (its message is
         included), or the compiled joints are not ftoc's hinges and slides.
     """
-    mj = _mujoco()
+    mj = mujoco_module()
     spec, regularised = _build_spec(robot, dt, damping, meshes)
     try:
         model = spec.compile()

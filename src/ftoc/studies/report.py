@@ -278,9 +278,9 @@ def _params_text(params: dict, axes: dict) -> str:
 
 def to_frame(store: StudyStore):
     """The points as a ``pandas.DataFrame``: one column per parameter, metric and joint."""
-    from ftoc.studies.spec import require
+    from ftoc.export import pandas_module
 
-    pd = require("pandas", "ftoc study export")
+    pd = pandas_module("studies", "ftoc study export")
     cells = store.cells()
     recs: list[dict[str, Any]] = []
     for r in store.rows():
@@ -320,11 +320,11 @@ def to_frame(store: StudyStore):
 def export(out_dir: str | Path, dest: str | Path | None = None) -> list[Path]:
     """Write ``points.parquet`` and ``points.csv`` of the study in ``out_dir`` (to ``dest``,
     default ``out_dir``)."""
-    from ftoc.studies.spec import require
+    from ftoc.export import check_pyarrow
 
     with open_store(out_dir) as store:
         df = to_frame(store)
-    require("pyarrow", "ftoc study export (parquet)")
+    check_pyarrow("studies", "ftoc study export (parquet)")
     d = Path(dest) if dest is not None else Path(out_dir)
     d.mkdir(parents=True, exist_ok=True)
     pq, csv = d / "points.parquet", d / "points.csv"
