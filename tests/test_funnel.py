@@ -105,6 +105,30 @@ def test_funnel_bound_derivatives_by_finite_difference():
         assert np.all(b[:, 0] < 0) and np.all(b[:, 3] > 0)
 
 
+def test_asymmetric_bounds_against_the_formula_and_the_layout():
+    """Every side and joint from its own (rho0, rho_inf, rate): rho(t) = (rho0 - rho_inf)
+    exp(-rate t) + rho_inf, el = -rho_lower, eu = rho_upper; the vector is FUNNEL_PARAMS."""
+    from ftoc.funnel import FUNNEL_PARAMS
+
+    up = ((0.5, 0.3, 0.4), (0.02, 0.05, 0.01), (0.7, 0.3, 1.0))
+    lo = ((0.2, 0.6, 0.3), (0.01, 0.03, 0.02), (1.1, 0.2, 0.5))
+    f = Funnel.exponential(upper=ExponentialBound(*up), lower=ExponentialBound(*lo))
+    kind, fp, _ = f.compile(3)
+    got = FUNNEL_PARAMS.unpack(3, fp)
+    for side, (r0, ri, lam) in (("lower", lo), ("upper", up)):
+        np.testing.assert_array_equal(got[f"rho0_{side}"], r0)
+        np.testing.assert_array_equal(got[f"rho_inf_{side}"], ri)
+        np.testing.assert_array_equal(got[f"rate_{side}"], lam)
+    t = np.array([0.0, 0.4, 2.5, 9.0])
+    b = f.bounds(t, 3)
+    for row, (r0, ri, lam), sgn in ((0, lo, -1.0), (3, up, 1.0)):
+        r0, ri, lam = (np.asarray(x) for x in (r0, ri, lam))
+        ex = (r0 - ri) * np.exp(-np.outer(t, lam))
+        np.testing.assert_allclose(b[:, row], sgn * (ex + ri), rtol=1e-15)
+        np.testing.assert_allclose(b[:, row + 1], -sgn * lam * ex, rtol=1e-15)
+        np.testing.assert_allclose(b[:, row + 2], sgn * lam ** 2 * ex, rtol=1e-15)
+
+
 def test_paper_funnel_values():
     b = Funnel.paper().bounds([0.0, 30.0], 3)
     np.testing.assert_allclose(b[0, 3], 0.805)

@@ -31,9 +31,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from ftoc._jit import kernel, kernel_inline
+from ftoc.layout import Layout
 
 FUNNEL_EXPONENTIAL = 0
 FUNNEL_TABLE = 1
+
+#: the exponential funnel's parameter vector: rho0, rho_inf, rate of the lower side, then of
+#: the upper side (one entry per joint each)
+FUNNEL_PARAMS = Layout(per_joint=("rho0_lower", "rho_inf_lower", "rate_lower",
+                                  "rho0_upper", "rho_inf_upper", "rate_upper"))
+RHO0_L, RINF_L, RATE_L, RHO0_U, RINF_U, RATE_U = FUNNEL_PARAMS.blocks()
 
 
 # --- transformation kernels (scalar, per joint) --------------------------------------------
@@ -93,16 +100,18 @@ def funnel_eval(kind, fp, tab, t, h, out):  # pragma: no cover - compiled
     """
     n = out.shape[1]
     if kind == FUNNEL_EXPONENTIAL:
-        # fp = [rho0_l(n), rinf_l(n), rate_l(n), rho0_u(n), rinf_u(n), rate_u(n)]
+        # fp laid out by FUNNEL_PARAMS
         lam_last = np.nan
         decay = 0.0
         for side in range(2):
-            base = 3 * n * side
             sgn = -1.0 if side == 0 else 1.0
+            b_r0 = RHO0_L if side == 0 else RHO0_U
+            b_ri = RINF_L if side == 0 else RINF_U
+            b_lam = RATE_L if side == 0 else RATE_U
             for i in range(n):
-                r0 = fp[base + i]
-                ri = fp[base + n + i]
-                lam = fp[base + 2 * n + i]
+                r0 = fp[b_r0 * n + i]
+                ri = fp[b_ri * n + i]
+                lam = fp[b_lam * n + i]
                 if lam != lam_last:  # bounds usually share one rate: one exp per rate
                     decay = math.exp(-lam * t)
                     lam_last = lam
@@ -147,7 +156,9 @@ class ExponentialBound:
     rho_inf: float | Sequence[float]
     rate: float | Sequence[float]
 
-    def arrays(self, n: int, side: str) -> np.ndarray:
+    def arrays(self, n: int, side: str) -> dict[str, np.ndarray]:
+        """``{"rho0", "rho_inf", "rate"}`` for ``n`` joints, checked (errors name
+        ``funnel.<side>.<key>``)."""
         r0 = _vec(f"funnel.{side}.rho0", self.rho0, n)
         ri = _vec(f"funnel.{side}.rho_inf", self.rho_inf, n)
         lam = _vec(f"funnel.{side}.rate", self.rate, n)
@@ -157,7 +168,7 @@ class ExponentialBound:
             raise ValueError(f"funnel.{side}.rho_inf must be > 0, got {self.rho_inf}")
         if np.any(lam < 0):
             raise ValueError(f"funnel.{side}.rate must be >= 0, got {self.rate}")
-        return np.concatenate([r0, ri, lam])
+        return {"rho0": r0, "rho_inf": ri, "rate": lam}
 
     def to_dict(self) -> dict:
         return {"rho0": _jsonable(self.rho0), "rho_inf": _jsonable(self.rho_inf),
@@ -212,7 +223,9 @@ class Funnel:
     def compile(self, n: int, t_grid: np.ndarray | None = None):
         """Return ``(kind, fparams, table)`` for the kernels; tabulate user bounds on t_grid."""
         if self.kind == FUNNEL_EXPONENTIAL:
-            fp = np.concatenate([self.lower.arrays(n, "lower"), self.upper.arrays(n, "upper")])
+            fp = FUNNEL_PARAMS.pack(n, {f"{k}_{side}": v for side, b in
+                                        (("lower", self.lower), ("upper", self.upper))
+                                        for k, v in b.arrays(n, side).items()})
             return FUNNEL_EXPONENTIAL, fp, np.zeros((1, 6, n))
         if self.n != n:
             raise ValueError(f"funnel has {self.n} joints, the robot {n}")
