@@ -16,28 +16,37 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from ftoc._jit import kernel_inline
+from ftoc.layout import Layout
 
 REF_SINES = 0
 REF_TABLE = 1
+
+#: the sum of sines' parameter vector: the offset per joint, then amplitude, angular
+#: frequency (rad/s) and phase of each of the K terms per joint (joint-major)
+SINES_PARAMS = Layout(per_joint=("offset",), per_term=("amplitude", "omega", "phase"))
+(OFFSET,) = SINES_PARAMS.blocks()
+AMPLITUDE, OMEGA, PHASE = SINES_PARAMS.term_blocks()
+_NB = SINES_PARAMS.nblocks
+#: the integer parameter vector: the number of terms K
+IP_TERMS = 0
 
 
 @kernel_inline
 def reference_eval(kind, ip, fp, tab, t, h, out):  # pragma: no cover - compiled
     """Write xd, xd', xd'', xd''' at time t (half-step index h) into rows 0..3 of ``out``."""
     n = out.shape[1]
-    if kind == REF_SINES:
-        K = ip[0]
-        nk = n * K
+    if kind == REF_SINES:  # fp laid out by SINES_PARAMS
+        K = ip[IP_TERMS]
+        base = _NB * n
         for i in range(n):
-            x0 = fp[i]
+            x0 = fp[OFFSET * n + i]
             x1 = 0.0
             x2 = 0.0
             x3 = 0.0
             for k in range(K):
-                j = i * K + k
-                A = fp[n + j]
-                w = fp[n + nk + j]
-                ph = fp[n + 2 * nk + j]
+                A = fp[base + (AMPLITUDE * n + i) * K + k]
+                w = fp[base + (OMEGA * n + i) * K + k]
+                ph = fp[base + (PHASE * n + i) * K + k]
                 s = math.sin(w * t + ph)
                 c = math.cos(w * t + ph)
                 x0 += A * s
@@ -117,8 +126,8 @@ class Reference:
         if np.any(f < 0):
             raise ValueError("reference.frequency_hz must be >= 0")
         scale = math.pi / 180.0 if unit == "deg" else 1.0
-        fp = np.concatenate([off * scale, (amp * scale).ravel(), (2 * math.pi * f).ravel(),
-                             ph.ravel()])
+        fp = SINES_PARAMS.pack(n, {"offset": off * scale, "amplitude": amp * scale,
+                                   "omega": 2 * math.pi * f, "phase": ph}, terms=K)
         spec = {"type": "sines", "unit": unit, "offset": off.tolist(),
                 "amplitude": amp.tolist(), "frequency_hz": f.tolist(), "phase": ph.tolist()}
         return cls(REF_SINES, n, fparams=fp, K=K, spec=spec)
@@ -140,7 +149,9 @@ class Reference:
     def compile(self, t_grid: np.ndarray | None = None):
         """Return ``(kind, iparams, fparams, table)`` for :func:`reference_eval`."""
         if self.kind == REF_SINES:
-            return (REF_SINES, np.array([self._K], dtype=np.int64), self._fp,
+            ip = np.zeros(IP_TERMS + 1, dtype=np.int64)
+            ip[IP_TERMS] = self._K
+            return (REF_SINES, ip, self._fp,
                     np.zeros((1, 4, self.n)))
         if t_grid is None:
             raise ValueError("a tabulated reference needs the simulation grid")
