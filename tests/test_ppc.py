@@ -127,6 +127,31 @@ def test_scenario_file_round_trip_and_named_errors():
         scenario_from_dict(bad)
 
 
+def test_initial_velocity_error_must_lie_inside_rho2():
+    """|x2(0) - alpha(0)| < rho2_0 on every joint (the 2014 paper's condition on rho2(0)):
+    checked with the scenario, the key named; alpha(0) from the numpy evaluation."""
+    from ftoc.errors import ScenarioError
+    from ftoc.scenario import check_scenario
+
+    base = reproduction_scenario("BC")
+    sc = base.with_(controller=PPC(), funnel=ASYM, reference=REF,
+                    q0=tuple(REF.evaluate([0.0])[0][0] + np.array([0.1, -0.2, 0.1])),
+                    qd0=(0.3, 0.0, -0.2))
+    check_scenario(sc)  # the defaults: rho2_0 = 20 rad/s
+    _, alpha, _, _ = _numpy_ppc(sc.controller, 0.0, np.array(sc.q0), np.array(sc.qd0), ASYM)
+    dv = np.abs(np.array(sc.qd0) - alpha)
+    assert np.all(dv > 0.5)
+    just_in = tuple(dv * 1.001)
+    check_scenario(sc.with_(controller=PPC(rho2_0=just_in, rho2_inf=0.1)))
+    j = int(np.argmax(dv))
+    short = tuple(dv * np.where(np.arange(N) == j, 0.999, 1.5))
+    with pytest.raises(ScenarioError, match=rf"joint {j + 1} has {dv[j]:.6g} rad/s") as err:
+        check_scenario(sc.with_(controller=PPC(rho2_0=short, rho2_inf=0.1)))
+    assert err.value.key == "controller.rho2_0"
+    # the other laws have no such condition
+    check_scenario(sc.with_(controller=reproduction_scenario("FBCST").controller))
+
+
 def test_reproduce_table_marks_ppc_as_not_in_the_paper():
     from ftoc.reproduce import format_table, table1
 

@@ -782,6 +782,14 @@ def check_scenario(sc: Scenario) -> None:
                 raise ScenarioError(
                     f"initial.q0: the initial error of joint {i + 1} is {e0[i]:.6g} rad, "
                     f"outside its bounds ({lo[i]:.6g}, {hi[i]:.6g}) at t = 0", key="initial.q0")
+        # what the law itself needs of the initial state (PPC: its second funnel)
+        qd0 = np.zeros(n) if sc.qd0 is None else np.asarray(sc.qd0, dtype=float)
+        try:
+            sc.controller.check_initial(np.asarray(sc.q0, dtype=float), qd0,
+                                        np.reshape(r0, (-1, 4, n))[0],
+                                        np.reshape(b0, (-1, 6, n))[0])
+        except ValueError as err:
+            raise ScenarioError(str(err), key=key_in(str(err)) or "controller") from err
 
 
 def read_document(path: str | Path) -> dict:

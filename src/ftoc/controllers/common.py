@@ -31,6 +31,14 @@ class LawConfig:
         """Integrated controller states (the observer's) for ``n`` joints."""
         return 0
 
+    def check_initial(self, q0, qd0, ref0, bnd0) -> None:
+        """Refuse (``ValueError`` naming the key) an initial state the law cannot start from.
+
+        ``q0, qd0`` (n,): the initial state; ``ref0`` (4, n): xd and its derivatives at
+        t = 0; ``bnd0`` (6, n): the bounds (el, el', el'', eu, eu', eu'') at t = 0, which
+        the error already lies strictly inside.  Most laws need nothing more.
+        """
+
     @property
     def uses_funnel(self) -> bool:
         """The law reads the bounds (their guarded evaluations are then counted)."""

@@ -80,6 +80,26 @@ class PPC(LawConfig):
             raise ValueError(f"controller.guard must satisfy 0 < guard < 0.5, got {self.guard}")
         return PPC_PARAMS.pack(n, {**vals, "guard": self.guard})
 
+    def check_initial(self, q0, qd0, ref0, bnd0) -> None:
+        """The second performance function must contain the initial velocity error:
+        ``|x2(0) - alpha(0)| < rho2_0`` on every joint (Bechlioulis and Rovithakis' condition
+        on rho2(0)), alpha(0) from the law's kernel."""
+        n = len(q0)
+        q0, qd0 = np.asarray(q0, dtype=float), np.asarray(qd0, dtype=float)
+        cp = self.compile(n)
+        z, alpha, u = np.zeros(n), np.zeros(n), np.zeros(n)
+        gflag = np.zeros(n, dtype=np.bool_)
+        ppc_law(cp, 0.0, q0, qd0, np.ascontiguousarray(ref0, dtype=float),
+                np.ascontiguousarray(bnd0, dtype=float), z, alpha, gflag, u)
+        rho2_0 = PPC_PARAMS.unpack(n, cp)["rho2_0"]
+        for i in range(n):
+            dv = abs(qd0[i] - alpha[i])
+            if not dv < rho2_0[i]:
+                raise ValueError(
+                    f"controller.rho2_0 must exceed the initial velocity error |x2(0) - "
+                    f"alpha(0)| on every joint: joint {i + 1} has {dv:.6g} rad/s and "
+                    f"rho2_0 = {rho2_0[i]:.6g} rad/s")
+
     def to_dict(self) -> dict:
         return {"type": "ppc", "k1": plain(self.k1), "k2": plain(self.k2),
                 "rho2_0": plain(self.rho2_0), "rho2_inf": plain(self.rho2_inf),
