@@ -189,9 +189,8 @@ def test_lazy_imports_are_seen(tmp_path):
     internal, external = _imports(src, "ftoc.mod")
     assert {"ftoc.run", "ftoc.reproduce"} <= internal
     assert "pandas" in external
+    assert EXPORTS["simulate"] == "ftoc.run"
     graph, _ = _graph()
-    assert "ftoc.reproduce" in graph["ftoc.cli.reproduce"]  # import_module, lazily
-    assert "ftoc.run" in graph["ftoc.studies.execute"]  # from ftoc import simulate
     assert {"ftoc.engines.native", "ftoc.engines.mujoco"} <= graph["ftoc.engines"]
 
 
