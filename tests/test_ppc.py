@@ -148,6 +148,12 @@ def test_initial_velocity_error_must_lie_inside_rho2():
     with pytest.raises(ScenarioError, match=rf"joint {j + 1} has {dv[j]:.6g} rad/s") as err:
         check_scenario(sc.with_(controller=PPC(rho2_0=short, rho2_inf=0.1)))
     assert err.value.key == "controller.rho2_0"
+    # the library's entry point refuses it too, before any computation
+    from ftoc.loop import prepare
+
+    with pytest.raises(ValueError, match=r"controller\.rho2_0 must exceed .* joint "
+                                         rf"{j + 1} has"):
+        prepare(sc.with_(controller=PPC(rho2_0=short, rho2_inf=0.1)))
     # the other laws have no such condition
     check_scenario(sc.with_(controller=reproduction_scenario("FBCST").controller))
 

@@ -455,6 +455,9 @@ def prepare(sc: Scenario) -> Prepared:
             raise ValueError(
                 f"initial error of joint {i + 1} is {e0[i]:.6g} rad, outside its bounds "
                 f"({b0[0, i]:.6g}, {b0[3, i]:.6g}) at t = 0")
+    # what the law itself needs of the initial state (PPC: its second performance function)
+    sc.controller.check_initial(q0, qd0, np.reshape(r0, (-1, 4, n))[0],
+                                np.reshape(b0, (-1, 6, n))[0])
     sim = sc.sim
     if sim.integrator != "rk4":  # what the error-controlled integrators cannot do
         if model.ref_kind != 0 or model.fun_kind != 0:

@@ -18,6 +18,20 @@ from ftoc.cli.common import (
 )
 
 
+def _controller_type(text: str) -> str:
+    """``--controller``'s value: a type of the registry (``ftoc.controllers.CONTROLLERS``,
+    imported only when the option is given: ``ftoc --help`` does not load numba)."""
+    import argparse
+
+    from ftoc.controllers import CONTROLLERS
+
+    typ = text.lower()
+    if typ not in CONTROLLERS:
+        raise argparse.ArgumentTypeError(f"unknown controller {text!r}: choose from "
+                                         f"{', '.join(CONTROLLERS)}")
+    return typ
+
+
 def register(sub) -> None:
     """Add the ``simulate`` and ``show`` commands to the subparsers ``sub``."""
     s = sub.add_parser("simulate", help="run a scenario file and save its result",
@@ -31,9 +45,10 @@ def register(sub) -> None:
                    help="change one value of the scenario, as if the file were edited: a "
                    "dotted key of docs/scenarios.md and a JSON value, e.g. "
                    "controller.observer.gamma=800 or controller.type=fbcst; repeatable")
-    s.add_argument("--controller", type=str.lower, choices=("bc", "fbcst", "proposed"),
-                   help="replace the scenario's controller (another law gets the paper's "
-                   "parameters; FBCST <-> proposed keep the shared gains)")
+    s.add_argument("--controller", type=_controller_type, metavar="TYPE",
+                   help="replace the scenario's controller by one of the registered types "
+                   "(bc, fbcst, proposed, ppc; another law gets the paper's parameters; "
+                   "FBCST <-> proposed keep the shared gains)")
     s.add_argument("--duration", type=positive, metavar="S", help="simulated time in s")
     s.add_argument("--timing", choices=("continuous", "sampled"),
                    help="continuous-time controller or zero-order hold")
