@@ -79,6 +79,11 @@ def test_controller_override_uses_paper_defaults(short_toml, tmp_path, capsys):
     assert code == 0, err
     ctrl = metrics_of(tmp_path / "fb")["scenario"]["controller"]
     assert ctrl["type"] == "fbcst" and ctrl["K21"] == 70.0 and "observer" not in ctrl
+    # every registered law is a choice, PPC (not in the paper) included
+    code, _, err = run(capsys, "simulate", short_toml, "--out", tmp_path / "ppc",
+                       "--controller", "ppc", "--duration", 0.2)
+    assert code == 0, err
+    assert metrics_of(tmp_path / "ppc")["scenario"]["controller"]["type"] == "ppc"
 
 
 def test_timing_overrides(short_toml, tmp_path, capsys):
@@ -205,6 +210,8 @@ def test_usage_error_exits_2(capsys):
     with pytest.raises(SystemExit) as exc:
         main(["simulate", "x.toml", "--out", "d", "--controller", "pid"])
     assert exc.value.code == EXIT_USAGE
+    err = capsys.readouterr().err
+    assert "unknown controller 'pid'" in err and "bc, fbcst, proposed, ppc" in err
     with pytest.raises(SystemExit) as exc:
         main([])
     assert exc.value.code == EXIT_USAGE
