@@ -16,6 +16,36 @@ from ftoc.paper import paper_scenario
 from ftoc.plant import MeasurementNoise
 
 
+@pytest.fixture(autouse=True)
+def _signal_state_is_restored(request):
+    """Every test leaves the process's SIGINT/SIGTERM/SIGALRM handlers, its interval timer
+    and the main thread's signal mask as it found them: a test that leaked (a handler, an
+    ignored or blocked SIGINT) would make a later test's interrupt silently not arrive.
+    A leak is put right and reported as a warning naming the test."""
+    import signal
+    import warnings
+
+    sigs = (signal.SIGINT, signal.SIGTERM, signal.SIGALRM)
+    handlers = {s: signal.getsignal(s) for s in sigs}
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, [])
+    yield
+    leaked = []
+    for s, h in handlers.items():
+        if signal.getsignal(s) is not h:
+            leaked.append(f"{signal.Signals(s).name} handler {signal.getsignal(s)!r}")
+            signal.signal(s, h if h is not None else signal.SIG_DFL)
+    if signal.getitimer(signal.ITIMER_REAL) != (0.0, 0.0):
+        leaked.append("an interval timer")
+        signal.setitimer(signal.ITIMER_REAL, 0)
+    now = signal.pthread_sigmask(signal.SIG_BLOCK, [])
+    if now != mask:
+        leaked.append(f"signal mask {sorted(now)}")
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+    if leaked:
+        warnings.warn(f"{request.node.nodeid} left {', '.join(leaked)} (restored)",
+                      stacklevel=1)
+
+
 @pytest.fixture
 def forbid_run(monkeypatch):
     """Fail if the compiled loop starts: input errors must be raised before the run."""

@@ -68,8 +68,12 @@ def test_sigint_reaches_python_within_half_a_second():
 
     timer = threading.Timer(0.5, fire)
     timer.start()
+    t0 = time.perf_counter()
     with pytest.raises(KeyboardInterrupt):
-        simulate(sc)
+        res = simulate(sc)
+        raise AssertionError(f"no interrupt: the run ended after {time.perf_counter() - t0:.3f}"
+                             f" s, status {res.metrics['status']}, signal sent: {sent}, "
+                             f"handler {signal.getsignal(signal.SIGINT)!r}")
     latency = time.perf_counter() - sent["t"]
     timer.join()
     assert latency < 0.5, f"the interrupt took {latency:.3f} s to reach Python"
