@@ -55,9 +55,22 @@ def test_a_failing_run_stops_in_its_chunk_with_the_same_record():
     assert not res.ok and 0 < res.metrics["failure"]["time"] < 1.0
 
 
-def test_sigint_reaches_python_within_half_a_second():
+@pytest.fixture
+def python_sigint():
+    """Python's own SIGINT handler during the test, the previous disposition after it."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
+def test_sigint_reaches_python_within_half_a_second(python_sigint):
     """The compiled loop returns to the interpreter between chunks, so Ctrl-C interrupts a
-    long run promptly (issue 11's contract for the command line)."""
+    long run promptly (issue 11's contract for the command line).
+
+    Python's own SIGINT handler is installed for the test: a process started in the
+    background by a non-interactive shell (``make test &``, ``nohup``) inherits SIGINT
+    ignored, and Python then keeps it ignored (found so: the run ended with the handler
+    SIG_IGN)."""
     sc = reproduction_scenario("Proposed", sim=SimConfig(duration=60.0))
     simulate(paper_scenario("Proposed", sim=SimConfig(duration=0.01, rms_window=(0, None))))
     sent = {}
