@@ -228,12 +228,12 @@ def _type_only_templates() -> None:
     implementation, lowering and code generation included (for a ``literally`` inside it,
     numba's comment says), and then types the implementation's IR again for the inlining.
     For the cases of :func:`static_kind`, that standalone compilation is never run and,
-    nested (the stage's controller contains the law, which contains the robot), it was
-    about a fifth of a cold start (docs/design.md).  The dispatchers of the generated cases
-    (marked ``_ftoc_inline_only``) are told not to compile: their template then carries no
-    signature, which the always-inline path does not use (it types the IR itself).  A
-    private numba hook, checked by tests/test_kinds.py; without it (another numba), the
-    cases are compiled as before, only slower.
+    nested (the stage's controller contains the law, which contains the robot), skipping it took a
+    BC cold start from 44 to 38 s of CPU (measured 2026-12-15; docs/design.md). The dispatchers of
+    the generated cases (marked ``_ftoc_inline_only``) are told not to compile: their
+    template then carries no signature, which the always-inline path does not use (it types
+    the IR itself). A private numba hook, checked by tests/test_kinds.py; without it
+    (another numba), the cases are compiled as before, only slower.
     """
     from numba.core.dispatcher import Dispatcher
 
@@ -242,7 +242,8 @@ def _type_only_templates() -> None:
         return
 
     def get_call_template(self, args, kws):
-        if self._can_compile and getattr(self.py_func, "_ftoc_inline_only", False):
+        if getattr(self, "_can_compile", False) and \
+                getattr(self.py_func, "_ftoc_inline_only", False):
             self._can_compile = False  # never called: inlined at every call site
         return original(self, args, kws)
 
@@ -254,16 +255,17 @@ def _share_inline_copies() -> None:
     """Let numba copy a callee's IR once per inlining, not once per block.
 
     numba's ``InlineWorker.inline_ir`` copies the callee's IR block by block, each with
-    ``copy.deepcopy`` and a fresh memo, so that every block drags along its own deep copy
-    of the function's whole scope (every variable): quadratic in the callee's size, and
-    the largest single cost of a cold start (a third of the compile in ``cProfile``, for
-    the stage of the loop with the law, the robot and the plant inlined in it;
-    docs/design.md).  During one ``inline_ir`` call, the blocks of one IR (one scope) share
-    one memo here, as the blocks of the IR they are copied from share their variables and
-    scope; the next call starts afresh.  The copies are equal to numba's own (the blocks'
-    scopes were equal copies of one scope, and numba asserts there is one); numba's
-    behaviour is otherwise unchanged, and tests/test_kinds.py runs the loop bit for bit
-    against the integer kinds.  Skipped for a numba whose module differs.
+    ``copy.deepcopy`` and a fresh memo, so that every block drags along its own deep copy of
+    the function's whole scope (every variable): quadratic in the callee's size, and the
+    largest single cost of a cold start (a third of the compile in ``cProfile``, for the
+    stage of the loop with the law, the robot and the plant inlined in it; sharing took a BC
+    cold start from 38 to 31 s of CPU; docs/design.md). During one ``inline_ir`` call, the
+    blocks of one IR (one scope) share one memo here, as the blocks of the IR they are
+    copied from share their variables and scope; the next call starts afresh. The copies are
+    equal to numba's own (the blocks' scopes were equal copies of one scope, and numba
+    asserts there is one); numba's behaviour is otherwise unchanged, and tests/test_kinds.py
+    runs the loop bit for bit against the integer kinds. Skipped for a numba whose module
+    differs.
     """
     import copy
 
