@@ -533,7 +533,9 @@ def test_the_engine_names_the_model_whose_mass_matrix_failed(model):
     sc = paper_scenario("Proposed", sim=SimConfig(duration=0.01, rms_window=(0.0, None)))
     pr = prepare(sc)
     field = "true_fp" if model == "true" else "nom_fp"
-    bad = replace(pr, model=pr.model._replace(**{field: -getattr(pr.model, field)}))
+    negated = -getattr(pr.model, field)
+    negated.setflags(write=False)  # read-only as the robot's own: the loop already compiled
+    bad = replace(pr, model=pr.model._replace(**{field: negated}))
     raw = run_prepared(bad)
     res = Result.from_run(sc, raw.log, raw.stats, raw.wall)
     assert res.status == STATUS_NOT_PD
