@@ -88,11 +88,18 @@ def discard_unfinished() -> None:
     commit (:func:`in_critical_section`): the folder may be being renamed into place.
     """
     for tmp, made in list(_UNFINISHED.items()):
+        _remove_save(tmp, made, remove_tmp=True)
+
+
+def _remove_save(tmp: Path, made: list[Path], *, remove_tmp: bool) -> None:
+    """Remove an unfinished save: its temporary folder (if it was created) and the parent
+    folders it created, and forget it."""
+    if remove_tmp:
         shutil.rmtree(tmp, ignore_errors=True)
-        for folder in made:
-            with contextlib.suppress(OSError):
-                os.rmdir(folder)
-        _UNFINISHED.pop(tmp, None)
+    for folder in made:
+        with contextlib.suppress(OSError):
+            os.rmdir(folder)
+    _UNFINISHED.pop(tmp, None)
 
 
 @contextlib.contextmanager
@@ -727,12 +734,7 @@ class Result:
                 _UNFINISHED.pop(tmp, None)
         except BaseException as err:
             with signals_held():
-                if created:
-                    shutil.rmtree(tmp, ignore_errors=True)
-                for folder in made:
-                    with contextlib.suppress(OSError):
-                        os.rmdir(folder)
-                _UNFINISHED.pop(tmp, None)
+                _remove_save(tmp, made, remove_tmp=created)
             intr = _interrupt_in(err)
             if intr is not None and intr is not err:  # e.g. zipfile's close() failing while
                 raise intr from None                  # an interrupt unwinds through it
