@@ -72,6 +72,10 @@ def test_to_xarray_has_units_and_round_trips(result):
         assert ds[name].attrs["long_name"]
     assert ds["time"].attrs["units"] == "s"
     assert json.loads(ds.attrs["metrics_json"])["controller"] == "Proposed"
+    # the implementability metrics, one value per joint with their units
+    assert ds["command_change_rms"].dims == ("joint",)
+    assert ds["command_change_rms"].attrs["units"] == "N.m"
+    assert ds["mechanical_work"].values.tolist() == result.metrics["mechanical_work"]
     _same(signals_from_xarray(ds), result.signals)
 
 

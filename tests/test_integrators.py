@@ -234,7 +234,8 @@ def test_noise_holds_and_rms_window_are_hit_exactly(monkeypatch):
         holds = np.arange(0, nsteps + 1, hold_steps) * dt
         return bp, (np.searchsorted(holds, bp, side="right") - 1).astype(np.int64), flag
 
-    def no_window(nsteps, dt, sub, hold_steps, noisy, force_times, onset, t0, t1):
+    def no_window(nsteps, dt, sub, hold_steps, noisy, force_times, onset, t0, t1, extra=()):
+        # neither the RMS window nor the metrics window (by default the same) as breakpoints
         return exact(nsteps, dt, sub, hold_steps, noisy, force_times, onset, 0.0, nsteps * dt)
 
     for integrator in ("dopri5", "rodas4"):

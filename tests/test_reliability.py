@@ -344,7 +344,7 @@ def test_memory_estimate_formula():
     from ftoc.config import SimConfig
 
     sim = SimConfig(duration=300.0, dt=1e-4, log_every=10)
-    assert sim.log_bytes(3) == (3_000_000 // 10 + 1) * (1 + 17 * 3) * 8
+    assert sim.log_bytes(3) == (3_000_000 // 10 + 1) * (1 + 23 * 3) * 8
     sim.check_memory(3, available=10 ** 9)
     with pytest.raises(ScenarioError, match="raise sim.log_every") as info:
         sim.check_memory(3, available=10 ** 8)

@@ -18,7 +18,8 @@ from ftoc.reference import Reference
 from ftoc.result import Result
 
 N_SIGNALS = ("q", "qd", "y", "xd", "e", "el", "eu", "u_cmd", "u_sat", "tau", "delta", "x3",
-             "z", "alpha1", "xhat1", "xhat2", "xhat3")
+             "z", "alpha1", "xhat1", "xhat2", "xhat3", "e_min", "e_max", "u_cmd_min",
+             "u_cmd_max", "tau_min", "tau_max")
 COMPONENT = re.compile(r"\((?:q|qd|xhat[123])\[[123]\]\)|joint [123]")
 
 

@@ -76,8 +76,15 @@ def _size(nbytes: float) -> str:
     return f"{nbytes:.3g} PiB"  # pragma: no cover
 
 
+#: the number of logged signals (``len(ftoc.record.SIGNALS)``, checked by :mod:`ftoc.loop`):
+#: 17 signals and their 6 envelopes
+LOG_SIGNALS = 23
+
 #: the integrators of the native engine (``sim.integrator``)
 INTEGRATORS = ("rk4", "dopri5", "rodas4")
+#: the default start-up (s) after which the saturation fraction ``saturation_after_startup``
+#: is counted (``sim.startup``; docs/metrics.md)
+STARTUP_DEFAULT = 0.5
 
 
 @dataclass(frozen=True)
@@ -104,6 +111,12 @@ class SimConfig:
         ``dt``).  Where the error control asks for a shorter step (at the zero crossings of
         the |x|^beta terms of the finite-time laws, where the right-hand side is not
         Lipschitz), the step is taken at the floor and counted (``floored_steps``).
+    metrics_window : (start, end) in s of the implementability metrics (docs/metrics.md);
+        ``None`` (the default): the RMS window; ``end = None``: the end of the run.
+    startup : the start-up in s (>= 0): ``saturation_after_startup`` counts the part of the
+        metrics window from ``startup`` on.  ``None`` (the default):
+        :data:`STARTUP_DEFAULT`, or the metrics window's start for a window that ends
+        before it.
     delay : computation delay of the sampled controller, in sample periods (>= 0; default
         0): the command computed at the sample t_k = k Ts reaches the plant at
         t_k + delay Ts, the plant keeping the previous command until then (zero before the
@@ -124,6 +137,20 @@ class SimConfig:
     max_step: float | None = None
     min_step: float | None = None
     delay: float = 0
+    metrics_window: tuple[float, float | None] | None = None
+    startup: float | None = None
+
+    def metrics_window_s(self) -> tuple[float, float]:
+        """The metrics window (start, end) in s, ``None`` entries resolved (unvalidated)."""
+        t0, t1 = self.rms_window if self.metrics_window is None else self.metrics_window
+        return float(t0), float(self.duration if t1 is None else t1)
+
+    def startup_s(self) -> float:
+        """The start-up in s, the default resolved (unvalidated)."""
+        if self.startup is not None:
+            return float(self.startup)
+        t0, t1 = self.metrics_window_s()
+        return STARTUP_DEFAULT if STARTUP_DEFAULT < t1 else t0
 
     def delay_steps(self) -> int:
         """The computation delay in steps dt (validated; 0 without a delay)."""
@@ -188,9 +215,39 @@ class SimConfig:
         if not (0 <= t0 < t1 <= self.duration + 1e-12):
             raise ScenarioError(f"sim.rms_window must satisfy 0 <= start < end <= duration, "
                                 f"got {self.rms_window}")
+        self._validate_metrics_window()
         self.validate_integrator()
         self._delay(sub)
         return nsteps, sub
+
+    def _validate_metrics_window(self) -> None:
+        """``sim.metrics_window`` and ``sim.startup`` lie inside the run."""
+        w = self.metrics_window
+        if w is not None:
+            if not (isinstance(w, tuple | list) and len(w) == 2):
+                raise ScenarioError(f"sim.metrics_window must be [start, end] in s, got {w!r}",
+                                    key="sim.metrics_window")
+            for x in w:
+                if x is not None and (isinstance(x, bool) or not isinstance(x, int | float)
+                                      or not math.isfinite(x)):
+                    raise ScenarioError(f"sim.metrics_window must hold finite times in s, "
+                                        f"got {list(w)}", key="sim.metrics_window")
+            t0, t1 = self.metrics_window_s()
+            if not (0 <= t0 < t1 <= self.duration + 1e-12):
+                raise ScenarioError(f"sim.metrics_window = {list(w)} is not inside the run: it "
+                                    f"must satisfy 0 <= start < end <= sim.duration = "
+                                    f"{self.duration}", key="sim.metrics_window")
+        ts = self.startup
+        if ts is not None:
+            if (isinstance(ts, bool) or not isinstance(ts, int | float)
+                    or not math.isfinite(ts) or ts < 0):
+                raise ScenarioError(f"sim.startup must be a finite time >= 0 in s, got {ts!r}",
+                                    key="sim.startup")
+            t0, t1 = self.metrics_window_s()
+            if not ts < t1:
+                raise ScenarioError(f"sim.startup = {ts} s leaves nothing of the metrics window "
+                                    f"({t0:g} to {t1:g} s) after the start-up: it must be "
+                                    f"less than {t1:g} s", key="sim.startup")
 
     def validate_integrator(self) -> None:
         """Check ``integrator``, ``rtol``, ``atol`` and ``max_step``."""
@@ -220,12 +277,12 @@ class SimConfig:
     def log_bytes(self, n: int) -> int:
         """Estimated bytes of the logged signals of a run of ``n`` joints.
 
-        ``(steps // log_every + 1) x (1 + 17 n) x 8``: the time column and the 17 signals of
-        :data:`ftoc.record.SIGNALS`, ``n`` columns each, as float64.
+        ``(steps // log_every + 1) x (1 + 23 n) x 8``: the time column and the 23 signals of
+        :data:`ftoc.record.SIGNALS` (the envelopes included), ``n`` columns each, as float64.
         """
         nsteps, _ = self.validate()
         rows = nsteps // int(self.log_every) + 1
-        return rows * (1 + 17 * int(n)) * 8
+        return rows * (1 + LOG_SIGNALS * int(n)) * 8
 
     def check_memory(self, n: int, available: int | None = None) -> int:
         """Refuse a run whose logged signals cannot fit in memory; return the estimate.
@@ -244,13 +301,14 @@ class SimConfig:
         if avail is None or need * 1.25 <= avail:
             return need
         nsteps, _ = self.validate()
-        per_row = (1 + 17 * int(n)) * 8 * 1.25
+        per_row = (1 + LOG_SIGNALS * int(n)) * 8 * 1.25
         rows_ok = max(int(avail / per_row) - 1, 1)
         hint = (f"raise sim.log_every (now {self.log_every}) to at least "
                 f"{-(-nsteps // rows_ok)}" if rows_ok > 1 else "shorten sim.duration")
         raise ScenarioError(
             f"sim.log_every: the logged signals of this run need {_size(need)} "
-            f"({nsteps // int(self.log_every) + 1} rows x {1 + 17 * int(n)} columns x 8 bytes) "
+            f"({nsteps // int(self.log_every) + 1} rows x {1 + LOG_SIGNALS * int(n)} columns "
+            f"x 8 bytes) "
             f"and {_size(avail)} of memory is available; {hint}, or shorten sim.duration",
             key="sim.log_every")
 
@@ -259,7 +317,10 @@ class SimConfig:
                 "sample_period": self.sample_period, "log_every": self.log_every,
                 "rms_window": list(self.rms_window), "integrator": self.integrator,
                 "rtol": self.rtol, "atol": self.atol, "max_step": self.max_step,
-                "min_step": self.min_step, "delay": self.delay}
+                "min_step": self.min_step, "delay": self.delay,
+                "metrics_window": (None if self.metrics_window is None
+                                   else list(self.metrics_window)),
+                "startup": self.startup}
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,7 @@ import numpy as np
 
 from ftoc._files import atomic_write, json_safe
 from ftoc._optional import require
-from ftoc.record import SIGNALS
+from ftoc.record import IMPLEMENTABILITY, SIGNALS
 
 __all__ = ["SIGNAL_INFO", "FORMATS", "to_pandas", "to_xarray", "signals_from_pandas",
            "signals_from_xarray", "export"]
@@ -48,6 +48,13 @@ SIGNAL_INFO: dict[str, tuple[str, str]] = {
     "xhat1": ("rad", "observer estimate of the position"),
     "xhat2": ("rad/s", "observer estimate of the velocity"),
     "xhat3": ("rad/s^2", "observer estimate of the extended state x3"),
+    # the envelopes: extremes over each logged interval (docs/metrics.md)
+    "e_min": ("rad", "minimum of the tracking error since the previous logged row"),
+    "e_max": ("rad", "maximum of the tracking error since the previous logged row"),
+    "u_cmd_min": ("N.m", "minimum of the commanded torque since the previous logged row"),
+    "u_cmd_max": ("N.m", "maximum of the commanded torque since the previous logged row"),
+    "tau_min": ("N.m", "minimum of the applied torque since the previous logged row"),
+    "tau_max": ("N.m", "maximum of the applied torque since the previous logged row"),
 }
 
 #: file formats of :func:`export`, with their file suffix
@@ -179,7 +186,9 @@ def to_xarray(result):
     Every signal is a variable ``(time, joint)`` with attributes ``units`` and ``long_name``
     (:data:`SIGNAL_INFO`); ``time`` is in s and ``joint`` counts from 1.  For a Result, the
     Dataset's attributes hold the controller, the scenario's name, and the metrics and scenario
-    as JSON strings (``metrics_json``, ``scenario_json``).
+    as JSON strings (``metrics_json``, ``scenario_json``), and the implementability metrics
+    (:data:`ftoc.record.IMPLEMENTABILITY`, docs/metrics.md) are variables of ``joint`` alone,
+    with their units.
 
     Raises
     ------
@@ -195,6 +204,13 @@ def to_xarray(result):
         unit, desc = SIGNAL_INFO.get(name, ("", name))
         data_vars[name] = (("time", "joint"), np.asarray(sig[name]),
                            {"units": unit, "long_name": desc})
+    metrics = getattr(result, "metrics", {})
+    for name, (unit, signal, desc) in IMPLEMENTABILITY.items():
+        vals = metrics.get(name)
+        if isinstance(vals, list) and len(vals) == n:
+            data_vars[name] = (("joint",), np.asarray(vals, dtype=float),
+                               {"units": unit, "long_name": desc, "signal": signal,
+                                "window_s": str(metrics.get("metrics_window"))})
     coords = {"time": ("time", np.asarray(sig["t"]), {"units": "s", "long_name": "time"}),
               "joint": ("joint", np.arange(1, n + 1, dtype=np.int32),
                         {"long_name": "joint number (from 1)"})}
@@ -205,7 +221,8 @@ def signals_from_xarray(ds) -> dict[str, np.ndarray]:
     """The ``signals`` dict back from a Dataset of :func:`to_xarray` (or its netCDF file)."""
     sig = {"t": np.asarray(ds["time"].values)}
     for name in ds.data_vars:
-        sig[str(name)] = np.asarray(ds[name].transpose("time", "joint").values)
+        if "time" in ds[name].dims:  # (the per-joint metrics are not signals)
+            sig[str(name)] = np.asarray(ds[name].transpose("time", "joint").values)
     return sig
 
 

@@ -25,7 +25,7 @@ import numpy as np
 
 from ftoc._jit import Kind, kernel, kernel_inline, kind_tag, static_kind
 from ftoc.actuators import IdealActuator
-from ftoc.config import Scenario, check_digital, multiple_of_dt
+from ftoc.config import LOG_SIGNALS, Scenario, check_digital, multiple_of_dt
 from ftoc.controllers import CONTROLLERS
 from ftoc.controllers.dispatch import control_eval
 from ftoc.controllers.proposed import CTRL_PROPOSED
@@ -36,6 +36,8 @@ from ftoc.plant import saturate
 from ftoc.record import PD_NOMINAL, SIGNALS, STATS
 from ftoc.reference import reference_eval
 from ftoc.sensors import Encoder, measure
+
+assert len(SIGNALS) == LOG_SIGNALS, "ftoc.config.LOG_SIGNALS must count ftoc.record.SIGNALS"
 
 #: the ``timing`` of a :class:`LoopModel`: the controller evaluated at every RK4 stage with its
 #: observer integrated, or sampled with a zero-order hold (``sim.timing``)
@@ -78,6 +80,11 @@ class LoopModel(NamedTuple):
     enc_p: np.ndarray  # the encoders (ftoc.sensors.ENCODER_PARAMS; delta 0: unquantised)
     delay_steps: int  # computation delay in steps dt (sampled timing)
     timing: Kind  # TIMING_CONTINUOUS or TIMING_SAMPLED (a tag, as the kinds above)
+    # the implementability metrics' window (docs/metrics.md): its first and last step and
+    # the first step after the start-up (int64), and the same times in s (the
+    # error-controlled integrators)
+    met_k: np.ndarray
+    met_t: np.ndarray
 
 
 class LoopData(NamedTuple):
@@ -145,6 +152,10 @@ class LoopData(NamedTuple):
     ys: np.ndarray  # (n,) the measurement of the last sample
     ov: np.ndarray  # (n,) scratch of the observer step (ftoc.discrete.neso_step)
     ow: np.ndarray  # (WORK_ROWS, 3n) its work rows
+    # the implementability metrics and the envelopes (docs/metrics.md)
+    cprev: np.ndarray  # (2, n) the previous command sample and the previous change
+    effw: np.ndarray  # (3, n) u_sat^2, tau^2 and |tau qd| at the step start
+    env: np.ndarray  # (6, n) the running envelope (ftoc.record.ENV_*) since the last row
 
 
 #: entries of ``LoopData.prog``: next step (rk4), logged rows, status, failing step and
@@ -180,7 +191,16 @@ def new_data(n: int, nx: int, x0: np.ndarray | None = None, delay_slots: int = 1
         Xe=np.zeros(nx), Xt=np.zeros(nx), F0=np.zeros(nx), F1=np.zeros(nx), Fw=np.zeros(nx),
         dFdt=np.zeros(nx), satw=np.zeros(n),
         volts=np.zeros(n), tau_act=np.zeros(n), uq=np.zeros((delay_slots, n)),
-        sq=np.zeros((delay_slots, n)), ys=np.zeros(n), ov=np.zeros(n), ow=new_work(n))
+        sq=np.zeros((delay_slots, n)), ys=np.zeros(n), ov=np.zeros(n), ow=new_work(n),
+        cprev=np.zeros((2, n)), effw=np.zeros((3, n)), env=new_envelope(n))
+
+
+def new_envelope(n: int) -> np.ndarray:
+    """An empty running envelope: minima at +inf, maxima at -inf (rows ``ENV_*``)."""
+    env = np.empty((6, n))
+    env[0::2] = np.inf
+    env[1::2] = -np.inf
+    return env
 
 
 def delay_slots(delay_steps: int, sub: int) -> int:
@@ -302,7 +322,8 @@ def static_kinds() -> bool:
 def controller_model(controller, robot, reference, funnel, saturation, *, n: int,
                      true_robot=None, plant_p=None, force=None, noise=None, grid=None,
                      actuator=None, sample_period: float | None = None,
-                     encoder: Encoder | None = None, delay_steps: int = 0) -> LoopModel:
+                     encoder: Encoder | None = None, delay_steps: int = 0,
+                     metrics_window=None) -> LoopModel:
     """A :class:`LoopModel` from its parts (the plant parts default to an ideal actuator).
 
     ``actuator`` is ``(kind, packed parameters, offset of its state in X)``; default: the
@@ -310,6 +331,8 @@ def controller_model(controller, robot, reference, funnel, saturation, *, n: int
     ``sample_period`` (s) is the period over which the observer is stepped (sampled timing;
     ``None``: continuous, the observer's discretisation must then be the default);
     ``encoder`` quantises the measurement; ``delay_steps`` is the computation delay.
+    ``metrics_window`` is ``(steps, times)``: the implementability metrics' first and last
+    step and first step after the start-up, and the same in s (default: the whole run).
     """
     from ftoc.plant import PLANT_PARAMS
 
@@ -344,6 +367,11 @@ def controller_model(controller, robot, reference, funnel, saturation, *, n: int
         disc_p = np.zeros(1)
     enc_p = (encoder if encoder is not None else Encoder(counts_per_rev=math.inf)).compile(n)
     tag = kind_tag if static_kinds() else int
+    if metrics_window is None:
+        big = np.iinfo(np.int64).max
+        metrics_window = ((0, big, 0), (0.0, math.inf, 0.0))
+    met_k = np.array(metrics_window[0], dtype=np.int64)
+    met_t = np.array(metrics_window[1], dtype=float)
     return LoopModel(
         true_kind=tag(tr.kind), true_ip=tr.iparams, true_fp=tr.fparams,
         nom_kind=tag(robot.kind),
@@ -355,7 +383,8 @@ def controller_model(controller, robot, reference, funnel, saturation, *, n: int
         obs_kind=tag(OBS_NESO if controller.has_observer else OBS_NONE),
         act_kind=tag(int(actuator[0])), act_p=actuator[1], act_off=int(actuator[2]),
         disc_p=disc_p, euler_obs=euler_obs, enc_p=enc_p, delay_steps=int(delay_steps),
-        timing=tag(TIMING_CONTINUOUS if sample_period is None else TIMING_SAMPLED))
+        timing=tag(TIMING_CONTINUOUS if sample_period is None else TIMING_SAMPLED),
+        met_k=met_k, met_t=met_t)
 
 
 @dataclass(frozen=True)
@@ -408,6 +437,16 @@ class Prepared:
         return np.zeros(STATS.size(self.n))
 
 
+def _first_step(t: float, dt: float) -> int:
+    """The first step k with k dt >= t (a window's start)."""
+    return int(math.ceil(t / dt - 1e-9))
+
+
+def _last_step(t: float, dt: float) -> int:
+    """The last step k with k dt <= t (a window's end)."""
+    return int(math.floor(t / dt + 1e-9))
+
+
 def prepare(sc: Scenario) -> Prepared:
     """Validate a scenario and compile it (raises ``ValueError`` naming the key)."""
     n = sc.robot.n
@@ -440,12 +479,16 @@ def prepare(sc: Scenario) -> Prepared:
     grid = np.arange(2 * nsteps + 1) * (dt / 2) if needs_grid else None
     act = sc.plant.actuator
     act_off = 2 * n + (3 * n if sc.controller.has_observer else 0)
+    mt0, mt1 = sc.sim.metrics_window_s()
+    mts = max(mt0, sc.sim.startup_s())
+    met_k = (_first_step(mt0, dt), _last_step(mt1, dt), _first_step(mts, dt))
     model = controller_model(sc.controller, sc.robot, sc.reference, sc.funnel, None, n=n,
                              true_robot=sc.plant.robot, plant_p=pfp, force=(ft, fv),
                              noise=noise_tab, grid=grid,
                              actuator=(act.kind, sc.plant.compile_actuator(), act_off),
                              sample_period=sub * dt if sub > 0 else None,
-                             encoder=sc.plant.encoder, delay_steps=delay_steps)
+                             encoder=sc.plant.encoder, delay_steps=delay_steps,
+                             metrics_window=(met_k, (mt0, mt1, mts)))
     # the initial true error must lie strictly inside the bounds
     r0 = sc.reference.evaluate(0.0)[0] if model.ref_kind == 0 else model.ref_tab[0]
     b0 = sc.funnel.bounds(0.0, n)[0] if model.fun_kind == 0 else model.fun_tab[0]
@@ -483,8 +526,7 @@ def prepare(sc: Scenario) -> Prepared:
     return Prepared(model=model, x0=x0, n=n, nsteps=nsteps, dt=dt, sub=sub,
                     log_every=int(sc.sim.log_every),
                     nlog=nsteps // int(sc.sim.log_every) + 1, hold_steps=hold_steps,
-                    rms_k0=int(math.ceil(t0 / dt - 1e-9)),
-                    rms_k1=int(math.floor(t1 / dt + 1e-9)), rms_t0=float(t0),
+                    rms_k0=_first_step(t0, dt), rms_k1=_last_step(t1, dt), rms_t0=float(t0),
                     rms_t1=float(t1), integrator=sim.integrator, rtol=float(sim.rtol),
                     atol=float(sim.atol),
                     max_step=math.inf if sim.max_step is None else float(sim.max_step),

@@ -9,7 +9,13 @@
   :func:`compare_figure` (``ftoc compare``) are the standard figures of one run and of
   several runs.
 
-Units: angles and errors in rad (mrad in zooms), velocities rad/s, torques N.m, time s.
+Units: angles and errors in rad (mrad in zooms), velocities rad/s, torques N·m, time s.
+
+Long records are drawn as a figure can show them (:func:`reduce_rows`): each line keeps the
+minimum and maximum of every pixel-wide bin, and a run's envelopes (``e_min``/``e_max``,
+``u_cmd_min``/``u_cmd_max``, ``tau_min``/``tau_max``: the extremes between logged samples,
+:data:`ftoc.record.ENVELOPES`) are drawn as a band (:func:`draw_signal`), so that a command
+chattering between logged samples shows as a band, not as the one phase the samples caught.
 """
 
 from __future__ import annotations
@@ -23,7 +29,8 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["DPI", "MAX_ROWS", "RC", "style", "joint_grid", "legend_outside", "save",
-           "add_zoom", "suptitle", "run_figures", "compare_figure", "signals_figure", "color_of"]
+           "add_zoom", "suptitle", "run_figures", "compare_figure", "signals_figure", "color_of",
+           "reduce_rows", "draw_signal", "envelope", "band_handle", "DRAW_BINS", "NM"]
 
 #: resolution of every PNG (dots per inch)
 DPI = 200
@@ -46,6 +53,14 @@ _CYCLE = ["#0072B2", "#D55E00", "#009E73", "#CC79A7", "#E69F00", "#56B4E9", "#00
           "#F0E442"]
 _DASHES = ["-", "--", "-.", ":"]
 BOUND_STYLE = {"color": "0.25", "ls": (0, (4, 2)), "lw": 0.9}
+#: the unit of torque in figure labels
+NM = "N\u00b7m"
+#: bins of a drawn line (:func:`reduce_rows`): a panel is at most about 1300 pixels wide at
+#: :data:`DPI`; the minimum and maximum of each bin are drawn, so nothing is hidden
+DRAW_BINS = 1500
+#: the band between a signal's envelopes (its colour is the line's)
+BAND_ALPHA = 0.3
+BAND_LABEL = "min to max between logged samples"
 
 
 def _plt():
@@ -145,16 +160,115 @@ def legend_outside(fig, handles, labels, spare=None, ncol: int | None = None) ->
                ncol=ncol or min(len(labels), 5))
 
 
+# --- drawing long records ------------------------------------------------------------------
+def reduce_rows(t, y, lo=None, hi=None, bins: int = DRAW_BINS):
+    """What a figure can show of a long record, nothing hidden.
+
+    Rows are grouped into at most ``bins`` bins of consecutive rows; the line keeps, in time
+    order, the row of each bin's minimum and of its maximum (min-max decimation); the band
+    (``lo``/``hi``, the envelopes) becomes each bin's minimum of ``lo`` and maximum of ``hi``,
+    held over the bin.  A record of at most ``2 bins`` rows is returned as it is.
+
+    Returns
+    -------
+    (t_line, y_line, band)
+        ``band`` is ``(t_band, lo_band, hi_band)``, or None without ``lo``/``hi``.
+    """
+    t = np.asarray(t)
+    y = np.asarray(y)
+    N = t.shape[0]
+    has_band = lo is not None and hi is not None
+    if N <= 2 * bins:
+        band = (t, np.asarray(lo), np.asarray(hi)) if has_band else None
+        return t, y, band
+    size = -(-N // bins)
+    m = N // size
+    cut = m * size
+    starts = np.arange(0, N, size)
+    yr = y[:cut].reshape(m, size)
+    with np.errstate(invalid="ignore"):
+        imin = np.argmin(yr, axis=1) + starts[:m]
+        imax = np.argmax(yr, axis=1) + starts[:m]
+    if cut < N:  # the last, shorter bin
+        tail = y[cut:]
+        imin = np.append(imin, cut + int(np.argmin(tail)))
+        imax = np.append(imax, cut + int(np.argmax(tail)))
+    idx = np.stack([np.minimum(imin, imax), np.maximum(imin, imax)], axis=1).reshape(-1)
+    band = None
+    if has_band:
+        lo_b = np.minimum.reduceat(np.asarray(lo), starts)
+        hi_b = np.maximum.reduceat(np.asarray(hi), starts)
+        ends = np.minimum(starts + size - 1, N - 1)
+        band = (np.stack([t[starts], t[ends]], axis=1).reshape(-1), np.repeat(lo_b, 2),
+                np.repeat(hi_b, 2))
+    return t[idx], y[idx], band
+
+
+def envelope(signals: dict, name: str, j: int):
+    """The envelopes (lo, hi) of signal ``name``, joint ``j``, or (None, None) when the run
+    has none (runs saved before envelopes were recorded, signals without one)."""
+    lo, hi = signals.get(f"{name}_min"), signals.get(f"{name}_max")
+    if lo is None or hi is None:
+        return None, None
+    return lo[:, j], hi[:, j]
+
+
+def draw_signal(ax, t, y, lo=None, hi=None, *, scale: float = 1.0, band: bool = True,
+                semilog_floor: float | None = None, **kw) -> bool:
+    """Draw ``y`` (times ``scale``) against ``t`` reduced to what the figure shows
+    (:func:`reduce_rows`), with the band between ``lo`` and ``hi`` in the line's colour.
+
+    ``semilog_floor``: draw ``|y|`` on a log axis, floored there (the band becomes the range
+    of |y| over each interval: from 0 when it crosses zero).  The band is drawn when the
+    envelopes are given and differ from the samples somewhere (or the record is reduced).
+    Returns True when a band was drawn.
+    """
+    y = scale * np.asarray(y)
+    if lo is not None and hi is not None:
+        lo = scale * np.asarray(lo)
+        hi = scale * np.asarray(hi)
+        if semilog_floor is not None:
+            crosses = (lo <= 0.0) & (hi >= 0.0)
+            lo, hi = (np.where(crosses, 0.0, np.minimum(np.abs(lo), np.abs(hi))),
+                      np.maximum(np.abs(lo), np.abs(hi)))
+    if semilog_floor is not None:
+        y = np.maximum(np.abs(y), semilog_floor)
+    tl, yl, bd = reduce_rows(t, y, lo if band else None, hi if band else None)
+    line, = (ax.semilogy if semilog_floor is not None else ax.plot)(tl, yl, **kw)
+    if bd is None:
+        return False
+    tb, lob, hib = bd
+    if semilog_floor is not None:
+        lob, hib = np.maximum(lob, semilog_floor), np.maximum(hib, semilog_floor)
+    if len(tb) == len(t) and np.array_equal(lob, hib):
+        return False  # every interval is one sample: nothing between samples to show
+    ax.fill_between(tb, lob, hib, color=line.get_color(), alpha=BAND_ALPHA, lw=0,
+                    label="_nolegend_", zorder=line.get_zorder() - 0.1)
+    return True
+
+
+def band_handle():
+    """A legend entry for the bands of :func:`draw_signal`."""
+    from matplotlib.patches import Patch
+
+    return Patch(facecolor="0.55", alpha=BAND_ALPHA + 0.1, lw=0, label=BAND_LABEL)
+
+
 def add_zoom(ax, t, lines, t0: float, ylim: tuple[float, float], *, scale: float = 1.0,
              unit: str = "", loc=(0.45, 0.6, 0.53, 0.33)):
     """An inset of ``ax`` showing ``t >= t0`` at ``ylim`` (values times ``scale``).
 
-    ``lines`` is a list of ``(y, kwargs)``; the inset redraws them.  Returns the inset axes.
+    ``lines`` is a list of ``(y, kwargs)`` or ``(y, kwargs, lo, hi)`` (with a band between
+    the envelopes ``lo`` and ``hi``); the inset redraws them.  Returns the inset axes.
     """
     ins = ax.inset_axes(loc)
     sel = t >= t0
-    for y, kw in lines:
-        ins.plot(t[sel], scale * np.asarray(y)[sel], **kw)
+    for entry in lines:
+        y, kw = entry[0], entry[1]
+        lo, hi = (entry[2], entry[3]) if len(entry) > 2 else (None, None)
+        draw_signal(ins, t[sel], np.asarray(y)[sel],
+                    None if lo is None else np.asarray(lo)[sel],
+                    None if hi is None else np.asarray(hi)[sel], scale=scale, **kw)
     ins.set_xlim(t0, t[-1])
     ins.set_ylim(*ylim)
     ins.tick_params(labelsize=6.5, pad=1)
@@ -212,21 +326,24 @@ def _run_styles(runs) -> list[dict]:
     return [color_of(i, names[i] if own else None) for i in range(len(runs))]
 
 
-def _error_panel(ax, runs, j, *, bounds_from=0, inset=True) -> None:
-    """Errors of every run on joint ``j`` with the bounds, and a zoom once they have closed."""
+def _error_panel(ax, runs, j, *, bounds_from=0, inset=True) -> bool:
+    """Errors of every run on joint ``j`` with the bounds, and a zoom once they have closed;
+    each error with the band of its envelope.  Returns True when a band was drawn."""
     s0 = runs[bounds_from][1].signals
     t = s0["t"]
     lines = []
     styles = _run_styles(runs)
+    banded = False
     for i, (label, res) in enumerate(runs):
         s = res.signals
         kw = dict(styles[i], lw=0.9, label=label)
-        ax.plot(s["t"], s["e"][:, j], **kw)
-        lines.append((s["e"][:, j], kw))
+        lo, hi = envelope(s, "e", j)
+        banded |= draw_signal(ax, s["t"], s["e"][:, j], lo, hi, **kw)
+        lines.append((s["e"][:, j], kw, lo, hi))
     finite = np.isfinite(s0["eu"][:, j]).all() and np.isfinite(s0["el"][:, j]).all()
     if finite:
-        ax.plot(t, s0["eu"][:, j], **BOUND_STYLE, label="bounds")
-        ax.plot(t, s0["el"][:, j], **BOUND_STYLE)
+        draw_signal(ax, t, s0["eu"][:, j], **BOUND_STYLE, label="bounds")
+        draw_signal(ax, t, s0["el"][:, j], **BOUND_STYLE)
         lines += [(s0["eu"][:, j], BOUND_STYLE), (s0["el"][:, j], BOUND_STYLE)]
     ax.set_ylabel(f"error e{j + 1} (rad)")
     t0 = _zoom_start(t, s0["el"][:, j], s0["eu"][:, j]) if finite else None
@@ -234,16 +351,27 @@ def _error_panel(ax, runs, j, *, bounds_from=0, inset=True) -> None:
         t0 = float(np.ceil(t0))
         sel = t >= t0
         if sel.sum() < 2:
-            return
-        # the zoom frames the final bounds and every run's late error (not the early bounds)
+            return banded
+        # the zoom frames the final bounds and every run's late error, its band included
+        # (not the early bounds)
         final = 1e3 * max(abs(s0["el"][-1, j]), abs(s0["eu"][-1, j]))
         early = 1e3 * max(np.abs(s0["el"][sel, j]).max(), np.abs(s0["eu"][sel, j]).max())
-        emax = max(1e3 * np.abs(r.signals["e"][sel, j]).max() for _, r in runs)
+        emax = max(1e3 * max(np.abs(x[sel]).max() for x in (e, lo, hi) if x is not None)
+                   for e, _, lo, hi in lines[:len(runs)])
         lim = min(max(2.5 * final, 1.15 * emax), 1.1 * max(early, emax))
-        add_zoom(ax, t, [(y, {**kw, "label": None}) for y, kw in lines], t0, (-lim, lim),
-                 scale=1e3, unit="mrad")
+        add_zoom(ax, t, [(entry[0], {**entry[1], "label": None}, *entry[2:])
+                         for entry in lines], t0, (-lim, lim), scale=1e3, unit="mrad")
         lo, hi = ax.get_ylim()  # headroom above the data for the inset
         ax.set_ylim(lo, hi + 0.9 * (hi - lo))
+    return banded
+
+
+def _legend(fig, ax, spare, banded: bool, ncol: int | None = None) -> None:
+    """The legend of ``ax``'s lines, with the band's entry when a band was drawn."""
+    h, lab = ax.get_legend_handles_labels()
+    if banded:
+        h, lab = [*h, band_handle()], [*lab, BAND_LABEL]
+    legend_outside(fig, h, lab, spare, ncol=ncol)
 
 
 def run_figures(result, out_dir: str | Path, *, svg: bool = False,
@@ -267,37 +395,40 @@ def run_figures(result, out_dir: str | Path, *, svg: bool = False,
     panel = (6.4, 1.9) if n <= MAX_ROWS else (3.4, 1.9)  # one column: use a page's width
     with style():
         fig, axes, spare = joint_grid(n, panel=panel)
+        banded = False
         for j in range(n):
-            _error_panel(axes[(j, "")], [(name, result)], j)
+            banded |= _error_panel(axes[(j, "")], [(name, result)], j)
             axes[(j, "")].set_title(f"joint {j + 1}", loc="left")
-        h, lab = axes[(0, "")].get_legend_handles_labels()
-        legend_outside(fig, h, lab, spare)
+        _legend(fig, axes[(0, "")], spare, banded)
         suptitle(fig, f"{title}: tracking errors and bounds")
         paths += save(fig, out / "errors", svg=svg)
 
         fig, axes, spare = joint_grid(n, panel=panel)
         for j in range(n):
             ax = axes[(j, "")]
-            ax.plot(t, s["xd"][:, j], color="0.2", ls=":", lw=1.3, label="reference xd")
-            ax.plot(t, s["q"][:, j], color=_CYCLE[1], lw=0.9, label="position q")
+            draw_signal(ax, t, s["xd"][:, j], color="0.2", ls=":", lw=1.3, label="reference xd")
+            draw_signal(ax, t, s["q"][:, j], color=_CYCLE[1], lw=0.9, label="position q")
             ax.set_ylabel(f"q{j + 1} (rad)")
             ax.set_title(f"joint {j + 1}", loc="left")
-        h, lab = axes[(0, "")].get_legend_handles_labels()
-        legend_outside(fig, h, lab, spare)
+        _legend(fig, axes[(0, "")], spare, False)
         suptitle(fig, f"{title}: joint positions and references")
         paths += save(fig, out / "positions", svg=svg)
 
         fig, axes, spare = joint_grid(n, panel=panel)
+        banded = False
         for j in range(n):
             ax = axes[(j, "")]
-            ax.plot(t, s["u_cmd"][:, j], color=_CYCLE[0], lw=0.8, label="commanded u")
-            ax.plot(t, s["tau"][:, j], color=_CYCLE[1], lw=0.8, ls="--",
-                    label="applied tau (after saturation and fault)")
-            ax.set_ylabel(f"torque {j + 1} (N.m)")
+            ulo, uhi = envelope(s, "u_cmd", j)
+            tlo, thi = envelope(s, "tau", j)
+            banded |= draw_signal(ax, t, s["u_cmd"][:, j], ulo, uhi, color=_CYCLE[0], lw=0.8,
+                                  label="commanded u")
+            banded |= draw_signal(ax, t, s["tau"][:, j], tlo, thi, color=_CYCLE[1], lw=0.8,
+                                  ls="--", label="applied tau (after saturation and fault)")
+            ax.set_ylabel(f"torque {j + 1} ({NM})")
             ax.set_title(f"joint {j + 1}", loc="left")
-            _fit_late(ax, t, s["u_cmd"][:, j], s["tau"][:, j])
-        h, lab = axes[(0, "")].get_legend_handles_labels()
-        legend_outside(fig, h, lab, spare)
+            _fit_late(ax, t, s["u_cmd"][:, j], s["tau"][:, j],
+                      *(x for x in (ulo, uhi, tlo, thi) if x is not None))
+        _legend(fig, axes[(0, "")], spare, banded)
         suptitle(fig, f"{title}: torques (y axes fit t >= 2 % of the run; "
                      "peaks in metrics.json)")
         paths += save(fig, out / "torques", svg=svg)
@@ -306,13 +437,12 @@ def run_figures(result, out_dir: str | Path, *, svg: bool = False,
             fig, axes, spare = joint_grid(n, panel=panel)
             for j in range(n):
                 ax = axes[(j, "")]
-                ax.plot(t, s["xhat2"][:, j] - s["qd"][:, j], color=_CYCLE[2], lw=0.8,
-                        label="velocity estimation error xhat2 - qd")
+                draw_signal(ax, t, s["xhat2"][:, j] - s["qd"][:, j], color=_CYCLE[2], lw=0.8,
+                            label="velocity estimation error xhat2 - qd")
                 ax.set_ylabel(f"xhat2{j + 1} - qd{j + 1} (rad/s)")
                 ax.set_title(f"joint {j + 1}", loc="left")
                 _fit_late(ax, t, s["xhat2"][:, j] - s["qd"][:, j])
-            h, lab = axes[(0, "")].get_legend_handles_labels()
-            legend_outside(fig, h, lab, spare)
+            _legend(fig, axes[(0, "")], spare, False)
             suptitle(fig, f"{title}: velocity estimation error of the observer "
                      "(y axes fit t >= 2 % of the run)")
             paths += save(fig, out / "observer", svg=svg)
@@ -331,8 +461,8 @@ def _fit_late(ax, t, *ys, frac: float = 0.02) -> None:
     ax.set_ylim(lo - pad, hi + pad)
 
 
-_SIGNAL_LABEL = {"e": "error e{j} (rad)", "u_cmd": "commanded u{j} (N.m)",
-                 "u_sat": "saturated u{j} (N.m)", "tau": "applied tau{j} (N.m)",
+_SIGNAL_LABEL = {"e": "error e{j} (rad)", "u_cmd": "commanded u{j} (" + NM + ")",
+                 "u_sat": "saturated u{j} (" + NM + ")", "tau": "applied tau{j} (" + NM + ")",
                  "q": "position q{j} (rad)", "qd": "velocity qd{j} (rad/s)"}
 
 
@@ -352,20 +482,23 @@ def signals_figure(result, signals: Sequence[str] = ("e", "u_cmd")):
     label = str(result.metrics.get("controller", "run"))
     with style():
         fig, axes, spare = joint_grid(n, tuple(signals))
+        banded = False
         for j in range(n):
             for name in signals:
                 ax = axes[(j, name)]
                 if name == "e":
-                    _error_panel(ax, [(label, result)], j)
+                    banded |= _error_panel(ax, [(label, result)], j)
                 else:
-                    ax.plot(s["t"], s[name][:, j], color=_CYCLE[0], lw=0.8, label=label)
-                    _fit_late(ax, s["t"], s[name][:, j])
-                unit = SIGNAL_INFO.get(name, ("", ""))[0]
+                    lo, hi = envelope(s, name, j)
+                    banded |= draw_signal(ax, s["t"], s[name][:, j], lo, hi, color=_CYCLE[0],
+                                          lw=0.8, label=label)
+                    _fit_late(ax, s["t"], s[name][:, j],
+                              *(x for x in (lo, hi) if x is not None))
+                unit = SIGNAL_INFO.get(name, ("", ""))[0].replace("N.m", NM)
                 ax.set_ylabel(_SIGNAL_LABEL.get(name, name + "{j} (" + unit + ")")
                               .format(j=j + 1))
                 ax.set_title(f"joint {j + 1}", loc="left")
-        h, lab = axes[(0, signals[0])].get_legend_handles_labels()
-        legend_outside(fig, h, lab, spare)
+        _legend(fig, axes[(0, signals[0])], spare, banded)
         rms = ", ".join(f"{x:.3g}" for x in result.metrics.get("rms", []))
         suptitle(fig, f"{result.scenario.get('name', '')}: {label}, RMS error {rms} rad"
                      .strip(": "))
@@ -395,21 +528,26 @@ def compare_figure(runs: Sequence[tuple[str, object]], path: str | Path, *,
     n = ns.pop()
     with style():
         fig, axes, spare = joint_grid(n, ("error", "torque"), panel=(3.3, 1.9))
+        banded = False
         for j in range(n):
-            _error_panel(axes[(j, "error")], runs, j)
+            banded |= _error_panel(axes[(j, "error")], runs, j)
             axes[(j, "error")].set_title(f"joint {j + 1}: error", loc="left")
             ax = axes[(j, "torque")]
             pairs = list(zip(runs, _run_styles(runs), strict=True))
+            t = runs[0][1].signals["t"]
+            fit = []
             for (label, res), kw in reversed(pairs):  # the first run drawn last, on top
                 s = res.signals
-                ax.plot(s["t"], s["tau"][:, j], lw=0.8, label=label, **kw)
-            ax.set_ylabel(f"applied tau{j + 1} (N.m)")
+                lo, hi = envelope(s, "tau", j)
+                banded |= draw_signal(ax, s["t"], s["tau"][:, j], lo, hi, lw=0.8, label=label,
+                                      **kw)
+                if len(s["t"]) == len(t):
+                    fit += [x for x in (s["tau"][:, j], lo, hi) if x is not None]
+            ax.set_ylabel(f"applied tau{j + 1} ({NM})")
             ax.set_title(f"joint {j + 1}: applied torque", loc="left")
-            t = runs[0][1].signals["t"]
-            _fit_late(ax, t, *[r.signals["tau"][:, j] for _, r in runs
-                               if len(r.signals["t"]) == len(t)])
-        h, lab = axes[(0, "error")].get_legend_handles_labels()
-        legend_outside(fig, h, lab, spare, ncol=min(len(lab), 6))
+            _fit_late(ax, t, *fit)
+        h, _ = axes[(0, "error")].get_legend_handles_labels()
+        _legend(fig, axes[(0, "error")], spare, banded, ncol=min(len(h) + banded, 6))
         suptitle(fig, "Tracking errors with bounds (insets: after the bounds have closed) "
                      "and applied torques")
         return save(fig, path, svg=svg)

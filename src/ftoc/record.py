@@ -8,6 +8,7 @@ is the contract between them, below both.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -34,29 +35,108 @@ STATUS_TEXT = {
 #: the plant's true M(q), or the controller's nominal M0 (the observer's, at the measurement)
 PD_TRUE, PD_NOMINAL = 0, 1
 
+#: the envelope of a logged row: the minimum and maximum over its logged interval (the steps
+#: after the previous row, up to and including its own) of the true error, the command before
+#: saturation and the applied torque (docs/metrics.md, "Records that cannot alias")
+ENVELOPES = ("e_min", "e_max", "u_cmd_min", "u_cmd_max", "tau_min", "tau_max")
+#: the signal each envelope bounds
+ENVELOPE_OF = {"e_min": "e", "e_max": "e", "u_cmd_min": "u_cmd", "u_cmd_max": "u_cmd",
+               "tau_min": "tau", "tau_max": "tau"}
+
 #: the logged signals, in the order of the log's column blocks (``n`` columns each)
 SIGNALS = ("q", "qd", "y", "xd", "e", "el", "eu", "u_cmd", "u_sat", "tau", "delta", "x3",
-           "z", "alpha1", "xhat1", "xhat2", "xhat3")
+           "z", "alpha1", "xhat1", "xhat2", "xhat3") + ENVELOPES
 
 #: the columns of a logged row after its time: one block of ``n`` per signal
 LOG_COLUMNS = Layout(per_joint=SIGNALS)
 (LOG_Q, LOG_QD, LOG_Y, LOG_XD, LOG_E, LOG_EL, LOG_EU, LOG_UCMD, LOG_USAT, LOG_TAU, LOG_DELTA,
- LOG_X3, LOG_Z, LOG_ALPHA1, LOG_XHAT1, LOG_XHAT2, LOG_XHAT3) = LOG_COLUMNS.blocks()
+ LOG_X3, LOG_Z, LOG_ALPHA1, LOG_XHAT1, LOG_XHAT2, LOG_XHAT3, LOG_ENV) = LOG_COLUMNS.blocks()[:18]
+#: rows of the running envelope ``LoopData.env`` (its row r is the log block LOG_ENV + r)
+ENV_E_MIN, ENV_E_MAX, ENV_U_MIN, ENV_U_MAX, ENV_TAU_MIN, ENV_TAU_MAX = range(6)
 
-#: the statistics vector an engine fills: per-joint blocks, then scalars
+#: the statistics vector an engine fills: per-joint blocks, then scalars.  The
+#: implementability sums (docs/metrics.md) follow the error statistics: over the metrics
+#: window, ``sum_du2``, ``sum_abs_du`` and ``reversals`` per command sample (the applied
+#: u_sat at each controller sample; at each step start in continuous timing), ``sum_u2``,
+#: ``sum_tau2`` and ``work`` (|tau qd|) per step in units of ``dt``, ``sat_late`` the
+#: saturated steps after the start-up; their counts are the scalars ``du_count``,
+#: ``rev_count``, ``met_count`` and ``late_count``; ``cmd_samples`` counts every command
+#: sample of the run.
 STATS = Layout(
     per_joint=("sum_e2", "max_abs_e", "viol_steps", "max_ratio", "peak_u", "sat_steps",
-               "guard_joint_evals", "peak_tau"),
+               "guard_joint_evals", "peak_tau", "sum_du2", "sum_abs_du", "reversals",
+               "sum_u2", "sum_tau2", "work", "sat_late"),
     scalars=("rms_count", "guard_evals", "first_guard_t", "evals", "status", "fail_step",
-             "fail_index", "steps_done"),
+             "fail_index", "steps_done", "met_count", "du_count", "rev_count", "late_count",
+             "cmd_samples"),
 )
 
 
 (ST_SUM_E2, ST_MAX_ABS_E, ST_VIOL_STEPS, ST_MAX_RATIO, ST_PEAK_U, ST_SAT_STEPS, ST_GUARD_JOINT,
- ST_PEAK_TAU) = STATS.blocks()
+ ST_PEAK_TAU, ST_SUM_DU2, ST_SUM_ABS_DU, ST_REVERSALS, ST_SUM_U2, ST_SUM_TAU2, ST_WORK,
+ ST_SAT_LATE) = STATS.blocks()
 (ST_RMS_COUNT, ST_GUARD_EVALS, ST_FIRST_GUARD_T, ST_EVALS, ST_STATUS, ST_FAIL_STEP,
- ST_FAIL_INDEX, ST_STEPS_DONE) = STATS.scalar_index()
+ ST_FAIL_INDEX, ST_STEPS_DONE, ST_MET_COUNT, ST_DU_COUNT, ST_REV_COUNT, ST_LATE_COUNT,
+ ST_CMD_SAMPLES) = STATS.scalar_index()
 _STB = STATS.nblocks
+
+
+#: the implementability metrics of ``metrics.json`` (docs/metrics.md), one number per joint:
+#: name -> (unit, the signal it reads, what it is).  "Sample" is a controller sample in
+#: sampled timing and a step start (an integration step) in continuous timing.
+IMPLEMENTABILITY = {
+    "command_change_rms": ("N.m", "u_sat",
+                           "RMS of the command's change from one sample to the next"),
+    "command_variation_rate": ("N.m/s", "u_sat",
+                               "total variation of the command per second of the window"),
+    "command_reversal_fraction": ("1", "u_sat",
+                                  "fraction of the changes whose sign is opposite to the "
+                                  "previous change's"),
+    "command_rms": ("N.m", "u_sat", "RMS of the command sent to the actuator"),
+    "torque_rms": ("N.m", "tau", "RMS of the torque applied at the joint"),
+    "mechanical_work": ("J", "tau, qd", "integral of |tau qd| dt over the window"),
+    "saturation_after_startup": ("1", "u_cmd",
+                                 "fraction of the window after the start-up with |u_cmd| "
+                                 "above the saturation limit"),
+}
+
+
+def implementability_metrics(stats: np.ndarray, n: int, dt: float, window: tuple[float, float],
+                             startup: float, end_time: float) -> dict:
+    """The metrics of :data:`IMPLEMENTABILITY` from a statistics vector (:data:`STATS`).
+
+    ``window`` is the metrics window (s), ``startup`` the start-up (s), ``end_time`` the time
+    the run ended (a failed run's metrics cover the completed part of the window).  A metric
+    with no sample in the window is NaN.  Returns the per-joint lists and the window
+    actually covered (``metrics_window``, None when the run ended before it).
+    """
+    lay = stats_layout(n)
+
+    def s(name):
+        return stats[lay[name]]
+
+    def ratio(num, den):
+        return (num / den).tolist() if den > 0 else [math.nan] * n
+
+    t0, t1 = window
+    reached = min(t1, end_time)
+    span = reached - t0
+    met, du, rev, late = (float(s(k)[0]) for k in ("met_count", "du_count", "rev_count",
+                                                   "late_count"))
+    out = {
+        "command_change_rms": np.sqrt(ratio(s("sum_du2"), du)).tolist(),
+        "command_variation_rate": ratio(s("sum_abs_du"), span if du > 0 else 0.0),
+        "command_reversal_fraction": ratio(s("reversals"), rev),
+        "command_rms": np.sqrt(ratio(s("sum_u2"), met)).tolist(),
+        "torque_rms": np.sqrt(ratio(s("sum_tau2"), met)).tolist(),
+        "mechanical_work": (s("work") * dt).tolist() if met > 0 else [math.nan] * n,
+        "saturation_after_startup": ratio(s("sat_late"), late),
+        "metrics_window": [t0, reached] if span > 0 else None,
+        "metrics_window_requested": [t0, t1],
+        "startup": float(startup),
+        "command_samples": int(s("cmd_samples")[0]),
+    }
+    return out
 
 
 def stats_layout(n: int) -> dict[str, slice]:

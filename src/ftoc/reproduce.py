@@ -30,9 +30,14 @@ from ftoc.paper import (
     reproduction_scenario,
 )
 from ftoc.plots import (
+    BAND_LABEL,
     BOUND_STYLE,
     CONTROLLER_STYLE,
+    NM,
+    band_handle,
     color_of,
+    draw_signal,
+    envelope,
     joint_grid,
     legend_outside,
     save,
@@ -151,6 +156,8 @@ def format_table(rows: dict) -> str:
 
 # --- figures ---------------------------------------------------------------------------
 STYLE = {name: dict(kw) for name, kw in CONTROLLER_STYLE.items()}
+#: rad to deg, as a scale of :func:`ftoc.plots.draw_signal`
+DEG = 180.0 / np.pi
 
 
 def _save(fig, path: Path, data: dict, svg: bool = False) -> list[Path]:
@@ -185,8 +192,10 @@ def _nominal_of(res: Result):
     return scenario_from_dict(res.scenario).robot
 
 
-def _legend(fig, axes, key, spare) -> None:
+def _legend(fig, axes, key, spare, banded: bool = False) -> None:
     h, lab = axes[key].get_legend_handles_labels()
+    if banded:
+        h, lab = [*h, band_handle()], [*lab, BAND_LABEL]
     legend_outside(fig, h, lab, spare)
 
 
@@ -215,7 +224,6 @@ def figures(results: dict[str, Result], out_dir: Path, nominal=None, *,
     res_p = results["Proposed"].signals
     t = res_p["t"]
     n = res_p["q"].shape[1]
-    deg = np.degrees
     styles = {name: STYLE.get(name, color_of(i)) for i, name in enumerate(results)}
 
     def add(fig, stem, data):
@@ -225,34 +233,49 @@ def figures(results: dict[str, Result], out_dir: Path, nominal=None, *,
     with style():
         # Figure 3: positions against the references, and |e| on a log scale
         fig, axes, spare = joint_grid(n, ("q", "err"), panel=(3.6, 1.9))
-        data = {"t": t, "xd": res_p["xd"]}
+        data = {"t": t, "xd": res_p["xd"], "el": res_p["el"], "eu": res_p["eu"]}
+        banded = False
         for j in range(n):
             ax = axes[(j, "q")]
-            ax.plot(t, deg(res_p["xd"][:, j]), color="0.1", ls=":", lw=1.6, label="reference xd")
+            draw_signal(ax, t, res_p["xd"][:, j], scale=DEG, color="0.1", ls=":", lw=1.6,
+                        label="reference xd")
             for name, res in results.items():
                 s = res.signals
-                ax.plot(s["t"], deg(s["q"][:, j]), lw=0.9, label=name, **styles[name])
+                draw_signal(ax, s["t"], s["q"][:, j], scale=DEG, lw=0.9, label=name,
+                            **styles[name])
                 data[f"q_{name}"] = s["q"]
             ax.set_ylabel(f"q{j + 1} (deg)")
             ax.set_title(f"joint {j + 1}: position", loc="left")
             ax = axes[(j, "err")]
             for name, res in reversed(results.items()):  # the noisiest (smallest) first, below
                 s = res.signals
-                ax.semilogy(s["t"], np.maximum(deg(np.abs(s["q"][:, j] - s["xd"][:, j])), 1e-5),
-                            lw=0.7, label=name, **styles[name])
+                lo, hi = envelope(s, "e", j)
+                banded |= draw_signal(ax, s["t"], s["q"][:, j] - s["xd"][:, j], lo, hi,
+                                      scale=DEG, semilog_floor=1e-5, lw=0.7, label=name,
+                                      **styles[name])
+            # the bounds on |e|: the upper bound and minus the lower one
+            draw_signal(ax, t, res_p["eu"][:, j], scale=DEG, semilog_floor=1e-5,
+                        **BOUND_STYLE, label="bounds")
+            if not np.array_equal(res_p["el"][:, j], -res_p["eu"][:, j]):
+                draw_signal(ax, t, res_p["el"][:, j], scale=DEG, semilog_floor=1e-5,
+                            **BOUND_STYLE)
             ax.set_ylabel(f"|q{j + 1} - xd{j + 1}| (deg)")
             ax.set_ylim(bottom=max(1e-4, ax.get_ylim()[0]))
             ax.axvline(FORCE_ONSET, color="0.5", lw=0.6)
-            ax.set_title(f"joint {j + 1}: tracking error", loc="left")
-        _legend(fig, axes, (0, "q"), spare)
-        suptitle(fig, f"Fig. 3: joint positions and references; tracking errors on a log scale "
-                     f"(force from {FORCE_ONSET:g} s)")
+            ax.set_title(f"joint {j + 1}: tracking error and bounds", loc="left")
+        h1, l1 = axes[(0, "q")].get_legend_handles_labels()
+        legend_outside(fig, h1 + [axes[(0, "err")].get_legend_handles_labels()[0][-1]]
+                       + ([band_handle()] if banded else []),
+                       l1 + ["bounds"] + ([BAND_LABEL] if banded else []), spare)
+        suptitle(fig, f"Fig. 3: joint positions and references; tracking errors and their "
+                     f"bounds on a log scale (force from {FORCE_ONSET:g} s)")
         add(fig, "fig3_positions", data)
 
         # Figure 4: errors against the bounds, whole run and from 5 s on (mrad), unclipped
         t_zoom = 5.0
         fig, axes, spare = joint_grid(n, ("all", "zoom"), panel=(3.6, 1.9))
         data = {"t": t, "el": res_p["el"], "eu": res_p["eu"]}
+        banded = False
         for j in range(n):
             for col, (t0, scale) in (("all", (0.0, 1.0)), ("zoom", (t_zoom, 1e3))):
                 ax = axes[(j, col)]
@@ -260,14 +283,21 @@ def figures(results: dict[str, Result], out_dir: Path, nominal=None, *,
                 for name, res in results.items():
                     s = res.signals
                     ss = s["t"] >= t0
-                    ax.plot(s["t"][ss], scale * s["e"][ss, j], lw=0.8, label=name,
-                            **styles[name])
+                    lo, hi = envelope(s, "e", j)
+                    banded |= draw_signal(ax, s["t"][ss], s["e"][ss, j],
+                                          None if lo is None else lo[ss],
+                                          None if hi is None else hi[ss], scale=scale, lw=0.8,
+                                          label=name, **styles[name])
                     data[f"e_{name}"] = s["e"]
-                ax.plot(t[sel], scale * res_p["eu"][sel, j], **BOUND_STYLE, label="bounds")
-                ax.plot(t[sel], scale * res_p["el"][sel, j], **BOUND_STYLE)
+                draw_signal(ax, t[sel], res_p["eu"][sel, j], scale=scale, **BOUND_STYLE,
+                            label="bounds")
+                draw_signal(ax, t[sel], res_p["el"][sel, j], scale=scale, **BOUND_STYLE)
                 if col == "zoom":
                     final = scale * max(abs(res_p["eu"][-1, j]), abs(res_p["el"][-1, j]))
                     lo, hi = _late_limits(t, [r.signals["e"][:, j] for r in results.values()]
+                                          + [x for r in results.values()
+                                             for x in envelope(r.signals, "e", j)
+                                             if x is not None]
                                           + [res_p["el"][:, j] * 0 - final / scale,
                                              res_p["eu"][:, j] * 0 + final / scale],
                                           t0, pad=0.12, scale=scale)
@@ -277,7 +307,7 @@ def figures(results: dict[str, Result], out_dir: Path, nominal=None, *,
                 ax.set_ylabel(f"e{j + 1} ({'rad' if scale == 1 else 'mrad'})")
                 ax.set_title(f"joint {j + 1}: " + ("whole run" if col == "all" else
                                                    f"t >= {t_zoom:g} s"), loc="left")
-        _legend(fig, axes, (0, "all"), spare)
+        _legend(fig, axes, (0, "all"), spare, banded)
         suptitle(fig, "Fig. 4: tracking errors and the time-varying bounds "
                      f"(force from {FORCE_ONSET:g} s)")
         add(fig, "fig4_errors", data)
@@ -287,15 +317,15 @@ def figures(results: dict[str, Result], out_dir: Path, nominal=None, *,
         data = {"t": t, "qd": res_p["qd"], "xhat2": res_p["xhat2"]}
         for j in range(n):
             ax = axes[(j, "v")]
-            ax.plot(t, res_p["qd"][:, j], color="0.1", lw=1.5, label="true velocity qd")
-            ax.plot(t, res_p["xhat2"][:, j], color=STYLE["Proposed"]["color"], ls="--", lw=0.8,
-                    label="NESO estimate xhat2")
+            draw_signal(ax, t, res_p["qd"][:, j], color="0.1", lw=1.5, label="true velocity qd")
+            draw_signal(ax, t, res_p["xhat2"][:, j], color=STYLE["Proposed"]["color"], ls="--",
+                        lw=0.8, label="NESO estimate xhat2")
             _focus(ax, t, res_p["qd"][:, j], res_p["xhat2"][:, j])
             ax.set_ylabel(f"qd{j + 1} (rad/s)")
             ax.set_title(f"joint {j + 1}: velocity", loc="left")
             ax = axes[(j, "err")]
-            ax.plot(t, res_p["xhat2"][:, j] - res_p["qd"][:, j], color="#009E73", lw=0.7,
-                    label="estimation error xhat2 - qd")
+            draw_signal(ax, t, res_p["xhat2"][:, j] - res_p["qd"][:, j], color="#009E73", lw=0.7,
+                        label="estimation error xhat2 - qd")
             _focus(ax, t, res_p["xhat2"][:, j] - res_p["qd"][:, j])
             ax.set_ylabel(f"xhat2{j + 1} - qd{j + 1} (rad/s)")
             ax.set_title(f"joint {j + 1}: estimation error", loc="left")
@@ -311,9 +341,9 @@ def figures(results: dict[str, Result], out_dir: Path, nominal=None, *,
         data = {"t": t, "xhat3": res_p["xhat3"], "x3": res_p["x3"]}
         for j in range(n):
             ax = axes[(j, "")]
-            ax.plot(t, res_p["x3"][:, j], color="0.1", lw=1.5, label="true x3")
-            ax.plot(t, res_p["xhat3"][:, j], color=STYLE["Proposed"]["color"], ls="--", lw=0.8,
-                    label="NESO estimate xhat3")
+            draw_signal(ax, t, res_p["x3"][:, j], color="0.1", lw=1.5, label="true x3")
+            draw_signal(ax, t, res_p["xhat3"][:, j], color=STYLE["Proposed"]["color"], ls="--",
+                        lw=0.8, label="NESO estimate xhat3")
             ax.axvline(FORCE_ONSET, color="0.5", lw=0.6)
             _focus(ax, t, res_p["x3"][:, j], res_p["xhat3"][:, j])
             ax.set_ylabel(f"x3, joint {j + 1} (rad/s$^2$)")
@@ -332,17 +362,18 @@ def figures(results: dict[str, Result], out_dir: Path, nominal=None, *,
         data = {"t": t, "delta": res_p["delta"], "delta_hat": delta_hat}
         for j in range(n):
             ax = axes[(j, "d")]
-            ax.plot(t, res_p["delta"][:, j], color="0.1", lw=1.5, label="lumped Delta (true)")
-            ax.plot(t, delta_hat[:, j], color=STYLE["Proposed"]["color"], ls="--", lw=0.8,
-                    label="estimate -M0 xhat3")
+            draw_signal(ax, t, res_p["delta"][:, j], color="0.1", lw=1.5,
+                        label="lumped Delta (true)")
+            draw_signal(ax, t, delta_hat[:, j], color=STYLE["Proposed"]["color"], ls="--",
+                        lw=0.8, label="estimate -M0 xhat3")
             _focus(ax, t, res_p["delta"][:, j], delta_hat[:, j])
-            ax.set_ylabel(f"Delta{j + 1} (N.m)")
+            ax.set_ylabel(f"Delta{j + 1} ({NM})")
             ax.set_title(f"joint {j + 1}: lumped uncertainty", loc="left")
             ax = axes[(j, "err")]
-            ax.plot(t, delta_hat[:, j] - res_p["delta"][:, j], color="#009E73", lw=0.7,
-                    label="estimation error")
+            draw_signal(ax, t, delta_hat[:, j] - res_p["delta"][:, j], color="#009E73", lw=0.7,
+                        label="estimation error")
             _focus(ax, t, delta_hat[:, j] - res_p["delta"][:, j])
-            ax.set_ylabel(f"estimate - Delta{j + 1} (N.m)")
+            ax.set_ylabel(f"estimate - Delta{j + 1} ({NM})")
             ax.set_title(f"joint {j + 1}: estimation error", loc="left")
         h1, l1 = axes[(0, "d")].get_legend_handles_labels()
         h2, l2 = axes[(0, "err")].get_legend_handles_labels()
@@ -458,21 +489,30 @@ def section_v_figures(results: dict[str, Result], out_dir: Path, *,
         fig, axes, spare = joint_grid(n, ("all", "zoom"), panel=(3.6, 1.9))
         data = {"t": t, "el": sp["el"], "eu": sp["eu"]}
         t_zoom = 5.0
+        banded = False
         for j in range(n):
             for col, t0 in (("all", 0.0), ("zoom", t_zoom)):
                 ax = axes[(j, col)]
                 for name, res in results.items():
                     s = res.signals
                     ss = s["t"] >= t0
-                    ax.plot(s["t"][ss], deg(s["e"][ss, j]), lw=0.8 if name == "BC" else 0.9,
-                            label=name, **styles.get(name, color_of(0)))
+                    lo, hi = envelope(s, "e", j)
+                    banded |= draw_signal(ax, s["t"][ss], s["e"][ss, j],
+                                          None if lo is None else lo[ss],
+                                          None if hi is None else hi[ss], scale=DEG,
+                                          lw=0.8 if name == "BC" else 0.9, label=name,
+                                          **styles.get(name, color_of(0)))
                     data[f"e_{name}"] = s["e"]
                 sel = t >= t0
-                ax.plot(t[sel], deg(sp["eu"][sel, j]), **BOUND_STYLE, label="bounds")
-                ax.plot(t[sel], deg(sp["el"][sel, j]), **BOUND_STYLE)
+                draw_signal(ax, t[sel], sp["eu"][sel, j], scale=DEG, **BOUND_STYLE,
+                            label="bounds")
+                draw_signal(ax, t[sel], sp["el"][sel, j], scale=DEG, **BOUND_STYLE)
                 if col == "zoom":
                     lo, hi = _late_limits(t, [deg(r.signals["e"][:, j]) for r in
                                               results.values()]
+                                          + [deg(x) for r in results.values()
+                                             for x in envelope(r.signals, "e", j)
+                                             if x is not None]
                                           + [deg(sp["el"][:, j]), deg(sp["eu"][:, j])],
                                           t0, pad=0.12)
                     ax.set_ylim(lo, hi)
@@ -480,26 +520,37 @@ def section_v_figures(results: dict[str, Result], out_dir: Path, *,
                 ax.set_ylabel(f"e{j + 1} (deg)")
                 ax.set_title(f"joint {j + 1}: " + ("whole run" if col == "all"
                                                    else f"t >= {t_zoom:g} s"), loc="left")
-        _legend(fig, axes, (0, "all"), spare)
+        _legend(fig, axes, (0, "all"), spare, banded)
         suptitle(fig, "Fig. 9: tracking errors of BC and the proposed controller on the "
                       "simulated hydraulic bench, with the bounds")
         paths.append(_save(fig, out_dir / "fig9_bench_errors", data, svg=svg)[0])
 
-        act = scenario_from_dict(prop.scenario).plant.actuator
+        plant = scenario_from_dict(prop.scenario).plant
+        act = plant.actuator
         volts = volts_sent(act, sp["u_sat"])
+        # the volts are a non-decreasing map of the command: its envelope gives theirs
+        umax = np.broadcast_to(np.asarray(plant.saturation, dtype=float), (n,))
+        vlo = vhi = None
+        if "u_cmd_min" in sp and "u_cmd_max" in sp:
+            vlo = volts_sent(act, np.clip(sp["u_cmd_min"], -umax, umax))
+            vhi = volts_sent(act, np.clip(sp["u_cmd_max"], -umax, umax))
         fig, axes, spare = joint_grid(n, ("all", "zoom"), panel=(3.6, 1.9))
+        banded = False
         for j in range(n):
             for col, (t0, t1) in (("all", (0.0, t[-1])), ("zoom", (t[-1] - 0.25, t[-1]))):
                 ax = axes[(j, col)]
                 sel = (t >= t0) & (t <= t1)
-                ax.plot(t[sel], volts[sel, j], color=styles["Proposed"]["color"], lw=0.6,
-                        label="proposed: command (V)")
+                banded |= draw_signal(ax, t[sel], volts[sel, j],
+                                      None if vlo is None else vlo[sel, j],
+                                      None if vhi is None else vhi[sel, j],
+                                      color=styles["Proposed"]["color"], lw=0.6,
+                                      label="proposed: command (V)")
                 ax.set_xlim(t0, t1)
                 ax.set_ylim(-10.8, 10.8)
                 ax.set_ylabel(f"u{j + 1} (V)")
                 ax.set_title(f"joint {j + 1}: " + ("whole run" if col == "all" else
                                                    f"last {t1 - t0:g} s"), loc="left")
-        _legend(fig, axes, (0, "all"), spare)
+        _legend(fig, axes, (0, "all"), spare, banded)
         suptitle(fig, "Fig. 10: control signals of the proposed controller (volts to the "
                       "servo valves, limit +-10 V; right: the last 0.25 s)")
         paths.append(_save(fig, out_dir / "fig10_bench_volts", {"t": t, "volts": volts},

@@ -34,6 +34,7 @@ from ftoc._files import json_safe
 from ftoc.errors import OutputError, ResultError
 from ftoc.provenance import provenance
 from ftoc.record import (
+    IMPLEMENTABILITY,
     PD_NOMINAL,
     PD_TRUE,
     SIGNALS,
@@ -42,6 +43,7 @@ from ftoc.record import (
     STATUS_NOT_PD,
     STATUS_OK,
     STATUS_TEXT,
+    implementability_metrics,
     stats_layout,
 )
 
@@ -317,9 +319,12 @@ def _commit(tmp: Path, target: Path) -> None:
 
 # --- reading -------------------------------------------------------------------------------
 _PER_JOINT = ("rms", "rms_deg", "max_abs_error", "violation_time", "max_error_over_bound",
-              "peak_u", "peak_u_cmd", "peak_u_applied", "saturation_fraction")
-_NUMBERS = ("loop_time_s", "compile_time_s", "guarded_fraction", "first_guard_time", "end_time")
-_INTEGERS = ("status_code", "guarded_evaluations", "controller_evaluations", "steps", "rows")
+              "peak_u", "peak_u_cmd", "peak_u_applied", "saturation_fraction",
+              *IMPLEMENTABILITY)
+_NUMBERS = ("loop_time_s", "compile_time_s", "guarded_fraction", "first_guard_time", "end_time",
+            "startup")
+_INTEGERS = ("status_code", "guarded_evaluations", "controller_evaluations", "steps", "rows",
+             "command_samples")
 _STRINGS = ("controller", "status", "verdict", "numerics", "constraint", "run_id")
 
 
@@ -374,7 +379,8 @@ def check_metrics(doc, file=None) -> dict:
         if not (isinstance(v, list) and all(_is_number(x) for x in v)):
             bad("metrics.guarded_evaluations_per_joint", f"must be a list of numbers, "
                 f"got {_short(v)}")
-    for key in ("rms_window", "rms_window_requested"):
+    for key in ("rms_window", "rms_window_requested", "metrics_window",
+                "metrics_window_requested"):
         w = m.get(key)
         if w is not None and not (isinstance(w, list) and len(w) == 2
                                   and all(x is None or _is_number(x) for x in w)):
@@ -558,6 +564,9 @@ class Result:
         only (NaN, with ``rms_note``, when none of it was reached) and ``end_time`` is the
         time the run stopped.  ``loop_time_s`` is ``wall``, the engine's time in the loop, and
         ``compile_time_s`` the time numba spent compiling for this run (0 on a warm cache).
+        The implementability metrics (:data:`ftoc.record.IMPLEMENTABILITY`, over
+        ``metrics_window``; docs/metrics.md) come from the engine's every step, not from the
+        logged rows.
         """
         n = sc.robot.n
         sig = {"t": log[:, 0]}
@@ -629,6 +638,10 @@ class Result:
             "mass_model": sc.plant.robot.to_dict().get("mass_model"),
             "provenance": provenance(),  # ftoc.provenance: versions, commit, command, time
         }
+        # the implementability metrics (docs/metrics.md; ftoc.record.IMPLEMENTABILITY)
+        metrics.update(implementability_metrics(stats, n, dt, sc.sim.metrics_window_s(),
+                                                max(sc.sim.metrics_window_s()[0],
+                                                    sc.sim.startup_s()), end_time))
         metrics.update(_verdict(status, rms, ratio, viol))
         if status != STATUS_OK:
             fi = int(s("fail_index")[0])

@@ -618,7 +618,7 @@ def _sim(value: Any) -> SimConfig:
     d = _table(value, path)
     _check_keys(d, path, ("duration", "dt", "timing", "sample_period", "log_every",
                           "rms_window", "integrator", "rtol", "atol", "max_step",
-                          "min_step", "delay"))
+                          "min_step", "delay", "metrics_window", "startup"))
     kw: dict[str, Any] = {}
     for key in ("duration", "dt"):
         if key in d:
@@ -641,6 +641,10 @@ def _sim(value: Any) -> SimConfig:
             kw[key] = _number(d[key], f"sim.{key}")
     if "delay" in d:
         kw["delay"] = _number(d["delay"], "sim.delay")
+    if d.get("metrics_window") is not None:
+        kw["metrics_window"] = _rms_window(d["metrics_window"], "sim.metrics_window")
+    if d.get("startup") is not None:
+        kw["startup"] = _number(d["startup"], "sim.startup")
     sim = SimConfig(**kw)
     sim.validate()
     return sim
@@ -905,9 +909,10 @@ def scenario_to_toml(scenario: Scenario | Mapping) -> str:
     if "scenario" in d and "metrics" in d:
         d = dict(d["scenario"])
     sim = dict(d.get("sim", {}))
-    rw = sim.get("rms_window")
-    if isinstance(rw, list) and len(rw) == 2 and rw[1] is None:
-        sim["rms_window"] = [rw[0], "end"]
+    for key in ("rms_window", "metrics_window"):
+        rw = sim.get(key)
+        if isinstance(rw, list) and len(rw) == 2 and rw[1] is None:
+            sim[key] = [rw[0], "end"]
     d["sim"] = sim
     out: list[str] = ["# ftoc scenario (docs/scenarios.md)"]
     _toml_table(d, "", out)

@@ -43,7 +43,10 @@ evaluated at that state.  Statistics are integrated over time: three-point
 Gauss-Legendre quadrature of the interpolant on every step for the RMS and the violation time
 (in units of ``dt``, so that :class:`~ftoc.result.Result` reads them as it reads the RK4
 counts), maxima over the nodes and the step ends, the command's peak and saturated time from
-the controller at each step start.
+the controller at each step start.  The implementability metrics take the command's change
+at each controller sample (sampled timing) or accepted step start (continuous timing), and
+weight the step start's effort by the step's length; a logged row's envelope holds the step
+starts and logged rows of its interval (docs/metrics.md).
 """
 
 from __future__ import annotations
@@ -53,7 +56,17 @@ import math
 import numpy as np
 
 from ftoc._jit import kernel
-from ftoc.engines.stage import command_stats, error_stats, log_row, stage, take_sample
+from ftoc.engines.stage import (
+    command_change,
+    command_stats,
+    effort_add,
+    effort_point,
+    envelope_add,
+    error_stats,
+    log_row,
+    stage,
+    take_sample,
+)
 from ftoc.funnel import funnel_eval
 from ftoc.loop import (
     PROG_ACCEPTED,
@@ -158,8 +171,10 @@ H_FLOOR = 1e-12
 
 
 def breakpoints(nsteps: int, dt: float, sub: int, hold_steps: int, noisy: bool,
-                force_times, onset: float, rms_t0: float, rms_t1: float):
+                force_times, onset: float, rms_t0: float, rms_t1: float, extra=()):
     """The times a step must end at, with the noise row and sample flag of each interval.
+
+    ``extra`` adds more times (the ends of the metrics window and the start-up).
 
     Returns ``(bp_t, bp_row, bp_sample)``: sorted times from 0 to ``T = nsteps dt``; the
     noise sample of the interval starting at ``bp_t[i]``; whether ``bp_t[i]`` is a
@@ -174,7 +189,8 @@ def breakpoints(nsteps: int, dt: float, sub: int, hold_steps: int, noisy: bool,
         grid.append(np.arange(0, nsteps + 1, hold_steps))
     ks = np.unique(np.concatenate(grid))
     times = [ks.astype(float) * dt]
-    other = [t for t in (*force_times, onset, rms_t0, rms_t1) if math.isfinite(t) and 0 < t < T]
+    other = [t for t in (*force_times, onset, rms_t0, rms_t1, *extra)
+             if math.isfinite(t) and 0 < t < T]
     bp = np.unique(np.concatenate(times + [np.array(other, dtype=float)]))
     # a breakpoint within rounding of a grid time is that grid time
     keep = np.ones(bp.shape[0], dtype=bool)
@@ -486,13 +502,21 @@ def integrate_adaptive(method, max_steps, nsteps, dt, sub, log_every, rtol, atol
             for i in range(n):
                 d.ucmd[i] = d.ucmd_hold[i]
                 d.y[i] = X[i] + m.noise[nrow, i]
-        # the log at a grid time equal to this step start (the observer before its update)
+        # the log at a grid time equal to this step start (the observer before its update);
+        # the envelope of the next row holds the step start
+        envelope_add(X, d)
         while li < nlog and abs((li * log_every) * dt - t) <= 1e-9 * dt:
             log_row(li, (li * log_every) * dt, X, m, d, log)
             li += 1
         _error_stats(t, X, 0.0, False, m, d, stats)  # maxima at the step's start
         # the command's statistics; its saturated time is added once the step is accepted
         command_stats(t, True, guarded, 0.0, m, d, stats)
+        # implementability: the change at each command sample, the effort of the step start
+        # (added with the step's length once it is accepted)
+        if continuous or sample:
+            command_change(t >= m.met_t[0] - 1e-12 * T and t <= m.met_t[1] + 1e-12 * T, d,
+                           stats)
+        effort_point(d)
         if t >= T:  # the end
             stats[b0 + ST_STEPS_DONE] = nsteps
             d.prog[PROG_LOGGED] = li
@@ -561,6 +585,8 @@ def integrate_adaptive(method, max_steps, nsteps, dt, sub, log_every, rtol, atol
         hs = t1 - t
         for i in range(n):
             stats[ST_SAT_STEPS * n + i] += d.satw[i] * hs / dt
+        in_met = t >= m.met_t[0] - 1e-12 * T and t1 <= m.met_t[1] + 1e-12 * T
+        effort_add(hs / dt, in_met, in_met and t >= m.met_t[2] - 1e-12 * T, d, stats)
         # statistics over the step: Gauss-Legendre on the Hermite interpolant
         in_rms = t >= rms_t0 - 1e-12 * T and t1 <= rms_t1 + 1e-12 * T
         for j in range(3):
@@ -580,6 +606,7 @@ def integrate_adaptive(method, max_steps, nsteps, dt, sub, log_every, rtol, atol
                 for i in range(n):
                     d.ucmd[i] = d.ucmd_hold[i]
                     d.y[i] = d.Xs[i] + m.noise[nrow, i]
+            envelope_add(d.Xs, d)
             log_row(li, tg, d.Xs, m, d, log)
             li += 1
         # accept

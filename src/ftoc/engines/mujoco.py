@@ -57,13 +57,13 @@ from ftoc.errors import ScenarioError
 from ftoc.funnel import funnel_eval
 from ftoc.loop import prepare
 from ftoc.plant import PLANT_PARAMS, Plant
-from ftoc.record import SIGNALS, STATUS_OK, RawRun, stats_layout
+from ftoc.record import ENVELOPES, SIGNALS, STATUS_OK, RawRun, new_stats, stats_layout
 from ftoc.reference import reference_eval
 from ftoc.robots.model import cholesky_solve, robot_dynamics
 from ftoc.sensors import measure
 
 __all__ = ["FRICTION_MODES", "MujocoPlant", "run",
-           "step_statistics"]
+           "step_statistics", "envelopes"]
 
 #: how the friction of eq. (1) is applied: viscous part as MuJoCo joint damping (per RK4
 #: stage) plus the tanh part in ``qfrc_applied``, or everything in ``qfrc_applied``
@@ -226,7 +226,8 @@ class MujocoPlant:
 def step_statistics(n: int, e, el, eu, u_cmd, umax, rms_k0: int, rms_k1: int,
                     sample_t, sample_guarded, sample_flags, status: int = 0,
                     fail_step: int = -1, fail_index: int = -1,
-                    steps_done: int | None = None, tau=None) -> np.ndarray:
+                    steps_done: int | None = None, tau=None, qd=None, sample_steps=None,
+                    met_k=None) -> np.ndarray:
     """Fill :data:`ftoc.record.STATS`' vector from per-step arrays (vectorised).
 
     Same definitions as the compiled loop (:func:`ftoc.engines.native.integrate`), so that
@@ -244,13 +245,19 @@ def step_statistics(n: int, e, el, eu, u_cmd, umax, rms_k0: int, rms_k1: int,
     status, fail_step, fail_index : failure record (0, -1, -1 for a complete run).
     steps_done : integration steps completed (default ``K - 1``).
     tau : array (K, n): the torque applied at each step (default: none recorded, zero).
+    qd : array (K, n): the velocity at each step (the mechanical work; default: none, zero).
+    sample_steps : array (S,) of int: the steps of the controller samples (default: every
+        ``len(u_cmd) // len(sample_t)``-th step from 0); the command's changes are taken
+        there (docs/metrics.md).
+    met_k : (first, last, first after the start-up): steps of the metrics window (default:
+        the RMS window, start-up at its start).
 
     Returns
     -------
     ndarray of the compiled loop's statistics layout.
     """
     lay = stats_layout(n)
-    stats = np.zeros(lay["steps_done"].stop)
+    stats = new_stats(n)
     K = e.shape[0]
     if K:
         k = np.arange(K)
@@ -266,6 +273,34 @@ def step_statistics(n: int, e, el, eu, u_cmd, umax, rms_k0: int, rms_k1: int,
         stats[lay["sat_steps"]] = np.count_nonzero(au > umax, axis=0)
         if tau is not None:
             stats[lay["peak_tau"]] = np.max(np.abs(tau), axis=0)
+        # implementability over the metrics window (the compiled loop's ftoc.engines.stage)
+        k0, k1, ks = (rms_k0, rms_k1, rms_k0) if met_k is None else met_k
+        met = (k >= k0) & (k <= k1)
+        late = met & (k >= ks)
+        usat = np.clip(u_cmd, -umax, umax)
+        tq = np.zeros((K, n)) if tau is None else np.asarray(tau)
+        stats[lay["met_count"]] = np.count_nonzero(met)
+        stats[lay["sum_u2"]] = np.sum(usat[met] ** 2, axis=0)
+        stats[lay["sum_tau2"]] = np.sum(tq[met] ** 2, axis=0)
+        if qd is not None:
+            stats[lay["work"]] = np.sum(np.abs(tq[met] * qd[met]), axis=0)
+        stats[lay["late_count"]] = np.count_nonzero(late)
+        stats[lay["sat_late"]] = np.count_nonzero(np.abs(u_cmd[late]) > umax, axis=0)
+        if sample_steps is None:
+            sub = max(K // max(len(sample_t), 1), 1)
+            sample_steps = np.arange(0, K, sub)
+        ks_ = np.asarray(sample_steps, dtype=np.int64)
+        ks_ = ks_[ks_ < K]
+        us = usat[ks_]
+        du = np.diff(us, axis=0)
+        din = (ks_[1:] >= k0) & (ks_[1:] <= k1)
+        stats[lay["du_count"]] = np.count_nonzero(din)
+        stats[lay["sum_du2"]] = np.sum(du[din] ** 2, axis=0)
+        stats[lay["sum_abs_du"]] = np.sum(np.abs(du[din]), axis=0)
+        rin = din[1:]
+        stats[lay["rev_count"]] = np.count_nonzero(rin)
+        stats[lay["reversals"]] = np.count_nonzero((du[1:] * du[:-1] < 0.0)[rin], axis=0)
+        stats[lay["cmd_samples"]] = len(ks_)
     sample_guarded = np.asarray(sample_guarded, dtype=bool)
     stats[lay["evals"]] = len(sample_guarded)
     stats[lay["guard_evals"]] = np.count_nonzero(sample_guarded)
@@ -278,6 +313,26 @@ def step_statistics(n: int, e, el, eu, u_cmd, umax, rms_k0: int, rms_k1: int,
     stats[lay["fail_index"]] = fail_index
     stats[lay["steps_done"]] = K - 1 if steps_done is None else steps_done
     return stats
+
+
+def envelopes(rows, e, u_cmd, tau) -> dict[str, np.ndarray]:
+    """The envelopes of logged rows (:data:`ftoc.record.ENVELOPES`) from per-step arrays.
+
+    Row r (at step ``rows[r]``) holds the minimum and maximum over the steps after the
+    previous row up to its own, ``rows[r - 1] + 1 .. rows[r]`` (row 0: step 0 alone), as
+    the compiled loop's :func:`ftoc.engines.stage.envelope_add`.
+    """
+    rows = np.asarray(rows, dtype=np.int64)
+    out = {}
+    if len(rows) == 0:
+        return {name: np.empty((0, e.shape[1])) for name in ENVELOPES}
+    starts = np.concatenate([[0], rows[:-1] + 1])
+    stop = int(rows[-1]) + 1
+    for name, x in (("e", e), ("u_cmd", u_cmd), ("tau", tau)):
+        x = np.asarray(x)[:stop]
+        out[f"{name}_min"] = np.minimum.reduceat(x, starts, axis=0)
+        out[f"{name}_max"] = np.maximum.reduceat(x, starts, axis=0)
+    return out
 
 
 @njit(cache=True)
@@ -505,7 +560,8 @@ def run(scenario: Scenario, *, friction: str = "damping") -> RawRun:
     stats = step_statistics(n, e, el, eu, ucmd_k, arm.umax, pr.rms_k0,
                             pr.rms_k1, np.arange(nsamp) * sub * dt, rec.guarded[:nsamp],
                             rec.flags[:nsamp], status, fail_step, fail_index, steps_done,
-                            tau=tau_k)
+                            tau=tau_k, qd=rec.qd[:K], sample_steps=np.arange(nsamp) * sub,
+                            met_k=tuple(int(x) for x in mdl.met_k))
     # logged signals, in the compiled loop's layout
     nrows = min(nlogged, (K - 1) // log_every + 1) if K else 0
     kl = np.arange(nrows) * log_every
@@ -521,7 +577,8 @@ def run(scenario: Scenario, *, friction: str = "damping") -> RawRun:
     if enc_p is not None:
         for r in range(nrows):
             measure(enc_p, q[r], noise_tab[kl[r] // hold_steps], ylog[r])
-    cols = {"q": q, "qd": qd, "y": ylog, "xd": xd[kl],
+    env = envelopes(kl, e, ucmd_k, tau_k)
+    cols = {"q": q, "qd": qd, "y": ylog, "xd": xd[kl], **env,
             "e": e[kl], "el": el[kl], "eu": eu[kl], "u_cmd": rec.u_cmd[:nrows], "u_sat": usat,
             "tau": rec.tau[:nrows], "delta": delta, "x3": x3, "z": rec.z[:nrows],
             "alpha1": rec.alpha1[:nrows]}

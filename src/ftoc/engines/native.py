@@ -86,6 +86,9 @@ def integrate(k0, k1, nsteps, dt, sub, log_every, hold_steps, rms_k0, rms_k1, m,
         for i in range(stats.shape[0]):
             stats[i] = 0.0
         stats[b0 + ST_FIRST_GUARD_T] = np.nan
+        for i in range(n):  # the envelope of the first row
+            for r in range(6):
+                d.env[r, i] = np.inf if r % 2 == 0 else -np.inf
     status = 0
     fail_step = -1
     fail_index = -1
@@ -244,7 +247,7 @@ def adaptive_args(pr: Prepared):
     onset = float(m.plant_p[PLANT_PARAMS.slices(pr.n)["onset"]][0])
     bp_t, bp_row, bp_sample = breakpoints(pr.nsteps, pr.dt, pr.sub, pr.hold_steps,
                                           pr.hold_steps <= pr.nsteps, m.force_t.tolist(),
-                                          onset, pr.rms_t0, pr.rms_t1)
+                                          onset, pr.rms_t0, pr.rms_t1, m.met_t.tolist())
     return (METHODS[pr.integrator], pr.nsteps, pr.dt, pr.sub, pr.log_every, pr.rtol, pr.atol,
             pr.max_step, pr.min_step, pr.rms_t0, pr.rms_t1, bp_t, bp_row, bp_sample)
 

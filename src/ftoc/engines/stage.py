@@ -3,7 +3,9 @@
 :func:`stage` is the right-hand side of the closed-loop ODE (plant and its actuator, and in
 continuous timing the controller and its observer); :func:`record` updates the statistics
 and writes a logged row at a step start; :func:`log_row` writes a row from the buffers
-:func:`stage` left.
+:func:`stage` left.  The implementability metrics (:func:`command_change`,
+:func:`effort_point`, :func:`effort_add`) and the running envelope of the logged interval
+(:func:`envelope_add`) are updated at every step from the same buffers (docs/metrics.md).
 """
 
 from __future__ import annotations
@@ -16,10 +18,17 @@ from ftoc.loop import TIMING_CONTINUOUS, control_at, sample_and_observe
 from ftoc.plant import UMAX, plant_derivative
 from ftoc.record import (
     _STB,
+    ENV_E_MAX,
+    ENV_E_MIN,
+    ENV_TAU_MAX,
+    ENV_TAU_MIN,
+    ENV_U_MAX,
+    ENV_U_MIN,
     LOG_ALPHA1,
     LOG_DELTA,
     LOG_E,
     LOG_EL,
+    LOG_ENV,
     LOG_EU,
     LOG_Q,
     LOG_QD,
@@ -32,18 +41,30 @@ from ftoc.record import (
     LOG_Y,
     LOG_Z,
     PD_TRUE,
+    ST_CMD_SAMPLES,
+    ST_DU_COUNT,
     ST_EVALS,
     ST_FIRST_GUARD_T,
     ST_GUARD_EVALS,
     ST_GUARD_JOINT,
+    ST_LATE_COUNT,
     ST_MAX_ABS_E,
     ST_MAX_RATIO,
+    ST_MET_COUNT,
     ST_PEAK_TAU,
     ST_PEAK_U,
+    ST_REV_COUNT,
+    ST_REVERSALS,
     ST_RMS_COUNT,
+    ST_SAT_LATE,
     ST_SAT_STEPS,
+    ST_SUM_ABS_DU,
+    ST_SUM_DU2,
     ST_SUM_E2,
+    ST_SUM_TAU2,
+    ST_SUM_U2,
     ST_VIOL_STEPS,
+    ST_WORK,
 )
 from ftoc.reference import reference_eval
 from ftoc.robots.model import cholesky_solve, robot_dynamics
@@ -168,18 +189,105 @@ def command_stats(t, evaluated, guarded, w_sat, m, d, stats):  # pragma: no cove
             stats[ST_PEAK_TAU * n + i] = at
 
 
+@kernel_inline
+def command_change(in_win, d, stats):  # pragma: no cover - compiled
+    """One command sample (``d.usat``, the command applied at the sample): its change from
+    the previous sample and whether it reverses the previous change, added to the sums when
+    ``in_win`` (docs/metrics.md).  ``d.cprev`` keeps the previous sample and change."""
+    n = d.q.shape[0]
+    b0 = _STB * n
+    c = stats[b0 + ST_CMD_SAMPLES]
+    for i in range(n):
+        u = d.usat[i]
+        if c >= 1.0:
+            du = u - d.cprev[0, i]
+            if in_win:
+                stats[ST_SUM_DU2 * n + i] += du * du
+                stats[ST_SUM_ABS_DU * n + i] += abs(du)
+                if c >= 2.0 and du * d.cprev[1, i] < 0.0:
+                    stats[ST_REVERSALS * n + i] += 1.0
+            d.cprev[1, i] = du
+        d.cprev[0, i] = u
+    if in_win:
+        if c >= 1.0:
+            stats[b0 + ST_DU_COUNT] += 1.0
+        if c >= 2.0:
+            stats[b0 + ST_REV_COUNT] += 1.0
+    stats[b0 + ST_CMD_SAMPLES] = c + 1.0
+
+
+@kernel_inline
+def effort_point(d):  # pragma: no cover - compiled
+    """u_sat^2, tau^2 and the power |tau qd| at the step start into ``d.effw``."""
+    for i in range(d.q.shape[0]):
+        u = d.usat[i]
+        tq = d.tau[i]
+        d.effw[0, i] = u * u
+        d.effw[1, i] = tq * tq
+        d.effw[2, i] = abs(tq * d.qd[i])
+
+
+@kernel_inline
+def effort_add(w, in_win, late, d, stats):  # pragma: no cover - compiled
+    """Add the step-start values of ``d.effw`` and the saturation flags ``d.satw`` with the
+    weight ``w`` (units of ``dt``): to the effort sums when ``in_win``, to the saturated time
+    after the start-up when ``late``."""
+    n = d.q.shape[0]
+    b0 = _STB * n
+    if in_win:
+        stats[b0 + ST_MET_COUNT] += w
+        for i in range(n):
+            stats[ST_SUM_U2 * n + i] += w * d.effw[0, i]
+            stats[ST_SUM_TAU2 * n + i] += w * d.effw[1, i]
+            stats[ST_WORK * n + i] += w * d.effw[2, i]
+    if late:
+        stats[b0 + ST_LATE_COUNT] += w
+        for i in range(n):
+            stats[ST_SAT_LATE * n + i] += w * d.satw[i]
+
+
+@kernel_inline
+def envelope_add(X, d):  # pragma: no cover - compiled
+    """The true error at X (``d.ref`` at its time), the command ``d.ucmd`` and the torque
+    ``d.tau`` into the running envelope ``d.env`` (written and reset by :func:`log_row`)."""
+    env = d.env
+    for i in range(d.q.shape[0]):
+        e = X[i] - d.ref[0, i]
+        if e < env[ENV_E_MIN, i]:
+            env[ENV_E_MIN, i] = e
+        if e > env[ENV_E_MAX, i]:
+            env[ENV_E_MAX, i] = e
+        u = d.ucmd[i]
+        if u < env[ENV_U_MIN, i]:
+            env[ENV_U_MIN, i] = u
+        if u > env[ENV_U_MAX, i]:
+            env[ENV_U_MAX, i] = u
+        tq = d.tau[i]
+        if tq < env[ENV_TAU_MIN, i]:
+            env[ENV_TAU_MIN, i] = tq
+        if tq > env[ENV_TAU_MAX, i]:
+            env[ENV_TAU_MAX, i] = tq
+
+
 @kernel
 def record(k, t, evaluated, guarded, li, log_every, rms_k0, rms_k1, m, d, log, stats):
     # pragma: no cover - compiled
     """Statistics (every step) and the logged row (every ``log_every`` steps) at t_k.
 
-    Called after the first RK4 stage, whose buffers hold the outputs at t_k.  Returns the
-    number of logged rows so far.
+    Called after the first RK4 stage, whose buffers hold the outputs at t_k.  The command's
+    change is taken at the controller samples (``evaluated``: every step in continuous
+    timing).  Returns the number of logged rows so far.
     """
     X = d.X
     # statistics at t_k, on the true error, each step counting once
     command_stats(t, evaluated, guarded, 1.0, m, d, stats)
     error_stats(X, 1.0, k >= rms_k0 and k <= rms_k1, d, stats)
+    in_met = k >= m.met_k[0] and k <= m.met_k[1]
+    if evaluated:
+        command_change(in_met, d, stats)
+    effort_point(d)
+    effort_add(1.0, in_met, in_met and k >= m.met_k[2], d, stats)
+    envelope_add(X, d)
     if k % log_every == 0:
         log_row(li, t, X, m, d, log)
         li += 1
@@ -188,7 +296,9 @@ def record(k, t, evaluated, guarded, li, log_every, rms_k0, rms_k1, m, d, log, s
 
 @kernel_inline
 def log_row(li, t, X, m, d, log):  # pragma: no cover - compiled
-    """Write row ``li`` of the log at time t from the state X and the buffers at (t, X)."""
+    """Write row ``li`` of the log at time t from the state X and the buffers at (t, X),
+    with the running envelope ``d.env`` (which the caller has updated with this row's
+    values, :func:`envelope_add`), and reset the envelope."""
     ref = d.ref
     bnd = d.bnd
     n = d.q.shape[0]
@@ -219,6 +329,9 @@ def log_row(li, t, X, m, d, log):  # pragma: no cover - compiled
         for r in range(3):
             log[li, 1 + (LOG_XHAT1 + r) * n + i] = X[2 * n + r * n + i] if m.has_obs \
                 else np.nan
+        for r in range(6):
+            log[li, 1 + (LOG_ENV + r) * n + i] = d.env[r, i]
+            d.env[r, i] = np.inf if r % 2 == 0 else -np.inf
 
 
 @static_kind

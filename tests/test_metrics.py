@@ -1,0 +1,216 @@
+"""Implementability metrics and envelope records (docs/metrics.md).
+
+Oracles:
+
+* numpy on the same run logged at every step (``log_every = 1``): each metric of
+  ``metrics.json``, computed by the engine at every step, is recomputed from the logged
+  rows with the formulas of docs/metrics.md (windows found from the logged times, not from
+  the engine's step indices);
+* a synthetic command (±A at every sample) through the compiled accumulator and the
+  metrics' formulas: a change of 2A per sample, every change a reversal;
+* the run logged at every step for the envelopes of a decimated run: min and max over the
+  steps of each logged interval, bit for bit;
+* the MuJoCo engine's vectorised statistics against the same numpy formulas.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import namedtuple
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from ftoc import SimConfig, simulate
+from ftoc.engines.stage import command_change
+from ftoc.errors import ScenarioError
+from ftoc.paper import paper_scenario
+from ftoc.record import (
+    ENVELOPE_OF,
+    ENVELOPES,
+    IMPLEMENTABILITY,
+    implementability_metrics,
+    new_stats,
+    stats_layout,
+)
+from ftoc.scenario import scenario_from_dict
+
+N = 3
+DT = 1e-4
+#: low enough that the proposed controller saturates after the start-up on every joint
+UMAX = np.array([20.0, 40.0, 40.0])
+
+
+def _scenario(timing="sampled", sub=2, log_every=1, engine="ftoc", **sim):
+    kw = dict(duration=0.3, dt=DT, timing=timing, log_every=log_every,
+              metrics_window=(0.05, 0.25), startup=0.1)
+    if timing == "sampled":
+        kw["sample_period"] = sub * DT
+    kw.update(sim)
+    sc = paper_scenario("Proposed", noise=True, sim=SimConfig(**kw))
+    return sc.with_(plant=replace(sc.plant, saturation=tuple(UMAX), engine=engine))
+
+
+def numpy_metrics(res, sub: int) -> dict:
+    """docs/metrics.md's formulas on the rows of a run logged at every step."""
+    s = res.signals
+    sim = res.scenario["sim"]
+    t = s["t"]
+    eps = 1e-9 * DT
+    t0, t1 = sim["metrics_window"]
+    ts = sim["startup"]
+    met = (t >= t0 - eps) & (t <= t1 + eps)
+    late = met & (t >= ts - eps)
+    u, tau, qd = s["u_sat"], s["tau"], s["qd"]
+    us, tsamp = u[::sub], t[::sub]  # the command applied at each controller sample
+    du = np.diff(us, axis=0)
+    din = (tsamp[1:] >= t0 - eps) & (tsamp[1:] <= t1 + eps)
+    rev = (du[1:] * du[:-1] < 0)[din[1:]]
+    return {
+        "command_change_rms": np.sqrt(np.mean(du[din] ** 2, axis=0)),
+        "command_variation_rate": np.sum(np.abs(du[din]), axis=0) / (t1 - t0),
+        "command_reversal_fraction": np.mean(rev, axis=0),
+        "command_rms": np.sqrt(np.mean(u[met] ** 2, axis=0)),
+        "torque_rms": np.sqrt(np.mean(tau[met] ** 2, axis=0)),
+        "mechanical_work": DT * np.sum(np.abs(tau[met] * qd[met]), axis=0),
+        "saturation_after_startup": np.mean(np.abs(s["u_cmd"][late]) > UMAX, axis=0),
+    }
+
+
+@pytest.fixture(scope="module")
+def sampled_runs():
+    """The sampled run (Ts = 2 dt) logged at every step, and the same run logged every 7."""
+    return simulate(_scenario()), simulate(_scenario(log_every=7))
+
+
+def _check_against_numpy(res, sub):
+    ref = numpy_metrics(res, sub)
+    assert set(ref) == set(IMPLEMENTABILITY)
+    for key, want in ref.items():
+        got = np.array(res.metrics[key])
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=0, err_msg=key)
+    return ref
+
+
+def test_metrics_agree_with_numpy_on_every_sample(sampled_runs):
+    res = sampled_runs[0]
+    ref = _check_against_numpy(res, sub=2)
+    # the run exercises every metric: a moving command, reversals, saturation after start-up
+    for key in IMPLEMENTABILITY:
+        assert np.all(ref[key] > 0), (key, ref[key])
+    assert np.all(ref["saturation_after_startup"] < 1)
+    assert res.metrics["metrics_window"] == [0.05, 0.25]
+    assert res.metrics["startup"] == 0.1
+
+
+def test_metrics_agree_with_numpy_in_continuous_timing():
+    """Continuous timing: the command's change per integration step."""
+    _check_against_numpy(simulate(_scenario(timing="continuous", duration=0.2,
+                                            metrics_window=(0.02, 0.18), startup=0.05)), sub=1)
+
+
+def test_metrics_do_not_depend_on_the_logging(sampled_runs):
+    """The engine computes them at every step: a decimated run has the same metrics."""
+    full, dec = sampled_runs
+    for key in IMPLEMENTABILITY:
+        assert full.metrics[key] == dec.metrics[key], key
+
+
+def test_envelope_of_a_decimated_run_is_the_min_max_of_every_step(sampled_runs):
+    full, dec = sampled_runs
+    L = 7
+    sf, sd = full.signals, dec.signals
+    assert np.array_equal(sd["t"], sf["t"][::L])
+    for name in ENVELOPES:
+        base = sf[ENVELOPE_OF[name]]
+        red = np.minimum if name.endswith("_min") else np.maximum
+        want = np.array([red.reduce(base[max(r * L - L + 1, 0):r * L + 1], axis=0)
+                         for r in range(len(sd["t"]))])
+        assert np.array_equal(sd[name], want), name
+        # at every step, the envelope is the sample itself
+        assert np.array_equal(sf[name], base), name
+    # the interval holds its own sample: the sample lies inside its envelope
+    assert np.all(sd["u_cmd_min"] <= sd["u_cmd"]) and np.all(sd["u_cmd"] <= sd["u_cmd_max"])
+
+
+def test_alternating_command_changes_2A_per_sample_and_always_reverses():
+    """±A at every sample, through the compiled accumulator and the metrics' formulas."""
+    A = 7.5
+    Fake = namedtuple("Fake", "q usat cprev")
+    d = Fake(q=np.zeros(N), usat=np.zeros(N), cprev=np.zeros((2, N)))
+    stats = new_stats(N)
+    samples = 1001
+    for j in range(samples):
+        d.usat[:] = A if j % 2 == 0 else -A
+        d.usat[2] = 0.25 * j  # a ramp on joint 3: changes of 0.25, never a reversal
+        command_change(True, d, stats)
+    m = implementability_metrics(stats, N, 1e-3, (0.0, 1.0), 0.0, 1.0)
+    assert m["command_change_rms"][:2] == [2 * A, 2 * A]
+    assert m["command_reversal_fraction"][:2] == [1.0, 1.0]
+    assert m["command_variation_rate"][:2] == [2 * A * (samples - 1)] * 2
+    assert m["command_change_rms"][2] == 0.25 and m["command_reversal_fraction"][2] == 0.0
+    assert m["command_samples"] == samples
+
+
+def test_mujoco_statistics_agree_with_numpy():
+    """The MuJoCo engine's vectorised statistics, on a short sampled run."""
+    pytest.importorskip("mujoco")
+    res = simulate(_scenario(engine="mujoco", duration=0.2, metrics_window=(0.05, 0.15)))
+    _check_against_numpy(res, sub=2)
+    dec = simulate(_scenario(engine="mujoco", duration=0.2, metrics_window=(0.05, 0.15),
+                             log_every=5))
+    for name in ENVELOPES:
+        base = res.signals[ENVELOPE_OF[name]]
+        red = np.minimum if name.endswith("_min") else np.maximum
+        want = np.array([red.reduce(base[max(r * 5 - 4, 0):r * 5 + 1], axis=0)
+                         for r in range(len(dec.signals["t"]))])
+        np.testing.assert_array_equal(dec.signals[name], want, err_msg=name)
+
+
+def test_no_sample_in_the_window_gives_nan():
+    stats = new_stats(N)
+    m = implementability_metrics(stats, N, DT, (0.1, 0.2), 0.1, 0.05)
+    assert all(math.isnan(x) for key in IMPLEMENTABILITY for x in m[key])
+    assert m["metrics_window"] is None
+    assert stats_layout(N)["sum_du2"].stop - stats_layout(N)["sum_du2"].start == N
+
+
+# --- bad input -----------------------------------------------------------------------------
+@pytest.mark.parametrize(("sim", "key"), [
+    ({"metrics_window": (0.5, 2.0)}, "sim.metrics_window"),
+    ({"metrics_window": (-0.1, 0.5)}, "sim.metrics_window"),
+    ({"metrics_window": (0.5, 0.2)}, "sim.metrics_window"),
+    ({"metrics_window": (0.0, math.nan)}, "sim.metrics_window"),
+    ({"startup": -1.0}, "sim.startup"),
+    ({"startup": math.inf}, "sim.startup"),
+    ({"startup": math.nan}, "sim.startup"),
+    ({"startup": 1.0}, "sim.startup"),  # nothing of the window is left after it
+    ({"startup": 0.6, "metrics_window": (0.1, 0.5)}, "sim.startup"),
+])
+def test_windows_outside_the_run_are_named_errors(sim, key, forbid_run):
+    sc = paper_scenario("BC", sim=SimConfig(duration=1.0, **sim))
+    with pytest.raises(ScenarioError, match=key.replace(".", r"\.")) as info:
+        simulate(sc)
+    assert info.value.key == key
+
+
+def test_scenario_file_keys_are_read_and_checked():
+    doc = paper_scenario("BC").to_dict()
+    doc["sim"].update(duration=1.0, metrics_window=[0.2, "end"], startup=0.4)
+    sc = scenario_from_dict(doc)
+    assert sc.sim.metrics_window == (0.2, None) and sc.sim.startup == 0.4
+    assert sc.sim.metrics_window_s() == (0.2, 1.0)
+    doc["sim"]["metrics_window"] = [0.2, 3.0]
+    with pytest.raises(ScenarioError, match=r"sim\.metrics_window .*not inside the run"):
+        scenario_from_dict(doc)
+    doc["sim"]["metrics_window"] = None
+    doc["sim"]["startup"] = "soon"
+    with pytest.raises(ValueError, match=r"sim\.startup must be a number"):
+        scenario_from_dict(doc)
+
+
+def test_default_startup_fits_short_runs():
+    """The default start-up (0.5 s) gives way to the window's start in a shorter run."""
+    assert SimConfig(duration=1.0).startup_s() == 0.5
+    assert SimConfig(duration=0.3).startup_s() == 0.1
