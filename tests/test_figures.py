@@ -3,6 +3,8 @@ Fig. 4's zoom holding BC's whole excursion."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -94,3 +96,105 @@ def test_run_all_on_a_given_scenario(short_scenario):
     results = reproduce.run_all(None, progress=lambda *a, **k: None, scenario=sc)
     assert [r.metrics["controller"] for r in results.values()] == ["BC", "FBCST", "Proposed"]
     assert results["FBCST"].scenario["sim"]["duration"] == sc.sim.duration
+
+
+# --- long records: reduced to what a figure shows, envelopes drawn as bands ----------------
+def test_reduced_lines_keep_every_bin_extreme():
+    from ftoc.plots import reduce_rows
+
+    rng = np.random.default_rng(3)
+    t = np.arange(300_001) * 1e-4
+    y = rng.standard_normal(t.size)
+    lo, hi = y - rng.random(t.size), y + rng.random(t.size)
+    tl, yl, (tb, lob, hib) = reduce_rows(t, y, lo, hi, bins=1000)
+    assert len(tl) <= 2 * 1001 and np.all(np.diff(tl) >= 0)
+    size = -(-t.size // 1000)
+    for b in (0, 17, 299, len(lob) // 2 - 1):  # bins, each drawn as two band points
+        sel = slice(b * size, (b + 1) * size)
+        assert yl[2 * b:2 * b + 2].min() == y[sel].min()
+        assert yl[2 * b:2 * b + 2].max() == y[sel].max()
+        assert lob[2 * b] == lo[sel].min() and hib[2 * b] == hi[sel].max()
+        assert tb[2 * b] == t[sel][0] and tb[2 * b + 1] == t[sel][-1]
+    assert yl.max() == y.max() and lob.min() == lo.min() and hib.max() == hi.max()
+    # a short record is drawn as it is
+    tl, yl, band = reduce_rows(t[:100], y[:100])
+    assert np.array_equal(yl, y[:100]) and band is None
+
+
+def test_chatter_between_samples_shows_as_a_band(tmp_path, monkeypatch):
+    """The logged command caught at one phase (-1000 N.m) of a +-1000 N.m chatter: the
+    torque panel draws the band between the envelopes and fits its y axis to it."""
+    import ftoc.plots as plots
+
+    res = _results(3)["Proposed"]
+    s = res.signals
+    s["u_cmd"][:] = -1000.0
+    s["u_cmd_min"][:], s["u_cmd_max"][:] = -1000.0, 1000.0
+    s["tau"][:] = -800.0
+    s["tau_min"][:], s["tau_max"][:] = -800.0, 800.0
+    s["e_min"], s["e_max"] = s["e"] - 1e-4, s["e"] + 1e-4
+    captured = {}
+
+    def spy(fig, path, **kw):  # the figures as drawn, not rendered (rendering is slow)
+        captured[Path(path).name] = fig
+        return []
+
+    monkeypatch.setattr(plots, "save", spy)
+    plots.run_figures(res, tmp_path)
+    ax = captured["torques"].axes[0]
+    bands = [c for c in ax.collections if len(c.get_paths())]
+    assert len(bands) == 2  # the command's and the torque's
+    ys = bands[0].get_paths()[0].vertices[:, 1]
+    assert ys.min() == -1000.0 and ys.max() == 1000.0
+    lo, hi = ax.get_ylim()
+    assert lo < -1000.0 and hi > 1000.0
+    assert "N\u00b7m" in ax.get_ylabel()
+    labels = [t.get_text() for t in captured["torques"].legends[0].get_texts()]
+    assert plots.BAND_LABEL in labels
+    assert len(captured["errors"].axes[0].collections) >= 1  # the error's band
+    import matplotlib.pyplot as plt
+
+    for fig in captured.values():
+        plt.close(fig)
+
+
+def test_reproduction_run_is_titled_by_its_scenario():
+    from ftoc.paper import reproduction_scenario
+    from ftoc.plots import signals_figure
+
+    sc = reproduction_scenario("Proposed")
+    assert sc.name == "paper_reproduction"
+    res = _results(3)["Proposed"]
+    res.scenario = sc.to_dict()
+    fig = signals_figure(res)
+    assert fig._suptitle.get_text().startswith("paper_reproduction: Proposed")
+
+
+def test_unchanged_figures_are_not_drawn_again(tmp_path):
+    import matplotlib.pyplot as plt
+
+    from ftoc.plots import draw_or_reuse, figure_digest
+
+    calls = []
+
+    def build():
+        calls.append(1)
+        fig, ax = plt.subplots(figsize=(2, 1.5))
+        ax.plot([0, 1], [0, 1])
+        return fig
+
+    a = np.arange(10.0)
+    d1 = figure_digest(a, {"label": "x"})
+    assert d1 == figure_digest(a.copy(), {"label": "x"})
+    d2 = figure_digest(a + 1e-15 * (a == 3), {"label": "x"})  # one value changed
+    assert d2 != d1 and figure_digest(a, {"label": "y"}) != d1
+    files = draw_or_reuse(tmp_path / "f", d1, build)
+    stamp = [p.stat().st_mtime_ns for p in files]
+    assert [p.name for p in files] == ["f.png", "f.pdf"] and len(calls) == 1
+    assert draw_or_reuse(tmp_path / "f", d1, build) == files and len(calls) == 1
+    assert [p.stat().st_mtime_ns for p in files] == stamp
+    draw_or_reuse(tmp_path / "f", d2, build)  # other data: drawn again
+    assert len(calls) == 2
+    files[1].unlink()  # a file missing: drawn again
+    draw_or_reuse(tmp_path / "f", d2, build)
+    assert len(calls) == 3 and files[1].is_file()

@@ -97,7 +97,8 @@ def reproduction_scenario(controller: str = "Proposed", **overrides) -> Scenario
     kw = dict(noise=True, noise_unit="deg", true_robot=Arm3(payload=REPRO_PAYLOAD),
               gamma=PAPER_GAMMA)
     kw.update(overrides)
-    return paper_scenario(controller, **kw)
+    # the name of scenarios/paper_reproduction.toml, which titles its runs and figures
+    return paper_scenario(controller, **kw).with_(name="paper_reproduction")
 
 
 #: Section V (the hydraulic bench): the shipped scenario, the controllers it compares, the

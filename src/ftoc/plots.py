@@ -21,16 +21,18 @@ chattering between logged samples shows as a band, not as the one phase the samp
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import io
 import math
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
 __all__ = ["DPI", "MAX_ROWS", "RC", "style", "joint_grid", "legend_outside", "save",
            "add_zoom", "suptitle", "run_figures", "compare_figure", "signals_figure", "color_of",
-           "reduce_rows", "draw_signal", "envelope", "band_handle", "DRAW_BINS", "NM"]
+           "reduce_rows", "draw_signal", "envelope", "band_handle", "DRAW_BINS", "NM",
+           "figure_digest", "up_to_date", "draw_or_reuse"]
 
 #: resolution of every PNG (dots per inch)
 DPI = 200
@@ -61,6 +63,9 @@ DRAW_BINS = 1500
 #: the band between a signal's envelopes (its colour is the line's)
 BAND_ALPHA = 0.3
 BAND_LABEL = "min to max between logged samples"
+#: a band narrower than this fraction of its line's range is not drawn there (below a pixel
+#: of a panel 1.9 in high at :data:`DPI`)
+BAND_MIN_WIDTH = 2e-3
 
 
 def _plt():
@@ -90,9 +95,39 @@ def color_of(i: int, name: str | None = None) -> dict:
     return {"color": _CYCLE[i % len(_CYCLE)], "ls": _DASHES[(i // len(_CYCLE)) % 4]}
 
 
+#: the fixed layout of :func:`joint_grid` figures, in inches: margins left (tick labels and
+#: the y label), right, bottom (time axis), the space between panel columns (the next
+#: panel's y label) and rows (a panel title), a panel title's height, and a line of the
+#: figure title or of the legend below the panels
+LAYOUT = {"left": 0.74, "right": 0.16, "bottom": 0.5, "wspace": 0.8, "hspace": 0.36,
+          "title": 0.3, "suptitle_line": 0.19, "legend_line": 0.21}
+
+
+class _Grid:
+    """What :func:`joint_grid` remembers of its layout (``fig._ftoc_grid``)."""
+
+    def __init__(self, rows: int, cols: int):
+        self.rows, self.cols = rows, cols
+        self.top = LAYOUT["title"] + 0.05  # no figure title yet
+        self.bottom = LAYOUT["bottom"]
+
+    def apply(self, fig) -> None:
+        W, H = fig.get_size_inches()
+        L = LAYOUT
+        aw = (W - L["left"] - L["right"] - (self.cols - 1) * L["wspace"]) / self.cols
+        ah = (H - self.top - self.bottom - (self.rows - 1) * L["hspace"]) / self.rows
+        fig.subplots_adjust(left=L["left"] / W, right=1.0 - L["right"] / W,
+                            bottom=self.bottom / H, top=1.0 - self.top / H,
+                            wspace=L["wspace"] / max(aw, 0.1), hspace=L["hspace"] / max(ah, 0.1))
+
+
 def joint_grid(n: int, per_joint: Sequence[str] = ("",), *, panel=(3.4, 1.9),
                max_rows: int = MAX_ROWS, sharex: bool | str = "col"):
     """A figure with panels for ``n`` joints, wrapping after ``max_rows`` joints per column.
+
+    The layout is fixed (:data:`LAYOUT`: margins sized for ftoc's labels), not computed from
+    the drawn text as matplotlib's constrained layout does, which took a fifth of the time
+    of a figure; :func:`suptitle` and :func:`legend_outside` make room for themselves.
 
     Parameters
     ----------
@@ -107,7 +142,7 @@ def joint_grid(n: int, per_joint: Sequence[str] = ("",), *, panel=(3.4, 1.9),
 
     Returns
     -------
-    fig : matplotlib Figure (constrained layout)
+    fig : matplotlib Figure
     axes : dict
         ``axes[(joint, kind)]`` for joint ``0 .. n-1`` and each entry of ``per_joint``.
     spare : list of Axes
@@ -119,8 +154,12 @@ def joint_grid(n: int, per_joint: Sequence[str] = ("",), *, panel=(3.4, 1.9),
     k = len(per_joint)
     rows = min(n, max_rows)
     jcols = math.ceil(n / rows)
-    fig, ax = plt.subplots(rows, jcols * k, figsize=(panel[0] * jcols * k, panel[1] * rows + 0.6),
-                           squeeze=False, layout="constrained", sharex=sharex)
+    width = panel[0] * jcols * k
+    height = panel[1] * rows + 0.6
+    fig, ax = plt.subplots(rows, jcols * k, figsize=(width, height), squeeze=False,
+                           sharex=sharex)
+    fig._ftoc_grid = _Grid(rows, jcols * k)
+    fig._ftoc_grid.apply(fig)
     axes = {}
     used = set()
     for j in range(n):
@@ -144,11 +183,20 @@ def joint_grid(n: int, per_joint: Sequence[str] = ("",), *, panel=(3.4, 1.9),
 
 
 def suptitle(fig, text: str) -> None:
-    """A figure title, wrapped to the figure's width."""
+    """A figure title, wrapped to the figure's width (room made for it in a
+    :func:`joint_grid` figure)."""
     import textwrap
 
     width = max(30, int(fig.get_figwidth() * 13))
-    fig.suptitle("\n".join(textwrap.wrap(text, width)))
+    lines = textwrap.wrap(text, width)
+    grid = getattr(fig, "_ftoc_grid", None)
+    if grid is None:
+        fig.suptitle("\n".join(lines))
+        return
+    H = fig.get_figheight()
+    fig.suptitle("\n".join(lines), y=1.0 - 0.06 / H, va="top")
+    grid.top = 0.1 + len(lines) * LAYOUT["suptitle_line"] + LAYOUT["title"]
+    grid.apply(fig)
 
 
 def legend_outside(fig, handles, labels, spare=None, ncol: int | None = None) -> None:
@@ -156,8 +204,15 @@ def legend_outside(fig, handles, labels, spare=None, ncol: int | None = None) ->
     if spare:
         spare[0].legend(handles, labels, loc="center", ncol=1)
         return
-    fig.legend(handles, labels, loc="outside lower center",
-               ncol=ncol or min(len(labels), 5))
+    ncol = ncol or min(len(labels), 5)
+    grid = getattr(fig, "_ftoc_grid", None)
+    if grid is None:
+        fig.legend(handles, labels, loc="outside lower center", ncol=ncol)
+        return
+    H = fig.get_figheight()
+    fig.legend(handles, labels, loc="lower center", bbox_to_anchor=(0.5, 0.03 / H), ncol=ncol)
+    grid.bottom = LAYOUT["bottom"] + 0.05 + math.ceil(len(labels) / ncol) * LAYOUT["legend_line"]
+    grid.apply(fig)
 
 
 # --- drawing long records ------------------------------------------------------------------
@@ -219,9 +274,9 @@ def draw_signal(ax, t, y, lo=None, hi=None, *, scale: float = 1.0, band: bool = 
     (:func:`reduce_rows`), with the band between ``lo`` and ``hi`` in the line's colour.
 
     ``semilog_floor``: draw ``|y|`` on a log axis, floored there (the band becomes the range
-    of |y| over each interval: from 0 when it crosses zero).  The band is drawn when the
-    envelopes are given and differ from the samples somewhere (or the record is reduced).
-    Returns True when a band was drawn.
+    of |y| over each interval: from 0 when it crosses zero).
+    Returns True when a band was drawn (where it is wider than :data:`BAND_MIN_WIDTH` of the
+    line's range).
     """
     y = scale * np.asarray(y)
     if lo is not None and hi is not None:
@@ -240,9 +295,18 @@ def draw_signal(ax, t, y, lo=None, hi=None, *, scale: float = 1.0, band: bool = 
     tb, lob, hib = bd
     if semilog_floor is not None:
         lob, hib = np.maximum(lob, semilog_floor), np.maximum(hib, semilog_floor)
-    if len(tb) == len(t) and np.array_equal(lob, hib):
-        return False  # every interval is one sample: nothing between samples to show
-    ax.fill_between(tb, lob, hib, color=line.get_color(), alpha=BAND_ALPHA, lw=0,
+        lo_v, hi_v, y_v = np.log10(lob), np.log10(hib), np.log10(yl)
+    else:
+        lo_v, hi_v, y_v = lob, hib, yl
+    # what the figure can show: the band where it is wider than about a pixel of the line's
+    # range (BAND_MIN_WIDTH); elsewhere the line covers it
+    finite = np.isfinite(y_v)
+    span = float(np.ptp(y_v[finite])) if finite.any() else 0.0
+    with np.errstate(invalid="ignore"):
+        wide = (hi_v - lo_v) > BAND_MIN_WIDTH * span if span > 0 else hi_v > lo_v
+    if not wide.any():
+        return False  # nothing between the samples that the figure could show
+    ax.fill_between(tb, lob, hib, where=wide, color=line.get_color(), alpha=BAND_ALPHA, lw=0,
                     label="_nolegend_", zorder=line.get_zorder() - 0.1)
     return True
 
@@ -281,27 +345,112 @@ def add_zoom(ax, t, lines, t0: float, ylim: tuple[float, float], *, scale: float
     return ins
 
 
+_IMAGE_SUFFIXES = {".png", ".pdf", ".svg", ".eps", ".ps", ".jpg", ".jpeg", ".tif", ".tiff",
+                   ".webp"}
+#: the metadata entry that carries a figure's digest, per format (:func:`save`)
+_DIGEST_KEY = {"png": "Description", "pdf": "Keywords", "svg": "Description"}
+_DIGEST_TAG = "ftoc-digest:"
+
+
+def _files_of(path: str | Path, fmts: Sequence[str]) -> list[Path]:
+    path = Path(path)
+    base = path.with_suffix("") if path.suffix.lower() in _IMAGE_SUFFIXES else path
+    return [base.with_name(base.name + "." + fmt) for fmt in fmts]
+
+
+def _formats(svg: bool, formats: Sequence[str] | None) -> list[str]:
+    return list(formats) if formats is not None else ["png", "pdf"] + (["svg"] if svg else [])
+
+
+_SOURCE_DIGEST: list[bytes] = []
+
+
+def figure_digest(*parts) -> str:
+    """A digest of what a figure is drawn from: its data (arrays, numbers, text, dicts of
+    them), the drawing code (this module's source, plus any source passed in ``parts``),
+    matplotlib's version and :data:`RC`.  Equal digests draw equal figures.
+    """
+    import matplotlib
+
+    if not _SOURCE_DIGEST:
+        _SOURCE_DIGEST.append(hashlib.blake2b(Path(__file__).read_bytes()
+                                              + matplotlib.__version__.encode()
+                                              + repr(sorted(RC.items())).encode()).digest())
+    h = hashlib.blake2b(_SOURCE_DIGEST[0], digest_size=16)
+
+    def add(part) -> None:
+        if isinstance(part, np.ndarray):
+            h.update(f"{part.dtype.str}{part.shape}".encode())
+            h.update(np.ascontiguousarray(part).view(np.uint8).reshape(-1).data)
+        elif isinstance(part, Mapping):
+            h.update(b"{")
+            for k in sorted(part, key=str):
+                h.update(repr(k).encode())
+                add(part[k])
+            h.update(b"}")
+        elif isinstance(part, list | tuple):
+            h.update(b"[")
+            for x in part:
+                add(x)
+            h.update(b"]")
+        elif isinstance(part, bytes):
+            h.update(part)
+        else:
+            h.update(repr(part).encode())
+
+    for part in parts:
+        add(part)
+    return h.hexdigest()
+
+
+def up_to_date(path: str | Path, digest: str, *, svg: bool = False,
+               formats: Sequence[str] | None = None) -> list[Path] | None:
+    """The files :func:`save` would write for ``path``, if every one exists and was written
+    from ``digest`` (:func:`figure_digest`); None otherwise."""
+    files = _files_of(path, _formats(svg, formats))
+    tag = (_DIGEST_TAG + digest).encode()
+    for f in files:
+        try:
+            if tag not in f.read_bytes():
+                return None
+        except OSError:
+            return None
+    return files
+
+
+def draw_or_reuse(path: str | Path, digest: str, build: Callable[[], object], *,
+                  svg: bool = False, formats: Sequence[str] | None = None,
+                  tight: bool = False) -> list[Path]:
+    """Skip unchanged work: the files of ``path`` when they are up to date with ``digest``
+    (:func:`up_to_date`), else the figure ``build()`` returns, saved with it."""
+    files = up_to_date(path, digest, svg=svg, formats=formats)
+    if files is not None:
+        return files
+    return save(build(), path, svg=svg, formats=formats, tight=tight, digest=digest)
+
+
 def save(fig, path: str | Path, *, svg: bool = False, formats: Sequence[str] | None = None,
-         close: bool = True, tight: bool = False) -> list[Path]:
+         close: bool = True, tight: bool = False, digest: str | None = None) -> list[Path]:
     """Write ``fig`` as ``path`` with the suffixes .png (at :data:`DPI`) and .pdf (+ .svg).
 
     ``path``'s own suffix, if any, is replaced; files are written atomically.  ``tight``
     crops to the drawn artists (``bbox_inches="tight"``: a legend placed outside the axes
-    stays in the file).  Returns the paths written.
+    stays in the file).  ``digest`` (:func:`figure_digest`) goes into each file's metadata,
+    so that :func:`up_to_date` can tell an unchanged figure.  Returns the paths written.
     """
     from ftoc._files import atomic_write
 
-    path = Path(path)
-    image = {".png", ".pdf", ".svg", ".eps", ".ps", ".jpg", ".jpeg", ".tif", ".tiff", ".webp"}
-    base = path.with_suffix("") if path.suffix.lower() in image else path
-    fmts = list(formats) if formats is not None else ["png", "pdf"] + (["svg"] if svg else [])
+    fmts = _formats(svg, formats)
+    files = _files_of(path, fmts)
     out = []
-    for i, fmt in enumerate(fmts):
+    for i, (fmt, p) in enumerate(zip(fmts, files, strict=True)):
         buf = io.BytesIO()
-        fig.savefig(buf, format=fmt, dpi=DPI, bbox_inches="tight" if tight else None)
+        meta = ({_DIGEST_KEY[fmt]: _DIGEST_TAG + digest}
+                if digest is not None and fmt in _DIGEST_KEY else None)
+        fig.savefig(buf, format=fmt, dpi=DPI, bbox_inches="tight" if tight else None,
+                    metadata=meta)
         if i == 0 and len(fmts) > 1:  # the layout is done: the other formats reuse it
             fig.set_layout_engine("none")
-        p = base.with_name(base.name + "." + fmt)
         atomic_write(p, buf.getvalue())
         out.append(p)
     if close:
@@ -375,13 +524,16 @@ def _legend(fig, ax, spare, banded: bool, ncol: int | None = None) -> None:
 
 
 def run_figures(result, out_dir: str | Path, *, svg: bool = False,
-                label: str | None = None) -> list[Path]:
+                label: str | None = None, pdf: bool = True) -> list[Path]:
     """The standard figures of one run, written to ``out_dir`` (PNG + PDF each, SVG opt.).
 
     ``errors``: the tracking error of each joint with its bounds and a zoom (mrad) once the
     bounds have closed; ``positions``: joint positions and references; ``torques``: the
     commanded and the applied torque; ``observer`` (runs with an observer): velocity
-    estimation error.  Any number of joints (a wrapping grid).
+    estimation error.  Any number of joints (a wrapping grid).  The error and the torques
+    are drawn with the bands of their envelopes.  A figure whose files are up to date with
+    the run and the drawing code is not drawn again (:func:`draw_or_reuse`).  ``pdf=False``
+    leaves out the PDF files (rendering a PDF costs about as much as the PNG).
 
     Returns the paths written.
     """
@@ -390,10 +542,11 @@ def run_figures(result, out_dir: str | Path, *, svg: bool = False,
     n = s["q"].shape[1]
     name = label or result.metrics.get("controller", "run")
     title = f"{result.scenario.get('name', '')}: {name}".strip(": ")
-    paths: list[Path] = []
     t = s["t"]
     panel = (6.4, 1.9) if n <= MAX_ROWS else (3.4, 1.9)  # one column: use a page's width
-    with style():
+    base = figure_digest("run_figures", s, name, title)
+
+    def errors():
         fig, axes, spare = joint_grid(n, panel=panel)
         banded = False
         for j in range(n):
@@ -401,8 +554,9 @@ def run_figures(result, out_dir: str | Path, *, svg: bool = False,
             axes[(j, "")].set_title(f"joint {j + 1}", loc="left")
         _legend(fig, axes[(0, "")], spare, banded)
         suptitle(fig, f"{title}: tracking errors and bounds")
-        paths += save(fig, out / "errors", svg=svg)
+        return fig
 
+    def positions():
         fig, axes, spare = joint_grid(n, panel=panel)
         for j in range(n):
             ax = axes[(j, "")]
@@ -412,8 +566,9 @@ def run_figures(result, out_dir: str | Path, *, svg: bool = False,
             ax.set_title(f"joint {j + 1}", loc="left")
         _legend(fig, axes[(0, "")], spare, False)
         suptitle(fig, f"{title}: joint positions and references")
-        paths += save(fig, out / "positions", svg=svg)
+        return fig
 
+    def torques():
         fig, axes, spare = joint_grid(n, panel=panel)
         banded = False
         for j in range(n):
@@ -430,22 +585,32 @@ def run_figures(result, out_dir: str | Path, *, svg: bool = False,
                       *(x for x in (ulo, uhi, tlo, thi) if x is not None))
         _legend(fig, axes[(0, "")], spare, banded)
         suptitle(fig, f"{title}: torques (y axes fit t >= 2 % of the run; "
-                     "peaks in metrics.json)")
-        paths += save(fig, out / "torques", svg=svg)
+                      "peaks in metrics.json)")
+        return fig
 
-        if np.any(s["xhat2"] != 0):
-            fig, axes, spare = joint_grid(n, panel=panel)
-            for j in range(n):
-                ax = axes[(j, "")]
-                draw_signal(ax, t, s["xhat2"][:, j] - s["qd"][:, j], color=_CYCLE[2], lw=0.8,
-                            label="velocity estimation error xhat2 - qd")
-                ax.set_ylabel(f"xhat2{j + 1} - qd{j + 1} (rad/s)")
-                ax.set_title(f"joint {j + 1}", loc="left")
-                _fit_late(ax, t, s["xhat2"][:, j] - s["qd"][:, j])
-            _legend(fig, axes[(0, "")], spare, False)
-            suptitle(fig, f"{title}: velocity estimation error of the observer "
-                     "(y axes fit t >= 2 % of the run)")
-            paths += save(fig, out / "observer", svg=svg)
+    def observer():
+        fig, axes, spare = joint_grid(n, panel=panel)
+        for j in range(n):
+            ax = axes[(j, "")]
+            draw_signal(ax, t, s["xhat2"][:, j] - s["qd"][:, j], color=_CYCLE[2], lw=0.8,
+                        label="velocity estimation error xhat2 - qd")
+            ax.set_ylabel(f"xhat2{j + 1} - qd{j + 1} (rad/s)")
+            ax.set_title(f"joint {j + 1}", loc="left")
+            _fit_late(ax, t, s["xhat2"][:, j] - s["qd"][:, j])
+        _legend(fig, axes[(0, "")], spare, False)
+        suptitle(fig, f"{title}: velocity estimation error of the observer "
+                      "(y axes fit t >= 2 % of the run)")
+        return fig
+
+    figures = [("errors", errors), ("positions", positions), ("torques", torques)]
+    if np.any(s["xhat2"] != 0):
+        figures.append(("observer", observer))
+    paths: list[Path] = []
+    with style():
+        for stem, build in figures:
+            paths += draw_or_reuse(out / stem, figure_digest(base, stem), build,
+                                   formats=["png"] + (["pdf"] if pdf else [])
+                                   + (["svg"] if svg else []))
     return paths
 
 
@@ -526,28 +691,35 @@ def compare_figure(runs: Sequence[tuple[str, object]], path: str | Path, *,
         detail = ", ".join(f"{lab}: {res.signals['q'].shape[1]}" for lab, res in runs)
         raise ValueError(f"cannot compare runs with different numbers of joints ({detail})")
     n = ns.pop()
+    digest = figure_digest("compare_figure", [(label, res.metrics.get("controller"),
+                                               res.signals) for label, res in runs])
     with style():
-        fig, axes, spare = joint_grid(n, ("error", "torque"), panel=(3.3, 1.9))
-        banded = False
-        for j in range(n):
-            banded |= _error_panel(axes[(j, "error")], runs, j)
-            axes[(j, "error")].set_title(f"joint {j + 1}: error", loc="left")
-            ax = axes[(j, "torque")]
-            pairs = list(zip(runs, _run_styles(runs), strict=True))
-            t = runs[0][1].signals["t"]
-            fit = []
-            for (label, res), kw in reversed(pairs):  # the first run drawn last, on top
-                s = res.signals
-                lo, hi = envelope(s, "tau", j)
-                banded |= draw_signal(ax, s["t"], s["tau"][:, j], lo, hi, lw=0.8, label=label,
-                                      **kw)
-                if len(s["t"]) == len(t):
-                    fit += [x for x in (s["tau"][:, j], lo, hi) if x is not None]
-            ax.set_ylabel(f"applied tau{j + 1} ({NM})")
-            ax.set_title(f"joint {j + 1}: applied torque", loc="left")
-            _fit_late(ax, t, *fit)
-        h, _ = axes[(0, "error")].get_legend_handles_labels()
-        _legend(fig, axes[(0, "error")], spare, banded, ncol=min(len(h) + banded, 6))
-        suptitle(fig, "Tracking errors with bounds (insets: after the bounds have closed) "
-                     "and applied torques")
-        return save(fig, path, svg=svg)
+        return draw_or_reuse(path, digest, lambda: _compare(runs, n), svg=svg)
+
+
+def _compare(runs, n: int):
+    """The figure of :func:`compare_figure`."""
+    fig, axes, spare = joint_grid(n, ("error", "torque"), panel=(3.3, 1.9))
+    banded = False
+    for j in range(n):
+        banded |= _error_panel(axes[(j, "error")], runs, j)
+        axes[(j, "error")].set_title(f"joint {j + 1}: error", loc="left")
+        ax = axes[(j, "torque")]
+        pairs = list(zip(runs, _run_styles(runs), strict=True))
+        t = runs[0][1].signals["t"]
+        fit = []
+        for (label, res), kw in reversed(pairs):  # the first run drawn last, on top
+            s = res.signals
+            lo, hi = envelope(s, "tau", j)
+            banded |= draw_signal(ax, s["t"], s["tau"][:, j], lo, hi, lw=0.8, label=label,
+                                  **kw)
+            if len(s["t"]) == len(t):
+                fit += [x for x in (s["tau"][:, j], lo, hi) if x is not None]
+        ax.set_ylabel(f"applied tau{j + 1} ({NM})")
+        ax.set_title(f"joint {j + 1}: applied torque", loc="left")
+        _fit_late(ax, t, *fit)
+    h, _ = axes[(0, "error")].get_legend_handles_labels()
+    _legend(fig, axes[(0, "error")], spare, banded, ncol=min(len(h) + banded, 6))
+    suptitle(fig, "Tracking errors with bounds (insets: after the bounds have closed) "
+                 "and applied torques")
+    return fig

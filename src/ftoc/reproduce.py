@@ -38,11 +38,13 @@ from ftoc.plots import (
     color_of,
     draw_signal,
     envelope,
+    figure_digest,
     joint_grid,
     legend_outside,
     save,
     style,
     suptitle,
+    up_to_date,
 )
 from ftoc.record import SimulationError
 from ftoc.result import Result, atomic_write_bytes
@@ -160,15 +162,29 @@ STYLE = {name: dict(kw) for name, kw in CONTROLLER_STYLE.items()}
 DEG = 180.0 / np.pi
 
 
-def _save(fig, path: Path, data: dict, svg: bool = False) -> list[Path]:
+def _save(fig, path: Path, data: dict, svg: bool = False,
+          digest: str | None = None) -> list[Path]:
     """Write ``fig`` as PNG (200 dpi) and PDF (and SVG), and the arrays behind it as NPZ."""
     import io
 
-    written = save(fig, path, svg=svg)
     dbuf = io.BytesIO()
     np.savez_compressed(dbuf, **data)
     atomic_write_bytes(path.with_suffix(".npz"), dbuf.getvalue())
-    return written
+    return save(fig, path, svg=svg, digest=digest)  # (the figure last: it carries the digest)
+
+
+#: this module's source: part of its figures' digests (:func:`ftoc.plots.figure_digest`)
+_SOURCE = Path(__file__).read_bytes()
+
+
+def _draw_or_reuse(path: Path, digest: str, build, svg: bool = False) -> list[Path]:
+    """The files of a figure and its data when they are up to date with ``digest``, else
+    ``build()`` (which returns the figure and its data) saved (skip unchanged work)."""
+    files = up_to_date(path, digest, svg=svg)
+    if files is not None and path.with_suffix(".npz").is_file():
+        return files
+    fig, data = build()
+    return _save(fig, path, data, svg=svg, digest=digest)
 
 
 def _late_limits(t, arrays, t0: float, pad: float = 0.08, scale: float = 1.0):
@@ -226,161 +242,185 @@ def figures(results: dict[str, Result], out_dir: Path, nominal=None, *,
     n = res_p["q"].shape[1]
     styles = {name: STYLE.get(name, color_of(i)) for i, name in enumerate(results)}
 
-    def add(fig, stem, data):
-        written = _save(fig, out_dir / stem, data, svg=svg)
-        paths.append(written[0])
+    if nominal is None:
+        nominal = _nominal_of(results["Proposed"])
+    base = figure_digest("figures", _SOURCE, [(name, res.signals) for name, res in
+                                              results.items()],
+                         getattr(nominal, "to_dict", lambda: repr(nominal))())
+
+    def add(stem, build):
+        paths.append(_draw_or_reuse(out_dir / stem, figure_digest(base, stem), build,
+                                    svg=svg)[0])
 
     with style():
-        # Figure 3: positions against the references, and |e| on a log scale
-        fig, axes, spare = joint_grid(n, ("q", "err"), panel=(3.6, 1.9))
-        data = {"t": t, "xd": res_p["xd"], "el": res_p["el"], "eu": res_p["eu"]}
-        banded = False
-        for j in range(n):
-            ax = axes[(j, "q")]
-            draw_signal(ax, t, res_p["xd"][:, j], scale=DEG, color="0.1", ls=":", lw=1.6,
-                        label="reference xd")
-            for name, res in results.items():
-                s = res.signals
-                draw_signal(ax, s["t"], s["q"][:, j], scale=DEG, lw=0.9, label=name,
-                            **styles[name])
-                data[f"q_{name}"] = s["q"]
-            ax.set_ylabel(f"q{j + 1} (deg)")
-            ax.set_title(f"joint {j + 1}: position", loc="left")
-            ax = axes[(j, "err")]
-            for name, res in reversed(results.items()):  # the noisiest (smallest) first, below
-                s = res.signals
-                lo, hi = envelope(s, "e", j)
-                banded |= draw_signal(ax, s["t"], s["q"][:, j] - s["xd"][:, j], lo, hi,
-                                      scale=DEG, semilog_floor=1e-5, lw=0.7, label=name,
-                                      **styles[name])
-            # the bounds on |e|: the upper bound and minus the lower one
-            draw_signal(ax, t, res_p["eu"][:, j], scale=DEG, semilog_floor=1e-5,
-                        **BOUND_STYLE, label="bounds")
-            if not np.array_equal(res_p["el"][:, j], -res_p["eu"][:, j]):
-                draw_signal(ax, t, res_p["el"][:, j], scale=DEG, semilog_floor=1e-5,
-                            **BOUND_STYLE)
-            ax.set_ylabel(f"|q{j + 1} - xd{j + 1}| (deg)")
-            ax.set_ylim(bottom=max(1e-4, ax.get_ylim()[0]))
-            ax.axvline(FORCE_ONSET, color="0.5", lw=0.6)
-            ax.set_title(f"joint {j + 1}: tracking error and bounds", loc="left")
-        h1, l1 = axes[(0, "q")].get_legend_handles_labels()
-        legend_outside(fig, h1 + [axes[(0, "err")].get_legend_handles_labels()[0][-1]]
-                       + ([band_handle()] if banded else []),
-                       l1 + ["bounds"] + ([BAND_LABEL] if banded else []), spare)
-        suptitle(fig, f"Fig. 3: joint positions and references; tracking errors and their "
-                     f"bounds on a log scale (force from {FORCE_ONSET:g} s)")
-        add(fig, "fig3_positions", data)
 
-        # Figure 4: errors against the bounds, whole run and from 5 s on (mrad), unclipped
-        t_zoom = 5.0
-        fig, axes, spare = joint_grid(n, ("all", "zoom"), panel=(3.6, 1.9))
-        data = {"t": t, "el": res_p["el"], "eu": res_p["eu"]}
-        banded = False
-        for j in range(n):
-            for col, (t0, scale) in (("all", (0.0, 1.0)), ("zoom", (t_zoom, 1e3))):
-                ax = axes[(j, col)]
-                sel = t >= t0
+        def fig3():
+            # Figure 3: positions against the references, and |e| on a log scale
+            fig, axes, spare = joint_grid(n, ("q", "err"), panel=(3.6, 1.9))
+            data = {"t": t, "xd": res_p["xd"], "el": res_p["el"], "eu": res_p["eu"]}
+            banded = False
+            for j in range(n):
+                ax = axes[(j, "q")]
+                draw_signal(ax, t, res_p["xd"][:, j], scale=DEG, color="0.1", ls=":", lw=1.6,
+                            label="reference xd")
                 for name, res in results.items():
                     s = res.signals
-                    ss = s["t"] >= t0
+                    draw_signal(ax, s["t"], s["q"][:, j], scale=DEG, lw=0.9, label=name,
+                                **styles[name])
+                    data[f"q_{name}"] = s["q"]
+                ax.set_ylabel(f"q{j + 1} (deg)")
+                ax.set_title(f"joint {j + 1}: position", loc="left")
+                ax = axes[(j, "err")]
+                for name, res in reversed(results.items()):  # the noisiest (smallest) first, below
+                    s = res.signals
                     lo, hi = envelope(s, "e", j)
-                    banded |= draw_signal(ax, s["t"][ss], s["e"][ss, j],
-                                          None if lo is None else lo[ss],
-                                          None if hi is None else hi[ss], scale=scale, lw=0.8,
-                                          label=name, **styles[name])
-                    data[f"e_{name}"] = s["e"]
-                draw_signal(ax, t[sel], res_p["eu"][sel, j], scale=scale, **BOUND_STYLE,
-                            label="bounds")
-                draw_signal(ax, t[sel], res_p["el"][sel, j], scale=scale, **BOUND_STYLE)
-                if col == "zoom":
-                    final = scale * max(abs(res_p["eu"][-1, j]), abs(res_p["el"][-1, j]))
-                    lo, hi = _late_limits(t, [r.signals["e"][:, j] for r in results.values()]
-                                          + [x for r in results.values()
-                                             for x in envelope(r.signals, "e", j)
-                                             if x is not None]
-                                          + [res_p["el"][:, j] * 0 - final / scale,
-                                             res_p["eu"][:, j] * 0 + final / scale],
-                                          t0, pad=0.12, scale=scale)
-                    ax.set_ylim(lo, hi)
-                    ax.set_xlim(t0, t[-1])
+                    banded |= draw_signal(ax, s["t"], s["q"][:, j] - s["xd"][:, j], lo, hi,
+                                          scale=DEG, semilog_floor=1e-5, lw=0.7, label=name,
+                                          **styles[name])
+                # the bounds on |e|: the upper bound and minus the lower one
+                draw_signal(ax, t, res_p["eu"][:, j], scale=DEG, semilog_floor=1e-5,
+                            **BOUND_STYLE, label="bounds")
+                if not np.array_equal(res_p["el"][:, j], -res_p["eu"][:, j]):
+                    draw_signal(ax, t, res_p["el"][:, j], scale=DEG, semilog_floor=1e-5,
+                                **BOUND_STYLE)
+                ax.set_ylabel(f"|q{j + 1} - xd{j + 1}| (deg)")
+                ax.set_ylim(bottom=max(1e-4, ax.get_ylim()[0]))
                 ax.axvline(FORCE_ONSET, color="0.5", lw=0.6)
-                ax.set_ylabel(f"e{j + 1} ({'rad' if scale == 1 else 'mrad'})")
-                ax.set_title(f"joint {j + 1}: " + ("whole run" if col == "all" else
-                                                   f"t >= {t_zoom:g} s"), loc="left")
-        _legend(fig, axes, (0, "all"), spare, banded)
-        suptitle(fig, "Fig. 4: tracking errors and the time-varying bounds "
-                     f"(force from {FORCE_ONSET:g} s)")
-        add(fig, "fig4_errors", data)
+                ax.set_title(f"joint {j + 1}: tracking error and bounds", loc="left")
+            h1, l1 = axes[(0, "q")].get_legend_handles_labels()
+            legend_outside(fig, h1 + [axes[(0, "err")].get_legend_handles_labels()[0][-1]]
+                           + ([band_handle()] if banded else []),
+                           l1 + ["bounds"] + ([BAND_LABEL] if banded else []), spare)
+            suptitle(fig, f"Fig. 3: joint positions and references; tracking errors and their "
+                         f"bounds on a log scale (force from {FORCE_ONSET:g} s)")
+            return fig, data
 
-        # Figure 5: NESO velocity estimates, and their error
-        fig, axes, spare = joint_grid(n, ("v", "err"), panel=(3.6, 1.9))
-        data = {"t": t, "qd": res_p["qd"], "xhat2": res_p["xhat2"]}
-        for j in range(n):
-            ax = axes[(j, "v")]
-            draw_signal(ax, t, res_p["qd"][:, j], color="0.1", lw=1.5, label="true velocity qd")
-            draw_signal(ax, t, res_p["xhat2"][:, j], color=STYLE["Proposed"]["color"], ls="--",
-                        lw=0.8, label="NESO estimate xhat2")
-            _focus(ax, t, res_p["qd"][:, j], res_p["xhat2"][:, j])
-            ax.set_ylabel(f"qd{j + 1} (rad/s)")
-            ax.set_title(f"joint {j + 1}: velocity", loc="left")
-            ax = axes[(j, "err")]
-            draw_signal(ax, t, res_p["xhat2"][:, j] - res_p["qd"][:, j], color="#009E73", lw=0.7,
-                        label="estimation error xhat2 - qd")
-            _focus(ax, t, res_p["xhat2"][:, j] - res_p["qd"][:, j])
-            ax.set_ylabel(f"xhat2{j + 1} - qd{j + 1} (rad/s)")
-            ax.set_title(f"joint {j + 1}: estimation error", loc="left")
-        h1, l1 = axes[(0, "v")].get_legend_handles_labels()
-        h2, l2 = axes[(0, "err")].get_legend_handles_labels()
-        legend_outside(fig, h1 + h2, l1 + l2, spare)
-        suptitle(fig, "Fig. 5: velocities estimated by the NESO (proposed controller; "
-                     "y axes fit t >= 0.5 s)")
-        add(fig, "fig5_velocities", data)
+        add("fig3_positions", fig3)
 
-        # Figure 6: the extended state x3 and its estimate, per joint
-        fig, axes, spare = joint_grid(n, panel=(7.2, 1.9))
-        data = {"t": t, "xhat3": res_p["xhat3"], "x3": res_p["x3"]}
-        for j in range(n):
-            ax = axes[(j, "")]
-            draw_signal(ax, t, res_p["x3"][:, j], color="0.1", lw=1.5, label="true x3")
-            draw_signal(ax, t, res_p["xhat3"][:, j], color=STYLE["Proposed"]["color"], ls="--",
-                        lw=0.8, label="NESO estimate xhat3")
-            ax.axvline(FORCE_ONSET, color="0.5", lw=0.6)
-            _focus(ax, t, res_p["x3"][:, j], res_p["xhat3"][:, j])
-            ax.set_ylabel(f"x3, joint {j + 1} (rad/s$^2$)")
-            ax.set_title(f"joint {j + 1}", loc="left")
-        _legend(fig, axes, (0, ""), spare)
-        suptitle(fig, "Fig. 6: disturbance x3 = -M0^-1 Delta estimated by the NESO "
-                     "(y axes fit t >= 0.5 s)")
-        add(fig, "fig6_disturbance_estimates", data)
+        def fig4():
 
-        # Figure 7: lumped uncertainty Delta and its estimate -M0 x3^, and the error
-        if nominal is None:
-            nominal = _nominal_of(results["Proposed"])
-        delta_hat = np.array([-nominal.mass(q) @ x3 for q, x3 in
-                              zip(res_p["q"], res_p["xhat3"], strict=True)])
-        fig, axes, spare = joint_grid(n, ("d", "err"), panel=(3.6, 1.9))
-        data = {"t": t, "delta": res_p["delta"], "delta_hat": delta_hat}
-        for j in range(n):
-            ax = axes[(j, "d")]
-            draw_signal(ax, t, res_p["delta"][:, j], color="0.1", lw=1.5,
-                        label="lumped Delta (true)")
-            draw_signal(ax, t, delta_hat[:, j], color=STYLE["Proposed"]["color"], ls="--",
-                        lw=0.8, label="estimate -M0 xhat3")
-            _focus(ax, t, res_p["delta"][:, j], delta_hat[:, j])
-            ax.set_ylabel(f"Delta{j + 1} ({NM})")
-            ax.set_title(f"joint {j + 1}: lumped uncertainty", loc="left")
-            ax = axes[(j, "err")]
-            draw_signal(ax, t, delta_hat[:, j] - res_p["delta"][:, j], color="#009E73", lw=0.7,
-                        label="estimation error")
-            _focus(ax, t, delta_hat[:, j] - res_p["delta"][:, j])
-            ax.set_ylabel(f"estimate - Delta{j + 1} ({NM})")
-            ax.set_title(f"joint {j + 1}: estimation error", loc="left")
-        h1, l1 = axes[(0, "d")].get_legend_handles_labels()
-        h2, l2 = axes[(0, "err")].get_legend_handles_labels()
-        legend_outside(fig, h1 + h2, l1 + l2, spare)
-        suptitle(fig, "Fig. 7: lumped uncertainty Delta (eq. 2) and its NESO estimate "
-                     "(y axes fit t >= 0.5 s)")
-        add(fig, "fig7_uncertainty", data)
+            # Figure 4: errors against the bounds, whole run and from 5 s on (mrad), unclipped
+            t_zoom = 5.0
+            fig, axes, spare = joint_grid(n, ("all", "zoom"), panel=(3.6, 1.9))
+            data = {"t": t, "el": res_p["el"], "eu": res_p["eu"]}
+            banded = False
+            for j in range(n):
+                for col, (t0, scale) in (("all", (0.0, 1.0)), ("zoom", (t_zoom, 1e3))):
+                    ax = axes[(j, col)]
+                    sel = t >= t0
+                    for name, res in results.items():
+                        s = res.signals
+                        ss = s["t"] >= t0
+                        lo, hi = envelope(s, "e", j)
+                        banded |= draw_signal(ax, s["t"][ss], s["e"][ss, j],
+                                              None if lo is None else lo[ss],
+                                              None if hi is None else hi[ss], scale=scale, lw=0.8,
+                                              label=name, **styles[name])
+                        data[f"e_{name}"] = s["e"]
+                    draw_signal(ax, t[sel], res_p["eu"][sel, j], scale=scale, **BOUND_STYLE,
+                                label="bounds")
+                    draw_signal(ax, t[sel], res_p["el"][sel, j], scale=scale, **BOUND_STYLE)
+                    if col == "zoom":
+                        final = scale * max(abs(res_p["eu"][-1, j]), abs(res_p["el"][-1, j]))
+                        lo, hi = _late_limits(t, [r.signals["e"][:, j] for r in results.values()]
+                                              + [x for r in results.values()
+                                                 for x in envelope(r.signals, "e", j)
+                                                 if x is not None]
+                                              + [res_p["el"][:, j] * 0 - final / scale,
+                                                 res_p["eu"][:, j] * 0 + final / scale],
+                                              t0, pad=0.12, scale=scale)
+                        ax.set_ylim(lo, hi)
+                        ax.set_xlim(t0, t[-1])
+                    ax.axvline(FORCE_ONSET, color="0.5", lw=0.6)
+                    ax.set_ylabel(f"e{j + 1} ({'rad' if scale == 1 else 'mrad'})")
+                    ax.set_title(f"joint {j + 1}: " + ("whole run" if col == "all" else
+                                                       f"t >= {t_zoom:g} s"), loc="left")
+            _legend(fig, axes, (0, "all"), spare, banded)
+            suptitle(fig, "Fig. 4: tracking errors and the time-varying bounds "
+                         f"(force from {FORCE_ONSET:g} s)")
+            return fig, data
+
+        add("fig4_errors", fig4)
+
+        def fig5():
+
+            # Figure 5: NESO velocity estimates, and their error
+            fig, axes, spare = joint_grid(n, ("v", "err"), panel=(3.6, 1.9))
+            data = {"t": t, "qd": res_p["qd"], "xhat2": res_p["xhat2"]}
+            for j in range(n):
+                ax = axes[(j, "v")]
+                draw_signal(ax, t, res_p["qd"][:, j], color="0.1", lw=1.5, label="true velocity qd")
+                draw_signal(ax, t, res_p["xhat2"][:, j], color=STYLE["Proposed"]["color"], ls="--",
+                            lw=0.8, label="NESO estimate xhat2")
+                _focus(ax, t, res_p["qd"][:, j], res_p["xhat2"][:, j])
+                ax.set_ylabel(f"qd{j + 1} (rad/s)")
+                ax.set_title(f"joint {j + 1}: velocity", loc="left")
+                ax = axes[(j, "err")]
+                draw_signal(ax, t, res_p["xhat2"][:, j] - res_p["qd"][:, j], color="#009E73",
+                            lw=0.7, label="estimation error xhat2 - qd")
+                _focus(ax, t, res_p["xhat2"][:, j] - res_p["qd"][:, j])
+                ax.set_ylabel(f"xhat2{j + 1} - qd{j + 1} (rad/s)")
+                ax.set_title(f"joint {j + 1}: estimation error", loc="left")
+            h1, l1 = axes[(0, "v")].get_legend_handles_labels()
+            h2, l2 = axes[(0, "err")].get_legend_handles_labels()
+            legend_outside(fig, h1 + h2, l1 + l2, spare)
+            suptitle(fig, "Fig. 5: velocities estimated by the NESO (proposed controller; "
+                         "y axes fit t >= 0.5 s)")
+            return fig, data
+
+        add("fig5_velocities", fig5)
+
+        def fig6():
+
+            # Figure 6: the extended state x3 and its estimate, per joint
+            fig, axes, spare = joint_grid(n, panel=(7.2, 1.9))
+            data = {"t": t, "xhat3": res_p["xhat3"], "x3": res_p["x3"]}
+            for j in range(n):
+                ax = axes[(j, "")]
+                draw_signal(ax, t, res_p["x3"][:, j], color="0.1", lw=1.5, label="true x3")
+                draw_signal(ax, t, res_p["xhat3"][:, j], color=STYLE["Proposed"]["color"], ls="--",
+                            lw=0.8, label="NESO estimate xhat3")
+                ax.axvline(FORCE_ONSET, color="0.5", lw=0.6)
+                _focus(ax, t, res_p["x3"][:, j], res_p["xhat3"][:, j])
+                ax.set_ylabel(f"x3, joint {j + 1} (rad/s$^2$)")
+                ax.set_title(f"joint {j + 1}", loc="left")
+            _legend(fig, axes, (0, ""), spare)
+            suptitle(fig, "Fig. 6: disturbance x3 = -M0^-1 Delta estimated by the NESO "
+                         "(y axes fit t >= 0.5 s)")
+            return fig, data
+
+        add("fig6_disturbance_estimates", fig6)
+
+        def fig7():
+
+            # Figure 7: lumped uncertainty Delta and its estimate -M0 x3^, and the error
+            delta_hat = np.array([-nominal.mass(q) @ x3 for q, x3 in
+                                  zip(res_p["q"], res_p["xhat3"], strict=True)])
+            fig, axes, spare = joint_grid(n, ("d", "err"), panel=(3.6, 1.9))
+            data = {"t": t, "delta": res_p["delta"], "delta_hat": delta_hat}
+            for j in range(n):
+                ax = axes[(j, "d")]
+                draw_signal(ax, t, res_p["delta"][:, j], color="0.1", lw=1.5,
+                            label="lumped Delta (true)")
+                draw_signal(ax, t, delta_hat[:, j], color=STYLE["Proposed"]["color"], ls="--",
+                            lw=0.8, label="estimate -M0 xhat3")
+                _focus(ax, t, res_p["delta"][:, j], delta_hat[:, j])
+                ax.set_ylabel(f"Delta{j + 1} ({NM})")
+                ax.set_title(f"joint {j + 1}: lumped uncertainty", loc="left")
+                ax = axes[(j, "err")]
+                draw_signal(ax, t, delta_hat[:, j] - res_p["delta"][:, j], color="#009E73", lw=0.7,
+                            label="estimation error")
+                _focus(ax, t, delta_hat[:, j] - res_p["delta"][:, j])
+                ax.set_ylabel(f"estimate - Delta{j + 1} ({NM})")
+                ax.set_title(f"joint {j + 1}: estimation error", loc="left")
+            h1, l1 = axes[(0, "d")].get_legend_handles_labels()
+            h2, l2 = axes[(0, "err")].get_legend_handles_labels()
+            legend_outside(fig, h1 + h2, l1 + l2, spare)
+            suptitle(fig, "Fig. 7: lumped uncertainty Delta (eq. 2) and its NESO estimate "
+                         "(y axes fit t >= 0.5 s)")
+            return fig, data
+
+        add("fig7_uncertainty", fig7)
     return paths
 
 
@@ -485,7 +525,11 @@ def section_v_figures(results: dict[str, Result], out_dir: Path, *,
     # the paper's colours: BC black, the proposed controller red (drawn translucent on top)
     styles = {"BC": {"color": "0.1", "ls": "-"},
               "Proposed": {"color": "#D55E00", "ls": "-", "alpha": 0.75}}
-    with style():
+    base = figure_digest("section_v_figures", _SOURCE,
+                         [(name, res.signals) for name, res in results.items()],
+                         prop.scenario)
+
+    def fig9():
         fig, axes, spare = joint_grid(n, ("all", "zoom"), panel=(3.6, 1.9))
         data = {"t": t, "el": sp["el"], "eu": sp["eu"]}
         t_zoom = 5.0
@@ -523,8 +567,9 @@ def section_v_figures(results: dict[str, Result], out_dir: Path, *,
         _legend(fig, axes, (0, "all"), spare, banded)
         suptitle(fig, "Fig. 9: tracking errors of BC and the proposed controller on the "
                       "simulated hydraulic bench, with the bounds")
-        paths.append(_save(fig, out_dir / "fig9_bench_errors", data, svg=svg)[0])
+        return fig, data
 
+    def fig10():
         plant = scenario_from_dict(prop.scenario).plant
         act = plant.actuator
         volts = volts_sent(act, sp["u_sat"])
@@ -553,8 +598,15 @@ def section_v_figures(results: dict[str, Result], out_dir: Path, *,
         _legend(fig, axes, (0, "all"), spare, banded)
         suptitle(fig, "Fig. 10: control signals of the proposed controller (volts to the "
                       "servo valves, limit +-10 V; right: the last 0.25 s)")
-        paths.append(_save(fig, out_dir / "fig10_bench_volts", {"t": t, "volts": volts},
-                           svg=svg)[0])
+        data = {"t": t, "volts": volts}
+        if vlo is not None:
+            data.update(volts_min=vlo, volts_max=vhi)
+        return fig, data
+
+    with style():
+        for stem, build in (("fig9_bench_errors", fig9), ("fig10_bench_volts", fig10)):
+            paths.append(_draw_or_reuse(out_dir / stem, figure_digest(base, stem), build,
+                                        svg=svg)[0])
     return paths
 
 

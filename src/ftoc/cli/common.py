@@ -126,6 +126,14 @@ def format_metrics(metrics: dict, scenario: dict | None = None) -> str:
         ("peak |u| (N.m)", metrics.get("peak_u_cmd", metrics.get("peak_u"))),
         ("peak |kappa sat(u)| (N.m)", metrics.get("peak_u_applied")),
         ("saturated fraction", metrics.get("saturation_fraction")),
+        # implementability (docs/metrics.md), over the metrics window
+        ("change per sample rms (N.m)", metrics.get("command_change_rms")),
+        ("command variation (N.m/s)", metrics.get("command_variation_rate")),
+        ("command reversals", metrics.get("command_reversal_fraction")),
+        ("command rms (N.m)", metrics.get("command_rms")),
+        ("torque rms (N.m)", metrics.get("torque_rms")),
+        ("work |tau qd| (J)", metrics.get("mechanical_work")),
+        ("saturated after start-up", metrics.get("saturation_after_startup")),
     ]
     width = 12
     label_w = max(len(r[0]) for r in rows) + 2
@@ -141,6 +149,13 @@ def format_metrics(metrics: dict, scenario: dict | None = None) -> str:
     tail = []
     if win:
         tail.append(f"rms over {_fmt(win[0])} to {_fmt(win[1])} s")
+    mwin = metrics.get("metrics_window")
+    if mwin and "command_change_rms" in metrics:
+        per = "step"
+        if scenario is not None and scenario.get("sim", {}).get("timing") == "sampled":
+            per = f"sample ({_fmt(scenario['sim'].get('sample_period'))} s)"
+        tail.append(f"command metrics over {_fmt(mwin[0])} to {_fmt(mwin[1])} s per {per}, "
+                    f"start-up {_fmt(metrics.get('startup'))} s")
     if "guarded_evaluations" in metrics:
         tail.append(f"guarded evaluations {metrics['guarded_evaluations']} "
                     f"({100 * _float(metrics.get('guarded_fraction', 0)):.3g} %)")

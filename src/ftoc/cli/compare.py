@@ -32,7 +32,15 @@ _ROWS = (("rms", "rms (rad)"), ("max_abs_error", "max |e| (rad)"),
          ("violation_time", "violation time (s)"),
          ("peak_u", "peak commanded |u| (N.m)"),
          ("peak_tau", "peak applied |tau| (N.m)"),
-         ("saturation_fraction", "saturated fraction"))
+         ("saturation_fraction", "saturated fraction"),
+         # implementability (docs/metrics.md)
+         ("command_change_rms", "change per sample rms (N.m)"),
+         ("command_variation_rate", "command variation (N.m/s)"),
+         ("command_reversal_fraction", "command reversals"),
+         ("command_rms", "command rms (N.m)"),
+         ("torque_rms", "torque rms (N.m)"),
+         ("mechanical_work", "work |tau qd| (J)"),
+         ("saturation_after_startup", "saturated after start-up"))
 _FMT = ".3e"
 
 
