@@ -49,6 +49,7 @@ def main(argv=None) -> None:
 
     nsteps = round(a.duration / dt)
     sq_err, count = np.zeros(3), 0
+    u = np.zeros(3)  # the held torque: step() writes into it (out=), no allocation per call
     for k in range(nsteps + 1):
         t = k * dt
         if t >= 0.1:  # the RMS window, 0.1 s to the end
@@ -59,7 +60,7 @@ def main(argv=None) -> None:
             break
         if k % sub == 0:  # a controller sample: measure, compute, hold
             y = arm.qpos + noise[k // hold]
-            u = ctrl.step(t, y, arm.qvel)
+            ctrl.step(t, y, arm.qvel, out=u)
         arm.set_force(arm.force_at(t))  # the plant's piecewise-constant inputs at t
         arm.set_torque(u, arm.kappa_at(t))  # (and the friction at the current velocity)
         mj_step(arm.model, arm.data)

@@ -7,7 +7,14 @@ import numpy as np
 
 def vector(name: str, value, n: int, *, positive: bool = False, nonneg: bool = False,
            allow_inf: bool = False) -> np.ndarray:
-    """A per-joint vector from a scalar or a length-n sequence, validated, naming ``name``."""
+    """A per-joint vector from a scalar or a length-n sequence, validated, naming ``name``.
+
+    ``None`` is refused with its own message (numpy would read it as NaN); where ``inf`` is
+    allowed the message says that it is the way to ask for none (no limit).
+    """
+    if value is None:
+        hint = " (math.inf, or inf in a scenario file, for none)" if allow_inf else ""
+        raise ValueError(f"{name} must be a number or {n} numbers{hint}, got None")
     arr = np.asarray(value, dtype=float)
     if arr.ndim == 0:
         arr = np.full(n, float(arr))

@@ -3,8 +3,9 @@
     ctrl = SteppingController(Proposed(), robot, reference, funnel, sample_period=1e-3,
                               saturation=2000.0)
     ctrl.reset(q0)
+    u = np.empty(robot.n)
     while running:
-        u = ctrl.step(t, q_measured)          # (+ qd_measured for BC and FBCST)
+        ctrl.step(t, q_measured, out=u)       # (+ qd_measured for BC and FBCST)
 
 Each call runs the same compiled kernel the sampled simulator uses
 (:func:`ftoc.loop.sample_and_observe`): the law on the measurement, the saturation, and the
@@ -14,6 +15,10 @@ is quantised by encoders first (``encoder``, :func:`ftoc.sensors.measure`) and t
 returned ``delay`` calls after it was computed (a computation delay of whole samples, as
 ``sim.delay`` in the simulator).  The object holds the controller's state (observer,
 backward-difference memory, commands in flight); the configuration stays immutable.
+
+``step`` returns a new array unless ``out=`` names the caller's own (no allocation, as in
+numpy); the controller's array attributes are live views of its buffers, read-only but for the
+observer state ``xhat`` (the class docstring lists them; docs/stepping.md).
 """
 
 from __future__ import annotations
@@ -31,6 +36,15 @@ from ftoc.reference import REF_TABLE, Reference
 from ftoc.robots.base import RobotModel
 from ftoc.sensors import Encoder, measure
 
+_F8 = np.dtype(np.float64)
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    """A read-only view of ``a``: it follows ``a``'s contents and refuses writes."""
+    v = a.view()
+    v.flags.writeable = False
+    return v
+
 
 class SteppingController:
     """Run a controller one sample at a time at a declared period.
@@ -43,17 +57,42 @@ class SteppingController:
     funnel : error bounds.
     sample_period : the period at which :meth:`step` will be called (s, > 0); the NESO is
         stepped over it as its ``discretisation`` and ``rate`` say (default: forward Euler).
-    saturation : actuator limit the controller knows (N.m per joint, > 0; inf for none).
+    saturation : actuator limit the controller knows (N.m, a number or one per joint, > 0).
+        ``None`` (the default) or ``math.inf`` (for every joint, or for some) means no
+        limit.
     encoder : quantise ``q_measured`` by these encoders before the law sees it
         (:class:`ftoc.sensors.Encoder`; ``None``: use it as given).  The noise-order option
         has no effect here: the measurement given is already noisy (it is quantised).
     delay : computation delay in calls (an integer >= 0): :meth:`step` returns the command
         computed ``delay`` calls earlier (zero for the first ``delay`` calls).  The observer
         is fed the command just computed, as in the simulator (docs/digital.md).
+
+    Attributes
+    ----------
+    u, u_cmd : ndarray (n,)
+        The saturated and the unsaturated torque of the last :meth:`step` (the ones it
+        returned, ``delay`` calls after they were computed; zero after :meth:`reset`).
+    xhat : ndarray (3 n,)
+        The NESO state (x^1, x^2, x^3 of eq. 17), after the last step's update: the state
+        the next step starts from.  Writable: writing it sets the observer's state (as
+        ``reset(q0, xhat0=...)`` does).
+    y : ndarray (n,)
+        The measured position the law saw at the last step: ``q_measured`` copied in, or
+        quantised by the encoders.
+    z, alpha1, guard_flags : ndarray (n,)
+        See the properties below.
+    steps, guarded_steps : int
+        Calls since :meth:`reset`, and those whose error the guard kept inside the bounds.
+
+    Every array attribute is a **live view** of a buffer the controller owns and
+    overwrites at the next :meth:`step` (or :meth:`reset`): it always shows the latest
+    value, so keep one with ``.copy()``.  All are read-only but ``xhat``.  The copies are
+    the values :meth:`step` returns: a new array per call, or the caller's ``out``,
+    written once and never touched again by the controller.
     """
 
     def __init__(self, controller: Controller, robot: RobotModel, reference: Reference,
-                 funnel: Funnel, sample_period: float, saturation=math.inf, *,
+                 funnel: Funnel, sample_period: float, saturation=None, *,
                  encoder: Encoder | None = None, delay: int = 0):
         if not (math.isfinite(sample_period) and sample_period > 0):
             raise ValueError(f"sample_period must be finite and > 0, got {sample_period}")
@@ -70,33 +109,41 @@ class SteppingController:
         self.funnel = funnel
         self.sample_period = float(sample_period)
         self.n = n
-        umax = vector("saturation", saturation, n, positive=True, allow_inf=True)
+        umax = vector("saturation", math.inf if saturation is None else saturation, n,
+                      positive=True, allow_inf=True)
         self._model = controller_model(controller, robot, reference, funnel, umax, n=n,
                                        sample_period=self.sample_period, encoder=encoder)
         self.encoder = encoder
         self.delay = int(delay)
+        self._delayed = self.delay > 0
         self._quantise = encoder is not None
         self._has_obs = controller.has_observer
         self._needs_velocity = not self._has_obs
         self._ref_table = reference.kind == REF_TABLE
         self._fun_table = funnel.kind == FUNNEL_TABLE
+        self._tabulated = self._ref_table or self._fun_table
         self._rtab = self._model.ref_tab
         self._ftab = self._model.fun_tab
         self._data = new_data(n, 2 * n)
         self._mem = self._data.mem
-        self._dxh = self._data.dxh
-        self._z = self._data.z
-        self._alpha = self._data.alpha
-        self._gflag = self._data.gflag
         self._kernel = None  # the compiled sample_controller, resolved at the first step
+        self._shape = (n,)
+        self._strides = (_F8.itemsize,)
         self.xhat = np.zeros(3 * n)
-        self.u_cmd = np.zeros(n)
-        self.u = np.zeros(n)
+        # the controller's own buffers; the public attributes are read-only views of them
+        self._ucmd = np.zeros(n)
+        self._u = np.zeros(n)
+        # the measurement the law sees: q_measured copied in (the encoders write d.ys)
+        self._y = self._data.ys if self._quantise else np.zeros(n)
+        self.u_cmd = _readonly(self._ucmd)
+        self.u = _readonly(self._u)
+        self._views = {"y": _readonly(self._y), "z": _readonly(self._data.z),
+                       "alpha1": _readonly(self._data.alpha),
+                       "guard_flags": _readonly(self._data.gflag)}
         # commands in flight: row j % (delay + 1) holds the command of call j
         self._uq = np.zeros((self.delay + 1, n))
         self._sq = np.zeros((self.delay + 1, n))
-        self._qd0 = np.zeros(n)
-        self._y_last = np.zeros(n)
+        self._qd = np.zeros(n)  # the measured velocity, copied in (zero: not used)
         self.guarded_steps = 0
         self.steps = 0
         self._t_last = -math.inf
@@ -123,8 +170,9 @@ class SteppingController:
         self._mem[0, 0] = -math.inf
         self._uq[:] = 0.0
         self._sq[:] = 0.0
-        self.u_cmd[:] = 0.0
-        self.u[:] = 0.0
+        self._ucmd[:] = 0.0
+        self._u[:] = 0.0
+        self._y[:] = 0.0
         self.guarded_steps = 0
         self.steps = 0
         self._t_last = float(t0) - self.sample_period
@@ -140,79 +188,135 @@ class SteppingController:
             for r in range(6):
                 self._ftab[0, r] = np.asarray(vals[r], dtype=float).reshape(self.n)
 
-    def step(self, t: float, q_measured, qd_measured=None) -> np.ndarray:
+    def _check_out(self, out) -> None:
+        """Raise the error that names what is wrong with ``out`` (the slow path of step)."""
+        n = self.n
+        if not isinstance(out, np.ndarray):
+            raise TypeError(f"out must be a numpy array of {n} float64 values, got "
+                            f"{type(out).__name__}")
+        if out.dtype != _F8:
+            raise TypeError(f"out must have dtype float64, got {out.dtype} (step writes "
+                            f"float64 torques; np.empty({n}) is one)")
+        if out.shape != self._shape:
+            raise ValueError(f"out must have shape ({n},), got {out.shape}")
+        if not out.flags.c_contiguous:
+            raise ValueError(f"out must be contiguous, got strides {out.strides} (a column "
+                             f"of a log is not; write into a row, or copy)")
+        if not out.flags.writeable:
+            raise ValueError("out must be writeable, got a read-only array")
+
+    def step(self, t: float, q_measured, qd_measured=None, *, out=None) -> np.ndarray:
         """Return the saturated torque for time ``t`` and the measurements.
 
-        ``qd_measured`` is required by the full-state controllers (BC, FBCST) and ignored by
-        the proposed output-feedback controller.  With a ``delay`` the torque returned is
-        the one computed ``delay`` calls earlier (:attr:`u_cmd` likewise, unsaturated).
-        Raises ``RuntimeError`` on a non-finite command (the observer may then have been
-        advanced).
+        Parameters
+        ----------
+        t : the time of the sample (s); it must increase from call to call.
+        q_measured : the measured joint positions (n, rad).
+        qd_measured : the measured joint velocities (n, rad/s): required by the full-state
+            controllers (BC, FBCST), ignored by the proposed output-feedback controller.
+        out : optional ndarray (n,), float64, contiguous, writeable.  The torque is written
+            into it and it is returned: no allocation per call, for a loop that keeps its
+            own buffer (as numpy's ``out=``).
+
+        Returns
+        -------
+        ndarray (n,)
+            sat(u) in N.m: a new array, or ``out``.  Either is the caller's: the controller
+            never writes it again (its own copy is the live view :attr:`u`).  With a
+            ``delay`` it is the torque computed ``delay`` calls earlier (:attr:`u_cmd`
+            likewise, unsaturated).
+
+        Raises
+        ------
+        ValueError, TypeError
+            On bad arguments (named), before the controller's state changes.
+        RuntimeError
+            On a non-finite command (the observer may then have been advanced).
         """
         if not self._ready:
             raise RuntimeError("call reset(q0) before step()")
         if not t > self._t_last:
             raise ValueError(f"t must increase from call to call: {t} after {self._t_last}")
-        y = np.ascontiguousarray(q_measured, dtype=np.float64)
-        if y.shape != (self.n,):
-            raise ValueError(f"q_measured must have shape ({self.n},), got {y.shape}")
+        if out is not None and (out.__class__ is not np.ndarray or out.dtype is not _F8
+                                or out.shape != self._shape or out.strides != self._strides
+                                or not out.flags.writeable):
+            self._check_out(out)  # raises, naming the fault (or accepts an unusual dtype
+            #                       object equal to float64, or strides of a length-1 array)
+        if self._quantise:
+            y = np.ascontiguousarray(q_measured, dtype=np.float64)
+            if y.shape != self._shape:
+                raise ValueError(f"q_measured must have shape ({self.n},), got {y.shape}")
+        else:  # copied in: y is the controller's, whatever the caller does with its array
+            q = (q_measured if q_measured.__class__ is np.ndarray
+                 else np.asarray(q_measured, dtype=np.float64))
+            if q.shape != self._shape:
+                raise ValueError(f"q_measured must have shape ({self.n},), got {q.shape}")
+            y = self._y
+            y[...] = q
         if self._needs_velocity:
             if qd_measured is None:
                 raise ValueError(f"{self.controller.name} needs qd_measured")
-            qd = np.ascontiguousarray(qd_measured, dtype=np.float64)
-            if qd.shape != (self.n,):
-                raise ValueError(f"qd_measured must have shape ({self.n},), got {qd.shape}")
+            v = (qd_measured if qd_measured.__class__ is np.ndarray
+                 else np.asarray(qd_measured, dtype=np.float64))
+            if v.shape != self._shape:
+                raise ValueError(f"qd_measured must have shape ({self.n},), got {v.shape}")
+            qd = self._qd
+            qd[...] = v
         else:
-            qd = self._qd0
-        if self._ref_table or self._fun_table:
+            qd = self._qd
+        if self._tabulated:
             self._tabulate(t)
-        if self.delay == 0:
-            ucmd, usat = self.u_cmd, self.u
-        else:
+        if self._delayed:
             j = self.steps % (self.delay + 1)
             ucmd, usat = self._uq[j], self._sq[j]
+        else:
+            ucmd, usat = self._ucmd, self._u
+        kern = self._kernel
         if self._quantise:
             args = (float(t), y, qd, self.xhat, self.sample_period, self._model, self._data,
                     ucmd, usat)
-            if self._kernel is None:
-                self._kernel = entry_point(measure_and_sample, args)
+            if kern is None:
+                kern = self._kernel = entry_point(measure_and_sample, args)
         else:
             args = (float(t), 0, y, qd, self.xhat, self.sample_period, self._model,
                     self._data, ucmd, usat)
-            if self._kernel is None:
-                self._kernel = entry_point(sample_and_observe, args)
-        status, guarded, bad = self._kernel(*args)
+            if kern is None:
+                kern = self._kernel = entry_point(sample_and_observe, args)
+        status, guarded, bad = kern(*args)
         if status != 0:
             raise RuntimeError(f"controller failed at t = {t} (status {status}, joint {bad})")
-        if not self._quantise:
-            self._y_last = y
-        if self.delay > 0:  # the command of call steps - delay reaches the output
+        if self._delayed:  # the command of call steps - delay reaches the output
             if self.steps >= self.delay:
                 j = (self.steps - self.delay) % (self.delay + 1)
-                self.u_cmd[:] = self._uq[j]
-                self.u[:] = self._sq[j]
+                self._ucmd[...] = self._uq[j]
+                self._u[...] = self._sq[j]
         self.guarded_steps += guarded > 0
         self.steps += 1
         self._t_last = t
-        return self.u
+        if out is None:
+            return self._u.copy()
+        out[...] = self._u
+        return out
 
     @property
     def y(self) -> np.ndarray:
-        """The measurement the law saw at the last step (quantised by the encoders, if any)."""
-        return self._data.ys if self._quantise else self._y_last
+        """The measurement the law saw at the last step (quantised by the encoders, if any;
+        a live, read-only view)."""
+        return self._views["y"]
 
     @property
     def z(self) -> np.ndarray:
-        """Transformed errors z of the last step (eq. 11); NaN for BC."""
-        return self._z
+        """Transformed errors z of the last step (eq. 11); NaN for BC (a live, read-only
+        view)."""
+        return self._views["z"]
 
     @property
     def alpha1(self) -> np.ndarray:
-        """Virtual control alpha1 of the last step (eq. 29)."""
-        return self._alpha
+        """Virtual control alpha1 of the last step (eq. 29; a live, read-only view)."""
+        return self._views["alpha1"]
 
     @property
     def guard_flags(self) -> np.ndarray:
-        """Joints whose error the last step kept inside the bounds (bool; all False for BC)."""
-        return self._gflag
-
+        """Joints whose error the last step kept inside the bounds (bool; all False for BC;
+        a live, read-only view)."""
+        return self._views["guard_flags"]

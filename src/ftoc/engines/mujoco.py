@@ -397,7 +397,7 @@ def _loop(arm: MujocoPlant, ctrl, rec: _Records, nsteps: int, sub: int, log_ever
                 rec.xhat[li] = xhat  # the observer state at t_k, before its update
             g0 = ctrl.guarded_steps
             try:
-                usat = step(k * dt, y, qvel)
+                step(k * dt, y, qvel, out=usat)  # into the held buffer: no allocation
             except RuntimeError:
                 bad = ~np.isfinite(ucmd)
                 return k, (3 if bad.any() else 2), k, (int(np.argmax(bad)) if bad.any()
