@@ -134,6 +134,8 @@ def test_bad_out_is_refused_by_name_before_the_state_moves():
     ctrl = SteppingController(sc.controller, sc.robot, sc.reference, sc.funnel, 1e-3)
     q0, qd = np.array(sc.q0), np.zeros(3)
     ctrl.reset(q0)
+    good = np.empty(3)
+    ctrl.step(0.0, q0, qd, out=good)  # one accepted (and remembered): others still checked
     xh, log = ctrl.xhat.copy(), np.zeros((3, 4))
     ro = np.zeros(3)
     ro.flags.writeable = False
@@ -146,12 +148,13 @@ def test_bad_out_is_refused_by_name_before_the_state_moves():
                            (ro, ValueError, "writeable"),
                            ([0.0, 0.0, 0.0], TypeError, "numpy array")]:
         with pytest.raises(err, match=f"out must .*{what}"):
-            ctrl.step(0.0, q0, qd, out=bad)
-    assert ctrl.steps == 0 and np.array_equal(ctrl.xhat, xh)
+            ctrl.step(1e-3, q0, qd, out=bad)
+    assert ctrl.steps == 1 and np.array_equal(ctrl.xhat, xh)
     # a float64 dtype object that is not numpy's own (an unpickled array) is accepted
     import pickle
     odd = pickle.loads(pickle.dumps(np.zeros(3)))
-    assert ctrl.step(0.0, q0, qd, out=odd) is odd and np.all(odd == ctrl.u)
+    assert ctrl.step(1e-3, q0, qd, out=odd) is odd and np.all(odd == ctrl.u)
+    assert ctrl.step(2e-3, q0, qd, out=good) is good and np.all(good == ctrl.u)
 
 
 def test_no_saturation_is_none_or_inf():
@@ -177,3 +180,38 @@ def test_no_saturation_is_none_or_inf():
     plant = Plant(sc.plant.robot, saturation=None)
     with pytest.raises(ValueError, match=r"saturation must be a number .*math\.inf.*got None"):
         plant.compile()
+
+
+def test_measurements_are_copied_in_or_refused_by_name():
+    """Any (n,) float64 array (strided, read-only, big-endian converted) or a list is what
+    the law sees; other shapes and non-numbers are refused by name, leaving ``y`` as it was."""
+    sc = paper_scenario("FBCST")
+    q0 = np.array(sc.q0)
+    kw = dict(sample_period=1e-3, saturation=2000.0)
+    ref = SteppingController(sc.controller, sc.robot, sc.reference, sc.funnel, **kw)
+    ctrl = SteppingController(sc.controller, sc.robot, sc.reference, sc.funnel, **kw)
+    ref.reset(q0)
+    ctrl.reset(q0)
+    ro = q0 + 0.01
+    ro.flags.writeable = False
+    qd = np.array([0.1, -0.2, 0.3])
+    inputs = [(np.repeat(q0 + 0.02, 2)[::2], qd[::-1].copy()[::-1]),
+              (ro, list(qd)), ((q0 + 0.03).astype(">f8"), qd.astype(np.float32)),
+              (tuple(q0 + 0.04), np.broadcast_to(0.5, 3))]
+    for k, (q, v) in enumerate(inputs):
+        got = ctrl.step(k * 1e-3, q, v)
+        want = ref.step(k * 1e-3, np.array(q, dtype=float), np.array(v, dtype=float))
+        np.testing.assert_array_equal(got, want)
+        np.testing.assert_array_equal(ctrl.y, np.asarray(q, dtype=float))
+    y_last = ctrl.y.copy()
+    t = len(inputs) * 1e-3
+    for bad, what in [(np.zeros(2), r"q_measured must have shape \(3,\), got \(2,\)"),
+                      (np.zeros((1, 3)), r"q_measured must have shape"),
+                      (1.0, r"q_measured must have shape \(3,\), got \(\)"),
+                      (["a", "b", "c"], r"q_measured must be 3 numbers")]:
+        with pytest.raises(ValueError, match=what):
+            ctrl.step(t, bad, qd)
+    with pytest.raises(ValueError, match=r"qd_measured must have shape"):
+        ctrl.step(t, q0 + 1.0, np.zeros(4))
+    assert ctrl.steps == len(inputs)
+    np.testing.assert_array_equal(ctrl.y, y_last)

@@ -126,15 +126,18 @@ class SteppingController:
         self._ftab = self._model.fun_tab
         self._data = new_data(n, 2 * n)
         self._mem = self._data.mem
-        self._kernel = None  # the compiled sample_controller, resolved at the first step
+        self._kernel = None  # the compiled sample, resolved at the first reset
+        self._out = None  # the last out= accepted (the same object is not checked again)
+        self._out_mv = None  # and a memoryview of it: the cheapest copy from Python
         self._shape = (n,)
         self._strides = (_F8.itemsize,)
         self.xhat = np.zeros(3 * n)
         # the controller's own buffers; the public attributes are read-only views of them
         self._ucmd = np.zeros(n)
         self._u = np.zeros(n)
-        # the measurement the law sees: q_measured copied in (the encoders write d.ys)
-        self._y = self._data.ys if self._quantise else np.zeros(n)
+        # the measurements, copied in; the law sees q_measured, or the encoders' d.ys
+        self._qin = np.zeros(n)
+        self._y = self._data.ys if self._quantise else self._qin
         self.u_cmd = _readonly(self._ucmd)
         self.u = _readonly(self._u)
         self._views = {"y": _readonly(self._y), "z": _readonly(self._data.z),
@@ -144,9 +147,16 @@ class SteppingController:
         self._uq = np.zeros((self.delay + 1, n))
         self._sq = np.zeros((self.delay + 1, n))
         self._qd = np.zeros(n)  # the measured velocity, copied in (zero: not used)
+        self._slots = self.delay + 1
+        # memoryviews of the buffers: a copy into one checks the shape and the format
+        # (float64) of its source, and costs half of numpy's a[...] = b
+        self._qin_mv, self._qd_mv = memoryview(self._qin), memoryview(self._qd)
+        self._ucmd_mv, self._u_mv = memoryview(self._ucmd), memoryview(self._u)
+        self._uq_mv = [memoryview(r) for r in self._uq]
+        self._sq_mv = [memoryview(r) for r in self._sq]
         self.guarded_steps = 0
         self.steps = 0
-        self._t_last = -math.inf
+        self._t_last = math.inf  # no t is accepted before reset
         self._ready = False
 
     def reset(self, q0, t0: float = 0.0, xhat0=None) -> None:
@@ -172,10 +182,14 @@ class SteppingController:
         self._sq[:] = 0.0
         self._ucmd[:] = 0.0
         self._u[:] = 0.0
+        self._qin[:] = 0.0
         self._y[:] = 0.0
+        self._qd[:] = 0.0
         self.guarded_steps = 0
         self.steps = 0
         self._t_last = float(t0) - self.sample_period
+        if self._kernel is None:
+            self._resolve_kernel()
         self._ready = True
 
     def _tabulate(self, t: float) -> None:
@@ -188,8 +202,26 @@ class SteppingController:
             for r in range(6):
                 self._ftab[0, r] = np.asarray(vals[r], dtype=float).reshape(self.n)
 
-    def _check_out(self, out) -> None:
-        """Raise the error that names what is wrong with ``out`` (the slow path of step)."""
+    def _resolve_kernel(self) -> None:
+        """The compiled entry point for this controller's argument types (once)."""
+        if self._quantise:
+            self._kernel = entry_point(measure_and_sample, (
+                0.0, self._qin, self._qd, self.xhat, self.sample_period, self._model,
+                self._data, self._ucmd, self._u))
+        else:
+            self._kernel = entry_point(sample_and_observe, (
+                0.0, 0, self._qin, self._qd, self.xhat, self.sample_period, self._model,
+                self._data, self._ucmd, self._u))
+
+    def _refuse_time(self, t) -> None:
+        """Raise the error for a ``t`` that does not follow the last (or for no reset)."""
+        if not self._ready:
+            raise RuntimeError("call reset(q0) before step()")
+        raise ValueError(f"t must increase from call to call: {t} after {self._t_last}")
+
+    def _accept_out(self, out) -> None:
+        """Check an ``out`` not seen at the last call; raise the error that names what is
+        wrong, or remember it (the same array object again is not checked again)."""
         n = self.n
         if not isinstance(out, np.ndarray):
             raise TypeError(f"out must be a numpy array of {n} float64 values, got "
@@ -204,6 +236,18 @@ class SteppingController:
                              f"of a log is not; write into a row, or copy)")
         if not out.flags.writeable:
             raise ValueError("out must be writeable, got a read-only array")
+        self._out, self._out_mv = out, memoryview(out)
+
+    def _measured(self, name: str, value, buf: np.ndarray) -> None:
+        """Copy a measurement that is not an (n,) float64 buffer into ``buf``: converted to
+        float64, or refused with an error that names it."""
+        try:
+            v = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"{name} must be {self.n} numbers, got {value!r} ({err})") from None
+        if v.shape != self._shape:
+            raise ValueError(f"{name} must have shape ({self.n},), got {v.shape}")
+        buf[...] = v
 
     def step(self, t: float, q_measured, qd_measured=None, *, out=None) -> np.ndarray:
         """Return the saturated torque for time ``t`` and the measurements.
@@ -216,7 +260,8 @@ class SteppingController:
             controllers (BC, FBCST), ignored by the proposed output-feedback controller.
         out : optional ndarray (n,), float64, contiguous, writeable.  The torque is written
             into it and it is returned: no allocation per call, for a loop that keeps its
-            own buffer (as numpy's ``out=``).
+            own buffer (as numpy's ``out=``).  Checked the first time it is seen: passing
+            the same array at every call is the fastest path.
 
         Returns
         -------
@@ -233,69 +278,53 @@ class SteppingController:
         RuntimeError
             On a non-finite command (the observer may then have been advanced).
         """
-        if not self._ready:
-            raise RuntimeError("call reset(q0) before step()")
-        if not t > self._t_last:
-            raise ValueError(f"t must increase from call to call: {t} after {self._t_last}")
-        if out is not None and (out.__class__ is not np.ndarray or out.dtype is not _F8
-                                or out.shape != self._shape or out.strides != self._strides
-                                or not out.flags.writeable):
-            self._check_out(out)  # raises, naming the fault (or accepts an unusual dtype
-            #                       object equal to float64, or strides of a length-1 array)
-        if self._quantise:
-            y = np.ascontiguousarray(q_measured, dtype=np.float64)
-            if y.shape != self._shape:
-                raise ValueError(f"q_measured must have shape ({self.n},), got {y.shape}")
-        else:  # copied in: y is the controller's, whatever the caller does with its array
-            q = (q_measured if q_measured.__class__ is np.ndarray
-                 else np.asarray(q_measured, dtype=np.float64))
-            if q.shape != self._shape:
-                raise ValueError(f"q_measured must have shape ({self.n},), got {q.shape}")
-            y = self._y
-            y[...] = q
+        if not t > self._t_last:  # (also before reset: _t_last is +inf until then)
+            self._refuse_time(t)
+        if out is not None and out is not self._out:
+            self._accept_out(out)
+        # the measurements are copied in: what the law saw is the controller's own.  An (n,)
+        # float64 array is copied by the memoryview; anything else is converted or refused.
+        # (The velocity first: a refused q_measured then leaves y as it was.)
         if self._needs_velocity:
-            if qd_measured is None:
-                raise ValueError(f"{self.controller.name} needs qd_measured")
-            v = (qd_measured if qd_measured.__class__ is np.ndarray
-                 else np.asarray(qd_measured, dtype=np.float64))
-            if v.shape != self._shape:
-                raise ValueError(f"qd_measured must have shape ({self.n},), got {v.shape}")
-            qd = self._qd
-            qd[...] = v
-        else:
-            qd = self._qd
+            try:
+                self._qd_mv[:] = qd_measured
+            except (TypeError, ValueError):
+                if qd_measured is None:
+                    raise ValueError(f"{self.controller.name} needs qd_measured") from None
+                self._measured("qd_measured", qd_measured, self._qd)
+        try:
+            self._qin_mv[:] = q_measured
+        except (TypeError, ValueError):
+            self._measured("q_measured", q_measured, self._qin)
         if self._tabulated:
             self._tabulate(t)
         if self._delayed:
-            j = self.steps % (self.delay + 1)
+            j = self.steps % self._slots
             ucmd, usat = self._uq[j], self._sq[j]
         else:
             ucmd, usat = self._ucmd, self._u
-        kern = self._kernel
-        if self._quantise:
-            args = (float(t), y, qd, self.xhat, self.sample_period, self._model, self._data,
-                    ucmd, usat)
-            if kern is None:
-                kern = self._kernel = entry_point(measure_and_sample, args)
+        if self._quantise:  # the encoders write the law's y into d.ys
+            status, guarded, bad = self._kernel(t, self._qin, self._qd, self.xhat,
+                                                self.sample_period, self._model, self._data,
+                                                ucmd, usat)
         else:
-            args = (float(t), 0, y, qd, self.xhat, self.sample_period, self._model,
-                    self._data, ucmd, usat)
-            if kern is None:
-                kern = self._kernel = entry_point(sample_and_observe, args)
-        status, guarded, bad = kern(*args)
+            status, guarded, bad = self._kernel(t, 0, self._qin, self._qd, self.xhat,
+                                                self.sample_period, self._model,
+                                                self._data, ucmd, usat)
         if status != 0:
             raise RuntimeError(f"controller failed at t = {t} (status {status}, joint {bad})")
-        if self._delayed:  # the command of call steps - delay reaches the output
-            if self.steps >= self.delay:
-                j = (self.steps - self.delay) % (self.delay + 1)
-                self._ucmd[...] = self._uq[j]
-                self._u[...] = self._sq[j]
-        self.guarded_steps += guarded > 0
+        if self._delayed and self.steps >= self.delay:
+            # the command of call steps - delay reaches the output
+            j = (self.steps - self.delay) % self._slots
+            self._ucmd_mv[:] = self._uq_mv[j]
+            self._u_mv[:] = self._sq_mv[j]
+        if guarded:
+            self.guarded_steps += 1
         self.steps += 1
         self._t_last = t
         if out is None:
             return self._u.copy()
-        out[...] = self._u
+        self._out_mv[:] = self._u_mv
         return out
 
     @property
