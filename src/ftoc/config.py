@@ -18,7 +18,7 @@ from ftoc.plant import Plant
 from ftoc.reference import Reference
 from ftoc.robots.base import RobotModel
 
-#: absolute tolerance of "a multiple of dt", in units of dt (issue 11: at most 1e-9 dt)
+#: absolute tolerance of "a multiple of dt", in units of dt (at most 1e-9 dt)
 MULTIPLE_TOL = 1e-9
 #: the most steps (and the largest ``sim.log_every``) a run may have: the compiled loop
 #: counts in int64 (beyond it numba types the count as uint64 and compiles another loop, or

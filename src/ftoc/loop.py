@@ -68,11 +68,11 @@ class LoopModel(NamedTuple):
     obs_p: np.ndarray  # observer parameters (ftoc.observers.NESO_PARAMS)
     has_obs: bool  # obs_kind != OBS_NONE (the cheap run-time branches read this)
     obs_kind: Kind  # OBS_NONE or OBS_NESO (ftoc.observers; a tag, as the kinds above)
-    # --- the actuator (ftoc.actuators; issue 9, Section V bench) ---
+    # --- the actuator (ftoc.actuators; the Section V bench) ---
     act_kind: Kind  # ACT_IDEAL, ACT_LAG or ACT_HYDRAULIC
     act_p: np.ndarray  # its packed parameters (IDEAL_PARAMS, LAG_PARAMS, HYD_PARAMS)
     act_off: int  # index of its first state in X: [q, qd, xhat, actuator state]
-    # the digital controller (issue 9; docs/digital.md)
+    # the digital controller (docs/digital.md)
     disc_p: np.ndarray  # the observer's step over a sample (ftoc.discrete.DISC_PARAMS)
     euler_obs: bool  # one forward-Euler step per sample: xh += Ts dxh (the default)
     enc_p: np.ndarray  # the encoders (ftoc.sensors.ENCODER_PARAMS; delta 0: unquantised)
@@ -136,10 +136,10 @@ class LoopData(NamedTuple):
     Fw: np.ndarray  # work
     dFdt: np.ndarray  # df/dt at the step start
     satw: np.ndarray  # (n,) 1 where the command at the step start exceeds the limit
-    # --- the actuator (issue 9, Section V bench) ---
+    # --- the actuator (the Section V bench) ---
     volts: np.ndarray  # (n,) the voltage sent: clip(usat / k_tv, +-v_max)
     tau_act: np.ndarray  # (n,) the actuator's torque, before the efficiency fault
-    # the digital controller (issue 9)
+    # the digital controller
     uq: np.ndarray  # (slots, n) commands computed and not yet applied (delay), raw
     sq: np.ndarray  # (slots, n) and saturated
     ys: np.ndarray  # (n,) the measurement of the last sample
@@ -474,7 +474,7 @@ def prepare(sc: Scenario) -> Prepared:
         if sc.plant.encoder is not None:  # (without encoders: y0 as it always was)
             measure(model.enc_p, q0, np.ascontiguousarray(noise_tab[0]), y0)
         x0 = np.concatenate([x0, y0, np.zeros(n), np.zeros(n)])
-    # the actuator's state follows (issue 9): spool at rest and null pressures, or the lag
+    # the actuator's state follows: spool at rest and null pressures, or the lag
     # at zero; none for the ideal actuator
     x0 = np.concatenate([x0, act.initial_state(n)])
     assert x0.shape[0] == act_off + act.state_size(n)

@@ -58,7 +58,7 @@ _TMP_RE = re.compile(r"^\.(?P<name>.+)\.ftoc-(?:tmp|old)-(?P<pid>\d+)-[0-9a-z_]+
 #: what else a run folder may hold: figures (``ftoc plot``) and exports (``ftoc export``) of
 #: that run, which a new run into the folder replaces with the rest
 _DERIVED_RE = re.compile(r"^(?:signals\.(?:parquet|csv|nc)|[\w.+-]+\.(?:png|pdf|svg))$")
-#: temporary files of ftoc before issue 11 (``atomic_write_bytes``'s mkstemp names)
+#: temporary files of older ftoc versions (``atomic_write_bytes``'s mkstemp names)
 _LEGACY_TMP_RE = re.compile(r"^\.(?:metrics\.json|signals\.npz|plot\.png)\.[0-9a-z_]+\.tmp$")
 
 

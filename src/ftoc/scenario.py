@@ -374,7 +374,7 @@ def _plant(value: Any, robot_table: dict, nominal: RobotModel) -> Plant:
     return plant
 
 
-# --- the actuator (issue 9: [plant.actuator], ftoc.actuators) -------------------------------
+# --- the actuator ([plant.actuator], ftoc.actuators) ----------------------------------------
 _ACTUATOR_KEYS = {
     "ideal": ("torque_per_volt", "volt_limit"),
     "lag": ("torque_per_volt", "volt_limit", "time_constant", "deadband", "gain_pos",

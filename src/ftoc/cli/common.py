@@ -201,8 +201,8 @@ def _verdict_line(metrics: dict) -> str:
 
 # --- the first run: a notice while numba compiles ----------------------------------------
 #: what a cold start of one run costs on the reference 2-core machine (s): the figure of
-#: ``benchmarks/bench_simulate.py --cold`` (BC 48 s, Proposed 54 s of CPU time on
-#: 2026-12-15, README "Speed") rounded; the notice quotes it
+#: ``benchmarks/bench_simulate.py --cold`` (BC 48 s, Proposed 54 s of CPU time,
+#: docs/performance.md, "Cold start") rounded; the notice quotes it
 COLD_START_S = 50
 
 
