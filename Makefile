@@ -1,13 +1,15 @@
 # Two entry points: `make reproduce` and `make test`. Both bootstrap .venv on a fresh machine.
 # `make reproduce` installs the core only (the paper's arm needs no extra); `make test`
-# installs the [dev] extra: every optional dependency, pytest, ruff and hypothesis.
+# installs the [dev] extra: every optional dependency, the docs tools, pytest, ruff and
+# hypothesis.  `make docs` builds the documentation site into site/ (mkdocs.yml; strict: a
+# warning or a broken link fails it); the test suite builds it too (tests/test_docs_site.py).
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 CORE   := $(VENV)/.installed-core
 DEV    := $(VENV)/.installed-dev
 
-.PHONY: reproduce test lint bench clean-cache
+.PHONY: reproduce test docs lint bench clean-cache
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -25,8 +27,11 @@ reproduce: $(CORE)
 	$(BIN)/ftoc reproduce --out results/paper
 
 test: $(DEV)
-	$(BIN)/python -m ruff check src tests benchmarks $(wildcard examples)
+	$(BIN)/python -m ruff check src tests benchmarks docs/_griffe $(wildcard examples)
 	$(BIN)/python -m pytest -q -m "not slow"
+
+docs: $(DEV)
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
 
 bench: $(CORE)
 	$(BIN)/python benchmarks/bench_simulate.py
