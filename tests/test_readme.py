@@ -94,6 +94,8 @@ def test_code_comments_have_no_dates_load_averages_or_issue_numbers():
         if f == Path(__file__).resolve():
             continue  # this file's examples of what is caught
         src = f.read_text(encoding="utf-8")
+        if not _hits(src):
+            continue  # nothing anywhere in the file: no need to find its comments
         for tok in tokenize.generate_tokens(io.StringIO(src).readline):
             if tok.type == tokenize.COMMENT and _hits(tok.string):
                 bad.append(f"{f.relative_to(ROOT)}:{tok.start[0]}: {tok.string.strip()}")

@@ -149,9 +149,18 @@ class NesoAnalysis:
 
     Attributes
     ----------
-    A : A_n1;  P : the solution of A'P + PA = -2I (eq. 37);  eigenvalues : of A;
-    hurwitz : all eigenvalues in the open left half-plane;  negative_definite : A + A' < 0
-    (the paper's claim);  lam_max_P, lam_min_P : largest and smallest eigenvalues of P.
+    A : ndarray
+        A_n1 (eq. 22).
+    P : ndarray
+        The solution of A'P + PA = -2I (eq. 37).
+    eigenvalues : ndarray
+        The eigenvalues of A.
+    hurwitz : bool
+        All eigenvalues in the open left half-plane.
+    negative_definite : bool
+        A + A' < 0 (the paper's claim).
+    lam_max_P, lam_min_P : float
+        The largest and smallest eigenvalues of P.
     """
 
     A: np.ndarray
@@ -174,8 +183,11 @@ class NesoAnalysis:
         return max(float(L), 0.0) * self.lam_max_P
 
     def gamma_min_54(self, L: float) -> float:
-        """Smallest bandwidth of the first condition of (54), gamma - c lam_max(P) / gamma -
-        c / 2 > 0 with c = gamma L: gamma (1 - L / 2) > lam_max(P) L (``inf`` for L >= 2)."""
+        """Smallest bandwidth of the first condition of (54) as printed, gamma - c lam_max(P) /
+        gamma - c / 2 > 0 with c = gamma L: gamma (1 - L / 2) > lam_max(P) L (``inf`` for
+        L >= 2, L in 1/s).  As printed the condition compares 1/s with 1/s^2 (the unweighted
+        Young's inequality of Appendix C), so this value is that of the misprint, with time
+        in seconds; docs/analysis.md gives the weighted form."""
         L = max(float(L), 0.0)
         return math.inf if L >= 2.0 else self.lam_max_P * L / (1.0 - 0.5 * L)
 
