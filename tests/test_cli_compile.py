@@ -144,11 +144,12 @@ def test_cold_cache_cli_says_it_compiles_and_library_stays_silent(tmp_path):
     assert lib.stderr == "" and lib.stdout == ""
 
 
-def test_readme_gives_the_cold_start_benchmark():
-    """The cold-start figure of benchmarks/bench_simulate.py is in the README's speed table."""
+def test_performance_doc_gives_the_cold_start_benchmark():
+    """The cold-start figure of benchmarks/bench_simulate.py is in docs/performance.md's
+    cold-start table."""
     root = Path(__file__).resolve().parents[1]
-    text = (root / "README.md").read_text(encoding="utf-8")
-    speed = text[text.index("## Speed"):]
+    text = (root / "docs" / "performance.md").read_text(encoding="utf-8")
+    speed = text[text.index("## Cold start"):]
     table = speed[speed.index("| cold start, CPU time |"):]
     lines = table.splitlines()
     rows = lines[2:lines.index("")]  # the table ends at the first blank line
