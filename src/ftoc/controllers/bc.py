@@ -1,4 +1,4 @@
-"""Backstepping baseline (BC) of Section IV.B (the printed law is garbled; notes.md):
+"""Backstepping baseline (BC) of Section IV.B (the printed law is garbled; docs/decisions.md):
 
     e1 = x1 - xd,  alpha1 = xd' - K1 e1,  e2 = x2 - alpha1,
     u  = -K2 e2 - e1 + C0(x1, x2) alpha1 + G0(x1) + M0(x1) alpha1',

@@ -1,6 +1,6 @@
 """The paper's 3-DOF elbow arm (Section IV) in closed form.
 
-Geometry (``../shared/paper/notes.md``): joint 1 is a yaw about the vertical z axis, joint 2
+Geometry (docs/decisions.md): joint 1 is a yaw about the vertical z axis, joint 2
 an elevation about a horizontal axis at height ``l1``, joint 3 a parallel elbow at the end of
 link 2, measured relative to link 2.  End-effector position
 
