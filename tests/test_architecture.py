@@ -258,9 +258,10 @@ def test_optional_table_covers_the_extras():
         pytest.skip("installed package: no pyproject.toml beside it")
     extras = tomllib.loads(pyproject.read_text())["project"]["optional-dependencies"]
     names = {re.split(r"[<>=\[ ]", req)[0] for reqs in extras.values() for req in reqs}
-    # distribution -> import name; not imported by ftoc: test, lint and data-only packages
+    # distribution -> import name; not imported by ftoc: test, lint, docs and data-only packages
     imported = {"pin": "pinocchio"}
-    not_imported = {"ftoc", "example-robot-data", "control", "pytest", "ruff", "hypothesis"}
+    not_imported = {"ftoc", "example-robot-data", "control", "pytest", "ruff", "hypothesis",
+                    "mkdocs", "mkdocs-material", "mkdocstrings"}
     assert {imported.get(d, d) for d in names - not_imported} == set(OPTIONAL)
 
 
