@@ -65,6 +65,7 @@ nav:
       - Robustness of the paper's claims: robustness.md
       - Tuning: design-tuning.md
       - URDF robots and the Panda: panda.md
+      - Your own loop (SteppingController): stepping.md
       - Digital controllers and Section V: digital.md
       - Integrators: integrators.md
       - Reliability: reliability.md

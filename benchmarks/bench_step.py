@@ -215,7 +215,7 @@ def callgrind_parent(a) -> None:
                     str(tmp / "toggle.c")], check=True)
     cmd = ["valgrind", "--tool=callgrind", "--instr-atstart=no", "--collect-atstart=no",
            f"--callgrind-out-file={tmp}/cg.out", sys.executable, __file__, "--cg-child",
-           str(tmp / "toggle.so"), "--cg-calls", str(a.cg_calls), "--rounds", "2"]
+           str(tmp / "toggle.so"), "--cg-calls", str(a.cg_calls), "--rounds", str(a.rounds)]
     if a.before:
         cmd += ["--before", a.before]
     if a.arm_only:
@@ -226,6 +226,11 @@ def callgrind_parent(a) -> None:
                            env=dict(os.environ, PYTHONPATH=str(ROOT / "src")))
     if child.returncode != 0:
         sys.exit(f"valgrind failed:\n{child.stdout}\n{child.stderr[-3000:]}")
+    report_callgrind(tmp, a, time.perf_counter() - t0, load0)
+
+
+def report_callgrind(tmp: Path, a, wall: float, load0) -> None:
+    """The table of instructions per call from the dumps of a callgrind child in ``tmp``."""
     # every dump is one block: its name says (robot | case | call | round), its totals Ir
     ir: dict[tuple, list[int]] = {}
     for f in sorted(glob.glob(f"{tmp}/cg.out*")):
@@ -235,21 +240,27 @@ def callgrind_parent(a) -> None:
         if m and s and "|" in m.group(1):
             key = tuple(m.group(1).split("|"))
             ir.setdefault(key[:3], []).append(int(s.group(1)))
-    print(f"instructions per step() call (callgrind, {a.cg_calls} calls per block, two "
-          f"rounds each, the bare loop subtracted); valgrind's wall time "
-          f"{time.perf_counter() - t0:.0f} s, load average before "
-          f"{' '.join(f'{x:.2f}' for x in load0)}\n")
-    print("| robot | controller | call | instructions per call (round 1, round 2) |")
-    print("|---|---|---|---|")
-    keys = sorted({k[:2] for k in ir}, key=lambda k: list(dict.fromkeys(
-        kk[:2] for kk in ir)).index(k))
-    for rc in keys:
-        bare = [x / a.cg_calls for x in ir.get(rc + ("bare loop",), [])]
-        for (r, c, v), vals in ir.items():
-            if (r, c) != rc or v == "bare loop":
-                continue
-            per = [x / a.cg_calls - b for x, b in zip(vals, bare, strict=True)]
-            print(f"| {r} | {c} | {v} | " + ", ".join(f"{p:.0f}" for p in per) + " |")
+    print(f"instructions per step() call (callgrind, {a.cg_calls} calls per block, "
+          f"{a.rounds} alternated rounds, the bare loop's instructions subtracted; the lowest "
+          f"and highest round); valgrind's wall time {wall:.0f} s, load "
+          f"average before {' '.join(f'{x:.2f}' for x in load0)}\n")
+    names = (["before: step()"] if a.before else []) + ["step()", "step(out=)"]
+    print("| robot | controller | " + " | ".join(names) + " | the copy: step() - step(out=) |"
+          + (" out= against before |" if a.before else ""))
+    print("|---|---|" + "---|" * (len(names) + 1 + bool(a.before)))
+    cases = list(dict.fromkeys(k[:2] for k in ir))
+    for rc in cases:
+        bare = np.array(ir[rc + ("bare loop",)]) / a.cg_calls
+        per = {v: np.array(ir[rc + (v,)]) / a.cg_calls - bare for v in names}
+        cells = [f"{per[v].min():.0f}-{per[v].max():.0f}" if np.ptp(per[v]) >= 1
+                 else f"{per[v].min():.0f}" for v in names]
+        mean = {v: per[v].mean() for v in names}
+        cells.append(f"{mean['step()'] - mean['step(out=)']:+.0f}")
+        if a.before:
+            b = mean["before: step()"]
+            d = mean["step(out=)"] - b
+            cells.append(f"{d:+.0f} ({d / b * 100:+.1f} %)")
+        print(f"| {rc[0]} | {rc[1]} | " + " | ".join(cells) + " |")
 
 
 def callgrind_child(a, before) -> None:
@@ -276,7 +287,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--calls", type=int, default=100_000,
                     help="timed calls per case and way of calling")
-    ap.add_argument("--rounds", type=int, default=10, help="alternated blocks per case")
+    ap.add_argument("--rounds", type=int, default=None,
+                    help="alternated blocks per case (default 10; 2 under --callgrind)")
     ap.add_argument("--before", default=None, metavar="REV",
                     help="also time the SteppingController of this git revision")
     ap.add_argument("--arm-only", action="store_true", help="the 3-DOF arm only")
@@ -285,6 +297,8 @@ def main() -> None:
     ap.add_argument("--cg-calls", type=int, default=2000, help="calls per callgrind block")
     ap.add_argument("--cg-child", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args()
+    if a.rounds is None:
+        a.rounds = 2 if a.callgrind or a.cg_child else 10
     if a.callgrind:
         callgrind_parent(a)
         return

@@ -76,11 +76,9 @@ class SteppingController:
         The NESO state (x^1, x^2, x^3 of eq. 17), after the last step's update: the state
         the next step starts from.  Writable: writing it sets the observer's state (as
         ``reset(q0, xhat0=...)`` does).
-    y : ndarray (n,)
-        The measured position the law saw at the last step: ``q_measured`` copied in, or
-        quantised by the encoders.
-    z, alpha1, guard_flags : ndarray (n,)
-        See the properties below.
+    y, z, alpha1, guard_flags : ndarray (n,)
+        The measured position the law saw at the last step (``q_measured`` copied in, or
+        quantised by the encoders) and the law's internals: the properties below.
     steps, guarded_steps : int
         Calls since :meth:`reset`, and those whose error the guard kept inside the bounds.
 
