@@ -38,8 +38,9 @@ from ftoc.reference import reference_eval
 from ftoc.sensors import Encoder, measure
 
 #: the ``timing`` of a :class:`LoopModel`: the controller evaluated at every RK4 stage with its
-#: observer integrated, or sampled with a zero-order hold (``sim.timing``)
-TIMING_CONTINUOUS, TIMING_SAMPLED = 0, 1
+#: observer integrated, or sampled with a zero-order hold (``sim.timing``); or sampled with
+#: the command set by the caller between chunks (software in the loop, ftoc.codegen.check)
+TIMING_CONTINUOUS, TIMING_SAMPLED, TIMING_EXTERNAL = 0, 1, 2
 
 
 class LoopModel(NamedTuple):

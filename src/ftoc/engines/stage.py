@@ -12,7 +12,7 @@ import numpy as np
 
 from ftoc._jit import kernel, kernel_inline, static_kind
 from ftoc.funnel import funnel_eval
-from ftoc.loop import TIMING_CONTINUOUS, control_at, sample_and_observe
+from ftoc.loop import TIMING_CONTINUOUS, TIMING_EXTERNAL, control_at, sample_and_observe
 from ftoc.plant import UMAX, plant_derivative
 from ftoc.record import (
     _STB,
@@ -236,10 +236,21 @@ def take_sample(timing, t, h, X, nrow, Ts, m, d, ucmd, usat):  # pragma: no cove
     A continuous model has no samples and its callers never call this (they sample only
     when ``m.timing`` is sampled): with its tag, the call compiles to nothing, its kernels
     neither typed nor compiled.
+
+    ``TIMING_EXTERNAL`` (software in the loop, :mod:`ftoc.codegen.check`): the command is
+    another controller's, set by the caller into ``ucmd``/``usat`` before the chunk that
+    starts at this sample, with its guard flags in ``d.gflag`` and its observer state in
+    ``d.xh``; nothing is computed here but the count of guarded joints.
     """
     if timing == TIMING_CONTINUOUS:
         return 0, 0, -1
     n = d.q.shape[0]
+    if timing == TIMING_EXTERNAL:
+        guarded = 0
+        for i in range(n):
+            if d.gflag[i]:
+                guarded += 1
+        return 0, guarded, -1
     for i in range(n):
         d.q[i] = X[i]
         d.qd[i] = X[n + i]
