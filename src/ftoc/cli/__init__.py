@@ -13,6 +13,7 @@
     ftoc sweep SCENARIO --set KEY=[V1,...] --out DIR [--workers N]   (a grid study)
     ftoc tune TUNE.toml --out DIR [--workers N | --scheduler ADDR] [--resume]   (ftoc.tuning)
     ftoc reproduce --out DIR [--svg]
+    ftoc codegen SCENARIO --out DIR [--sample-period S] [--precision double|float] [--check]
     ftoc warmup
 
 SCENARIO is a .toml/.json file, a run folder or the name of a shipped scenario.  Every command
@@ -41,7 +42,17 @@ import sys
 import threading
 from collections.abc import Sequence
 
-from ftoc.cli import compare, export, plot, reproduce, scenarios, simulate, tune, warmup
+from ftoc.cli import (
+    codegen,
+    compare,
+    export,
+    plot,
+    reproduce,
+    scenarios,
+    simulate,
+    tune,
+    warmup,
+)
 from ftoc.cli.common import (
     EXIT_INPUT,
     EXIT_INTERNAL,
@@ -62,7 +73,8 @@ __all__ = ["EXIT_INPUT", "EXIT_INTERNAL", "EXIT_MEANINGLESS", "EXIT_OK", "EXIT_S
            "main"]
 
 #: the command modules, in the order of ``ftoc --help``
-COMMANDS = (simulate, scenarios, plot, compare, export, studies_cli, tune, reproduce, warmup)
+COMMANDS = (simulate, scenarios, plot, compare, export, studies_cli, tune, reproduce, codegen,
+            warmup)
 
 
 def build_parser() -> argparse.ArgumentParser:

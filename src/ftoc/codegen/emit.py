@@ -212,8 +212,13 @@ def generate(sc: Scenario, *, precision: str = "double", provenance: str = "",
     has_obs = bool(m.has_obs)
     uses_funnel = ck != CTRL_BC
     needs_velocity = ck != CTRL_PROPOSED
-    lit = (lambda x: literal(x, precision))
-    arr = (lambda a, **kw: array(a, precision, **kw))
+
+    def lit(x) -> str:
+        return literal(x, precision)
+
+    def arr(a, **kw) -> str:
+        return array(a, precision, **kw)
+
     real = "float" if precision == "float" else "double"
 
     values: dict[str, str] = {
