@@ -50,6 +50,10 @@ LAYERS = [
     ["ftoc.export"], ["ftoc.plots"], ["ftoc.result"], ["ftoc.run"],
     # 9.
     ["ftoc.scenario", "ftoc.paper", "ftoc.analysis", "ftoc.reproduce", "ftoc.overrides"],
+    # generated C: the emitter (and its kernels' fingerprints), the compiler, the folder and
+    # the checks against the kernels
+    ["ftoc.codegen.emit", "ftoc.codegen.mirrors"], ["ftoc.codegen.build"],
+    ["ftoc.codegen.folder", "ftoc.codegen.check"], ["ftoc.codegen"],
     # 10. studies, tuning, the command line
     ["ftoc.studies.spec"], ["ftoc.studies.points"], ["ftoc.studies.study"],
     ["ftoc.studies.store"], ["ftoc.studies.search"], ["ftoc.studies.execute"],
