@@ -109,6 +109,7 @@ def scenario(name: str, law: str, ts: float, sets: dict):
     from ftoc.cli.simulate import _apply_overrides
     from ftoc.overrides import load_with_sets
 
+    sets = {"sim.timing": "sampled", "sim.sample_period": ts, **sets} if sets else {}
     sc = load_with_sets(name, [f"{k}={v}" for k, v in sets.items()])
     ns = argparse.Namespace(controller=law, duration=1.0, timing="sampled", sample_period=ts)
     sc, _ = _apply_overrides(sc, ns)
