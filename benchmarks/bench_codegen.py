@@ -113,7 +113,8 @@ def scenario(name: str, law: str, ts: float, sets: dict):
     sc = load_with_sets(name, [f"{k}={v}" for k, v in sets.items()])
     ns = argparse.Namespace(controller=law, duration=1.0, timing="sampled", sample_period=ts)
     sc, _ = _apply_overrides(sc, ns)
-    return sc.with_(sim=dataclasses.replace(sc.sim, log_every=int(round(ts / sc.sim.dt))))
+    return sc.with_(sim=dataclasses.replace(sc.sim, log_every=int(round(ts / sc.sim.dt)),
+                                            rms_window=(0.0, None)))
 
 
 def stack_worst(ci_file: Path, root: str = "ftoc_step") -> tuple[int, str]:

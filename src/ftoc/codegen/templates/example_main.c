@@ -159,6 +159,7 @@ int main(int argc, char **argv)
     const long period_ns = (long)llround(FTOC_TS * 1e9);
     unsigned long counts[8] = {0};
     long long worst = 0, worst_late = 0;
+    unsigned long overruns = 0;
     double max_err = 0.0, last_err = 0.0;
     for (i = 1; i < argc; ++i) {
         if (strcmp(argv[i], "--stdin") == 0) {
@@ -210,6 +211,9 @@ int main(int argc, char **argv)
         if (ns_between(&next, &t0) > worst_late) {
             worst_late = ns_between(&next, &t0);
         }
+        if (ns_between(&next, &t1) > period_ns) { /* the step ended after the next tick */
+            overruns += 1;
+        }
         counts[status >= 0 && status < 8 ? status : 7] += 1;
         if (status >= FTOC_ERR_INPUT) {
             printf("period %d: %s\n", k, ftoc_status_string(status));
@@ -247,9 +251,9 @@ int main(int argc, char **argv)
                counts[FTOC_GUARDED], done - counts[FTOC_OK] - counts[FTOC_GUARDED]);
         printf("ftoc_step latency (us): p50 %.2f  p99 %.2f  max %.2f\n",
                quantile_us(hist, done, 0.5), quantile_us(hist, done, 0.99), worst / 1000.0);
-        printf("wake-up lateness (us): p50 %.1f  p99 %.1f  max %.1f\n",
+        printf("wake-up lateness (us): p50 %.1f  p99 %.1f  max %.1f; overruns %lu\n",
                quantile_us(late_hist, done, 0.5), quantile_us(late_hist, done, 0.99),
-               worst_late / 1000.0);
+               worst_late / 1000.0, overruns);
         printf("stub plant (the nominal robot): max |q - xd| %.3g rad, at the end %.3g rad\n",
                max_err, last_err);
         return done == (unsigned long)periods && counts[FTOC_ERR_INPUT] == 0 ? 0 : 1;
