@@ -221,6 +221,16 @@ def log_row(li, t, X, m, d, log):  # pragma: no cover - compiled
                 else np.nan
 
 
+@kernel
+def count_flags(flags):  # pragma: no cover - compiled
+    """The number of True entries of a boolean vector."""
+    c = 0
+    for i in range(flags.shape[0]):
+        if flags[i]:
+            c += 1
+    return c
+
+
 @static_kind
 @kernel_inline
 def take_sample(timing, t, h, X, nrow, Ts, m, d, ucmd, usat):  # pragma: no cover - compiled
@@ -246,11 +256,7 @@ def take_sample(timing, t, h, X, nrow, Ts, m, d, ucmd, usat):  # pragma: no cove
         return 0, 0, -1
     n = d.q.shape[0]
     if timing == TIMING_EXTERNAL:
-        guarded = 0
-        for i in range(n):
-            if d.gflag[i]:
-                guarded += 1
-        return 0, guarded, -1
+        return 0, count_flags(d.gflag), -1
     for i in range(n):
         d.q[i] = X[i]
         d.qd[i] = X[n + i]
