@@ -66,6 +66,7 @@ nav:
       - Tuning: design-tuning.md
       - URDF robots and the Panda: panda.md
       - Digital controllers and Section V: digital.md
+      - "From simulation to the robot: generated C": realtime.md
       - Integrators: integrators.md
       - Reliability: reliability.md
       - The paper's analysis, computed: analysis.md
@@ -80,4 +81,4 @@ nav:
       - Studies: api/studies.md
       - Tuning: api/tuning.md
       - Analysis: api/analysis.md
-      # - Code generation: api/codegen.md      (with ftoc.codegen: docs/docs.md)
+      - Code generation: api/codegen.md

@@ -21,7 +21,7 @@ each wrap, outside the timing), timing each call with CLOCK_MONOTONIC:
   measurement is perturbed by 6e-8 relative (float's epsilon).  Where the two are alike the
   float error is the closed loop's amplification of rounding, not the code's.
 
-Targets (issue 19): the proposed controller on the 3-DOF arm p99 <= 2 us, the Panda <= 10 us.
+Targets: the proposed controller on the 3-DOF arm p99 <= 2 us, the Panda <= 10 us.
 Prints figures; asserts nothing.
 """
 

@@ -194,7 +194,9 @@ def compare_metrics(a: dict, b: dict, rtol: float = RTOL) -> list[tuple[str, flo
 
 @dataclass
 class CheckReport:
-    """What :func:`check` found; ``ok`` when both oracles agree within :data:`RTOL`."""
+    """What ``check`` found: the replay (``replay``), the metrics compared (``metrics``: a list
+    of (name, largest relative difference, within tolerance)), the native and the
+    software-in-the-loop results; ``ok`` when both oracles agree within 1e-9."""
 
     replay: Replay
     metrics: list
@@ -222,8 +224,25 @@ class CheckReport:
 
 def check(sc: Scenario, gen: Generated, code_dir: Path, *, cc: str | None = None
           ) -> CheckReport:
-    """Compile the C in ``code_dir``, replay the sampled run of ``sc`` through it and run it
-    in the loop on ftoc's plant (the scenario's engine is not used: ftoc's own)."""
+    """Verify generated C against the kernels: the replay and the software in the loop.
+
+    Parameters
+    ----------
+    sc : the (sampled) scenario the code was generated from; its duration is the runs'.
+    gen : what ``generate`` made of ``sc``.
+    code_dir : the folder holding ``ftoc_controller.c`` and ``.h`` (compiled as they are).
+    cc : the C compiler (default: ``$CC``, else ``cc``, ``gcc`` or ``clang``).
+
+    Returns
+    -------
+    CheckReport
+        The replay's largest command error and every metric's difference; ``ok`` when both
+        are within 1e-9.
+
+    Notes
+    -----
+    The plant is ftoc's own (the scenario's ``plant.engine`` is not used).
+    """
     t0 = time.perf_counter()
     sc = sc.with_(plant=dataclasses.replace(sc.plant, engine="ftoc"))
     native = simulate(logged_at_every_sample(sc), raise_on_failure=False)

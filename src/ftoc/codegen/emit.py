@@ -55,7 +55,12 @@ TREE_W_STRIDE = 55
 
 
 class CodegenError(ScenarioError):
-    """A scenario the C generator cannot express, or a bad option; names the key."""
+    """A scenario the C generator cannot express, or a bad option.
+
+    A ``ScenarioError`` (hence a ``ValueError``) whose ``key`` is the scenario key at fault
+    (``sim.timing``, ``controller.type``, ``robot.type``, ``reference.type``,
+    ``funnel.type``, ``sim.delay``) or ``precision``.
+    """
 
 
 @dataclass(frozen=True)
@@ -187,10 +192,25 @@ def check_expressible(sc: Scenario) -> None:
 # --- the emitter ------------------------------------------------------------------------
 def generate(sc: Scenario, *, precision: str = "double", provenance: str = "",
              ) -> Generated:
-    """The generated files of scenario ``sc`` (nothing is written; see :func:`write`).
+    """The C99 controller of a sampled scenario (nothing is written: see ``write``).
 
-    Raises :class:`CodegenError` (a ``ValueError`` naming the key) for a scenario the
-    generator cannot express, and the scenario's own validation errors.
+    Parameters
+    ----------
+    sc : the scenario; its ``sim.timing`` must be ``"sampled"``.
+    precision : ``"double"`` or ``"float"``: the C type of every number.
+    provenance : a line naming the ftoc version and commit, for the header's comment.
+
+    Returns
+    -------
+    Generated
+        The files' text (``files``: ``ftoc_controller.h``, ``ftoc_controller.c``) and what a
+        checker needs (joints, period, delay, the state's layout, the prepared scenario).
+
+    Raises
+    ------
+    CodegenError
+        (a ``ValueError`` naming the key) For a scenario the generator cannot express or a
+        bad ``precision``; the scenario's own validation errors as they are.
     """
     check_precision(precision)
     check_expressible(sc)

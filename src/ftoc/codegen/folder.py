@@ -60,7 +60,29 @@ _LAW_LONG = {"bc": "BC, the backstepping baseline (Section IV.B)",
 
 def write(gen: Generated, sc: Scenario, out, *, command_line: list[str] | None = None,
           provenance: dict | None = None, verified: str = "") -> Path:
-    """Write the generated folder; returns its absolute path."""
+    """Write the folder of generated code: the controller, the example loop, the Makefile,
+    the README and ``codegen.json``.
+
+    Parameters
+    ----------
+    gen : what ``generate`` made of ``sc``.
+    sc : the scenario (named in the README; its ``initial.q0`` starts the example).
+    out : the folder (created if needed; our files in it are replaced atomically, others are
+        left alone).
+    command_line : the command that made the code, for the README.
+    provenance : ``ftoc.provenance.provenance()`` (version and commit), for the README.
+    verified : a paragraph on the verification, for the README.
+
+    Returns
+    -------
+    Path
+        The folder, absolute.
+
+    Raises
+    ------
+    OutputError
+        (a ``ValueError``) If ``out`` is a file, below a file, or not writable.
+    """
     target = check_out(out)
     prov = provenance or {}
     commit = prov.get("git_commit") or "unknown (not a git checkout)"
