@@ -128,7 +128,6 @@ class SteppingController:
         self._out = None  # the last out= accepted (the same object is not checked again)
         self._out_mv = None  # and a memoryview of it: the cheapest copy from Python
         self._shape = (n,)
-        self._strides = (_F8.itemsize,)
         self.xhat = np.zeros(3 * n)
         # the controller's own buffers; the public attributes are read-only views of them
         self._ucmd = np.zeros(n)
