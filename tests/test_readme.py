@@ -14,7 +14,7 @@ ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 MAX_LINES = 150
 #: link targets that land with work merged separately (remove an entry once its file exists)
-PENDING = {"docs/realtime.md"}
+PENDING: set[str] = set()
 
 #: what a README line or a code comment must not carry (docs/*.md may date a measurement)
 DATED = {
