@@ -50,6 +50,10 @@ LAYERS = [
     ["ftoc.export"], ["ftoc.plots"], ["ftoc.result"], ["ftoc.run"],
     # 9.
     ["ftoc.scenario", "ftoc.paper", "ftoc.analysis", "ftoc.reproduce", "ftoc.overrides"],
+    # generated C: the emitter (and its kernels' fingerprints), the compiler, the folder and
+    # the checks against the kernels
+    ["ftoc.codegen.emit", "ftoc.codegen.mirrors"], ["ftoc.codegen.build"],
+    ["ftoc.codegen.folder", "ftoc.codegen.check"], ["ftoc.codegen"],
     # 10. studies, tuning, the command line
     ["ftoc.studies.spec"], ["ftoc.studies.points"], ["ftoc.studies.study"],
     ["ftoc.studies.store"], ["ftoc.studies.search"], ["ftoc.studies.execute"],
@@ -258,9 +262,10 @@ def test_optional_table_covers_the_extras():
         pytest.skip("installed package: no pyproject.toml beside it")
     extras = tomllib.loads(pyproject.read_text())["project"]["optional-dependencies"]
     names = {re.split(r"[<>=\[ ]", req)[0] for reqs in extras.values() for req in reqs}
-    # distribution -> import name; not imported by ftoc: test, lint and data-only packages
+    # distribution -> import name; not imported by ftoc: test, lint, docs and data-only packages
     imported = {"pin": "pinocchio"}
-    not_imported = {"ftoc", "example-robot-data", "control", "pytest", "ruff", "hypothesis"}
+    not_imported = {"ftoc", "example-robot-data", "control", "pytest", "ruff", "hypothesis",
+                    "mkdocs", "mkdocs-material", "mkdocstrings"}
     assert {imported.get(d, d) for d in names - not_imported} == set(OPTIONAL)
 
 
