@@ -68,6 +68,7 @@ nav:
       - Your own loop (SteppingController): stepping.md
       - Digital controllers and Section V: digital.md
       - "From simulation to the robot: generated C": realtime.md
+      - "Implementability: chatter, effort, envelopes": metrics.md
       - Integrators: integrators.md
       - Reliability: reliability.md
       - The paper's analysis, computed: analysis.md
