@@ -269,7 +269,7 @@ def envelope_add(X, d):  # pragma: no cover - compiled
             env[ENV_TAU_MAX, i] = tq
 
 
-@kernel
+@kernel_inline
 def record(k, t, evaluated, guarded, li, log_every, rms_k0, rms_k1, m, d, log, stats):
     # pragma: no cover - compiled
     """Statistics (every step) and the logged row (every ``log_every`` steps) at t_k.
@@ -277,6 +277,12 @@ def record(k, t, evaluated, guarded, li, log_every, rms_k0, rms_k1, m, d, log, s
     Called after the first RK4 stage, whose buffers hold the outputs at t_k.  The command's
     change is taken at the controller samples (``evaluated``: every step in continuous
     timing).  Returns the number of logged rows so far.
+
+    Inlined into the loop: as a call, passing the model and data bundles (some 700 words)
+    cost more instructions than the statistics themselves (callgrind: 15,211 instructions
+    per BC step with the call, docs/metrics.md).  :func:`log_row`, run every ``log_every``
+    steps, stays a call: inlined, its robot-dynamics dispatch raises numba's pedantic
+    ``NumbaIRAssumptionWarning``.
     """
     X = d.X
     # statistics at t_k, on the true error, each step counting once
@@ -294,7 +300,7 @@ def record(k, t, evaluated, guarded, li, log_every, rms_k0, rms_k1, m, d, log, s
     return li
 
 
-@kernel_inline
+@kernel
 def log_row(li, t, X, m, d, log):  # pragma: no cover - compiled
     """Write row ``li`` of the log at time t from the state X and the buffers at (t, X),
     with the running envelope ``d.env`` (which the caller has updated with this row's
