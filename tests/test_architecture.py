@@ -30,7 +30,7 @@ REQUIRED = {"numpy", "scipy", "matplotlib", "numba", "llvmlite"}
 LAYERS = [
     # 1. foundations
     ["ftoc", "ftoc._jit", "ftoc._optional", "ftoc.layout", "ftoc.checks", "ftoc.errors",
-     "ftoc._files", "ftoc._format", "ftoc.catalog", "ftoc.provenance"],
+     "ftoc._files", "ftoc._format", "ftoc.catalog", "ftoc.provenance", "ftoc.schema"],
     # 2. robots: kernels -> dispatch -> interface -> classes
     ["ftoc.robots.elbow", "ftoc.robots.tree"], ["ftoc.robots.model"], ["ftoc.robots.base"],
     ["ftoc.robots.arm3", "ftoc.robots.urdf"], ["ftoc.robots"],

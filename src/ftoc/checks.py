@@ -4,25 +4,32 @@ from __future__ import annotations
 
 import numpy as np
 
+from ftoc.errors import ScenarioError
+
 
 def vector(name: str, value, n: int, *, positive: bool = False, nonneg: bool = False,
            allow_inf: bool = False) -> np.ndarray:
-    """A per-joint vector from a scalar or a length-n sequence, validated, naming ``name``."""
+    """A per-joint vector from a scalar or a length-n sequence, validated.
+
+    Errors are :class:`~ftoc.errors.ScenarioError` whose key is ``name`` (the parameter's
+    scenario key, e.g. ``controller.K1``).
+    """
     arr = np.asarray(value, dtype=float)
     if arr.ndim == 0:
         arr = np.full(n, float(arr))
     if arr.ndim == 2 and arr.shape == (n, n):
         if np.any(arr - np.diag(np.diag(arr))):
-            raise ValueError(f"{name} must be diagonal (the laws are per joint), got {value}")
+            raise ScenarioError(f"{name} must be diagonal (the laws are per joint), got {value}",
+                                key=name)
         arr = np.diag(arr).copy()
     if arr.ndim != 1 or arr.shape[0] != n:
-        raise ValueError(f"{name} must be a scalar, a length-{n} vector or a diagonal "
-                         f"{n}x{n} matrix, got shape {np.shape(value)}")
+        raise ScenarioError(f"{name} must be a scalar, a length-{n} vector or a diagonal "
+                            f"{n}x{n} matrix, got shape {np.shape(value)}", key=name)
     finite = np.isfinite(arr) | (allow_inf & (arr == np.inf))
     if not np.all(finite):
-        raise ValueError(f"{name} must be finite, got {value}")
+        raise ScenarioError(f"{name} must be finite, got {value}", key=name)
     if positive and np.any(arr <= 0):
-        raise ValueError(f"{name} must be > 0, got {value}")
+        raise ScenarioError(f"{name} must be > 0, got {value}", key=name)
     if nonneg and np.any(arr < 0):
-        raise ValueError(f"{name} must be >= 0, got {value}")
+        raise ScenarioError(f"{name} must be >= 0, got {value}", key=name)
     return arr

@@ -9,14 +9,19 @@ from __future__ import annotations
 import decimal
 import math
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
+from typing import Any, NamedTuple
+
+import numpy as np
 
 from ftoc.controllers import Controller
 from ftoc.errors import ScenarioError
 from ftoc.funnel import Funnel
-from ftoc.plant import Plant
+from ftoc.plant import Plant, same_joints
 from ftoc.reference import Reference
 from ftoc.robots.base import RobotModel
+from ftoc.schema import Table, field_names, read_fields
 
 #: absolute tolerance of "a multiple of dt", in units of dt (issue 11: at most 1e-9 dt)
 MULTIPLE_TOL = 1e-9
@@ -114,11 +119,11 @@ class SimConfig:
 
     duration: float = 30.0
     dt: float = 1e-4
-    timing: str = "continuous"
+    timing: str = field(default="continuous", metadata={"options": ("continuous", "sampled")})
     sample_period: float | None = None
     log_every: int = 10
     rms_window: tuple[float, float | None] = (0.1, None)
-    integrator: str = "rk4"
+    integrator: str = field(default="rk4", metadata={"options": INTEGRATORS})
     rtol: float = 1e-6
     atol: float = 1e-8
     max_step: float | None = None
@@ -158,9 +163,10 @@ class SimConfig:
     def validate(self) -> tuple[int, int]:
         """Check the settings; return ``(nsteps, sub)``."""
         if not (math.isfinite(self.dt) and self.dt > 0):
-            raise ScenarioError(f"sim.dt must be finite and > 0, got {self.dt}")
+            raise ScenarioError(f"sim.dt must be finite and > 0, got {self.dt}", key="sim.dt")
         if not (math.isfinite(self.duration) and self.duration > 0):
-            raise ScenarioError(f"sim.duration must be finite and > 0, got {self.duration}")
+            raise ScenarioError(f"sim.duration must be finite and > 0, got {self.duration}",
+                                key="sim.duration")
         nsteps = multiple_of_dt("sim.duration", self.duration, self.dt)
         if nsteps > MAX_STEPS:
             raise ScenarioError(f"sim.duration = {self.duration} is {nsteps:.3e} steps of "
@@ -168,26 +174,29 @@ class SimConfig:
                                 f"count", key="sim.duration")
         if self.timing not in ("continuous", "sampled"):
             raise ScenarioError(f"sim.timing must be 'continuous' or 'sampled', "
-                                f"got {self.timing!r}")
+                                f"got {self.timing!r}", key="sim.timing")
         sub = 0
         if self.timing == "sampled":
             if self.sample_period is None:
-                raise ScenarioError("sim.sample_period is required with timing = 'sampled'")
+                raise ScenarioError("sim.sample_period is required with timing = 'sampled'",
+                                    key="sim.sample_period")
             if not (math.isfinite(self.sample_period) and self.sample_period > 0):
-                raise ScenarioError(f"sim.sample_period must be > 0, got {self.sample_period}")
+                raise ScenarioError(f"sim.sample_period must be > 0, got {self.sample_period}",
+                                    key="sim.sample_period")
             sub = multiple_of_dt("sim.sample_period", self.sample_period, self.dt)
         elif self.sample_period is not None:
-            raise ScenarioError("sim.sample_period is only used with timing = 'sampled'")
+            raise ScenarioError("sim.sample_period is only used with timing = 'sampled'",
+                                key="sim.sample_period")
         le = self.log_every
         if (isinstance(le, bool) or not isinstance(le, int | float) or not math.isfinite(le)
                 or int(le) != le or not 1 <= le <= MAX_STEPS):
             raise ScenarioError(f"sim.log_every must be an integer >= 1 and <= {MAX_STEPS}, "
-                                f"got {self.log_every}")
+                                f"got {self.log_every}", key="sim.log_every")
         t0, t1 = self.rms_window
         t1 = self.duration if t1 is None else t1
         if not (0 <= t0 < t1 <= self.duration + 1e-12):
             raise ScenarioError(f"sim.rms_window must satisfy 0 <= start < end <= duration, "
-                                f"got {self.rms_window}")
+                                f"got {self.rms_window}", key="sim.rms_window")
         self.validate_integrator()
         self._delay(sub)
         return nsteps, sub
@@ -196,26 +205,29 @@ class SimConfig:
         """Check ``integrator``, ``rtol``, ``atol`` and ``max_step``."""
         if self.integrator not in INTEGRATORS:
             raise ScenarioError(f"sim.integrator must be one of {INTEGRATORS}, "
-                                f"got {self.integrator!r}")
+                                f"got {self.integrator!r}", key="sim.integrator")
         for key in ("rtol", "atol"):
             v = getattr(self, key)
             if not (isinstance(v, int | float) and math.isfinite(v) and 0 < v <= 1):
-                raise ScenarioError(f"sim.{key} must satisfy 0 < {key} <= 1, got {v!r}")
+                raise ScenarioError(f"sim.{key} must satisfy 0 < {key} <= 1, got {v!r}",
+                                    key=f"sim.{key}")
         if self.max_step is not None and not (math.isfinite(self.max_step)
                                               and self.max_step > 0):
-            raise ScenarioError(f"sim.max_step must be finite and > 0, got {self.max_step}")
+            raise ScenarioError(f"sim.max_step must be finite and > 0, got {self.max_step}",
+                                key="sim.max_step")
         if self.min_step is not None and not (math.isfinite(self.min_step)
                                               and self.min_step >= 0):
-            raise ScenarioError(f"sim.min_step must be finite and >= 0, got {self.min_step}")
+            raise ScenarioError(f"sim.min_step must be finite and >= 0, got {self.min_step}",
+                                key="sim.min_step")
         if (self.min_step is not None and self.max_step is not None
                 and self.min_step > self.max_step):
             raise ScenarioError(f"sim.min_step = {self.min_step} must not exceed "
-                                f"sim.max_step = {self.max_step}")
+                                f"sim.max_step = {self.max_step}", key="sim.min_step")
         for key in ("max_step", "min_step"):
             if self.integrator == "rk4" and getattr(self, key) is not None:
                 raise ScenarioError(f"sim.{key} is only used by the error-controlled "
                                     "integrators (sim.integrator = 'dopri5' or 'rodas4'); "
-                                    "rk4 steps by sim.dt")
+                                    "rk4 steps by sim.dt", key=f"sim.{key}")
 
     def log_bytes(self, n: int) -> int:
         """Estimated bytes of the logged signals of a run of ``n`` joints.
@@ -254,12 +266,36 @@ class SimConfig:
             f"and {_size(avail)} of memory is available; {hint}, or shorten sim.duration",
             key="sim.log_every")
 
+    @classmethod
+    def from_dict(cls, d: Mapping | Table) -> SimConfig:
+        """The ``[sim]`` table (every key optional; ``rms_window``: ``[start]`` or
+        ``[start, end]``, ``end`` may be ``"end"``), validated (:meth:`validate`)."""
+        t = Table(d, "sim").only(field_names(cls))
+        kw = read_fields(t, cls, skip=("rms_window",))
+        if "rms_window" in t:
+            kw["rms_window"] = _rms_window(t["rms_window"], "sim.rms_window")
+        sim = cls(**kw)
+        sim.validate()
+        return sim
+
     def to_dict(self) -> dict:
         return {"duration": self.duration, "dt": self.dt, "timing": self.timing,
                 "sample_period": self.sample_period, "log_every": self.log_every,
                 "rms_window": list(self.rms_window), "integrator": self.integrator,
                 "rtol": self.rtol, "atol": self.atol, "max_step": self.max_step,
                 "min_step": self.min_step, "delay": self.delay}
+
+
+def _rms_window(value: Any, key: str) -> tuple[float, float | None]:
+    from ftoc.schema import number
+
+    if not isinstance(value, list | tuple) or len(value) not in (1, 2):
+        raise ScenarioError(f"{key} must be [start] or [start, end] in s (end may be \"end\"), "
+                            f"got {value!r}", key=key)
+    start = number(value[0], f"{key}[0]")
+    if len(value) == 1 or value[1] is None or value[1] == "end":
+        return start, None
+    return start, number(value[1], f"{key}[1]")
 
 
 @dataclass(frozen=True)
@@ -332,3 +368,86 @@ def check_digital(sc: Scenario) -> None:
     if sc.sim.integrator != "rk4":
         raise ScenarioError(f"{used[0]} needs sim.integrator = 'rk4', got "
                             f"{sc.sim.integrator!r}", key=used[0].split(" ")[0])
+
+
+class Checked(NamedTuple):
+    """What :func:`validate_scenario` counted: the run's steps of ``dt``."""
+
+    nsteps: int  # steps of the whole run
+    sub: int  # steps per controller sample (0: continuous timing)
+    delay_steps: int  # the computation delay
+    hold_steps: int  # steps per noise sample (nsteps + 1 without noise)
+
+
+def validate_scenario(sc: Scenario) -> Checked:
+    """Check a whole scenario before any computation: the one check of every run.
+
+    :func:`ftoc.scenario.check_scenario` (the command line, before anything runs) and
+    :func:`ftoc.loop.prepare` (every engine, before compiling) both call it, so a scenario
+    is refused the same way, with the same message, wherever it comes from.  It checks:
+
+    * the true and nominal robots and the reference have the same joints;
+    * the settings (:meth:`SimConfig.validate`) and the digital controller's keys
+      (:func:`check_digital`);
+    * every part's own ranges (``Plant.validate``, ``Funnel.validate``, the law's
+      ``validate``), without compiling any of them;
+    * the initial state: finite, of the robot's size, its error strictly inside the bounds
+      at t = 0, and what the law itself needs of it (``check_initial``);
+    * the noise's hold (a multiple of ``sim.dt``) and what the error-controlled integrators
+      cannot do (tabulated references or bounds, ``controller.alpha_dot = 'backward'``).
+
+    Returns
+    -------
+    Checked
+        The step counts the compiled form needs.
+
+    Raises
+    ------
+    ScenarioError
+        Naming the key at fault (``initial.q0``, ``plant.noise.hold``, ...).
+    """
+    n = sc.robot.n
+    same_joints(n, sc.plant.robot.n)
+    if sc.reference.n != n:
+        raise ScenarioError(f"reference has {sc.reference.n} joints and robot {n}",
+                            key="reference")
+    nsteps, sub = sc.sim.validate()
+    delay_steps = sc.sim._delay(sub)
+    check_digital(sc)
+    sc.plant.validate()
+    sc.funnel.validate(n)
+    sc.controller.validate(n)
+    q0 = np.asarray(sc.q0, dtype=float)
+    qd0 = np.zeros(n) if sc.qd0 is None else np.asarray(sc.qd0, dtype=float)
+    for key, a in (("initial.q0", q0), ("initial.qd0", qd0)):
+        if a.shape != (n,):
+            raise ScenarioError(f"{key} must have {n} entries, got {a.size}", key=key)
+        if not np.all(np.isfinite(a)):
+            raise ScenarioError(f"{key} must be finite, got {a.tolist()}", key=key)
+    noise = sc.plant.noise
+    hold_steps = (multiple_of_dt("plant.noise.hold", noise.hold, sc.sim.dt)
+                  if noise.power > 0 else nsteps + 1)
+    sim = sc.sim
+    if sim.integrator != "rk4":  # what the error-controlled integrators cannot do
+        if sc.reference.kind != 0 or sc.funnel.kind != 0:
+            raise ScenarioError(f"sim.integrator = {sim.integrator!r} needs analytic "
+                                "references and bounds (a tabulated reference or funnel is "
+                                "defined on the rk4 half-step grid only); use "
+                                "sim.integrator = 'rk4'", key="sim.integrator")
+        if getattr(sc.controller, "alpha_dot", "analytic") == "backward":
+            raise ScenarioError(f"controller.alpha_dot = 'backward' differences alpha1 over "
+                                f"the rk4 step; it cannot be combined with sim.integrator = "
+                                f"{sim.integrator!r}", key="controller.alpha_dot")
+    # the initial true error strictly inside the bounds at t = 0
+    r0 = np.asarray(sc.reference.evaluate(0.0))[0]  # (4, n): xd and its derivatives
+    b0 = np.asarray(sc.funnel.bounds(0.0, n))[0]  # (6, n): el, el', el'', eu, eu', eu''
+    e0 = q0 - r0[0]
+    for i in range(n):
+        if not (b0[0, i] < e0[i] < b0[3, i]):
+            raise ScenarioError(
+                f"initial.q0: the initial error of joint {i + 1} is {e0[i]:.6g} rad, "
+                f"outside its bounds ({b0[0, i]:.6g}, {b0[3, i]:.6g}) at t = 0",
+                key="initial.q0")
+    # what the law itself needs of the initial state (PPC: its second performance function)
+    sc.controller.check_initial(q0, qd0, r0, b0)
+    return Checked(nsteps=nsteps, sub=sub, delay_steps=delay_steps, hold_steps=hold_steps)

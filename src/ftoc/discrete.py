@@ -55,6 +55,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ftoc._jit import kernel
+from ftoc.errors import ScenarioError
 from ftoc.layout import Layout
 from ftoc.observers import (
     DISCRETISATIONS,
@@ -137,14 +138,16 @@ class ObserverDiscretisation:
     def validate(self) -> None:
         if not isinstance(self.discretisation, str) or \
                 self.discretisation.lower() not in DISCRETISATIONS:
-            raise ValueError(f"controller.observer.discretisation must be one of "
-                             f"{DISCRETISATIONS}, got {self.discretisation!r}")
+            raise ScenarioError(f"controller.observer.discretisation must be one of "
+                                f"{DISCRETISATIONS}, got {self.discretisation!r}",
+                                key="controller.observer.discretisation")
         r = self.rate
         ok = (not isinstance(r, bool) and isinstance(r, (int, float, np.integer, np.floating))
               and math.isfinite(r) and float(r) == int(r) and int(r) >= 1)
         if not ok:
-            raise ValueError(f"controller.observer.rate must be an integer >= 1 (substeps "
-                             f"per controller period), got {r!r}")
+            raise ScenarioError(f"controller.observer.rate must be an integer >= 1 (substeps "
+                                f"per controller period), got {r!r}",
+                                key="controller.observer.rate")
 
     @property
     def kind(self) -> int:
@@ -161,7 +164,8 @@ class ObserverDiscretisation:
         self.validate()
         ts = float(sample_period)
         if not (math.isfinite(ts) and ts > 0):
-            raise ValueError(f"sim.sample_period must be finite and > 0, got {sample_period}")
+            raise ScenarioError(f"sim.sample_period must be finite and > 0, got "
+                                f"{sample_period}", key="sim.sample_period")
         op = np.asarray(op, dtype=float)
         if op.shape != (NESO_PARAMS.size(n),):
             raise ValueError(f"observer parameters must have {NESO_PARAMS.size(n)} entries "

@@ -3,23 +3,15 @@
 :class:`ScenarioError` is what every scenario check raises: a ``ValueError`` (so existing
 ``except ValueError`` code keeps working) that names the dotted key at fault (``.key``) and,
 when the scenario came from a file, that file (``.file``).  The command line prints it as one
-line, ``FILE: KEY ...`` (see ``docs/reliability.md``).
+line, ``FILE: KEY ...`` (see ``docs/reliability.md``).  The code that raises it names the key
+(:mod:`ftoc.schema` for the file's types and shapes, the configuration classes for their
+value ranges): the key is never read back from the message.
 """
 
 from __future__ import annotations
 
-import re
-
 #: the top-level tables of a scenario document (a key named in a message starts with one)
 TOP_KEYS = ("name", "robot", "plant", "reference", "funnel", "controller", "initial", "sim")
-
-_KEY_RE = re.compile(r"(?<![\w.])((?:" + "|".join(TOP_KEYS) + r")(?:\.[A-Za-z_]\w*|\[\d+\])*)")
-
-
-def key_in(message: str) -> str | None:
-    """The first dotted scenario key named in ``message`` (``plant.noise.hold``), or None."""
-    m = _KEY_RE.search(message)
-    return m.group(1) if m else None
 
 
 class ScenarioError(ValueError):
@@ -28,15 +20,16 @@ class ScenarioError(ValueError):
     Parameters
     ----------
     message : str
-        The one-line description, which names ``key``.
+        The description, which names ``key`` (white space is collapsed to one line).
     key : str or None
-        The dotted key at fault (``"sim.duration"``); found in ``message`` when not given.
+        The dotted key at fault (``"sim.duration"``).
     file : str or None
         The file the scenario came from, when there is one; the message then starts with it.
     """
 
     def __init__(self, message: str, key: str | None = None, file=None):
-        self.key = key if key is not None else key_in(message)
+        message = " ".join(str(message).split())  # one line, whatever a key holds
+        self.key = key
         self.file = None if file is None else str(file)
         self.detail = message
         super().__init__(message if file is None else f"{file}: {message}")
@@ -45,7 +38,22 @@ class ScenarioError(ValueError):
         """The same error, naming ``file`` (kept when one is already named)."""
         if self.file is not None:
             return self
-        err = ScenarioError(self.detail, key=self.key, file=file)
+        err = type(self)(self.detail, key=self.key, file=file)
+        err.__cause__ = self.__cause__
+        return err
+
+    def moved(self, old: str, new: str) -> ScenarioError:
+        """The same error for a table that lives at ``new`` rather than ``old``.
+
+        The key ``old.rest`` becomes ``new.rest``, and so does the message where it starts
+        with the key (``"Arm3.masses must be > 0"`` -> ``"plant.robot.masses must be > 0"``).
+        """
+        key = self.key or old
+        new_key = new + key[len(old):] if key.startswith(old) else key
+        detail = self.detail
+        if detail.startswith(key):
+            detail = new_key + detail[len(key):]
+        err = type(self)(detail, key=new_key, file=self.file)
         err.__cause__ = self.__cause__
         return err
 

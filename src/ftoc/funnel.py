@@ -25,13 +25,15 @@ integration stage, no interpolation).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from ftoc._jit import kernel, kernel_inline
+from ftoc.errors import ScenarioError
 from ftoc.layout import Layout
+from ftoc.schema import Table, field_names
 
 FUNNEL_EXPONENTIAL = 0
 FUNNEL_TABLE = 1
@@ -134,13 +136,15 @@ def _vec(name: str, value, n: int | None) -> np.ndarray:
         else:
             arr = np.full(n, float(arr))
     if arr.ndim != 1:
-        raise ValueError(f"{name} must be a scalar or a 1-D vector, got shape {arr.shape}")
+        raise ScenarioError(f"{name} must be a scalar or a 1-D vector, got shape {arr.shape}",
+                            key=name)
     if n is not None and arr.shape[0] not in (1, n):
-        raise ValueError(f"{name} must have {n} entries (one per joint), got {arr.shape[0]}")
+        raise ScenarioError(f"{name} must have {n} entries (one per joint), got "
+                            f"{arr.shape[0]}", key=name)
     if n is not None and arr.shape[0] == 1:
         arr = np.full(n, arr[0])
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {value}")
+        raise ScenarioError(f"{name} must be finite, got {value}", key=name)
     return arr
 
 
@@ -158,17 +162,34 @@ class ExponentialBound:
 
     def arrays(self, n: int, side: str) -> dict[str, np.ndarray]:
         """``{"rho0", "rho_inf", "rate"}`` for ``n`` joints, checked (errors name
-        ``funnel.<side>.<key>``)."""
+        ``funnel.<side>.<key>``): what :meth:`Funnel.compile` packs."""
+        return self._checked(n, side)
+
+    def _checked(self, n: int, side: str) -> dict[str, np.ndarray]:
         r0 = _vec(f"funnel.{side}.rho0", self.rho0, n)
         ri = _vec(f"funnel.{side}.rho_inf", self.rho_inf, n)
         lam = _vec(f"funnel.{side}.rate", self.rate, n)
         if np.any(r0 <= 0):
-            raise ValueError(f"funnel.{side}.rho0 must be > 0, got {self.rho0}")
+            raise ScenarioError(f"funnel.{side}.rho0 must be > 0, got {self.rho0}",
+                                key=f"funnel.{side}.rho0")
         if np.any(ri <= 0):
-            raise ValueError(f"funnel.{side}.rho_inf must be > 0, got {self.rho_inf}")
+            raise ScenarioError(f"funnel.{side}.rho_inf must be > 0, got {self.rho_inf}",
+                                key=f"funnel.{side}.rho_inf")
         if np.any(lam < 0):
-            raise ValueError(f"funnel.{side}.rate must be >= 0, got {self.rate}")
+            raise ScenarioError(f"funnel.{side}.rate must be >= 0, got {self.rate}",
+                                key=f"funnel.{side}.rate")
         return {"rho0": r0, "rho_inf": ri, "rate": lam}
+
+    def validate(self, n: int, side: str) -> None:
+        """Check the values for ``n`` joints (errors name ``funnel.<side>.<key>``)."""
+        self._checked(n, side)
+
+    @classmethod
+    def from_dict(cls, d: Mapping | Table, side: str = "upper") -> ExponentialBound:
+        """The ``[funnel.<side>]`` table (the inverse of :meth:`to_dict`): ``rho0``,
+        ``rho_inf`` and ``rate``, each a number or one per joint."""
+        t = Table(d, f"funnel.{side}").only(field_names(cls))
+        return cls(**{k: t.array(k, max_depth=1) for k in field_names(cls)})
 
     def to_dict(self) -> dict:
         return {"rho0": _jsonable(self.rho0), "rho_inf": _jsonable(self.rho_inf),
@@ -204,6 +225,31 @@ class Funnel:
         return cls(FUNNEL_EXPONENTIAL, lower=lower if lower is not None else upper, upper=upper)
 
     @classmethod
+    def from_dict(cls, d: Mapping | Table) -> Funnel:
+        """The ``[funnel]`` table (the inverse of :meth:`to_dict`): ``type =
+        "exponential"`` (the default), ``[funnel.upper]`` and optionally ``[funnel.lower]``
+        (mirrored from the upper side when absent)."""
+        t = Table(d, "funnel")
+        typ = t.string("type", "exponential")
+        if typ == "callable":
+            t.fail("funnel.type = 'callable' cannot be loaded: the run used a Python "
+                   "function for its bounds, which a file cannot hold", "type")
+        if typ != "exponential":
+            t.string("type", options=("exponential",))
+        t.only(("type", "upper", "lower"))
+        upper = ExponentialBound.from_dict(t.table("upper"), "upper")
+        lower = ExponentialBound.from_dict(t.table("lower"), "lower") if "lower" in t else None
+        return cls.exponential(upper=upper, lower=lower)
+
+    def validate(self, n: int) -> None:
+        """Check the bounds for ``n`` joints (errors name ``funnel.*``), without compiling."""
+        if self.kind == FUNNEL_EXPONENTIAL:
+            self.upper.validate(n, "upper")
+            self.lower.validate(n, "lower")
+        elif self.n != n:
+            raise ScenarioError(f"funnel has {self.n} joints, the robot {n}", key="funnel")
+
+    @classmethod
     def paper(cls) -> Funnel:
         """Section IV: ebar(t) = 0.8 exp(-0.4 t) + 5e-3 rad on every joint, lower = -ebar."""
         return cls.exponential(ExponentialBound(rho0=0.805, rho_inf=5e-3, rate=0.4))
@@ -228,7 +274,7 @@ class Funnel:
                                         for k, v in b.arrays(n, side).items()})
             return FUNNEL_EXPONENTIAL, fp, np.zeros((1, 6, n))
         if self.n != n:
-            raise ValueError(f"funnel has {self.n} joints, the robot {n}")
+            raise ScenarioError(f"funnel has {self.n} joints, the robot {n}", key="funnel")
         if t_grid is None:
             raise ValueError("a tabulated funnel needs the simulation grid")
         vals = self.func(np.asarray(t_grid, dtype=float))

@@ -25,7 +25,7 @@ import numpy as np
 
 from ftoc._jit import Kind, kernel, kernel_inline, kind_tag, static_kind
 from ftoc.actuators import IdealActuator
-from ftoc.config import Scenario, check_digital, multiple_of_dt
+from ftoc.config import Scenario, validate_scenario
 from ftoc.controllers import CONTROLLERS
 from ftoc.controllers.dispatch import control_eval
 from ftoc.controllers.proposed import CTRL_PROPOSED
@@ -409,33 +409,25 @@ class Prepared:
 
 
 def prepare(sc: Scenario) -> Prepared:
-    """Validate a scenario and compile it (raises ``ValueError`` naming the key)."""
+    """Validate a scenario (:func:`ftoc.config.validate_scenario`, the same check as
+    :func:`ftoc.scenario.check_scenario`) and compile it, once.
+
+    Raises
+    ------
+    ScenarioError
+        Naming the key at fault.
+    """
+    checked = validate_scenario(sc)
     n = sc.robot.n
-    if sc.plant.robot.n != n:
-        raise ValueError(f"the nominal robot has {n} joints, the plant's true robot "
-                         f"{sc.plant.robot.n}")
-    if sc.reference.n != n:
-        raise ValueError(f"reference has {sc.reference.n} joints, the robot {n}")
-    nsteps, sub = sc.sim.validate()
+    nsteps, sub, delay_steps = checked.nsteps, checked.sub, checked.delay_steps
     dt = sc.sim.dt
-    delay_steps = sc.sim.delay_steps()
-    check_digital(sc)
     q0 = np.asarray(sc.q0, dtype=float)
     qd0 = np.zeros(n) if sc.qd0 is None else np.asarray(sc.qd0, dtype=float)
-    for name, a in (("initial.q0", q0), ("initial.qd0", qd0)):
-        if a.shape != (n,):
-            raise ValueError(f"{name} must have {n} entries, got shape {a.shape}")
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"{name} must be finite, got {a.tolist()}")
     pfp, ft, fv = sc.plant.compile()
     noise = sc.plant.noise
-    if noise.power > 0:
-        hold_steps = multiple_of_dt("plant.noise.hold", noise.hold, dt)
-        noise_tab = noise.table(n, sc.sim.duration)
-    else:  # off: one row of zeros serves the whole run
-        noise.validate()
-        hold_steps = nsteps + 1
-        noise_tab = np.zeros((1, n))
+    hold_steps = checked.hold_steps
+    # noise off: one row of zeros serves the whole run
+    noise_tab = noise.table(n, sc.sim.duration) if noise.power > 0 else np.zeros((1, n))
     needs_grid = sc.reference.kind != 0 or sc.funnel.kind != 0
     grid = np.arange(2 * nsteps + 1) * (dt / 2) if needs_grid else None
     act = sc.plant.actuator
@@ -446,28 +438,7 @@ def prepare(sc: Scenario) -> Prepared:
                              actuator=(act.kind, sc.plant.compile_actuator(), act_off),
                              sample_period=sub * dt if sub > 0 else None,
                              encoder=sc.plant.encoder, delay_steps=delay_steps)
-    # the initial true error must lie strictly inside the bounds
-    r0 = sc.reference.evaluate(0.0)[0] if model.ref_kind == 0 else model.ref_tab[0]
-    b0 = sc.funnel.bounds(0.0, n)[0] if model.fun_kind == 0 else model.fun_tab[0]
-    e0 = q0 - r0[0]
-    for i in range(n):
-        if not (b0[0, i] < e0[i] < b0[3, i]):
-            raise ValueError(
-                f"initial error of joint {i + 1} is {e0[i]:.6g} rad, outside its bounds "
-                f"({b0[0, i]:.6g}, {b0[3, i]:.6g}) at t = 0")
-    # what the law itself needs of the initial state (PPC: its second performance function)
-    sc.controller.check_initial(q0, qd0, np.reshape(r0, (-1, 4, n))[0],
-                                np.reshape(b0, (-1, 6, n))[0])
     sim = sc.sim
-    if sim.integrator != "rk4":  # what the error-controlled integrators cannot do
-        if model.ref_kind != 0 or model.fun_kind != 0:
-            raise ValueError(f"sim.integrator = {sim.integrator!r} needs analytic references "
-                             "and bounds (a tabulated reference or funnel is defined on the "
-                             "rk4 half-step grid only); use sim.integrator = 'rk4'")
-        if getattr(sc.controller, "alpha_dot", "analytic") == "backward":
-            raise ValueError(f"controller.alpha_dot = 'backward' differences alpha1 over the "
-                             f"rk4 step; it cannot be combined with sim.integrator = "
-                             f"{sim.integrator!r}")
     x0 = np.concatenate([q0, qd0])
     if model.has_obs:  # NESO starts at the measured position, zero velocity and disturbance
         y0 = q0 + noise_tab[0]

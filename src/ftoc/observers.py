@@ -19,15 +19,17 @@ once per period by forward Euler (what a digital implementation does).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from ftoc._jit import kernel, kernel_inline, static_kind
 from ftoc.checks import vector
+from ftoc.errors import ScenarioError
 from ftoc.layout import Layout
 from ftoc.robots.model import cholesky_solve
+from ftoc.schema import Table, field_names, read_fields
 
 #: the NESO's parameter vector: per-joint bandwidth, switching threshold, exponent
 NESO_PARAMS = Layout(per_joint=("gamma", "eps", "lam"))
@@ -105,7 +107,7 @@ class NESO:
     gamma: float | Sequence[float] = 500.0
     eps: float | Sequence[float] = 2.8
     lam: float | Sequence[float] = 0.91
-    discretisation: str = "euler"
+    discretisation: str = field(default="euler", metadata={"options": DISCRETISATIONS})
     rate: int = 1
 
     @property
@@ -113,22 +115,50 @@ class NESO:
         """True for one forward-Euler step per sample (the sampled loop's historical path)."""
         return self.discretisation == "euler" and self.rate == 1
 
-    def compile(self, n: int) -> np.ndarray:
+    @classmethod
+    def from_dict(cls, d: Mapping | Table, base: NESO | None = None) -> NESO:
+        """The ``[controller.observer]`` table (the inverse of :meth:`to_dict`): ``type =
+        "neso"`` (the default) or ``"linear"`` (:func:`LinearESO`: ``gamma`` only), the
+        other keys taken from ``base`` (default: the class defaults)."""
+        path = "controller.observer"
+        t = Table(d, path).only(("type", *field_names(cls)))
+        typ = t.string("type", "neso", options=("neso", "linear"))
+        kw = read_fields(t, cls)
+        base = cls() if base is None else base
+        if typ == "linear":
+            for k in ("eps", "lam"):
+                if k in kw:
+                    t.fail(f"{path}.{k} is not used with {path}.type = 'linear' (the linear "
+                           f"ESO never switches)", k)
+            return LinearESO(gamma=kw.pop("gamma", base.gamma), **kw)
+        return replace(base, **kw)
+
+    def _arrays(self, n: int) -> dict[str, np.ndarray]:
+        """The checked parameters (errors name ``controller.observer.*``)."""
+        p = "controller.observer"
         if not isinstance(self.discretisation, str) or \
                 self.discretisation not in DISCRETISATIONS:
-            raise ValueError(f"observer.discretisation must be one of {DISCRETISATIONS}, "
-                             f"got {self.discretisation!r}")
+            raise ScenarioError(f"{p}.discretisation must be one of {DISCRETISATIONS}, got "
+                                f"{self.discretisation!r}", key=f"{p}.discretisation")
         r = self.rate
         if (isinstance(r, bool) or not isinstance(r, int | float | np.integer | np.floating)
                 or not math.isfinite(r) or int(r) != r or r < 1):
-            raise ValueError(f"observer.rate must be an integer >= 1 (substeps per "
-                             f"controller period), got {r!r}")
-        g = vector("observer.gamma", self.gamma, n, positive=True)
-        e = vector("observer.eps", self.eps, n, positive=True, allow_inf=True)
-        lam = vector("observer.lam", self.lam, n, positive=True)
+            raise ScenarioError(f"{p}.rate must be an integer >= 1 (substeps per controller "
+                                f"period), got {r!r}", key=f"{p}.rate")
+        g = vector(f"{p}.gamma", self.gamma, n, positive=True)
+        e = vector(f"{p}.eps", self.eps, n, positive=True, allow_inf=True)
+        lam = vector(f"{p}.lam", self.lam, n, positive=True)
         if np.any(lam >= 1.0):
-            raise ValueError(f"observer.lam must satisfy 0 < lam < 1, got {self.lam}")
-        return NESO_PARAMS.pack(n, {"gamma": g, "eps": e, "lam": lam})
+            raise ScenarioError(f"{p}.lam must satisfy 0 < lam < 1, got {self.lam}",
+                                key=f"{p}.lam")
+        return {"gamma": g, "eps": e, "lam": lam}
+
+    def validate(self, n: int) -> None:
+        """Check the values for ``n`` joints."""
+        self._arrays(n)
+
+    def compile(self, n: int) -> np.ndarray:
+        return NESO_PARAMS.pack(n, self._arrays(n))
 
     def to_dict(self) -> dict:
         def plain(v):

@@ -23,8 +23,10 @@ believes reaches the joints (``sat(u)``: the controller knows its limits, not th
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -33,14 +35,21 @@ from ftoc.actuators import (
     A_VMAX,
     ACT_IDEAL,
     Actuator,
+    HydraulicActuator,
+    HydraulicJoint,
     IdealActuator,
+    LagActuator,
+    ServoValve,
     actuator_derivative,
     command_volts,
 )
 from ftoc.checks import vector
+from ftoc.errors import ScenarioError
 from ftoc.layout import Layout
+from ftoc.robots import robot_from_dict
 from ftoc.robots.base import RobotModel
 from ftoc.robots.model import cholesky_solve, robot_all, robot_dynamics
+from ftoc.schema import Table, field_names, read_fields
 from ftoc.sensors import Encoder
 
 
@@ -61,9 +70,20 @@ class Friction:
     psi: float | Sequence[float] = 1.0
 
     def arrays(self, n: int):
-        return (vector("friction.b", self.b, n, nonneg=True),
-                vector("friction.c", self.c, n, nonneg=True),
-                vector("friction.psi", self.psi, n, positive=True))
+        """``(b, c, psi)`` for ``n`` joints, checked (errors name ``plant.friction.*``)."""
+        return (vector("plant.friction.b", self.b, n, nonneg=True),
+                vector("plant.friction.c", self.c, n, nonneg=True),
+                vector("plant.friction.psi", self.psi, n, positive=True))
+
+    def validate(self, n: int) -> None:
+        """Check the values for ``n`` joints."""
+        self.arrays(n)
+
+    @classmethod
+    def from_dict(cls, d: Mapping | Table) -> Friction:
+        """The ``[plant.friction]`` table (the inverse of :meth:`to_dict`)."""
+        t = Table(d, "plant.friction").only(field_names(cls))
+        return cls(**read_fields(t, cls))
 
     def to_dict(self) -> dict:
         return {"b": _plain(self.b), "c": _plain(self.c), "psi": _plain(self.psi)}
@@ -84,20 +104,46 @@ class ForceProfile:
     sign: float = 1.0
 
     def arrays(self):
+        """``(times, values)`` for the compiled lookup, checked (errors name
+        ``plant.force.*``)."""
         t = np.asarray(self.times, dtype=float).reshape(-1)
         v = np.asarray(self.values, dtype=float).reshape(-1, 3) if len(t) else np.zeros((0, 3))
         if v.shape[0] != t.shape[0]:
-            raise ValueError(f"force.values must have one 3-vector per time: {len(t)} times, "
-                             f"{v.shape[0]} values")
+            raise ScenarioError(f"plant.force.values must have one 3-vector per time: "
+                                f"{len(t)} times, {v.shape[0]} values", key="plant.force.values")
         if not (np.all(np.isfinite(t)) and np.all(np.isfinite(v))):
-            raise ValueError("force.times and force.values must be finite")
+            raise ScenarioError("plant.force.times and plant.force.values must be finite",
+                                key="plant.force.times")
         if np.any(np.diff(t) <= 0):
-            raise ValueError("force.times must be strictly increasing")
+            raise ScenarioError("plant.force.times must be strictly increasing",
+                                key="plant.force.times")
         if self.sign not in (1.0, -1.0, 1, -1):
-            raise ValueError(f"force.sign must be +1 or -1, got {self.sign}")
+            raise ScenarioError(f"plant.force.sign must be +1 or -1, got {self.sign}",
+                                key="plant.force.sign")
         if t.shape[0] == 0:  # the compiled lookup wants one row
             t, v = np.array([np.inf]), np.zeros((1, 3))
         return t, np.ascontiguousarray(v)
+
+    def validate(self) -> None:
+        """Check the profile."""
+        self.arrays()
+
+    @classmethod
+    def from_dict(cls, d: Mapping | Table) -> ForceProfile:
+        """The ``[plant.force]`` table: ``times`` (s), one ``[fx, fy, fz]`` (N) per time in
+        ``values``, and ``sign`` (the inverse of :meth:`to_dict`)."""
+        p = "plant.force"
+        t = Table(d, p).only(field_names(cls))
+        times = t.vector("times", [])
+        values = t.array("values", [])
+        if not isinstance(values, list) or any(not isinstance(v, list) or len(v) != 3
+                                               for v in values):
+            t.fail(f"{p}.values must be a list of [fx, fy, fz] vectors (N), got "
+                   f"{t.get('values')!r}", "values")
+        if len(values) != len(times):
+            t.fail(f"{p}.values must have one [fx, fy, fz] per entry of {p}.times: "
+                   f"{len(times)} times, {len(values)} values", "values")
+        return cls(times=times, values=values, sign=t.number("sign", 1.0))
 
     @classmethod
     def step(cls, value: Sequence[float], start: float, sign: float = 1.0) -> ForceProfile:
@@ -116,12 +162,25 @@ class ActuatorFault:
     onset: float = 0.0
 
     def arrays(self, n: int):
-        k = vector("fault.factor", self.factor, n, positive=True)
+        """The efficiency per joint, checked (errors name ``plant.fault.*``)."""
+        k = vector("plant.fault.factor", self.factor, n, positive=True)
         if np.any(k > 1.0):
-            raise ValueError(f"fault.factor must be in (0, 1], got {self.factor}")
+            raise ScenarioError(f"plant.fault.factor must be in (0, 1], got {self.factor}",
+                                key="plant.fault.factor")
         if not (math.isfinite(self.onset) and self.onset >= 0):
-            raise ValueError(f"fault.onset must be finite and >= 0, got {self.onset}")
+            raise ScenarioError(f"plant.fault.onset must be finite and >= 0, got "
+                                f"{self.onset}", key="plant.fault.onset")
         return k
+
+    def validate(self, n: int) -> None:
+        """Check the values for ``n`` joints."""
+        self.arrays(n)
+
+    @classmethod
+    def from_dict(cls, d: Mapping | Table) -> ActuatorFault:
+        """The ``[plant.fault]`` table (the inverse of :meth:`to_dict`)."""
+        t = Table(d, "plant.fault").only(field_names(cls))
+        return cls(**read_fields(t, cls))
 
     def to_dict(self) -> dict:
         return {"factor": _plain(self.factor), "onset": self.onset}
@@ -139,18 +198,29 @@ class MeasurementNoise:
     power: float = 0.0
     hold: float = 0.1
     seed: int = 0
-    unit: str = "rad"
+    unit: str = field(default="rad", metadata={"options": ("rad", "deg")})
 
     def validate(self) -> None:
+        """Check the values (errors name ``plant.noise.*``)."""
         if not (math.isfinite(self.power) and self.power >= 0):
-            raise ValueError(f"noise.power must be finite and >= 0, got {self.power}")
+            raise ScenarioError(f"plant.noise.power must be finite and >= 0, got {self.power}",
+                                key="plant.noise.power")
         if not (math.isfinite(self.hold) and self.hold > 0):
-            raise ValueError(f"noise.hold must be finite and > 0, got {self.hold}")
+            raise ScenarioError(f"plant.noise.hold must be finite and > 0, got {self.hold}",
+                                key="plant.noise.hold")
         if self.unit not in ("rad", "deg"):
-            raise ValueError(f"noise.unit must be 'rad' or 'deg', got {self.unit!r}")
+            raise ScenarioError(f"plant.noise.unit must be 'rad' or 'deg', got {self.unit!r}",
+                                key="plant.noise.unit")
         if (isinstance(self.seed, bool) or not isinstance(self.seed, int | float | np.integer)
                 or not math.isfinite(self.seed) or int(self.seed) != self.seed):
-            raise ValueError(f"noise.seed must be an integer, got {self.seed!r}")
+            raise ScenarioError(f"plant.noise.seed must be an integer, got {self.seed!r}",
+                                key="plant.noise.seed")
+
+    @classmethod
+    def from_dict(cls, d: Mapping | Table) -> MeasurementNoise:
+        """The ``[plant.noise]`` table (the inverse of :meth:`to_dict`)."""
+        t = Table(d, "plant.noise").only(field_names(cls))
+        return cls(**read_fields(t, cls))
 
     @property
     def sigma_rad(self) -> float:
@@ -216,23 +286,58 @@ class Plant:
     fault: ActuatorFault = field(default_factory=ActuatorFault)
     saturation: float | Sequence[float] = math.inf
     noise: MeasurementNoise = field(default_factory=MeasurementNoise)
-    engine: str = "ftoc"
+    engine: str = field(default="ftoc", metadata={"options": ENGINES})
     actuator: Actuator = field(default_factory=IdealActuator)
     encoder: Encoder | None = None
 
-    def compile(self):
-        """Return ``(fparams, force_times, force_values)`` for the compiled loop."""
+    @classmethod
+    def from_dict(cls, d: Mapping | Table, nominal: RobotModel) -> Plant:
+        """The ``[plant]`` table of a scenario whose nominal robot is ``nominal`` (the
+        inverse of :meth:`to_dict`).  Without ``[plant.robot]`` the true robot is the nominal
+        one; with it, the nominal robot's table with the keys it gives
+        (:func:`ftoc.robots.robot_from_dict`).  Types and shapes are checked here, the
+        values' ranges by :meth:`validate`."""
+        t = Table(d, "plant").only(field_names(cls))
+        kw: dict[str, Any] = read_fields(t, cls, skip=("robot", "friction", "force", "fault",
+                                                       "noise", "actuator", "encoder"))
+        kw["robot"] = (robot_from_dict(t["robot"], "plant.robot", base=nominal.to_dict())
+                       if "robot" in t else nominal)
+        for name, part in (("friction", Friction), ("force", ForceProfile),
+                           ("fault", ActuatorFault), ("noise", MeasurementNoise)):
+            if name in t:
+                kw[name] = part.from_dict(t.table(name))
+        if "actuator" in t:
+            kw["actuator"] = actuator_from_dict(t.table("actuator"))
+        if "encoder" in t:
+            kw["encoder"] = Encoder.from_dict(t.table("encoder"))
+        plant = cls(**kw)
+        same_joints(nominal.n, plant.robot.n)
+        return plant
+
+    def validate(self) -> None:
+        """Check every part for the true robot's joints (errors name ``plant.*``), without
+        compiling them (but the actuator, whose checks are its ``compile``)."""
         if self.engine not in ENGINES:
-            raise ValueError(f"plant.engine must be one of {ENGINES}, got {self.engine!r}")
+            raise ScenarioError(f"plant.engine must be one of {ENGINES}, got {self.engine!r}",
+                                key="plant.engine")
         n = self.robot.n
         self.compile_actuator()
-        b, c, psi = self.friction.arrays(n)
-        kappa = self.fault.arrays(n)
-        umax = vector("saturation", self.saturation, n, positive=True, allow_inf=True)
-        ft, fv = self.force.arrays()
+        self.friction.validate(n)
+        self.fault.validate(n)
+        vector("plant.saturation", self.saturation, n, positive=True, allow_inf=True)
+        self.force.validate()
         self.noise.validate()
         if self.encoder is not None:
-            self.encoder.compile(n)
+            self.encoder.validate(n)
+
+    def compile(self):
+        """Return ``(fparams, force_times, force_values)`` for the compiled loop."""
+        self.validate()
+        n = self.robot.n
+        b, c, psi = self.friction.arrays(n)
+        kappa = self.fault.arrays(n)
+        umax = vector("plant.saturation", self.saturation, n, positive=True, allow_inf=True)
+        ft, fv = self.force.arrays()
         fp = PLANT_PARAMS.pack(n, {"b": b, "c": c, "psi": psi, "kappa": kappa, "umax": umax,
                                    "onset": self.fault.onset, "sign": float(self.force.sign)})
         return fp, ft, fv
@@ -245,17 +350,19 @@ class Plant:
         """
         act = self.actuator
         if not isinstance(act, Actuator):
-            raise ValueError(f"plant.actuator must be an IdealActuator, LagActuator or "
-                             f"HydraulicActuator, got {type(act).__name__}")
+            raise ScenarioError(f"plant.actuator must be an IdealActuator, LagActuator or "
+                                f"HydraulicActuator, got {type(act).__name__}",
+                                key="plant.actuator")
         n = self.robot.n
-        ap = act.compile(n)
+        with _actuator_keys():
+            ap = act.compile(n)
         if self.engine == "mujoco" and (act.kind != ACT_IDEAL
                                         or np.any(np.isfinite(ap[A_VMAX * n:(A_VMAX + 1) * n]))):
             name = act.to_dict()["type"]
-            raise ValueError(f"plant.actuator.type = {name!r} (with its own dynamics or volt "
-                             f"limit) cannot run with plant.engine = 'mujoco', which applies "
-                             f"sat(u) directly; use plant.engine = 'ftoc' or the default "
-                             f"ideal actuator")
+            raise ScenarioError(f"plant.actuator.type = {name!r} (with its own dynamics or "
+                                f"volt limit) cannot run with plant.engine = 'mujoco', which "
+                                f"applies sat(u) directly; use plant.engine = 'ftoc' or the "
+                                f"default ideal actuator", key="plant.actuator.type")
         return ap
 
     def to_dict(self) -> dict:
@@ -270,6 +377,90 @@ class Plant:
         if self.encoder is not None:  # (none: the key is absent, as in files)
             d["encoder"] = self.encoder.to_dict()
         return d
+
+
+def same_joints(nominal: int, true: int) -> None:
+    """Refuse a true robot (``plant.robot``) whose joints are not the nominal robot's."""
+    if true != nominal:
+        raise ScenarioError(f"plant.robot: the nominal robot has {nominal} joints, the "
+                            f"plant's true robot {true} (robot and plant.robot must have the "
+                            f"same joints)", key="plant.robot")
+
+
+# --- the actuator's table ([plant.actuator], ftoc.actuators) ------------------------------
+#: the keys of each actuator type's table
+_ACTUATOR_KEYS = {
+    "ideal": ("torque_per_volt", "volt_limit"),
+    "lag": ("torque_per_volt", "volt_limit", "time_constant", "deadband", "gain_pos",
+            "gain_neg"),
+    "hydraulic": ("torque_per_volt", "supply_pressure", "tank_pressure", "bulk_modulus",
+                  "transition_pressure", "cavitation_pressure", "valve", "joints"),
+}
+
+
+def actuator_from_dict(d: Mapping | Table) -> Actuator:
+    """``[plant.actuator]``: ``type`` = "ideal" (default), "lag" or "hydraulic"
+    (docs/scenarios.md); value ranges are checked by the classes (``compile``).
+
+    It reads the classes of :mod:`ftoc.actuators` (their keys are their fields) and belongs
+    beside their ``to_dict``; it stays here while that module is another change's.
+    """
+    path = "plant.actuator"
+    t = Table(d, path)
+    typ = t.string("type", "ideal", options=tuple(_ACTUATOR_KEYS))
+    t.only(("type", *_ACTUATOR_KEYS[typ]))
+    kw: dict[str, Any] = {}
+    for key in ("torque_per_volt", "volt_limit", "time_constant", "deadband", "gain_pos",
+                "gain_neg"):
+        if t.get(key) is not None:  # the hydraulic default k_tv is None (to_dict writes it)
+            kw[key] = t.array(key, max_depth=1)
+    if typ == "ideal":
+        return IdealActuator(**kw)
+    if typ == "lag":
+        return LagActuator(**kw)
+    for key in ("supply_pressure", "tank_pressure", "bulk_modulus", "transition_pressure",
+                "cavitation_pressure"):
+        if key in t:
+            kw[key] = t.number(key)
+    if "valve" in t:  # one table for every joint, or an array of tables (one per joint)
+        if isinstance(t["valve"], list | tuple):
+            kw["valve"] = tuple(_valve(v) for v in t.tables("valve"))
+        else:
+            kw["valve"] = _valve(t.table("valve"))
+    if "joints" in t:
+        joints = []
+        for j in t.tables("joints"):
+            j.only(field_names(HydraulicJoint))
+            joints.append(HydraulicJoint(**{k: (j.string(k, options=("rotary", "cylinder"))
+                                                if k == "type" else j.number(k))
+                                            for k in j}))
+        kw["joints"] = tuple(joints)
+    return HydraulicActuator(**kw)
+
+
+def _valve(t: Table) -> ServoValve:
+    t.only(field_names(ServoValve))
+    return ServoValve(**{k: t.number(k) for k in t})
+
+
+@contextmanager
+def _actuator_keys() -> Iterator[None]:
+    """The errors of an actuator's ``compile`` as ScenarioErrors naming their key.
+
+    :mod:`ftoc.actuators` begins each message with its dotted key (``plant.actuator.joints[1]
+    .dead_volume must be > 0``) but raises some as plain ``ValueError``; the key is that
+    first word.  This is the one place a key is read from a message, until that module
+    raises :class:`ScenarioError` itself.
+    """
+    try:
+        yield
+    except ScenarioError:
+        raise
+    except ValueError as err:
+        msg = " ".join(str(err).split())
+        first = msg.split(" ", 1)[0]
+        key = first if first.startswith("plant.actuator") else "plant.actuator"
+        raise ScenarioError(msg, key=key) from err
 
 
 # --- compiled kernels ----------------------------------------------------------------------

@@ -11,12 +11,14 @@ Two compiled kinds:
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 
 from ftoc._jit import kernel_inline
+from ftoc.errors import ScenarioError
 from ftoc.layout import Layout
+from ftoc.schema import Table
 
 REF_SINES = 0
 REF_TABLE = 1
@@ -93,10 +95,12 @@ class Reference:
         unit : ``"rad"`` or ``"deg"``: the unit of ``offset`` and ``amplitude``.
         """
         if unit not in ("rad", "deg"):
-            raise ValueError(f"reference.unit must be 'rad' or 'deg', got {unit!r}")
+            raise ScenarioError(f"reference.unit must be 'rad' or 'deg', got {unit!r}",
+                                key="reference.unit")
         off = np.asarray(offset, dtype=float)
         if off.ndim != 1:
-            raise ValueError(f"reference.offset must be a 1-D vector, got shape {off.shape}")
+            raise ScenarioError(f"reference.offset must be a 1-D vector, got shape "
+                                f"{off.shape}", key="reference.offset")
         n = off.shape[0]
         amp = np.asarray(amplitude, dtype=float)
         if amp.ndim == 0:  # one amplitude for every joint, one term
@@ -104,7 +108,8 @@ class Reference:
         if amp.ndim == 1:
             amp = amp.reshape(n, 1) if amp.shape[0] == n else amp
         if amp.ndim != 2 or amp.shape[0] != n:
-            raise ValueError(f"reference.amplitude must have shape ({n}, K), got {amp.shape}")
+            raise ScenarioError(f"reference.amplitude must have shape ({n}, K), got "
+                                f"{amp.shape}", key="reference.amplitude")
         K = amp.shape[1]
 
         def full(name, v, default):
@@ -114,7 +119,8 @@ class Reference:
             elif a.ndim == 1 and a.shape[0] == n:
                 a = np.repeat(a.reshape(n, 1), K, axis=1)
             if a.shape != (n, K):
-                raise ValueError(f"reference.{name} must have shape ({n}, {K}), got {a.shape}")
+                raise ScenarioError(f"reference.{name} must have shape ({n}, {K}), got "
+                                    f"{a.shape}", key=f"reference.{name}")
             return a
 
         f = full("frequency_hz", frequency_hz, 0.0)
@@ -122,15 +128,38 @@ class Reference:
         for name, a in (("offset", off), ("amplitude", amp), ("frequency_hz", f),
                         ("phase", ph)):
             if not np.all(np.isfinite(a)):
-                raise ValueError(f"reference.{name} must be finite")
+                raise ScenarioError(f"reference.{name} must be finite",
+                                    key=f"reference.{name}")
         if np.any(f < 0):
-            raise ValueError("reference.frequency_hz must be >= 0")
+            raise ScenarioError("reference.frequency_hz must be >= 0",
+                                key="reference.frequency_hz")
         scale = math.pi / 180.0 if unit == "deg" else 1.0
         fp = SINES_PARAMS.pack(n, {"offset": off * scale, "amplitude": amp * scale,
                                    "omega": 2 * math.pi * f, "phase": ph}, terms=K)
         spec = {"type": "sines", "unit": unit, "offset": off.tolist(),
                 "amplitude": amp.tolist(), "frequency_hz": f.tolist(), "phase": ph.tolist()}
         return cls(REF_SINES, n, fparams=fp, K=K, spec=spec)
+
+    @classmethod
+    def from_dict(cls, d: Mapping | Table, n: int) -> Reference:
+        """The ``[reference]`` table of a robot of ``n`` joints (the inverse of
+        :meth:`to_dict`): ``type = "sines"`` (the default) with ``offset`` (one per joint),
+        ``amplitude``, ``frequency_hz``, ``phase`` and ``unit``."""
+        t = Table(d, "reference")
+        typ = t.string("type", "sines")
+        if typ == "callable":
+            t.fail("reference.type = 'callable' cannot be loaded: the run used a Python "
+                   "function for its reference, which a file cannot hold", "type")
+        if typ != "sines":
+            t.string("type", options=("sines",))
+        t.only(("type", "unit", "offset", "amplitude", "frequency_hz", "phase"))
+        offset = t.vector("offset")
+        if len(offset) != n:
+            t.fail(f"reference.offset must have {n} entries (one per joint), got "
+                   f"{len(offset)}", "offset")
+        return cls.sines(offset=offset, amplitude=t.array("amplitude"),
+                         frequency_hz=t.array("frequency_hz"), phase=t.array("phase", None),
+                         unit=t.string("unit", "rad", options=("rad", "deg")))
 
     @classmethod
     def paper(cls, frequency_hz: float = 0.5) -> Reference:

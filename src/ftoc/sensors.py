@@ -27,13 +27,15 @@ measurements are then off the grid by the noise.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from ftoc._jit import kernel
+from ftoc.errors import ScenarioError
 from ftoc.layout import Layout
+from ftoc.schema import Table, field_names, read_fields
 
 #: counts per revolution of the E40H6-5000 with x4 quadrature decoding
 E40H6_5000_X4 = 20000
@@ -69,41 +71,57 @@ class Encoder:
 
     counts_per_rev: float | Sequence[float] = E40H6_5000_X4
     zero: float | Sequence[float] = 0.0
-    rounding: str = "floor"
-    order: str = "noise_then_quantise"
+    rounding: str = field(default="floor", metadata={"options": ROUNDINGS})
+    order: str = field(default="noise_then_quantise", metadata={"options": ORDERS})
 
     @classmethod
     def quadrature(cls, pulses_per_rev: int = 5000, decoding: int = 4, **kw) -> Encoder:
         """An encoder of ``pulses_per_rev`` lines decoded x1, x2 or x4."""
         if decoding not in (1, 2, 4):
-            raise ValueError(f"plant.encoder.decoding must be 1, 2 or 4, got {decoding!r}")
+            raise ScenarioError(f"plant.encoder.decoding must be 1, 2 or 4, got {decoding!r}",
+                                key="plant.encoder.decoding")
         return cls(counts_per_rev=pulses_per_rev * decoding, **kw)
 
-    def compile(self, n: int) -> np.ndarray:
+    @classmethod
+    def from_dict(cls, d: Mapping | Table) -> Encoder:
+        """The ``[plant.encoder]`` table (the inverse of :meth:`to_dict`)."""
+        t = Table(d, "plant.encoder").only(field_names(cls))
+        return cls(**read_fields(t, cls))
+
+    def _arrays(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(delta, zero)`` per joint, checked (errors name ``plant.encoder.*``)."""
+        k = "plant.encoder.counts_per_rev"
         c = np.asarray(self.counts_per_rev, dtype=float)
         c = np.full(n, float(c)) if c.ndim == 0 else c
         if c.shape != (n,):
-            raise ValueError(f"plant.encoder.counts_per_rev must be a scalar or {n} values, "
-                             f"got {self.counts_per_rev}")
+            raise ScenarioError(f"{k} must be a scalar or {n} values, got "
+                                f"{self.counts_per_rev}", key=k)
         if np.any(np.isnan(c)) or np.any(c <= 0):
-            raise ValueError(f"plant.encoder.counts_per_rev must be a positive integer (or "
-                             f"inf), got {self.counts_per_rev}")
+            raise ScenarioError(f"{k} must be a positive integer (or inf), got "
+                                f"{self.counts_per_rev}", key=k)
         fin = np.isfinite(c)
         if np.any(c[fin] != np.floor(c[fin])):
-            raise ValueError(f"plant.encoder.counts_per_rev must be a positive integer "
-                             f"(whole counts), got {self.counts_per_rev}")
+            raise ScenarioError(f"{k} must be a positive integer (whole counts), got "
+                                f"{self.counts_per_rev}", key=k)
         z = np.asarray(self.zero, dtype=float)
         z = np.full(n, float(z)) if z.ndim == 0 else z
         if z.shape != (n,) or not np.all(np.isfinite(z)):
-            raise ValueError(f"plant.encoder.zero must be finite, a scalar or {n} values, "
-                             f"got {self.zero}")
+            raise ScenarioError(f"plant.encoder.zero must be finite, a scalar or {n} values, "
+                                f"got {self.zero}", key="plant.encoder.zero")
         if self.rounding not in ROUNDINGS:
-            raise ValueError(f"plant.encoder.rounding must be one of {ROUNDINGS}, got "
-                             f"{self.rounding!r}")
+            raise ScenarioError(f"plant.encoder.rounding must be one of {ROUNDINGS}, got "
+                                f"{self.rounding!r}", key="plant.encoder.rounding")
         if self.order not in ORDERS:
-            raise ValueError(f"plant.encoder.order must be one of {ORDERS}, got "
-                             f"{self.order!r}")
-        delta = np.where(fin, 2.0 * math.pi / np.where(fin, c, 1.0), 0.0)
+            raise ScenarioError(f"plant.encoder.order must be one of {ORDERS}, got "
+                                f"{self.order!r}", key="plant.encoder.order")
+        return np.where(fin, 2.0 * math.pi / np.where(fin, c, 1.0), 0.0), z
+
+    def validate(self, n: int) -> None:
+        """Check the values for ``n`` joints."""
+        self._arrays(n)
+
+    def compile(self, n: int) -> np.ndarray:
+        delta, z = self._arrays(n)
         return ENCODER_PARAMS.pack(n, {"delta": delta, "zero": z,
                                        "rounding": float(ROUNDINGS.index(self.rounding)),
                                        "order": float(ORDERS.index(self.order))})

@@ -156,12 +156,12 @@ def _cmd_simulate(args) -> int:
         with compile_notice():
             res = simulate(sc, raise_on_failure=False)
     except ValueError as err:  # an engine's own check of its input: name the file and key
-        from ftoc.errors import ScenarioError, key_in
+        from ftoc.errors import ScenarioError
 
         if isinstance(err, ScenarioError):
             raise err.with_file(args.scenario) from err
         msg = " ".join(str(err).split())
-        raise ScenarioError(msg, key=key_in(msg) or "scenario", file=args.scenario) from err
+        raise ScenarioError(msg, key="scenario", file=args.scenario) from err
     extra = (lambda d: res.plot(d / "plot.png")) if args.plot else None
     res.save(out, extra=extra)
     print(format_metrics(res.metrics, res.scenario))

@@ -10,7 +10,6 @@ Full-state feedback: x1 is the measured position, x2 the measured velocity.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import ClassVar
 
 import numpy as np
 
@@ -31,14 +30,18 @@ class BC(LawConfig):
 
     K1: Gain = (45.0, 75.0, 60.0)
     K2: Gain = 75.0
-    #: scenario-file keys and their kind (parsed by :mod:`ftoc.scenario`)
-    FILE_KEYS: ClassVar[dict[str, str]] = {"K1": "gain", "K2": "gain"}
     kind: int = field(default=CTRL_BC, init=False, repr=False)
     name: str = field(default="BC", init=False, repr=False)
 
+    def _arrays(self, n: int) -> dict[str, np.ndarray]:
+        return {"K1": vector("controller.K1", self.K1, n, positive=True),
+                "K2": vector("controller.K2", self.K2, n, positive=True)}
+
+    def validate(self, n: int) -> None:
+        self._arrays(n)
+
     def compile(self, n: int) -> np.ndarray:
-        return BC_PARAMS.pack(n, {"K1": vector("controller.K1", self.K1, n, positive=True),
-                                  "K2": vector("controller.K2", self.K2, n, positive=True)})
+        return BC_PARAMS.pack(n, self._arrays(n))
 
     @property
     def uses_funnel(self) -> bool:

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import dataclasses
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
 from ftoc.checks import vector
+from ftoc.schema import Table, field_names, read_fields
 
 __all__ = ["Gain", "LawConfig", "plain", "vector"]
 
@@ -26,6 +29,20 @@ class LawConfig:
     A law without states of its own that reads the funnel and has no observer; override
     where a law differs (BC ignores the funnel; the proposed controller has the NESO).
     """
+
+    @classmethod
+    def from_dict(cls, d: Mapping | Table, base: Any = None) -> Any:
+        """The ``[controller]`` table of this law (the inverse of ``to_dict``): ``type`` and
+        the law's fields, each read by its declared type (``Gain``: a scalar, a vector or a
+        diagonal matrix; ``float``; ``str``); the fields the table omits are ``base``'s
+        (default: the class defaults).  Value ranges are :meth:`validate`'s."""
+        t = Table(d, "controller").only(("type", *field_names(cls)))
+        return dataclasses.replace(cls() if base is None else base, **read_fields(t, cls))
+
+    def validate(self, n: int) -> None:
+        """Check the parameters for ``n`` joints (``ScenarioError`` naming
+        ``controller.<key>``), without compiling them."""
+        self.compile(n)
 
     def state_size(self, n: int) -> int:
         """Integrated controller states (the observer's) for ``n`` joints."""

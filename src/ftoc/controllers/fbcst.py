@@ -17,14 +17,13 @@ beta max(|z|, z_reg)^(beta - 1) z' (``z_reg`` default 1e-6, see docs/reproductio
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import ClassVar
 
 import numpy as np
 
 from ftoc._jit import kernel, kernel_inline
 from ftoc.controllers.common import Gain, LawConfig, plain, vector
+from ftoc.errors import ScenarioError
 from ftoc.funnel import guard_error, transform
 from ftoc.layout import Layout
 
@@ -60,34 +59,39 @@ class FBCST(LawConfig):
     K11: Gain = (30.0, 50.0, 40.0)
     K20: Gain = 15.0
     K21: Gain = 60.0
-    beta: float | Sequence[float] = 7.0 / 9.0
+    beta: Gain = 7.0 / 9.0
     z_reg: float = 1e-6
     guard: float = 1e-3
     alpha_dot: str = "analytic"
-    #: scenario-file keys and their kind (parsed by :mod:`ftoc.scenario`)
-    FILE_KEYS: ClassVar[dict[str, str]] = {"K10": "gain", "K11": "gain", "K20": "gain",
-                                          "K21": "gain", "beta": "gain", "z_reg": "number",
-                                          "guard": "number", "alpha_dot": "string"}
     kind: int = field(default=CTRL_FBCST, init=False, repr=False)
     name: str = field(default="FBCST", init=False, repr=False)
 
-    def compile(self, n: int) -> np.ndarray:
+    def _arrays(self, n: int) -> dict:
+        """The checked entries of :data:`FBCST_PARAMS` (errors name ``controller.*``)."""
         b = vector("controller.beta", self.beta, n, positive=True)
         if np.any(b >= 1.0):
-            raise ValueError(f"controller.beta must satisfy 0 < beta < 1, got {self.beta}")
+            raise ScenarioError(f"controller.beta must satisfy 0 < beta < 1, got {self.beta}",
+                                key="controller.beta")
         if not (math.isfinite(self.z_reg) and self.z_reg > 0):
-            raise ValueError(f"controller.z_reg must be finite and > 0, got {self.z_reg}")
+            raise ScenarioError(f"controller.z_reg must be finite and > 0, got {self.z_reg}",
+                                key="controller.z_reg")
         if not (0.0 < self.guard < 0.5):
-            raise ValueError(f"controller.guard must satisfy 0 < guard < 0.5, got {self.guard}")
+            raise ScenarioError(f"controller.guard must satisfy 0 < guard < 0.5, got "
+                                f"{self.guard}", key="controller.guard")
         modes = {"analytic": ALPHA_ANALYTIC, "backward": ALPHA_BACKWARD}
         if self.alpha_dot not in modes:
-            raise ValueError(f"controller.alpha_dot must be 'analytic' or 'backward', "
-                             f"got {self.alpha_dot!r}")
+            raise ScenarioError(f"controller.alpha_dot must be 'analytic' or 'backward', "
+                                f"got {self.alpha_dot!r}", key="controller.alpha_dot")
         vals = {k: vector(f"controller.{k}", getattr(self, k), n, positive=True)
                 for k in ("K10", "K11", "K20", "K21")}
-        return FBCST_PARAMS.pack(n, {**vals, "beta": b, "z_reg": self.z_reg,
-                                     "guard": self.guard,
-                                     "alpha_mode": modes[self.alpha_dot]})
+        return {**vals, "beta": b, "z_reg": self.z_reg, "guard": self.guard,
+                "alpha_mode": modes[self.alpha_dot]}
+
+    def validate(self, n: int) -> None:
+        self._arrays(n)
+
+    def compile(self, n: int) -> np.ndarray:
+        return FBCST_PARAMS.pack(n, self._arrays(n))
 
     def to_dict(self) -> dict:
         return {"type": "fbcst", "K10": plain(self.K10), "K11": plain(self.K11),

@@ -24,14 +24,13 @@ counted, as for FBCST.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import ClassVar
 
 import numpy as np
 
 from ftoc._jit import kernel
 from ftoc.controllers.common import Gain, LawConfig, plain, vector
+from ftoc.errors import ScenarioError
 from ftoc.layout import Layout
 
 #: PPC's parameter vector
@@ -59,26 +58,31 @@ class PPC(LawConfig):
 
     k1: Gain = 5.0
     k2: Gain = 100.0
-    rho2_0: float | Sequence[float] = 20.0
-    rho2_inf: float | Sequence[float] = 2.0
-    l2: float | Sequence[float] = 1.0
+    rho2_0: Gain = 20.0
+    rho2_inf: Gain = 2.0
+    l2: Gain = 1.0
     guard: float = 1e-3
-    #: scenario-file keys and their kind (parsed by :mod:`ftoc.scenario`)
-    FILE_KEYS: ClassVar[dict[str, str]] = {"k1": "gain", "k2": "gain", "rho2_0": "gain",
-                                          "rho2_inf": "gain", "l2": "gain", "guard": "number"}
     kind: int = field(default=CTRL_PPC, init=False, repr=False)
     name: str = field(default="PPC", init=False, repr=False)
 
-    def compile(self, n: int) -> np.ndarray:
+    def _arrays(self, n: int) -> dict:
+        """The checked entries of :data:`PPC_PARAMS` (errors name ``controller.*``)."""
         vals = {k: vector(f"controller.{k}", getattr(self, k), n, positive=True)
                 for k in ("k1", "k2", "rho2_0", "rho2_inf")}
         vals["l2"] = vector("controller.l2", self.l2, n, nonneg=True)
         if np.any(vals["rho2_inf"] > vals["rho2_0"]):
-            raise ValueError(f"controller.rho2_inf must be <= controller.rho2_0, got "
-                             f"{self.rho2_inf} > {self.rho2_0}")
+            raise ScenarioError(f"controller.rho2_inf must be <= controller.rho2_0, got "
+                                f"{self.rho2_inf} > {self.rho2_0}", key="controller.rho2_inf")
         if not (0.0 < self.guard < 0.5):
-            raise ValueError(f"controller.guard must satisfy 0 < guard < 0.5, got {self.guard}")
-        return PPC_PARAMS.pack(n, {**vals, "guard": self.guard})
+            raise ScenarioError(f"controller.guard must satisfy 0 < guard < 0.5, got "
+                                f"{self.guard}", key="controller.guard")
+        return {**vals, "guard": self.guard}
+
+    def validate(self, n: int) -> None:
+        self._arrays(n)
+
+    def compile(self, n: int) -> np.ndarray:
+        return PPC_PARAMS.pack(n, self._arrays(n))
 
     def check_initial(self, q0, qd0, ref0, bnd0) -> None:
         """The second performance function must contain the initial velocity error:
@@ -95,10 +99,10 @@ class PPC(LawConfig):
         for i in range(n):
             dv = abs(qd0[i] - alpha[i])
             if not dv < rho2_0[i]:
-                raise ValueError(
+                raise ScenarioError(
                     f"controller.rho2_0 must exceed the initial velocity error |x2(0) - "
                     f"alpha(0)| on every joint: joint {i + 1} has {dv:.6g} rad/s and "
-                    f"rho2_0 = {rho2_0[i]:.6g} rad/s")
+                    f"rho2_0 = {rho2_0[i]:.6g} rad/s", key="controller.rho2_0")
 
     def to_dict(self) -> dict:
         return {"type": "ppc", "k1": plain(self.k1), "k2": plain(self.k2),

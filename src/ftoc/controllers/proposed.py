@@ -10,14 +10,14 @@ Only the measured position x1 is fed back.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import ClassVar
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from ftoc._jit import kernel
 from ftoc.controllers.fbcst import FBCST, fbcst_law
 from ftoc.observers import NESO
+from ftoc.schema import Table
 
 #: the kind tag of the dispatch kernel
 CTRL_PROPOSED = 2
@@ -28,14 +28,26 @@ class Proposed(FBCST):
     """Output-feedback controller of eqs. (33)-(34): FBCST's law on the NESO's estimates."""
 
     observer: NESO = field(default_factory=NESO)
-    #: scenario-file keys and their kind (parsed by :mod:`ftoc.scenario`)
-    FILE_KEYS: ClassVar[dict[str, str]] = {**FBCST.FILE_KEYS, "observer": "table"}
     kind: int = field(default=CTRL_PROPOSED, init=False, repr=False)
     name: str = field(default="Proposed", init=False, repr=False)
 
+    @classmethod
+    def from_dict(cls, d, base=None) -> Proposed:
+        """FBCST's keys and the ``[controller.observer]`` table
+        (:meth:`ftoc.observers.NESO.from_dict`, on ``base``'s observer)."""
+        t = Table(d, "controller")
+        ctrl = super().from_dict({k: v for k, v in t.items() if k != "observer"}, base)
+        if "observer" not in t:
+            return ctrl
+        return replace(ctrl, observer=NESO.from_dict(t.table("observer"), ctrl.observer))
+
+    def validate(self, n: int) -> None:
+        self.observer.validate(n)
+        super().validate(n)
+
     def compile(self, n: int) -> np.ndarray:
         """FBCST's parameter vector (the observer is validated too; see observer_params)."""
-        self.observer.compile(n)
+        self.observer.validate(n)
         return super().compile(n)
 
     def observer_params(self, n: int) -> np.ndarray:

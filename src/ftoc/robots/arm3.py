@@ -18,13 +18,16 @@ and the Coriolis matrix C is built from the Christoffel symbols of M (Property 1
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from ftoc.errors import ScenarioError
 from ftoc.robots.base import RobotModel, _check_positive
 from ftoc.robots.elbow import arm3_constants
 from ftoc.robots.model import KIND_ARM3
+from ftoc.schema import Table, building, read_fields
 
 
 @dataclass(frozen=True)
@@ -44,7 +47,7 @@ class Arm3(RobotModel):
     lengths: tuple[float, float, float] = (0.1, 0.5, 0.2)
     masses: tuple[float, float, float] = (0.5, 0.5, 0.5)
     g: float = 9.81
-    mass_model: str = "point"
+    mass_model: str = field(default="point", metadata={"options": ("point", "rod")})
     payload: float = 0.0
     mass_scale: tuple[float, float, float] = (1.0, 1.0, 1.0)
     _fp: np.ndarray = field(init=False, repr=False, compare=False)
@@ -53,16 +56,19 @@ class Arm3(RobotModel):
         for name in ("lengths", "masses", "mass_scale"):
             val = tuple(float(x) for x in np.asarray(getattr(self, name), dtype=float).ravel())
             if len(val) != 3:
-                raise ValueError(f"Arm3.{name} must have 3 entries, got {len(val)}")
+                raise ScenarioError(f"Arm3.{name} must have 3 entries, got {len(val)}",
+                                    key=f"Arm3.{name}")
             object.__setattr__(self, name, val)
         _check_positive("Arm3.lengths", self.lengths)
         _check_positive("Arm3.masses", self.masses)
         _check_positive("Arm3.mass_scale", self.mass_scale)
         _check_positive("Arm3.g", (self.g,), allow_zero=True)
         if not (np.isfinite(self.payload) and self.payload >= 0.0):
-            raise ValueError(f"Arm3.payload must be finite and >= 0, got {self.payload}")
+            raise ScenarioError(f"Arm3.payload must be finite and >= 0, got {self.payload}",
+                                key="Arm3.payload")
         if self.mass_model not in ("point", "rod"):
-            raise ValueError(f"Arm3.mass_model must be 'point' or 'rod', got {self.mass_model!r}")
+            raise ScenarioError(f"Arm3.mass_model must be 'point' or 'rod', got "
+                                f"{self.mass_model!r}", key="Arm3.mass_model")
         m = tuple(mi * si for mi, si in zip(self.masses, self.mass_scale, strict=True))
         fp = arm3_constants(self.lengths, m, self.g, self.mass_model, self.payload)
         fp.setflags(write=False)
@@ -83,6 +89,15 @@ class Arm3(RobotModel):
     @property
     def fparams(self) -> np.ndarray:
         return self._fp
+
+    @classmethod
+    def from_dict(cls, d: Mapping | Table, path: str = "robot") -> Arm3:
+        """The robot of a scenario table at ``path`` (``robot`` or ``plant.robot``), the
+        inverse of :meth:`to_dict`; errors name ``path.<key>``."""
+        t = Table(d, path).only(cls.file_keys())
+        kw = read_fields(t, cls)
+        with building(path, "Arm3"):
+            return cls(**kw)
 
     def to_dict(self) -> dict:
         return {

@@ -11,20 +11,22 @@ friends) call the same kernels: there is no second implementation of the maths.
 from __future__ import annotations
 
 import abc
+import dataclasses
 
 import numpy as np
 
+from ftoc.errors import ScenarioError
 from ftoc.robots.model import robot_dynamics, robot_end_effector
 
 
 def _check_positive(name: str, values, allow_zero: bool = False) -> None:
     arr = np.asarray(values, dtype=float)
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {values}")
+        raise ScenarioError(f"{name} must be finite, got {values}", key=name)
     bad = arr < 0.0 if allow_zero else arr <= 0.0
     if np.any(bad):
         rel = ">= 0" if allow_zero else "> 0"
-        raise ValueError(f"{name} must be {rel}, got {values}")
+        raise ScenarioError(f"{name} must be {rel}, got {values}", key=name)
 
 
 class RobotModel(abc.ABC):
@@ -53,6 +55,17 @@ class RobotModel(abc.ABC):
     @abc.abstractmethod
     def to_dict(self) -> dict:
         """A serialisable description from which the model can be rebuilt."""
+
+    @classmethod
+    def from_dict(cls, d, path: str = "robot") -> RobotModel:
+        """The robot of its scenario table at ``path`` (the inverse of :meth:`to_dict`);
+        errors name ``path.<key>``."""
+        raise NotImplementedError(f"{cls.__name__} cannot be read from a scenario table")
+
+    @classmethod
+    def file_keys(cls) -> tuple[str, ...]:
+        """The keys of the robot's scenario table: ``type`` and its constructor fields."""
+        return ("type", *(f.name for f in dataclasses.fields(cls) if f.init))
 
     # -- Python-level evaluation, through the compiled kernels ---------------------------
     def _q(self, q) -> np.ndarray:

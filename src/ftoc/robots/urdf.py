@@ -17,12 +17,14 @@ from __future__ import annotations
 import math
 import os
 import sysconfig
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from ftoc.errors import ScenarioError
 from ftoc.robots.base import RobotModel
 from ftoc.robots.model import KIND_TREE
 from ftoc.robots.tree import (
@@ -42,6 +44,7 @@ from ftoc.robots.tree import (
     JOINT_REVOLUTE,
     TREE_MAX_JOINTS,
 )
+from ftoc.schema import Table, building, number, string
 
 # Pinocchio joint models the tree kernels support, by revolute / prismatic.
 _REVOLUTE = {
@@ -176,37 +179,80 @@ class UrdfRobot(RobotModel):
                    locked_positions=locked_positions, payload=payload, mass_scale=mass_scale)
 
     @classmethod
-    def from_dict(cls, d: Mapping) -> UrdfRobot:
-        """Rebuild a model from :meth:`to_dict`'s output."""
-        if d.get("type", "urdf") != "urdf":
-            raise ValueError(f"not a URDF robot description: type {d.get('type')!r}")
-        path = (d["path"] if "path" in d
-                else example_robot_data_path(d["example_robot_data"]))
-        return cls.from_urdf(path, ee_frame=d.get("ee_frame"),
-                             locked_joints=d.get("locked_joints", ()),
-                             locked_positions=d.get("locked_positions"),
-                             payload=d.get("payload", 0.0),
-                             mass_scale=d.get("mass_scale", 1.0))
+    def file_keys(cls) -> tuple[str, ...]:
+        """The keys of a URDF robot's table: a file by ``path`` or by its place in the
+        example-robot-data package (``example_robot_data``), and the constructor's
+        arguments."""
+        return (*super().file_keys(), "example_robot_data")
+
+    @classmethod
+    def from_dict(cls, d: Mapping | Table, path: str = "robot") -> UrdfRobot:
+        """The robot of a scenario table at ``path`` (``robot`` or ``plant.robot``), the
+        inverse of :meth:`to_dict`; errors name ``path.<key>``.
+
+        Exactly one of ``path`` (a URDF file) and ``example_robot_data`` (a file of that
+        package) names the file; Pinocchio's own messages on stderr are held back when the
+        file is refused (the error names it).
+        """
+        t = Table(d, path).only(cls.file_keys())
+        if ("path" in t) == ("example_robot_data" in t):
+            t.fail(f"{path} needs exactly one of '{path}.path' (a URDF file) and "
+                   f"'{path}.example_robot_data' (a file of that package)")
+        _pinocchio(f"{path}.type = 'urdf'")  # without Pinocchio: MissingExtra naming the extra
+        if "path" in t:
+            file = t.string("path")
+        else:
+            rel = t.string("example_robot_data")
+            try:
+                file = str(example_robot_data_path(rel))
+            except FileNotFoundError as err:
+                t.fail(f"{path}.example_robot_data: {err}", "example_robot_data")
+        kw: dict = {}
+        if t.get("ee_frame") is not None:
+            kw["ee_frame"] = t.string("ee_frame")
+        if "locked_joints" in t:
+            joints = t["locked_joints"]
+            if not isinstance(joints, list | tuple):
+                t.fail(f"{path}.locked_joints must be a list of joint names, got {joints!r}",
+                       "locked_joints")
+            kw["locked_joints"] = [string(j, f"{path}.locked_joints[{i}]")
+                                   for i, j in enumerate(joints)]
+        lp = t.get("locked_positions")
+        if isinstance(lp, Mapping):
+            kw["locked_positions"] = {str(k): number(v, f"{path}.locked_positions.{k}")
+                                      for k, v in lp.items()}
+        elif lp is not None:
+            kw["locked_positions"] = t.vector("locked_positions")
+        for key in ("payload", "mass_scale"):
+            if key in t:
+                kw[key] = t.number(key)
+        if not Path(file).is_file():
+            t.fail(f"{path}.path: no such URDF file: {file}", "path")
+        with building(path, "UrdfRobot"), _quiet_fd2():
+            return cls.from_urdf(file, **kw)
 
     def __post_init__(self) -> None:
         pin = _pinocchio()
         object.__setattr__(self, "path", os.fspath(self.path))
         if isinstance(self.locked_joints, str):
-            raise ValueError("UrdfRobot.locked_joints must be a sequence of joint names, "
-                             f"got the string {self.locked_joints!r}")
+            raise ScenarioError("UrdfRobot.locked_joints must be a sequence of joint names, "
+                                f"got the string {self.locked_joints!r}",
+                                key="UrdfRobot.locked_joints")
         locked = tuple(str(nm) for nm in self.locked_joints)
         object.__setattr__(self, "locked_joints", locked)
         if len(set(locked)) != len(locked):
-            raise ValueError(f"UrdfRobot.locked_joints has duplicates: {list(locked)}")
+            raise ScenarioError(f"UrdfRobot.locked_joints has duplicates: {list(locked)}",
+                                key="UrdfRobot.locked_joints")
         positions = self._locked_values(locked, self.locked_positions)
         object.__setattr__(self, "locked_positions", positions)
         payload = float(self.payload)
         if not (math.isfinite(payload) and payload >= 0.0):
-            raise ValueError(f"UrdfRobot.payload must be finite and >= 0, got {self.payload}")
+            raise ScenarioError(f"UrdfRobot.payload must be finite and >= 0, got "
+                                f"{self.payload}", key="UrdfRobot.payload")
         scale = float(self.mass_scale)
         if not (math.isfinite(scale) and scale > 0.0):
-            raise ValueError(f"UrdfRobot.mass_scale must be finite and > 0, "
-                             f"got {self.mass_scale}")
+            raise ScenarioError(f"UrdfRobot.mass_scale must be finite and > 0, "
+                                f"got {self.mass_scale}", key="UrdfRobot.mass_scale")
         object.__setattr__(self, "payload", payload)
         object.__setattr__(self, "mass_scale", scale)
 
@@ -301,16 +347,19 @@ class UrdfRobot(RobotModel):
         if isinstance(values, Mapping):
             unknown = set(values) - set(locked)
             if unknown:
-                raise ValueError(f"UrdfRobot.locked_positions names joints that are not "
-                                 f"locked: {sorted(unknown)}")
+                raise ScenarioError(f"UrdfRobot.locked_positions names joints that are not "
+                                    f"locked: {sorted(unknown)}",
+                                    key="UrdfRobot.locked_positions")
             vals = tuple(float(values.get(nm, 0.0)) for nm in locked)
         else:
             vals = tuple(float(v) for v in np.asarray(values, dtype=float).ravel())
             if len(vals) != len(locked):
-                raise ValueError(f"UrdfRobot.locked_positions has {len(vals)} entries for "
-                                 f"{len(locked)} locked joints")
+                raise ScenarioError(f"UrdfRobot.locked_positions has {len(vals)} entries for "
+                                    f"{len(locked)} locked joints",
+                                    key="UrdfRobot.locked_positions")
         if not all(math.isfinite(v) for v in vals):
-            raise ValueError(f"UrdfRobot.locked_positions must be finite, got {vals}")
+            raise ScenarioError(f"UrdfRobot.locked_positions must be finite, got {vals}",
+                                key="UrdfRobot.locked_positions")
         return vals
 
     @staticmethod
@@ -433,6 +482,38 @@ class UrdfRobot(RobotModel):
             else:
                 out[jm.idx_q] = q[j - 1]
         return out
+
+
+@contextmanager
+def _quiet_fd2() -> Iterator[None]:
+    """Hold back what C/C++ code writes to file descriptor 2 (Pinocchio's URDF parser).
+
+    On success the text is passed on to stderr; on an error it is dropped, so the error is
+    the one line the caller raises (which names the file).
+    """
+    import sys
+    import tempfile
+
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError):  # no usable fd 2: nothing to hold back
+        yield
+        return
+    with tempfile.TemporaryFile() as tmp:
+        os.dup2(tmp.fileno(), 2)
+        ok = False
+        try:
+            yield
+            ok = True
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            if ok:
+                tmp.seek(0)
+                text = tmp.read()
+                if text:
+                    os.write(2, text)
 
 
 def _rebuild(path, ee_frame, locked_joints, locked_positions, payload, mass_scale) -> UrdfRobot:

@@ -37,7 +37,7 @@ import difflib
 import json
 import math
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -46,6 +46,8 @@ import numpy as np
 
 from ftoc._files import json_safe
 from ftoc._optional import MissingExtra as MissingDependency
+from ftoc.errors import TOP_KEYS
+from ftoc.schema import Table, integer, number
 
 __all__ = ["StudyError", "MissingDependency", "require", "Distribution", "Uniform",
            "LogUniform", "Normal", "Choice", "Integer", "Seed", "WorstCaseSpec", "StudySpec",
@@ -69,7 +71,11 @@ SIGNAL_NAMES = ("t", "q", "qd", "y", "xd", "e", "el", "eu", "u_cmd", "u_sat", "t
 
 
 class StudyError(ValueError):
-    """Bad study input: the message names the file and the key."""
+    """Bad study input: the message names the file and the key (``.key``, when known)."""
+
+    def __init__(self, message: str, key: str | None = None):
+        super().__init__(message)
+        self.key = key
 
 
 def require(module: str, what: str = "ftoc studies"):
@@ -91,27 +97,30 @@ def require(module: str, what: str = "ftoc studies"):
     return _require(module, "studies", what)
 
 
-def _check_keys(d: Mapping, path: str, allowed: Sequence[str]) -> None:
-    for key in d:
-        if key not in allowed:
-            hint = difflib.get_close_matches(str(key), list(allowed), n=1)
-            extra = (f" (did you mean '{hint[0]}'?)" if hint
-                     else f" (expected one of: {', '.join(allowed)})")
-            raise StudyError(f"unknown key '{path}.{key}'{extra}")
-
-
 def _num(v: Any, key: str) -> float:
-    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-        raise StudyError(f"{key} must be a finite number, got {v!r}")
-    return float(v)
+    return number(v, key, StudyError, finite=True)
 
 
 def _int(v: Any, key: str, minimum: int | None = None) -> int:
-    if isinstance(v, bool) or not isinstance(v, int):
-        raise StudyError(f"{key} must be an integer, got {v!r}")
-    if minimum is not None and v < minimum:
-        raise StudyError(f"{key} must be >= {minimum}, got {v}")
-    return int(v)
+    return integer(v, key, StudyError, minimum=minimum)
+
+
+def check_tables(d: Mapping, allowed: tuple[str, ...], what: str, hint: str,
+                 error: type[StudyError] = StudyError, shown: int | None = None) -> None:
+    """Refuse a document whose top-level tables are not ``allowed`` (a study's, a
+    tuning's): a scenario file given instead is named as one.
+
+    ``what`` is the document (``"a study"``), ``hint`` how it names its scenario.
+    """
+    if not any(k in allowed for k in d) and any(k in TOP_KEYS for k in d):
+        raise error(f"this is a scenario file, not {what} file: {hint}; run a scenario with "
+                    f"'ftoc simulate', or vary one with 'ftoc sweep'", key="")
+    for key in d:
+        if key not in allowed:
+            near = difflib.get_close_matches(str(key), list(allowed), n=1)
+            raise error(f"unknown table '[{key}]'"
+                        + (f" (did you mean '[{near[0]}]'?)" if near else
+                           f" (expected: {', '.join(allowed[:shown])})"), key=str(key))
 
 
 # --- distributions -------------------------------------------------------------------------
@@ -219,7 +228,7 @@ def parse_distribution(v: Any, key: str) -> Distribution:
     fields = {"uniform": ("low", "high"), "loguniform": ("low", "high"),
               "normal": ("mean", "std", "low", "high"), "choice": ("values", "weights"),
               "integer": ("low", "high"), "seed": ()}[dist]
-    _check_keys(v, key, ("dist", *fields))
+    Table(v, key, StudyError).only(("dist", *fields))
     required = {"normal": ("mean", "std"), "choice": ("values",)}.get(dist, fields)
     for f in required:
         if f not in v:
@@ -391,17 +400,14 @@ def parse_study(d: Mapping, source=None, base_doc: Mapping | None = None) -> Stu
 
     if not isinstance(d, Mapping):
         raise StudyError("a study must be a table")
-    top = ("study", "set", "grid", "random", "worst_case", "base_scenario")
-    for key in d:
-        if key not in top:
-            hint = difflib.get_close_matches(str(key), list(top), n=1)
-            raise StudyError(f"unknown table '[{key}]'"
-                             + (f" (did you mean '[{hint[0]}]'?)" if hint else
-                                f" (expected: {', '.join(top[:5])})"))
+    check_tables(d, ("study", "set", "grid", "random", "worst_case", "base_scenario"),
+                 "a study", "a study names its scenario in a [study] table (base = "
+                 "\"NAME_OR_FILE\") and varies it with [grid], [random] or [worst_case] "
+                 "(docs/studies.md)", shown=5)
     st = d.get("study")
     if not isinstance(st, Mapping):
-        raise StudyError("missing table '[study]' (with at least 'base')")
-    _check_keys(st, "study", ("name", "base", "metrics", "signals", "window"))
+        raise StudyError("missing table '[study]' (with at least 'base')", key="study")
+    st = Table(st, "study", StudyError).only(("name", "base", "metrics", "signals", "window"))
     if "base" not in st or not isinstance(st["base"], str):
         raise StudyError("study.base must name a scenario (a path or a shipped name)")
     base = st["base"]
@@ -498,7 +504,7 @@ def parse_study(d: Mapping, source=None, base_doc: Mapping | None = None) -> Stu
             if k in ("samples", "seed"):
                 continue
             if "." not in k:
-                _check_keys({k: v}, "random", ("samples", "seed"))
+                Table({k: v}, "random", StudyError).only(("samples", "seed"))
             random[_dotted(k, "[random]")] = parse_distribution(v, f"random '{k}'")
         if not random:
             raise StudyError("[random] names no key: add e.g. "
@@ -532,7 +538,7 @@ def parse_study(d: Mapping, source=None, base_doc: Mapping | None = None) -> Stu
             if k in reserved:
                 continue
             if "." not in k:
-                _check_keys({k: v}, "worst_case", reserved)
+                Table({k: v}, "worst_case", StudyError).only(reserved)
             _dotted(k, "[worst_case]")
             if not isinstance(v, list) or len(v) != 2:
                 raise StudyError(f"worst_case '{k}' must be [low, high], got {v!r}")
