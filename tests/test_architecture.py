@@ -21,7 +21,7 @@ PKG = Path(ftoc.__file__).parent
 OPTIONAL = {"mujoco": ["ftoc.engines.mujoco_model"], "pinocchio": ["ftoc.robots.urdf"],
             "distributed": ["ftoc.studies.execute"], "cma": ["ftoc.studies.search"],
             "pandas": ["ftoc.export"], "pyarrow": ["ftoc.export"], "xarray": ["ftoc.export"],
-            "rich": ["ftoc.studies.progress"], "optuna": ["ftoc.tuning"]}
+            "rich": ["ftoc.studies.progress"], "optuna": ["ftoc.tuning.search"]}
 #: the required dependencies (pyproject.toml's [project] dependencies), importable anywhere
 REQUIRED = {"numpy", "scipy", "matplotlib", "numba", "llvmlite"}
 
@@ -54,7 +54,10 @@ LAYERS = [
     ["ftoc.studies.spec"], ["ftoc.studies.points"], ["ftoc.studies.study"],
     ["ftoc.studies.store"], ["ftoc.studies.search"], ["ftoc.studies.execute"],
     ["ftoc.studies.report", "ftoc.studies"], ["ftoc.studies.plot", "ftoc.studies.progress"],
-    ["ftoc.studies.cli"], ["ftoc.tuning"], ["ftoc.cli.*"], ["ftoc.cli"],
+    ["ftoc.tuning.spec"], ["ftoc.tuning.evaluate"], ["ftoc.tuning.report"],
+    ["ftoc.tuning.search"], ["ftoc.tuning"],
+    # 11. the command line: one module per command, then the assembly
+    ["ftoc.cli.*"], ["ftoc.cli"],
 ]
 
 
@@ -274,3 +277,57 @@ def test_engines_do_not_import_each_other_or_the_result():
         assert "ftoc.result" not in graph[e] and "ftoc.run" not in graph[e], e
     for low in ("ftoc.record", "ftoc.loop", "ftoc.config", "ftoc.result"):
         assert not any(m.startswith("ftoc.engines") for m in graph[low]), low
+
+
+def _private_imports(path: Path, name: str | None = None) -> list[str]:
+    """``module: name`` for each private name (``_x``) the module at ``path`` imports from a
+    module of another package: a private name is its package's own (``ftoc._files`` is the
+    package ``ftoc``'s, usable by every ftoc module; ``ftoc.studies.execute._Runner`` is
+    ``ftoc.studies``'s only)."""
+    name = name or _module_name(path)
+    tree = ast.parse(path.read_text(), filename=str(path))
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and not node.level and node.module:
+            mod = node.module
+            pairs = [(mod, a.name) for a in node.names]
+        elif isinstance(node, ast.Import):
+            pairs = [(a.name.rpartition(".")[0], a.name.rpartition(".")[2])
+                     for a in node.names]
+        else:
+            continue
+        for mod, attr in pairs:
+            if mod.split(".")[0] != "ftoc":
+                continue
+            parts = mod.split(".")
+            for i, part in enumerate([*parts, attr]):
+                if part.startswith("_") and not part.startswith("__"):
+                    owner = ".".join(parts[:i]) if i <= len(parts) else mod
+                    # the owner package: the private name's parent (a module's package)
+                    pkg = owner if i < len(parts) else owner.rpartition(".")[0] or owner
+                    if not (name == pkg or name.startswith(pkg + ".")):
+                        found.append(f"{name}: {mod}.{attr}" if i == len(parts)
+                                     else f"{name}: {'.'.join(parts[:i + 1])}")
+                    break
+    return found
+
+
+def test_no_module_imports_a_private_name_of_another_package():
+    """A private name (``_x``) belongs to its package: the studies' runner that tuning needs is
+    public (``ftoc.studies.execute.Runner``), not ``_Runner``."""
+    bad = sorted(x for p in PKG.rglob("*.py") for x in _private_imports(p))
+    assert bad == []
+
+
+def test_private_import_check_can_fail(tmp_path):
+    src = tmp_path / "mod.py"
+    src.write_text("from ftoc.studies.execute import _Runner, run_study\n"
+                   "from ftoc._files import atomic_write\n"
+                   "from ftoc.robots.base import _check_positive\n")
+    assert _private_imports(src, "ftoc.tuning.search") == [
+        "ftoc.tuning.search: ftoc.studies.execute._Runner",
+        "ftoc.tuning.search: ftoc.robots.base._check_positive"]
+    assert _private_imports(src, "ftoc.studies.report") == [
+        "ftoc.studies.report: ftoc.robots.base._check_positive"]
+    assert _private_imports(src, "ftoc.robots.arm3") == [
+        "ftoc.robots.arm3: ftoc.studies.execute._Runner"]

@@ -310,11 +310,11 @@ def _env() -> dict:
 def one_worker():
     """A real 1-worker LocalCluster (``open_client``), shared by the tests that only need
     some cluster, so that each does not pay for starting one."""
-    from ftoc.studies.execute import _shutdown, open_client
+    from ftoc.studies.execute import open_client, shutdown
 
     client, cluster = open_client(workers=1)
     yield client
-    _shutdown(client, cluster)
+    shutdown(client, cluster)
 
 
 @pytest.fixture(scope="module")

@@ -1,9 +1,11 @@
-"""The scenarios and studies shipped inside the package, found by name from any folder.
+"""The scenarios, studies and tuning files shipped inside the package, found by name from
+any folder.
 
 ``ftoc simulate paper_reproduction`` and ``load_scenario("paper_reproduction")`` read
 ``ftoc/scenarios/paper_reproduction.toml`` of the installed package; ``ftoc study run quick``
-reads ``ftoc/studies/shipped/quick.toml``; ``ftoc scenarios`` lists both (:func:`shipped`,
-:func:`shipped_studies`).
+reads ``ftoc/studies/shipped/quick.toml``; ``ftoc tune payload`` reads
+``ftoc/tuning/shipped/payload.toml``; ``ftoc scenarios`` lists all three (:func:`shipped`,
+:func:`shipped_studies`, :func:`shipped_tunings`).
 """
 
 from __future__ import annotations
@@ -12,7 +14,8 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
-__all__ = ["ShippedScenario", "shipped", "find", "shipped_studies", "find_study"]
+__all__ = ["ShippedScenario", "shipped", "find", "shipped_studies", "find_study",
+           "shipped_tunings", "find_tuning", "resolve"]
 
 
 @dataclass(frozen=True)
@@ -43,6 +46,10 @@ def _folder() -> Path:
 
 def _study_folder() -> Path:
     return Path(str(resources.files("ftoc") / "studies" / "shipped"))
+
+
+def _tuning_folder() -> Path:
+    return Path(str(resources.files("ftoc") / "tuning" / "shipped"))
 
 
 def _summary(text: str) -> str:
@@ -76,16 +83,29 @@ def find(name: str) -> Path | None:
     return _find(_folder(), name)
 
 
+def _listing(folder: Path, needs: str) -> dict[str, ShippedScenario]:
+    return {p.stem: ShippedScenario(p.stem, p, _summary(p.read_text(encoding="utf-8")), needs)
+            for p in sorted(folder.glob("*.toml"))}
+
+
 def shipped_studies() -> dict[str, ShippedScenario]:
     """The shipped study files by name, sorted by name (``needs`` is ``"studies"``)."""
-    return {p.stem: ShippedScenario(p.stem, p, _summary(p.read_text(encoding="utf-8")),
-                                    "studies")
-            for p in sorted(_study_folder().glob("*.toml"))}
+    return _listing(_study_folder(), "studies")
 
 
 def find_study(name: str) -> Path | None:
     """The file of the shipped study ``name`` (with or without ``.toml``), or None."""
     return _find(_study_folder(), name)
+
+
+def shipped_tunings() -> dict[str, ShippedScenario]:
+    """The shipped tuning files by name, sorted by name (``needs`` is ``"tuning"``)."""
+    return _listing(_tuning_folder(), "tuning")
+
+
+def find_tuning(name: str) -> Path | None:
+    """The file of the shipped tuning ``name`` (with or without ``.toml``), or None."""
+    return _find(_tuning_folder(), name)
 
 
 def _find(folder: Path, name: str) -> Path | None:

@@ -9,13 +9,14 @@
     ftoc plot RUN_DIR [--out DIR] [--svg]
     ftoc compare RUN_DIR RUN_DIR ... --out FIG [--label TEXT ...] [--svg]
     ftoc export RUN_DIR --format parquet|csv|netcdf [--out FILE] [--long]
-    ftoc study run|show|export|plot ...   (ftoc.studies.cli, docs/studies.md)
+    ftoc study run|show|export|plot ...   (docs/studies.md)
     ftoc sweep SCENARIO --set KEY=[V1,...] --out DIR [--workers N]   (a grid study)
-    ftoc tune TUNE.toml --out DIR [--workers N | --scheduler ADDR] [--resume]   (ftoc.tuning)
-    ftoc reproduce --out DIR [--svg]
+    ftoc tune TUNE --out DIR [--workers N | --scheduler ADDR] [--resume]   (ftoc.tuning)
+    ftoc reproduce --out DIR [--svg] [--section all|iv|v] [--scenario SCENARIO]
     ftoc warmup
 
-SCENARIO is a .toml/.json file, a run folder or the name of a shipped scenario.  Every command
+SCENARIO is a .toml/.json file, a run folder or the name of a shipped scenario; STUDY and
+TUNE are files or the names of shipped ones (``ftoc scenarios`` lists them).  Every command
 takes ``--version``.
 
 One module per command (``ftoc.cli.simulate``, ``ftoc.cli.plot``, ...; see :data:`COMMANDS`), each
@@ -41,7 +42,17 @@ import sys
 import threading
 from collections.abc import Sequence
 
-from ftoc.cli import compare, export, plot, reproduce, scenarios, simulate, tune, warmup
+from ftoc.cli import (
+    compare,
+    export,
+    plot,
+    reproduce,
+    scenarios,
+    simulate,
+    study,
+    tune,
+    warmup,
+)
 from ftoc.cli.common import (
     EXIT_INPUT,
     EXIT_INTERNAL,
@@ -55,14 +66,13 @@ from ftoc.cli.common import (
     format_metrics,
     missing_extra_message,
 )
-from ftoc.studies import cli as studies_cli
 
 __all__ = ["EXIT_INPUT", "EXIT_INTERNAL", "EXIT_MEANINGLESS", "EXIT_OK", "EXIT_SIMULATION",
            "EXIT_USAGE", "Interrupted", "build_parser", "format_metrics", "install_signal_handlers",
            "main"]
 
 #: the command modules, in the order of ``ftoc --help``
-COMMANDS = (simulate, scenarios, plot, compare, export, studies_cli, tune, reproduce, warmup)
+COMMANDS = (simulate, scenarios, plot, compare, export, study, tune, reproduce, warmup)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,5 +1,7 @@
-"""``ftoc tune TUNE.toml --out DIR [--workers N | --scheduler ADDR] [--resume] [--quiet]``:
+"""``ftoc tune TUNE --out DIR [--workers N | --scheduler ADDR] [--resume] [--quiet]``:
 robust, constraint-aware controller design (``ftoc.tuning``, docs/design-tuning.md).
+
+``TUNE`` is a tuning file or the name of a shipped one (``ftoc tune payload``).
 
 Exit status: 0 a feasible design was found (``DIR/best.toml``); 4 the tuning finished but
 no candidate was feasible (``report.md`` shows the least infeasible); 1 bad input (named
@@ -12,43 +14,36 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from ftoc.cli.common import EXIT_INPUT, EXIT_MEANINGLESS, EXIT_OK
+from ftoc.cli.common import EXIT_MEANINGLESS, EXIT_OK
+from ftoc.cli.study import cluster_options, study_guard
 
 __all__ = ["register", "cmd_tune"]
 
 
+@study_guard("runs")
 def cmd_tune(args) -> int:
     """Run ``ftoc tune``."""
-    from ftoc._optional import MissingExtra
-    from ftoc.studies.execute import StudyInterrupted, open_client
+    from ftoc.studies.execute import open_client
     from ftoc.studies.progress import StudyProgress
     from ftoc.tuning import load_tuning, run_tuning
 
+    client = None
+    if args.scheduler is not None:
+        client, _ = open_client(scheduler=args.scheduler)
     try:
-        client = None
-        if args.scheduler is not None:
-            client, _ = open_client(scheduler=args.scheduler)
+        spec = load_tuning(args.tuning)  # a file, or a shipped tuning's name
+        print(f"tuning {spec.name}: {len(spec.parameters)} parameters, {spec.trials} "
+              f"trials x {spec.n_samples} samples ({spec.sampler}, batches of "
+              f"{spec.batch}); store: {Path(args.out)}", file=sys.stderr)
+        prog = StudyProgress(live=False if args.quiet else None, label="tune")
         try:
-            spec = load_tuning(args.tuning)
-            print(f"tuning {spec.name}: {len(spec.parameters)} parameters, {spec.trials} "
-                  f"trials x {spec.n_samples} samples ({spec.sampler}, batches of "
-                  f"{spec.batch}); store: {Path(args.out)}", file=sys.stderr)
-            prog = StudyProgress(live=False if args.quiet else None, label="tune")
-            try:
-                res = run_tuning(spec, args.out, workers=args.workers, resume=args.resume,
-                                 point_progress=prog, client=client)
-            finally:
-                prog.close()
+            res = run_tuning(spec, args.out, workers=args.workers, resume=args.resume,
+                             point_progress=prog, client=client)
         finally:
-            if client is not None:
-                client.close(timeout=10)
-    except MissingExtra as err:
-        print(f"ftoc: error: {err}", file=sys.stderr)
-        return EXIT_INPUT
-    except StudyInterrupted as err:
-        print(f"ftoc: {err}; finished runs are stored, run again with --resume",
-              file=sys.stderr)
-        return 128 + err.signum
+            prog.close()
+    finally:
+        if client is not None:
+            client.close(timeout=10)
     n_feas = sum(r["evaluation"]["feasible"] for r in res.trials)
     print(f"{len(res.trials)} trials ({n_feas} feasible), {res.ran} runs in "
           f"{res.elapsed:.0f} s")
@@ -69,7 +64,7 @@ def cmd_tune(args) -> int:
 
 def register(sub) -> None:
     """Add the ``tune`` command to the subparsers ``sub``."""
-    from ftoc.studies.cli import cluster_options
+    from ftoc.catalog import shipped_tunings
 
     t = sub.add_parser(
         "tune", help="robust controller design over an uncertainty set (docs/design-tuning.md)",
@@ -78,7 +73,9 @@ def register(sub) -> None:
         "every sample inside its bounds (and meets the optional constraints); candidates "
         "run in parallel on Dask.  Writes DIR/best.toml, DIR/report.md, history/pareto "
         "plots; DIR/optuna.db and DIR/study.sqlite keep every candidate and run.")
-    t.add_argument("tuning", metavar="TUNE.toml", help="tuning file (docs/design-tuning.md)")
+    t.add_argument("tuning", metavar="TUNE", help="a tuning file (docs/design-tuning.md) or the "
+                   f"name of a shipped one: {', '.join(shipped_tunings())} (`ftoc scenarios` "
+                   "lists them)")
     cluster_options(t, out_help="output folder",
                     resume_help="continue the tuning in DIR (stored runs and trials are reused)")
     t.set_defaults(func=cmd_tune)

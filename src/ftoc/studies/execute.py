@@ -12,6 +12,11 @@ at once.  SIGINT/SIGTERM stop submitting, cancel what is in flight, close the cl
 cluster (no process left) and raise :class:`StudyInterrupted`; the points that were in flight
 stay ``pending`` and ``resume=True`` runs them.  A worker that dies has its points rerun
 elsewhere by the scheduler; a point whose workers keep dying is recorded as ``error``.
+
+The runner is public, for what runs points of a study but is not one (``ftoc tune``'s
+candidates): :func:`session` opens the cluster, the store and the signal handling and closes
+them on the way out; its :class:`Runner` runs any ``(index, cell, params)`` points and
+commits each as it finishes; :class:`Signals` and :func:`shutdown` are its parts.
 """
 
 from __future__ import annotations
@@ -27,7 +32,8 @@ import time
 import traceback
 import uuid
 import warnings
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -37,7 +43,8 @@ from ftoc.studies.spec import DEFAULT_METRICS, StudyError, StudySpec, require
 from ftoc.studies.store import StudyStore, check_out_dir
 
 __all__ = ["run_point", "run_study", "StudyInterrupted", "RunSummary", "CONNECT_TIMEOUT",
-           "default_workers", "metric_value", "open_client", "probe_scheduler"]
+           "default_workers", "metric_value", "open_client", "probe_scheduler", "Signals",
+           "Runner", "Session", "session", "shutdown"]
 
 #: seconds to wait for an external scheduler
 CONNECT_TIMEOUT = 6.0
@@ -310,14 +317,19 @@ def open_client(workers: int | None = None, scheduler: str | None = None):
 
 
 
-class _Signals:
-    """Turn SIGINT/SIGTERM into a flag while a study runs (main thread only)."""
+class Signals:
+    """Turn SIGINT/SIGTERM into a flag while a study runs (main thread only).
+
+    A context manager: inside it the two signals set :attr:`signum` (the last one received)
+    instead of interrupting; the previous handlers come back on exit.  :class:`Runner`
+    checks the flag between its waits and raises :class:`StudyInterrupted`.
+    """
 
     def __init__(self):
         self.signum: int | None = None
         self._old: dict[int, Any] = {}
 
-    def __enter__(self) -> _Signals:
+    def __enter__(self) -> Signals:
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 self._old[sig] = signal.signal(sig, self._handle)
@@ -331,11 +343,31 @@ class _Signals:
             signal.signal(sig, old)
 
 
-class _Runner:
-    """Submit points, keep a bounded number in flight, commit each result."""
+class Runner:
+    """Submit points, keep a bounded number in flight, commit each result.
 
-    def __init__(self, client, store: StudyStore, spec: StudySpec, stop: _Signals,
-                 progress: Callable[[dict], None] | None, max_in_flight: int | None):
+    Parameters
+    ----------
+    client : distributed.Client
+        The cluster's client.
+    store : StudyStore
+        The open store: each finished point is recorded at once (:meth:`StudyStore.record`).
+    spec : StudySpec
+        The study whose base scenario and cells the points' parameters change.
+    stop : Signals
+        Its flag ends a wait with :class:`StudyInterrupted`.
+    progress : callable, optional
+        Called with ``{"done", "failed", "in_flight"}`` as points finish.
+    max_in_flight : int, optional
+        Points submitted at a time (default: twice the cluster's threads).
+
+    :meth:`run_all` runs ``(index, cell, params)`` points; ``done``, ``failed``,
+    ``loop_time`` and ``wall_time`` count what it ran.
+    """
+
+    def __init__(self, client, store: StudyStore, spec: StudySpec, stop: Signals,
+                 progress: Callable[[dict], None] | None = None,
+                 max_in_flight: int | None = None):
         distributed = require("distributed")
         self.distributed = distributed
         self.client = client
@@ -366,6 +398,7 @@ class _Runner:
         return self._limit
 
     def doc(self, cell: int, params: Mapping) -> dict:
+        """The scenario dict of a point: the base, its cell's parameters, then ``params``."""
         if cell not in self.cell_docs:
             cell_params = next(c.params for c in cells(self.spec) if c.index == cell)
             self.cell_docs[cell] = point_doc(self.spec, cell_params, base=self.base)
@@ -484,23 +517,15 @@ def run_study(spec: StudySpec, out_dir: str | Path, *, workers: int | None = Non
     if resume is False and (out / "study.sqlite").exists():
         StudyStore.open_for_run(out, spec, resume=False)  # raises the named error
     t0 = time.perf_counter()
-    with _Signals() as stop:
-        own = client is None
-        if own:
-            client, cluster = open_client(workers, scheduler)
-        try:
-            store = StudyStore.open_for_run(out, spec, resume=resume, study_text=study_text)
-            try:
-                with client.as_current():
-                    return _run(spec, store, client, stop, progress, max_in_flight, t0, out)
-            finally:
-                store.close()
-        finally:
-            if own:
-                _shutdown(client, cluster)
+    with session(spec, out, workers=workers, scheduler=scheduler, resume=resume,
+                 study_text=study_text, client=client, progress=progress,
+                 max_in_flight=max_in_flight) as run:
+        return _run(spec, run, progress, t0, out)
 
 
-def _shutdown(client, cluster) -> None:
+def shutdown(client, cluster) -> None:
+    """Close ``client`` (best effort, 10 s) and then ``cluster`` (when not ``None``, 20 s):
+    no worker process is left."""
     try:
         client.close(timeout=10)
     except Exception:  # noqa: BLE001 - closing is best effort; the cluster must still close
@@ -509,10 +534,62 @@ def _shutdown(client, cluster) -> None:
         cluster.close(timeout=20)
 
 
-def _run(spec, store, client, stop, progress, max_in_flight, t0, out) -> RunSummary:
-    store.add_cells(cells(spec))
+@dataclass
+class Session:
+    """What :func:`session` opened: the client, the store, the runner and the stop flag."""
+
+    client: Any
+    store: StudyStore
+    runner: Runner
+    stop: Signals
+
+
+@contextmanager
+def session(spec: StudySpec, out_dir: str | Path, *, workers: int | None = None,
+            scheduler: str | None = None, resume: bool = False,
+            study_text: str | None = None, client=None,
+            progress: Callable[[dict], None] | None = None,
+            max_in_flight: int | None = None) -> Iterator[Session]:
+    """Everything the points of ``spec`` run in, opened in order and closed on the way out.
+
+    SIGINT/SIGTERM become a flag (:class:`Signals`); a local cluster is started
+    (:func:`open_client`, unless ``client`` is given); the store ``out_dir/study.sqlite`` is
+    opened for the run (:meth:`StudyStore.open_for_run`: a new one, or ``resume``) and the
+    study's cells added; every worker loads the compiled loop before its first point
+    (:func:`warmup_plugin`).  The :class:`Runner` yielded (in :class:`Session`) runs any
+    points.  On the way out, normal or not, the store is closed and the cluster shut down
+    (:func:`shutdown`; a ``client`` given is left open), and the signal handlers restored.
+
+    Raises
+    ------
+    StudyError
+        Bad output folder, unreachable scheduler, a store of another study.
+    """
+    with Signals() as stop:
+        own = client is None
+        cluster = None
+        if own:
+            client, cluster = open_client(workers, scheduler)
+        try:
+            store = StudyStore.open_for_run(out_dir, spec, resume=resume,
+                                            study_text=study_text)
+            try:
+                with client.as_current():
+                    store.add_cells(cells(spec))
+                    client.register_plugin(warmup_plugin(base_doc(spec)), name="ftoc-warmup")
+                    yield Session(client=client, store=store, stop=stop,
+                                  runner=Runner(client, store, spec, stop, progress,
+                                                max_in_flight))
+            finally:
+                store.close()
+        finally:
+            if own:
+                shutdown(client, cluster)
+
+
+def _run(spec: StudySpec, run: Session, progress, t0: float, out: Path) -> RunSummary:
+    store, client = run.store, run.client
     store.add_points(generate_points(spec))
-    client.register_plugin(warmup_plugin(base_doc(spec)), name="ftoc-warmup")
     n_todo = store.conn.execute("SELECT COUNT(*) FROM points WHERE status = 'pending' AND "
                                 "phase != 'worst_case'").fetchone()[0]
     total = n_points(spec) + (len(cells(spec)) * spec.worst_case.budget
@@ -521,7 +598,7 @@ def _run(spec, store, client, stop, progress, max_in_flight, t0, out) -> RunSumm
     if progress is not None:
         progress({"start": True, "total": total, "skipped": skipped, "done": 0, "failed": 0,
                   "in_flight": 0})
-    runner = _Runner(client, store, spec, stop, progress, max_in_flight)
+    runner = run.runner
     runner.run_all(_pending_points(store), keep=False)
     wc = {}
     if spec.worst_case is not None:
@@ -557,7 +634,7 @@ def _wc_pending(spec: StudySpec, store: StudyStore) -> int:
     return len(cells(spec)) * spec.worst_case.budget - done
 
 
-def _worst_case(spec: StudySpec, store: StudyStore, runner: _Runner) -> dict:
+def _worst_case(spec: StudySpec, store: StudyStore, runner: Runner) -> dict:
     """CMA-ES per grid cell, all cells' populations in parallel; replays stored results."""
     import json
 

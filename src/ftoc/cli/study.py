@@ -1,18 +1,18 @@
-"""The ``ftoc study`` commands (and the ``ftoc sweep`` alias), self-contained.
+"""``ftoc study`` (``run``, ``show``, ``export``, ``plot``) and ``ftoc sweep``: studies on
+Dask (:mod:`ftoc.studies`, docs/studies.md).
 
 ::
 
-    ftoc study run STUDY.toml --out DIR [--workers N | --scheduler ADDR] [--resume]
+    ftoc study run STUDY --out DIR [--workers N | --scheduler ADDR] [--resume]
     ftoc study show DIR
     ftoc study export DIR [--to DEST]
     ftoc study plot DIR [--to DEST]
     ftoc sweep SCENARIO --set KEY=[V1,...] [--set ...] --out DIR [--workers N]
 
-Wire into a CLI with ``register(subparsers)``: each command sets ``func`` (taking the parsed
-arguments, returning the exit status).  Bad input raises :class:`ValueError` (the CLI's
-exit 1), a missing optional dependency prints the ``pip install 'ftoc[studies]'`` hint
-(exit 1), SIGINT/SIGTERM end the run with status 128 + signal number after the cluster is
-shut down.
+Each command sets ``func`` (taking the parsed arguments, returning the exit status).  Bad
+input raises :class:`ValueError` (exit 1), a missing optional dependency names the extra to
+install (exit 1), SIGINT/SIGTERM end the run with status 128 + signal number after the
+cluster is shut down (:func:`study_guard`, which ``ftoc tune`` shares).
 """
 
 from __future__ import annotations
@@ -22,28 +22,36 @@ import json
 import sys
 from pathlib import Path
 
-__all__ = ["register", "cmd_run", "cmd_show", "cmd_export", "cmd_plot", "cmd_sweep"]
+from ftoc.cli.common import EXIT_INPUT, add_version
+
+__all__ = ["register", "cmd_run", "cmd_show", "cmd_export", "cmd_plot", "cmd_sweep",
+           "cluster_options", "study_guard"]
 
 
-def _guard(func):
-    """Map a missing dependency and an interruption to an exit status."""
+def study_guard(what: str = "points"):
+    """A command's wrapper mapping a missing extra (exit 1) and an interrupted study
+    (``StudyInterrupted``: 128 + the signal, the cluster shut down) to an exit status;
+    ``what`` the command keeps of an interrupted run ("points", "runs")."""
 
-    def run(args) -> int:
-        from ftoc.studies.execute import StudyInterrupted
-        from ftoc.studies.spec import MissingDependency
+    def wrap(func):
+        def run(args) -> int:
+            from ftoc._optional import MissingExtra
+            from ftoc.studies.execute import StudyInterrupted
 
-        try:
-            return func(args)
-        except MissingDependency as err:
-            print(f"ftoc: error: {err}", file=sys.stderr)
-            return 1
-        except StudyInterrupted as err:
-            print(f"ftoc: {err}; finished points are stored, run again with --resume",
-                  file=sys.stderr)
-            return 128 + err.signum
+            try:
+                return func(args)
+            except MissingExtra as err:
+                print(f"ftoc: error: {err}", file=sys.stderr)
+                return EXIT_INPUT
+            except StudyInterrupted as err:
+                print(f"ftoc: {err}; finished {what} are stored, run again with --resume",
+                      file=sys.stderr)
+                return 128 + err.signum
 
-    run.__doc__ = func.__doc__
-    return run
+        run.__doc__ = func.__doc__
+        return run
+
+    return wrap
 
 
 def _run_spec(load, args) -> int:
@@ -76,7 +84,7 @@ def _run_spec(load, args) -> int:
     return 0
 
 
-@_guard
+@study_guard()
 def cmd_run(args) -> int:
     """``ftoc study run``."""
     from ftoc.studies.study import load_study
@@ -88,7 +96,7 @@ def cmd_run(args) -> int:
     return _run_spec(load, args)
 
 
-@_guard
+@study_guard()
 def cmd_show(args) -> int:
     """``ftoc study show``: the report; the worst points go to DIR/worst/."""
     from ftoc.studies.report import format_report, open_store
@@ -98,7 +106,7 @@ def cmd_show(args) -> int:
     return 0
 
 
-@_guard
+@study_guard()
 def cmd_export(args) -> int:
     """``ftoc study export``: points.parquet and points.csv."""
     from ftoc.studies.report import export
@@ -108,7 +116,7 @@ def cmd_export(args) -> int:
     return 0
 
 
-@_guard
+@study_guard()
 def cmd_plot(args) -> int:
     """``ftoc study plot``: ECDF and scatter plots (PNG and PDF)."""
     from ftoc.studies.plot import plot_study
@@ -133,7 +141,7 @@ def _parse_set(text: str) -> tuple[str, list]:
     return key.strip(), vals
 
 
-@_guard
+@study_guard()
 def cmd_sweep(args) -> int:
     """``ftoc sweep``: a grid study over ``--set`` values of one scenario."""
     from ftoc.studies.study import study_from_dict
@@ -168,15 +176,6 @@ def cluster_options(p: argparse.ArgumentParser, *,
     p.add_argument("--resume", action="store_true", help=resume_help)
     p.add_argument("--quiet", action="store_true",
                    help="plain progress lines even on a terminal")
-
-
-def _add_version(*parsers: argparse.ArgumentParser) -> None:
-    """``--version`` on each parser, as every ftoc command has it."""
-    from ftoc.provenance import version_string
-
-    for p in parsers:
-        p.add_argument("--version", action="version", version=version_string(),
-                       help="print the versions of ftoc, Python, numpy and numba and exit")
 
 
 def register(subparsers) -> None:
@@ -229,4 +228,4 @@ def register(subparsers) -> None:
                    "for a grid")
     cluster_options(w)
     w.set_defaults(func=cmd_sweep)
-    _add_version(r, s, e, pl)  # the CLI adds it to `study` and `sweep` themselves
+    add_version(r, s, e, pl)  # the CLI adds it to `study` and `sweep` themselves

@@ -1,0 +1,265 @@
+"""What a tuning writes: ``best.toml``, ``trials.json``, the history and Pareto plots, and
+``report.md`` (the base and the tuned design on the same samples, the paper's stability
+conditions of every design, every trial's verdict)."""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ftoc._files import atomic_write, json_safe
+from ftoc.plots import save
+from ftoc.tuning.evaluate import TuneResult, design_doc
+from ftoc.tuning.spec import TuneSpec
+
+__all__ = ["write_outputs", "plot_history", "plot_pareto", "format_report"]
+
+
+def _fmt(v: Any, digits: int = 4) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "-"
+    if isinstance(v, float) and math.isinf(v):
+        return "inf"
+    return f"{v:.{digits}g}" if isinstance(v, float) else str(v)
+
+
+def write_outputs(spec: TuneSpec, result: TuneResult) -> list[Path]:
+    """``best.toml`` (if a feasible design was found), ``trials.json``, ``history.png/pdf``,
+    ``pareto.png/pdf`` (Pareto mode) and ``report.md`` in ``result.out_dir``."""
+    from ftoc.analysis import stability_conditions
+    from ftoc.scenario import scenario_from_dict, scenario_to_toml
+
+    out = result.out_dir
+    files: list[Path] = []
+    conds: dict[int, dict] = {}
+    for r in result.trials:  # the paper's conditions of every design, beside its verdict
+        try:
+            conds[r["number"]] = stability_conditions(scenario_from_dict(design_doc(
+                spec, r["params"])))
+        except ValueError as err:
+            conds[r["number"]] = {"error": {"text": str(err), "value": math.nan,
+                                            "holds": None}}
+    if result.best is not None:
+        doc = design_doc(spec, result.best["params"])
+        doc["name"] = f"{spec.name}_best"
+        ev = result.best["evaluation"]
+        head = (f"# best feasible design of tuning {spec.name!r}: trial {result.best['number']}"
+                f", {spec.objective.describe()} = {ev['values'][0]:.6g}\n"
+                f"# inside the bounds on {ev['inside']}/{ev['n']} samples, worst max |e|/bound "
+                f"{ev['worst_ratio']:.4g}\n"
+                f"# tuned: {json.dumps(result.best['params'])}\n")
+        p = out / "best.toml"
+        atomic_write(p, (head + scenario_to_toml(doc)).encode("utf-8"))
+        files.append(p)
+    p = out / "trials.json"
+    atomic_write(p, json.dumps(json_safe({
+        "tuning": spec.name, "fingerprint": spec.fingerprint(),
+        "baseline": result.baseline.to_dict(), "best": result.best,
+        "front": [r["number"] for r in result.front],
+        "trials": [{**r, "conditions": conds[r["number"]]} for r in result.trials]}),
+        indent=1).encode("utf-8"))
+    files.append(p)
+    files += plot_history(spec, result)
+    if spec.pareto:
+        files += plot_pareto(spec, result)
+    p = out / "report.md"
+    atomic_write(p, format_report(spec, result, conds).encode("utf-8"))
+    files.append(p)
+    return files
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_history(spec: TuneSpec, result: TuneResult) -> list[Path]:
+    """``history.png/.pdf``: the objective of every trial (feasible and infeasible), the
+    best feasible so far, the base design, and every trial's worst max |e|/bound."""
+    plt = _pyplot()
+    fig, (ax, ax2) = plt.subplots(2, 1, figsize=(7.5, 6.0), sharex=True)
+    num = np.array([r["number"] for r in result.trials])
+    val = np.array([r["evaluation"]["values"][0] for r in result.trials])
+    ratio = np.array([r["evaluation"]["worst_ratio"] for r in result.trials])
+    feas = np.array([r["evaluation"]["feasible"] for r in result.trials], dtype=bool)
+    if len(num):
+        ax.semilogy(num[feas], val[feas], "o", color="tab:blue", label="feasible")
+        ax.semilogy(num[~feas], val[~feas], "x", color="tab:red", label="infeasible")
+        best = np.minimum.accumulate(np.where(feas, val, np.inf))
+        ok = np.isfinite(best)
+        if ok.any():
+            ax.step(num[ok], best[ok], where="post", color="k", label="best feasible so far")
+        ax2.semilogy(num[feas], ratio[feas], "o", color="tab:blue")
+        ax2.semilogy(num[~feas], ratio[~feas], "x", color="tab:red")
+    b = result.baseline
+    ax.axhline(b.values[0], color="tab:gray", ls="--",
+               label="base design" + ("" if b.feasible else " (infeasible)"))
+    ax2.axhline(b.worst_ratio, color="tab:gray", ls="--")
+    ax2.axhline(1.0, color="k", lw=0.8)
+    ax.set_ylabel(f"{spec.objective.statistic} {spec.objective.metric}")
+    ax.set_title(f"tuning {spec.name}: {spec.sampler}, {len(result.trials)} trials x "
+                 f"{spec.n_samples} samples", fontsize=10)
+    ax.legend(fontsize=8)
+    ax2.set_ylabel("worst max |e|/bound")
+    ax2.set_xlabel("trial")
+    fig.tight_layout()
+    return save(fig, result.out_dir / "history")
+
+
+def plot_pareto(spec: TuneSpec, result: TuneResult) -> list[Path]:
+    """``pareto.png/.pdf``: accuracy against effort of every trial, the Pareto front of the
+    feasible ones, and the base design."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.5, 4.8))
+    for feas, style, lab in ((True, dict(color="tab:blue", marker="o", ls=""), "feasible"),
+                             (False, dict(color="tab:red", marker="x", ls=""), "infeasible")):
+        pts = [r["evaluation"]["values"] for r in result.trials
+               if r["evaluation"]["feasible"] == feas]
+        if pts:
+            a = np.array(pts)
+            ax.plot(a[:, 1], a[:, 0], alpha=0.5, label=lab, **style)
+    if result.front:
+        a = np.array([r["evaluation"]["values"] for r in result.front])
+        ax.plot(a[:, 1], a[:, 0], "-o", color="k", label="Pareto front (feasible)")
+    b = result.baseline.values
+    ax.plot([b[1]], [b[0]], "s", color="tab:gray", ms=9, label="base design")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel(f"{spec.objective.statistic} {spec.objective.effort}")
+    ax.set_ylabel(f"{spec.objective.statistic} {spec.objective.metric}")
+    ax.set_title(f"tuning {spec.name}: accuracy against effort", fontsize=10)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return save(fig, result.out_dir / "pareto")
+
+
+def _design_rows(spec: TuneSpec, name: str, ev: Mapping) -> str:
+    from ftoc.studies.report import wilson
+
+    lo, hi = wilson(ev["inside"], ev["n"])
+    if ev.get("screened"):
+        name += f" (screened: {ev['n']} samples)"
+    st = ev["stats"]
+    return (f"| {name} | {ev['inside']}/{ev['n']} = {ev['inside'] / ev['n']:.2f} "
+            f"[{lo:.2f}, {hi:.2f}] | {_fmt(st.get('rms_max'))} | {_fmt(st.get('rms_q95'))} | "
+            f"{_fmt(st.get('peak_u_max'))} | {_fmt(ev['worst_ratio'])} | "
+            f"{'yes' if ev['feasible'] else 'no'} | {ev['diverged']} |")
+
+
+def format_report(spec: TuneSpec, result: TuneResult,
+                  trial_conditions: Mapping[int, dict] | None = None) -> str:
+    """The text of ``DIR/report.md`` (``trial_conditions``: each trial's
+    :func:`ftoc.analysis.stability_conditions`, by trial number)."""
+    from ftoc.analysis import stability_conditions
+    from ftoc.scenario import scenario_from_dict
+
+    b = result.baseline.to_dict()
+    lines = [f"# Tuning `{spec.name}`", ""]
+    lines += [f"- source: `{spec.source}`" if spec.source else "- source: (in memory)",
+              f"- base scenario: `{spec.study.base}`, {spec.n_samples} samples per design "
+              f"(seed {spec.study.seed}: the same samples for every design)",
+              "- tuned: " + ", ".join(f"`{p.key}` in [{p.low:g}, {p.high:g}] ({p.scale})"
+                                       for p in spec.parameters),
+              f"- objective: {spec.objective.describe()}"
+              + (f"; effort: {spec.objective.describe(spec.objective.effort)} (Pareto mode)"
+                 if spec.pareto else ""),
+              "- constraints: " + ", ".join(_constraint_text(spec, k)
+                                               for k in spec.constraints.active()),
+              f"- search: {spec.sampler}, {len(result.trials)} trials in batches of "
+              f"{spec.batch}, seed {spec.seed}; {result.ran} runs in this call, "
+              f"{result.elapsed:.0f} s", ""]
+    n_feas = sum(r["evaluation"]["feasible"] for r in result.trials)
+    lines += [f"{n_feas} of {len(result.trials)} trials feasible.", ""]
+    lines += ["## Base design against the tuned design, on the same samples", "",
+              "| design | inside the bounds (Wilson 95 %) | worst RMS (rad) | 95 % RMS (rad) | "
+              "peak \\|u\\| (N.m) | worst max \\|e\\|/bound | feasible | diverged |",
+              "|---|---|---|---|---|---|---|---|", _design_rows(spec, "base", b)]
+    if result.best is not None:
+        lines.append(_design_rows(spec, f"tuned (trial {result.best['number']})",
+                                  result.best["evaluation"]))
+    else:
+        least = min(result.trials, key=lambda r: r["evaluation"]["worst_ratio"], default=None)
+        if least is not None:
+            lines.append(_design_rows(spec, f"least infeasible (trial {least['number']})",
+                                      least["evaluation"]))
+    lines += ["", "RMS: the largest joint's RMS per sample; peak \\|u\\|: the largest "
+              "commanded torque over samples and joints (before saturation).", ""]
+    if result.best is None:
+        lines += ["**No feasible design was found**: every trial left the bounds on at "
+                  "least one sample (or broke another constraint); no best.toml written.",
+                  ""]
+    else:
+        lines += ["Tuned values (best.toml):", ""]
+        lines += [f"- `{k}` = {v:.6g}" for k, v in result.best["params"].items()]
+        lines += [""]
+    if spec.pareto and result.front:
+        lines += ["## Pareto front (feasible trials)", "",
+                  f"| trial | {spec.objective.metric} | {spec.objective.effort} | "
+                  + " | ".join(f"`{k}`" for k in spec.keys) + " |",
+                  "|---|---|---|" + "---|" * len(spec.keys)]
+        for r in result.front:
+            v = r["evaluation"]["values"]
+            lines.append(f"| {r['number']} | {_fmt(v[0])} | {_fmt(v[1])} | "
+                         + " | ".join(_fmt(r["params"][k]) for k in spec.keys) + " |")
+        lines += ["", "![Pareto front](pareto.png)", ""]
+    lines += ["## Stability conditions (ftoc.analysis, docs/analysis.md)", ""]
+    designs = [("base", {})] + ([("tuned", result.best["params"])] if result.best else [])
+    conds = []
+    for _, params in designs:
+        try:
+            conds.append(stability_conditions(scenario_from_dict(design_doc(spec, params))))
+        except ValueError as err:
+            conds.append({"error": {"text": str(err), "value": math.nan, "holds": None}})
+    names = list(conds[0])
+    lines += ["| condition | " + " | ".join(n for n, _ in designs) + " |",
+              "|---|" + "---|" * len(designs)]
+    for key in names:
+        cells_ = []
+        for c in conds:
+            e = c.get(key)
+            if e is None:
+                cells_.append("-")
+                continue
+            hold = "" if e["holds"] is None else (" (holds)" if e["holds"] else " (**fails**)")
+            cells_.append(f"{_fmt(e['value'])}{hold}")
+        lines.append(f"| {conds[0][key]['text']} | " + " | ".join(cells_) + " |")
+    lines += ["", "The conditions are sufficient, not necessary: a design may hold its bounds "
+              "on every sample while failing them (and the simulated verdicts above are "
+              "what was measured).", ""]
+    lines += ["## Every trial: simulated verdict and conditions", "",
+              "| trial | feasible | inside | worst max \\|e\\|/bound | objective | "
+              + " | ".join(k for k in conds[0] if k != "L") + " | "
+              + " | ".join(f"`{k}`" for k in spec.keys) + " |",
+              "|---|---|---|---|---|" + "---|" * (len(conds[0]) - ("L" in conds[0]))
+              + "---|" * len(spec.keys)]
+    for r in result.trials:
+        ev = r["evaluation"]
+        c = (trial_conditions or {}).get(r["number"], {})
+        cells_ = [_fmt(c[k]["value"]) if k in c else "-" for k in conds[0] if k != "L"]
+        lines.append(f"| {r['number']} | {'yes' if ev['feasible'] else 'no'} | "
+                     f"{ev['inside']}/{ev['n']}{' (screened)' if ev.get('screened') else ''}"
+                     f" | {_fmt(ev['worst_ratio'])} | {_fmt(ev['values'][0])} | "
+                     + " | ".join(cells_) + " | "
+                     + " | ".join(_fmt(r["params"][k]) for k in spec.keys) + " |")
+    lines += ["", "## Optimisation history", "", "![history](history.png)", ""]
+    return "\n".join(lines)
+
+
+def _constraint_text(spec: TuneSpec, k: str) -> str:
+    c = spec.constraints
+    if k == "inside":
+        return "every sample inside its bounds for the whole run"
+    if k == "peak_u":
+        return f"peak \\|u_cmd\\| <= {spec.saturation():g} N.m"
+    if k == "saturation_fraction":
+        return f"saturated fraction <= {c.saturation_fraction:g}"
+    return f"RMS command rate du_rms <= {c.du_rms:g} N.m/s"
