@@ -283,3 +283,60 @@ def test_set_on_a_run_folder(short_file, tmp_path, capsys):
     doc = json.loads((tmp_path / "b" / "metrics.json").read_text())
     assert doc["scenario"]["controller"]["observer"]["gamma"] == 900.0
     assert doc["metrics"]["provenance"]["command_line"][-1] == "controller.observer.gamma=900"
+
+
+def test_shipped_tuning_by_name_from_any_folder(tmp_path, capsys, monkeypatch):
+    """Tuning files ship in the package and run by name, as studies do."""
+    from ftoc.catalog import find_tuning, shipped_tunings
+    from ftoc.tuning import TuneError, load_tuning
+
+    assert {"payload", "sample_period", "section_v"} <= set(shipped_tunings())
+    code, out, _ = run(capsys, "scenarios")
+    assert code == 0 and "tuning (ftoc tune NAME" in out
+    assert all(name in out for name in shipped_tunings())
+    code, out, _ = run(capsys, "scenarios", "--print", "payload")
+    assert code == 0 and out == find_tuning("payload").read_text()
+    monkeypatch.chdir(tmp_path)  # no tuning file here
+    spec = load_tuning("payload")
+    assert spec.name == "payload" and Path(spec.source) == find_tuning("payload")
+    with pytest.raises(TuneError, match="no shipped tuning of that name.*payload"):
+        load_tuning("paylaod")
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["tune", "--help"])
+    assert "payload" in capsys.readouterr().out
+
+
+def test_help_lists_every_option_and_current_summaries(capsys):
+    parser = build_parser()
+    with pytest.raises(SystemExit):
+        parser.parse_args(["reproduce", "--help"])
+    out = capsys.readouterr().out
+    assert all(opt in out for opt in ("--out", "--svg", "--section", "--scenario"))
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert "Figures 9-10 (Section V)" in out and "tuning files" in out
+
+
+def test_errors_say_what_is_wrong_in_the_users_terms(tmp_path, capsys, forbid_run):
+    """A scenario given to `study run` (or `tune`), a `--duration` shorter than the RMS
+    window's start, and a run folder that does not exist."""
+    from ftoc.catalog import find_study
+
+    code, _, err = run(capsys, "study", "run", PAPER, "--out", tmp_path / "s")
+    assert code == EXIT_INPUT and "this is a scenario file, not a study" in err
+    assert "unknown table" not in err and str(PAPER) in err
+    code, _, err = run(capsys, "tune", PAPER, "--out", tmp_path / "t")
+    assert code == EXIT_INPUT and "this is a scenario file, not a tuning file" in err
+    code, _, err = run(capsys, "tune", find_study("quick"), "--out", tmp_path / "t")
+    assert code == EXIT_INPUT and "this is a study file, not a tuning file" in err
+    code, _, err = run(capsys, "simulate", PAPER, "--out", tmp_path / "r", "--duration",
+                       "0.05")
+    assert code == EXIT_INPUT and err.count("\n") == 1
+    assert "--duration 0.05 s ends the run before its RMS window starts" in err
+    assert "sim.rms_window starts at 0.1 s (the default)" in err
+    assert "got (0.1, None)" not in err
+    code, _, err = run(capsys, "show", tmp_path / "nothere")
+    assert code == EXIT_INPUT
+    assert err == f"ftoc: error: {tmp_path / 'nothere'}: no such run folder or metrics.json " \
+                  f"(ftoc simulate --out DIR writes one)\n"

@@ -34,7 +34,8 @@ def _controller_type(text: str) -> str:
 
 def register(sub) -> None:
     """Add the ``simulate`` and ``show`` commands to the subparsers ``sub``."""
-    s = sub.add_parser("simulate", help="run a scenario file and save its result",
+    s = sub.add_parser("simulate", help="run a scenario (a file or a shipped name) and save its "
+                       "result",
                        description="Run a scenario (.toml, .json, a run's metrics.json or a "
                        "run folder), save signals.npz and metrics.json to --out and print "
                        "the metrics.")
@@ -126,6 +127,9 @@ def _preflight(sc, args):
         sc.sim.check_memory(sc.robot.n)
     except ScenarioError as err:
         opt = {"sim.duration": args.duration, "sim.sample_period": args.sample_period}
+        if err.key == "sim.rms_window" and args.duration is not None:
+            raise ScenarioError(_window_after_duration(sc, args.duration),
+                                key=err.key) from None
         if opt.get(err.key) is not None:  # the value came from the command line
             flag = "--duration" if err.key == "sim.duration" else "--sample-period"
             raise ScenarioError(f"{flag}: {err.detail}", key=err.key) from None
@@ -140,6 +144,18 @@ def _preflight(sc, args):
         except ImportError:
             raise Failure("--plot needs matplotlib (pip install matplotlib)") from None
     return out
+
+
+def _window_after_duration(sc, duration: float) -> str:
+    """What is wrong when ``--duration`` ends the run before its RMS window starts."""
+    from ftoc.config import SimConfig
+
+    t0 = sc.sim.rms_window[0]
+    default = " (the default)" if t0 == SimConfig().rms_window[0] else ""
+    return (f"--duration {duration:g} s ends the run before its RMS window starts: "
+            f"sim.rms_window starts at {t0:g} s{default}, and the RMS tracking error is "
+            f"taken from there; give a --duration longer than {t0:g} s, or start the window "
+            f"earlier with --set 'sim.rms_window=[0.0]'")
 
 
 def _cmd_simulate(args) -> int:
@@ -180,7 +196,14 @@ def _cmd_show(args) -> int:
     from ftoc.errors import ResultError
     from ftoc.result import inspect_run
 
-    doc, _, mfile = inspect_run(args.metrics)
+    p = Path(args.metrics)
+    if not p.exists():
+        raise Failure(f"{p}: no such run folder or metrics.json (ftoc simulate --out DIR "
+                      f"writes one)")
+    if p.is_dir() and not (p / "metrics.json").is_file():
+        raise Failure(f"{p}: not a run folder (missing metrics.json; ftoc simulate writes "
+                      f"it)")
+    doc, _, mfile = inspect_run(p)
     if args.scenario:
         from ftoc.scenario import scenario_to_toml
 

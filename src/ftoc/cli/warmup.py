@@ -10,7 +10,8 @@ from ftoc.cli.common import EXIT_OK
 
 def register(sub) -> None:
     """Add the ``warmup`` command to the subparsers ``sub``."""
-    w = sub.add_parser("warmup", help="compile the simulation kernels now, once per machine",
+    w = sub.add_parser("warmup", help="compile the simulation kernels now (cached for later "
+                       "runs)",
                        description="Run one very short simulation per controller (every "
                        "registered law: BC, FBCST, proposed, PPC) on the paper's arm so that "
                        "numba compiles and caches each controller's loop; later runs then "

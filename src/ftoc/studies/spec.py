@@ -399,7 +399,10 @@ def parse_study(d: Mapping, source=None, base_doc: Mapping | None = None) -> Stu
     from ftoc.scenario import read_document, scenario_from_dict
 
     if not isinstance(d, Mapping):
-        raise StudyError("a study must be a table")
+        raise StudyError("a study must be a table", key="")
+    if "tune" in d and "study" not in d:
+        raise StudyError("this is a tuning file, not a study: run it with 'ftoc tune' "
+                         "(docs/design-tuning.md)", key="")
     check_tables(d, ("study", "set", "grid", "random", "worst_case", "base_scenario"),
                  "a study", "a study names its scenario in a [study] table (base = "
                  "\"NAME_OR_FILE\") and varies it with [grid], [random] or [worst_case] "
