@@ -1,6 +1,6 @@
 # Two entry points: `make reproduce` and `make test`. Both bootstrap .venv on a fresh machine.
 # `make reproduce` installs the core only (the paper's arm needs no extra); `make test`
-# installs the [dev] extra: every optional dependency, pytest, ruff and hypothesis.
+# installs the [dev] extra: every optional dependency, pytest, ruff, mypy and hypothesis.
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
@@ -26,6 +26,7 @@ reproduce: $(CORE)
 
 test: $(DEV)
 	$(BIN)/python -m ruff check src tests benchmarks $(wildcard examples)
+	$(BIN)/python -m mypy
 	$(BIN)/python -m pytest -q -m "not slow"
 
 bench: $(CORE)

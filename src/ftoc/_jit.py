@@ -24,10 +24,11 @@ from numba.core import event as _event
 from numba.core.datamodel import models
 from numba.extending import NativeValue, overload, register_model, typeof_impl, unbox
 
-kernel = njit(cache=True, _nrt=False)
+# (numba's type stubs do not know its _nrt option: the ignores below are for the stubs)
+kernel = njit(cache=True, _nrt=False)  # type: ignore[call-overload]
 
 #: the same, inlined into the caller at numba's IR level (small hot kernels of the loop)
-kernel_inline = njit(cache=True, _nrt=False, inline="always")
+kernel_inline = njit(cache=True, _nrt=False, inline="always")  # type: ignore[call-overload]
 
 
 def entry_point(dispatcher, args: tuple):
@@ -247,8 +248,8 @@ def _type_only_templates() -> None:
             self._can_compile = False  # never called: inlined at every call site
         return original(self, args, kws)
 
-    get_call_template._ftoc = True
-    Dispatcher.get_call_template = get_call_template
+    get_call_template._ftoc = True  # type: ignore[attr-defined]
+    Dispatcher.get_call_template = get_call_template  # type: ignore[method-assign]
 
 
 def _share_inline_copies() -> None:
@@ -300,8 +301,8 @@ def _share_inline_copies() -> None:
         finally:
             icc.copy = saved
 
-    inline_ir._ftoc = True
-    icc.InlineWorker.inline_ir = inline_ir
+    inline_ir._ftoc = True  # type: ignore[attr-defined]
+    icc.InlineWorker.inline_ir = inline_ir  # type: ignore[method-assign]
 
 
 _type_only_templates()

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from ftoc.errors import ScenarioError
 
 
-def vector(name: str, value, n: int, *, positive: bool = False, nonneg: bool = False,
+def vector(name: str, value: Any, n: int, *, positive: bool = False, nonneg: bool = False,
            allow_inf: bool = False) -> np.ndarray:
     """A per-joint vector from a scalar or a length-n sequence, validated.
 

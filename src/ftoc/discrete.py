@@ -51,6 +51,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -173,7 +174,7 @@ class ObserverDiscretisation:
         m = int(self.rate)
         h = ts / m
         kind = self.kind
-        vals = {nm: np.zeros(n) for nm in DISC_PARAMS.per_joint}
+        vals: dict[str, Any] = {nm: np.zeros(n) for nm in DISC_PARAMS.per_joint}
         if kind == DISC_ZOH:
             gam = NESO_PARAMS.unpack(n, op)["gamma"]
             for i in range(n):

@@ -10,6 +10,8 @@ value ranges): the key is never read back from the message.
 
 from __future__ import annotations
 
+import os
+
 #: the top-level tables of a scenario document (a key named in a message starts with one)
 TOP_KEYS = ("name", "robot", "plant", "reference", "funnel", "controller", "initial", "sim")
 
@@ -27,14 +29,15 @@ class ScenarioError(ValueError):
         The file the scenario came from, when there is one; the message then starts with it.
     """
 
-    def __init__(self, message: str, key: str | None = None, file=None):
+    def __init__(self, message: str, key: str | None = None,
+                 file: str | os.PathLike[str] | None = None):
         message = " ".join(str(message).split())  # one line, whatever a key holds
         self.key = key
         self.file = None if file is None else str(file)
         self.detail = message
         super().__init__(message if file is None else f"{file}: {message}")
 
-    def with_file(self, file) -> ScenarioError:
+    def with_file(self, file: str | os.PathLike[str]) -> ScenarioError:
         """The same error, naming ``file`` (kept when one is already named)."""
         if self.file is not None:
             return self
@@ -68,6 +71,6 @@ class ResultError(ScenarioError):
 class OutputError(ValueError):
     """A run cannot be saved to the folder it was given (``.path``)."""
 
-    def __init__(self, message: str, path=None):
+    def __init__(self, message: str, path: str | os.PathLike[str] | None = None):
         super().__init__(message)
         self.path = None if path is None else str(path)

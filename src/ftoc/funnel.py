@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -277,7 +278,7 @@ class Funnel:
             raise ScenarioError(f"funnel has {self.n} joints, the robot {n}", key="funnel")
         if t_grid is None:
             raise ValueError("a tabulated funnel needs the simulation grid")
-        vals = self.func(np.asarray(t_grid, dtype=float))
+        vals = cast(Callable, self.func)(np.asarray(t_grid, dtype=float))  # a TABLE has one
         tab = np.stack([np.asarray(v, dtype=float).reshape(len(t_grid), n) for v in vals],
                        axis=1)
         if tab.shape != (len(t_grid), 6, n):

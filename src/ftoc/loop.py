@@ -18,8 +18,9 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple, cast
 
 import numpy as np
 
@@ -31,7 +32,7 @@ from ftoc.controllers.dispatch import control_eval
 from ftoc.controllers.proposed import CTRL_PROPOSED
 from ftoc.discrete import ObserverDiscretisation, neso_step, new_work
 from ftoc.funnel import funnel_eval
-from ftoc.observers import OBS_NESO, OBS_NONE, observer_derivative
+from ftoc.observers import NESO, OBS_NESO, OBS_NONE, observer_derivative
 from ftoc.plant import saturate
 from ftoc.record import PD_NOMINAL, SIGNALS, STATS
 from ftoc.reference import reference_eval
@@ -335,15 +336,16 @@ def controller_model(controller, robot, reference, funnel, saturation, *, n: int
     euler_obs = obs is None or obs.is_default_step
     if obs is not None and sample_period is not None:
         disc_p = ObserverDiscretisation.of(obs).compile(op, n, sample_period)
-    elif not euler_obs:
-        raise ValueError(f"controller.observer.discretisation = {obs.discretisation!r}, "
-                         f"rate = {obs.rate}: the observer's step over a sample needs "
+    elif not euler_obs:  # a non-default step, of an observer
+        step = ObserverDiscretisation.of(cast(NESO, obs))
+        raise ValueError(f"controller.observer.discretisation = {step.discretisation!r}, "
+                         f"rate = {step.rate}: the observer's step over a sample needs "
                          f"sim.timing = 'sampled' (continuous timing integrates the observer "
                          f"with the plant)")
     else:
         disc_p = np.zeros(1)
     enc_p = (encoder if encoder is not None else Encoder(counts_per_rev=math.inf)).compile(n)
-    tag = kind_tag if static_kinds() else int
+    tag: Callable[[int], Any] = kind_tag if static_kinds() else int
     return LoopModel(
         true_kind=tag(tr.kind), true_ip=tr.iparams, true_fp=tr.fparams,
         nom_kind=tag(robot.kind),

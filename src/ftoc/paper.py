@@ -4,7 +4,9 @@ constants (its scenario is the shipped file ``paper_experiment.toml``)."""
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import replace
+from typing import Any, cast
 
 from ftoc.config import Scenario, SimConfig
 from ftoc.controllers import BC, FBCST, PPC, Proposed
@@ -53,12 +55,13 @@ def paper_controller(name: str, gamma: float = PAPER_GAMMA, n: int = 3):
     (K1 = 45, K10 = 15, K11 = 30), the other gains being uniform already.
     """
     if name == "BC":
-        c = BC()
-        return c if n == 3 else replace(c, K1=c.K1[0])
+        bc = BC()
+        return bc if n == 3 else replace(bc, K1=cast(Sequence, bc.K1)[0])
     if name in ("FBCST", "Proposed"):
         c = FBCST() if name == "FBCST" else Proposed(observer=NESO(gamma=gamma, eps=2.8,
                                                                    lam=0.91))
-        return c if n == 3 else replace(c, K10=c.K10[0], K11=c.K11[0])
+        return c if n == 3 else replace(c, K10=cast(Sequence, c.K10)[0],
+                                        K11=cast(Sequence, c.K11)[0])
     if name == "PPC":  # not in the paper: Bechlioulis and Rovithakis (2014), its defaults
         return PPC()
     raise ValueError(f"unknown controller {name!r}: expected BC, FBCST, Proposed or PPC")
@@ -94,8 +97,8 @@ def reproduction_scenario(controller: str = "Proposed", **overrides) -> Scenario
     continuous-time controller, RK4 at 0.1 ms.  Keyword arguments override
     :func:`paper_scenario`'s.  See ``docs/reproduction.md`` for the measurements behind each.
     """
-    kw = dict(noise=True, noise_unit="deg", true_robot=Arm3(payload=REPRO_PAYLOAD),
-              gamma=PAPER_GAMMA)
+    kw: dict[str, Any] = dict(noise=True, noise_unit="deg",
+                              true_robot=Arm3(payload=REPRO_PAYLOAD), gamma=PAPER_GAMMA)
     kw.update(overrides)
     return paper_scenario(controller, **kw)
 

@@ -112,7 +112,7 @@ def _shape(v: Any) -> tuple:
     return (len(v),) + (_shape(v[0]) if v else ())
 
 
-def array(value: Any, key: str, error: ErrorType = ScenarioError, max_depth: int = 2):
+def array(value: Any, key: str, error: ErrorType = ScenarioError, max_depth: int = 2) -> Any:
     """A number or a rectangular (nested) list of numbers, as floats, ``max_depth`` deep."""
     if not isinstance(value, list | tuple):
         try:
@@ -162,6 +162,7 @@ class Table(Mapping):
     """
 
     __slots__ = ("_d", "path", "error", "root")
+    _d: dict[str, Any]
 
     def __init__(self, value: Any, path: str = "", error: ErrorType = ScenarioError, *,
                  root: str = "scenario"):

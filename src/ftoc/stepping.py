@@ -19,6 +19,8 @@ backward-difference memory, commands in flight); the configuration stays immutab
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import cast
 
 import numpy as np
 
@@ -88,7 +90,8 @@ class SteppingController:
         self._z = self._data.z
         self._alpha = self._data.alpha
         self._gflag = self._data.gflag
-        self._kernel = None  # the compiled sample_controller, resolved at the first step
+        # the compiled sample_controller, resolved at the first step
+        self._kernel: Callable[..., tuple[int, int, int]] | None = None
         self.xhat = np.zeros(3 * n)
         self.u_cmd = np.zeros(n)
         self.u = np.zeros(n)
@@ -132,11 +135,11 @@ class SteppingController:
 
     def _tabulate(self, t: float) -> None:
         if self._ref_table:
-            vals = self.reference.func(np.array([t]))
+            vals = cast(Callable, self.reference.func)(np.array([t]))
             for r in range(4):
                 self._rtab[0, r] = np.asarray(vals[r], dtype=float).reshape(self.n)
         if self._fun_table:
-            vals = self.funnel.func(np.array([t]))
+            vals = cast(Callable, self.funnel.func)(np.array([t]))
             for r in range(6):
                 self._ftab[0, r] = np.asarray(vals[r], dtype=float).reshape(self.n)
 
@@ -171,6 +174,7 @@ class SteppingController:
         else:
             j = self.steps % (self.delay + 1)
             ucmd, usat = self._uq[j], self._sq[j]
+        args: tuple
         if self._quantise:
             args = (float(t), y, qd, self.xhat, self.sample_period, self._model, self._data,
                     ucmd, usat)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from typing import Any
 
 from ftoc._format import format_series
 
@@ -217,10 +218,11 @@ class CompileNotice:
         self.estimate = estimate
         self.tty = bool(getattr(stream, "isatty", lambda: False)())
         self.started = False
-        self._active = None  # threading.Event, set while a compilation runs
-        self._stop = None
-        self._lock = None
-        self._thread = None
+        # (threading's objects, made when the first compilation starts)
+        self._active: Any = None  # an Event, set while a compilation runs
+        self._stop: Any = None
+        self._lock: Any = None
+        self._thread: Any = None
         self._t0 = 0.0
 
     @property

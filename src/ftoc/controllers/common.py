@@ -37,12 +37,14 @@ class LawConfig:
         diagonal matrix; ``float``; ``str``); the fields the table omits are ``base``'s
         (default: the class defaults).  Value ranges are :meth:`validate`'s."""
         t = Table(d, "controller").only(("type", *field_names(cls)))
-        return dataclasses.replace(cls() if base is None else base, **read_fields(t, cls))
+        return dataclasses.replace(cls() if base is None else base,  # type: ignore[type-var]
+                                   **read_fields(t, cls))
 
     def validate(self, n: int) -> None:
         """Check the parameters for ``n`` joints (``ScenarioError`` naming
-        ``controller.<key>``), without compiling them."""
-        self.compile(n)
+        ``controller.<key>``), without compiling them (each law overrides this; the
+        fallback checks by compiling)."""
+        self.compile(n)  # type: ignore[attr-defined]
 
     def state_size(self, n: int) -> int:
         """Integrated controller states (the observer's) for ``n`` joints."""

@@ -21,10 +21,11 @@ from ftoc.controllers.ppc import CTRL_PPC, PPC, ppc_law
 from ftoc.controllers.proposed import CTRL_PROPOSED, Proposed, proposed_law
 from ftoc.robots.model import robot_dynamics
 
-#: file spelling of each controller type -> its configuration class
-CONTROLLERS = {"bc": BC, "fbcst": FBCST, "proposed": Proposed, "ppc": PPC}
-
 Controller = BC | FBCST | Proposed | PPC
+
+#: file spelling of each controller type -> its configuration class
+CONTROLLERS: dict[str, type[Controller]] = {"bc": BC, "fbcst": FBCST, "proposed": Proposed,
+                                            "ppc": PPC}
 
 
 @static_kind

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 
@@ -69,7 +70,8 @@ class Arm3(RobotModel):
         if self.mass_model not in ("point", "rod"):
             raise ScenarioError(f"Arm3.mass_model must be 'point' or 'rod', got "
                                 f"{self.mass_model!r}", key="Arm3.mass_model")
-        m = tuple(mi * si for mi, si in zip(self.masses, self.mass_scale, strict=True))
+        m = cast(tuple[float, float, float],
+                 tuple(mi * si for mi, si in zip(self.masses, self.mass_scale, strict=True)))
         fp = arm3_constants(self.lengths, m, self.g, self.mass_model, self.payload)
         fp.setflags(write=False)
         object.__setattr__(self, "_fp", fp)

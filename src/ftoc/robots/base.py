@@ -65,7 +65,8 @@ class RobotModel(abc.ABC):
     @classmethod
     def file_keys(cls) -> tuple[str, ...]:
         """The keys of the robot's scenario table: ``type`` and its constructor fields."""
-        return ("type", *(f.name for f in dataclasses.fields(cls) if f.init))
+        fields = dataclasses.fields(cls)  # type: ignore[arg-type]  # (a dataclass subclass)
+        return ("type", *(f.name for f in fields if f.init))
 
     # -- Python-level evaluation, through the compiled kernels ---------------------------
     def _q(self, q) -> np.ndarray:

@@ -155,7 +155,7 @@ class UrdfRobot(RobotModel):
     mass_scale: float = 1.0
     _ip: np.ndarray = field(init=False, repr=False, compare=False)
     _fp: np.ndarray = field(init=False, repr=False, compare=False)
-    _pin: object = field(init=False, repr=False, compare=False)
+    _pin: tuple = field(init=False, repr=False, compare=False)  # (model, frame id)
     _info: dict = field(init=False, repr=False, compare=False)
 
     # -- construction ------------------------------------------------------------------
@@ -175,8 +175,10 @@ class UrdfRobot(RobotModel):
             remaining joint is neither revolute, continuous nor prismatic, the model has more
             than ``TREE_MAX_JOINTS`` joints, or ``payload`` / ``mass_scale`` are invalid.
         """
-        return cls(path=os.fspath(path), ee_frame=ee_frame, locked_joints=locked_joints,
-                   locked_positions=locked_positions, payload=payload, mass_scale=mass_scale)
+        return cls(path=os.fspath(path), ee_frame=ee_frame,
+                   locked_joints=locked_joints,  # type: ignore[arg-type]  # (__post_init__
+                   locked_positions=locked_positions,  # type: ignore[arg-type]  # converts)
+                   payload=payload, mass_scale=mass_scale)
 
     @classmethod
     def file_keys(cls) -> tuple[str, ...]:

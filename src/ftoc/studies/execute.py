@@ -36,10 +36,10 @@ from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from ftoc.studies.points import Point, base_doc, cells, generate_points, n_points, point_doc
-from ftoc.studies.spec import DEFAULT_METRICS, StudyError, StudySpec, require
+from ftoc.studies.spec import DEFAULT_METRICS, StudyError, StudySpec, WorstCaseSpec, require
 from ftoc.studies.store import StudyStore, check_out_dir
 
 __all__ = ["run_point", "run_study", "StudyInterrupted", "RunSummary", "CONNECT_TIMEOUT",
@@ -125,8 +125,9 @@ def run_point(doc: Mapping, metrics: Sequence[str] = DEFAULT_METRICS,
         import numpy as np
 
         buf = io.BytesIO()
-        np.savez_compressed(buf, **{s: np.asarray(res.signals[s]) for s in signals
-                                    if s in res.signals})
+        arrays: dict[str, Any] = {s: np.asarray(res.signals[s]) for s in signals
+                                  if s in res.signals}
+        np.savez_compressed(buf, **arrays)
         blob = buf.getvalue()
     return {"status": "ok" if ok else "diverged", "status_code": m.get("status_code"),
             "metrics": kept, "error": error, "wall_time": time.perf_counter() - t0,
@@ -191,7 +192,7 @@ def warmup_plugin(doc: Mapping):
     joins later), so that each worker loads the compiled loop once, before its first point."""
     plugin = require("distributed.diagnostics.plugin", "ftoc study run")
 
-    class WarmUp(plugin.WorkerPlugin):
+    class WarmUp(plugin.WorkerPlugin):  # type: ignore[name-defined]  # (an optional module)
         name = "ftoc-warmup"
 
         def __init__(self, doc: Mapping):
@@ -640,7 +641,7 @@ def _worst_case(spec: StudySpec, store: StudyStore, runner: Runner) -> dict:
 
     from ftoc.studies.search import CmaSearch
 
-    wc = spec.worst_case
+    wc = cast(WorstCaseSpec, spec.worst_case)  # (called for a study with [worst_case])
     first = n_points(spec)
     searches = {c.index: CmaSearch(wc.box, wc.budget, sigma0=wc.sigma0, popsize=wc.popsize,
                                    seed=wc.seed) for c in cells(spec)}

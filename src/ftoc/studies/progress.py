@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 import time
-from typing import IO
+from typing import IO, Any
 
 __all__ = ["StudyProgress"]
 
@@ -38,8 +38,8 @@ class StudyProgress:
         self.skipped = 0
         self.t0 = time.monotonic()
         self._last = 0.0
-        self._bar = None
-        self._task = None
+        self._bar: Any = None  # rich's Progress, when live
+        self._task: Any = None
         self.state = {"done": 0, "failed": 0, "in_flight": 0}
 
     def __call__(self, info: dict) -> None:

@@ -134,7 +134,7 @@ class Distribution:
 
     def to_dict(self) -> dict:
         """The file form, ``{"dist": ..., ...}``."""
-        d = {"dist": _DIST_NAMES[type(self)]}
+        d: dict[str, Any] = {"dist": _DIST_NAMES[type(self)]}
         d.update({k: (list(v) if isinstance(v, tuple) else v)
                   for k, v in self.__dict__.items() if v is not None})
         return d
@@ -244,11 +244,11 @@ def parse_distribution(v: Any, key: str) -> Distribution:
         mean, std = _num(v["mean"], f"{key}.mean"), _num(v["std"], f"{key}.std")
         if std <= 0:
             raise StudyError(f"{key}.std must be > 0, got {std}")
-        lo = _num(v["low"], f"{key}.low") if "low" in v else None
-        hi = _num(v["high"], f"{key}.high") if "high" in v else None
-        if lo is not None and hi is not None and not lo < hi:
-            raise StudyError(f"{key}: needs low < high, got low = {lo}, high = {hi}")
-        return Normal(mean, std, lo, hi)
+        nlo = _num(v["low"], f"{key}.low") if "low" in v else None
+        nhi = _num(v["high"], f"{key}.high") if "high" in v else None
+        if nlo is not None and nhi is not None and not nlo < nhi:
+            raise StudyError(f"{key}: needs low < high, got low = {nlo}, high = {nhi}")
+        return Normal(mean, std, nlo, nhi)
     if dist == "choice":
         vals = v["values"]
         if not isinstance(vals, list) or not vals:
@@ -555,7 +555,8 @@ def parse_study(d: Mapping, source=None, base_doc: Mapping | None = None) -> Stu
         wc = WorstCaseSpec(box=box, budget=budget, metric=metric, popsize=popsize,
                            sigma0=sigma0, seed=_int(w.get("seed", 1), "worst_case.seed", 0))
 
-    return StudySpec(name=name, base=base, base_doc=base_doc, overrides=overrides, grid=grid,
+    return StudySpec(name=name, base=base, base_doc=dict(base_doc), overrides=overrides,
+                     grid=grid,
                      random=random, samples=samples, seed=seed, worst_case=wc,
                      metrics=tuple(metrics), signals=tuple(signals), window=window,
                      source=str(source) if source is not None else None)

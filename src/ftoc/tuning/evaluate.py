@@ -7,6 +7,7 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
@@ -92,7 +93,7 @@ def evaluate_samples(outcomes: Sequence[Mapping], spec: TuneSpec) -> Evaluation:
         r = joint_max(m, "max_error_over_bound")
         if o.get("status") != "ok":
             r = r if math.isfinite(r) and r > 1.0 else FAIL_RATIO
-        elif max(m["violation_time"]) == 0.0:
+        elif max(cast(Mapping, m)["violation_time"]) == 0.0:  # a finished run has metrics
             inside += 1
         ratios.append(r)
     worst_ratio = float(max(ratios)) if ratios else FAIL_RATIO

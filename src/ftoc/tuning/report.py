@@ -73,7 +73,7 @@ def write_outputs(spec: TuneSpec, result: TuneResult) -> list[Path]:
     return files
 
 
-def _pyplot():
+def _pyplot() -> Any:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -212,7 +212,8 @@ def format_report(spec: TuneSpec, result: TuneResult,
                          + " | ".join(_fmt(r["params"][k]) for k in spec.keys) + " |")
         lines += ["", "![Pareto front](pareto.png)", ""]
     lines += ["## Stability conditions (ftoc.analysis, docs/analysis.md)", ""]
-    designs = [("base", {})] + ([("tuned", result.best["params"])] if result.best else [])
+    designs: list[tuple[str, Mapping[str, float]]] = [("base", {})] + (
+        [("tuned", result.best["params"])] if result.best else [])
     conds = []
     for _, params in designs:
         try:

@@ -9,9 +9,9 @@ import json
 import math
 import time
 import warnings
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -40,7 +40,7 @@ OPTUNA_DB = "optuna.db"
 OPTUNA_NAME = "ftoc-tune"
 
 
-def _optuna():
+def _optuna() -> Any:
     return require("optuna", "tuning", "ftoc tune")
 
 
@@ -48,7 +48,7 @@ def _trial_seed(seed: int, number: int) -> int:
     return int(np.random.SeedSequence([int(seed), int(number)]).generate_state(1)[0])
 
 
-def _constraints_of(trial) -> list[float]:
+def _constraints_of(trial: Any) -> list[float]:
     return list(trial.user_attrs.get("constraints", [0.0]))
 
 
@@ -69,7 +69,7 @@ class Tuner:
         self.ran = 0
 
     # the optuna study -------------------------------------------------------------------
-    def open_study(self, resume: bool):
+    def open_study(self, resume: bool) -> None:
         optuna = _optuna()
         optuna.logging.set_verbosity(optuna.logging.WARNING)
         storage = f"sqlite:///{(self.out / OPTUNA_DB).resolve()}"
@@ -88,7 +88,7 @@ class Tuner:
         self.distributions = {p.key: optuna.distributions.FloatDistribution(
             p.low, p.high, log=p.scale == "log") for p in self.spec.parameters}
 
-    def sampler(self, number: int):
+    def sampler(self, number: int) -> Any:
         """A sampler seeded by (seed, trial number): a trial's suggestion depends only on
         the trials stored before it, so a resumed tuning asks what an uninterrupted one
         asks."""
@@ -129,8 +129,12 @@ class Tuner:
             self.store.add_points(new)
         self.runner.run_all(todo, keep=False)
         self.ran += len(todo)
-        return [evaluate_samples([self.store.get((slot + 1) * self.S + j) for j in samples],
+        return [evaluate_samples([self._stored((slot + 1) * self.S + j) for j in samples],
                                  self.spec) for slot, _ in designs]
+
+    def _stored(self, index: int) -> dict:
+        """The store's row of a sample that has run."""
+        return cast(dict, self.store.get(index))
 
     def screen_samples(self) -> list[int] | None:
         """The ``tune.screen`` samples a candidate runs first (``None``: no screening): those
@@ -142,7 +146,7 @@ class Tuner:
         metric = self.spec.objective.metric
         keyed = []
         for j in range(self.S):
-            row = self.store.get(j)
+            row = self._stored(j)
             ev = evaluate_samples([row], self.spec)
             outside = ev.inside == 0
             val = joint_max(row.get("metrics"), metric)
@@ -172,7 +176,7 @@ class Tuner:
                 out.append(ev)
         return out
 
-    def tell(self, trial, ev: Evaluation) -> None:
+    def tell(self, trial: Any, ev: Evaluation) -> None:
         optuna = _optuna()
         trial.set_user_attr("evaluation", ev.to_dict())
         trial.set_user_attr("constraints", [float(v) for v in ev.constraints.values()]
@@ -259,7 +263,7 @@ class Tuner:
 _CMA_PENALTY = 1e3
 
 
-def _sample_points(spec: TuneSpec):
+def _sample_points(spec: TuneSpec) -> Iterator[Point]:
     from ftoc.studies.points import generate_points
 
     return generate_points(spec.study)
@@ -268,7 +272,7 @@ def _sample_points(spec: TuneSpec):
 def run_tuning(spec: TuneSpec, out_dir: str | Path, *, workers: int | None = None,
                scheduler: str | None = None, resume: bool = False,
                progress: Callable[[dict], None] | None = None,
-               point_progress: Callable[[dict], None] | None = None, client=None,
+               point_progress: Callable[[dict], None] | None = None, client: Any = None,
                write: bool = True) -> TuneResult:
     """Tune ``spec`` on a Dask cluster; write the results in ``out_dir``.
 

@@ -17,7 +17,7 @@ import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -163,7 +163,7 @@ class TuneSpec:
         if lim == "saturation":
             sat = base_doc(self.study)["plant"].get("saturation")
             return math.inf if sat is None else float(sat)
-        return float(lim)
+        return float(cast(float, lim))
 
     def to_dict(self) -> dict:
         """The tuning as a JSON-able dict (its hash is the fingerprint)."""
@@ -235,7 +235,7 @@ def parse_tuning(d: Mapping, source: str | Path | None = None,
                         else prefix + msg) from None
 
 
-def _parse(d: Mapping, source, text) -> TuneSpec:
+def _parse(d: Mapping, source: str | Path | None, text: str | None) -> TuneSpec:
     if not isinstance(d, Mapping):
         raise TuneError("a tuning file must be a table", key="")
     if "study" in d and "tune" not in d:
