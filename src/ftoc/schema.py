@@ -18,14 +18,16 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
-from collections.abc import Callable, Iterator, Mapping, Sequence
+import tomllib
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any, NoReturn
 
 from ftoc.errors import ScenarioError
 
 __all__ = ["MISSING", "NONFINITE", "Table", "join", "choices", "number", "integer", "string",
-           "boolean", "array", "vector", "field_names", "read_fields", "building"]
+           "boolean", "array", "vector", "field_names", "read_fields", "building", "read_toml"]
 
 #: the error type of a table: called as ``error(message, key=dotted_key)``
 ErrorType = Callable[..., Exception]
@@ -344,3 +346,26 @@ def building(path: str, own: str | None = None) -> Iterator[None]:
     except ValueError as err:
         msg = " ".join(str(err).split())
         raise ScenarioError(msg if path in msg else f"{path}: {msg}", key=path) from err
+
+
+def read_toml(path: str | Path, error: ErrorType, what: str,
+              find: Callable[[str], Path | None], shipped: Callable[[], Iterable[str]]
+              ) -> tuple[dict[str, Any], str, Path]:
+    """``(document, text, file)`` of a TOML input file: ``path``, or the shipped file of that
+    name (``find``; ``shipped`` lists the names for the error).
+
+    Errors are ``error`` starting with the path: ``PATH: no such study file, and no shipped
+    study of that name (shipped: ...)``, ``PATH: not valid TOML: ...`` (``what``: "study").
+    """
+    p = Path(path)
+    if not p.is_file():
+        found = find(str(path)) if not p.exists() else None
+        if found is None:
+            raise error(f"{p}: no such {what} file, and no shipped {what} of that name "
+                        f"(shipped: {', '.join(shipped())})", key="")
+        p = found
+    try:
+        text = p.read_text(encoding="utf-8")
+        return tomllib.loads(text), text, p
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+        raise error(f"{p}: not valid TOML: {err}", key="") from None

@@ -3,10 +3,10 @@ point (:func:`ftoc.studies.points.check_study`) before anything runs."""
 
 from __future__ import annotations
 
-import tomllib
 from collections.abc import Mapping
 from pathlib import Path
 
+from ftoc.schema import read_toml
 from ftoc.studies.points import check_study
 from ftoc.studies.spec import StudyError, StudySpec, parse_study
 
@@ -56,17 +56,7 @@ def load_study(path: str | Path) -> StudySpec:
     StudyError
         Bad content, or the file is missing or not TOML.
     """
-    p = Path(path)
-    if not p.is_file():
-        from ftoc.catalog import find_study, shipped_studies
+    from ftoc.catalog import find_study, shipped_studies
 
-        found = find_study(str(path)) if not p.exists() else None
-        if found is None:
-            raise StudyError(f"{p}: no such study file, and no shipped study of that name "
-                             f"(shipped: {', '.join(shipped_studies())})")
-        p = found
-    try:
-        doc = tomllib.loads(p.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
-        raise StudyError(f"{p}: not valid TOML: {err}") from None
+    doc, _, p = read_toml(path, StudyError, "study", find_study, shipped_studies)
     return study_from_dict(doc, source=p)

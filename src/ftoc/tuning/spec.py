@@ -13,7 +13,6 @@ import difflib
 import hashlib
 import json
 import math
-import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,7 +21,7 @@ from typing import Any, cast
 import numpy as np
 
 from ftoc._files import json_safe
-from ftoc.schema import Table, integer, number
+from ftoc.schema import Table, integer, number, read_toml
 from ftoc.studies.points import apply_params, base_doc, cells, get_key, n_points
 from ftoc.studies.spec import PER_JOINT_METRICS, StudyError, StudySpec, check_tables
 from ftoc.studies.study import load_study, study_from_dict
@@ -429,18 +428,7 @@ def _check_parameters(study: StudySpec, params: Sequence[Parameter]) -> None:
 def load_tuning(path: str | Path) -> TuneSpec:
     """Read and check a tuning file (:func:`parse_tuning`), or the shipped tuning of that
     name (``payload``: ``ftoc scenarios`` lists them); errors start with its path."""
-    p = Path(path)
-    if not p.is_file():
-        from ftoc.catalog import find_tuning, shipped_tunings
+    from ftoc.catalog import find_tuning, shipped_tunings
 
-        found = find_tuning(str(path)) if not p.exists() else None
-        if found is None:
-            raise TuneError(f"{p}: no such tuning file, and no shipped tuning of that name "
-                            f"(shipped: {', '.join(shipped_tunings())})")
-        p = found
-    try:
-        text = p.read_text(encoding="utf-8")
-        doc = tomllib.loads(text)
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
-        raise TuneError(f"{p}: not valid TOML: {err}") from None
+    doc, text, p = read_toml(path, TuneError, "tuning", find_tuning, shipped_tunings)
     return parse_tuning(doc, source=p, text=text)
