@@ -13,6 +13,7 @@
     ftoc sweep SCENARIO --set KEY=[V1,...] --out DIR [--workers N]   (a grid study)
     ftoc tune TUNE --out DIR [--workers N | --scheduler ADDR] [--resume]   (ftoc.tuning)
     ftoc reproduce --out DIR [--svg] [--section all|iv|v] [--scenario SCENARIO]
+    ftoc codegen SCENARIO --out DIR [--sample-period S] [--precision double|float] [--check]
     ftoc warmup
 
 SCENARIO is a .toml/.json file, a run folder or the name of a shipped scenario; STUDY and
@@ -43,6 +44,7 @@ import threading
 from collections.abc import Sequence
 
 from ftoc.cli import (
+    codegen,
     compare,
     export,
     plot,
@@ -72,7 +74,8 @@ __all__ = ["EXIT_INPUT", "EXIT_INTERNAL", "EXIT_MEANINGLESS", "EXIT_OK", "EXIT_S
            "main"]
 
 #: the command modules, in the order of ``ftoc --help``
-COMMANDS = (simulate, scenarios, plot, compare, export, study, tune, reproduce, warmup)
+COMMANDS = (simulate, scenarios, plot, compare, export, study, tune, reproduce, codegen,
+            warmup)
 
 
 def build_parser() -> argparse.ArgumentParser:
