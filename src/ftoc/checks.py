@@ -14,8 +14,14 @@ def vector(name: str, value: Any, n: int, *, positive: bool = False, nonneg: boo
     """A per-joint vector from a scalar or a length-n sequence, validated.
 
     Errors are :class:`~ftoc.errors.ScenarioError` whose key is ``name`` (the parameter's
-    scenario key, e.g. ``controller.K1``).
+    scenario key, e.g. ``controller.K1``).  ``None`` is refused with its own message (numpy
+    would read it as NaN); where ``inf`` is allowed the message says that it is the way to
+    ask for none (no limit).
     """
+    if value is None:
+        hint = " (math.inf, or inf in a scenario file, for none)" if allow_inf else ""
+        raise ScenarioError(f"{name} must be a number or {n} numbers{hint}, got None",
+                            key=name)
     arr = np.asarray(value, dtype=float)
     if arr.ndim == 0:
         arr = np.full(n, float(arr))
