@@ -19,7 +19,13 @@ import numpy as np
 from numba import njit
 
 from ftoc import SteppingController
-from ftoc.actuators import HydraulicActuator, IdealActuator, LagActuator, actuator_derivative
+from ftoc.actuators import (
+    HydraulicActuator,
+    IdealActuator,
+    LagActuator,
+    actuator_derivative,
+    actuator_limit,
+)
 from ftoc.controllers import BC
 from ftoc.discrete import ObserverDiscretisation, neso_step, new_work
 from ftoc.robots.model import cholesky_solve, robot_dynamics
@@ -30,7 +36,8 @@ from ftoc.sensors import Encoder, measure
 @njit(cache=False)
 def _advance(nsub, dt, rk, rip, rfp, fb, fc, fpsi, akind, ap, X, volts, K, Xs, M, C, G, L,
              rhs, qdd, tau, dxa, q, qd):
-    """nsub RK4 steps of [q, qd, xa] with the volts held."""
+    """nsub RK4 steps of [q, qd, xa] with the volts held (the actuator state's limits
+    applied after each step, as in the engines)."""
     n = q.shape[0]
     nx = X.shape[0]
     for _ in range(nsub):
@@ -56,6 +63,7 @@ def _advance(nsub, dt, rk, rip, rfp, fb, fc, fpsi, akind, ap, X, volts, K, Xs, M
                 K[s, 2 * n + i] = dxa[i]
         for i in range(nx):
             X[i] += dt / 6.0 * (K[0, i] + 2.0 * K[1, i] + 2.0 * K[2, i] + K[3, i])
+        actuator_limit(akind, ap, X[2 * n:])  # the spool's stops, the cavitation floor
 
 
 def run(actuator: str = "hydraulic", disc: str = "euler", rate: int = 1, encoder: bool = True,

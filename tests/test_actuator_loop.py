@@ -107,6 +107,46 @@ def _integrate(rhs, x0, t, sub):
     return np.array(xs)
 
 
+def _integrate_with_stops(rhs, x0, t, sub, n=3):
+    """:func:`_integrate` for the hydraulic state (x_v, x_v', P1, P2 per joint) with the
+    spools' hard stops as events: a spool reaching +-1 stops there (its velocity zeroed),
+    and rests on the stop while the command holds it (its acceleration is then zero)."""
+    def stop(i, side):
+        def ev(tt, xx, k0):  # (just past the stop: a spool resting on it is no event)
+            return xx[i] - side * (1.0 + 1e-12)
+        ev.terminal = True
+        ev.direction = side
+        return ev
+    events = [stop(i, s) for i in range(n) for s in (1.0, -1.0)]
+    xs = [np.asarray(x0, float)]
+    x = xs[0]
+    for k0 in range(0, t.shape[0] - 1, sub):
+        k1 = min(k0 + sub, t.shape[0] - 1)
+        ta = t[k0]
+        while True:
+            sol = solve_ivp(rhs, (ta, t[k1]), x, method="DOP853", args=(k0,), rtol=1e-12,
+                            atol=1e-12, events=events, dense_output=True)
+            assert sol.success
+            if sol.status == 1:  # a spool reached a stop
+                te = sol.t[-1]
+                sel = (t > ta) & (t <= te) & (np.arange(t.shape[0]) <= k1)
+                if sel.any():
+                    xs.extend(sol.sol(t[sel]).T)
+                x = sol.y[:, -1].copy()
+                for i in range(n):  # every spool at its stop now (simultaneous events too)
+                    for side in (1.0, -1.0):
+                        if side * x[i] >= 1.0 - 1e-9 and side * x[n + i] > 0.0:
+                            x[i], x[n + i] = side, 0.0
+                ta = te
+                continue
+            sel = (t > ta) & (np.arange(t.shape[0]) <= k1)
+            if sel.any():
+                xs.extend(sol.sol(t[sel]).T)
+            x = sol.y[:, -1]
+            break
+    return np.array(xs)
+
+
 def test_lag_inside_the_loop_matches_solve_ivp(bench):
     """The in-loop lag (sampled 1 ms, the bench's proposed controller, whose command
     chatters) against solve_ivp of T x' = v - x with the loop's held volts."""
@@ -130,24 +170,28 @@ def test_lag_inside_the_loop_matches_solve_ivp(bench):
 def test_hydraulic_inside_the_loop_matches_solve_ivp(bench):
     """The in-loop hydraulic actuator (spool, chamber pressures, orifice flows driven by the
     arm's own motion) against solve_ivp of the numpy equations, given the logged q, qd
-    (cubic splines of the 50 us log) and the loop's held volts; the bench's first 0.12 s,
-    the spool clipped at full opening from 6.6 ms on.
+    (cubic splines of the 25 us log) and the loop's held volts, the spools' stops as
+    events; the bench's first 0.12 s, the spools at their stops for much of it.
 
     The run stops before joint 2's chamber 1 reaches the cavitation floor (at 0.137 s): the
     floor's P' = max(P', 0) is a discontinuous right-hand side, where any fixed-step method
     is first order (measured there: 1.8e-3 of the stall torque at dt = 0.1 ms, 4.3e-4 at
-    25 us); the floor itself is tested in test_actuators.py."""
+    25 us); the floor itself is tested in test_actuators.py.  Joint 2's chamber 1 touches
+    its relief valve (70.1 bar) at 5.9 ms, a kink of the right-hand side (K_rv [P -
+    P_rv]+): there RK4 loses its order too (measured: 1.3e-6 of the stall torque at 50 us,
+    5.4e-7 at 25 us, everywhere else below 1e-7), hence the 25 us step."""
     act = HydraulicActuator()
-    res = simulate(_short(bench, act, duration=0.12, dt=5e-5))
+    res = simulate(_short(bench, act, duration=0.12, dt=2.5e-5))
     assert res.metrics["status"] == "ok"
     s = res.signals
     t = s["t"]
-    sub = 20
+    sub = 40
     v = _held_volts(res, act, sub)
     qs, qds = CubicSpline(t, s["q"]), CubicSpline(t, s["qd"])
     h = Hyd()
-    x = _integrate(lambda tt, xx, k0: h.rhs(xx, v[k0], qs(tt), qds(tt))[0],
-                   act.initial_state(3), t, sub)
+    x = _integrate_with_stops(lambda tt, xx, k0: h.rhs(xx, v[k0], qs(tt), qds(tt))[0],
+                              act.initial_state(3), t, sub)
+    assert np.abs(x[:, :3]).max() <= 1.0 and (np.abs(s["volts"]) >= 10.0).any()
     tau = np.array([h.rhs(xk, vk, qk, qdk)[1]
                     for xk, vk, qk, qdk in zip(x, v, s["q"], s["qd"], strict=True)])
     stall = 49.0

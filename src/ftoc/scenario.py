@@ -33,6 +33,7 @@ from typing import Any
 
 from ftoc.actuators import (
     Actuator,
+    ForceLoop,
     HydraulicActuator,
     HydraulicJoint,
     IdealActuator,
@@ -380,9 +381,12 @@ _ACTUATOR_KEYS = {
     "lag": ("torque_per_volt", "volt_limit", "time_constant", "deadband", "gain_pos",
             "gain_neg"),
     "hydraulic": ("torque_per_volt", "supply_pressure", "tank_pressure", "bulk_modulus",
-                  "transition_pressure", "cavitation_pressure", "valve", "joints"),
+                  "transition_pressure", "cavitation_pressure", "relief_pressure",
+                  "relief_override", "valve", "joints", "force_loop"),
 }
-_VALVE_KEYS = ("rated_flow", "rated_drop", "natural_frequency_hz", "damping", "rated_volts")
+_VALVE_KEYS = ("rated_flow", "rated_drop", "natural_frequency_hz", "damping", "rated_volts",
+               "null_leakage")
+_FORCE_LOOP_KEYS = ("gain", "phase_margin_deg", "velocity_feedforward", "pressure_resolution")
 _HJOINT_KEYS = ("type", "displacement", "angle_range", "area_a", "area_b", "stroke", "lever",
                 "q_mid", "dead_volume", "leak_internal", "leak_external")
 
@@ -393,12 +397,35 @@ def _valve(value: Any, path: str) -> ServoValve:
     return ServoValve(**{k: _number(v, _join(path, k)) for k, v in t.items()})
 
 
+def _force_loop(value: Any, path: str) -> ForceLoop:
+    """``[plant.actuator.force_loop]``: ftoc.actuators.ForceLoop (docs/digital.md)."""
+    t = _table(value, path)
+    _check_keys(t, path, _FORCE_LOOP_KEYS)
+    kw: dict[str, Any] = {}
+    if t.get("gain") is not None:
+        kw["gain"] = _array(t["gain"], f"{path}.gain", 1)
+    for key in ("phase_margin_deg", "pressure_resolution"):
+        if key in t:
+            kw[key] = _number(t[key], f"{path}.{key}")
+    if "velocity_feedforward" in t:
+        if not isinstance(t["velocity_feedforward"], bool):
+            raise ValueError(f"{path}.velocity_feedforward must be true or false, got "
+                             f"{t['velocity_feedforward']!r}")
+        kw["velocity_feedforward"] = t["velocity_feedforward"]
+    return ForceLoop(**kw)
+
+
 def _actuator(value: Any) -> Actuator:
     """``[plant.actuator]``: ``type`` = "ideal" (default), "lag" or "hydraulic"
     (docs/scenarios.md); value ranges are checked by the classes (``compile``)."""
     path = "plant.actuator"
     d = _table(value, path)
     typ = _get(d, "type", path, _string, "ideal", choices=tuple(_ACTUATOR_KEYS))
+    if "force_loop" in d and typ != "hydraulic":
+        raise ValueError(f"{path}.force_loop needs {path}.type = 'hydraulic' (the inner torque "
+                         f"loop closes on the chamber pressures); the {typ!r} actuator has "
+                         f"none" + (" and is already the torque source the controller "
+                                    "assumes" if typ == "ideal" else ""))
     _check_keys(d, path, ("type", *_ACTUATOR_KEYS[typ]))
     kw: dict[str, Any] = {}
     for key in ("torque_per_volt", "volt_limit", "time_constant", "deadband", "gain_pos",
@@ -410,9 +437,11 @@ def _actuator(value: Any) -> Actuator:
     if typ == "lag":
         return LagActuator(**kw)
     for key in ("supply_pressure", "tank_pressure", "bulk_modulus", "transition_pressure",
-                "cavitation_pressure"):
-        if key in d:
+                "cavitation_pressure", "relief_pressure", "relief_override"):
+        if d.get(key) is not None:  # relief_pressure None: the supply pressure
             kw[key] = _number(d[key], _join(path, key))
+    if "force_loop" in d:
+        kw["force_loop"] = _force_loop(d["force_loop"], f"{path}.force_loop")
     if "valve" in d:  # one table for every joint, or an array of tables (one per joint)
         v = d["valve"]
         if isinstance(v, list | tuple):

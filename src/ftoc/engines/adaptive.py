@@ -53,6 +53,7 @@ import math
 import numpy as np
 
 from ftoc._jit import kernel
+from ftoc.actuators import actuator_limit
 from ftoc.engines.stage import command_stats, error_stats, log_row, stage, take_sample
 from ftoc.funnel import funnel_eval
 from ftoc.loop import (
@@ -585,6 +586,7 @@ def integrate_adaptive(method, max_steps, nsteps, dt, sub, log_every, rtol, atol
         # accept
         for i in range(nx):
             X[i] = d.Xn[i]
+        actuator_limit(m.act_kind, m.act_p, X[m.act_off:])  # spool stops, cavitation floor
         err_ = max(err, 1e-10)
         hn = h * min(5.0, max(0.2, 0.9 * err_ ** (-1.0 / q)))
         t = t1

@@ -30,6 +30,7 @@ import time as _time
 import numpy as np
 
 from ftoc._jit import entry_point, kernel
+from ftoc.actuators import actuator_limit
 from ftoc.config import Scenario
 from ftoc.engines.adaptive import METHODS, breakpoints, integrate_adaptive
 from ftoc.engines.stage import record, stage, take_sample
@@ -166,6 +167,7 @@ def integrate(k0, k1, nsteps, dt, sub, log_every, hold_steps, rms_k0, rms_k1, m,
             if not math.isfinite(X[i]) and status == 0:
                 status = 1
                 fail_index = i
+        actuator_limit(m.act_kind, m.act_p, X[m.act_off:])  # spool stops, cavitation floor
         k += 1
         stats[b0 + ST_STEPS_DONE] = k
         if status != 0:
