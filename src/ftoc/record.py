@@ -34,14 +34,18 @@ STATUS_TEXT = {
 #: the plant's true M(q), or the controller's nominal M0 (the observer's, at the measurement)
 PD_TRUE, PD_NOMINAL = 0, 1
 
-#: the logged signals, in the order of the log's column blocks (``n`` columns each)
+#: the logged signals, in the order of the log's column blocks (``n`` columns each);
+#: the last three are the actuator's: ``volts`` the command at its input (V: clip(u_sat /
+#: k_tv), or the valve command of a hydraulic actuator's inner force loop), ``p1``, ``p2``
+#: the hydraulic chamber pressures (Pa; NaN for an actuator without chambers)
 SIGNALS = ("q", "qd", "y", "xd", "e", "el", "eu", "u_cmd", "u_sat", "tau", "delta", "x3",
-           "z", "alpha1", "xhat1", "xhat2", "xhat3")
+           "z", "alpha1", "xhat1", "xhat2", "xhat3", "volts", "p1", "p2")
 
 #: the columns of a logged row after its time: one block of ``n`` per signal
 LOG_COLUMNS = Layout(per_joint=SIGNALS)
 (LOG_Q, LOG_QD, LOG_Y, LOG_XD, LOG_E, LOG_EL, LOG_EU, LOG_UCMD, LOG_USAT, LOG_TAU, LOG_DELTA,
- LOG_X3, LOG_Z, LOG_ALPHA1, LOG_XHAT1, LOG_XHAT2, LOG_XHAT3) = LOG_COLUMNS.blocks()
+ LOG_X3, LOG_Z, LOG_ALPHA1, LOG_XHAT1, LOG_XHAT2, LOG_XHAT3, LOG_VOLTS, LOG_P1,
+ LOG_P2) = LOG_COLUMNS.blocks()
 
 #: the statistics vector an engine fills: per-joint blocks, then scalars
 STATS = Layout(

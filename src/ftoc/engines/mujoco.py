@@ -524,7 +524,8 @@ def run(scenario: Scenario, *, friction: str = "damping") -> RawRun:
     cols = {"q": q, "qd": qd, "y": ylog, "xd": xd[kl],
             "e": e[kl], "el": el[kl], "eu": eu[kl], "u_cmd": rec.u_cmd[:nrows], "u_sat": usat,
             "tau": rec.tau[:nrows], "delta": delta, "x3": x3, "z": rec.z[:nrows],
-            "alpha1": rec.alpha1[:nrows]}
+            "alpha1": rec.alpha1[:nrows],
+            "volts": usat}  # the default ideal actuator only: k_tv = 1, no limit; no chambers
     if mdl.has_obs:
         for r in range(3):
             cols[f"xhat{r + 1}"] = rec.xhat[:nrows, r * n:(r + 1) * n]

@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from ftoc._jit import kernel, kernel_inline, static_kind
+from ftoc.actuators import chamber_pressures
 from ftoc.funnel import funnel_eval
 from ftoc.loop import TIMING_CONTINUOUS, control_at, sample_and_observe
 from ftoc.plant import UMAX, plant_derivative
@@ -21,11 +22,14 @@ from ftoc.record import (
     LOG_E,
     LOG_EL,
     LOG_EU,
+    LOG_P1,
+    LOG_P2,
     LOG_Q,
     LOG_QD,
     LOG_TAU,
     LOG_UCMD,
     LOG_USAT,
+    LOG_VOLTS,
     LOG_X3,
     LOG_XD,
     LOG_XHAT1,
@@ -219,6 +223,10 @@ def log_row(li, t, X, m, d, log):  # pragma: no cover - compiled
         for r in range(3):
             log[li, 1 + (LOG_XHAT1 + r) * n + i] = X[2 * n + r * n + i] if m.has_obs \
                 else np.nan
+        log[li, 1 + LOG_VOLTS * n + i] = d.volts[i]
+        p1, p2 = chamber_pressures(m.act_kind, X[m.act_off:], n, i)
+        log[li, 1 + LOG_P1 * n + i] = p1
+        log[li, 1 + LOG_P2 * n + i] = p2
 
 
 @static_kind
