@@ -18,7 +18,7 @@ from ftoc.reference import Reference
 from ftoc.result import Result
 
 N_SIGNALS = ("q", "qd", "y", "xd", "e", "el", "eu", "u_cmd", "u_sat", "tau", "delta", "x3",
-             "z", "alpha1", "xhat1", "xhat2", "xhat3")
+             "z", "alpha1", "xhat1", "xhat2", "xhat3", "volts", "p1", "p2")
 COMPONENT = re.compile(r"\((?:q|qd|xhat[123])\[[123]\]\)|joint [123]")
 
 

@@ -48,6 +48,9 @@ SIGNAL_INFO: dict[str, tuple[str, str]] = {
     "xhat1": ("rad", "observer estimate of the position"),
     "xhat2": ("rad/s", "observer estimate of the velocity"),
     "xhat3": ("rad/s^2", "observer estimate of the extended state x3"),
+    "volts": ("V", "actuator input command (the inner force loop's valve command)"),
+    "p1": ("Pa", "hydraulic chamber pressure P1 (NaN without chambers)"),
+    "p2": ("Pa", "hydraulic chamber pressure P2 (NaN without chambers)"),
 }
 
 #: file formats of :func:`export`, with their file suffix
