@@ -26,6 +26,7 @@ from test_actuators import Hyd, lag_rhs
 from ftoc import simulate
 from ftoc.actuators import (
     HYD_PARAMS,
+    ForceLoop,
     HydraulicActuator,
     HydraulicJoint,
     IdealActuator,
@@ -200,6 +201,45 @@ def test_hydraulic_inside_the_loop_matches_solve_ivp(bench):
     assert err < 1e-6, err
 
 
+def test_force_loop_in_the_loop_logs_its_valve_command_and_pressures(bench):
+    """The force-loop bench in the loop (BC, sampled 1 ms, 50 ms, every step logged): the
+    logged torque is r (a1 p1 - a2 p2) of the logged pressures, the logged valve command
+    is the inner loop's law on the logged state and command (``test_actuators.Hyd``), the
+    controller's command reaches it as a torque (no volt conversion), and t = 0 is the
+    actuators' null (zero torque)."""
+    from ftoc.scenario import controller_for
+
+    act = HydraulicActuator(force_loop=ForceLoop())
+    des = act.force_loop_design(3)
+    sc = _short(bench, act, duration=0.05).with_(controller=controller_for("bc"))
+    res = simulate(sc)
+    assert res.metrics["status"] == "ok"
+    s = res.signals
+    h = Hyd(force=(des.gain, *des.feedforward, 305.0))
+    assert np.abs(s["tau"][0]).max() < 1e-9
+    x = np.concatenate([np.zeros((len(s["t"]), 6)), s["p1"], s["p2"]], axis=1)
+    np.testing.assert_allclose(s["tau"], h.lev * (h.a1 * s["p1"] - h.a2 * s["p2"]),
+                               rtol=1e-12, atol=1e-9)
+    want = np.array([h.valve_volts(xk, uk, qdk)
+                     for xk, uk, qdk in zip(x, s["u_sat"], s["qd"], strict=True)])
+    np.testing.assert_allclose(s["volts"], want, rtol=1e-12, atol=1e-12)
+    assert np.ptp(s["volts"], axis=0).min() > 1.0  # the valves do move
+    # the torque follows the command: within 25 % of the command's range after 20 ms
+    late = s["t"] >= 0.02
+    assert np.abs(s["tau"][late] - s["u_sat"][late]).max() < 0.25 * np.ptp(s["u_sat"][late])
+
+
+def test_valve_only_bench_starts_at_the_null_and_logs_volts(bench):
+    """Without the inner loop the logged volts are the assumed map's (volts_sent), the
+    logged pressures the chambers', and the torque at t = 0 zero on every joint."""
+    act = HydraulicActuator()
+    res = simulate(_short(bench, act, duration=0.01))
+    s = res.signals
+    np.testing.assert_array_equal(s["volts"], volts_sent(act, s["u_sat"]))
+    assert np.abs(s["tau"][0]).max() < 1e-9
+    np.testing.assert_allclose(s["p1"][0], act.initial_state(3)[6:9], rtol=0)
+
+
 def test_lag_settles_on_its_static_map(bench):
     """A constant reference, BC in continuous timing, the arm at rest: the logged torque is
     the lag's static map N(v) of the final volts (x = v at steady state, a true gain 1.3
@@ -279,7 +319,13 @@ def _doc(sc, actuator: dict) -> dict:
     HydraulicActuator(valve=(ServoValve(), ServoValve(damping=0.5), ServoValve(rated_flow=1e-4)),
                       torque_per_volt=[5.0, 5.0, 6.0], bulk_modulus=1.2e9,
                       joints=(HydraulicJoint("rotary"), HydraulicJoint("rotary", q_mid=0.5),
-                              HydraulicJoint("cylinder", lever=0.03)))])
+                              HydraulicJoint("cylinder", lever=0.03))),
+    HydraulicActuator(force_loop=ForceLoop()),
+    HydraulicActuator(relief_pressure=60e5, relief_override=2e5,
+                      valve=ServoValve(null_leakage=1e-6),
+                      force_loop=ForceLoop(gain=[0.05, 0.06, 0.07], phase_margin_deg=45.0,
+                                           velocity_feedforward=False,
+                                           pressure_resolution=0.0))])
 def test_scenario_writer_round_trip(bench, act):
     sc = bench.with_(plant=dataclasses.replace(bench.plant, actuator=act))
     back = scenario_from_dict(tomllib.loads(scenario_to_toml(sc)))
@@ -308,6 +354,25 @@ def test_scenario_writer_round_trip(bench, act):
      "plant.actuator.joints[0].bore"),
     ({"type": "lag", "supply_pressure": 1.0}, "plant.actuator.supply_pressure"),
     ({"type": "pneumatic"}, "plant.actuator.type"),
+    ({"type": "hydraulic", "relief_pressure": 0.0}, "plant.actuator.relief_pressure"),
+    ({"type": "hydraulic", "relief_pressure": -1e5}, "plant.actuator.relief_pressure"),
+    ({"type": "hydraulic", "relief_pressure": 80e5}, "plant.actuator.relief_pressure"),
+    ({"type": "hydraulic", "valve": {"null_leakage": -1e-6}},
+     "plant.actuator.valve.null_leakage"),
+    ({"type": "ideal", "force_loop": {}}, "plant.actuator.force_loop"),
+    ({"force_loop": {"gain": 0.1}}, "plant.actuator.force_loop"),
+    ({"type": "lag", "force_loop": {}}, "plant.actuator.force_loop"),
+    ({"type": "hydraulic", "force_loop": {"gain": "nan"}}, "plant.actuator.force_loop.gain"),
+    ({"type": "hydraulic", "force_loop": {"gain": [0.1, "inf", 0.1]}},
+     "plant.actuator.force_loop.gain"),
+    ({"type": "hydraulic", "force_loop": {"gain": 0.0}}, "plant.actuator.force_loop.gain"),
+    ({"type": "hydraulic", "force_loop": {"velocity_feedforward": 1}},
+     "plant.actuator.force_loop.velocity_feedforward"),
+    ({"type": "hydraulic", "force_loop": {"phase_margin_deg": 95.0}},
+     "plant.actuator.force_loop.phase_margin_deg"),
+    ({"type": "hydraulic", "force_loop": {"kp": 1.0}}, "plant.actuator.force_loop.kp"),
+    ({"type": "hydraulic", "torque_per_volt": 5.0, "force_loop": {}},
+     "plant.actuator.torque_per_volt"),
 ])
 def test_bad_actuator_keys_are_named(bench, table, key):
     with pytest.raises(ScenarioError) as ei:

@@ -1,5 +1,6 @@
-"""scenarios/paper_experiment.toml: Section V's conditions, read back, run on the simulated
-hydraulic bench, and its verdicts (``ftoc reproduce``, Section V)."""
+"""scenarios/paper_experiment.toml and paper_experiment_force_loop.toml: Section V's
+conditions, read back, run on the simulated hydraulic bench (valves only, and with the inner
+force loop), and their verdicts (``ftoc reproduce``, Section V)."""
 
 from __future__ import annotations
 
@@ -11,18 +12,24 @@ import numpy as np
 import pytest
 
 from ftoc import simulate
-from ftoc.actuators import HYD_PARAMS, HydraulicActuator
-from ftoc.paper import STEADY_WINDOW_S
+from ftoc.actuators import HYD_PARAMS, ForceLoop, HydraulicActuator
+from ftoc.paper import EXPERIMENT_BC, STEADY_WINDOW_S
 from ftoc.reproduce import format_section_v, run_section_v, section_v_verdicts
 from ftoc.scenario import load_scenario
 
 FILE = Path(__file__).resolve().parents[1] / "scenarios" / "paper_experiment.toml"
+FORCE_FILE = FILE.with_name("paper_experiment_force_loop.toml")
 T = np.linspace(0.0, 5.0, 41)
 
 
 @pytest.fixture(scope="module")
 def sc():
     return load_scenario(FILE)
+
+
+@pytest.fixture(scope="module")
+def sc_force():
+    return load_scenario(FORCE_FILE)
 
 
 def test_references_are_the_papers(sc):
@@ -45,9 +52,27 @@ def test_bounds_initial_state_and_timing_are_the_papers(sc):
 
 
 def test_the_bench_is_the_documented_hydraulic_actuator(sc):
-    assert sc.plant.actuator == HydraulicActuator()
+    # (the file writes the relief pressure out: the supply pressure, the default)
+    assert sc.plant.actuator == HydraulicActuator(relief_pressure=70e5)
+    np.testing.assert_array_equal(sc.plant.actuator.compile(3), HydraulicActuator().compile(3))
     enc = sc.plant.encoder  # E40H6-5000 with x4 decoding
     assert enc is not None and enc.to_dict()["counts_per_rev"] in (20000, [20000] * 3)
+
+
+def test_the_force_loop_bench_is_the_same_bench_with_the_inner_loop(sc, sc_force):
+    """Everything of the valve-only bench but the inner loop (and the controller's gains):
+    the paper's references, bounds, initial state, encoders and 1 ms sampling, the bench's
+    parameters; the inner loop by the rule with the documented transducers."""
+    a, b = sc.to_dict(), sc_force.to_dict()
+    for key in ("robot", "reference", "funnel", "q0", "qd0", "sim"):
+        assert a[key] == b[key], key
+    fl = sc_force.plant.actuator.force_loop  # the rule's gains, joint 3 at 85 deg
+    assert fl.to_dict() == ForceLoop(phase_margin_deg=[60.0, 60.0, 85.0],
+                                     pressure_resolution=305.0).to_dict()
+    assert dataclasses.replace(sc_force.plant.actuator, force_loop=None) == sc.plant.actuator
+    assert dataclasses.replace(sc_force.plant, actuator=sc.plant.actuator) == sc.plant
+    des = sc_force.plant.actuator.force_loop_design(3)
+    assert des.stable.all() and np.all(des.bandwidth > 300.0)
 
 
 def test_command_limit_is_ten_volts_of_the_hydraulic_map(sc):
@@ -59,9 +84,16 @@ def _short(sc, duration):
     return sc.with_(sim=dataclasses.replace(sc.sim, duration=duration))
 
 
-def test_one_second_on_the_bench_runs_and_reports(sc):
-    """Not slow: 1 s of BC and the proposed controller on the bench, the verdict rows."""
-    res = run_section_v(progress=lambda *a, **k: None, scenario=_short(sc, 1.0))
+@pytest.mark.parametrize("bench", ["valve", "force"])
+def test_one_second_on_the_bench_runs_and_reports(sc, sc_force, bench):
+    """Not slow: 1 s of BC and the proposed controller on each bench (with each bench's
+    gains), the verdict rows, and the actuators' null at t = 0 (zero torque)."""
+    base = sc if bench == "valve" else sc_force
+    res = run_section_v(progress=lambda *a, **k: None, scenario=_short(base, 1.0))
+    assert res["BC"].scenario["controller"] == EXPERIMENT_BC[base.name].to_dict()
+    for r in res.values():
+        assert np.abs(r.signals["tau"][0]).max() < 1e-9
+        assert np.isfinite(r.signals["p1"]).all() and np.isfinite(r.signals["volts"]).all()
     m = res["Proposed"].metrics
     assert m["status"] == "ok" and m["controller_evaluations"] == 1001
     rows = section_v_verdicts(res)

@@ -240,7 +240,7 @@ class ForceLoop:
     gain : K_f, V/(N.m) (finite, > 0), per joint; ``None`` (default): the rule of
         :meth:`HydraulicActuator.force_loop_design`, the gain that gives the linearised
         blocked actuator's loop the phase margin ``phase_margin_deg``.
-    phase_margin_deg : the rule's phase margin, deg, in (0, 90).
+    phase_margin_deg : the rule's phase margin, deg, in (0, 90), per joint.
     velocity_feedforward : add K_v q' (default) or not.
     pressure_resolution : the pressure transducers' resolution, Pa (>= 0; 0: exact), each
         chamber's reading rounded to it.  Default 305 Pa: a 0-100 bar transducer with a
@@ -249,15 +249,21 @@ class ForceLoop:
     """
 
     gain: float | Sequence[float] | None = None
-    phase_margin_deg: float = 60.0
+    phase_margin_deg: float | Sequence[float] = 60.0
     velocity_feedforward: bool = True
     pressure_resolution: float = 305.0
 
+    def margins(self, key: str, n: int) -> np.ndarray:
+        """The rule's phase margins per joint (deg), checked; errors name ``key``."""
+        pm = vector(f"{key}.phase_margin_deg", self.phase_margin_deg, n)
+        if not np.all((pm > 0.0) & (pm < 90.0)):
+            raise ValueError(f"{key}.phase_margin_deg must be in (0, 90) deg, got "
+                             f"{self.phase_margin_deg}")
+        return pm
+
     def validate(self, key: str, n: int) -> np.ndarray | None:
         """The given gains (or None for the rule), checked; errors name ``key``."""
-        pm = _scalar(f"{key}.phase_margin_deg", self.phase_margin_deg)
-        if not 0.0 < pm < 90.0:
-            raise ValueError(f"{key}.phase_margin_deg must be in (0, 90) deg, got {pm}")
+        self.margins(key, n)
         if not isinstance(self.velocity_feedforward, bool | np.bool_):
             raise ValueError(f"{key}.velocity_feedforward must be true or false, got "
                              f"{self.velocity_feedforward!r}")
@@ -273,7 +279,7 @@ class ForceLoop:
         return _pos(f"{key}.gain", self.gain, n)
 
     def to_dict(self) -> dict:
-        return {"gain": _plain(self.gain), "phase_margin_deg": self.phase_margin_deg,
+        return {"gain": _plain(self.gain), "phase_margin_deg": _plain(self.phase_margin_deg),
                 "velocity_feedforward": bool(self.velocity_feedforward),
                 "pressure_resolution": self.pressure_resolution}
 
@@ -576,6 +582,7 @@ class HydraulicActuator:
         v = self._base(n)
         fl = self.force_loop if self.force_loop is not None else ForceLoop()
         given = fl.validate("plant.actuator.force_loop", n)
+        pms = fl.margins("plant.actuator.force_loop", n)
         out = {k: np.zeros(n) for k in ("gain", "crossover", "pm", "gm", "bw", "t0")}
         ff = np.zeros((2, n))
         stable = np.zeros(n, dtype=bool)
@@ -585,7 +592,7 @@ class HydraulicActuator:
             sides = (1.0, -1.0) if v["lap"][i] == 0.0 else (1.0,)
             lin = {sd: _linear(v, i, p10[i], p20[i], sd) for sd in sides}
             if given is None:
-                kf = min(_rule_gain(*lin[sd], fl.phase_margin_deg) for sd in sides)
+                kf = min(_rule_gain(*lin[sd], pms[i]) for sd in sides)
             else:
                 kf = float(given[i])
             # margins and bandwidth on the side with the smallest phase margin
@@ -786,8 +793,14 @@ def volts_sent(actuator: Actuator, u_sat: np.ndarray) -> np.ndarray:
     """The voltage the loop sends for logged saturated commands ``u_sat`` (rows of n, N.m).
 
     The loop converts sat(u) by :func:`command_volts` (a static map), so the volts of every
-    logged row follow from the logged ``u_sat`` through the same kernel (Fig. 10).
+    logged row follow from the logged ``u_sat`` through the same kernel (the run also logs
+    them: signal ``volts``).  Not for an inner force loop, whose valve command depends on
+    the state (a ValueError: read the logged ``volts``).
     """
+    if getattr(actuator, "force_loop", None) is not None:
+        raise ValueError("the valve command of plant.actuator.force_loop depends on the "
+                         "actuator's state, not on u_sat alone: read the run's logged "
+                         "signal 'volts'")
     u = np.ascontiguousarray(np.atleast_2d(u_sat), dtype=float)
     n = u.shape[1]
     ap = actuator.compile(n)

@@ -104,6 +104,14 @@ def reproduction_scenario(controller: str = "Proposed", **overrides) -> Scenario
 #: steady-state error the paper reports for the proposed controller (deg) and the window over
 #: which ftoc measures it: the last full period of the 0.5 Hz references
 EXPERIMENT_SCENARIO = "paper_experiment"
+#: the same bench with the inner force loop (the controller's command a torque)
+EXPERIMENT_FORCE_LOOP_SCENARIO = "paper_experiment_force_loop"
 EXPERIMENT_CONTROLLERS = ("BC", "Proposed")
+#: BC's gains on each bench (the proposed controller's are in the scenario files), chosen by
+#: the rule of docs/digital.md ("Gains for the benches")
+EXPERIMENT_BC = {
+    EXPERIMENT_SCENARIO: BC(),
+    EXPERIMENT_FORCE_LOOP_SCENARIO: BC(),
+}
 PAPER_STEADY_STATE_DEG = 1.9
 STEADY_WINDOW_S = 2.0

@@ -21,6 +21,7 @@ import numpy as np
 from ftoc._files import json_safe
 from ftoc.paper import (
     CONTROLLERS,
+    EXPERIMENT_BC,
     EXPERIMENT_CONTROLLERS,
     EXPERIMENT_SCENARIO,
     FORCE_ONSET,
@@ -358,7 +359,8 @@ def run_section_v(out_dir: Path | None = None, progress=print, scenario=None
                   ) -> dict[str, Result]:
     """BC and the proposed controller on the bench (default: the shipped
     ``paper_experiment`` scenario, whose controller is the proposed one with the bench's
-    gains); BC takes the paper's Section IV gains.  A run that fails (non-finite state)
+    gains); BC takes the bench's gains (:data:`ftoc.paper.EXPERIMENT_BC`, by the scenario's
+    name; the paper's Section IV gains for any other scenario).  A run that fails (non-finite state)
     keeps its partial result (``metrics["status"]`` says why).  Saved under
     ``out_dir/section_v/runs/<name>`` if given."""
     from ftoc.scenario import controller_for, load_scenario
@@ -368,8 +370,10 @@ def run_section_v(out_dir: Path | None = None, progress=print, scenario=None
     for i, name in enumerate(EXPERIMENT_CONTROLLERS, 1):
         progress(f"[{i}/{len(EXPERIMENT_CONTROLLERS)}] {name:8s} ... ", end="")
         t0 = time.perf_counter()
+        bc = EXPERIMENT_BC.get(base.name)  # the bench's BC gains (docs/digital.md)
         sc = base if name == "Proposed" else base.with_(
-            controller=controller_for(name.lower(), base.controller, n=base.robot.n))
+            controller=bc if bc is not None and name == "BC"
+            else controller_for(name.lower(), base.controller, n=base.robot.n))
         try:
             res = simulate(sc)
         except SimulationError as err:
@@ -485,8 +489,10 @@ def section_v_figures(results: dict[str, Result], out_dir: Path, *,
                       "simulated hydraulic bench, with the bounds")
         paths.append(_save(fig, out_dir / "fig9_bench_errors", data, svg=svg)[0])
 
-        act = scenario_from_dict(prop.scenario).plant.actuator
-        volts = volts_sent(act, sp["u_sat"])
+        if "volts" in sp:  # logged (the inner force loop's valve command too)
+            volts = sp["volts"]
+        else:  # a run saved before the volts were logged
+            volts = volts_sent(scenario_from_dict(prop.scenario).plant.actuator, sp["u_sat"])
         fig, axes, spare = joint_grid(n, ("all", "zoom"), panel=(3.6, 1.9))
         for j in range(n):
             for col, (t0, t1) in (("all", (0.0, t[-1])), ("zoom", (t[-1] - 0.25, t[-1]))):

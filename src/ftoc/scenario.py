@@ -404,9 +404,11 @@ def _force_loop(value: Any, path: str) -> ForceLoop:
     kw: dict[str, Any] = {}
     if t.get("gain") is not None:
         kw["gain"] = _array(t["gain"], f"{path}.gain", 1)
-    for key in ("phase_margin_deg", "pressure_resolution"):
-        if key in t:
-            kw[key] = _number(t[key], f"{path}.{key}")
+    if "phase_margin_deg" in t:
+        kw["phase_margin_deg"] = _array(t["phase_margin_deg"], f"{path}.phase_margin_deg", 1)
+    if "pressure_resolution" in t:
+        kw["pressure_resolution"] = _number(t["pressure_resolution"],
+                                            f"{path}.pressure_resolution")
     if "velocity_feedforward" in t:
         if not isinstance(t["velocity_feedforward"], bool):
             raise ValueError(f"{path}.velocity_feedforward must be true or false, got "
