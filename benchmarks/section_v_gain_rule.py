@@ -22,11 +22,18 @@ The rule (docs/digital.md, "Gains for the benches"):
   joint, the damping Kd (and, with the inner loop, the inner loop's phase margin) that
   minimise rho at Kp = Phi^2 + K20 K10, with K10 kept at 0.7 x Section IV's (the position
   loop's rate of the bench file), so K20 = Kd - M0 K10; the fractional gains K11, K21 set
-  so that at |z| = 0.05 and |e2| = 0.05 rad/s their local gain beta K |x|^(beta - 1)
-  equals half the linear gain's (K11 = K10 x, K21 = K20 x, x = 0.05^(1 - beta) / (2 beta));
+  so that their local gain beta K |x|^(beta - 1) equals the linear gain's at |z| = 1e-4
+  and |e2| = 1e-4 rad/s (K11 = K10 x, K21 = K20 x, x = 1e-4^(1 - beta) / beta = 0.166):
+  larger, their local gain near zero (infinite at zero) makes the sampled command chatter.
+  The NESO's gamma is not in this analysis (it takes the true velocity): 150, about 0.4 of
+  the inner loop's bandwidth, measured in closed loop (docs/digital.md);
 * **BC**: the stiffest (K1, K2) of a log grid whose loop decays by 3 % per sample at least
-  (rho <= 0.97; with the inner loop, at the phase margin chosen for the proposed controller);
-  where none does, the (K1, K2) of the smallest rho on a wider grid.
+  (rho <= 0.97; the inner loop at its own rule's 60 deg); where none does, the (K1, K2) of
+  the smallest rho on a wider grid.
+
+With the inner loop the margins can be scanned too (``--margins``): on joint 3 a slower
+inner loop (85 deg) lets the true-velocity PD decay, but the proposed controller, whose
+NESO then sees a 37 rad/s actuator, diverges in closed loop; the bench keeps 60 deg.
 
     PYTHONPATH=src python benchmarks/section_v_gain_rule.py [--bench force|valve]
 """
@@ -108,7 +115,9 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--bench", default="force", choices=BENCHES)
     ap.add_argument("--margins", type=float, nargs="+",
-                    default=[60.0, 65.0, 70.0, 75.0, 80.0, 83.0, 85.0])
+                    default=[60.0])
+    ap.add_argument("--rho-bc", type=float, default=0.97,
+                    help="BC: the largest spectral radius accepted (0.97: 3 %% per sample)")
     a = ap.parse_args()
     sc = load_scenario(BENCHES[a.bench])
     act = sc.plant.actuator
@@ -147,7 +156,7 @@ def main() -> None:
                   + f": min rho {r[k]:.4f} at Kd = {kds[k]:6.2f} N.m.s/rad; stable for Kd in "
                   + (f"[{ok.min():.1f}, {ok.max():.1f}]" if ok.size else "none"))
         best.append(min(rows, key=lambda x: x[0]))
-    x = 0.05 ** (1 - BETA) / (2 * BETA)
+    x = 1e-4 ** (1 - BETA) / BETA
     print("\nthe rule's proposed controller:")
     kd = np.array([b[1] for b in best])
     k20 = np.maximum(kd - Mn * K10, 0.0)
@@ -155,19 +164,19 @@ def main() -> None:
     print(f"  rho at the final bound: {np.round([b[0] for b in best], 4).tolist()}")
     print(f"  K10 = {K10.tolist()}, K11 = {np.round(K10 * x, 3).tolist()}, "
           f"K20 = {np.round(k20, 3).tolist()}, K21 = {np.round(k20 * x, 3).tolist()}")
-    print("\nthe rule's BC (the stiffest with rho <= 0.97):")
-    grid = np.geomspace(0.5, 200.0, 70)
+    print(f"\nthe rule's BC (the stiffest with rho <= {a.rho_bc:g}):")
+    grid = np.geomspace(0.01, 200.0, 90)
     k1s, k2s, rs = [], [], []
     for i, b in enumerate(best):
         _, _, _, _, Ad, Bd, scale = b
         cand = [(k2 * k1 + 1.0, k1, k2, r) for k1 in grid for k2 in grid
-                for r in [rho(Ad, Bd, k2 * k1 + 1.0, k2 + Mn[i] * k1, scale)] if r <= 0.97]
-        if not cand:  # none decays by 3 %: the least unstable of a wider grid
+                for r in [rho(Ad, Bd, k2 * k1 + 1.0, k2 + Mn[i] * k1, scale)] if r <= a.rho_bc]
+        if not cand:  # none decays as fast: the least unstable of a wider grid
             wide = np.geomspace(1e-3, 200.0, 90)
             r, k1, k2 = min((rho(Ad, Bd, k2 * k1 + 1.0, k2 + Mn[i] * k1, scale), k1, k2)
                             for k1 in wide for k2 in wide)
             kp = k2 * k1 + 1.0
-            print(f"  joint {i + 1}: no (K1, K2) with rho <= 0.97; the smallest rho:")
+            print(f"  joint {i + 1}: no (K1, K2) with rho <= {a.rho_bc:g}; the smallest rho:")
         else:
             kp, k1, k2, r = max(cand)
         k1s.append(k1)

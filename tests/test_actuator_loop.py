@@ -206,7 +206,8 @@ def test_force_loop_in_the_loop_logs_its_valve_command_and_pressures(bench):
     logged torque is r (a1 p1 - a2 p2) of the logged pressures, the logged valve command
     is the inner loop's law on the logged state and command (``test_actuators.Hyd``), the
     controller's command reaches it as a torque (no volt conversion), and t = 0 is the
-    actuators' null (zero torque)."""
+    actuators' null (zero torque).  (Torque tracking itself: the blocked-actuator tests of
+    test_actuators.py; here the start-up saturates the command.)"""
     from ftoc.scenario import controller_for
 
     act = HydraulicActuator(force_loop=ForceLoop())
@@ -224,9 +225,6 @@ def test_force_loop_in_the_loop_logs_its_valve_command_and_pressures(bench):
                      for xk, uk, qdk in zip(x, s["u_sat"], s["qd"], strict=True)])
     np.testing.assert_allclose(s["volts"], want, rtol=1e-12, atol=1e-12)
     assert np.ptp(s["volts"], axis=0).min() > 1.0  # the valves do move
-    # the torque follows the command: within 25 % of the command's range after 20 ms
-    late = s["t"] >= 0.02
-    assert np.abs(s["tau"][late] - s["u_sat"][late]).max() < 0.25 * np.ptp(s["u_sat"][late])
 
 
 def test_valve_only_bench_starts_at_the_null_and_logs_volts(bench):

@@ -64,11 +64,10 @@ def test_the_force_loop_bench_is_the_same_bench_with_the_inner_loop(sc, sc_force
     the paper's references, bounds, initial state, encoders and 1 ms sampling, the bench's
     parameters; the inner loop by the rule with the documented transducers."""
     a, b = sc.to_dict(), sc_force.to_dict()
-    for key in ("robot", "reference", "funnel", "q0", "qd0", "sim"):
+    for key in ("robot", "reference", "funnel", "initial", "sim"):
         assert a[key] == b[key], key
-    fl = sc_force.plant.actuator.force_loop  # the rule's gains, joint 3 at 85 deg
-    assert fl.to_dict() == ForceLoop(phase_margin_deg=[60.0, 60.0, 85.0],
-                                     pressure_resolution=305.0).to_dict()
+    fl = sc_force.plant.actuator.force_loop  # the rule's gains
+    assert fl == ForceLoop(phase_margin_deg=60.0, pressure_resolution=305.0)
     assert dataclasses.replace(sc_force.plant.actuator, force_loop=None) == sc.plant.actuator
     assert dataclasses.replace(sc_force.plant, actuator=sc.plant.actuator) == sc.plant
     des = sc_force.plant.actuator.force_loop_design(3)
@@ -117,14 +116,29 @@ def test_the_applied_torque_is_not_the_assumed_map(sc):
     assert np.abs(s["tau"] - s["u_sat"]).max() > 10.0  # N.m
 
 
+def _implementability(res, sc) -> dict:
+    """Per joint, from 1 s on, over the logged rows (one per 1 ms sample): the fraction of
+    samples with the valve command at +-10 V, with the controller's command beyond its
+    saturation, and with the saturated command moving by its limit or more in one sample."""
+    s = res.signals
+    after = s["t"] >= 1.0
+    umax = np.asarray(sc.plant.saturation, float)
+    du = np.abs(np.diff(s["u_sat"], axis=0))[after[1:]]
+    return {"at10V": (np.abs(s["volts"][after]) >= 10.0 - 1e-9).mean(axis=0),
+            "sat": (np.abs(s["u_cmd"][after]) > umax).mean(axis=0),
+            "jump": (du >= umax).mean(axis=0)}
+
+
 @pytest.mark.slow
 def test_section_v_verdicts(sc):
-    """The 20 s bench (measured, docs/reproduction.md Section V): BC leaves the bounds on
-    joints 1 and 3; the proposed controller keeps joints 2 and 3 inside and leaves them on
-    joint 1 (max |e| / bound 1.13: the 1 ms bench limit-cycles between the +-10 V limits,
-    joint 1 near the valve's null, where its pressure gain is highest); RMS and the
-    steady-state error (max |e| over the last 2 s) as measured, the paper's 1.9 deg beside."""
-    rows = section_v_verdicts(run_section_v(progress=lambda *a, **k: None, scenario=sc))
+    """The 20 s valve-only bench (measured, docs/digital.md, "Gains for the benches"): BC
+    leaves the bounds on joints 1 and 3; the proposed controller keeps joints 2 and 3 inside
+    and leaves them on joint 1 (max |e| / bound 1.13): the loop limit-cycles between the
+    +-10 V limits (joint 1 near the valve's null, where its pressure gain is highest), at
+    the limits at 66-76 % of the samples; RMS and the steady-state error (max |e| over the
+    last 2 s) as measured, the paper's 1.9 deg beside."""
+    res = run_section_v(progress=lambda *a, **k: None, scenario=sc)
+    rows = section_v_verdicts(res)
     bc, p = rows["BC"], rows["Proposed"]
     assert bc["status"] == p["status"] == "ok"
     assert bc["inside"] == [False, True, False]
@@ -132,5 +146,26 @@ def test_section_v_verdicts(sc):
     assert p["max_error_over_bound"][0] < 1.2 and max(p["max_error_over_bound"][1:]) < 0.85
     assert bc["max_error_over_bound"][2] > 3.0
     np.testing.assert_allclose(p["rms_deg"], [2.18, 0.53, 0.44], rtol=0.05)
-    np.testing.assert_allclose(p["steady_max_abs_deg"], [1.23, 0.88, 0.89], rtol=0.1)
+    np.testing.assert_allclose(p["steady_max_abs_deg"], [1.24, 0.85, 0.78], rtol=0.1)
     assert max(p["steady_max_abs_deg"]) < 1.9  # below the paper's 1.9 deg
+    imp = _implementability(res["Proposed"], sc)
+    assert np.all(imp["at10V"] > 0.6)  # not implementable: a limit cycle between the rails
+
+
+@pytest.mark.slow
+def test_section_v_verdicts_with_the_force_loop(sc_force):
+    """The 20 s bench with the inner force loop and the rule's gains (docs/digital.md):
+    both controllers inside the bounds on every joint, and implementable: from 1 s on no
+    sample with the valve at +-10 V, none with the command beyond its saturation, none with
+    a jump of the command by its limit; steady-state errors well below the paper's 1.9 deg
+    (max |e| over the last 2 s: proposed 0.05 / 0.07 / 0.09 deg, BC 0.23 / 0.15 / 0.29)."""
+    res = run_section_v(progress=lambda *a, **k: None, scenario=sc_force)
+    rows = section_v_verdicts(res)
+    for name, steady in (("Proposed", [0.05, 0.07, 0.09]), ("BC", [0.23, 0.15, 0.29])):
+        r = rows[name]
+        assert r["status"] == "ok" and r["inside"] == [True, True, True], (name, r)
+        assert max(r["max_error_over_bound"]) < 0.7
+        np.testing.assert_allclose(r["steady_max_abs_deg"], steady, rtol=0.25, atol=0.01)
+        imp = _implementability(res[name], sc_force)
+        for key, v in imp.items():
+            assert np.all(v == 0.0), (name, key, v)

@@ -110,8 +110,8 @@ EXPERIMENT_CONTROLLERS = ("BC", "Proposed")
 #: BC's gains on each bench (the proposed controller's are in the scenario files), chosen by
 #: the rule of docs/digital.md ("Gains for the benches")
 EXPERIMENT_BC = {
-    EXPERIMENT_SCENARIO: BC(),
-    EXPERIMENT_FORCE_LOOP_SCENARIO: BC(),
+    EXPERIMENT_SCENARIO: BC(),  # the rule finds no gains with a decaying loop: Section IV's
+    EXPERIMENT_FORCE_LOOP_SCENARIO: BC(K1=(102.58, 114.66, 160.10), K2=(21.603, 24.145, 8.869)),
 }
 PAPER_STEADY_STATE_DEG = 1.9
 STEADY_WINDOW_S = 2.0
