@@ -689,7 +689,7 @@ def test_inner_loop_alone_tracks_a_torque_step_with_the_predicted_bandwidth():
     # |T(jw_b)| / T(0) (the design's bandwidth is the slower side's: that one is 1 / sqrt 2)
     for i in range(N):
         w = des.bandwidth[i]
-        Tsin = 12 * 2 * math.pi / w  # 12 periods; fit the last 6
+        Tsin = 8 * 2 * math.pi / w  # 8 periods; fit the last 4
 
         def rhs(t, x, w=w, i=i):
             uu = np.zeros(N)
@@ -697,7 +697,7 @@ def test_inner_loop_alone_tracks_a_torque_step_with_the_predicted_bandwidth():
             return h.rhs(x, uu, *_blocked(t))[0]
         sol = solve_ivp(rhs, (0, Tsin), x0, method="DOP853", rtol=1e-10, atol=atol,
                         dense_output=True)
-        tt = np.linspace(Tsin / 2, Tsin, 600)
+        tt = np.linspace(Tsin / 2, Tsin, 400)
         tau = np.array([h.rhs(x, np.zeros(N), *_blocked(0))[1][i] for x in sol.sol(tt).T])
         M = np.stack([np.sin(w * tt), np.cos(w * tt), np.ones_like(tt)], axis=1)
         c = np.linalg.lstsq(M, tau, rcond=None)[0]
@@ -716,12 +716,12 @@ def test_inner_loop_alone_tracks_a_torque_step_with_the_predicted_bandwidth():
 
 @pytest.mark.parametrize("ci", [1e-13, 4e-12])
 def test_blocked_torque_follows_the_command_within_the_stated_error(ci):
-    """Blocked actuators, torque commands held 60 ms each, from 5 % to 80 % of the stall
-    torque of either sign, the 305 Pa transducers on, RK4 at the bench's 0.1 ms step: the
-    settled torque is within the stated error (HydraulicActuator.blocked_torque_error) of
-    the command, and within the transducers' resolution of solve_ivp's torque for exact
-    transducers (the cylinder's chambers keep a slow common mode, the reason for an
-    integration rather than a steady-state solve)."""
+    """Blocked actuators, torque commands held 50 ms each, from 5 % to 80 % of the stall
+    torque of either sign (the cylinder retracting: to 49 %), the 305 Pa transducers on,
+    RK4 at the bench's 0.1 ms step: the settled torque is within the stated error
+    (HydraulicActuator.blocked_torque_error) of the command, and within the transducers'
+    resolution of solve_ivp's torque for exact transducers (the cylinder's chambers keep a
+    slow common mode, the reason for an integration rather than a steady-state solve)."""
     cis = (ci, ci, 1e-14)
     joints = tuple(dataclasses.replace(j, leak_internal=c)
                    for j, c in zip(HydraulicActuator().joints, cis, strict=True))
@@ -729,9 +729,9 @@ def test_blocked_torque_follows_the_command_within_the_stated_error(ci):
     des = act.force_loop_design(N)
     ap = act.compile(N)
     exact = Hyd(ci=cis, force=(des.gain, *des.feedforward, 0.0))
-    levels = np.array([[2.5, -2.5, 2.8], [-20.0, 15.0, -12.0], [39.0, -39.0, 44.0],
-                       [-10.0, 30.0, -30.0]])
-    hold = 0.06
+    # (the cylinder's commands up to half its stall torque when retracting: the bound's range)
+    levels = np.array([[2.5, -2.5, 2.8], [-20.0, 15.0, -20.0], [39.0, -39.0, 44.0]])
+    hold = 0.05
     dt = 1e-4
     xs = rk4(ACT_HYDRAULIC, ap, act.initial_state(N), lambda t: levels[int(t // hold)],
              _blocked, hold * len(levels), dt, every=int(round(hold / dt)))

@@ -92,8 +92,8 @@ def test_set_gives_the_run_of_the_edited_file(short_file, tmp_path, capsys):
     assert run(capsys, "simulate", edited, "--out", b)[0] == 0
     sa, sb = _arrays(a), _arrays(b)
     assert sa.keys() == sb.keys()
-    for k in sa:
-        assert np.array_equal(sa[k], sb[k]), k
+    for k in sa:  # (the ideal actuator's chamber pressures are NaN in both)
+        assert np.array_equal(sa[k], sb[k], equal_nan=True), k
     ma, mb = _metrics(a), _metrics(b)
     assert ma == mb
     sca = json.loads((a / "metrics.json").read_text())["scenario"]

@@ -43,7 +43,8 @@ def _same(a: dict, b: dict) -> None:
     assert set(a) == set(b)
     for k in a:
         assert a[k].dtype == b[k].dtype and a[k].shape == b[k].shape, k
-        assert np.array_equal(a[k], b[k]), k  # bit for bit (no NaN in these runs)
+        # bit for bit; the ideal actuator's chamber pressures p1, p2 are NaN, read back NaN
+        assert np.array_equal(a[k], b[k], equal_nan=True), k
 
 
 @pytest.mark.parametrize("form,columns", [("wide", "flat"), ("wide", "multi"),

@@ -637,8 +637,11 @@ class HydraulicActuator:
 
         with tau_stall on the command's side (:class:`ForceLoopDesign`), S the regularised
         square root and the transducers' resolution delta last.  (Taken at |tau| =
-        |tau_cmd|, an upper bound since the loop leaves |tau| below |tau_cmd| or the
-        leakage's drift above it by less; infinite at and beyond the stall torque.)
+        |tau_cmd|; infinite at and beyond the stall torque.)  Its range: every torque below
+        the stall torque on a rotary actuator; on a single-rod cylinder up to half its
+        stall torque, beyond which the return land's drop (the low chamber's pressure above
+        the tank's, which the chambers' common mode sets) can be the smaller one (measured:
+        0.255 N.m at -30 N.m retracting on the bench's cylinder, against 0.226 stated).
         """
         if self.force_loop is None:
             raise ValueError("plant.actuator.force_loop is not set: there is no inner loop")
