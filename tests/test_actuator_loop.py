@@ -26,6 +26,7 @@ from test_actuators import Hyd, lag_rhs
 from ftoc import simulate
 from ftoc.actuators import (
     HYD_PARAMS,
+    ForceLoop,
     HydraulicActuator,
     HydraulicJoint,
     IdealActuator,
@@ -107,6 +108,46 @@ def _integrate(rhs, x0, t, sub):
     return np.array(xs)
 
 
+def _integrate_with_stops(rhs, x0, t, sub, n=3):
+    """:func:`_integrate` for the hydraulic state (x_v, x_v', P1, P2 per joint) with the
+    spools' hard stops as events: a spool reaching +-1 stops there (its velocity zeroed),
+    and rests on the stop while the command holds it (its acceleration is then zero)."""
+    def stop(i, side):
+        def ev(tt, xx, k0):  # (just past the stop: a spool resting on it is no event)
+            return xx[i] - side * (1.0 + 1e-12)
+        ev.terminal = True
+        ev.direction = side
+        return ev
+    events = [stop(i, s) for i in range(n) for s in (1.0, -1.0)]
+    xs = [np.asarray(x0, float)]
+    x = xs[0]
+    for k0 in range(0, t.shape[0] - 1, sub):
+        k1 = min(k0 + sub, t.shape[0] - 1)
+        ta = t[k0]
+        while True:
+            sol = solve_ivp(rhs, (ta, t[k1]), x, method="DOP853", args=(k0,), rtol=1e-12,
+                            atol=1e-12, events=events, dense_output=True)
+            assert sol.success
+            if sol.status == 1:  # a spool reached a stop
+                te = sol.t[-1]
+                sel = (t > ta) & (t <= te) & (np.arange(t.shape[0]) <= k1)
+                if sel.any():
+                    xs.extend(sol.sol(t[sel]).T)
+                x = sol.y[:, -1].copy()
+                for i in range(n):  # every spool at its stop now (simultaneous events too)
+                    for side in (1.0, -1.0):
+                        if side * x[i] >= 1.0 - 1e-9 and side * x[n + i] > 0.0:
+                            x[i], x[n + i] = side, 0.0
+                ta = te
+                continue
+            sel = (t > ta) & (np.arange(t.shape[0]) <= k1)
+            if sel.any():
+                xs.extend(sol.sol(t[sel]).T)
+            x = sol.y[:, -1]
+            break
+    return np.array(xs)
+
+
 def test_lag_inside_the_loop_matches_solve_ivp(bench):
     """The in-loop lag (sampled 1 ms, the bench's proposed controller, whose command
     chatters) against solve_ivp of T x' = v - x with the loop's held volts."""
@@ -130,30 +171,71 @@ def test_lag_inside_the_loop_matches_solve_ivp(bench):
 def test_hydraulic_inside_the_loop_matches_solve_ivp(bench):
     """The in-loop hydraulic actuator (spool, chamber pressures, orifice flows driven by the
     arm's own motion) against solve_ivp of the numpy equations, given the logged q, qd
-    (cubic splines of the 50 us log) and the loop's held volts; the bench's first 0.12 s,
-    the spool clipped at full opening from 6.6 ms on.
+    (cubic splines of the 25 us log) and the loop's held volts, the spools' stops as
+    events; the bench's first 0.12 s, the spools at their stops for much of it.
 
     The run stops before joint 2's chamber 1 reaches the cavitation floor (at 0.137 s): the
     floor's P' = max(P', 0) is a discontinuous right-hand side, where any fixed-step method
     is first order (measured there: 1.8e-3 of the stall torque at dt = 0.1 ms, 4.3e-4 at
-    25 us); the floor itself is tested in test_actuators.py."""
+    25 us); the floor itself is tested in test_actuators.py.  Joint 2's chamber 1 touches
+    its relief valve (70.1 bar) at 5.9 ms, a kink of the right-hand side (K_rv [P -
+    P_rv]+): there RK4 loses its order too (measured: 1.3e-6 of the stall torque at 50 us,
+    5.4e-7 at 25 us, everywhere else below 1e-7), hence the 25 us step."""
     act = HydraulicActuator()
-    res = simulate(_short(bench, act, duration=0.12, dt=5e-5))
+    res = simulate(_short(bench, act, duration=0.12, dt=2.5e-5))
     assert res.metrics["status"] == "ok"
     s = res.signals
     t = s["t"]
-    sub = 20
+    sub = 40
     v = _held_volts(res, act, sub)
     qs, qds = CubicSpline(t, s["q"]), CubicSpline(t, s["qd"])
     h = Hyd()
-    x = _integrate(lambda tt, xx, k0: h.rhs(xx, v[k0], qs(tt), qds(tt))[0],
-                   act.initial_state(3), t, sub)
+    x = _integrate_with_stops(lambda tt, xx, k0: h.rhs(xx, v[k0], qs(tt), qds(tt))[0],
+                              act.initial_state(3), t, sub)
+    assert np.abs(x[:, :3]).max() <= 1.0 and (np.abs(s["volts"]) >= 10.0).any()
     tau = np.array([h.rhs(xk, vk, qk, qdk)[1]
                     for xk, vk, qk, qdk in zip(x, v, s["q"], s["qd"], strict=True)])
     stall = 49.0
     err = np.abs(s["tau"] - tau).max() / stall
     assert np.ptp(s["tau"], axis=0).min() > 5.0  # the torque does move
     assert err < 1e-6, err
+
+
+def test_force_loop_in_the_loop_logs_its_valve_command_and_pressures(bench):
+    """The force-loop bench in the loop (BC, sampled 1 ms, 50 ms, every step logged): the
+    logged torque is r (a1 p1 - a2 p2) of the logged pressures, the logged valve command
+    is the inner loop's law on the logged state and command (``test_actuators.Hyd``), the
+    controller's command reaches it as a torque (no volt conversion), and t = 0 is the
+    actuators' null (zero torque).  (Torque tracking itself: the blocked-actuator tests of
+    test_actuators.py; here the start-up saturates the command.)"""
+    from ftoc.scenario import controller_for
+
+    act = HydraulicActuator(force_loop=ForceLoop())
+    des = act.force_loop_design(3)
+    sc = _short(bench, act, duration=0.05).with_(controller=controller_for("bc"))
+    res = simulate(sc)
+    assert res.metrics["status"] == "ok"
+    s = res.signals
+    h = Hyd(force=(des.gain, *des.feedforward, 305.0))
+    assert np.abs(s["tau"][0]).max() < 1e-9
+    x = np.concatenate([np.zeros((len(s["t"]), 6)), s["p1"], s["p2"]], axis=1)
+    np.testing.assert_allclose(s["tau"], h.lev * (h.a1 * s["p1"] - h.a2 * s["p2"]),
+                               rtol=1e-12, atol=1e-9)
+    want = np.array([h.valve_volts(xk, uk, qdk)
+                     for xk, uk, qdk in zip(x, s["u_sat"], s["qd"], strict=True)])
+    np.testing.assert_allclose(s["volts"], want, rtol=1e-12, atol=1e-12)
+    assert np.ptp(s["volts"], axis=0).min() > 1.0  # the valves do move
+
+
+def test_valve_only_bench_starts_at_the_null_and_logs_volts(bench):
+    """Without the inner loop the logged volts are the assumed map's (volts_sent), the
+    logged pressures the chambers', and the torque at t = 0 zero on every joint."""
+    act = HydraulicActuator()
+    res = simulate(_short(bench, act, duration=0.01))
+    s = res.signals
+    np.testing.assert_array_equal(s["volts"], volts_sent(act, s["u_sat"]))
+    assert np.abs(s["tau"][0]).max() < 1e-9
+    np.testing.assert_allclose(s["p1"][0], act.initial_state(3)[6:9], rtol=0)
 
 
 def test_lag_settles_on_its_static_map(bench):
@@ -235,7 +317,13 @@ def _doc(sc, actuator: dict) -> dict:
     HydraulicActuator(valve=(ServoValve(), ServoValve(damping=0.5), ServoValve(rated_flow=1e-4)),
                       torque_per_volt=[5.0, 5.0, 6.0], bulk_modulus=1.2e9,
                       joints=(HydraulicJoint("rotary"), HydraulicJoint("rotary", q_mid=0.5),
-                              HydraulicJoint("cylinder", lever=0.03)))])
+                              HydraulicJoint("cylinder", lever=0.03))),
+    HydraulicActuator(force_loop=ForceLoop()),
+    HydraulicActuator(relief_pressure=60e5, relief_override=2e5,
+                      valve=ServoValve(null_leakage=1e-6),
+                      force_loop=ForceLoop(gain=[0.05, 0.06, 0.07], phase_margin_deg=45.0,
+                                           velocity_feedforward=False,
+                                           pressure_resolution=0.0))])
 def test_scenario_writer_round_trip(bench, act):
     sc = bench.with_(plant=dataclasses.replace(bench.plant, actuator=act))
     back = scenario_from_dict(tomllib.loads(scenario_to_toml(sc)))
@@ -264,6 +352,25 @@ def test_scenario_writer_round_trip(bench, act):
      "plant.actuator.joints[0].bore"),
     ({"type": "lag", "supply_pressure": 1.0}, "plant.actuator.supply_pressure"),
     ({"type": "pneumatic"}, "plant.actuator.type"),
+    ({"type": "hydraulic", "relief_pressure": 0.0}, "plant.actuator.relief_pressure"),
+    ({"type": "hydraulic", "relief_pressure": -1e5}, "plant.actuator.relief_pressure"),
+    ({"type": "hydraulic", "relief_pressure": 80e5}, "plant.actuator.relief_pressure"),
+    ({"type": "hydraulic", "valve": {"null_leakage": -1e-6}},
+     "plant.actuator.valve.null_leakage"),
+    ({"type": "ideal", "force_loop": {}}, "plant.actuator.force_loop"),
+    ({"force_loop": {"gain": 0.1}}, "plant.actuator.force_loop"),
+    ({"type": "lag", "force_loop": {}}, "plant.actuator.force_loop"),
+    ({"type": "hydraulic", "force_loop": {"gain": "nan"}}, "plant.actuator.force_loop.gain"),
+    ({"type": "hydraulic", "force_loop": {"gain": [0.1, "inf", 0.1]}},
+     "plant.actuator.force_loop.gain"),
+    ({"type": "hydraulic", "force_loop": {"gain": 0.0}}, "plant.actuator.force_loop.gain"),
+    ({"type": "hydraulic", "force_loop": {"velocity_feedforward": 1}},
+     "plant.actuator.force_loop.velocity_feedforward"),
+    ({"type": "hydraulic", "force_loop": {"phase_margin_deg": 95.0}},
+     "plant.actuator.force_loop.phase_margin_deg"),
+    ({"type": "hydraulic", "force_loop": {"kp": 1.0}}, "plant.actuator.force_loop.kp"),
+    ({"type": "hydraulic", "torque_per_volt": 5.0, "force_loop": {}},
+     "plant.actuator.torque_per_volt"),
 ])
 def test_bad_actuator_keys_are_named(bench, table, key):
     with pytest.raises(ScenarioError) as ei:

@@ -1,5 +1,6 @@
-"""scenarios/paper_experiment.toml: Section V's conditions, read back, run on the simulated
-hydraulic bench, and its verdicts (``ftoc reproduce``, Section V)."""
+"""scenarios/paper_experiment.toml and paper_experiment_force_loop.toml: Section V's
+conditions, read back, run on the simulated hydraulic bench (valves only, and with the inner
+force loop), and their verdicts (``ftoc reproduce``, Section V)."""
 
 from __future__ import annotations
 
@@ -11,18 +12,24 @@ import numpy as np
 import pytest
 
 from ftoc import simulate
-from ftoc.actuators import HYD_PARAMS, HydraulicActuator
-from ftoc.paper import STEADY_WINDOW_S
+from ftoc.actuators import HYD_PARAMS, ForceLoop, HydraulicActuator
+from ftoc.paper import EXPERIMENT_BC, STEADY_WINDOW_S
 from ftoc.reproduce import format_section_v, run_section_v, section_v_verdicts
 from ftoc.scenario import load_scenario
 
 FILE = Path(__file__).resolve().parents[1] / "scenarios" / "paper_experiment.toml"
+FORCE_FILE = FILE.with_name("paper_experiment_force_loop.toml")
 T = np.linspace(0.0, 5.0, 41)
 
 
 @pytest.fixture(scope="module")
 def sc():
     return load_scenario(FILE)
+
+
+@pytest.fixture(scope="module")
+def sc_force():
+    return load_scenario(FORCE_FILE)
 
 
 def test_references_are_the_papers(sc):
@@ -45,9 +52,26 @@ def test_bounds_initial_state_and_timing_are_the_papers(sc):
 
 
 def test_the_bench_is_the_documented_hydraulic_actuator(sc):
-    assert sc.plant.actuator == HydraulicActuator()
+    # (the file writes the relief pressure out: the supply pressure, the default)
+    assert sc.plant.actuator == HydraulicActuator(relief_pressure=70e5)
+    np.testing.assert_array_equal(sc.plant.actuator.compile(3), HydraulicActuator().compile(3))
     enc = sc.plant.encoder  # E40H6-5000 with x4 decoding
     assert enc is not None and enc.to_dict()["counts_per_rev"] in (20000, [20000] * 3)
+
+
+def test_the_force_loop_bench_is_the_same_bench_with_the_inner_loop(sc, sc_force):
+    """Everything of the valve-only bench but the inner loop (and the controller's gains):
+    the paper's references, bounds, initial state, encoders and 1 ms sampling, the bench's
+    parameters; the inner loop by the rule with the documented transducers."""
+    a, b = sc.to_dict(), sc_force.to_dict()
+    for key in ("robot", "reference", "funnel", "initial", "sim"):
+        assert a[key] == b[key], key
+    fl = sc_force.plant.actuator.force_loop  # the rule's gains
+    assert fl == ForceLoop(phase_margin_deg=60.0, pressure_resolution=305.0)
+    assert dataclasses.replace(sc_force.plant.actuator, force_loop=None) == sc.plant.actuator
+    assert dataclasses.replace(sc_force.plant, actuator=sc.plant.actuator) == sc.plant
+    des = sc_force.plant.actuator.force_loop_design(3)
+    assert des.stable.all() and np.all(des.bandwidth > 300.0)
 
 
 def test_command_limit_is_ten_volts_of_the_hydraulic_map(sc):
@@ -59,9 +83,16 @@ def _short(sc, duration):
     return sc.with_(sim=dataclasses.replace(sc.sim, duration=duration))
 
 
-def test_one_second_on_the_bench_runs_and_reports(sc):
-    """Not slow: 1 s of BC and the proposed controller on the bench, the verdict rows."""
-    res = run_section_v(progress=lambda *a, **k: None, scenario=_short(sc, 1.0))
+@pytest.mark.parametrize("bench", ["valve", "force"])
+def test_one_second_on_the_bench_runs_and_reports(sc, sc_force, bench):
+    """Not slow: 1 s of BC and the proposed controller on each bench (with each bench's
+    gains), the verdict rows, and the actuators' null at t = 0 (zero torque)."""
+    base = sc if bench == "valve" else sc_force
+    res = run_section_v(progress=lambda *a, **k: None, scenario=_short(base, 1.0))
+    assert res["BC"].scenario["controller"] == EXPERIMENT_BC[base.name].to_dict()
+    for r in res.values():
+        assert np.abs(r.signals["tau"][0]).max() < 1e-9
+        assert np.isfinite(r.signals["p1"]).all() and np.isfinite(r.signals["volts"]).all()
     m = res["Proposed"].metrics
     assert m["status"] == "ok" and m["controller_evaluations"] == 1001
     rows = section_v_verdicts(res)
@@ -85,14 +116,29 @@ def test_the_applied_torque_is_not_the_assumed_map(sc):
     assert np.abs(s["tau"] - s["u_sat"]).max() > 10.0  # N.m
 
 
+def _implementability(res, sc) -> dict:
+    """Per joint, from 1 s on, over the logged rows (one per 1 ms sample): the fraction of
+    samples with the valve command at +-10 V, with the controller's command beyond its
+    saturation, and with the saturated command moving by its limit or more in one sample."""
+    s = res.signals
+    after = s["t"] >= 1.0
+    umax = np.asarray(sc.plant.saturation, float)
+    du = np.abs(np.diff(s["u_sat"], axis=0))[after[1:]]
+    return {"at10V": (np.abs(s["volts"][after]) >= 10.0 - 1e-9).mean(axis=0),
+            "sat": (np.abs(s["u_cmd"][after]) > umax).mean(axis=0),
+            "jump": (du >= umax).mean(axis=0)}
+
+
 @pytest.mark.slow
 def test_section_v_verdicts(sc):
-    """The 20 s bench (measured, docs/reproduction.md Section V): BC leaves the bounds on
-    joints 1 and 3; the proposed controller keeps joints 2 and 3 inside and leaves them on
-    joint 1 (max |e| / bound 1.13: the 1 ms bench limit-cycles between the +-10 V limits,
-    joint 1 near the valve's null, where its pressure gain is highest); RMS and the
-    steady-state error (max |e| over the last 2 s) as measured, the paper's 1.9 deg beside."""
-    rows = section_v_verdicts(run_section_v(progress=lambda *a, **k: None, scenario=sc))
+    """The 20 s valve-only bench (measured, docs/digital.md, "Gains for the benches"): BC
+    leaves the bounds on joints 1 and 3; the proposed controller keeps joints 2 and 3 inside
+    and leaves them on joint 1 (max |e| / bound 1.13): the loop limit-cycles between the
+    +-10 V limits (joint 1 near the valve's null, where its pressure gain is highest), at
+    the limits at 66-76 % of the samples; RMS and the steady-state error (max |e| over the
+    last 2 s) as measured, the paper's 1.9 deg beside."""
+    res = run_section_v(progress=lambda *a, **k: None, scenario=sc)
+    rows = section_v_verdicts(res)
     bc, p = rows["BC"], rows["Proposed"]
     assert bc["status"] == p["status"] == "ok"
     assert bc["inside"] == [False, True, False]
@@ -100,5 +146,26 @@ def test_section_v_verdicts(sc):
     assert p["max_error_over_bound"][0] < 1.2 and max(p["max_error_over_bound"][1:]) < 0.85
     assert bc["max_error_over_bound"][2] > 3.0
     np.testing.assert_allclose(p["rms_deg"], [2.18, 0.53, 0.44], rtol=0.05)
-    np.testing.assert_allclose(p["steady_max_abs_deg"], [1.23, 0.88, 0.89], rtol=0.1)
+    np.testing.assert_allclose(p["steady_max_abs_deg"], [1.24, 0.85, 0.78], rtol=0.1)
     assert max(p["steady_max_abs_deg"]) < 1.9  # below the paper's 1.9 deg
+    imp = _implementability(res["Proposed"], sc)
+    assert np.all(imp["at10V"] > 0.6)  # not implementable: a limit cycle between the rails
+
+
+@pytest.mark.slow
+def test_section_v_verdicts_with_the_force_loop(sc_force):
+    """The 20 s bench with the inner force loop and the rule's gains (docs/digital.md):
+    both controllers inside the bounds on every joint, and implementable: from 1 s on no
+    sample with the valve at +-10 V, none with the command beyond its saturation, none with
+    a jump of the command by its limit; steady-state errors well below the paper's 1.9 deg
+    (max |e| over the last 2 s: proposed 0.05 / 0.07 / 0.09 deg, BC 0.23 / 0.15 / 0.29)."""
+    res = run_section_v(progress=lambda *a, **k: None, scenario=sc_force)
+    rows = section_v_verdicts(res)
+    for name, steady in (("Proposed", [0.05, 0.07, 0.09]), ("BC", [0.23, 0.15, 0.29])):
+        r = rows[name]
+        assert r["status"] == "ok" and r["inside"] == [True, True, True], (name, r)
+        assert max(r["max_error_over_bound"]) < 0.7
+        np.testing.assert_allclose(r["steady_max_abs_deg"], steady, rtol=0.25, atol=0.01)
+        imp = _implementability(res[name], sc_force)
+        for key, v in imp.items():
+            assert np.all(v == 0.0), (name, key, v)

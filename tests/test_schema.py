@@ -103,7 +103,8 @@ def test_every_scenario_error_names_its_key():
     assert _calls_without_key(planted) == [1]
 
 
-@pytest.mark.parametrize("name", ["paper_reproduction", "paper_experiment", "tuned_payload"])
+@pytest.mark.parametrize("name", ["paper_reproduction", "paper_experiment",
+                                  "paper_experiment_force_loop", "tuned_payload"])
 def test_parsing_compiles_nothing(name, monkeypatch):
     """scenario_from_dict checks every value (each part's validate) but compiles no part:
     the compiled arrays are built once, by loop.prepare, after validate_scenario."""

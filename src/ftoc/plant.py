@@ -35,6 +35,7 @@ from ftoc.actuators import (
     A_VMAX,
     ACT_IDEAL,
     Actuator,
+    ForceLoop,
     HydraulicActuator,
     HydraulicJoint,
     IdealActuator,
@@ -394,7 +395,8 @@ _ACTUATOR_KEYS = {
     "lag": ("torque_per_volt", "volt_limit", "time_constant", "deadband", "gain_pos",
             "gain_neg"),
     "hydraulic": ("torque_per_volt", "supply_pressure", "tank_pressure", "bulk_modulus",
-                  "transition_pressure", "cavitation_pressure", "valve", "joints"),
+                  "transition_pressure", "cavitation_pressure", "relief_pressure",
+                  "relief_override", "valve", "joints", "force_loop"),
 }
 
 
@@ -408,6 +410,11 @@ def actuator_from_dict(d: Mapping | Table) -> Actuator:
     path = "plant.actuator"
     t = Table(d, path)
     typ = t.string("type", "ideal", options=tuple(_ACTUATOR_KEYS))
+    if "force_loop" in t and typ != "hydraulic":
+        t.fail(f"{path}.force_loop needs {path}.type = 'hydraulic' (the inner torque loop "
+               f"closes on the chamber pressures); the {typ!r} actuator has none"
+               + (" and is already the torque source the controller assumes"
+                  if typ == "ideal" else ""), "force_loop")
     t.only(("type", *_ACTUATOR_KEYS[typ]))
     kw: dict[str, Any] = {}
     for key in ("torque_per_volt", "volt_limit", "time_constant", "deadband", "gain_pos",
@@ -419,9 +426,11 @@ def actuator_from_dict(d: Mapping | Table) -> Actuator:
     if typ == "lag":
         return LagActuator(**kw)
     for key in ("supply_pressure", "tank_pressure", "bulk_modulus", "transition_pressure",
-                "cavitation_pressure"):
-        if key in t:
+                "cavitation_pressure", "relief_pressure", "relief_override"):
+        if t.get(key) is not None:  # relief_pressure None: the supply pressure
             kw[key] = t.number(key)
+    if "force_loop" in t:
+        kw["force_loop"] = _force_loop(t.table("force_loop"))
     if "valve" in t:  # one table for every joint, or an array of tables (one per joint)
         if isinstance(t["valve"], list | tuple):
             kw["valve"] = tuple(_valve(v) for v in t.tables("valve"))
@@ -436,6 +445,21 @@ def actuator_from_dict(d: Mapping | Table) -> Actuator:
                                             for k in j}))
         kw["joints"] = tuple(joints)
     return HydraulicActuator(**kw)
+
+
+def _force_loop(t: Table) -> ForceLoop:
+    """``[plant.actuator.force_loop]``: :class:`ftoc.actuators.ForceLoop` (docs/digital.md)."""
+    t.only(field_names(ForceLoop))
+    kw: dict[str, Any] = {}
+    if t.get("gain") is not None:
+        kw["gain"] = t.array("gain", max_depth=1)
+    if "phase_margin_deg" in t:
+        kw["phase_margin_deg"] = t.array("phase_margin_deg", max_depth=1)
+    if "pressure_resolution" in t:
+        kw["pressure_resolution"] = t.number("pressure_resolution")
+    if "velocity_feedforward" in t:
+        kw["velocity_feedforward"] = t.boolean("velocity_feedforward")
+    return ForceLoop(**kw)
 
 
 def _valve(t: Table) -> ServoValve:
