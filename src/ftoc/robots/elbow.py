@@ -17,6 +17,8 @@ from ftoc._jit import kernel
 # Layout of the float parameter vector of an ARM3 model (see `arm3_constants`).
 _A, _B, _C, _G2, _G3, _L1, _L2, _L3 = range(8)
 ARM3_NPAR = 8
+#: the same indices, for code outside this package (ftoc.codegen's constants)
+FP_A, FP_B, FP_C, FP_G2, FP_G3, FP_L1, FP_L2, FP_L3 = _A, _B, _C, _G2, _G3, _L1, _L2, _L3
 
 
 def arm3_constants(

@@ -37,7 +37,7 @@ import difflib
 import json
 import math
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -46,6 +46,8 @@ import numpy as np
 
 from ftoc._files import json_safe
 from ftoc._optional import MissingExtra as MissingDependency
+from ftoc.errors import TOP_KEYS
+from ftoc.schema import Table, integer, number
 
 __all__ = ["StudyError", "MissingDependency", "require", "Distribution", "Uniform",
            "LogUniform", "Normal", "Choice", "Integer", "Seed", "WorstCaseSpec", "StudySpec",
@@ -69,7 +71,11 @@ SIGNAL_NAMES = ("t", "q", "qd", "y", "xd", "e", "el", "eu", "u_cmd", "u_sat", "t
 
 
 class StudyError(ValueError):
-    """Bad study input: the message names the file and the key."""
+    """Bad study input: the message names the file and the key (``.key``, when known)."""
+
+    def __init__(self, message: str, key: str | None = None):
+        super().__init__(message)
+        self.key = key
 
 
 def require(module: str, what: str = "ftoc studies"):
@@ -91,27 +97,30 @@ def require(module: str, what: str = "ftoc studies"):
     return _require(module, "studies", what)
 
 
-def _check_keys(d: Mapping, path: str, allowed: Sequence[str]) -> None:
-    for key in d:
-        if key not in allowed:
-            hint = difflib.get_close_matches(str(key), list(allowed), n=1)
-            extra = (f" (did you mean '{hint[0]}'?)" if hint
-                     else f" (expected one of: {', '.join(allowed)})")
-            raise StudyError(f"unknown key '{path}.{key}'{extra}")
-
-
 def _num(v: Any, key: str) -> float:
-    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-        raise StudyError(f"{key} must be a finite number, got {v!r}")
-    return float(v)
+    return number(v, key, StudyError, finite=True)
 
 
 def _int(v: Any, key: str, minimum: int | None = None) -> int:
-    if isinstance(v, bool) or not isinstance(v, int):
-        raise StudyError(f"{key} must be an integer, got {v!r}")
-    if minimum is not None and v < minimum:
-        raise StudyError(f"{key} must be >= {minimum}, got {v}")
-    return int(v)
+    return integer(v, key, StudyError, minimum=minimum)
+
+
+def check_tables(d: Mapping, allowed: tuple[str, ...], what: str, hint: str,
+                 error: type[StudyError] = StudyError, shown: int | None = None) -> None:
+    """Refuse a document whose top-level tables are not ``allowed`` (a study's, a
+    tuning's): a scenario file given instead is named as one.
+
+    ``what`` is the document (``"a study"``), ``hint`` how it names its scenario.
+    """
+    if not any(k in allowed for k in d) and any(k in TOP_KEYS for k in d):
+        raise error(f"this is a scenario file, not {what} file: {hint}; run a scenario with "
+                    f"'ftoc simulate', or vary one with 'ftoc sweep'", key="")
+    for key in d:
+        if key not in allowed:
+            near = difflib.get_close_matches(str(key), list(allowed), n=1)
+            raise error(f"unknown table '[{key}]'"
+                        + (f" (did you mean '[{near[0]}]'?)" if near else
+                           f" (expected: {', '.join(allowed[:shown])})"), key=str(key))
 
 
 # --- distributions -------------------------------------------------------------------------
@@ -125,7 +134,7 @@ class Distribution:
 
     def to_dict(self) -> dict:
         """The file form, ``{"dist": ..., ...}``."""
-        d = {"dist": _DIST_NAMES[type(self)]}
+        d: dict[str, Any] = {"dist": _DIST_NAMES[type(self)]}
         d.update({k: (list(v) if isinstance(v, tuple) else v)
                   for k, v in self.__dict__.items() if v is not None})
         return d
@@ -219,7 +228,7 @@ def parse_distribution(v: Any, key: str) -> Distribution:
     fields = {"uniform": ("low", "high"), "loguniform": ("low", "high"),
               "normal": ("mean", "std", "low", "high"), "choice": ("values", "weights"),
               "integer": ("low", "high"), "seed": ()}[dist]
-    _check_keys(v, key, ("dist", *fields))
+    Table(v, key, StudyError).only(("dist", *fields))
     required = {"normal": ("mean", "std"), "choice": ("values",)}.get(dist, fields)
     for f in required:
         if f not in v:
@@ -235,11 +244,11 @@ def parse_distribution(v: Any, key: str) -> Distribution:
         mean, std = _num(v["mean"], f"{key}.mean"), _num(v["std"], f"{key}.std")
         if std <= 0:
             raise StudyError(f"{key}.std must be > 0, got {std}")
-        lo = _num(v["low"], f"{key}.low") if "low" in v else None
-        hi = _num(v["high"], f"{key}.high") if "high" in v else None
-        if lo is not None and hi is not None and not lo < hi:
-            raise StudyError(f"{key}: needs low < high, got low = {lo}, high = {hi}")
-        return Normal(mean, std, lo, hi)
+        nlo = _num(v["low"], f"{key}.low") if "low" in v else None
+        nhi = _num(v["high"], f"{key}.high") if "high" in v else None
+        if nlo is not None and nhi is not None and not nlo < nhi:
+            raise StudyError(f"{key}: needs low < high, got low = {nlo}, high = {nhi}")
+        return Normal(mean, std, nlo, nhi)
     if dist == "choice":
         vals = v["values"]
         if not isinstance(vals, list) or not vals:
@@ -390,18 +399,18 @@ def parse_study(d: Mapping, source=None, base_doc: Mapping | None = None) -> Stu
     from ftoc.scenario import read_document, scenario_from_dict
 
     if not isinstance(d, Mapping):
-        raise StudyError("a study must be a table")
-    top = ("study", "set", "grid", "random", "worst_case", "base_scenario")
-    for key in d:
-        if key not in top:
-            hint = difflib.get_close_matches(str(key), list(top), n=1)
-            raise StudyError(f"unknown table '[{key}]'"
-                             + (f" (did you mean '[{hint[0]}]'?)" if hint else
-                                f" (expected: {', '.join(top[:5])})"))
+        raise StudyError("a study must be a table", key="")
+    if "tune" in d and "study" not in d:
+        raise StudyError("this is a tuning file, not a study: run it with 'ftoc tune' "
+                         "(docs/design-tuning.md)", key="")
+    check_tables(d, ("study", "set", "grid", "random", "worst_case", "base_scenario"),
+                 "a study", "a study names its scenario in a [study] table (base = "
+                 "\"NAME_OR_FILE\") and varies it with [grid], [random] or [worst_case] "
+                 "(docs/studies.md)", shown=5)
     st = d.get("study")
     if not isinstance(st, Mapping):
-        raise StudyError("missing table '[study]' (with at least 'base')")
-    _check_keys(st, "study", ("name", "base", "metrics", "signals", "window"))
+        raise StudyError("missing table '[study]' (with at least 'base')", key="study")
+    st = Table(st, "study", StudyError).only(("name", "base", "metrics", "signals", "window"))
     if "base" not in st or not isinstance(st["base"], str):
         raise StudyError("study.base must name a scenario (a path or a shipped name)")
     base = st["base"]
@@ -498,7 +507,7 @@ def parse_study(d: Mapping, source=None, base_doc: Mapping | None = None) -> Stu
             if k in ("samples", "seed"):
                 continue
             if "." not in k:
-                _check_keys({k: v}, "random", ("samples", "seed"))
+                Table({k: v}, "random", StudyError).only(("samples", "seed"))
             random[_dotted(k, "[random]")] = parse_distribution(v, f"random '{k}'")
         if not random:
             raise StudyError("[random] names no key: add e.g. "
@@ -532,7 +541,7 @@ def parse_study(d: Mapping, source=None, base_doc: Mapping | None = None) -> Stu
             if k in reserved:
                 continue
             if "." not in k:
-                _check_keys({k: v}, "worst_case", reserved)
+                Table({k: v}, "worst_case", StudyError).only(reserved)
             _dotted(k, "[worst_case]")
             if not isinstance(v, list) or len(v) != 2:
                 raise StudyError(f"worst_case '{k}' must be [low, high], got {v!r}")
@@ -546,7 +555,8 @@ def parse_study(d: Mapping, source=None, base_doc: Mapping | None = None) -> Stu
         wc = WorstCaseSpec(box=box, budget=budget, metric=metric, popsize=popsize,
                            sigma0=sigma0, seed=_int(w.get("seed", 1), "worst_case.seed", 0))
 
-    return StudySpec(name=name, base=base, base_doc=base_doc, overrides=overrides, grid=grid,
+    return StudySpec(name=name, base=base, base_doc=dict(base_doc), overrides=overrides,
+                     grid=grid,
                      random=random, samples=samples, seed=seed, worst_case=wc,
                      metrics=tuple(metrics), signals=tuple(signals), window=window,
                      source=str(source) if source is not None else None)
