@@ -8,6 +8,8 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 CORE   := $(VENV)/.installed-core
 DEV    := $(VENV)/.installed-dev
+# the suite runs on every core (pytest-xdist); `make test TEST_WORKERS=0` runs it in one process
+TEST_WORKERS ?= auto
 
 .PHONY: reproduce test docs lint bench clean-cache
 
@@ -29,7 +31,7 @@ reproduce: $(CORE)
 test: $(DEV)
 	$(BIN)/python -m ruff check src tests benchmarks docs/_griffe $(wildcard examples)
 	$(BIN)/python -m mypy
-	$(BIN)/python -m pytest -q -m "not slow"
+	$(BIN)/python -m pytest -q -m "not slow" -n $(TEST_WORKERS)
 
 docs: $(DEV)
 	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict

@@ -267,8 +267,8 @@ def test_optional_table_covers_the_extras():
     names = {re.split(r"[<>=\[ ]", req)[0] for reqs in extras.values() for req in reqs}
     # distribution -> import name; not imported by ftoc: test, lint, docs and data-only packages
     imported = {"pin": "pinocchio"}
-    not_imported = {"ftoc", "example-robot-data", "control", "pytest", "ruff", "hypothesis",
-                    "mkdocs", "mkdocs-material", "mkdocstrings", "mypy"}
+    not_imported = {"ftoc", "example-robot-data", "control", "pytest", "pytest-xdist", "ruff",
+                    "hypothesis", "mkdocs", "mkdocs-material", "mkdocstrings", "mypy"}
     assert {imported.get(d, d) for d in names - not_imported} == set(OPTIONAL)
 
 
