@@ -1,6 +1,6 @@
 # Two entry points: `make reproduce` and `make test`. Both bootstrap .venv on a fresh machine.
 # `make reproduce` installs the core only (the paper's arm needs no extra); `make test`
-# installs the [dev] extra: every optional dependency, the docs tools, pytest, ruff and
+# installs the [dev] extra: every optional dependency, the docs tools, pytest, ruff, mypy and
 # hypothesis.  `make docs` builds the documentation site into site/ (mkdocs.yml; strict: a
 # warning or a broken link fails it); the test suite builds it too (tests/test_docs_site.py).
 PYTHON ?= python3
@@ -8,6 +8,8 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 CORE   := $(VENV)/.installed-core
 DEV    := $(VENV)/.installed-dev
+# the suite runs on every core (pytest-xdist); `make test TEST_WORKERS=0` runs it in one process
+TEST_WORKERS ?= auto
 
 .PHONY: reproduce test docs lint bench clean-cache
 
@@ -28,7 +30,8 @@ reproduce: $(CORE)
 
 test: $(DEV)
 	$(BIN)/python -m ruff check src tests benchmarks docs/_griffe $(wildcard examples)
-	$(BIN)/python -m pytest -q -m "not slow"
+	$(BIN)/python -m mypy
+	$(BIN)/python -m pytest -q -m "not slow" -n $(TEST_WORKERS)
 
 docs: $(DEV)
 	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict

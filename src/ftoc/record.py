@@ -43,14 +43,19 @@ ENVELOPES = ("e_min", "e_max", "u_cmd_min", "u_cmd_max", "tau_min", "tau_max")
 ENVELOPE_OF = {"e_min": "e", "e_max": "e", "u_cmd_min": "u_cmd", "u_cmd_max": "u_cmd",
                "tau_min": "tau", "tau_max": "tau"}
 
-#: the logged signals, in the order of the log's column blocks (``n`` columns each)
+#: the logged signals, in the order of the log's column blocks (``n`` columns each);
+#: ``volts``, ``p1``, ``p2`` are the actuator's: ``volts`` the command at its input (V:
+#: clip(u_sat / k_tv), or the valve command of a hydraulic actuator's inner force loop),
+#: ``p1``, ``p2`` the hydraulic chamber pressures (Pa; NaN for an actuator without
+#: chambers); the :data:`ENVELOPES` follow
 SIGNALS = ("q", "qd", "y", "xd", "e", "el", "eu", "u_cmd", "u_sat", "tau", "delta", "x3",
-           "z", "alpha1", "xhat1", "xhat2", "xhat3") + ENVELOPES
+           "z", "alpha1", "xhat1", "xhat2", "xhat3", "volts", "p1", "p2") + ENVELOPES
 
 #: the columns of a logged row after its time: one block of ``n`` per signal
 LOG_COLUMNS = Layout(per_joint=SIGNALS)
 (LOG_Q, LOG_QD, LOG_Y, LOG_XD, LOG_E, LOG_EL, LOG_EU, LOG_UCMD, LOG_USAT, LOG_TAU, LOG_DELTA,
- LOG_X3, LOG_Z, LOG_ALPHA1, LOG_XHAT1, LOG_XHAT2, LOG_XHAT3, LOG_ENV) = LOG_COLUMNS.blocks()[:18]
+ LOG_X3, LOG_Z, LOG_ALPHA1, LOG_XHAT1, LOG_XHAT2, LOG_XHAT3, LOG_VOLTS, LOG_P1,
+ LOG_P2, LOG_ENV) = LOG_COLUMNS.blocks()[:21]
 #: rows of the running envelope ``LoopData.env`` (its row r is the log block LOG_ENV + r)
 ENV_E_MIN, ENV_E_MAX, ENV_U_MIN, ENV_U_MAX, ENV_TAU_MIN, ENV_TAU_MAX = range(6)
 

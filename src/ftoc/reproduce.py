@@ -21,6 +21,7 @@ import numpy as np
 from ftoc._files import json_safe
 from ftoc.paper import (
     CONTROLLERS,
+    EXPERIMENT_BC,
     EXPERIMENT_CONTROLLERS,
     EXPERIMENT_SCENARIO,
     FORCE_ONSET,
@@ -429,7 +430,8 @@ def run_section_v(out_dir: Path | None = None, progress=print, scenario=None
                   ) -> dict[str, Result]:
     """BC and the proposed controller on the bench (default: the shipped
     ``paper_experiment`` scenario, whose controller is the proposed one with the bench's
-    gains); BC takes the paper's Section IV gains.  A run that fails (non-finite state)
+    gains); BC takes the bench's gains (:data:`ftoc.paper.EXPERIMENT_BC`, by the scenario's
+    name; the paper's Section IV gains for any other scenario).  A run that fails (non-finite state)
     keeps its partial result (``metrics["status"]`` says why).  Saved under
     ``out_dir/section_v/runs/<name>`` if given."""
     from ftoc.scenario import controller_for, load_scenario
@@ -439,8 +441,10 @@ def run_section_v(out_dir: Path | None = None, progress=print, scenario=None
     for i, name in enumerate(EXPERIMENT_CONTROLLERS, 1):
         progress(f"[{i}/{len(EXPERIMENT_CONTROLLERS)}] {name:8s} ... ", end="")
         t0 = time.perf_counter()
+        bc = EXPERIMENT_BC.get(base.name)  # the bench's BC gains (docs/digital.md)
         sc = base if name == "Proposed" else base.with_(
-            controller=controller_for(name.lower(), base.controller, n=base.robot.n))
+            controller=bc if bc is not None and name == "BC"
+            else controller_for(name.lower(), base.controller, n=base.robot.n))
         try:
             res = simulate(sc)
         except SimulationError as err:
@@ -572,13 +576,20 @@ def section_v_figures(results: dict[str, Result], out_dir: Path, *,
     def fig10():
         plant = scenario_from_dict(prop.scenario).plant
         act = plant.actuator
-        volts = volts_sent(act, sp["u_sat"])
-        # the volts are a non-decreasing map of the command: its envelope gives theirs
+        if "volts" in sp:  # logged (the inner force loop's valve command too)
+            volts = sp["volts"]
+        else:  # a run saved before the volts were logged
+            volts = volts_sent(act, sp["u_sat"])
+        # without an inner force loop the volts are a non-decreasing map of the command:
+        # its envelope gives theirs (with one, they are no function of the command alone)
         umax = np.broadcast_to(np.asarray(plant.saturation, dtype=float), (n,))
         vlo = vhi = None
         if "u_cmd_min" in sp and "u_cmd_max" in sp:
-            vlo = volts_sent(act, np.clip(sp["u_cmd_min"], -umax, umax))
-            vhi = volts_sent(act, np.clip(sp["u_cmd_max"], -umax, umax))
+            try:
+                vlo = volts_sent(act, np.clip(sp["u_cmd_min"], -umax, umax))
+                vhi = volts_sent(act, np.clip(sp["u_cmd_max"], -umax, umax))
+            except ValueError:
+                vlo = vhi = None
         fig, axes, spare = joint_grid(n, ("all", "zoom"), panel=(3.6, 1.9))
         banded = False
         for j in range(n):

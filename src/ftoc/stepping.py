@@ -24,6 +24,8 @@ observer state ``xhat`` (the class docstring lists them; docs/stepping.md).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import Any, cast
 
 import numpy as np
 
@@ -124,9 +126,9 @@ class SteppingController:
         self._ftab = self._model.fun_tab
         self._data = new_data(n, 2 * n)
         self._mem = self._data.mem
-        self._kernel = None  # the compiled sample, resolved at the first reset
-        self._out = None  # the last out= accepted (the same object is not checked again)
-        self._out_mv = None  # and a memoryview of it: the cheapest copy from Python
+        self._kernel: Any = None  # the compiled sample, resolved at the first reset
+        self._out: Any = None  # the last out= accepted (the same object is not checked again)
+        self._out_mv: Any = None  # and a memoryview of it: the cheapest copy from Python
         self._shape = (n,)
         self.xhat = np.zeros(3 * n)
         # the controller's own buffers; the public attributes are read-only views of them
@@ -146,11 +148,14 @@ class SteppingController:
         self._qd = np.zeros(n)  # the measured velocity, copied in (zero: not used)
         self._slots = self.delay + 1
         # memoryviews of the buffers: a copy into one checks the shape and the format
-        # (float64) of its source, and costs half of numpy's a[...] = b
-        self._qin_mv, self._qd_mv = memoryview(self._qin), memoryview(self._qd)
-        self._ucmd_mv, self._u_mv = memoryview(self._ucmd), memoryview(self._u)
-        self._uq_mv = [memoryview(r) for r in self._uq]
-        self._sq_mv = [memoryview(r) for r in self._sq]
+        # (float64) of its source, and costs half of numpy's a[...] = b.  (numpy's stubs
+        # give ndarray the buffer protocol for Python >= 3.12 only: the ignores below)
+        self._qin_mv = memoryview(self._qin)  # type: ignore[arg-type]
+        self._qd_mv = memoryview(self._qd)  # type: ignore[arg-type]
+        self._ucmd_mv = memoryview(self._ucmd)  # type: ignore[arg-type]
+        self._u_mv = memoryview(self._u)  # type: ignore[arg-type]
+        self._uq_mv = [memoryview(r) for r in self._uq]  # type: ignore[arg-type]
+        self._sq_mv = [memoryview(r) for r in self._sq]  # type: ignore[arg-type]
         self.guarded_steps = 0
         self.steps = 0
         self._t_last = math.inf  # no t is accepted before reset
@@ -191,11 +196,11 @@ class SteppingController:
 
     def _tabulate(self, t: float) -> None:
         if self._ref_table:
-            vals = self.reference.func(np.array([t]))
+            vals = cast(Callable, self.reference.func)(np.array([t]))
             for r in range(4):
                 self._rtab[0, r] = np.asarray(vals[r], dtype=float).reshape(self.n)
         if self._fun_table:
-            vals = self.funnel.func(np.array([t]))
+            vals = cast(Callable, self.funnel.func)(np.array([t]))
             for r in range(6):
                 self._ftab[0, r] = np.asarray(vals[r], dtype=float).reshape(self.n)
 
@@ -233,7 +238,7 @@ class SteppingController:
                              f"of a log is not; write into a row, or copy)")
         if not out.flags.writeable:
             raise ValueError("out must be writeable, got a read-only array")
-        self._out, self._out_mv = out, memoryview(out)
+        self._out, self._out_mv = out, memoryview(out)  # type: ignore[arg-type]
 
     def _measured(self, name: str, value, buf: np.ndarray) -> None:
         """Copy a measurement that is not an (n,) float64 buffer into ``buf``: converted to

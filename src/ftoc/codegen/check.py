@@ -24,8 +24,10 @@ import dataclasses
 import math
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -121,7 +123,7 @@ def software_in_the_loop(sc: Scenario, ctrl: Controller) -> Result:
     if pr.integrator != "rk4":
         raise ValueError(f"sim.integrator = {pr.integrator!r}: the software-in-the-loop run "
                          f"uses the rk4 loop (set sim.integrator = 'rk4')")
-    tag = kind_tag if static_kinds() else int
+    tag: Callable[[int], Any] = kind_tag if static_kinds() else int
     model = pr.model._replace(timing=tag(TIMING_EXTERNAL), delay_steps=0)
     pr = dataclasses.replace(pr, model=model, delay_steps=0)
     d, log, stats = start(pr)

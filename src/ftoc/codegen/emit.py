@@ -38,7 +38,7 @@ from ftoc.loop import Prepared, prepare
 from ftoc.observers import DISCRETISATIONS, NESO_PARAMS
 from ftoc.plant import PLANT_PARAMS
 from ftoc.reference import IP_TERMS, REF_SINES, SINES_PARAMS
-from ftoc.robots.elbow import _A, _B, _C, _G2, _G3
+from ftoc.robots.elbow import FP_A, FP_B, FP_C, FP_G2, FP_G3
 from ftoc.robots.model import KIND_ARM3, KIND_TREE
 from ftoc.robots.tree import IP_HEAD
 
@@ -305,8 +305,8 @@ def generate(sc: Scenario, *, precision: str = "double", provenance: str = "",
     nfp = np.asarray(m.nom_fp)
     if nk == KIND_ARM3:
         parts.append("consts_arm3")
-        values.update(ARM_A=lit(nfp[_A]), ARM_B=lit(nfp[_B]), ARM_C=lit(nfp[_C]),
-                      ARM_G2=lit(nfp[_G2]), ARM_G3=lit(nfp[_G3]))
+        values.update(ARM_A=lit(nfp[FP_A]), ARM_B=lit(nfp[FP_B]), ARM_C=lit(nfp[FP_C]),
+                      ARM_G2=lit(nfp[FP_G2]), ARM_G3=lit(nfp[FP_G3]))
         parts.append("arm3")
     else:
         nip = np.asarray(m.nom_ip)

@@ -47,7 +47,7 @@ def check_out(out) -> Path:
 def _observer(sc: Scenario, gen: Generated) -> str:
     if not gen.has_observer:
         return "none (full-state feedback: the measured velocity qd is used)"
-    obs = sc.controller.observer
+    obs = sc.controller.observer  # type: ignore[union-attr]  # (has_observer: the NESO)
     return (f"NESO (eqs. 17-18), gamma {obs.gamma}, eps {obs.eps}, lambda {obs.lam}; "
             f"{obs.discretisation}, {obs.rate} substep(s) per sample")
 
