@@ -324,9 +324,10 @@ def scenario_to_toml(scenario: Scenario | Mapping) -> str:
     if "scenario" in d and "metrics" in d:
         d = dict(d["scenario"])
     sim = dict(d.get("sim", {}))
-    rw = sim.get("rms_window")
-    if isinstance(rw, list) and len(rw) == 2 and rw[1] is None:
-        sim["rms_window"] = [rw[0], "end"]
+    for key in ("rms_window", "metrics_window"):
+        rw = sim.get(key)
+        if isinstance(rw, list) and len(rw) == 2 and rw[1] is None:
+            sim[key] = [rw[0], "end"]
     d["sim"] = sim
     out: list[str] = ["# ftoc scenario (docs/scenarios.md)"]
     _toml_table(d, "", out)
