@@ -29,7 +29,7 @@ REQUIRED = {"numpy", "scipy", "matplotlib", "numba", "llvmlite"}
 #: module of its own rank or below, never above (inside a function neither)
 LAYERS = [
     # 1. foundations
-    ["ftoc", "ftoc._jit", "ftoc._optional", "ftoc.layout", "ftoc.checks", "ftoc.errors",
+    ["ftoc", "ftoc._critical", "ftoc._jit", "ftoc._optional", "ftoc.layout", "ftoc.checks", "ftoc.errors",
      "ftoc._files", "ftoc._format", "ftoc.catalog", "ftoc.provenance", "ftoc.schema"],
     # 2. robots: kernels -> dispatch -> interface -> classes
     ["ftoc.robots.elbow", "ftoc.robots.tree"], ["ftoc.robots.model"], ["ftoc.robots.base"],
@@ -42,12 +42,14 @@ LAYERS = [
      "ftoc.controllers.ppc", "ftoc.controllers.proposed"], ["ftoc.controllers.dispatch"],
     ["ftoc.controllers"],
     # 5.-6.
-    ["ftoc.config", "ftoc.record"], ["ftoc.loop"],
+    ["ftoc.config", "ftoc.record", "ftoc.diagnosis"], ["ftoc.loop"],
     # 7. the engines (siblings, tested below) and the stepping API
     ["ftoc.stepping", "ftoc.engines", "ftoc.engines.stage", "ftoc.engines.adaptive",
      "ftoc.engines.native", "ftoc.engines.mujoco_model", "ftoc.engines.mujoco"],
-    # 8. the record of a run, then "run one scenario"
-    ["ftoc.export"], ["ftoc.plots"], ["ftoc.result"], ["ftoc.run"],
+    # 8. the record of a run (data out, figures, the metrics.json schema, the run folder, the
+    # Result), then "run one scenario"
+    ["ftoc.export"], ["ftoc.plots"], ["ftoc.metrics_schema", "ftoc.run_folder"],
+    ["ftoc.result"], ["ftoc.run"],
     # 9.
     ["ftoc.scenario", "ftoc.paper", "ftoc.analysis", "ftoc.reproduce", "ftoc.overrides"],
     # generated C: the emitter (and its kernels' fingerprints), the compiler, the folder and

@@ -81,9 +81,9 @@ def test_interrupt_while_saving_keeps_the_old_run_whole(saved_run, monkeypatch):
     """An interrupt at any point of a save leaves the previous run complete, and no file."""
     old = Result.load(saved_run)
     new = Result(dict(old.signals), dict(old.metrics, run_id=None), old.scenario)
-    import ftoc.result as result
+    import ftoc._files as files
 
-    real = result._write_file
+    real = files.write_new
     for after in range(3):  # interrupt after 0, 1, 2 files were written
         calls = []
 
@@ -93,12 +93,12 @@ def test_interrupt_while_saving_keeps_the_old_run_whole(saved_run, monkeypatch):
             calls.append(name)
             real(folder, name, write)
 
-        monkeypatch.setattr(result, "_write_file", flaky)
+        monkeypatch.setattr(files, "write_new", flaky)
         if after < 2:
             with pytest.raises(KeyboardInterrupt):
                 new.save(saved_run)
         else:  # both written: an extra file's writer is interrupted instead
-            monkeypatch.setattr(result, "_write_file", real)
+            monkeypatch.setattr(files, "write_new", real)
             with pytest.raises(KeyboardInterrupt):
                 new.save(saved_run, extra=lambda d: (_ for _ in ()).throw(KeyboardInterrupt))
         back = Result.load(saved_run)
@@ -176,8 +176,8 @@ def test_stale_temporary_folders_are_removed_and_ignored(saved_run, capsys):
 def test_leftovers_of_older_versions_and_of_atomic_writes(saved_run, tmp_path):
     """Defect 7: the 98 MB ``.signals.npz.XXXX.tmp`` an old interrupted save left in a run
     folder does not block the next save, which removes it with the old run; a killed
-    ``atomic_write_bytes`` leaves ``.NAME.ftoc-tmp-PID-*.tmp``, removed by the next write."""
-    from ftoc.result import atomic_write_bytes
+    ``atomic_write`` leaves ``.NAME.ftoc-tmp-PID-*.tmp``, removed by the next write."""
+    from ftoc._files import atomic_write
 
     legacy = saved_run / ".signals.npz.k3j_x9a2.tmp"
     legacy.write_bytes(b"\0" * 1000)
@@ -186,7 +186,7 @@ def test_leftovers_of_older_versions_and_of_atomic_writes(saved_run, tmp_path):
     dead = 2 ** 22 + 7
     stale = tmp_path / f".table.txt.ftoc-tmp-{dead}-ab_c12.tmp"
     stale.write_text("half")
-    atomic_write_bytes(tmp_path / "table.txt", b"whole")
+    atomic_write(tmp_path / "table.txt", b"whole")
     assert not stale.exists() and (tmp_path / "table.txt").read_bytes() == b"whole"
     assert (tmp_path / "table.txt").stat().st_mode & 0o777 == 0o666 & ~_umask()
 
@@ -209,14 +209,14 @@ def test_result_files_follow_the_umask(toml, tmp_path, capsys):
 
 
 def test_interrupted_save_removes_the_parents_it_made(saved_run, tmp_path, monkeypatch):
-    import ftoc.result as result
+    import ftoc._files as files
 
     res = Result.load(saved_run)
 
     def boom(folder, name, write):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(result, "_write_file", boom)
+    monkeypatch.setattr(files, "write_new", boom)
     with pytest.raises(KeyboardInterrupt):
         res.save(tmp_path / "a" / "b" / "run")
     assert not (tmp_path / "a").exists()
@@ -226,25 +226,25 @@ def test_fast_exit_discards_the_save_in_progress(saved_run, tmp_path):
     """What ``ftoc simulate`` removes when a signal comes inside an import during a save
     (e.g. matplotlib's, for --plot) and it exits at once: the temporary folder and the
     parents that save made, never the committed run."""
-    import ftoc.result as result
+    import ftoc._files as files
 
     res = Result.load(saved_run)
     res.metrics.pop("run_id")
     seen = []
 
     def extra(folder):
-        assert folder in result._UNFINISHED and (folder / "signals.npz").exists()
-        result.discard_unfinished()  # what the command line's fast exit calls
-        seen.append((folder.exists(), (tmp_path / "new").exists(), dict(result._UNFINISHED)))
+        assert folder in files._UNFINISHED and (folder / "signals.npz").exists()
+        files.discard_unfinished()  # what the command line's fast exit calls
+        seen.append((folder.exists(), (tmp_path / "new").exists(), dict(files._UNFINISHED)))
         raise KeyboardInterrupt  # os._exit in the real case; here the save unwinds
 
     with pytest.raises(KeyboardInterrupt):
         res.save(tmp_path / "new" / "deeper" / "run", extra=extra)
     assert seen == [(False, False, {})]  # removed by discard_unfinished itself
     assert not (tmp_path / "new").exists()
-    assert result._UNFINISHED == {}
+    assert files._UNFINISHED == {}
     res.save(saved_run, extra=lambda d: None)
-    assert result._UNFINISHED == {} and Result.load(saved_run).metrics["run_id"]
+    assert files._UNFINISHED == {} and Result.load(saved_run).metrics["run_id"]
 
 
 def test_engine_errors_name_the_file(toml, tmp_path, capsys, monkeypatch):
@@ -394,6 +394,55 @@ def test_show_truncated_or_corrupt_signals(saved_run, capsys):
     assert code == EXIT_INPUT and "signals.npz" in err and "missing" in err
 
 
+def test_load_decompresses_each_signal_once(saved_run, monkeypatch):
+    """Result.load reads each member of signals.npz once (its CRC checked on that read),
+    not once to check it and once more to load it."""
+    opened = []
+    real = zipfile.ZipFile.open
+
+    def counting(self, name, *args, **kwargs):
+        opened.append(name.filename if isinstance(name, zipfile.ZipInfo) else name)
+        return real(self, name, *args, **kwargs)
+
+    monkeypatch.setattr(zipfile.ZipFile, "open", counting)
+    res = Result.load(saved_run)
+    members = [f"{k}.npy" for k in res.signals]
+    assert sorted(opened) == sorted(members)
+    monkeypatch.setattr(zipfile.ZipFile, "open", real)
+    with zipfile.ZipFile(saved_run / "signals.npz") as z:  # the same arrays as np.load's
+        with np.load(saved_run / "signals.npz") as direct:
+            assert sorted(direct.files) == sorted(res.signals) and z.comment
+            for k in direct.files:
+                assert np.array_equal(direct[k], res.signals[k], equal_nan=True)
+
+
+def test_compiling_is_true_inside_llvm():
+    """The command line's signal handler asks ftoc._critical.compiling(): true while numba
+    is inside LLVM (compiling a new kernel here), false after."""
+    import numba
+    from numba.core import event
+
+    from ftoc import _critical, _jit  # noqa: F401 - _jit registers the counting listener
+
+    seen = []
+
+    class Probe(event.Listener):
+        def on_start(self, ev):
+            seen.append(_critical.compiling())
+
+        def on_end(self, ev):
+            pass
+
+    probe = Probe()
+    event.register("numba:llvm_lock", probe)
+    try:
+        numba.njit(lambda x: x + 1)(1)
+    finally:
+        event.unregister("numba:llvm_lock", probe)
+    assert seen and all(seen)
+    assert not _critical.compiling()
+
+
 def test_show_rejects_signals_with_another_row_count(saved_run, capsys):
     res = Result.load(saved_run)
     rid = res.metrics["run_id"]
@@ -503,7 +552,7 @@ def test_not_positive_definite_names_the_model(true_pd, nominal_pd, expected):
     from types import SimpleNamespace
 
     from ftoc.record import STATUS_NOT_PD
-    from ftoc.result import _failing_model
+    from ftoc.diagnosis import failing_model as _failing_model
 
     sc = SimpleNamespace(robot=SimpleNamespace(n=3, mass=_Robot(nominal_pd).mass),
                          plant=SimpleNamespace(robot=_Robot(true_pd), engine="ftoc"),

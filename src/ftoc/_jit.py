@@ -24,6 +24,8 @@ from numba.core import event as _event
 from numba.core.datamodel import models
 from numba.extending import NativeValue, overload, register_model, typeof_impl, unbox
 
+from ftoc._critical import note_llvm_lock
+
 # (numba's type stubs do not know its _nrt option: the ignores below are for the stubs)
 kernel = njit(cache=True, _nrt=False)  # type: ignore[call-overload]
 
@@ -46,6 +48,21 @@ def entry_point(dispatcher, args: tuple):
     if sig not in dispatcher.overloads:
         dispatcher.compile(sig)
     return dispatcher.overloads[sig].entry_point
+
+
+# --- compilation in progress, for the signal handler (ftoc._critical.compiling) ------------
+class _LLVMLockDepth(_event.Listener):
+    """Tells :mod:`ftoc._critical` when llvmlite takes and releases its lock (around every
+    call into LLVM: numba compiling, or loading cached machine code)."""
+
+    def on_start(self, event):
+        note_llvm_lock(True)
+
+    def on_end(self, event):
+        note_llvm_lock(False)
+
+
+_event.register("numba:llvm_lock", _LLVMLockDepth())
 
 
 # --- compilation, watched: how long numba compiles, and a notice when it starts ------------

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ftoc._files import json_safe
+from ftoc._files import atomic_write, json_safe
 from ftoc.paper import (
     CONTROLLERS,
     EXPERIMENT_BC,
@@ -48,7 +48,7 @@ from ftoc.plots import (
     up_to_date,
 )
 from ftoc.record import SimulationError
-from ftoc.result import Result, atomic_write_bytes
+from ftoc.result import Result
 from ftoc.run import simulate
 
 
@@ -170,7 +170,7 @@ def _save(fig, path: Path, data: dict, svg: bool = False,
 
     dbuf = io.BytesIO()
     np.savez_compressed(dbuf, **data)
-    atomic_write_bytes(path.with_suffix(".npz"), dbuf.getvalue())
+    atomic_write(path.with_suffix(".npz"), dbuf.getvalue())
     return save(fig, path, svg=svg, digest=digest)  # (the figure last: it carries the digest)
 
 
@@ -633,8 +633,8 @@ def section_v(out_dir: Path, progress=print, svg: bool = False) -> dict:
     text = format_section_v(rows)
     progress("")
     progress(text)
-    atomic_write_bytes(out / "section_v.txt", (text + "\n").encode())
-    atomic_write_bytes(out / "section_v.json", json.dumps(json_safe(rows), indent=2).encode())
+    atomic_write(out / "section_v.txt", (text + "\n").encode())
+    atomic_write(out / "section_v.json", json.dumps(json_safe(rows), indent=2).encode())
     progress("")
     progress("writing figures 9-10 ... ", end="")
     paths = section_v_figures(results, out, svg=svg)
@@ -698,8 +698,8 @@ def main(out_dir="results/paper", stream=sys.stdout, argv=None, svg: bool = Fals
     text = format_table(rows)
     progress("")
     progress(text)
-    atomic_write_bytes(out / "table1.txt", (text + "\n").encode())
-    atomic_write_bytes(out / "table1.json", json.dumps(json_safe(rows), indent=2).encode())
+    atomic_write(out / "table1.txt", (text + "\n").encode())
+    atomic_write(out / "table1.json", json.dumps(json_safe(rows), indent=2).encode())
     progress("")
     progress("writing figures ... ", end="")
     paths = figures(results, out, nominal=base.robot, svg=svg)

@@ -43,6 +43,7 @@ import sys
 import threading
 from collections.abc import Sequence
 
+from ftoc import _critical, _files
 from ftoc.cli import (
     codegen,
     compare,
@@ -97,41 +98,33 @@ def build_parser() -> argparse.ArgumentParser:
 #: a signal received during an import, raised as soon as the import is done
 _pending: list[int] = []
 _RETRY = 0.01  # s between checks for the end of an import
-_LLVMLITE = f"{os.sep}llvmlite{os.sep}"
 
 
 def _importing(frame) -> bool:
-    """True when ``frame`` runs inside the import machinery (a module being initialised), or
-    inside llvmlite while numba compiles: llvmlite calls back into Python through ctypes
-    (its object cache), and an exception raised in a ctypes callback is printed and dropped,
-    so the run would go on as if no signal had come."""
+    """True when ``frame`` runs inside the import machinery (a module being initialised):
+    an exception there would leave the module half initialised."""
     while frame is not None:
-        name = frame.f_code.co_filename
-        if name.startswith("<frozen importlib") or _LLVMLITE in name:
+        if frame.f_code.co_filename.startswith("<frozen importlib"):
             return True
         frame = frame.f_back
     return False
 
 
-def _result_module():
-    """``ftoc.result`` once it is initialised (None before, and while it is being imported:
-    no save can be in progress then)."""
-    result = sys.modules.get("ftoc.result")
-    return result if hasattr(result, "discard_unfinished") else None
-
-
 def _in_commit() -> bool:
-    result = _result_module()
-    return result is not None and result.in_critical_section()
+    return _critical.in_critical_section()
 
 
 def _defer(frame) -> bool:
-    """True when an exception must wait: inside an import, or a commit of ftoc.result."""
-    return _importing(frame) or _in_commit()
+    """True when an exception must wait: inside an import, a commit of files
+    (:func:`ftoc._critical.in_critical_section`), or numba's compiler
+    (:func:`ftoc._critical.compiling`: llvmlite calls back into Python through ctypes there,
+    and an exception raised in a ctypes callback is printed and dropped, so the run would go
+    on as if no signal had come)."""
+    return _importing(frame) or _in_commit() or _critical.compiling()
 
 
 def _exit_now(signum: int) -> bool:
-    """Inside an import or llvmlite, for a command that exits at once on an interrupt
+    """Inside an import or numba's compiler, for a command that exits at once on an interrupt
     (:data:`_FAST_EXIT`, run as the program): discard the saves in progress, print the line
     and exit here, rather than wait for the import to end (``import numba`` alone takes
     0.3-0.7 s; loading the cached kernels as long).  False inside a commit, which must end
@@ -139,9 +132,7 @@ def _exit_now(signum: int) -> bool:
     if not (_program[0] and _command[0] in _FAST_EXIT) or _in_commit():
         return False
     _quiet_exit()
-    result = _result_module()
-    if result is not None:
-        result.discard_unfinished()
+    _files.discard_unfinished()
     clear = "\r\033[K" if sys.stderr.isatty() else ""  # a compile notice's spinner line
     print(f"{clear}ftoc: interrupted by {signal.Signals(signum).name}", file=sys.stderr)
     _fast_exit(128 + signum)

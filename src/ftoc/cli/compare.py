@@ -80,9 +80,9 @@ def metrics_table(runs) -> str:
 
 
 def _cmd_compare(args) -> int:
+    from ftoc._files import atomic_write
     from ftoc.cli.plot import load_run
     from ftoc.plots import compare_figure
-    from ftoc.result import atomic_write_bytes
 
     if len(args.label) > len(args.runs):
         raise Failure(f"{len(args.label)} --label for {len(args.runs)} runs")
@@ -99,7 +99,7 @@ def _cmd_compare(args) -> int:
     out = Path(args.out)
     base = out.with_suffix("") if out.suffix.lower() in (".png", ".pdf", ".svg") else out
     txt = base.with_name(base.name + "_metrics.txt")
-    atomic_write_bytes(txt, (table + "\n").encode())
+    atomic_write(txt, (table + "\n").encode())
     for p in [*paths, txt]:
         print(f"wrote {p}")
     return EXIT_OK
