@@ -31,6 +31,7 @@ from ftoc.actuators import (
     actuator_limit,
     command_volts,
 )
+from ftoc.errors import ScenarioError
 
 N = 3
 
@@ -294,8 +295,9 @@ def test_lag_step_response_matches_solve_ivp():
     ({"volt_limit": -1.0}, "plant.actuator.volt_limit"),
 ])
 def test_bad_lag_is_named(kw, key):
-    with pytest.raises(ValueError, match=key.replace(".", r"\.")):
+    with pytest.raises(ScenarioError, match=key.replace(".", r"\.")) as ei:
         LagActuator(**kw).compile(N)
+    assert ei.value.key == key
 
 
 # --- hydraulic ----------------------------------------------------------------------------
@@ -567,8 +569,9 @@ def test_spool_stays_within_its_stroke():
     ({"force_loop": ForceLoop(), "torque_per_volt": 5.0}, "plant.actuator.torque_per_volt"),
 ])
 def test_bad_hydraulic_is_named(kw, key):
-    with pytest.raises(ValueError, match=key.replace(".", r"\.").replace("[", r"\[")):
+    with pytest.raises(ScenarioError, match=key.replace(".", r"\.").replace("[", r"\[")) as ei:
         HydraulicActuator(**kw).compile(N)
+    assert ei.value.key == key
 
 
 @pytest.mark.parametrize("kw, key", [
@@ -581,12 +584,35 @@ def test_bad_hydraulic_is_named(kw, key):
     ({"type": "cylinder", "stroke": 0.0}, "stroke"),
     ({"type": "cylinder", "lever": 0.0}, "lever"),
     ({"leak_internal": -1e-13}, "leak_internal"),
+    ({"leak_external": -1e-15}, "leak_external"),
+    ({"q_mid": "up"}, "q_mid"),
     ({"type": "vane"}, "type"),
 ])
 def test_bad_hydraulic_joint_is_named(kw, key):
+    """Each error is a ScenarioError keyed by the full dotted key of the file (the second
+    joint's table, ``plant.actuator.joints[1]``)."""
     joints = (HydraulicJoint(), HydraulicJoint(**kw), HydraulicJoint("cylinder"))
-    with pytest.raises(ValueError, match=rf"plant\.actuator\.joints\[1\]\.{key}"):
+    with pytest.raises(ScenarioError, match=rf"plant\.actuator\.joints\[1\]\.{key}") as ei:
         HydraulicActuator(joints=joints).compile(N)
+    assert ei.value.key == f"plant.actuator.joints[1].{key}"
+
+
+def test_actuators_raise_no_plain_value_error():
+    """The configuration modules of ftoc.actuators raise ScenarioErrors that carry their key
+    (the compiled kernels' unreachable ``unknown actuator kind`` apart)."""
+    import ast
+    from pathlib import Path
+
+    import ftoc.actuators
+
+    folder = Path(ftoc.actuators.__file__).parent
+    plain = []
+    for path in sorted(folder.glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if (isinstance(node, ast.Raise) and isinstance(node.exc, ast.Call)
+                    and getattr(node.exc.func, "id", None) == "ValueError"):
+                plain.append(f"{path.name}:{node.lineno}")
+    assert [p for p in plain if not p.startswith("kernels.py")] == []
 
 
 def test_hydraulic_state_layout():

@@ -13,8 +13,10 @@ from __future__ import annotations
 
 import contextlib
 import math
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ftoc.record import (
     PD_NOMINAL,
@@ -34,7 +36,7 @@ MEANINGLESS_RATIO = 10.0
 MEANINGLESS_RMS = math.pi
 
 
-def verdict(status: int, rms, ratio, viol) -> dict:
+def verdict(status: int, rms: np.ndarray, ratio: np.ndarray, viol: np.ndarray) -> dict:
     """The numerics outcome, the constraint verdict and the meaningless flag of a run."""
     numerics = "ok" if status == STATUS_OK else "diverged"
     reasons = []
@@ -65,7 +67,7 @@ def verdict(status: int, rms, ratio, viol) -> dict:
     return out
 
 
-def _is_pd(M) -> bool:
+def _is_pd(M: ArrayLike) -> bool:
     M = np.asarray(M, dtype=float)
     if not np.all(np.isfinite(M)):
         return False
@@ -76,7 +78,7 @@ def _is_pd(M) -> bool:
     return True
 
 
-def failing_model(sc, status: int, index: int, sig: dict) -> dict:
+def failing_model(sc: Any, status: int, index: int, sig: dict) -> dict:
     """Which model failed (``true``, ``nominal`` or both candidates), as far as the Python side
     can tell from the scenario and the last logged state."""
     n = sc.robot.n
@@ -106,7 +108,8 @@ def failing_model(sc, status: int, index: int, sig: dict) -> dict:
                                          "is not factorised without an observer)"}
         # both are factorised: look at the last logged state
         bad = []
-        rows = np.flatnonzero(np.all(np.isfinite(sig["q"]), axis=1)) if len(sig["t"]) else []
+        rows = (np.flatnonzero(np.all(np.isfinite(sig["q"]), axis=1)) if len(sig["t"])
+                else np.zeros(0, dtype=int))
         if len(rows):
             r = rows[-1]
             with contextlib.suppress(Exception):

@@ -9,7 +9,9 @@ store read runs through it.
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
+from typing import Any, NoReturn
 
 from ftoc.errors import ResultError
 from ftoc.record import IMPLEMENTABILITY
@@ -26,7 +28,7 @@ _INTEGERS = ("status_code", "guarded_evaluations", "controller_evaluations", "st
 _STRINGS = ("controller", "status", "verdict", "numerics", "constraint", "run_id")
 
 
-def _is_number(v) -> bool:
+def _is_number(v: Any) -> bool:
     if isinstance(v, bool):
         return False
     if isinstance(v, int | float):
@@ -34,17 +36,17 @@ def _is_number(v) -> bool:
     return isinstance(v, str) and v.strip().lower() in ("nan", "inf", "-inf", "+inf")
 
 
-def _is_int(v) -> bool:
+def _is_int(v: Any) -> bool:
     return isinstance(v, int) and not isinstance(v, bool)
 
 
-def check_metrics(doc, file=None) -> dict:
+def check_metrics(doc: Any, file: str | os.PathLike[str] | None = None) -> dict:
     """Check a parsed ``metrics.json``: the entries ``ftoc show`` reads have their types.
 
     Returns the document. Raises :class:`~ftoc.errors.ResultError` naming the entry
     (``metrics.rms``) and the file.
     """
-    def bad(key, what):
+    def bad(key: str, what: str) -> NoReturn:
         raise ResultError(f"{key} {what}", key=key, file=file)
 
     if not isinstance(doc, dict) or "metrics" not in doc:
@@ -112,12 +114,12 @@ def check_metrics(doc, file=None) -> dict:
     return doc
 
 
-def _short(v) -> str:
+def _short(v: Any) -> str:
     text = repr(v)
     return text if len(text) <= 60 else text[:57] + "..."
 
 
-def read_metrics(path) -> tuple[dict, Path]:
+def read_metrics(path: str | os.PathLike[str]) -> tuple[dict, Path]:
     """Parse and check a run's ``metrics.json`` (a file or a run folder); return (doc, file)."""
     p = Path(path)
     if p.is_dir():

@@ -23,8 +23,7 @@ believes reaches the joints (``sat(u)``: the controller knows its limits, not th
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator, Mapping, Sequence
-from contextlib import contextmanager
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -355,8 +354,7 @@ class Plant:
                                 f"HydraulicActuator, got {type(act).__name__}",
                                 key="plant.actuator")
         n = self.robot.n
-        with _actuator_keys():
-            ap = act.compile(n)
+        ap = act.compile(n)  # its errors name their full key (ftoc.actuators.common)
         if self.engine == "mujoco" and (act.kind != ACT_IDEAL
                                         or np.any(np.isfinite(ap[A_VMAX * n:(A_VMAX + 1) * n]))):
             name = act.to_dict()["type"]
@@ -465,26 +463,6 @@ def _force_loop(t: Table) -> ForceLoop:
 def _valve(t: Table) -> ServoValve:
     t.only(field_names(ServoValve))
     return ServoValve(**{k: t.number(k) for k in t})
-
-
-@contextmanager
-def _actuator_keys() -> Iterator[None]:
-    """The errors of an actuator's ``compile`` as ScenarioErrors naming their key.
-
-    :mod:`ftoc.actuators` begins each message with its dotted key (``plant.actuator.joints[1]
-    .dead_volume must be > 0``) but raises some as plain ``ValueError``; the key is that
-    first word.  This is the one place a key is read from a message, until that module
-    raises :class:`ScenarioError` itself.
-    """
-    try:
-        yield
-    except ScenarioError:
-        raise
-    except ValueError as err:
-        msg = " ".join(str(err).split())
-        first = msg.split(" ", 1)[0]
-        key = first if first.startswith("plant.actuator") else "plant.actuator"
-        raise ScenarioError(msg, key=key) from err
 
 
 # --- compiled kernels ----------------------------------------------------------------------

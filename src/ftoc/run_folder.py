@@ -24,6 +24,7 @@ import zipfile
 import zlib
 from collections.abc import Callable
 from pathlib import Path
+from typing import IO, Any
 
 import numpy as np
 
@@ -46,7 +47,7 @@ _LEGACY_TMP_RE = re.compile(r"^\.(?:metrics\.json|signals\.npz|plot\.png)\.[0-9a
 
 
 # --- the output folder ---------------------------------------------------------------------
-def check_output(out, *, option: str = "--out") -> Path:
+def check_output(out: str | os.PathLike[str], *, option: str = "--out") -> Path:
     """Check, before any computation, that a run can be saved to the folder ``out``.
 
     The path is not empty, is not a file (nor below one), is not the current folder or one
@@ -125,7 +126,7 @@ def _comment_id(comment: bytes) -> str | None:
     return None
 
 
-def _npz_members(fh, file) -> tuple[dict[str, tuple], str | None]:
+def _npz_members(fh: IO[bytes], file: Path) -> tuple[dict[str, tuple], str | None]:
     """Shapes of the arrays of an open ``.npz`` after checking every member's CRC, and the
     run id of its archive comment (None when it has none)."""
     try:
@@ -154,7 +155,7 @@ def _npz_members(fh, file) -> tuple[dict[str, tuple], str | None]:
                           key="signals", file=file) from None
 
 
-def check_pair(doc: dict, shapes: dict, folder) -> None:
+def check_pair(doc: dict, shapes: dict, folder: str | os.PathLike[str]) -> None:
     """Check that the signals (their shapes) belong to the metrics: run id and row count."""
     file = Path(folder) / "signals.npz"
     m = doc["metrics"]
@@ -171,7 +172,8 @@ def check_pair(doc: dict, shapes: dict, folder) -> None:
                           key="metrics.rows", file=file)
 
 
-def inspect_run(path, *, need_signals: bool | None = None) -> tuple[dict, dict | None, Path]:
+def inspect_run(path: str | os.PathLike[str], *,
+                need_signals: bool | None = None) -> tuple[dict, dict | None, Path]:
     """Check a saved run without loading its signals: ``(doc, shapes or None, metrics file)``.
 
     ``metrics.json`` is checked (:func:`check_metrics`); ``signals.npz`` beside it, when it
@@ -203,7 +205,8 @@ def inspect_run(path, *, need_signals: bool | None = None) -> tuple[dict, dict |
     return doc, shapes, mfile
 
 
-def _read_npz(fh, file) -> tuple[dict[str, np.ndarray], dict[str, tuple], str | None]:
+def _read_npz(fh: IO[bytes],
+              file: Path) -> tuple[dict[str, np.ndarray], dict[str, tuple], str | None]:
     """The arrays of an open ``.npz``, their shapes, and the run id of its archive comment
     (None when it has none).  Each member is decompressed once, which checks its CRC."""
     try:
@@ -231,7 +234,7 @@ def _read_npz(fh, file) -> tuple[dict[str, np.ndarray], dict[str, tuple], str | 
                           key="signals", file=file) from None
 
 
-def save_run(out_dir, signals: dict, metrics: dict, scenario: dict, *,
+def save_run(out_dir: str | os.PathLike[str], signals: dict, metrics: dict, scenario: dict, *,
              extra: Callable[[Path], object] | None = None) -> dict:
     """Write ``signals.npz`` and ``metrics.json`` as one unit into the folder ``out_dir``.
 
@@ -244,7 +247,7 @@ def save_run(out_dir, signals: dict, metrics: dict, scenario: dict, *,
     metrics = dict(metrics, run_id=run_id, rows=int(len(signals["t"])))
     text = json.dumps(json_safe({"metrics": metrics, "scenario": scenario}), indent=2).encode()
     with new_folder(target) as tmp:
-        arrays = {k: np.asarray(v) for k, v in signals.items()}
+        arrays: dict[str, Any] = {k: np.asarray(v) for k, v in signals.items()}
         _files.write_new(tmp, "signals.npz", lambda fh: np.savez_compressed(fh, **arrays))
         with zipfile.ZipFile(tmp / "signals.npz", "a") as z:  # the run id, as a comment
             z.comment = _ID_PREFIX + run_id.encode("ascii")
@@ -254,7 +257,7 @@ def save_run(out_dir, signals: dict, metrics: dict, scenario: dict, *,
     return metrics
 
 
-def load_run(out_dir) -> tuple[dict[str, np.ndarray], dict]:
+def load_run(out_dir: str | os.PathLike[str]) -> tuple[dict[str, np.ndarray], dict]:
     """The signals and the parsed ``metrics.json`` of a saved run (its folder or its
     ``metrics.json``), checked to belong to the same run; see
     :meth:`ftoc.result.Result.load`."""
