@@ -35,8 +35,12 @@ LAYERS = [
     ["ftoc.robots.elbow", "ftoc.robots.tree"], ["ftoc.robots.model"], ["ftoc.robots.base"],
     ["ftoc.robots.arm3", "ftoc.robots.urdf"], ["ftoc.robots"],
     # 3. the plant's parts, then the NESO's discretisation
-    ["ftoc.plant", "ftoc.reference", "ftoc.funnel", "ftoc.observers", "ftoc.sensors",
-     "ftoc.actuators"], ["ftoc.discrete"],
+    # (the actuators: kernels and checked parameters -> the inner force loop -> the models
+    # -> the package)
+    ["ftoc.actuators.kernels", "ftoc.actuators.common"], ["ftoc.actuators.force_loop"],
+    ["ftoc.actuators.simple", "ftoc.actuators.hydraulic"], ["ftoc.actuators"],
+    ["ftoc.plant", "ftoc.reference", "ftoc.funnel", "ftoc.observers", "ftoc.sensors"],
+    ["ftoc.discrete"],
     # 4. controllers: each law, then the registry
     ["ftoc.controllers.common", "ftoc.controllers.bc", "ftoc.controllers.fbcst",
      "ftoc.controllers.ppc", "ftoc.controllers.proposed"], ["ftoc.controllers.dispatch"],
@@ -338,3 +342,124 @@ def test_private_import_check_can_fail(tmp_path):
         "ftoc.studies.report: ftoc.robots.base._check_positive"]
     assert _private_imports(src, "ftoc.robots.arm3") == [
         "ftoc.robots.arm3: ftoc.studies.execute._Runner"]
+
+
+# --- size: one module per idea, functions that fit on a screen --------------------------------
+MAX_MODULE_LINES = 800
+MAX_FUNCTION_LINES = 120
+
+#: the functions allowed over MAX_FUNCTION_LINES: compiled kernels only, each with its reason
+LONG_KERNELS = {
+    "ftoc.robots.tree._tree_mcg": "M(q), C(q, qd) and G(q) of a kinematic tree in one "
+    "allocation-free recursive pass over the links (the URDF robots' hot kernel): split "
+    "into calls, numba passes the work arrays between them (about 700 instructions a step "
+    "for each bundle passed, measured for the record's call in docs/metrics.md)",
+    "ftoc.engines.adaptive.integrate_adaptive": "the error-controlled loop (dopri5, "
+    "rodas4): sample, delay, log and statistics flow around the step kernels, compiled as "
+    "one function so that the state stays in registers; the one loop driver of "
+    "docs/design.md is to share this flow with engines.native.integrate",
+}
+
+
+#: functions over the limit that are not kernels, each a target not yet met and the reason:
+#: the list may only shrink
+NOT_YET_SPLIT = {
+    "ftoc.studies.spec.parse_study": "the study file's reader (167 lines): another change "
+    "of this round rewrites studies/spec.py (its version: 171 lines); to be split into one "
+    "reader per table (study, vary, search) once it has landed",
+}
+
+
+def _own_lines(node: ast.AST) -> int:
+    """A function's lines less those of the functions and classes defined inside it (a
+    nested function is a function of its own, counted on its own)."""
+    def nested(n):
+        for ch in ast.iter_child_nodes(n):
+            if isinstance(ch, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef):
+                yield ch
+            else:
+                yield from nested(ch)
+
+    return (node.end_lineno - node.lineno + 1
+            - sum(c.end_lineno - c.lineno + 1 for c in nested(node)))
+
+
+def _long_functions(path: Path, name: str | None = None,
+                    limit: int = MAX_FUNCTION_LINES) -> dict[str, tuple[int, bool]]:
+    """``module.qualname -> (own lines, compiled)`` for each function over ``limit`` lines;
+    compiled: decorated by one of ftoc._jit's kernel decorators."""
+    name = name or _module_name(path)
+    out = {}
+
+    def visit(node, prefix):
+        for ch in ast.iter_child_nodes(node):
+            if isinstance(ch, ast.ClassDef):
+                visit(ch, f"{prefix}{ch.name}.")
+            elif isinstance(ch, ast.FunctionDef | ast.AsyncFunctionDef):
+                lines = _own_lines(ch)
+                if lines > limit:
+                    decos = {ast.unparse(d).split("(")[0] for d in ch.decorator_list}
+                    out[f"{name}.{prefix}{ch.name}"] = (
+                        lines, bool(decos & {"kernel", "kernel_inline", "static_kind"}))
+                visit(ch, f"{prefix}{ch.name}.")
+
+    visit(ast.parse(path.read_text(), filename=str(path)), "")
+    return out
+
+
+def test_no_module_over_800_lines():
+    long = sorted(f"{_module_name(p)}: {n}" for p in PKG.rglob("*.py")
+                  if (n := len(p.read_text().splitlines())) > MAX_MODULE_LINES)
+    assert long == []
+
+
+def test_no_function_over_120_lines_but_the_listed_kernels():
+    found = {k: v for p in PKG.rglob("*.py") for k, v in _long_functions(p).items()}
+    assert sorted(k for k in found if k not in LONG_KERNELS | NOT_YET_SPLIT) == []
+    # the list holds compiled kernels only, each still long (else it leaves the list)
+    assert {k: v[1] for k, v in found.items() if k not in NOT_YET_SPLIT} == dict.fromkeys(
+        LONG_KERNELS, True)
+    assert sorted(k for k in NOT_YET_SPLIT if k not in found) == []  # split: remove it
+
+
+def test_size_checks_can_fail(tmp_path):
+    body = "".join(f"    x{i} = {i}\n" for i in range(130))
+    src = tmp_path / "mod.py"
+    src.write_text("from ftoc._jit import kernel\n\n\n@kernel\ndef k():\n" + body
+                   + "\n\ndef f():\n    def inner():\n" + "    " + body.replace("\n", "\n    ")
+                   + "\n    return inner\n\n\nclass C:\n    def m(self):\n"
+                   + body.replace("    ", "        "))
+    found = _long_functions(src, "ftoc.mod")
+    assert found == {"ftoc.mod.k": (131, True), "ftoc.mod.f.inner": (131, False),
+                     "ftoc.mod.C.m": (131, False)}
+
+
+# --- one implementation of each mechanism ----------------------------------------------------
+def _renames(path: Path, name: str | None = None) -> list[str]:
+    """The functions of a module that rename a file or folder into place (``os.replace``,
+    ``os.rename``, ``shutil.move``): what an atomic write is made of."""
+    name = name or _module_name(path)
+    tree = ast.parse(path.read_text(), filename=str(path))
+    found = []
+    for fn in ast.walk(tree):
+        if isinstance(fn, ast.FunctionDef | ast.AsyncFunctionDef):
+            calls = {ast.unparse(c.func) for c in ast.walk(fn) if isinstance(c, ast.Call)}
+            if calls & {"os.replace", "os.rename", "shutil.move"}:
+                found.append(f"{name}.{fn.name}")
+    return found
+
+
+def test_atomic_writing_has_one_implementation():
+    """Every file ftoc writes goes through ftoc._files: one rename into place for a file
+    (``temporary_beside``, under ``atomic_write``) and one for a folder written as one unit
+    (``_rename_into_place``, under ``new_folder``: a saved run); no other module renames."""
+    renames = sorted(r for p in PKG.rglob("*.py") for r in _renames(p))
+    assert renames == ["ftoc._files._rename_into_place", "ftoc._files.temporary_beside"]
+
+
+def test_atomic_writer_check_can_fail(tmp_path):
+    src = tmp_path / "mod.py"
+    src.write_text("import os, tempfile\n\n\ndef save(p, data):\n"
+                   "    fd, tmp = tempfile.mkstemp(dir='.')\n    os.write(fd, data)\n"
+                   "    os.replace(tmp, p)\n\n\ndef text(s):\n    return s.replace('a', 'b')\n")
+    assert _renames(src, "ftoc.mod") == ["ftoc.mod.save"]

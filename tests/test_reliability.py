@@ -551,8 +551,8 @@ class _Robot:
 def test_not_positive_definite_names_the_model(true_pd, nominal_pd, expected):
     from types import SimpleNamespace
 
-    from ftoc.record import STATUS_NOT_PD
     from ftoc.diagnosis import failing_model as _failing_model
+    from ftoc.record import STATUS_NOT_PD
 
     sc = SimpleNamespace(robot=SimpleNamespace(n=3, mass=_Robot(nominal_pd).mass),
                          plant=SimpleNamespace(robot=_Robot(true_pd), engine="ftoc"),

@@ -2,7 +2,8 @@
 
 * :func:`atomic_write` -- one file, through a temporary name in the same folder
   (``.NAME.ftoc-tmp-PID-TOKEN.tmp``) and a rename, so that a reader never sees half a file.
-  Results' companions, exports, figures, tables, tuning reports and generated C use it.
+  Results' companions, exports, figures, tables, tuning reports and generated C use it;
+  :func:`temporary_beside` is its rename, for a file another library writes (a database).
 * :func:`new_folder` / :func:`write_new` -- a set of files written
   as one unit (a saved run, :mod:`ftoc.run_folder`): a temporary folder next to the target
   (``.NAME.ftoc-tmp-PID-TOKEN``), renamed into place; an existing target is first renamed
@@ -30,14 +31,13 @@ import os
 import re
 import secrets
 import shutil
-import tempfile
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import IO, Any
 
 from ftoc._critical import signals_held
 
-__all__ = ["atomic_write", "discard_unfinished", "interrupt_in", "json_safe",
+__all__ = ["atomic_write", "temporary_beside", "discard_unfinished", "interrupt_in", "json_safe",
            "new_folder", "remove_stale", "umask_mode", "write_new"]
 
 #: the temporary and set-aside names of this module's writers
@@ -52,36 +52,43 @@ def umask_mode(base: int = 0o666) -> int:
     return base & ~mask
 
 
-def atomic_write(path: str | Path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically; create the folder if needed; return the path.
+@contextlib.contextmanager
+def temporary_beside(path: str | Path) -> Iterator[Path]:
+    """A new temporary name in the folder of ``path``, renamed over ``path`` when the block
+    ends: the one way ftoc replaces a file.
 
-    The data goes to a temporary file in the same folder (fsync'ed), which is renamed into
-    place with signals held; the file gets the permissions of the umask (like ``open``), not
-    mkstemp's 0600.  The temporary file is removed on any error or interrupt, and
-    leftovers of killed writers of the same name are removed first (:func:`remove_stale`).
+    The block creates the file at the yielded name (``.NAME.ftoc-tmp-PID-TOKEN.tmp``, not yet
+    existing); the rename runs with signals held.  On any error or interrupt the temporary
+    file is removed and ``path`` is unchanged.  Leftovers of killed writers of the same name
+    are removed first (:func:`remove_stale`); the folder is created if needed.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = None
+    remove_stale(path.parent, path.name)
+    tmp = path.parent / f".{path.name}.ftoc-tmp-{os.getpid()}-{secrets.token_hex(4)}.tmp"
     try:
-        remove_stale(path.parent, path.name)
+        yield tmp
         with signals_held():
-            fd, tmp = tempfile.mkstemp(dir=path.parent,
-                                       prefix=f".{path.name}.ftoc-tmp-{os.getpid()}-",
-                                       suffix=".tmp")
-        os.fchmod(fd, umask_mode())
+            os.replace(tmp, path)
+    except BaseException:
+        with signals_held(), contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write(path: str | Path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically; create the folder if needed; return the path.
+
+    The data goes to a new file beside ``path`` (:func:`temporary_beside`; fsync'ed, with the
+    permissions of the umask, like ``open``), which is then renamed over ``path``.
+    """
+    path = Path(path)
+    with temporary_beside(path) as tmp:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, umask_mode())
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
-        with signals_held():
-            os.replace(tmp, path)
-            tmp = None
-    except BaseException:
-        with signals_held():
-            if tmp is not None and os.path.exists(tmp):
-                os.unlink(tmp)
-        raise
     return path
 
 
@@ -208,7 +215,7 @@ def _rename_into_place(tmp: Path, target: Path) -> None:
 
 
 @contextlib.contextmanager
-def new_folder(target: Path):
+def new_folder(target: Path) -> Iterator[Path]:
     """Write a folder as one unit: yields a new temporary folder next to ``target``.
 
     The files written into it (:func:`write_new`) get the umask's permissions, and the folder
@@ -250,7 +257,7 @@ def new_folder(target: Path):
         raise
 
 
-def json_safe(obj):
+def json_safe(obj: Any) -> Any:
     """A JSON-safe copy of ``obj`` (dicts, lists, numpy values; non-finite floats as text)."""
     import numpy as np
 

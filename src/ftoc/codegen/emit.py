@@ -21,8 +21,10 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib import resources
+from typing import Any
 
 import numpy as np
 
@@ -190,6 +192,75 @@ def check_expressible(sc: Scenario) -> None:
 
 
 # --- the emitter ------------------------------------------------------------------------
+def _law_constants(ck: int, cp: np.ndarray, n: int, values: dict[str, str], lit: Callable,
+                   arr: Callable, b: dict[str, str]) -> str:
+    """The control law's constants into ``values``; returns its constants' block."""
+    if ck == CTRL_BC:
+        part = "consts_bc"
+        bv = BC_PARAMS.unpack(n, cp)
+        values.update(BC_K1=arr(bv["K1"]), BC_K2=arr(bv["K2"]))
+    elif ck == CTRL_PPC:
+        part = "consts_ppc"
+        pv = PPC_PARAMS.unpack(n, cp)
+        values.update(PPC_K1=arr(pv["k1"]), PPC_K2=arr(pv["k2"]),
+                      PPC_RHO2_0=arr(pv["rho2_0"]), PPC_RHO2_INF=arr(pv["rho2_inf"]),
+                      PPC_L2=arr(pv["l2"]), PPC_GUARD=lit(pv["guard"][0]))
+    else:
+        part = "consts_fbcst"
+        fb = FBCST_PARAMS.unpack(n, cp)
+        values.update({k: arr(fb[k]) for k in ("K10", "K11", "K20", "K21")})
+        values.update(BETA=arr(fb["beta"]), Z_REG=lit(fb["z_reg"][0]),
+                      GUARD=lit(fb["guard"][0]))
+        backward = int(fb["alpha_mode"][0]) == ALPHA_BACKWARD
+        values["ALPHA_DOT"] = b["alpha_backward" if backward else "alpha_analytic"].rstrip("\n")
+    return part
+
+
+def _observer_constants(m: Any, n: int, values: dict[str, str], parts: list[str],
+                        lit: Callable, arr: Callable) -> int | None:
+    """The NESO's constants (and its discretisation's) into ``values`` and their blocks into
+    ``parts``; returns the discretisation's kind (None: the loop's Euler step)."""
+    disc_kind = None
+    parts.append("consts_neso")
+    ov = NESO_PARAMS.unpack(n, np.asarray(m.obs_p))
+    values.update(NESO_GAMMA=arr(ov["gamma"]), NESO_EPS=arr(ov["eps"]),
+                  NESO_LAM=arr(ov["lam"]))
+    if not m.euler_obs:
+        dv = DISC_PARAMS.unpack(n, np.asarray(m.disc_p))
+        disc_kind = int(dv["kind"][0])
+        rate = int(dv["rate"][0])
+        parts.append("consts_disc")
+        values.update(DISC_NAME=DISCRETISATIONS[disc_kind], DISC_RATE=str(rate),
+                      DISC_H=lit(dv["h"][0]))
+        if disc_kind == DISC_ZOH:
+            parts.append("consts_zoh")
+            phi = np.stack([dv[f"p{r}{c}"] for r in range(3) for c in range(3)], axis=1)
+            values.update(ZOH_PHI=arr(phi),
+                          ZOH_GW=arr(np.stack([dv[f"gw{r}"] for r in range(3)], axis=1)),
+                          ZOH_GY=arr(np.stack([dv[f"gy{r}"] for r in range(3)], axis=1)))
+    return disc_kind
+
+
+def _robot_constants(m: Any, n: int, nk: int, values: dict[str, str], lit: Callable,
+                     arr: Callable) -> list[str]:
+    """The nominal robot's constants into ``values``; returns its blocks."""
+    out: list[str] = []
+    nfp = np.asarray(m.nom_fp)
+    if nk == KIND_ARM3:
+        out.append("consts_arm3")
+        values.update(ARM_A=lit(nfp[FP_A]), ARM_B=lit(nfp[FP_B]), ARM_C=lit(nfp[FP_C]),
+                      ARM_G2=lit(nfp[FP_G2]), ARM_G3=lit(nfp[FP_G3]))
+        out.append("arm3")
+    else:
+        nip = np.asarray(m.nom_ip)
+        out.append("consts_tree")
+        values.update(TREE_PARENT=arr(nip[IP_HEAD:IP_HEAD + n], integer=True),
+                      TREE_TYPE=arr(nip[IP_HEAD + n:IP_HEAD + 2 * n], integer=True),
+                      TREE_FP=arr(nfp))
+        out.append("tree")
+    return out
+
+
 def generate(sc: Scenario, *, precision: str = "double", provenance: str = "",
              ) -> Generated:
     """The C99 controller of a sampled scenario (nothing is written: see ``write``).
@@ -263,58 +334,9 @@ def generate(sc: Scenario, *, precision: str = "double", provenance: str = "",
             FUN_RHO0=arr(np.stack([fv["rho0_lower"], fv["rho0_upper"]])),
             FUN_RHO_INF=arr(np.stack([fv["rho_inf_lower"], fv["rho_inf_upper"]])),
             FUN_RATE=arr(np.stack([fv["rate_lower"], fv["rate_upper"]])))
-    cp = np.asarray(m.ctrl_p)
-    if ck == CTRL_BC:
-        parts.append("consts_bc")
-        bv = BC_PARAMS.unpack(n, cp)
-        values.update(BC_K1=arr(bv["K1"]), BC_K2=arr(bv["K2"]))
-    elif ck == CTRL_PPC:
-        parts.append("consts_ppc")
-        pv = PPC_PARAMS.unpack(n, cp)
-        values.update(PPC_K1=arr(pv["k1"]), PPC_K2=arr(pv["k2"]),
-                      PPC_RHO2_0=arr(pv["rho2_0"]), PPC_RHO2_INF=arr(pv["rho2_inf"]),
-                      PPC_L2=arr(pv["l2"]), PPC_GUARD=lit(pv["guard"][0]))
-    else:
-        parts.append("consts_fbcst")
-        fb = FBCST_PARAMS.unpack(n, cp)
-        values.update({k: arr(fb[k]) for k in ("K10", "K11", "K20", "K21")})
-        values.update(BETA=arr(fb["beta"]), Z_REG=lit(fb["z_reg"][0]),
-                      GUARD=lit(fb["guard"][0]))
-        backward = int(fb["alpha_mode"][0]) == ALPHA_BACKWARD
-        values["ALPHA_DOT"] = b["alpha_backward" if backward else "alpha_analytic"].rstrip("\n")
-    disc_kind = None
-    if has_obs:
-        parts.append("consts_neso")
-        ov = NESO_PARAMS.unpack(n, np.asarray(m.obs_p))
-        values.update(NESO_GAMMA=arr(ov["gamma"]), NESO_EPS=arr(ov["eps"]),
-                      NESO_LAM=arr(ov["lam"]))
-        if not m.euler_obs:
-            dv = DISC_PARAMS.unpack(n, np.asarray(m.disc_p))
-            disc_kind = int(dv["kind"][0])
-            rate = int(dv["rate"][0])
-            parts.append("consts_disc")
-            values.update(DISC_NAME=DISCRETISATIONS[disc_kind], DISC_RATE=str(rate),
-                          DISC_H=lit(dv["h"][0]))
-            if disc_kind == DISC_ZOH:
-                parts.append("consts_zoh")
-                phi = np.stack([dv[f"p{r}{c}"] for r in range(3) for c in range(3)], axis=1)
-                values.update(ZOH_PHI=arr(phi),
-                              ZOH_GW=arr(np.stack([dv[f"gw{r}"] for r in range(3)], axis=1)),
-                              ZOH_GY=arr(np.stack([dv[f"gy{r}"] for r in range(3)], axis=1)))
-    # the nominal robot
-    nfp = np.asarray(m.nom_fp)
-    if nk == KIND_ARM3:
-        parts.append("consts_arm3")
-        values.update(ARM_A=lit(nfp[FP_A]), ARM_B=lit(nfp[FP_B]), ARM_C=lit(nfp[FP_C]),
-                      ARM_G2=lit(nfp[FP_G2]), ARM_G3=lit(nfp[FP_G3]))
-        parts.append("arm3")
-    else:
-        nip = np.asarray(m.nom_ip)
-        parts.append("consts_tree")
-        values.update(TREE_PARENT=arr(nip[IP_HEAD:IP_HEAD + n], integer=True),
-                      TREE_TYPE=arr(nip[IP_HEAD + n:IP_HEAD + 2 * n], integer=True),
-                      TREE_FP=arr(nfp))
-        parts.append("tree")
+    parts.append(_law_constants(ck, np.asarray(m.ctrl_p), n, values, lit, arr, b))
+    disc_kind = _observer_constants(m, n, values, parts, lit, arr) if has_obs else None
+    parts += _robot_constants(m, n, nk, values, lit, arr)
     parts += ["cholesky", "reference"]
     if uses_funnel:
         parts.append("funnel")
