@@ -126,6 +126,13 @@ def _comment_id(comment: bytes) -> str | None:
     return None
 
 
+def _incomplete(err: BaseException, file: Path) -> ResultError:
+    """The error of a ``.npz`` that zip, zlib or numpy could not read."""
+    msg = " ".join(str(err).split())[:120]
+    return ResultError(f"not a complete .npz file ({type(err).__name__}: {msg})",
+                       key="signals", file=file)
+
+
 def _npz_members(fh: IO[bytes], file: Path) -> tuple[dict[str, tuple], str | None]:
     """Shapes of the arrays of an open ``.npz`` after checking every member's CRC, and the
     run id of its archive comment (None when it has none)."""
@@ -150,9 +157,7 @@ def _npz_members(fh: IO[bytes], file: Path) -> tuple[dict[str, tuple], str | Non
     except ResultError:
         raise
     except _ZIP_ERRORS as err:
-        msg = " ".join(str(err).split())[:120]
-        raise ResultError(f"not a complete .npz file ({type(err).__name__}: {msg})",
-                          key="signals", file=file) from None
+        raise _incomplete(err, file) from None
 
 
 def check_pair(doc: dict, shapes: dict, folder: str | os.PathLike[str]) -> None:
@@ -229,9 +234,7 @@ def _read_npz(fh: IO[bytes],
     except ResultError:
         raise
     except _ZIP_ERRORS as err:
-        msg = " ".join(str(err).split())[:120]
-        raise ResultError(f"not a complete .npz file ({type(err).__name__}: {msg})",
-                          key="signals", file=file) from None
+        raise _incomplete(err, file) from None
 
 
 def save_run(out_dir: str | os.PathLike[str], signals: dict, metrics: dict, scenario: dict, *,
