@@ -23,6 +23,7 @@ from ftoc.codegen.build import FP, STRICT, Controller, compilers, shared_library
 from ftoc.codegen.check import (
     FTOC_ERR_INPUT,
     FTOC_ERR_NONFINITE,
+    FTOC_ERR_SINGULAR,
     RTOL,
     compare_metrics,
     logged_at_every_sample,
@@ -278,6 +279,33 @@ def test_status_codes(tmp_path):
     assert c.step(0.0, [0.0, 0.4, 0.5], [0.0, 0.0, 0.0]) in (0, 1)
     assert "non-finite" in c.status_string(FTOC_ERR_NONFINITE)
 
+
+
+def test_a_nominal_mass_matrix_not_positive_definite_is_status_singular(tmp_path):
+    """The nominal arm's inertial constants negated, so that M0(y) is negative definite
+    (as the engine's own test does): the NESO's solve with M0 fails, the first call returns
+    FTOC_ERR_SINGULAR with a zero command, and every later call the same until the reset.
+    (The full-state laws only multiply by M0, so they have no solve to fail.)"""
+    sc = sampled("Proposed", 1e-3)
+
+    class Negated(type(sc.robot)):
+        @property
+        def fparams(self):
+            return -super().fparams
+
+    neg = Negated.__new__(Negated)
+    neg.__dict__.update(sc.robot.__dict__)
+    c = compiled(sc.with_(robot=neg), tmp_path)
+    q0, qd0 = [0.0, 0.4, 0.5], [0.0, 0.0, 0.0]
+    c.reset(q0)
+    assert c.step(0.0, q0, qd0) == FTOC_ERR_SINGULAR
+    assert np.all(c.u == 0)
+    assert c.step(1e-3, q0, qd0) == FTOC_ERR_SINGULAR
+    assert "positive definite" in c.status_string(FTOC_ERR_SINGULAR)
+    # the same arm un-negated runs: the status comes from M0, not from the test's set-up
+    ok = compiled(sc, tmp_path / "ok")
+    ok.reset(q0)
+    assert ok.step(0.0, q0, qd0) in (0, 1)
 
 # --- the code itself ----------------------------------------------------------------------
 def variants():
