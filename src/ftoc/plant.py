@@ -34,13 +34,9 @@ from ftoc.actuators import (
     A_VMAX,
     ACT_IDEAL,
     Actuator,
-    ForceLoop,
-    HydraulicActuator,
-    HydraulicJoint,
     IdealActuator,
-    LagActuator,
-    ServoValve,
     actuator_derivative,
+    actuator_from_dict,
     command_volts,
 )
 from ftoc.checks import vector
@@ -384,85 +380,6 @@ def same_joints(nominal: int, true: int) -> None:
         raise ScenarioError(f"plant.robot: the nominal robot has {nominal} joints, the "
                             f"plant's true robot {true} (robot and plant.robot must have the "
                             f"same joints)", key="plant.robot")
-
-
-# --- the actuator's table ([plant.actuator], ftoc.actuators) ------------------------------
-#: the keys of each actuator type's table
-_ACTUATOR_KEYS = {
-    "ideal": ("torque_per_volt", "volt_limit"),
-    "lag": ("torque_per_volt", "volt_limit", "time_constant", "deadband", "gain_pos",
-            "gain_neg"),
-    "hydraulic": ("torque_per_volt", "supply_pressure", "tank_pressure", "bulk_modulus",
-                  "transition_pressure", "cavitation_pressure", "relief_pressure",
-                  "relief_override", "valve", "joints", "force_loop"),
-}
-
-
-def actuator_from_dict(d: Mapping | Table) -> Actuator:
-    """``[plant.actuator]``: ``type`` = "ideal" (default), "lag" or "hydraulic"
-    (docs/scenarios.md); value ranges are checked by the classes (``compile``).
-
-    It reads the classes of :mod:`ftoc.actuators` (their keys are their fields) and belongs
-    beside their ``to_dict``; it stays here while that module is another change's.
-    """
-    path = "plant.actuator"
-    t = Table(d, path)
-    typ = t.string("type", "ideal", options=tuple(_ACTUATOR_KEYS))
-    if "force_loop" in t and typ != "hydraulic":
-        t.fail(f"{path}.force_loop needs {path}.type = 'hydraulic' (the inner torque loop "
-               f"closes on the chamber pressures); the {typ!r} actuator has none"
-               + (" and is already the torque source the controller assumes"
-                  if typ == "ideal" else ""), "force_loop")
-    t.only(("type", *_ACTUATOR_KEYS[typ]))
-    kw: dict[str, Any] = {}
-    for key in ("torque_per_volt", "volt_limit", "time_constant", "deadband", "gain_pos",
-                "gain_neg"):
-        if t.get(key) is not None:  # the hydraulic default k_tv is None (to_dict writes it)
-            kw[key] = t.array(key, max_depth=1)
-    if typ == "ideal":
-        return IdealActuator(**kw)
-    if typ == "lag":
-        return LagActuator(**kw)
-    for key in ("supply_pressure", "tank_pressure", "bulk_modulus", "transition_pressure",
-                "cavitation_pressure", "relief_pressure", "relief_override"):
-        if t.get(key) is not None:  # relief_pressure None: the supply pressure
-            kw[key] = t.number(key)
-    if "force_loop" in t:
-        kw["force_loop"] = _force_loop(t.table("force_loop"))
-    if "valve" in t:  # one table for every joint, or an array of tables (one per joint)
-        if isinstance(t["valve"], list | tuple):
-            kw["valve"] = tuple(_valve(v) for v in t.tables("valve"))
-        else:
-            kw["valve"] = _valve(t.table("valve"))
-    if "joints" in t:
-        joints = []
-        for j in t.tables("joints"):
-            j.only(field_names(HydraulicJoint))
-            joints.append(HydraulicJoint(**{k: (j.string(k, options=("rotary", "cylinder"))
-                                                if k == "type" else j.number(k))
-                                            for k in j}))
-        kw["joints"] = tuple(joints)
-    return HydraulicActuator(**kw)
-
-
-def _force_loop(t: Table) -> ForceLoop:
-    """``[plant.actuator.force_loop]``: :class:`ftoc.actuators.ForceLoop` (docs/digital.md)."""
-    t.only(field_names(ForceLoop))
-    kw: dict[str, Any] = {}
-    if t.get("gain") is not None:
-        kw["gain"] = t.array("gain", max_depth=1)
-    if "phase_margin_deg" in t:
-        kw["phase_margin_deg"] = t.array("phase_margin_deg", max_depth=1)
-    if "pressure_resolution" in t:
-        kw["pressure_resolution"] = t.number("pressure_resolution")
-    if "velocity_feedforward" in t:
-        kw["velocity_feedforward"] = t.boolean("velocity_feedforward")
-    return ForceLoop(**kw)
-
-
-def _valve(t: Table) -> ServoValve:
-    t.only(field_names(ServoValve))
-    return ServoValve(**{k: t.number(k) for k in t})
 
 
 # --- compiled kernels ----------------------------------------------------------------------

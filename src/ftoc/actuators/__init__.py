@@ -33,10 +33,13 @@ The package: :mod:`~ftoc.actuators.kernels` (the layouts and compiled kernels),
 :mod:`~ftoc.actuators.common` (checked parameters naming their scenario key),
 :mod:`~ftoc.actuators.simple` (ideal, lag), :mod:`~ftoc.actuators.force_loop` (the inner
 torque loop and its design), :mod:`~ftoc.actuators.hydraulic` (valve, joints, actuator);
-this module re-exports their names and holds :func:`volts_sent`.
+this module re-exports their names and holds :func:`actuator_from_dict` (the table's
+``type``, then the class's ``from_dict``) and :func:`volts_sent`.
 """
 
 from __future__ import annotations
+
+from collections.abc import Mapping
 
 import numpy as np
 
@@ -61,12 +64,13 @@ from ftoc.actuators.kernels import (
     command_volts,
 )
 from ftoc.actuators.simple import IdealActuator, LagActuator
+from ftoc.schema import Table, field_names
 
 __all__ = ["ACT_HYDRAULIC", "ACT_IDEAL", "ACT_LAG", "A_KTV", "A_VMAX", "HYD_PARAMS",
            "HYD_STATE", "IDEAL_PARAMS", "LAG_PARAMS", "LAG_STATE", "Actuator", "ForceLoop",
            "ForceLoopDesign", "HydraulicActuator", "HydraulicJoint", "IdealActuator",
            "LagActuator", "ServoValve", "_ssqrt", "actuator_derivative", "actuator_limit",
-           "chamber_pressures", "command_volts", "volts_sent"]
+           "actuator_from_dict", "chamber_pressures", "command_volts", "volts_sent"]
 
 
 Actuator = IdealActuator | LagActuator | HydraulicActuator
@@ -91,3 +95,25 @@ def volts_sent(actuator: Actuator, u_sat: np.ndarray) -> np.ndarray:
     for k in range(u.shape[0]):
         command_volts(ap, u[k], out[k])
     return out.reshape(np.shape(u_sat))
+
+
+#: the actuator classes by the scenario's ``plant.actuator.type``
+ACTUATOR_TYPES: dict[str, type[IdealActuator] | type[LagActuator] | type[HydraulicActuator]] = {
+    "ideal": IdealActuator, "lag": LagActuator, "hydraulic": HydraulicActuator}
+
+
+def actuator_from_dict(d: Mapping | Table) -> Actuator:
+    """``[plant.actuator]``: ``type`` = "ideal" (default), "lag" or "hydraulic"
+    (docs/scenarios.md); the keys of each type are its class's fields, read by its
+    ``from_dict``; value ranges are checked by the classes (``compile``)."""
+    path = "plant.actuator"
+    t = Table(d, path)
+    typ = t.string("type", "ideal", options=tuple(ACTUATOR_TYPES))
+    if "force_loop" in t and typ != "hydraulic":
+        t.fail(f"{path}.force_loop needs {path}.type = 'hydraulic' (the inner torque loop "
+               f"closes on the chamber pressures); the {typ!r} actuator has none"
+               + (" and is already the torque source the controller assumes"
+                  if typ == "ideal" else ""), "force_loop")
+    cls = ACTUATOR_TYPES[typ]
+    t.only(("type", *field_names(cls)))
+    return cls.from_dict(t)

@@ -17,6 +17,7 @@ import numpy as np
 
 from ftoc.actuators.common import fail, plain, positive, scalar
 from ftoc.checks import vector
+from ftoc.schema import Table, field_names
 
 __all__ = ["ForceLoop", "ForceLoopDesign"]
 
@@ -79,6 +80,21 @@ class ForceLoop:
             raise fail(f"{key}.gain", f"(the inner loop's K_f, V/(N.m)) must be finite, got "
                                       f"{self.gain}")
         return positive(f"{key}.gain", self.gain, n)
+
+    @classmethod
+    def from_dict(cls, t: Table) -> ForceLoop:
+        """``[plant.actuator.force_loop]`` (docs/digital.md)."""
+        t.only(field_names(cls))
+        kw: dict = {}
+        if t.get("gain") is not None:
+            kw["gain"] = t.array("gain", max_depth=1)
+        if "phase_margin_deg" in t:
+            kw["phase_margin_deg"] = t.array("phase_margin_deg", max_depth=1)
+        if "pressure_resolution" in t:
+            kw["pressure_resolution"] = t.number("pressure_resolution")
+        if "velocity_feedforward" in t:
+            kw["velocity_feedforward"] = t.boolean("velocity_feedforward")
+        return cls(**kw)
 
     def to_dict(self) -> dict:
         return {"gain": plain(self.gain), "phase_margin_deg": plain(self.phase_margin_deg),

@@ -25,6 +25,8 @@ from ftoc.actuators.force_loop import (
     _rule_gain,
 )
 from ftoc.actuators.kernels import ACT_HYDRAULIC, HYD_PARAMS, HYD_STATE
+from ftoc.actuators.simple import read_gains
+from ftoc.schema import Table, field_names
 
 __all__ = ["HydraulicActuator", "HydraulicJoint", "ServoValve"]
 
@@ -63,6 +65,12 @@ class ServoValve:
     damping: float = 0.7
     rated_volts: float = 10.0
     null_leakage: float = 0.0
+
+    @classmethod
+    def from_dict(cls, t: Table) -> ServoValve:
+        """``[plant.actuator.valve]`` (or one table of an array of them)."""
+        t.only(field_names(cls))
+        return cls(**{k: t.number(k) for k in t})
 
     def validate(self, key: str) -> None:
         for nm in ("rated_flow", "rated_drop", "natural_frequency_hz", "damping",
@@ -122,6 +130,13 @@ class HydraulicJoint:
     dead_volume: float = 1.6e-5
     leak_internal: float = 1.0e-13
     leak_external: float = 1.0e-15
+
+    @classmethod
+    def from_dict(cls, t: Table) -> HydraulicJoint:
+        """One table of ``[[plant.actuator.joints]]``."""
+        t.only(field_names(cls))
+        return cls(**{k: (t.string(k, options=("rotary", "cylinder")) if k == "type"
+                          else t.number(k)) for k in t})
 
     def arrays(self, key: str) -> dict[str, float]:
         """This joint's entries of :data:`HYD_PARAMS` (without the valve, k_tv, v_max)."""
@@ -233,6 +248,24 @@ class HydraulicActuator:
     torque_per_volt: float | Sequence[float] | None = None
     force_loop: ForceLoop | None = None
     kind: int = field(default=ACT_HYDRAULIC, init=False, repr=False)
+
+    @classmethod
+    def from_dict(cls, t: Table) -> HydraulicActuator:
+        """``[plant.actuator]`` of ``type = "hydraulic"`` (its keys checked by the caller)."""
+        kw: dict[str, Any] = read_gains(t, cls)
+        for key in ("supply_pressure", "tank_pressure", "bulk_modulus", "transition_pressure",
+                    "cavitation_pressure", "relief_pressure", "relief_override"):
+            if t.get(key) is not None:  # relief_pressure None: the supply pressure
+                kw[key] = t.number(key)
+        if "force_loop" in t:
+            kw["force_loop"] = ForceLoop.from_dict(t.table("force_loop"))
+        if "valve" in t:  # one table for every joint, or an array of tables (one per joint)
+            kw["valve"] = (tuple(ServoValve.from_dict(v) for v in t.tables("valve"))
+                           if isinstance(t["valve"], list | tuple)
+                           else ServoValve.from_dict(t.table("valve")))
+        if "joints" in t:
+            kw["joints"] = tuple(HydraulicJoint.from_dict(j) for j in t.tables("joints"))
+        return cls(**kw)
 
     def _valves(self, n: int) -> tuple[ServoValve, ...]:
         vs = self.valve if isinstance(self.valve, tuple) else (self.valve,) * n

@@ -11,8 +11,19 @@ import numpy as np
 from ftoc.actuators.common import fail, plain, positive
 from ftoc.actuators.kernels import ACT_IDEAL, ACT_LAG, IDEAL_PARAMS, LAG_PARAMS, LAG_STATE
 from ftoc.checks import vector
+from ftoc.schema import Table, field_names
 
-__all__ = ["IdealActuator", "LagActuator"]
+__all__ = ["IdealActuator", "LagActuator", "read_gains"]
+
+
+def read_gains(t: Table, cls: type) -> dict:
+    """The per-joint entries of an actuator table (``torque_per_volt`` and the other keys of
+    ``cls`` read as a number or one per joint) that are present and not None (the hydraulic
+    default k_tv is None, which ``to_dict`` writes)."""
+    per_joint = ("torque_per_volt", "volt_limit", "time_constant", "deadband", "gain_pos",
+                 "gain_neg")
+    return {k: t.array(k, max_depth=1) for k in per_joint
+            if k in field_names(cls) and t.get(k) is not None}
 
 
 @dataclass(frozen=True)
@@ -39,6 +50,11 @@ class IdealActuator:
 
     def initial_state(self, n: int) -> np.ndarray:
         return np.zeros(0)
+
+    @classmethod
+    def from_dict(cls, t: Table) -> IdealActuator:
+        """``[plant.actuator]`` of ``type = "ideal"`` (its keys checked by the caller)."""
+        return cls(**read_gains(t, cls))
 
     def to_dict(self) -> dict:
         return {"type": "ideal", "torque_per_volt": plain(self.torque_per_volt),
@@ -90,6 +106,11 @@ class LagActuator:
 
     def initial_state(self, n: int) -> np.ndarray:
         return np.zeros(self.state_size(n))
+
+    @classmethod
+    def from_dict(cls, t: Table) -> LagActuator:
+        """``[plant.actuator]`` of ``type = "lag"`` (its keys checked by the caller)."""
+        return cls(**read_gains(t, cls))
 
     def to_dict(self) -> dict:
         return {"type": "lag", **{k: plain(getattr(self, k)) for k in (
