@@ -104,6 +104,18 @@ def test_one_second_on_the_bench_runs_and_reports(sc, sc_force, bench):
                                    np.degrees(np.abs(s["e"][late]).max(axis=0)), rtol=1e-12)
         out = (s["e"] <= s["el"]) | (s["e"] >= s["eu"])
         assert r["inside"] == (~out.any(axis=0)).tolist()
+        # implementability from the start-up on: the valve at +-10 V over the logged rows
+        # (one per 1 ms sample) and the command beyond its limit over every plant step
+        # (held between samples on the valve-only bench: the rows give the same fraction)
+        m = res[name].metrics
+        after = s["t"] >= m["startup"]
+        np.testing.assert_array_equal(r["volts_limit_fraction"],
+                                      (np.abs(s["volts"][after]) >= 10.0 * (1 - 1e-9))
+                                      .mean(axis=0))
+        if bench == "valve":
+            sat = (np.abs(s["u_cmd"][after]) > np.asarray(base.plant.saturation)).mean(0)
+            np.testing.assert_allclose(r["saturation_after_startup"], sat, atol=2 / after.sum())
+            np.testing.assert_allclose(r["volts_limit_fraction"], sat, atol=2 / after.sum())
     # the first second: both inside the (wide) bounds
     assert all(rows["Proposed"]["inside"]) and all(rows["BC"]["inside"])
     assert "verdicts:" in format_section_v(rows)
@@ -169,3 +181,47 @@ def test_section_v_verdicts_with_the_force_loop(sc_force):
         imp = _implementability(res[name], sc_force)
         for key, v in imp.items():
             assert np.all(v == 0.0), (name, key, v)
+
+
+def test_valve_limit_fraction_counts_the_rows_at_the_rated_volts():
+    """ftoc.actuators.valve_limit_fraction: per joint, the rows from t0 on at |v| >= rated."""
+    from ftoc.actuators import valve_limit_fraction
+
+    t = np.array([0.0, 0.1, 0.2, 0.3, 0.4])
+    v = np.array([[10.0, 0.0], [-10.0, 5.0], [9.99, -5.0], [-10.0, 4.0], [3.0, 5.0]])
+    np.testing.assert_array_equal(valve_limit_fraction(t, v, 10.0, 0.15), [1 / 3, 0.0])
+    np.testing.assert_array_equal(valve_limit_fraction(t, v, [10.0, 5.0]), [0.6, 0.6])
+    assert np.isnan(valve_limit_fraction(t, v, 10.0, 1.0)).all()
+
+
+def test_the_sensitivity_study_runs_the_two_benches():
+    """studies/section_v_sensitivity.toml: 4 designs x 14 levels; its designs are the
+    shipped benches (the force-loop cell: paper_experiment_force_loop.toml with K_f written
+    out at the rule's values; the valve-only cell: paper_experiment.toml with k_tv written
+    out at its default); a level sets the parameter it names (C_i on joints 1-2)."""
+    from ftoc.scenario import scenario_from_dict
+    from ftoc.studies.points import cells, point_doc
+    from ftoc.studies.study import load_study
+
+    spec = load_study(FILE.parents[1] / "studies" / "section_v_sensitivity.toml")
+    cs = cells(spec)
+    assert len(cs) == 56
+    by = {c.label: c for c in cs}
+    valve = scenario_from_dict(point_doc(spec, by["design: valve only, proposed; "
+                                                  "parameter: nominal"].params))
+    base = load_scenario(FILE)
+    assert valve.controller == base.controller
+    np.testing.assert_array_equal(valve.plant.actuator.compile(3),
+                                  base.plant.actuator.compile(3))
+    force = scenario_from_dict(point_doc(spec, by["design: force loop, proposed; "
+                                                  "parameter: nominal"].params))
+    ref = load_scenario(FORCE_FILE)
+    assert force.controller == ref.controller
+    rule = ref.plant.actuator.force_loop_design(3).gain
+    np.testing.assert_array_equal(force.plant.actuator.force_loop.gain, rule)
+    np.testing.assert_array_equal(force.plant.actuator.compile(3),
+                                  ref.plant.actuator.compile(3))
+    bc = scenario_from_dict(point_doc(spec, by["design: force loop, BC; "
+                                               "parameter: C_i 4e-12"].params))
+    assert bc.controller == EXPERIMENT_BC[ref.name]
+    assert [j.leak_internal for j in bc.plant.actuator.joints] == [4e-12, 4e-12, 1e-14]

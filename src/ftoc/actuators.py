@@ -813,6 +813,27 @@ def volts_sent(actuator: Actuator, u_sat: np.ndarray) -> np.ndarray:
     return out.reshape(np.shape(u_sat))
 
 
+def valve_limit_fraction(t: np.ndarray, volts: np.ndarray, rated_volts, t0: float = 0.0
+                         ) -> np.ndarray:
+    """Per joint, the fraction of the logged rows with ``t >= t0`` at which the valve
+    command ``volts`` (the run's logged signal, rows of n) is at its limit: ``|v| >=
+    rated_volts`` (a scalar or one per joint), to a relative 1e-9.  NaN for a joint when no
+    row is at or after ``t0``.
+
+    The rows are the run's log (every ``sim.log_every`` plant steps): with the valve-only
+    bench's 1 ms zero-order hold and a log at every sample that is every command the valve
+    received; an inner force loop changes the command between the rows too.
+    """
+    t = np.asarray(t, dtype=float)
+    v = np.atleast_2d(np.asarray(volts, dtype=float))
+    n = v.shape[1]
+    sel = t >= t0
+    if not sel.any():
+        return np.full(n, np.nan)
+    lim = np.broadcast_to(np.asarray(rated_volts, dtype=float), (n,))
+    return (np.abs(v[sel]) >= lim * (1.0 - 1e-9)).mean(axis=0)
+
+
 # --- compiled kernels ----------------------------------------------------------------------
 @kernel
 def command_volts(ap, u, v):  # pragma: no cover - compiled

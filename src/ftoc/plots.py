@@ -311,6 +311,36 @@ def draw_signal(ax, t, y, lo=None, hi=None, *, scale: float = 1.0, band: bool = 
     return True
 
 
+def draw_band_mean(ax, t, y, width: float, lo=None, hi=None, *, scale: float = 1.0,
+                   **kw) -> None:
+    """A fast-switching signal as a band and its local mean: ``y`` (times ``scale``) is cut
+    into consecutive windows of ``width`` seconds; each window's minimum to maximum is a
+    translucent band (:data:`BAND_ALPHA`) and its mean a line in the same colour, so that a
+    limit cycle faster than the figure's pixels shows its amplitude and its slow content
+    instead of a solid block.  ``lo``, ``hi`` (the signal's envelopes between logged rows,
+    optional) widen the band to their range.  ``kw`` styles the line (``label`` names
+    it)."""
+    t = np.asarray(t, dtype=float)
+    y = scale * np.asarray(y, dtype=float)
+    lo = y if lo is None else scale * np.asarray(lo, dtype=float)
+    hi = y if hi is None else scale * np.asarray(hi, dtype=float)
+    if t.shape[0] < 2:
+        ax.plot(t, y, **kw)
+        return
+    edges = np.arange(t[0], t[-1] + width, width)
+    starts = np.unique(np.searchsorted(t, edges[:-1]))
+    starts = starts[starts < t.shape[0]]
+    counts = np.diff(np.append(starts, t.shape[0]))
+    mean = np.add.reduceat(y, starts) / counts
+    lo = np.minimum.reduceat(np.minimum(lo, y), starts)
+    hi = np.maximum.reduceat(np.maximum(hi, y), starts)
+    tm = t[starts] + 0.5 * width
+    line, = ax.plot(tm, mean, **kw)
+    tb = np.stack([t[starts], np.append(t[starts[1:]], t[-1])], axis=1).reshape(-1)
+    ax.fill_between(tb, np.repeat(lo, 2), np.repeat(hi, 2), color=line.get_color(),
+                    alpha=BAND_ALPHA, lw=0, label="_nolegend_", zorder=line.get_zorder() - 0.1)
+
+
 def band_handle():
     """A legend entry for the bands of :func:`draw_signal`."""
     from matplotlib.patches import Patch

@@ -115,6 +115,8 @@ def run_point(doc: Mapping, metrics: Sequence[str] = DEFAULT_METRICS,
         kept["window_max_error_over_bound"] = _window_ratio(res.signals, window)
     if "du_rms" in metrics:
         kept["du_rms"] = _du_rms(res.signals, window)
+    if "volts_limit_fraction" in metrics:
+        kept["volts_limit_fraction"] = _volts_limit_fraction(res, m.get("startup"))
     ok = m.get("status_code") == 0
     error = None
     if not ok:
@@ -163,6 +165,27 @@ def _du_rms(sig: Mapping, window: Sequence | None) -> list[float]:
         return [float("nan")] * u.shape[1]
     rate = np.diff(u, axis=0) / np.diff(t)[:, None]
     return [float(v) for v in np.sqrt(np.mean(rate * rate, axis=0))]
+
+
+def _volts_limit_fraction(res, startup) -> list[float]:
+    """Per joint, the fraction of the logged samples from ``startup`` (s, the run's
+    ``sim.startup``) on with the valve command (``volts``, a hydraulic actuator's logged
+    signal) at its rated volts (:func:`ftoc.actuators.valve_limit_fraction`); NaN without
+    a valve command."""
+    import numpy as np
+
+    from ftoc.actuators import valve_limit_fraction
+
+    sig = res.signals
+    n = np.asarray(sig["e"]).shape[1]
+    if "volts" not in sig:
+        return [float("nan")] * n
+    valve = (res.scenario.get("plant", {}).get("actuator", {}) or {}).get("valve", {})
+    rated = ([v.get("rated_volts", 10.0) for v in valve] if isinstance(valve, list)
+             else valve.get("rated_volts", 10.0))
+    frac = valve_limit_fraction(sig["t"], sig["volts"], rated,
+                                0.0 if startup is None else float(startup))
+    return [float(x) for x in frac]
 
 
 def _plain(v):

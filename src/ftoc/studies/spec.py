@@ -57,7 +57,12 @@ __all__ = ["StudyError", "MissingDependency", "require", "Distribution", "Unifor
 #: per-joint metrics of a run that a study can record (one value per joint)
 PER_JOINT_METRICS = ("rms", "rms_deg", "max_abs_error", "violation_time",
                      "max_error_over_bound", "peak_u", "saturation_fraction",
-                     "window_max_error_over_bound", "du_rms")
+                     "window_max_error_over_bound", "du_rms",
+                     # the implementability metrics of the run (docs/metrics.md)
+                     "saturation_after_startup", "command_reversal_fraction",
+                     "command_change_rms", "command_rms", "torque_rms",
+                     # computed by the study from the logged valve command (hydraulic)
+                     "volts_limit_fraction")
 #: computed by the study from the logged signals over ``study.window`` (needs the window)
 WINDOW_METRIC = "window_max_error_over_bound"
 #: scalar metrics that a study can record
