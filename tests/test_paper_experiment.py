@@ -14,7 +14,12 @@ import pytest
 from ftoc import simulate
 from ftoc.actuators import HYD_PARAMS, ForceLoop, HydraulicActuator
 from ftoc.paper import EXPERIMENT_BC, STEADY_WINDOW_S
-from ftoc.reproduce import format_section_v, run_section_v, section_v_verdicts
+from ftoc.reproduce import (
+    format_section_v,
+    run_section_v,
+    section_v_figures,
+    section_v_verdicts,
+)
 from ftoc.scenario import load_scenario
 
 FILE = Path(__file__).resolve().parents[1] / "scenarios" / "paper_experiment.toml"
@@ -84,7 +89,7 @@ def _short(sc, duration):
 
 
 @pytest.mark.parametrize("bench", ["valve", "force"])
-def test_one_second_on_the_bench_runs_and_reports(sc, sc_force, bench):
+def test_one_second_on_the_bench_runs_and_reports(sc, sc_force, bench, tmp_path):
     """Not slow: 1 s of BC and the proposed controller on each bench (with each bench's
     gains), the verdict rows, and the actuators' null at t = 0 (zero torque)."""
     base = sc if bench == "valve" else sc_force
@@ -119,6 +124,13 @@ def test_one_second_on_the_bench_runs_and_reports(sc, sc_force, bench):
     # the first second: both inside the (wide) bounds
     assert all(rows["Proposed"]["inside"]) and all(rows["BC"]["inside"])
     assert "verdicts:" in format_section_v(rows)
+    if bench == "valve":  # Figs. 9-10 of the bench, and the arrays behind them
+        paths = section_v_figures(res, tmp_path, bench="valve_only", title="valve only")
+        assert [p.name for p in paths] == ["fig9_valve_only_errors.png",
+                                           "fig10_valve_only_volts.png"]
+        with np.load(tmp_path / "fig10_valve_only_volts.npz") as z:
+            np.testing.assert_array_equal(z["volts"], res["Proposed"].signals["volts"])
+            np.testing.assert_array_equal(z["p2"], res["Proposed"].signals["p2"])
 
 
 def test_the_applied_torque_is_not_the_assumed_map(sc):
@@ -225,3 +237,28 @@ def test_the_sensitivity_study_runs_the_two_benches():
                                                "parameter: C_i 4e-12"].params))
     assert bc.controller == EXPERIMENT_BC[ref.name]
     assert [j.leak_internal for j in bc.plant.actuator.joints] == [4e-12, 4e-12, 1e-14]
+
+
+def test_draw_band_mean_draws_each_windows_range_and_mean():
+    """ftoc.plots.draw_band_mean: per window of ``width`` s, the band from the minimum to
+    the maximum (of the signal and its envelopes) and the line through the mean."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ftoc.plots import draw_band_mean
+
+    t = np.arange(0.0, 1.0, 0.01)  # 100 rows, windows of 0.25 s: 25 rows each
+    y = np.sin(40 * t) + t
+    hi = y + 0.5 * (t > 0.5)
+    fig, ax = plt.subplots()
+    draw_band_mean(ax, t, y, 0.25, y, hi, scale=2.0)
+    line = ax.get_lines()[0]
+    w = y.reshape(4, 25)
+    np.testing.assert_allclose(line.get_ydata(), 2 * w.mean(axis=1), rtol=1e-12)
+    np.testing.assert_allclose(line.get_xdata(), t[::25] + 0.125, rtol=1e-12)
+    band = ax.collections[0].get_paths()[0].vertices
+    np.testing.assert_allclose(band[:, 1].max(), 2 * hi.max(), rtol=1e-12)
+    np.testing.assert_allclose(band[:, 1].min(), 2 * y.min(), rtol=1e-12)
+    plt.close(fig)
