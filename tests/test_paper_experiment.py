@@ -235,7 +235,7 @@ def test_the_sensitivity_study_runs_the_two_benches():
                                   ref.plant.actuator.compile(3))
     bc = scenario_from_dict(point_doc(spec, by["design: force loop, BC; "
                                                "parameter: C_i 4e-12"].params))
-    assert bc.controller == EXPERIMENT_BC[ref.name]
+    assert bc.controller.to_dict() == EXPERIMENT_BC[ref.name].to_dict()
     assert [j.leak_internal for j in bc.plant.actuator.joints] == [4e-12, 4e-12, 1e-14]
 
 

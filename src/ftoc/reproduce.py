@@ -612,7 +612,7 @@ def section_v_figures(results: dict[str, Result], out_dir: Path, *, svg: bool = 
     def fig9():
         fig, axes, spare = joint_grid(n, ("all", "zoom"), panel=(3.6, 1.9))
         data = {"t": t, "el": sp["el"], "eu": sp["eu"]}
-        t_zoom = 5.0
+        t_zoom = 5.0 if t[-1] > 10.0 else 0.5 * t[-1]  # (a short run: its second half)
         banded = False
         for j in range(n):
             for col, t0 in (("all", 0.0), ("zoom", t_zoom)):
