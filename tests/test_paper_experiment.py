@@ -124,13 +124,18 @@ def test_one_second_on_the_bench_runs_and_reports(sc, sc_force, bench, tmp_path)
     # the first second: both inside the (wide) bounds
     assert all(rows["Proposed"]["inside"]) and all(rows["BC"]["inside"])
     assert "verdicts:" in format_section_v(rows)
-    if bench == "valve":  # Figs. 9-10 of the bench, and the arrays behind them
-        paths = section_v_figures(res, tmp_path, bench="valve_only", title="valve only")
-        assert [p.name for p in paths] == ["fig9_valve_only_errors.png",
-                                           "fig10_valve_only_volts.png"]
-        with np.load(tmp_path / "fig10_valve_only_volts.npz") as z:
-            np.testing.assert_array_equal(z["volts"], res["Proposed"].signals["volts"])
-            np.testing.assert_array_equal(z["p2"], res["Proposed"].signals["p2"])
+    # Figs. 9-10 of the bench, and the arrays behind them (with the force loop: the torque
+    # command and the applied torque too)
+    key = {"valve": "valve_only", "force": "force_loop"}[bench]
+    paths = section_v_figures(res, tmp_path, bench=key, title=key)
+    assert [p.name for p in paths] == [f"fig9_{key}_errors.png", f"fig10_{key}_volts.png"]
+    sp = res["Proposed"].signals
+    with np.load(tmp_path / f"fig10_{key}_volts.npz") as z:
+        np.testing.assert_array_equal(z["volts"], sp["volts"])
+        np.testing.assert_array_equal(z["p2"], sp["p2"])
+        assert ("tau" in z) == (bench == "force")
+        if bench == "force":
+            np.testing.assert_array_equal(z["tau"], sp["tau"])
 
 
 def test_the_applied_torque_is_not_the_assumed_map(sc):

@@ -592,7 +592,9 @@ def section_v_figures(results: dict[str, Result], out_dir: Path, *, svg: bool = 
       cycle shows as a band, not as a solid block (:func:`ftoc.plots.draw_band_mean`);
       the last 0.25 s at every logged sample (the waveform; without an inner force loop
       with the command's range between samples as a band, the volts being a map of the
-      command); and the chamber pressures (bar, band and mean) with the supply pressure.
+      command); the chamber pressures (bar, band and mean) with the supply pressure; with
+      an inner force loop, the controller's torque command and the applied torque (N.m)
+      over the last 0.25 s.
     """
     from ftoc.actuators import volts_sent
     from ftoc.scenario import scenario_from_dict
@@ -679,7 +681,10 @@ def section_v_figures(results: dict[str, Result], out_dir: Path, *, svg: bool = 
                 vlo = vhi = None
         has_p = "p1" in sp and "p2" in sp
         ps = float(getattr(act, "supply_pressure", math.nan))
-        cols = ("all", "zoom", "p") if has_p else ("all", "zoom")
+        # with the inner force loop the controller commands torque: its command against
+        # the torque the actuator applies (N.m), over the zoom's window
+        has_tau = getattr(act, "force_loop", None) is not None and "tau" in sp
+        cols = ("all", "zoom") + (("p",) if has_p else ()) + (("tau",) if has_tau else ())
         fig, axes, spare = joint_grid(n, cols, panel=(3.1, 1.9))
         banded = False
         t_zoom = 0.25
@@ -687,7 +692,7 @@ def section_v_figures(results: dict[str, Result], out_dir: Path, *, svg: bool = 
             # the whole run: each 20 ms window's range as a band, its mean as a line
             ax = axes[(j, "all")]
             draw_band_mean(ax, t, volts[:, j], MEAN_WINDOW_S, **styles["Proposed"], lw=0.7,
-                           label=f"proposed: mean per {MEAN_WINDOW_S * 1e3:g} ms (left)")
+                           label=f"proposed: mean per {MEAN_WINDOW_S * 1e3:g} ms (first column)")
             # the zoom: every logged sample (with the command's range between them)
             zoom = axes[(j, "zoom")]
             sel = t >= t[-1] - t_zoom
@@ -695,7 +700,7 @@ def section_v_figures(results: dict[str, Result], out_dir: Path, *, svg: bool = 
                                   None if vlo is None else vlo[sel, j],
                                   None if vhi is None else vhi[sel, j],
                                   **styles["Proposed"], lw=0.8,
-                                  label="proposed: every sample (middle)")
+                                  label="proposed: every sample (second column)")
             for col, (t0, t1) in (("all", (0.0, t[-1])), ("zoom", (t[-1] - t_zoom, t[-1]))):
                 ax = axes[(j, col)]
                 for sgn in (1.0, -1.0):
@@ -716,22 +721,38 @@ def section_v_figures(results: dict[str, Result], out_dir: Path, *, svg: bool = 
                 ax.set_ylim(-5.0, 1.1 * ps / 1e5)
                 ax.set_ylabel("pressure (bar)")
                 ax.set_title(f"joint {j + 1}: chamber pressures", loc="left")
+            if has_tau:
+                ax = axes[(j, "tau")]
+                sel = t >= t[-1] - t_zoom
+                draw_signal(ax, t[sel], sp["u_sat"][sel, j], **styles["Proposed"], lw=0.9,
+                            label=f"torque command ({NM})")
+                draw_signal(ax, t[sel], sp["tau"][sel, j], color="0.1", ls=":", lw=1.0,
+                            label=f"applied torque ({NM})")
+                ax.set_xlim(t[-1] - t_zoom, t[-1])
+                ax.set_ylabel(f"torque ({NM})")
+                ax.set_title(f"joint {j + 1}: torque, last {t_zoom:g} s", loc="left")
         h, lab = axes[(0, "all")].get_legend_handles_labels()
         hz, lz = axes[(0, "zoom")].get_legend_handles_labels()
         h, lab = [h[0], hz[0], *h[1:]], [lab[0], lz[0], *lab[1:]]
         if has_p:
             hp, lp = axes[(0, "p")].get_legend_handles_labels()
             h, lab = h + hp, lab + lp
+        if has_tau:
+            ht, lt = axes[(0, "tau")].get_legend_handles_labels()
+            h, lab = h + ht, lab + lt
         h, lab = [*h, band_handle()], [*lab, "range per window" + (
             ", or between samples" if banded else "")]
         legend_outside(fig, h, lab, spare, ncol=3)
         suptitle(fig, f"Fig. 10: the proposed controller's valve commands (V), {title}; "
-                      "right: the chamber pressures, dotted: the supply")
+                      "the chamber pressures, dotted: the supply"
+                 + ("; right: its torque command and the applied torque" if has_tau else ""))
         data = {"t": t, "volts": volts}
         if vlo is not None:
             data.update(volts_min=vlo, volts_max=vhi)
         if has_p:
             data.update(p1=sp["p1"], p2=sp["p2"])
+        if has_tau:
+            data.update(u_sat=sp["u_sat"], tau=sp["tau"])
         return fig, data
 
     stems = ((f"fig9_{bench}_errors", f"fig10_{bench}_volts") if bench else
