@@ -267,3 +267,22 @@ def test_draw_band_mean_draws_each_windows_range_and_mean():
     np.testing.assert_allclose(band[:, 1].max(), 2 * hi.max(), rtol=1e-12)
     np.testing.assert_allclose(band[:, 1].min(), 2 * y.min(), rtol=1e-12)
     plt.close(fig)
+
+
+def test_the_force_loop_actuator_compiles_once_per_parameters(sc_force):
+    """HydraulicActuator.compile with a force loop keeps its vector per (actuator, n): the
+    same parameters give the same vector (a copy: changing it changes no later call), other
+    parameters their own, as computed without the store."""
+    from ftoc import actuators
+
+    act = sc_force.plant.actuator
+    first = act.compile(3)
+    again = act.compile(3)
+    np.testing.assert_array_equal(first, again)
+    again[:] = 0.0
+    np.testing.assert_array_equal(act.compile(3), first)
+    np.testing.assert_array_equal(first, act._compile(3))  # the uncached computation
+    other = dataclasses.replace(act, supply_pressure=80e5)
+    np.testing.assert_array_equal(other.compile(3), other._compile(3))
+    assert not np.array_equal(other.compile(3), first)
+    assert len(actuators._COMPILED) <= 64

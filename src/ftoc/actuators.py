@@ -32,6 +32,7 @@ torque per volt, N.m/V) and ``vmax`` (the command limit, V), so that
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -399,6 +400,11 @@ def _bench_joints() -> tuple[HydraulicJoint, ...]:
             HydraulicJoint("cylinder", q_mid=math.radians(40.0), leak_internal=1.0e-14))
 
 
+#: compiled parameter vectors of actuators with an inner force loop, by (serialised actuator,
+#: n): :meth:`HydraulicActuator.compile` returns a copy
+_COMPILED: dict[tuple[str, int], np.ndarray] = {}
+
+
 @dataclass(frozen=True)
 class HydraulicActuator:
     """Valve-controlled hydraulic actuators (Merritt 1967; Jelali & Kroll 2003).
@@ -525,6 +531,19 @@ class HydraulicActuator:
         return vals
 
     def compile(self, n: int) -> np.ndarray:
+        if self.force_loop is None:
+            return self._compile(n)
+        # the inner loop's rule (a linearisation and a root search, about 0.5 s) runs once per
+        # actuator and n: a run compiles its actuator several times (build, checks, records)
+        key = (json.dumps(self.to_dict(), sort_keys=True, default=repr), n)
+        hit = _COMPILED.get(key)
+        if hit is None:
+            if len(_COMPILED) >= 64:
+                _COMPILED.clear()
+            hit = _COMPILED[key] = self._compile(n)
+        return hit.copy()
+
+    def _compile(self, n: int) -> np.ndarray:
         vals = self._base(n)
         vals.update(fl=0.0, pres=0.0, kf=np.zeros(n), kffp=np.zeros(n), kffn=np.zeros(n))
         if self.force_loop is not None:
