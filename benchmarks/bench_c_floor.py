@@ -15,7 +15,12 @@ numba's default) into a shared library, fed ftoc's own packed parameter vectors,
   ``run_prepared``, the loop with its chunks as ``simulate`` runs it, against the C run),
   wall clock and thread CPU time, with the load average;
 * ``--callgrind``: **instructions per step** under ``valgrind --tool=callgrind``
-  (repeatable whatever the load): a child process under valgrind advances each run,
+  (repeatable whatever the load).  valgrind does not emulate AVX-512, and numba keys its
+  cache on the CPU it compiles for, so both codes are compiled for one instruction set that
+  valgrind runs (``--cg-isa``, default haswell: AVX2, no FMA contraction): numba through
+  ``NUMBA_CPU_NAME`` / ``NUMBA_CPU_FEATURES`` (its cache warmed by a native child first,
+  as valgrind's own CPUID would miss it and recompile), gcc through ``-march``.  A child
+  process under valgrind advances each run,
   uninstrumented, to the start of a window, then counts the instructions of ``--cg-steps``
   steps of ftoc's compiled kernel and of the C, the collection switched on around each
   window only (client requests through a small C helper).  Two windows: from step 1,000
@@ -89,10 +94,11 @@ def defines() -> list[str]:
     return [f"-D{k}={v}" for k, v in d.items()]
 
 
-def build(tmp: Path) -> Path:
-    """Compile c_floor.c into a shared library in ``tmp``."""
-    lib = tmp / "c_floor.so"
-    subprocess.run(["gcc", *CFLAGS, *defines(), "-o", str(lib), str(C_SOURCE), "-lm"],
+def build(tmp: Path, isa: str = "native") -> Path:
+    """Compile c_floor.c for ``-march=isa`` into a shared library in ``tmp``."""
+    lib = tmp / f"c_floor_{isa}.so"
+    flags = [f if f != "-march=native" else f"-march={isa}" for f in CFLAGS]
+    subprocess.run(["gcc", *flags, *defines(), "-o", str(lib), str(C_SOURCE), "-lm"],
                    check=True)
     return lib
 
@@ -249,19 +255,26 @@ def timing(cases: list[Case], rounds: int) -> None:
 
 
 # ------------------------------------------------------------------------------ callgrind
-def callgrind_parent(a, tmp: Path, lib: Path) -> None:
+def callgrind_parent(a, tmp: Path) -> None:
     (tmp / "toggle.c").write_text(TOGGLE_C)
     subprocess.run(["gcc", "-O2", "-shared", "-fPIC", "-o", str(tmp / "toggle.so"),
                     str(tmp / "toggle.c")], check=True)
+    lib = build(tmp, a.cg_isa)
+    env = dict(os.environ, PYTHONPATH=str(ROOT / "src"), NUMBA_CPU_NAME=a.cg_isa,
+               NUMBA_CPU_FEATURES="")
+    child = [sys.executable, __file__, "--cg-child", str(tmp / "toggle.so"), "--cg-lib",
+             str(lib), "--cg-steps", str(a.cg_steps)]
+    t0 = time.perf_counter()
+    subprocess.run([*child, "--cg-warm"], check=True, env=env)  # numba's cache for the ISA
+    print(f"\n(numba's loops for {a.cg_isa} compiled or loaded natively in "
+          f"{time.perf_counter() - t0:.0f} s)")
     cmd = ["valgrind", "--tool=callgrind", "--instr-atstart=no", "--collect-atstart=no",
-           f"--callgrind-out-file={tmp}/cg.out", sys.executable, __file__, "--cg-child",
-           str(tmp / "toggle.so"), "--cg-lib", str(lib), "--cg-steps", str(a.cg_steps)]
+           f"--callgrind-out-file={tmp}/cg.out", *child]
     load0 = os.getloadavg()
     t0 = time.perf_counter()
-    child = subprocess.run(cmd, capture_output=True, text=True,
-                           env=dict(os.environ, PYTHONPATH=str(ROOT / "src")))
-    if child.returncode != 0:
-        sys.exit(f"valgrind failed:\n{child.stdout}\n{child.stderr[-3000:]}")
+    run = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    if run.returncode != 0:
+        sys.exit(f"valgrind failed:\n{run.stdout}\n{run.stderr[-3000:]}")
     ir: dict[tuple[str, str, str], int] = {}
     for f in sorted(glob.glob(f"{tmp}/cg.out*")):
         text = Path(f).read_text(errors="replace")
@@ -270,7 +283,8 @@ def callgrind_parent(a, tmp: Path, lib: Path) -> None:
         if m and s and "|" in m.group(1):
             ctrl, who, win = m.group(1).split("|")
             ir[(ctrl, who, win)] = int(s.group(1))
-    print(f"\nInstructions per step (callgrind, {a.cg_steps} steps per window; valgrind's "
+    print(f"\nInstructions per step (callgrind, {a.cg_steps} steps per window, both codes "
+          f"for -march={a.cg_isa}; dumps in {tmp}; valgrind's "
           f"wall time {time.perf_counter() - t0:.0f} s, load average before "
           f"{' '.join(f'{x:.2f}' for x in load0)})")
     print("| controller | window from step | ftoc | C floor | ratio |")
@@ -287,6 +301,10 @@ def callgrind_child(a) -> None:
     tg.bench_dump.argtypes = [ctypes.c_char_p]
     lib = ctypes.CDLL(a.cg_lib)
     cases = [Case(name, lib) for name in CONTROLLERS]
+    if a.cg_warm:
+        for case in cases:
+            case.ftoc_advance(case.ftoc_start(), 10)
+        return
     states = {}
     for case in cases:  # uninstrumented: compile/load, then advance to each window
         for win in WINDOWS:
@@ -315,9 +333,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--rounds", type=int, default=5, help="alternated timing rounds")
     ap.add_argument("--no-time", action="store_true", help="skip the timing")
+    ap.add_argument("--no-check", action="store_true",
+                    help="skip the check against ftoc (and, with --no-time, the native run)")
     ap.add_argument("--callgrind", action="store_true", help="instructions per step")
     ap.add_argument("--cg-steps", type=int, default=5000, help="steps per callgrind window")
+    ap.add_argument("--cg-isa", default="haswell",
+                    help="the instruction set both codes are compiled for under callgrind")
     ap.add_argument("--cg-child", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--cg-warm", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--cg-lib", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.cg_child:
@@ -328,13 +351,14 @@ def main() -> None:
     gcc = subprocess.run(["gcc", "--version"], capture_output=True, text=True).stdout
     print(f"C floor: {gcc.splitlines()[0]}, {' '.join(CFLAGS[:3])}")
     lib = ctypes.CDLL(str(lib_path))
-    cases = [Case(name, lib) for name in CONTROLLERS]
-    for case in cases:
-        check(case)
-    if not a.no_time:
-        timing(cases, a.rounds)
+    if not (a.no_check and a.no_time):
+        cases = [Case(name, lib) for name in CONTROLLERS]
+        for case in ([] if a.no_check else cases):
+            check(case)
+        if not a.no_time:
+            timing(cases, a.rounds)
     if a.callgrind:
-        callgrind_parent(a, tmp, lib_path)
+        callgrind_parent(a, tmp)
 
 
 if __name__ == "__main__":

@@ -293,3 +293,22 @@ def test_fault_onset_read_at_step_start(short_scenario):
         x1 = _rk4(f, X[k], dt)
         np.testing.assert_allclose(X[k + 1], x1, rtol=1e-12, atol=1e-12,
                                    err_msg=f"step {k} (t = {t})")
+
+
+@pytest.mark.parametrize("n", [3, 7])
+def test_cholesky_solve_against_numpy(n):
+    """The mass-matrix solve, both its 3 x 3 case (the size passed as a literal) and the
+    general one, against numpy's solver; a matrix that is not positive definite is refused."""
+    from ftoc.robots.model import cholesky_solve
+
+    rng = np.random.default_rng(n)
+    a = rng.standard_normal((n, n))
+    A = a @ a.T + n * np.eye(n)
+    b = rng.standard_normal(n)
+    L = np.zeros((n, n))
+    x = np.zeros(n)
+    assert cholesky_solve(A, b, L, x)
+    np.testing.assert_allclose(x, np.linalg.solve(A, b), rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(np.tril(L) @ np.tril(L).T, A, rtol=1e-12)
+    A[n - 1, n - 1] = -1.0
+    assert not cholesky_solve(A, b, L, x)

@@ -14,6 +14,7 @@ import numpy as np
 
 from ftoc._jit import kernel, kernel_inline, static_kind
 from ftoc.actuators import chamber_pressures
+from ftoc.controllers.bc import CTRL_BC
 from ftoc.funnel import funnel_eval
 from ftoc.loop import TIMING_CONTINUOUS, TIMING_EXTERNAL, control_at, sample_and_observe
 from ftoc.plant import UMAX, plant_derivative
@@ -125,7 +126,8 @@ def stage(t, h, t0, X, K, s, nrow, m, d):  # pragma: no cover - compiled
         qd[i] = X[n + i]
     if s != 2:  # RK4's third stage has the second one's time: reference and bounds are kept
         reference_eval(m.ref_kind, m.ref_ip, m.ref_fp, m.ref_tab, t, h, d.ref)
-        funnel_eval(m.fun_kind, m.fun_fp, m.fun_tab, t, h, d.bnd)
+        if s == 0 or m.ctrl_kind != CTRL_BC:  # BC reads no bounds: the step start's serve
+            funnel_eval(m.fun_kind, m.fun_fp, m.fun_tab, t, h, d.bnd)  # the statistics
     st, guarded, bad = stage_command(m.timing, t, X, K, s, nrow, m, d)
     if st != 0:
         return st, guarded, bad

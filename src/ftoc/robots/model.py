@@ -62,8 +62,18 @@ def cholesky_solve(A, b, L, x):  # pragma: no cover - compiled
     """Solve A x = b for symmetric positive definite A by Cholesky, using L as scratch.
 
     Returns False (and leaves x undefined) when A is not numerically positive definite.
+    The size is passed on as a literal for 3 x 3 (the 3-DOF arm), so that the compiler
+    unrolls the loops of that case; both cases run :func:`_cholesky_solve_n`, the same
+    operations in the same order (docs/performance.md, "The C floor").
     """
-    n = A.shape[0]
+    if A.shape[0] == 3:
+        return _cholesky_solve_n(A, b, L, x, 3)
+    return _cholesky_solve_n(A, b, L, x, A.shape[0])
+
+
+@kernel_inline
+def _cholesky_solve_n(A, b, L, x, n):  # pragma: no cover - compiled
+    """:func:`cholesky_solve` for an ``n x n`` matrix (``n`` = ``A.shape[0]``)."""
     for j in range(n):
         s = A[j, j]
         for k in range(j):
