@@ -455,16 +455,37 @@ def _comment_id(comment: bytes) -> str | None:
     return None
 
 
-def _npz_members(fh, file) -> tuple[dict[str, tuple], str | None]:
-    """Shapes of the arrays of an open ``.npz`` after checking every member's CRC, and the
-    run id of its archive comment (None when it has none)."""
+#: the largest ``signals.npz`` (its arrays' bytes, uncompressed) that is read: 4 GiB, or
+#: half the memory available when that is less (``FTOC_MAX_SIGNAL_BYTES`` sets it)
+MAX_SIGNAL_BYTES = 4 << 30
+#: the largest ``.npy`` header (numpy's own limit is 64 kB for version 1.0 files)
+_MAX_NPY_HEADER = 1 << 20
+
+
+def signal_cap() -> int:
+    """The cap on a ``signals.npz``'s uncompressed bytes (:data:`MAX_SIGNAL_BYTES`)."""
+    env = os.environ.get("FTOC_MAX_SIGNAL_BYTES", "")
+    if env.isdigit():
+        return int(env)
+    from ftoc.config import available_memory
+
+    avail = available_memory()
+    return MAX_SIGNAL_BYTES if avail is None else min(MAX_SIGNAL_BYTES, avail // 2)
+
+
+def _npz_members(fh, file, expect_rows: int | None = None) -> tuple[dict[str, tuple],
+                                                                    str | None]:
+    """Shapes of the arrays of an open ``.npz`` and the run id of its archive comment (None
+    when it has none).
+
+    Before anything is decompressed beyond the ``.npy`` headers, every member's declared
+    shape is checked against its declared size in the zip directory, the rows against
+    ``expect_rows`` (the metrics' ``rows``), and the total against :func:`signal_cap`: a
+    "decompression bomb" is refused in milliseconds.  Then every member's CRC is checked."""
     try:
         with zipfile.ZipFile(fh) as z:
-            broken = z.testzip()
-            if broken is not None:
-                raise ResultError(f"member {broken} is corrupt (CRC mismatch)",
-                                  key="signals", file=file)
             shapes = {}
+            total = 0
             for info in z.infolist():
                 if not info.filename.endswith(".npy"):
                     continue
@@ -473,8 +494,34 @@ def _npz_members(fh, file) -> tuple[dict[str, tuple], str | None]:
                     if version == (1, 0):
                         shape, _, dtype = np.lib.format.read_array_header_1_0(m)
                     else:
-                        shape, _, dtype = np.lib.format.read_array_header_2_0(m)
-                shapes[info.filename[:-4]] = (shape, dtype)
+                        shape, _, dtype = np.lib.format.read_array_header_2_0(
+                            m, max_header_size=_MAX_NPY_HEADER)
+                name = info.filename[:-4]
+                nbytes = math.prod(shape) * dtype.itemsize
+                if dtype.hasobject:
+                    raise ResultError(f"member {name!r} holds Python objects (refused)",
+                                      key=f"signals.{name}", file=file)
+                if not 0 <= info.file_size - nbytes <= _MAX_NPY_HEADER:
+                    raise ResultError(f"member {name!r} declares shape {tuple(shape)} "
+                                      f"({nbytes} bytes) but holds {info.file_size} bytes",
+                                      key=f"signals.{name}", file=file)
+                if expect_rows is not None and (not shape or shape[0] != expect_rows):
+                    raise ResultError(f"signal {name!r} declares {shape[0] if shape else 0} "
+                                      f"rows, metrics.json says {expect_rows}: the files are "
+                                      f"of two different runs", key=f"signals.{name}",
+                                      file=file)
+                total += nbytes
+                cap = signal_cap()
+                if total > cap:
+                    raise ResultError(f"its arrays declare more than {total} bytes, above the "
+                                      f"cap of {cap} bytes (half the available memory, at "
+                                      f"most 4 GiB; FTOC_MAX_SIGNAL_BYTES raises it)",
+                                      key=f"signals.{name}", file=file)
+                shapes[name] = (shape, dtype)
+            broken = z.testzip()
+            if broken is not None:
+                raise ResultError(f"member {broken} is corrupt (CRC mismatch)",
+                                  key="signals", file=file)
             return shapes, _comment_id(z.comment)
     except ResultError:
         raise
@@ -482,6 +529,15 @@ def _npz_members(fh, file) -> tuple[dict[str, tuple], str | None]:
         msg = " ".join(str(err).split())[:120]
         raise ResultError(f"not a complete .npz file ({type(err).__name__}: {msg})",
                           key="signals", file=file) from None
+
+
+def _rows_of(data: bytes) -> int | None:
+    """The ``rows`` a ``metrics.json`` text declares (None when it cannot tell)."""
+    try:
+        rows = json.loads(data)["metrics"]["rows"]
+    except Exception:  # noqa: BLE001 - the full check of the file comes later
+        return None
+    return rows if isinstance(rows, int) and not isinstance(rows, bool) else None
 
 
 def check_pair(doc: dict, shapes: dict, folder) -> None:
@@ -524,8 +580,9 @@ def inspect_run(path, *, need_signals: bool | None = None) -> tuple[dict, dict |
         if need_signals or (need_signals is None and "run_id" in m):
             raise ResultError("is missing: the run is incomplete", key="signals", file=sfile)
         return doc, None, mfile
+    rows = m.get("rows")
     with open(sfile, "rb") as fh:
-        shapes, rid = _npz_members(fh, sfile)
+        shapes, rid = _npz_members(fh, sfile, rows if isinstance(rows, int) else None)
     check_pair(doc, shapes, folder)
     if ("run_id" in m or rid is not None) and rid != m.get("run_id"):
         raise ResultError(f"has run id {rid}, {mfile} has {m.get('run_id')}: the files are of "
@@ -781,7 +838,7 @@ class Result:
                 with os.fdopen(os.open("metrics.json", os.O_RDONLY, dir_fd=dfd), "rb") as fh:
                     data = fh.read()
                 with os.fdopen(os.open("signals.npz", os.O_RDONLY, dir_fd=dfd), "rb") as fh:
-                    shapes, rid = _npz_members(fh, folder / "signals.npz")
+                    shapes, rid = _npz_members(fh, folder / "signals.npz", _rows_of(data))
                     fh.seek(0)
                     try:
                         with np.load(fh, allow_pickle=False) as z:

@@ -259,6 +259,7 @@ def _run(argv: list[str], debug: bool, command_line: list[str] | None = None) ->
         parser.error(f"unrecognized arguments: {' '.join(extra)}")
     args.args = extra
     args.debug = debug
+    args.as_program = _program[0]
     from ftoc._optional import MissingExtra
     from ftoc.provenance import set_command_line
     from ftoc.record import SimulationError

@@ -46,12 +46,34 @@ def study_guard(what: str = "points"):
             except StudyInterrupted as err:
                 print(f"ftoc: {err}; finished {what} are stored, run again with --resume",
                       file=sys.stderr)
+                if getattr(args, "as_program", False):  # the cluster is down, the store
+                    _exit_now(128 + err.signum)          # closed: skip the slow teardown
                 return 128 + err.signum
 
         run.__doc__ = func.__doc__
         return run
 
     return wrap
+
+
+def _exit_now(code: int) -> None:
+    """End the program at once (no interpreter teardown: distributed's exit handlers can
+    take seconds after a cluster was killed), after multiprocessing's own exit clean-up
+    (the semaphores of the nannies' queues) and the end of its resource tracker."""
+    import os
+
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        import multiprocessing.resource_tracker as rt
+        import multiprocessing.util as mu
+
+        mu._exit_function()
+        rt._resource_tracker._stop()
+    except Exception:  # noqa: BLE001, S110 - best effort: the exit must happen
+        pass
+    finally:
+        os._exit(code)
 
 
 def _run_spec(load, args) -> int:
@@ -90,7 +112,7 @@ def cmd_run(args) -> int:
     from ftoc.studies.study import load_study
 
     def load():
-        spec = load_study(args.study)  # a file, or a shipped study's name
+        spec = load_study(args.study, max_points=args.max_points)  # a file or a shipped name
         return spec, Path(spec.source).read_text(encoding="utf-8")
 
     return _run_spec(load, args)
@@ -99,10 +121,18 @@ def cmd_run(args) -> int:
 @study_guard()
 def cmd_show(args) -> int:
     """``ftoc study show``: the report; the worst points go to DIR/worst/."""
+    import os
+
     from ftoc.studies.report import format_report, open_store
 
     with open_store(args.dir) as store:
-        print(format_report(store, Path(args.dir) / "worst"))
+        folder = store.path.parent
+        worst = folder / "worst"
+        writable = os.access(worst if worst.is_dir() else folder, os.W_OK)
+        print(format_report(store, worst if writable else None))
+    if not writable:
+        print(f"ftoc: note: {folder} is read-only: the worst points are not written to "
+              f"{worst}", file=sys.stderr)
     return 0
 
 
@@ -148,7 +178,7 @@ def cmd_sweep(args) -> int:
 
     doc = {"study": {"name": Path(args.scenario).stem, "base": str(Path(args.scenario))},
            "grid": dict(args.set)}
-    return _run_spec(lambda: (study_from_dict(doc), None), args)
+    return _run_spec(lambda: (study_from_dict(doc, max_points=args.max_points), None), args)
 
 
 def _workers(text: str) -> int:
@@ -174,6 +204,9 @@ def cluster_options(p: argparse.ArgumentParser, *,
     g.add_argument("--scheduler", metavar="ADDR",
                    help="address of a running Dask scheduler (tcp://HOST:PORT) instead")
     p.add_argument("--resume", action="store_true", help=resume_help)
+    p.add_argument("--max-points", type=_workers, metavar="N", default=None,
+                   help="the most runs allowed (default 100000; checked before anything "
+                   "runs)")
     p.add_argument("--quiet", action="store_true",
                    help="plain progress lines even on a terminal")
 

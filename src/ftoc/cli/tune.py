@@ -31,7 +31,7 @@ def cmd_tune(args) -> int:
     if args.scheduler is not None:
         client, _ = open_client(scheduler=args.scheduler)
     try:
-        spec = load_tuning(args.tuning)  # a file, or a shipped tuning's name
+        spec = load_tuning(args.tuning, max_points=args.max_points)  # a file or a shipped name
         print(f"tuning {spec.name}: {len(spec.parameters)} parameters, {spec.trials} "
               f"trials x {spec.n_samples} samples ({spec.sampler}, batches of "
               f"{spec.batch}); store: {Path(args.out)}", file=sys.stderr)

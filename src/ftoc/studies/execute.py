@@ -8,10 +8,20 @@ imports ftoc and loads the compiled loop once (a warm-up run when it starts,
 :func:`warmup_plugin`), then runs points.
 
 The client keeps at most ``2 x threads`` points in flight and commits each finished point
-at once.  SIGINT/SIGTERM stop submitting, cancel what is in flight, close the client and the
-cluster (no process left) and raise :class:`StudyInterrupted`; the points that were in flight
-stay ``pending`` and ``resume=True`` runs them.  A worker that dies has its points rerun
-elsewhere by the scheduler; a point whose workers keep dying is recorded as ``error``.
+at once.  SIGINT/SIGTERM raise :class:`StudyInterrupted` at once in whatever phase the run is
+(starting the cluster, registering the warm-up, submitting, waiting, importing the search),
+except inside a commit to the store, which ends first (:meth:`Signals.held`); the worker
+processes of a local cluster are then killed and the client and cluster closed, each within
+a deadline (:func:`shutdown`), so the process ends within about a second with no process
+left.  The points that were in flight stay ``pending`` and ``resume=True`` runs them.
+
+No wait is without a deadline: every call that waits on the cluster either polls with a
+short timeout or runs under :func:`bounded` (:data:`CLUSTER_TIMEOUT`).  A worker that dies
+has its points rerun elsewhere by the scheduler; a point whose workers keep dying is
+recorded as ``error``.  A worker lost while the warm-up plugin is registered (start-up) is
+retried until :data:`CLUSTER_TIMEOUT`; the study goes on while any worker remains.  A lost
+scheduler stops the run with a :class:`StudyError` naming its address (the points in
+flight stay ``pending``).
 
 The runner is public, for what runs points of a study but is not one (``ftoc tune``'s
 candidates): :func:`session` opens the cluster, the store and the signal handling and closes
@@ -40,14 +50,20 @@ from typing import Any, cast
 
 from ftoc.studies.points import Point, base_doc, cells, generate_points, n_points, point_doc
 from ftoc.studies.spec import DEFAULT_METRICS, StudyError, StudySpec, WorstCaseSpec, require
-from ftoc.studies.store import StudyStore, check_out_dir
+from ftoc.studies.store import STORE_NAME, StudyStore, check_out_dir, lock_out_dir
 
 __all__ = ["run_point", "run_study", "StudyInterrupted", "RunSummary", "CONNECT_TIMEOUT",
            "default_workers", "metric_value", "open_client", "probe_scheduler", "Signals",
-           "Runner", "Session", "session", "shutdown"]
+           "Runner", "Session", "session", "shutdown", "bounded", "register_warmup",
+           "CLUSTER_TIMEOUT"]
 
 #: seconds to wait for an external scheduler
 CONNECT_TIMEOUT = 6.0
+#: seconds any other call on the cluster may take (registering the warm-up with the workers,
+#: asking the threads, fetching a finished point's result, waiting for a lost scheduler)
+CLUSTER_TIMEOUT = 60.0
+#: seconds between two checks of a wait on the cluster
+POLL = 0.2
 
 
 class StudyInterrupted(KeyboardInterrupt):
@@ -281,6 +297,30 @@ def _connect(distributed, addr: str):
     raise TimeoutError(f"no Dask handshake from {addr} within {CONNECT_TIMEOUT:g} s")
 
 
+def bounded(fn: Callable[[], Any], timeout: float, what: str) -> Any:
+    """``fn()`` run in a helper thread and given up after ``timeout`` s (``TimeoutError``
+    naming ``what``); its exception is raised here.  The main thread waits in short
+    ``join``s, so that a signal still interrupts it."""
+    box: dict[str, Any] = {}
+
+    def target():
+        try:
+            box["value"] = fn()
+        except BaseException as err:  # noqa: BLE001 - handed to the caller
+            box["error"] = err
+
+    th = threading.Thread(target=target, name="ftoc-bounded", daemon=True)
+    th.start()
+    t_end = time.monotonic() + timeout
+    while th.is_alive() and time.monotonic() < t_end:
+        th.join(POLL)
+    if "error" in box:
+        raise box["error"]
+    if "value" in box or not th.is_alive():
+        return box.get("value")
+    raise TimeoutError(f"{what}: no answer from the Dask cluster within {timeout:g} s")
+
+
 def open_client(workers: int | None = None, scheduler: str | None = None):
     """A ``distributed.Client`` and the ``LocalCluster`` it owns (``None`` for an external
     scheduler).
@@ -319,15 +359,19 @@ def open_client(workers: int | None = None, scheduler: str | None = None):
 
 
 class Signals:
-    """Turn SIGINT/SIGTERM into a flag while a study runs (main thread only).
+    """SIGINT/SIGTERM while a study runs (main thread only).
 
-    A context manager: inside it the two signals set :attr:`signum` (the last one received)
-    instead of interrupting; the previous handlers come back on exit.  :class:`Runner`
-    checks the flag between its waits and raises :class:`StudyInterrupted`.
+    A context manager: inside it either signal sets :attr:`signum` (the last one received)
+    and raises :class:`StudyInterrupted` at once, wherever the main thread is (every wait on
+    the cluster is interruptible); inside a :meth:`held` section (a commit to the store) or
+    once :attr:`closing` is set (the shutdown), it is only recorded, and :meth:`check` raises
+    it when the section ends.  The previous handlers come back on exit.
     """
 
     def __init__(self):
         self.signum: int | None = None
+        self.closing = False
+        self._held = 0
         self._old: dict[int, Any] = {}
 
     def __enter__(self) -> Signals:
@@ -338,6 +382,22 @@ class Signals:
 
     def _handle(self, signum, frame) -> None:
         self.signum = signum
+        if not self._held and not self.closing:
+            raise StudyInterrupted(signum)
+
+    @contextmanager
+    def held(self) -> Iterator[None]:
+        """A section a signal does not cut: it is raised by :meth:`check` after it."""
+        self._held += 1
+        try:
+            yield
+        finally:
+            self._held -= 1
+
+    def check(self) -> None:
+        """Raise :class:`StudyInterrupted` if a signal came (outside a held section)."""
+        if self.signum is not None and not self._held and not self.closing:
+            raise StudyInterrupted(self.signum)
 
     def __exit__(self, *exc) -> None:
         for sig, old in self._old.items():
@@ -393,7 +453,8 @@ class Runner:
             return self.max_in_flight
         now = time.monotonic()
         if now > self._limit_at:
-            threads = sum(self.client.nthreads().values())
+            threads = sum(bounded(self.client.nthreads, CLUSTER_TIMEOUT,
+                                  "asking the workers' threads").values())
             self._limit = max(2, 2 * threads)
             self._limit_at = now + 2.0
         return self._limit
@@ -412,35 +473,77 @@ class Runner:
         self.in_flight[fut] = index
 
     def _check_stop(self) -> None:
-        if self.stop.signum is not None:
-            raise StudyInterrupted(self.stop.signum)
+        self.stop.check()
+
+    def _check_client(self, since: list[float]) -> None:
+        """Raise :class:`StudyError` when the client has been cut from its scheduler for
+        :data:`CLUSTER_TIMEOUT` s (``since``: when it was first seen so)."""
+        status = getattr(self.client, "status", "running")
+        if status == "running":
+            since.clear()
+            return
+        if not since:
+            since.append(time.monotonic())
+        if status in ("closed", "failed") or time.monotonic() - since[0] > CLUSTER_TIMEOUT:
+            raise self.lost_scheduler(f"client {status}")
+
+    def lost_scheduler(self, why: str) -> StudyError:
+        """The named error of a scheduler that went away (the points in flight stay
+        pending)."""
+        addr = getattr(getattr(self.client, "scheduler", None), "address", None) or "?"
+        return StudyError(f"lost the Dask scheduler at {addr} ({why}); the finished points "
+                          f"are stored: restart the scheduler (or drop --scheduler) and run "
+                          f"again with --resume")
+
+    def _result(self, fut) -> dict:
+        """The outcome of a finished future, fetched within :data:`CLUSTER_TIMEOUT` s (a
+        failed point, or one whose result cannot be fetched, is an ``error`` outcome; a
+        cancelled one means the scheduler is gone)."""
+        cancelled = getattr(self.distributed, "CancelledError", ())
+        t_end = time.monotonic() + CLUSTER_TIMEOUT
+        while True:
+            try:
+                return fut.result(timeout=POLL)
+            except TimeoutError as err:
+                if time.monotonic() < t_end:
+                    continue
+                msg = f"TimeoutError: no result from the cluster within {CLUSTER_TIMEOUT:g} s"
+                del err
+            except Exception as err:  # KilledWorker after repeated deaths, cancellation
+                if (isinstance(err, cancelled) or type(err).__name__.endswith("CancelledError")
+                        or getattr(self.client, "status", "running") != "running"):
+                    raise self.lost_scheduler(type(err).__name__) from None
+                msg = f"{type(err).__name__}: {' '.join(str(err).split())[:300]}"
+            return {"status": "error", "status_code": None, "metrics": None, "error": msg,
+                    "wall_time": None, "loop_time": None, "worker": None, "signals": None}
 
     def wait_some(self) -> dict[int, dict]:
         """Wait for at least one future; commit and return the finished outcomes."""
+        cut: list[float] = []
         while True:
             self._check_stop()
+            self._check_client(cut)
             try:
-                res = self.distributed.wait(list(self.in_flight), timeout=0.5,
+                res = self.distributed.wait(list(self.in_flight), timeout=POLL,
                                             return_when="FIRST_COMPLETED")
             except TimeoutError:
                 continue
+            except Exception as err:  # noqa: BLE001 - FuturesCancelledError: the scheduler
+                raise self.lost_scheduler(type(err).__name__) from None
             if res.done:
                 break
         out = {}
         for fut in res.done:
+            outcome = self._result(fut)
             index = self.in_flight.pop(fut)
-            try:
-                outcome = fut.result()
-            except Exception as err:  # KilledWorker after repeated deaths, cancellation
-                outcome = {"status": "error", "status_code": None, "metrics": None,
-                           "error": f"{type(err).__name__}: {err}", "wall_time": None,
-                           "loop_time": None, "worker": None, "signals": None}
-            self.store.record(index, outcome)
+            with self.stop.held():  # a commit is never cut by a signal
+                self.store.record(index, outcome)
             self.done += 1
             self.failed += outcome["status"] != "ok"
             self.loop_time += outcome.get("loop_time") or 0.0
             self.wall_time += outcome.get("wall_time") or 0.0
             out[index] = outcome
+        self._check_stop()
         self.report()
         return out
 
@@ -515,8 +618,6 @@ def run_study(spec: StudySpec, out_dir: str | Path, *, workers: int | None = Non
     """
     out = Path(out_dir)
     check_out_dir(out)
-    if resume is False and (out / "study.sqlite").exists():
-        StudyStore.open_for_run(out, spec, resume=False)  # raises the named error
     t0 = time.perf_counter()
     with session(spec, out, workers=workers, scheduler=scheduler, resume=resume,
                  study_text=study_text, client=client, progress=progress,
@@ -524,15 +625,111 @@ def run_study(spec: StudySpec, out_dir: str | Path, *, workers: int | None = Non
         return _run(spec, run, progress, t0, out)
 
 
-def shutdown(client, cluster) -> None:
-    """Close ``client`` (best effort, 10 s) and then ``cluster`` (when not ``None``, 20 s):
-    no worker process is left."""
+def _worker_pids(cluster) -> list[int]:
+    """The process ids of a local cluster's worker processes (those its nannies started)."""
+    pids = []
+    for w in list(getattr(cluster, "workers", {}).values()):
+        proc = getattr(getattr(w, "process", None), "process", None)
+        pid = getattr(proc, "pid", None)
+        if isinstance(pid, int) and pid > 0:
+            pids.append(pid)
+    return pids
+
+
+def children() -> set[int]:
+    """The process ids of this process's worker processes (children started by
+    ``multiprocessing``'s spawn, as a nanny starts its worker; not its resource tracker)."""
+    import psutil  # (a dependency of distributed)
+
+    out = set()
     try:
-        client.close(timeout=10)
+        for c in psutil.Process().children(recursive=True):
+            try:
+                if any("spawn_main" in a for a in c.cmdline()):
+                    out.add(c.pid)
+            except psutil.Error:
+                continue
+    except psutil.Error:
+        pass
+    return out
+
+
+def shutdown(client, cluster, *, fast: bool = False, spare: set[int] | None = None) -> None:
+    """Close ``client`` (best effort, 10 s) and then ``cluster`` (when not ``None``, 20 s):
+    no worker process is left.
+
+    ``fast`` (after a signal, or an error): the local cluster's worker processes are killed
+    first (their points are ``pending`` in the store anyway), then the client and the
+    cluster closed within about 2 s in all; any worker process still alive is killed at the
+    end, and so is every child process started since ``spare`` (the children before the
+    cluster started: a worker the nanny restarted meanwhile).
+    """
+    pids = _worker_pids(cluster) if cluster is not None else []
+    with _quiet_logs(fast):
+        if fast and spare is not None and cluster is not None:
+            pids = sorted(set(pids) | (children() - spare))
+        _shutdown(client, cluster, pids, fast)
+        if fast and spare is not None and cluster is not None:
+            _kill_children(sorted(children() - spare))
+
+
+@contextmanager
+def _quiet_logs(quiet: bool) -> Iterator[None]:
+    """Silence distributed's and asyncio's logs (a fast shutdown kills workers mid-call:
+    their "Stream is closed" errors say nothing to the user)."""
+    if not quiet:
+        yield
+        return
+    loggers = [logging.getLogger(n) for n in ("distributed", "asyncio", "tornado")]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.CRITICAL + 1)
+    try:
+        yield
+    finally:
+        for lg, lev in zip(loggers, levels, strict=True):
+            lg.setLevel(lev)
+
+
+def _shutdown(client, cluster, pids: list[int], fast: bool) -> None:
+    if fast:
+        for pid in pids:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except OSError:
+                pass
+    try:
+        if fast:
+            bounded(lambda: client.close(timeout=1), 1.0, "closing the client")
+        else:
+            client.close(timeout=10)
     except Exception:  # noqa: BLE001 - closing is best effort; the cluster must still close
         pass
     if cluster is not None:
-        cluster.close(timeout=20)
+        try:
+            if fast:
+                bounded(lambda: cluster.close(timeout=1), 1.0, "closing the cluster")
+            else:
+                cluster.close(timeout=20)
+        except Exception:  # noqa: BLE001 - the processes are killed below
+            if not fast:
+                raise
+        finally:
+            _kill_children(pids)
+
+
+def _kill_children(pids: Sequence[int]) -> None:
+    """SIGKILL those of ``pids`` that are still this process's children (not a reused id)."""
+    import psutil  # (a dependency of distributed)
+
+    for pid in pids:
+        try:
+            proc = psutil.Process(pid)
+            if proc.ppid() == os.getpid():
+                proc.kill()
+                proc.wait(timeout=2)
+        except (psutil.Error, OSError):
+            pass
 
 
 @dataclass
@@ -566,26 +763,102 @@ def session(spec: StudySpec, out_dir: str | Path, *, workers: int | None = None,
     StudyError
         Bad output folder, unreachable scheduler, a store of another study.
     """
-    with Signals() as stop:
+    out = Path(out_dir)
+    with Signals() as stop, lock_out_dir(out):
+        if not resume and (out / STORE_NAME).exists():  # refused before the cluster starts
+            raise StudyError(f"{out / STORE_NAME} already exists: pass --resume to continue "
+                             f"that study, or choose another --out")
         own = client is None
         cluster = None
-        if own:
-            client, cluster = open_client(workers, scheduler)
+        failed = True
+        before = children()
         try:
+            if own:
+                client, cluster = _start_local(workers, scheduler, stop, before)
             store = StudyStore.open_for_run(out_dir, spec, resume=resume,
                                             study_text=study_text)
             try:
                 with client.as_current():
-                    store.add_cells(cells(spec))
-                    client.register_plugin(warmup_plugin(base_doc(spec)), name="ftoc-warmup")
+                    with stop.held():
+                        store.add_cells(cells(spec))
+                    stop.check()
+                    register_warmup(client, warmup_plugin(base_doc(spec)))
                     yield Session(client=client, store=store, stop=stop,
                                   runner=Runner(client, store, spec, stop, progress,
                                                 max_in_flight))
+                failed = False
             finally:
                 store.close()
         finally:
-            if own:
-                shutdown(client, cluster)
+            stop.closing = True  # the shutdown is not cut short by a second signal
+            if own and client is not None:
+                shutdown(client, cluster, fast=failed, spare=before)
+
+
+def _start_local(workers: int | None, scheduler: str | None, stop: Signals,
+                 spare: set[int] | None = None):
+    """:func:`open_client` in a helper thread, so that a signal interrupts the wait for the
+    workers; a cluster that comes up after the signal is shut down there (no process left)."""
+    box: dict[str, Any] = {}
+    done = threading.Event()
+    abandoned = threading.Event()
+
+    def target():
+        try:
+            box["value"] = open_client(workers, scheduler)
+        except BaseException as err:  # noqa: BLE001 - handed to the caller
+            box["error"] = err
+        if abandoned.is_set() and "value" in box:
+            shutdown(*box["value"], fast=True)
+        done.set()
+
+    th = threading.Thread(target=target, name="ftoc-cluster-start", daemon=True)
+    th.start()
+    t_end = time.monotonic() + CLUSTER_TIMEOUT
+    try:
+        while not done.wait(POLL):
+            if time.monotonic() > t_end:
+                raise StudyError(f"the local Dask cluster did not start within "
+                                 f"{CLUSTER_TIMEOUT:g} s")
+    except BaseException:
+        abandoned.set()
+        if done.is_set() and "value" in box:
+            shutdown(*box["value"], fast=True, spare=spare)
+        else:  # the workers started so far are killed; the thread closes what comes up
+            _kill_children(sorted(children() - (spare or set())))
+        raise
+    if "error" in box:
+        raise box["error"]
+    return box["value"]
+
+
+def register_warmup(client, plugin, timeout: float = CLUSTER_TIMEOUT) -> None:
+    """Register the warm-up ``plugin`` with the cluster, again while a worker dies during
+    it (the scheduler's broadcast then fails: "Stream is closed"), until ``timeout`` s; then
+    wait until at least one worker is there.
+
+    Raises
+    ------
+    StudyError
+        No worker is left, or the cluster does not answer, within ``timeout`` s.
+    """
+    t_end = time.monotonic() + timeout
+    last = ""
+    while True:
+        left = t_end - time.monotonic()
+        try:
+            bounded(lambda: client.register_plugin(plugin, name="ftoc-warmup"), max(left, 1.0),
+                    "registering the warm-up with the workers")
+            if sum(bounded(client.nthreads, max(left, 1.0), "asking the workers").values()):
+                return
+            last = "no worker connected"
+        except StudyError:
+            raise
+        except Exception as err:  # noqa: BLE001 - a worker lost during the broadcast
+            last = f"{type(err).__name__}: {' '.join(str(err).split())[:200]}"
+        if time.monotonic() > t_end:
+            raise StudyError(f"the Dask workers did not start within {timeout:g} s ({last})")
+        time.sleep(POLL)
 
 
 def _run(spec: StudySpec, run: Session, progress, t0: float, out: Path) -> RunSummary:
@@ -604,7 +877,7 @@ def _run(spec: StudySpec, run: Session, progress, t0: float, out: Path) -> RunSu
     wc = {}
     if spec.worst_case is not None:
         wc = _worst_case(spec, store, runner)
-    nthreads = sum(client.nthreads().values())
+    nthreads = sum(bounded(client.nthreads, CLUSTER_TIMEOUT, "asking the workers").values())
     return RunSummary(out_dir=out, total=total, ran=runner.done, counts=store.counts(),
                       elapsed=time.perf_counter() - t0, workers=nthreads,
                       loop_time=runner.loop_time, wall_time=runner.wall_time, worst_case=wc)

@@ -60,13 +60,15 @@ def quantiles(x: Sequence[float], qs: Sequence[float] = (0.5, 0.95, 1.0)) -> lis
 
 
 def open_store(out_dir: str | Path) -> StudyStore:
-    """The store of a study folder; :class:`StudyError` if there is none."""
+    """The store of a study folder, opened read-only and checked
+    (:meth:`StudyStore.open_read`); :class:`StudyError` if there is none, or it is not a
+    readable ftoc store."""
     p = Path(out_dir)
     db = p / STORE_NAME if p.is_dir() else p
     if not db.is_file():
         raise StudyError(f"{p}: no {STORE_NAME} here (run 'ftoc study run STUDY.toml --out "
                          f"{p}' first)")
-    return StudyStore(db)
+    return StudyStore.open_read(db)
 
 
 @dataclass

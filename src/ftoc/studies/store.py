@@ -12,26 +12,48 @@ Tables:
 ``status`` is ``pending`` until the point has run, then ``ok``, ``diverged`` (the run stopped
 on numerical trouble; ``error`` holds the reason) or ``error`` (it raised; ``error`` holds
 the exception).  Each finished point is committed on its own (``synchronous = NORMAL`` in WAL
-mode: a commit survives a crash of the process).  Only the process that runs the study
-writes; readers (``study show``) may read while it runs.
+mode: a commit survives a crash of the process).
+
+One writer, many readers.  The process that runs the study (``study run``, ``tune``) holds
+an exclusive ``fcntl.flock`` on ``DIR/.ftoc.lock`` (:func:`lock_out_dir`); a second run into
+the same folder is refused at once, naming the holder's PID.  It checks before each commit
+that ``study.sqlite`` is still the file it opened (a store deleted or replaced during the
+run stops it).  Readers (``study show``, ``export``, ``plot``: :meth:`StudyStore.open_read`)
+open the file read-only (a ``mode=ro`` URI while a write-ahead log is beside it; otherwise,
+and on a read-only folder, ``immutable=1``, so that no ``-wal``/``-shm`` file is made), change
+nothing (no journal mode, no table, no file), and refuse a file that is not a ftoc store, or is
+damaged, with one line naming the file.  Every SQLite error becomes a :class:`StudyError`
+naming the file and what to do (a full disk, a damaged file, a read-only folder).
 """
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import sqlite3
 import time
-from collections.abc import Iterable, Mapping
+import urllib.parse
+from collections.abc import Iterable, Iterator, Mapping
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 from ftoc.studies.spec import StudyError, StudySpec
 from ftoc.studies.study import study_from_dict
 
-__all__ = ["StudyStore", "STORE_NAME", "versions", "check_out_dir"]
+__all__ = ["StudyStore", "STORE_NAME", "LOCK_NAME", "versions", "check_out_dir",
+           "lock_out_dir", "store_error"]
 
 STORE_NAME = "study.sqlite"
+#: the lock file of the one process that writes a study folder
+LOCK_NAME = ".ftoc.lock"
+#: the columns a store must have to be read (later versions may add more)
+_REQUIRED = {"meta": {"key", "value"}, "cells": {"idx", "label", "params"},
+             "points": {"idx", "phase", "cell", "sample", "params", "status", "status_code",
+                        "metrics", "wall_time", "loop_time", "error", "worker", "attempts",
+                        "finished_at"}}
+_SQLITE_MAGIC = b"SQLite format 3\x00"
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS cells (idx INTEGER PRIMARY KEY, label TEXT NOT NULL,
@@ -64,7 +86,11 @@ def versions() -> dict[str, str]:
 
 
 def check_out_dir(out: Path) -> None:
-    """Raise :class:`StudyError` if ``out`` cannot hold the study (a file, not writable)."""
+    """Raise :class:`StudyError` if ``out`` cannot hold the study (a file, a dangling link,
+    not writable)."""
+    if out.is_symlink() and not out.exists():
+        raise StudyError(f"--out {out}: a symbolic link to {os.readlink(out)}, which does not "
+                         f"exist")
     if out.exists() and not out.is_dir():
         raise StudyError(f"--out {out}: is a file, not a folder")
     parent = out
@@ -74,8 +100,140 @@ def check_out_dir(out: Path) -> None:
         raise StudyError(f"--out {out}: folder {parent} is not writable")
 
 
+@contextmanager
+def lock_out_dir(out: str | Path) -> Iterator[Path]:
+    """Hold the exclusive lock of the study folder ``out`` (created if needed) while the
+    block runs: ``fcntl.flock`` on ``out/.ftoc.lock``, which records the holder's PID.
+
+    Raises
+    ------
+    StudyError
+        Another process holds it (naming its PID), or the folder cannot be written.
+    """
+    out = Path(out)
+    check_out_dir(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        fd = os.open(out / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as err:
+        raise StudyError(f"--out {out}: cannot write there ({err.strerror or err})") from None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
+            raise StudyError(f"--out {out}: another run is writing this folder (PID {holder}, "
+                             f"lock {out / LOCK_NAME}); wait for it to end, or choose another "
+                             f"--out") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield out
+    finally:
+        os.close(fd)  # releases the lock; the file stays (deleting it would race a new holder)
+
+
+def store_error(path: str | Path, err: sqlite3.Error) -> StudyError:
+    """The named error of an SQLite failure on the store ``path``: what is wrong and what to
+    do, on one line."""
+    msg = " ".join(str(err).split()) or type(err).__name__
+    low = msg.lower()
+    if "disk is full" in low or "database or disk is full" in low:
+        text = (f"the disk is full ({msg}); every point committed before is kept: free some "
+                f"space and run again with --resume")
+    elif "malformed" in low or "not a database" in low or "file is encrypted" in low:
+        text = (f"damaged store ({msg}); it is not readable as a ftoc study: run the study "
+                f"again into a new --out")
+    elif "readonly" in low or "read-only" in low:
+        text = f"cannot write the store ({msg}): the file or its folder is read-only"
+    elif "unable to open" in low:
+        text = f"cannot open the store ({msg}): check that the file and its folder exist"
+    elif "locked" in low or "busy" in low:
+        text = f"the store is locked by another process ({msg}); try again when it is done"
+    else:
+        text = f"SQLite error ({type(err).__name__}: {msg})"
+    return StudyError(f"{path}: {text}")
+
+
+class _Cursor:
+    """An ``sqlite3.Cursor`` whose failures are :func:`store_error`'s named errors."""
+
+    def __init__(self, cur: sqlite3.Cursor, path: Path):
+        self._cur = cur
+        self._path = path
+
+    @property
+    def description(self):
+        return self._cur.description
+
+    def fetchone(self):
+        try:
+            return self._cur.fetchone()
+        except sqlite3.Error as err:
+            raise store_error(self._path, err) from None
+
+    def fetchall(self):
+        try:
+            return self._cur.fetchall()
+        except sqlite3.Error as err:
+            raise store_error(self._path, err) from None
+
+    def __iter__(self):
+        return iter(self.fetchall())
+
+
+class _Connection:
+    """An ``sqlite3.Connection`` whose failures are :func:`store_error`'s named errors (the
+    store's callers use ``execute``, ``executemany`` and ``with conn:`` transactions)."""
+
+    def __init__(self, conn: sqlite3.Connection, path: Path):
+        self._conn = conn
+        self._path = path
+
+    def execute(self, sql: str, params: Any = ()) -> _Cursor:
+        try:
+            return _Cursor(self._conn.execute(sql, params), self._path)
+        except sqlite3.Error as err:
+            raise store_error(self._path, err) from None
+
+    def executemany(self, sql: str, rows: Iterable) -> _Cursor:
+        try:
+            return _Cursor(self._conn.executemany(sql, rows), self._path)
+        except sqlite3.Error as err:
+            raise store_error(self._path, err) from None
+
+    def executescript(self, sql: str) -> None:
+        try:
+            self._conn.executescript(sql)
+        except sqlite3.Error as err:
+            raise store_error(self._path, err) from None
+
+    def __enter__(self) -> _Connection:
+        self._conn.__enter__()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        try:
+            self._conn.__exit__(*exc)
+        except sqlite3.Error as err:
+            raise store_error(self._path, err) from None
+
+    def close(self) -> None:
+        try:
+            self._conn.close()
+        except sqlite3.Error:  # closing is best effort: what was committed is in the file
+            pass
+
+
 def _dumps(obj: Any) -> str:
     return json.dumps(obj, allow_nan=True)
+
+
+def _loads(text: Any, where: str) -> Any:
+    """``json.loads`` of a stored column; a :class:`StudyError` naming ``where``."""
+    try:
+        return json.loads(text)
+    except (TypeError, ValueError) as err:
+        raise StudyError(f"{where}: not valid JSON ({err}); the store is damaged") from None
 
 
 class StudyStore:
@@ -87,13 +245,115 @@ class StudyStore:
         The ``study.sqlite`` file, or its folder.
     """
 
-    def __init__(self, path: str | Path):
+    def __init__(self, path: str | Path, *, readonly: bool = False):
         p = Path(path)
         self.path = p / STORE_NAME if p.is_dir() or p.suffix != ".sqlite" else p
-        self.conn = sqlite3.connect(self.path, timeout=30.0, isolation_level=None)
-        self.conn.execute("PRAGMA journal_mode=WAL")
-        self.conn.execute("PRAGMA synchronous=NORMAL")
-        self.conn.executescript(_SCHEMA)
+        self.readonly = readonly
+        self._identity: tuple[int, int] | None = None
+        if readonly:
+            self.conn = _Connection(self._connect_ro(), self.path)
+            return
+        try:
+            raw = sqlite3.connect(self.path, timeout=30.0, isolation_level=None)
+        except sqlite3.Error as err:
+            raise store_error(self.path, err) from None
+        self.conn = _Connection(raw, self.path)
+        try:
+            self.conn.execute("PRAGMA journal_mode=WAL")
+            self.conn.execute("PRAGMA synchronous=NORMAL")
+            self.conn.executescript(_SCHEMA)
+            st = os.stat(self.path)
+        except BaseException:
+            self.conn.close()
+            raise
+        self._identity = (st.st_dev, st.st_ino)
+
+    def _connect_ro(self) -> sqlite3.Connection:
+        """A read-only connection (``mode=ro``; ``immutable=1`` where SQLite cannot make
+        the WAL index file: a read-only folder), after checking the file's header."""
+        path = self.path
+        try:
+            with open(path, "rb") as fh:
+                head = fh.read(len(_SQLITE_MAGIC))
+        except OSError as err:
+            raise StudyError(f"{path}: cannot read it ({err.strerror or err})") from None
+        if not head:
+            raise StudyError(f"{path}: an empty file, not a ftoc study store")
+        if head != _SQLITE_MAGIC:
+            raise StudyError(f"{path}: not an SQLite database, so not a ftoc study store")
+        uri = "file:" + urllib.parse.quote(str(path.resolve()))
+        last: sqlite3.Error | None = None
+        # no write-ahead log beside the file: no writer has it open (a writer keeps its log
+        # until it closes), so the file is read as it is, and SQLite makes no -wal/-shm
+        # files; with a log (a run in progress, or one killed), its committed points are read
+        live = Path(f"{path}-wal").exists()
+        for query in ("?mode=ro", "?mode=ro&immutable=1"):
+            if query == "?mode=ro" and not live:
+                continue
+            if live and query.endswith("immutable=1") and os.access(path.parent, os.W_OK):
+                break  # a writable folder: a failure is not the missing WAL index
+            try:
+                conn = sqlite3.connect(uri + query, uri=True, timeout=30.0,
+                                       isolation_level=None)
+                conn.execute("SELECT COUNT(*) FROM sqlite_master").fetchone()
+                return conn
+            except sqlite3.Error as err:
+                last = err
+        assert last is not None
+        raise store_error(path, last) from None
+
+    @classmethod
+    def open_read(cls, path: str | Path) -> StudyStore:
+        """Open a store for reading only, and check that it is a ftoc study store.
+
+        Raises
+        ------
+        StudyError
+            One line naming the file: not an SQLite file, empty, damaged, another program's
+            database, tables or columns missing, the study definition missing or not JSON.
+        """
+        store = cls(path, readonly=True)
+        try:
+            store.check()
+        except BaseException:
+            store.close()
+            raise
+        return store
+
+    def check(self) -> None:
+        """Raise :class:`StudyError` (naming the file) unless this is a readable ftoc store:
+        the three tables with their columns, an integrity check of the pages, and the study
+        definition in ``meta``."""
+        for table, cols in _REQUIRED.items():
+            have = {r[1] for r in self.conn.execute(f"PRAGMA table_info({table})").fetchall()}
+            if not have:
+                raise StudyError(f"{self.path}: not a ftoc study store (no table '{table}')")
+            if not cols <= have:
+                raise StudyError(f"{self.path}: not a ftoc study store (table '{table}' lacks "
+                                 f"{', '.join(sorted(cols - have))})")
+        bad = self.conn.execute("PRAGMA quick_check(1)").fetchone()
+        if bad is None or bad[0] != "ok":
+            raise StudyError(f"{self.path}: damaged store ({bad[0] if bad else 'no answer'} "
+                             f"from SQLite's quick_check); run the study again into a new "
+                             f"--out")
+        for key in ("study", "fingerprint"):
+            if self.meta(key) is None:
+                raise StudyError(f"{self.path}: not a ftoc study store (no meta '{key}')")
+        _loads(self.meta("study"), f"{self.path}: meta 'study'")
+
+    def check_identity(self) -> None:
+        """Raise :class:`StudyError` if the store's file was deleted or replaced since it
+        was opened (the writer's check before each commit)."""
+        if self._identity is None:
+            return
+        try:
+            st = os.stat(self.path)
+        except OSError:
+            st = None
+        if st is None or (st.st_dev, st.st_ino) != self._identity:
+            raise StudyError(f"{self.path}: the store was deleted or replaced while this run "
+                             f"wrote to it; the run stops (its points since then are lost); "
+                             f"run again with --resume on the new store, or into a new --out")
 
     # -- creation -------------------------------------------------------------------------
     @classmethod
@@ -114,25 +374,49 @@ class StudyStore:
             raise StudyError(f"{db} already exists: pass --resume to continue that study, or "
                              f"choose another --out")
         out.mkdir(parents=True, exist_ok=True)
+        if not db.exists():
+            cls._create(db, spec, study_text)
+        else:  # --resume: a file that is not a whole ftoc store is refused, not changed
+            cls.open_read(db).close()
         store = cls(db)
         old = store.meta("fingerprint")
         if old is not None and old != spec.fingerprint():
             store.close()
             raise StudyError(f"{db}: --resume with a different study definition (stored "
                              f"fingerprint {old}, this study {spec.fingerprint()})")
-        if old is None:
-            with store.conn:
-                store.conn.execute("BEGIN")
-                for key, value in (("study", _dumps(spec.to_dict())),
-                                   ("fingerprint", spec.fingerprint()),
-                                   ("versions", _dumps(versions())),
-                                   ("study_file", study_text or ""),
-                                   ("created", time.strftime("%Y-%m-%dT%H:%M:%SZ",
-                                                             time.gmtime()))):
-                    store.conn.execute("INSERT OR REPLACE INTO meta VALUES (?, ?)",
-                                       (key, value))
+        if old is None:  # a store of an older version, created empty
+            store._write_meta(spec, study_text)
         store.set_meta("versions_last_run", _dumps(versions()))
         return store
+
+    @classmethod
+    def _create(cls, db: Path, spec: StudySpec, study_text: str | None) -> None:
+        """Write a new store with its tables and ``meta`` under a temporary name, then
+        rename it to ``db``: a reader finds a whole store or none (never an empty file)."""
+        tmp = db.with_name(f".{db.stem}.ftoc-tmp-{os.getpid()}.sqlite")
+        for leftover in (tmp, Path(f"{tmp}-wal"), Path(f"{tmp}-shm")):
+            leftover.unlink(missing_ok=True)
+        try:
+            store = cls(tmp)
+            try:
+                store._write_meta(spec, study_text)
+            finally:
+                store.close()  # the last connection: the WAL is checkpointed into the file
+            os.replace(tmp, db)
+        finally:
+            for leftover in (tmp, Path(f"{tmp}-wal"), Path(f"{tmp}-shm")):
+                leftover.unlink(missing_ok=True)
+
+    def _write_meta(self, spec: StudySpec, study_text: str | None) -> None:
+        with self.conn:
+            self.conn.execute("BEGIN")
+            for key, value in (("study", _dumps(spec.to_dict())),
+                               ("fingerprint", spec.fingerprint()),
+                               ("versions", _dumps(versions())),
+                               ("study_file", study_text or ""),
+                               ("created", time.strftime("%Y-%m-%dT%H:%M:%SZ",
+                                                         time.gmtime()))):
+                self.conn.execute("INSERT OR REPLACE INTO meta VALUES (?, ?)", (key, value))
 
     def close(self) -> None:
         """Close the connection."""
@@ -159,7 +443,13 @@ class StudyStore:
         text = self.meta("study")
         if text is None:
             raise StudyError(f"{self.path}: not a study store (no definition)")
-        return study_from_dict(json.loads(text))
+        doc = _loads(text, f"{self.path}: meta 'study'")
+        if not isinstance(doc, dict):
+            raise StudyError(f"{self.path}: meta 'study' is not a study definition")
+        try:
+            return study_from_dict(doc)
+        except StudyError as err:
+            raise StudyError(f"{self.path}: meta 'study': {err}") from None
 
     # -- points ---------------------------------------------------------------------------
     def add_cells(self, cells: Iterable) -> None:
@@ -192,7 +482,7 @@ class StudyStore:
         """``(index, params)`` of every point not yet run, by index."""
         rows = self.conn.execute("SELECT idx, params FROM points WHERE status = 'pending' "
                                  "ORDER BY idx").fetchall()
-        return [(i, json.loads(p)) for i, p in rows]
+        return [(i, _loads(p, f"{self.path}: point {i}, column params")) for i, p in rows]
 
     def get(self, index: int) -> dict | None:
         """The row of point ``index`` as a dict (``None`` if absent)."""
@@ -203,7 +493,9 @@ class StudyStore:
         return self._row(cur.description, row)
 
     def record(self, index: int, outcome: Mapping) -> None:
-        """Store a point's outcome (from :func:`ftoc.studies.execute.run_point`), committed."""
+        """Store a point's outcome (from :func:`ftoc.studies.execute.run_point`), committed
+        (after checking that the file is still the one opened: :meth:`check_identity`)."""
+        self.check_identity()
         self.conn.execute(
             "UPDATE points SET status = ?, status_code = ?, metrics = ?, wall_time = ?, "
             "loop_time = ?, error = ?, worker = ?, attempts = attempts + 1, finished_at = ?, "
@@ -217,11 +509,15 @@ class StudyStore:
         """Number of points per status."""
         return dict(self.conn.execute("SELECT status, COUNT(*) FROM points GROUP BY status"))
 
-    @staticmethod
-    def _row(description, row) -> dict:
+    def _row(self, description, row) -> dict:
         d = {col[0]: v for col, v in zip(description, row, strict=True)}
-        d["params"] = json.loads(d["params"])
-        d["metrics"] = None if d["metrics"] is None else json.loads(d["metrics"])
+        where = f"{self.path}: point {d.get('idx')}, column"
+        d["params"] = _loads(d["params"], f"{where} params")
+        d["metrics"] = None if d["metrics"] is None else _loads(d["metrics"], f"{where} metrics")
+        if not isinstance(d["params"], dict):
+            raise StudyError(f"{where} params: not a table of parameters; the store is damaged")
+        if d["metrics"] is not None and not isinstance(d["metrics"], dict):
+            raise StudyError(f"{where} metrics: not a table of metrics; the store is damaged")
         return d
 
     def rows(self, *, signals: bool = False) -> list[dict]:
@@ -234,6 +530,7 @@ class StudyStore:
 
     def cells(self) -> dict[int, dict]:
         """``{cell index: {"label": ..., "axes": ...}}``."""
-        return {i: {"label": lab, "axes": json.loads(p)}
-                for i, lab, p in self.conn.execute("SELECT * FROM cells ORDER BY idx")}
+        return {i: {"label": lab, "axes": _loads(p, f"{self.path}: cell {i}, column params")}
+                for i, lab, p in self.conn.execute("SELECT idx, label, params FROM cells "
+                                                   "ORDER BY idx")}
 

@@ -23,7 +23,13 @@ import numpy as np
 from ftoc._files import json_safe
 from ftoc.schema import Table, integer, number, read_toml
 from ftoc.studies.points import apply_params, base_doc, cells, get_key, n_points
-from ftoc.studies.spec import PER_JOINT_METRICS, StudyError, StudySpec, check_tables
+from ftoc.studies.spec import (
+    PER_JOINT_METRICS,
+    StudyError,
+    StudySpec,
+    check_size,
+    check_tables,
+)
 from ftoc.studies.study import load_study, study_from_dict
 
 __all__ = ["TuneError", "Parameter", "Objective", "Constraints", "TuneSpec", "parse_tuning",
@@ -219,13 +225,13 @@ def _parse_parameter(key: str, v: Any) -> Parameter:
 
 
 def parse_tuning(d: Mapping, source: str | Path | None = None,
-                 text: str | None = None) -> TuneSpec:
+                 text: str | None = None, max_points: int | None = None) -> TuneSpec:
     """Parse and check a tuning document (every error is a :class:`TuneError` naming the
     file and the key; every sample and both ends of every parameter's interval are built
     and checked by the scenario parser before anything runs)."""
     prefix = f"{source}: " if source is not None else ""
     try:
-        return _parse(d, source, text)
+        return _parse(d, source, text, max_points)
     except TuneError as err:
         raise TuneError(prefix + str(err)) from None
     except StudyError as err:  # already prefixed by the study loader when it had a file
@@ -234,7 +240,8 @@ def parse_tuning(d: Mapping, source: str | Path | None = None,
                         else prefix + msg) from None
 
 
-def _parse(d: Mapping, source: str | Path | None, text: str | None) -> TuneSpec:
+def _parse(d: Mapping, source: str | Path | None, text: str | None,
+           max_points: int | None = None) -> TuneSpec:
     if not isinstance(d, Mapping):
         raise TuneError("a tuning file must be a table", key="")
     if "study" in d and "tune" not in d:
@@ -299,9 +306,15 @@ def _parse(d: Mapping, source: str | Path | None, text: str | None) -> TuneSpec:
                         "least one key) and/or [grid]")
     if "random" in doc and "seed" not in doc["random"]:
         raise TuneError("random.seed is required: every candidate must meet the same samples")
-    study = study_from_dict(doc, source=source, base_doc=base_doc_)
+    trials = _integer(t.get("trials", 40), "tune.trials", 1)
+    study = study_from_dict(doc, source=source, base_doc=base_doc_, max_points=max_points)
     if n_points(study) < 1:
         raise TuneError("the uncertainty set is empty")
+    try:
+        check_size((trials + 1) * n_points(study), f"(tune.trials {trials:,} + the base "
+                   f"design) x {n_points(study):,} samples", max_points)
+    except StudyError as err:
+        raise TuneError(str(err)) from None
 
     p = d.get("parameters")
     if not isinstance(p, Mapping) or not p:
@@ -310,7 +323,6 @@ def _parse(d: Mapping, source: str | Path | None, text: str | None) -> TuneSpec:
     params = tuple(_parse_parameter(k, v) for k, v in p.items())
     _check_parameters(study, params)
 
-    trials = _integer(t.get("trials", 40), "tune.trials", 1)
     batch = _integer(t.get("batch", 4), "tune.batch", 1)
     sampler = t.get("sampler", "tpe")
     if sampler not in SAMPLERS:
@@ -425,10 +437,10 @@ def _check_parameters(study: StudySpec, params: Sequence[Parameter]) -> None:
                 raise TuneError(f"{where} = {end:g}: {err}") from None
 
 
-def load_tuning(path: str | Path) -> TuneSpec:
+def load_tuning(path: str | Path, max_points: int | None = None) -> TuneSpec:
     """Read and check a tuning file (:func:`parse_tuning`), or the shipped tuning of that
     name (``payload``: ``ftoc scenarios`` lists them); errors start with its path."""
     from ftoc.catalog import find_tuning, shipped_tunings
 
     doc, text, p = read_toml(path, TuneError, "tuning", find_tuning, shipped_tunings)
-    return parse_tuning(doc, source=p, text=text)
+    return parse_tuning(doc, source=p, text=text, max_points=max_points)
