@@ -58,9 +58,9 @@ def _toml(d: dict) -> str:
         for k, v in body.items():
             if isinstance(v, dict):
                 inner = ", ".join(f"{ik} = {json.dumps(iv)}" for ik, iv in v.items())
-                lines.append(f'"{k}" = {{{inner}}}')
+                lines.append(f'{json.dumps(k)} = {{{inner}}}')
             else:
-                lines.append(f'"{k}" = {json.dumps(v)}')
+                lines.append(f'{json.dumps(k)} = {json.dumps(v)}')
     return "\n".join(lines) + "\n"
 
 
@@ -435,13 +435,28 @@ def test_store_replaced_during_a_run_stops_it(tmp_path, one_worker):
 
 
 # --- signals to the process group -------------------------------------------------------------
-def _interrupt_at(study: Path, out: Path, delay: float) -> tuple[int, float, str, list[int]]:
-    """Run ``ftoc study run`` in its own session, SIGINT the whole group after ``delay`` s:
-    (exit status, seconds from the signal to the exit, stderr, processes left 1 s later)."""
+def _ok_points(out: Path) -> int:
+    try:
+        with open_store(out) as st:
+            return st.counts().get("ok", 0)
+    except StudyError:
+        return 0
+
+
+def _interrupt_at(study: Path, out: Path, delay: float | None) -> tuple[int, float, str,
+                                                                       list[int]]:
+    """Run ``ftoc study run`` in its own session, SIGINT the whole group after ``delay`` s
+    (``None``: once a point is committed): (exit status, seconds from the signal to the exit,
+    stderr, processes left 2 s later)."""
     p = subprocess.Popen([str(BIN / "ftoc"), "study", "run", str(study), "--out", str(out),
                           "--workers", "2", "--quiet"], env=_env(), start_new_session=True,
                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    time.sleep(delay)
+    if delay is None:
+        t_end = time.monotonic() + 120
+        while _ok_points(out) < 1 and time.monotonic() < t_end and p.poll() is None:
+            time.sleep(0.02)
+    else:
+        time.sleep(delay)
     t0 = time.monotonic()
     os.killpg(p.pid, signal.SIGINT)
     try:
@@ -461,7 +476,8 @@ def _interrupt_at(study: Path, out: Path, delay: float) -> tuple[int, float, str
     return p.returncode, dt, err, left
 
 
-def _process_group_trials(tmp_path: Path, one_worker, moments: list[float]) -> list[float]:
+def _process_group_trials(tmp_path: Path, one_worker, moments: list[float | None]
+                          ) -> list[float]:
     from ftoc.studies.execute import run_study
 
     d = _study(samples=4, duration=0.5)
@@ -486,13 +502,13 @@ def _process_group_trials(tmp_path: Path, one_worker, moments: list[float]) -> l
             run_study(spec, out, resume=True, client=one_worker)
             with open_store(out) as st:
                 assert all(r["attempts"] == 1 for r in st.rows())  # nothing committed ran again
-        assert not out.exists() or _metrics(out) == oracle  # == an uninterrupted run
+            assert _metrics(out) == oracle  # the same as an uninterrupted run
     return times
 
 
 def test_sigint_to_the_process_group_while_points_run(tmp_path, one_worker):
-    times = _process_group_trials(tmp_path, one_worker, [random.Random(7).uniform(4.0, 8.0)])
-    assert all(t < 10 for t in times)
+    times = _process_group_trials(tmp_path, one_worker, [None])
+    assert len(times) == 1 and times[0] < 10
 
 
 @pytest.mark.slow
@@ -586,3 +602,23 @@ def test_worker_killed_at_start_up_then_scheduler_lost(external_cluster, tmp_pat
     with open_store(tmp_path / "b") as st:
         c = st.counts()
     assert c.get("ok", 0) >= 1 and c.get("ok", 0) + c.get("pending", 0) == 24
+
+
+# --- output hygiene ---------------------------------------------------------------------------
+def test_long_values_and_control_characters_in_error_lines(tmp_path, capsys):
+    from ftoc.scenario import load_scenario
+
+    doc = load_scenario("paper_reproduction").to_dict()
+    doc["sim"]["dt"] = [0.5] * 200_000
+    f = tmp_path / "big.json"
+    f.write_text(json.dumps(doc))
+    code, err = _cli("simulate", str(f), "--out", str(tmp_path / "o"), capsys=capsys)
+    assert code == 1 and len(err.strip().splitlines()) == 1
+    assert len(err) < 2100 and "200000 values" in err, err[:300]
+    d = _study()
+    d["grid"] = {"controller.type": ["bc"], "\x1b]0;pwned\x07\x1b[2J": [1, 2]}
+    f = tmp_path / "s.toml"
+    f.write_text(_toml(d))
+    code, err = _cli("study", "run", str(f), "--out", str(tmp_path / "s"), capsys=capsys)
+    assert code == 1 and len(err.strip().splitlines()) == 1, err
+    assert "\x1b" not in err and "\x07" not in err and "\\x1b]0;pwned\\x07" in err, err

@@ -10,9 +10,10 @@ scientific notation (4 significant digits) otherwise, whole numbers for whole va
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Callable, Iterable
 
-__all__ = ["series_format", "format_series"]
+__all__ = ["series_format", "format_series", "terminal_safe", "shorten_lists", "one_line"]
 
 #: fixed point is used when every nonzero magnitude lies in [FIXED_LOW, FIXED_HIGH)
 FIXED_LOW = 1e-3
@@ -71,3 +72,38 @@ def format_series(values) -> list[str]:
     values = list(values)
     fmt = series_format(values)
     return [fmt(v) for v in values]
+
+
+# --- text for a terminal ---------------------------------------------------------------------
+_CONTROL = re.compile(r"[\x00-\x08\x0b-\x1f\x7f-\x9f]")
+_INNER_LIST = re.compile(r"[\[(]([^\[\]()]*)[\])]")
+#: the longest error line printed (characters)
+MAX_LINE = 2000
+
+
+def terminal_safe(text: str, *, keep_newlines: bool = True) -> str:
+    """``text`` with every control character but newline and tab (escape sequences, which
+    would set a terminal's title or clear its screen) written as ``\\xNN``."""
+    out = _CONTROL.sub(lambda m: f"\\x{ord(m.group()):02x}", text)
+    return out if keep_newlines else out.replace("\n", "\\n")
+
+
+def shorten_lists(text: str, keep: int = 3, longest: int = 16) -> str:
+    """Innermost bracketed lists of more than ``longest`` items cut to their first ``keep``
+    items and a count: ``[0.0, 0.1, 0.2, ..., 200000 values]``."""
+
+    def cut(m: re.Match) -> str:
+        items = m.group(1).split(",")
+        if len(items) <= longest:
+            return m.group()
+        return (m.group()[0] + ",".join(items[:keep]) + f", ..., {len(items)} values"
+                + m.group()[-1])
+
+    return _INNER_LIST.sub(cut, text)
+
+
+def one_line(text: str, limit: int = MAX_LINE) -> str:
+    """An error message for a terminal: on one line, long lists shortened, control
+    characters escaped, at most ``limit`` characters."""
+    text = terminal_safe(shorten_lists(" ".join(str(text).split())), keep_newlines=False)
+    return text if len(text) <= limit else text[: limit - 20] + f"... ({len(text)} characters)"

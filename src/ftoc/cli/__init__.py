@@ -299,7 +299,9 @@ def _error(err: BaseException, code: int, debug: bool, text: str | None = None) 
         import traceback
 
         traceback.print_exception(err, file=sys.stderr)
-    print(f"ftoc: error: {text or _one_line(err)}", file=sys.stderr)
+    from ftoc._format import one_line
+
+    print(f"ftoc: error: {one_line(text or _one_line(err))}", file=sys.stderr)
     return code
 
 

@@ -6,6 +6,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+from ftoc._format import terminal_safe
 from ftoc.cli.common import (
     EXIT_MEANINGLESS,
     EXIT_OK,
@@ -180,7 +181,7 @@ def _cmd_simulate(args) -> int:
         raise ScenarioError(msg, key="scenario", file=args.scenario) from err
     extra = (lambda d: res.plot(d / "plot.png")) if args.plot else None
     res.save(out, extra=extra)
-    print(format_metrics(res.metrics, res.scenario))
+    print(terminal_safe(format_metrics(res.metrics, res.scenario)))
     if not res.ok:
         raise Failure(f"{res.failure_message()} (partial result saved to {out})",
                       EXIT_SIMULATION)
@@ -216,5 +217,5 @@ def _cmd_show(args) -> int:
                               key="scenario", file=mfile) from None
         print(text, end="")
         return EXIT_OK
-    print(format_metrics(doc["metrics"], doc.get("scenario")))
+    print(terminal_safe(format_metrics(doc["metrics"], doc.get("scenario"))))
     return EXIT_OK

@@ -22,6 +22,7 @@ import json
 import sys
 from pathlib import Path
 
+from ftoc._format import terminal_safe
 from ftoc.cli.common import EXIT_INPUT, add_version
 
 __all__ = ["register", "cmd_run", "cmd_show", "cmd_export", "cmd_plot", "cmd_sweep",
@@ -102,7 +103,7 @@ def _run_spec(load, args) -> int:
           f"{summary.elapsed:.1f} s ({rate:.2f} points/s); store: "
           f"{Path(args.out) / 'study.sqlite'}")
     with open_store(args.out) as store:
-        print(format_report(store, Path(args.out) / "worst"))
+        print(terminal_safe(format_report(store, Path(args.out) / "worst")))
     return 0
 
 
@@ -129,7 +130,7 @@ def cmd_show(args) -> int:
         folder = store.path.parent
         worst = folder / "worst"
         writable = os.access(worst if worst.is_dir() else folder, os.W_OK)
-        print(format_report(store, worst if writable else None))
+        print(terminal_safe(format_report(store, worst if writable else None)))
     if not writable:
         print(f"ftoc: note: {folder} is read-only: the worst points are not written to "
               f"{worst}", file=sys.stderr)
