@@ -493,8 +493,8 @@ def _process_group_trials(tmp_path: Path, one_worker, moments: list[float | None
         code, dt, err, left = _interrupt_at(f, out, delay)
         assert code in (130, 0), (delay, code, err)
         assert left == [], (delay, left)
-        if code == 130:
-            assert "finished points are stored" in err, err
+        if code == 130:  # the last line is ftoc's (a worker may print its KeyboardInterrupt)
+            assert "interrupted by SIGINT" in err.strip().splitlines()[-1], err
             times.append(dt)
         if (out / "study.sqlite").exists():
             before = _metrics(out)

@@ -636,22 +636,35 @@ def _worker_pids(cluster) -> list[int]:
     return pids
 
 
-def children() -> set[int]:
-    """The process ids of this process's worker processes (children started by
-    ``multiprocessing``'s spawn, as a nanny starts its worker; not its resource tracker)."""
-    import psutil  # (a dependency of distributed)
-
-    out = set()
-    try:
-        for c in psutil.Process().children(recursive=True):
-            try:
-                if any("spawn_main" in a for a in c.cmdline()):
-                    out.add(c.pid)
-            except psutil.Error:
-                continue
-    except psutil.Error:
-        pass
+def _proc_table() -> dict[int, tuple[int, str]]:
+    """``{pid: (parent pid, command line)}`` of the processes in ``/proc`` (Linux)."""
+    out = {}
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        fields = stat[stat.rindex(")") + 2:].split()
+        if fields[0] != "Z":
+            out[int(d.name)] = (int(fields[1]), cmd)
     return out
+
+
+def children() -> set[int]:
+    """The process ids of this process's worker processes: its descendants started by
+    ``multiprocessing``'s spawn (as a nanny starts its worker; not its resource tracker)."""
+    table = _proc_table()
+    mine, todo = set(), [os.getpid()]
+    while todo:
+        parent = todo.pop()
+        for pid, (ppid, _) in table.items():
+            if ppid == parent and pid not in mine:
+                mine.add(pid)
+                todo.append(pid)
+    return {pid for pid in mine if "spawn_main" in table[pid][1]}
 
 
 def shutdown(client, cluster, *, fast: bool = False, spare: set[int] | None = None) -> None:
@@ -719,17 +732,23 @@ def _shutdown(client, cluster, pids: list[int], fast: bool) -> None:
 
 
 def _kill_children(pids: Sequence[int]) -> None:
-    """SIGKILL those of ``pids`` that are still this process's children (not a reused id)."""
-    import psutil  # (a dependency of distributed)
-
+    """SIGKILL those of ``pids`` that are still this process's children (not a reused id),
+    and wait (2 s at most) until each is dead (multiprocessing reaps it)."""
+    table = _proc_table()
+    killed = []
     for pid in pids:
+        if table.get(pid, (None,))[0] != os.getpid():
+            continue  # gone, or not ours (any more)
         try:
-            proc = psutil.Process(pid)
-            if proc.ppid() == os.getpid():
-                proc.kill()
-                proc.wait(timeout=2)
-        except (psutil.Error, OSError):
-            pass
+            os.kill(pid, signal.SIGKILL)
+            killed.append(pid)
+        except OSError:
+            continue
+    t_end = time.monotonic() + 2.0
+    while killed and time.monotonic() < t_end:
+        killed = [pid for pid in killed if pid in _proc_table()]  # zombies are left out
+        if killed:
+            time.sleep(0.01)
 
 
 @dataclass
