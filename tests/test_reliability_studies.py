@@ -493,8 +493,9 @@ def _process_group_trials(tmp_path: Path, one_worker, moments: list[float | None
         code, dt, err, left = _interrupt_at(f, out, delay)
         assert code in (130, 0), (delay, code, err)
         assert left == [], (delay, left)
-        if code == 130:  # the last line is ftoc's (a worker may print its KeyboardInterrupt)
-            assert "interrupted by SIGINT" in err.strip().splitlines()[-1], err
+        if code == 130:  # ftoc's line (a worker may print its KeyboardInterrupt around it)
+            assert any(ln.startswith("ftoc: ") and "interrupted by SIGINT" in ln
+                       for ln in err.splitlines()), err
             times.append(dt)
         if (out / "study.sqlite").exists():
             before = _metrics(out)
@@ -622,3 +623,67 @@ def test_long_values_and_control_characters_in_error_lines(tmp_path, capsys):
     code, err = _cli("study", "run", str(f), "--out", str(tmp_path / "s"), capsys=capsys)
     assert code == 1 and len(err.strip().splitlines()) == 1, err
     assert "\x1b" not in err and "\x07" not in err and "\\x1b]0;pwned\\x07" in err, err
+
+
+# --- fuzz: study and tuning files ---------------------------------------------------------------
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_STUDY_KEYS = ["base", "name", "metrics", "signals", "window", "samples", "seed", "budget",
+               "metric", "popsize", "sigma0", "controller.type", "plant.robot.payload",
+               "sim.duration", "sim.dt", "plant.force.values[0][2]", "dist", "low", "high",
+               "mean", "std", "trials", "batch", "sampler", "screen", "startup",
+               "controller.K20", "scale", "effort", "peak_u", "", "x\x1b[2J"]
+_scalars = st.one_of(st.none(), st.booleans(), st.integers(), st.floats(),
+                     st.sampled_from([0, 1, -1, 1e12, 1e-12, 0.5, "uniform", "seed", "bc",
+                                      "tpe", "random", "log", "paper_reproduction", "nan"]),
+                     st.text(max_size=8))
+_values = st.recursive(_scalars, lambda kids: st.one_of(
+    st.lists(kids, max_size=4),
+    st.dictionaries(st.sampled_from(_STUDY_KEYS), kids, max_size=4)), max_leaves=12)
+_edits = st.lists(st.tuples(st.sampled_from(["study", "set", "grid", "random", "worst_case",
+                                              "tune", "parameters", "objective",
+                                              "constraints", "gird"]),
+                            st.sampled_from(_STUDY_KEYS), _values), min_size=1, max_size=4)
+
+
+def _tuning_doc() -> dict:
+    return {"tune": {"base": "paper_reproduction", "trials": 4},
+            "set": {"sim.duration": 0.2},
+            "random": {"samples": 2, "seed": 1,
+                       "plant.robot.payload": {"dist": "uniform", "low": 0.0, "high": 1.5}},
+            "parameters": {"controller.K20": {"low": 5.0, "high": 200.0, "scale": "log"}}}
+
+
+def _apply(doc: dict, edits) -> dict:
+    for table, key, value in edits:
+        if not isinstance(doc.get(table), dict):
+            doc[table] = {}
+        doc[table][key] = value
+    return doc
+
+
+def _fuzz_study_and_tuning(edits) -> None:
+    from ftoc.tuning.spec import parse_tuning
+
+    try:
+        study_from_dict(_apply(_study(samples=2), edits), max_points=50)
+    except ValueError:  # StudyError (a ValueError) naming the key: fine
+        pass
+    try:
+        parse_tuning(_apply(_tuning_doc(), edits), max_points=50)
+    except ValueError:
+        pass
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=list(HealthCheck))
+@given(_edits)
+def test_fuzz_study_and_tuning_files_no_traceback(edits):
+    _fuzz_study_and_tuning(edits)
+
+
+@pytest.mark.slow
+@settings(max_examples=500, deadline=None, suppress_health_check=list(HealthCheck))
+@given(_edits)
+def test_fuzz_study_and_tuning_files_no_traceback_many(edits):
+    _fuzz_study_and_tuning(edits)
