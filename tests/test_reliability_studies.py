@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from proc_util import wait_for_handlers
 
 from ftoc.studies import StudyError, study_from_dict
 from ftoc.studies.report import open_store
@@ -445,12 +446,13 @@ def _ok_points(out: Path) -> int:
 
 def _interrupt_at(study: Path, out: Path, delay: float | None) -> tuple[int, float, str,
                                                                        list[int]]:
-    """Run ``ftoc study run`` in its own session, SIGINT the whole group after ``delay`` s
-    (``None``: once a point is committed): (exit status, seconds from the signal to the exit,
-    stderr, processes left 2 s later)."""
+    """Run ``ftoc study run`` in its own session, SIGINT the whole group ``delay`` s after
+    ftoc's handlers are in place (``None``: once a point is committed): (exit status,
+    seconds from the signal to the exit, stderr, processes left 2 s later)."""
     p = subprocess.Popen([str(BIN / "ftoc"), "study", "run", str(study), "--out", str(out),
                           "--workers", "2", "--quiet"], env=_env(), start_new_session=True,
                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    wait_for_handlers(p)  # before that, Python's own SIGINT (an import's KeyboardInterrupt)
     if delay is None:
         t_end = time.monotonic() + 120
         while _ok_points(out) < 1 and time.monotonic() < t_end and p.poll() is None:
@@ -515,7 +517,7 @@ def test_sigint_to_the_process_group_while_points_run(tmp_path, one_worker):
 @pytest.mark.slow
 def test_sigint_to_the_process_group_at_30_moments(tmp_path, one_worker):
     rng = random.Random(23)
-    times = _process_group_trials(tmp_path, one_worker, [rng.uniform(0.2, 12.0)
+    times = _process_group_trials(tmp_path, one_worker, [rng.uniform(0.0, 10.0)
                                                          for _ in range(30)])
     print(f"exit after SIGINT: {len(times)} interrupted, max {max(times):.2f} s, "
           f"median {sorted(times)[len(times) // 2]:.2f} s")
