@@ -689,3 +689,16 @@ def test_fuzz_study_and_tuning_files_no_traceback(edits):
 @given(_edits)
 def test_fuzz_study_and_tuning_files_no_traceback_many(edits):
     _fuzz_study_and_tuning(edits)
+
+
+@pytest.mark.parametrize("content", [b"", b"garbage " * 512, b"SQLite format 3\x00" + bytes(400)])
+def test_damaged_optuna_db_is_named(content, tmp_path):
+    from ftoc.tuning.search import Tuner
+    from ftoc.tuning.spec import TuneError, parse_tuning
+
+    spec = parse_tuning(_tuning_doc())
+    (tmp_path / "optuna.db").write_bytes(content)
+    with pytest.raises(TuneError, match=f"{tmp_path / 'optuna.db'}: ") as err:
+        Tuner(spec, tmp_path, None, None, None).open_study(resume=True)
+    assert "remove it, or tune into a new --out" in str(err.value)
+    assert len(str(err.value).splitlines()) == 1

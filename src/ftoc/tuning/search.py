@@ -75,8 +75,23 @@ class Tuner:
         storage = f"sqlite:///{(self.out / OPTUNA_DB).resolve()}"
         kw = ({"directions": ["minimize"] * len(self.spec.objective.names)}
               if self.spec.pareto else {"direction": "minimize"})
-        self.study = optuna.create_study(storage=storage, study_name=OPTUNA_NAME,
-                                         load_if_exists=True, sampler=self.sampler(0), **kw)
+        db = self.out / OPTUNA_DB
+        if db.exists():  # --resume: a damaged or foreign file is named, not "internal error"
+            with open(db, "rb") as fh:
+                head = fh.read(16)
+            if head != b"SQLite format 3\x00":
+                what = "an empty file" if not head else "damaged, or another program's file"
+                raise TuneError(f"{db}: not an SQLite database ({what}), so not the optuna "
+                                f"study of a tuning: remove it, or tune into a new --out")
+        try:
+            self.study = optuna.create_study(storage=storage, study_name=OPTUNA_NAME,
+                                             load_if_exists=True, sampler=self.sampler(0),
+                                             **kw)
+        except Exception as err:  # noqa: BLE001 - SQLAlchemy's and optuna's errors
+            msg = " ".join(str(err).split())[:300]
+            raise TuneError(f"{db}: cannot open the optuna study ({type(err).__name__}: "
+                            f"{msg}); the file is damaged or of another program: remove it, "
+                            f"or tune into a new --out") from None
         fp = self.study.user_attrs.get("ftoc_fingerprint")
         if fp is None:
             self.study.set_user_attr("ftoc_fingerprint", self.spec.fingerprint())
