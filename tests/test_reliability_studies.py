@@ -519,8 +519,8 @@ def test_sigint_to_the_process_group_at_30_moments(tmp_path, one_worker):
     rng = random.Random(23)
     times = _process_group_trials(tmp_path, one_worker, [rng.uniform(0.0, 10.0)
                                                          for _ in range(30)])
-    print(f"exit after SIGINT: {len(times)} interrupted, max {max(times):.2f} s, "
-          f"median {sorted(times)[len(times) // 2]:.2f} s")
+    print(f"exit after SIGINT: {len(times)} interrupted, max {max(times):.2f} s, median "
+          f"{sorted(times)[len(times) // 2]:.2f} s; all: {sorted(round(t, 2) for t in times)}")
     assert all(t < 10 for t in times)
 
 
