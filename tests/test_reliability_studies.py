@@ -702,3 +702,15 @@ def test_damaged_optuna_db_is_named(content, tmp_path):
         Tuner(spec, tmp_path, None, None, None).open_study(resume=True)
     assert "remove it, or tune into a new --out" in str(err.value)
     assert len(str(err.value).splitlines()) == 1
+
+
+def test_dangling_link_as_out_refused_before_the_cluster(tmp_path, capsys):
+    link = tmp_path / "out"
+    link.symlink_to(tmp_path / "nowhere")
+    f = tmp_path / "s.toml"
+    f.write_text(_toml(_study(samples=1)))
+    t0 = time.monotonic()
+    code, err = _cli("study", "run", str(f), "--out", str(link), "--workers", "1",
+                     capsys=capsys)
+    assert code == 1 and "symbolic link to" in err and "does not exist" in err, err
+    assert time.monotonic() - t0 < 30 and not (tmp_path / "nowhere").exists()

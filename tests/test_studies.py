@@ -552,7 +552,9 @@ metric = "window_max_error_over_bound"
     assert main(["study", "show", str(tmp_path / "nothing")]) == 1
     # resume replays the seeded search: runs lost mid-search are rerun at the same points
     before = _metrics(out)
-    with open_store(out) as st:
+    from ftoc.studies.store import StudyStore
+
+    with StudyStore(out) as st:  # a writer (open_store is read-only)
         st.conn.execute("UPDATE points SET status = 'pending', metrics = NULL WHERE idx >= 15")
     from ftoc.studies.execute import run_study
 
