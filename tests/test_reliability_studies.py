@@ -714,3 +714,38 @@ def test_dangling_link_as_out_refused_before_the_cluster(tmp_path, capsys):
                      capsys=capsys)
     assert code == 1 and "symbolic link to" in err and "does not exist" in err, err
     assert time.monotonic() - t0 < 30 and not (tmp_path / "nowhere").exists()
+
+
+def test_garbage_scheduler_answer_is_one_line(tmp_path):
+    import socket
+
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen()
+    conns = []
+
+    def serve():  # answers every connection with bytes that are not Dask's protocol
+        while True:
+            try:
+                c, _ = srv.accept()
+            except OSError:
+                return
+            c.sendall(b"\xff" * 64 + bytes(range(256)) * 4)
+            conns.append(c)
+
+    threading.Thread(target=serve, daemon=True).start()
+    f = tmp_path / "s.toml"
+    f.write_text(_toml(_study(samples=1)))
+    t0 = time.monotonic()
+    try:
+        r = subprocess.run([str(BIN / "ftoc"), "study", "run", str(f), "--out",
+                            str(tmp_path / "o"), "--scheduler",
+                            f"tcp://127.0.0.1:{srv.getsockname()[1]}"],
+                           env=_env(), capture_output=True, text=True, timeout=60)
+    finally:
+        srv.close()
+        for c in conns:
+            c.close()
+    assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert "no Dask scheduler answered" in r.stderr and "Exception ignored" not in r.stderr
+    assert time.monotonic() - t0 < 30

@@ -285,7 +285,8 @@ def _connect(distributed, addr: str):
             box["client"] = distributed.Client(addr, timeout=CONNECT_TIMEOUT - 1.0,
                                                set_as_default=False)
         except BaseException as err:  # noqa: BLE001 - handed to the caller
-            box["error"] = err
+            _drop_half_made_client(err, distributed)
+            box["error"] = err.with_traceback(None)
 
     th = threading.Thread(target=target, name="ftoc-connect", daemon=True)
     th.start()
@@ -319,6 +320,19 @@ def bounded(fn: Callable[[], Any], timeout: float, what: str) -> Any:
     if "value" in box or not th.is_alive():
         return box.get("value")
     raise TimeoutError(f"{what}: no answer from the Dask cluster within {timeout:g} s")
+
+
+def _drop_half_made_client(err: BaseException, distributed) -> None:
+    """Mark the ``Client`` whose constructor raised ``err`` closed: otherwise its
+    ``__del__`` tries to close it at exit, waits 10 s for a scheduler that is not there and
+    prints "Exception ignored in Client.__del__"."""
+    tb = err.__traceback__
+    while tb is not None:
+        obj = tb.tb_frame.f_locals.get("self")
+        if isinstance(obj, distributed.Client):
+            obj.status = "closed"
+            return
+        tb = tb.tb_next
 
 
 def open_client(workers: int | None = None, scheduler: str | None = None):
