@@ -286,3 +286,22 @@ def test_the_force_loop_actuator_compiles_once_per_parameters(sc_force):
     np.testing.assert_array_equal(other.compile(3), other._compile(3))
     assert not np.array_equal(other.compile(3), first)
     assert len(actuators._COMPILED) <= 64
+
+
+def test_a_study_point_records_the_valve_at_its_limit(sc):
+    """The study metric volts_limit_fraction (and saturation_after_startup) of a point of
+    the valve-only bench: the fraction of its logged samples from sim.startup on with the
+    valve at +-10 V, recomputed here from the same run's signals."""
+    from ftoc.studies.execute import run_point
+
+    short = _short(sc, 0.8)
+    out = run_point(short.to_dict(), metrics=("volts_limit_fraction",
+                                               "saturation_after_startup"))
+    assert out["status"] == "ok"
+    res = simulate(short)
+    s = res.signals
+    after = s["t"] >= res.metrics["startup"]
+    want = (np.abs(s["volts"][after]) >= 10.0 * (1 - 1e-9)).mean(axis=0)
+    np.testing.assert_array_equal(out["metrics"]["volts_limit_fraction"], want)
+    np.testing.assert_array_equal(out["metrics"]["saturation_after_startup"],
+                                  res.metrics["saturation_after_startup"])
