@@ -213,8 +213,10 @@ def format_report(store: StudyStore, worst_dir: str | Path | None = None) -> str
         f"{v} {k}" for k, v in sorted(counts.items()))]
     for g in summarise(store, all_rows):
         lo, hi = g.interval
-        n_joints = max((len(r["metrics"].get("rms", [])) for r in g.rows if r["metrics"]),
-                       default=0)
+        # the joints: the length of any per-joint metric the study records (not only rms)
+        n_joints = max((len(v) for r in g.rows if r["metrics"]
+                        for k, v in r["metrics"].items()
+                        if k in PER_JOINT_METRICS and isinstance(v, list)), default=0)
         lines.append("")
         lines.append(f"[cell {g.cell}] {g.label} | controller {g.controller}")
         extra = []
