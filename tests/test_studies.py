@@ -72,6 +72,15 @@ def _metrics(out_dir) -> dict[int, str]:
     ({"worst_case": {"budget": 0, "plant.robot.payload": [0, 1]}}, r"budget must be >= 1"),
     ({"worst_case": {"budget": 3, "plant.robot.payload": [1, 0]}}, r"low < high"),
     ({"grdi": {}}, r"unknown table '\[grdi\]'"),
+    ({"implementable": {"command_change_rms": 0.0}}, r"implementable.command_change_rms must "
+                                                       r"be positive and finite"),
+    ({"implementable": {"command_change_rms": [5.0, math.nan, 5.0]}},
+     r"command_change_rms\[1\] must be positive and finite"),
+    ({"implementable": {"command_change_rms": [5.0, 5.0]}}, r"one limit or 3"),
+    ({"implementable": {"saturation_after_startup": -0.1}}, r"fraction in \[0, 1\)"),
+    ({"implementable": {"command_chnage_rms": 5.0}}, r"unknown key"),
+    ({"study": {"base": "paper_reproduction", "metrics": ["du_rms"]}},
+     r"'du_rms' was replaced by command_change_rms"),
 ])
 def test_bad_study_named_errors(tables, match):
     with pytest.raises(StudyError, match=match) as info:
@@ -170,6 +179,70 @@ def test_wilson_against_scipy_quadratic(k, n):
         assert lo == 0.0
     if k == n:
         assert hi == 1.0
+
+
+@pytest.mark.parametrize("b, c", [(0, 0), (0, 1), (3, 0), (2, 9), (9, 2), (10, 10), (40, 23),
+                                  (0, 25)])
+def test_mcnemar_exact_against_scipy_binomtest(b, c):
+    from scipy.stats import binomtest
+
+    from ftoc.studies.report import mcnemar_exact
+
+    oracle = 1.0 if b + c == 0 else binomtest(b, b + c, 0.5).pvalue
+    assert mcnemar_exact(b, c) == pytest.approx(oracle, rel=1e-12, abs=1e-300)
+    if (b, c) == (0, 25):  # by hand: 2 / 2^25
+        assert mcnemar_exact(b, c) == 2.0 / 2 ** 25
+
+
+def test_implementable_limits_and_paired_verdicts():
+    from ftoc.studies.report import Group, paired, study_limits, verdicts
+
+    spec = study_from_dict(_study())
+    lim = study_limits(spec)  # the defaults, on the paper's 2000 N.m arm
+    assert lim.command_change_rms == (20.0, 20.0, 20.0) and lim.saturation_after_startup == 0.0
+    assert "20 N.m per sample" in lim.describe()
+
+    def row(sample, inside=True, du=(1.0, 2.0, 3.0), sat=(0.0, 0.0, 0.0), status="ok"):
+        return {"sample": sample, "status": status, "metrics": {
+            "violation_time": [0.0, 0.0 if inside else 0.1, 0.0],
+            "command_change_rms": list(du), "saturation_after_startup": list(sat)}}
+
+    assert verdicts(row(0), lim) == (True, True)
+    assert verdicts(row(0, du=(1.0, 20.5, 1.0)), lim) == (True, False)
+    assert verdicts(row(0, sat=(0.0, 0.0, 1e-4)), lim) == (True, False)
+    assert verdicts(row(0, du=(1.0, math.nan, 1.0)), lim) == (True, False)  # no sample
+    assert verdicts(row(0, inside=False), lim) == (False, False)
+    assert verdicts(row(0, status="diverged"), lim) == (False, False)
+    assert verdicts(row(0, status="error"), lim) == (None, None)
+    # a per-joint limit, and the saturation limit off
+    spec2 = study_from_dict(_study(implementable={"command_change_rms": [50, 25.0, 50],
+                                                  "saturation_after_startup": False}))
+    lim2 = study_limits(spec2)
+    assert verdicts(row(0, du=(40.0, 20.0, 40.0), sat=(0.5, 0.5, 0.5)), lim2) == (True, True)
+    assert spec2.fingerprint() == spec.fingerprint()  # the limits judge, they do not run
+    # paired by sample: A holds where B fails on samples 0, 1; B alone on 2; 3 both; 4 an
+    # error point on B's side is left out
+    a = Group(0, "a", "bc", rows=[row(0), row(1), row(2, inside=False), row(3), row(4)])
+    b = Group(1, "b", "bc", rows=[row(0, du=(99, 0, 0)), row(1, inside=False), row(2),
+                                  row(3), row(4, status="error")])
+    ins, imp = paired(a, b, lim)
+    assert (ins.both, ins.only_a, ins.only_b, ins.neither, ins.n) == (2, 1, 1, 0, 4)
+    assert (imp.both, imp.only_a, imp.only_b, imp.neither) == (1, 2, 1, 0)
+    assert ins.p == 1.0 and imp.p == pytest.approx(1.0)
+
+
+def test_window_ratio_reads_the_envelopes():
+    from ftoc.studies.execute import _window_ratio
+
+    t = np.array([0.0, 0.1, 0.2, 0.3])
+    e = np.array([[0.5], [0.0], [0.0], [0.0]])
+    sig = {"t": t, "e": e, "el": np.full((4, 1), -1.0), "eu": np.full((4, 1), 2.0),
+           "e_min": np.array([[0.5], [-0.3], [-0.1], [0.0]]),
+           "e_max": np.array([[0.5], [0.2], [1.0], [0.1]])}
+    # the samples are 0 after t = 0; between them the error reached 1.0 (of 2) and -0.3
+    assert _window_ratio(sig, (0.1, None)) == [0.5]
+    assert _window_ratio(sig, (0.1, 0.15)) == [0.3]
+    assert _window_ratio(sig, (0.0, None)) == [0.5]
 
 
 def test_quantiles_against_numpy():
@@ -521,6 +594,7 @@ metric = "window_max_error_over_bound"
     assert main(["study", "run", str(f), "--out", str(out), "--workers", "2", "--quiet"]) == 0
     text = capsys.readouterr().out
     assert "inside the bounds: 3/3" in text and "Wilson 95 %" in text
+    assert "implementable:     3/3" in text and "du per sample rms (N.m)" in text
     # the search's maximum on the payload axis is at least a grid's over the same interval
     with open_store(out) as st:
         spec = st.spec()
@@ -535,6 +609,10 @@ metric = "window_max_error_over_bound"
         assert row["phase"] == "worst_case"
     assert main(["study", "show", str(out)]) == 0
     assert "worst point of cell 0" in capsys.readouterr().out
+    assert main(["study", "compare", str(out), "0", "0"]) == 0  # a cell against itself
+    assert "3 pairs" in capsys.readouterr().out
+    assert main(["study", "compare", str(out), "0", "5"]) == 1
+    assert "no cell 5" in capsys.readouterr().err
     # the worst point's TOML reproduces its metrics exactly with simulate
     res = simulate(load_scenario(out / "worst" / "worst_cell0.toml"), raise_on_failure=False)
     for k in ("rms", "max_error_over_bound", "peak_u", "violation_time"):
@@ -544,7 +622,9 @@ metric = "window_max_error_over_bound"
     csv = pd.read_csv(out / "points.csv")
     assert len(df) == len(csv) == 21
     assert {"plant.robot.payload", "rms_1", "rms_3", "max_error_over_bound_2", "status",
-            "window_max_error_over_bound_3", "cell_label"} <= set(df.columns)
+            "window_max_error_over_bound_3", "cell_label", "command_change_rms_3",
+            "saturation_after_startup_1", "mechanical_work_2", "inside",
+            "implementable"} <= set(df.columns)
     assert df["rms_2"].tolist() == pytest.approx(csv["rms_2"].tolist(), rel=1e-15)
     assert main(["study", "plot", str(out)]) == 0
     for name in ("ecdf.png", "ecdf.pdf", "scatter.png", "scatter.pdf"):

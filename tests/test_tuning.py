@@ -182,20 +182,31 @@ def test_resume_gives_the_uninterrupted_designs(client, bc_run, tmp_path):
 def test_evaluate_samples_scores_and_constraints():
     spec = parse_tuning(tuning({"controller.K20": [5.0, 50.0]},
                                objective={"statistic": "quantile", "q": 0.5},
-                               constraints={"peak_u": "saturation", "du_rms": 1e4}))
+                               constraints={"peak_u": "saturation",
+                                            "command_change_rms": 10.0}))
 
-    def ok(rms, ratio, peak, du, vt=0.0):
+    def ok(rms, ratio, peak, du, vt=0.0, sat=0.0):
         return {"status": "ok", "metrics": {"rms": [rms, rms / 2, 0.0],
                                             "max_error_over_bound": [ratio, 0.1, 0.1],
                                             "violation_time": [vt, 0.0, 0.0],
-                                            "peak_u": [peak, 1.0, 1.0], "du_rms": [du, 0, 0],
+                                            "peak_u": [peak, 1.0, 1.0],
+                                            "command_change_rms": [du, 0, 0],
+                                            "saturation_after_startup": [0, sat, 0],
                                             "saturation_fraction": [0, 0, 0]}}
 
-    ev = evaluate_samples([ok(1.0, 0.5, 1000.0, 5e3), ok(3.0, 0.7, 1500.0, 2e3)], spec)
+    ev = evaluate_samples([ok(1.0, 0.5, 1000.0, 5.0), ok(3.0, 0.7, 1500.0, 2.0)], spec)
     assert ev.feasible and ev.values == [2.0] and ev.inside == 2
     assert ev.constraints["inside"] == pytest.approx(-0.3)
     assert ev.constraints["peak_u"] == pytest.approx(1500.0 / 2000.0 - 1)
-    assert ev.constraints["du_rms"] == pytest.approx(-0.5)
+    assert ev.constraints["command_change_rms"] == pytest.approx(-0.5)
+    assert ev.constraints["saturation_after_startup"] == 0.0  # the default limit: none
+    assert ev.verdicts == [[True, True], [True, True]]
+    # a saturated step after the start-up, a command change above the limit: infeasible
+    ev = evaluate_samples([ok(1.0, 0.5, 1000.0, 5.0, sat=0.01), ok(1.0, 0.5, 10.0, 30.0)],
+                          spec)
+    assert not ev.feasible and ev.inside == 2 and ev.verdicts == [[True, False], [True, False]]
+    assert ev.constraints["saturation_after_startup"] == pytest.approx(0.01)
+    assert ev.constraints["command_change_rms"] == pytest.approx(2.0)
     ev = evaluate_samples([ok(1.0, 2.5, 1000.0, 5e3, vt=0.2),
                            {"status": "diverged", "metrics": {"rms": [float("nan")] * 3}}],
                           spec)
@@ -279,18 +290,59 @@ def test_cmaes_sampler_records_and_replays(client, tmp_path):
     assert again.best == res.best
 
 
-def test_du_rms_is_the_rms_command_rate():
-    from ftoc.studies.execute import _du_rms
+def test_default_constraints_refuse_the_chattering_design():
+    """The shipped tuned_payload.toml (gamma 3317) holds its bounds but its command changes
+    by 37 N.m per sample on joint 3 within 0.6 s: the default limit (1 % of the 2000 N.m
+    saturation, 20 N.m) refuses it; the paper's gains in the same setting pass (1.9 N.m,
+    most of it the measurement noise's)."""
+    from pathlib import Path
 
-    t = np.linspace(0.0, 2.0, 201)
-    u = np.stack([3.0 * t, np.sin(2 * np.pi * t), np.where(t < 1.0, 0.0, 5.0)], axis=1)
-    du = _du_rms({"t": t, "u_cmd": u}, None)
-    assert du[0] == pytest.approx(3.0)
-    # sin: rate 2 pi cos, RMS 2 pi / sqrt(2) (difference quotients: second order in dt)
-    assert du[1] == pytest.approx(2 * np.pi / np.sqrt(2), rel=1e-3)
-    # one step of 5 over dt = 0.01 in 200 intervals: sqrt((5 / 0.01)^2 / 200)
-    assert du[2] == pytest.approx(500.0 / np.sqrt(200.0))
-    assert _du_rms({"t": t, "u_cmd": u}, (1.5, None))[2] == 0.0
+    from ftoc.studies.points import cells
+
+    root = Path(__file__).resolve().parents[1]
+    evs = {}
+    for name, gains in (("tuned", {}), ("paper", {"controller.K10[1]": 25.0,
+                                                   "controller.K11[1]": 50.0,
+                                                   "controller.K20": 15.0,
+                                                   "controller.K21": 60.0,
+                                                   "controller.observer.gamma": 500.0})):
+        spec = parse_tuning({"tune": {"base": str(root / "scenarios" / "tuned_payload.toml")},
+                             "set": {"sim.duration": 0.6, **gains},
+                             "grid": {"plant.robot.payload": [1.0]},
+                             "parameters": {"controller.K21": [10.0, 1000.0]}})
+        assert spec.constraints.active(spec.limits()) == [
+            "inside", "command_change_rms", "saturation_after_startup"]
+        assert spec.limits().command_change_rms == (20.0, 20.0, 20.0)
+        cell = cells(spec.study)[0]
+        out = run_point(point_doc(spec.study, cell.params), spec.study.metrics, (),
+                        spec.study.window)
+        evs[name] = evaluate_samples([out], spec)
+    tuned, paper = evs["tuned"], evs["paper"]
+    assert tuned.inside == 1 and tuned.constraints["inside"] <= 0  # inside its bounds ...
+    assert tuned.stats["command_change_rms_max"] > 30.0            # ... but chattering
+    assert tuned.constraints["command_change_rms"] > 0 and not tuned.feasible
+    assert tuned.verdicts == [[True, False]]
+    assert paper.feasible and paper.stats["command_change_rms_max"] < 5.0
+
+
+def test_constraint_limits_named_errors():
+    for cons, match in (({"du_rms": 1e4}, "du_rms was replaced by constraints.command_change"),
+                        ({"command_change_rms": 0.0}, "command_change_rms must be positive"),
+                        ({"command_change_rms": float("inf")}, "positive and finite"),
+                        ({"command_change_rms": [1.0, -2.0, 1.0]},
+                         r"command_change_rms\[1\] must be positive"),
+                        ({"saturation_after_startup": 1.5}, "in \\[0, 1\\)"),
+                        ({"command_change_rms": [1.0, 2.0]}, "one limit or 3")):
+        with pytest.raises(TuneError, match=match):
+            spec = parse_tuning(tuning({"controller.K20": [5.0, 50.0]}, constraints=cons))
+            spec.limits()
+    with pytest.raises(TuneError, match="objective.effort: 'du_rms' was replaced"):
+        parse_tuning(tuning({"controller.K20": [5.0, 50.0]},
+                            objective={"metric": "rms", "effort": "du_rms"}))
+    spec = parse_tuning(tuning({"controller.K20": [5.0, 50.0]},
+                               constraints={"command_change_rms": False,
+                                            "saturation_after_startup": False}))
+    assert spec.constraints.active(spec.limits()) == ["inside"]
 
 
 def test_pareto_mode_front_and_plot(client, tmp_path):

@@ -1,10 +1,11 @@
-"""``ftoc study`` (``run``, ``show``, ``export``, ``plot``) and ``ftoc sweep``: studies on
-Dask (:mod:`ftoc.studies`, docs/studies.md).
+"""``ftoc study`` (``run``, ``show``, ``compare``, ``export``, ``plot``) and ``ftoc sweep``:
+studies on Dask (:mod:`ftoc.studies`, docs/studies.md).
 
 ::
 
     ftoc study run STUDY --out DIR [--workers N | --scheduler ADDR] [--resume]
     ftoc study show DIR
+    ftoc study compare DIR [CELL_A CELL_B]
     ftoc study export DIR [--to DEST]
     ftoc study plot DIR [--to DEST]
     ftoc sweep SCENARIO --set KEY=[V1,...] [--set ...] --out DIR [--workers N]
@@ -24,7 +25,8 @@ from pathlib import Path
 
 from ftoc.cli.common import EXIT_INPUT, add_version
 
-__all__ = ["register", "cmd_run", "cmd_show", "cmd_export", "cmd_plot", "cmd_sweep",
+__all__ = ["register", "cmd_run", "cmd_show", "cmd_compare", "cmd_export", "cmd_plot",
+           "cmd_sweep",
            "cluster_options", "study_guard"]
 
 
@@ -103,6 +105,20 @@ def cmd_show(args) -> int:
 
     with open_store(args.dir) as store:
         print(format_report(store, Path(args.dir) / "worst"))
+    return 0
+
+
+@study_guard()
+def cmd_compare(args) -> int:
+    """``ftoc study compare``: McNemar's exact test on the paired verdicts of two cells (or
+    of every pair)."""
+    from ftoc.studies.report import format_compare, open_store
+
+    if len(args.cells) not in (0, 2):
+        raise ValueError(f"study compare: give two cell indices or none, got "
+                         f"{len(args.cells)}")
+    with open_store(args.dir) as store:
+        print(format_compare(store, *args.cells))
     return 0
 
 
@@ -197,11 +213,21 @@ def register(subparsers) -> None:
     r.set_defaults(func=cmd_run)
 
     s = sub.add_parser("show", help="print a study's report",
-                       description="Per cell and controller: probability of holding the "
-                       "bounds (Wilson 95 %), quantiles of RMS and max |e|/bound, peak torque, "
-                       "saturation; the worst points written to DIR/worst/*.toml.")
+                       description="Per cell and controller: probabilities of holding the "
+                       "bounds and of being implementable (Wilson 95 %), quantiles of RMS, "
+                       "max |e|/bound, peak torque, saturation and the implementability "
+                       "metrics; the worst points written to DIR/worst/*.toml.")
     s.add_argument("dir", metavar="DIR", help="the study's output folder")
     s.set_defaults(func=cmd_show)
+
+    c = sub.add_parser("compare", help="paired comparison of cells on the same draws",
+                       description="McNemar's exact test on the inside and implementable "
+                       "verdicts of two cells whose points share their draws (paired by "
+                       "sample index); without CELL_A CELL_B, one line per pair of cells.")
+    c.add_argument("dir", metavar="DIR", help="the study's output folder")
+    c.add_argument("cells", metavar="CELL", type=int, nargs="*",
+                   help="two cell indices (as 'study show' numbers them)")
+    c.set_defaults(func=cmd_compare)
 
     e = sub.add_parser("export", help="write points.parquet and points.csv",
                        description="One row per point, one column per parameter, metric "
@@ -228,4 +254,4 @@ def register(subparsers) -> None:
                    "for a grid")
     cluster_options(w)
     w.set_defaults(func=cmd_sweep)
-    add_version(r, s, e, pl)  # the CLI adds it to `study` and `sweep` themselves
+    add_version(r, s, c, e, pl)  # the CLI adds it to `study` and `sweep` themselves

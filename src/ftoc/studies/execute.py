@@ -80,8 +80,9 @@ def run_point(doc: Mapping, metrics: Sequence[str] = DEFAULT_METRICS,
     signals : sequence of str
         Logged signals to return as an ``.npz`` blob.
     window : (start, end or None), optional
-        Also compute ``window_max_error_over_bound`` (per joint, the largest ``e / eu`` or
-        ``e / el`` over the logged samples with ``start <= t <= end``).
+        The window of ``window_max_error_over_bound`` (per joint, the largest ``e / eu`` or
+        ``e / el`` over the steps of the logged intervals with ``start <= t <= end``, from
+        the envelopes); default: the scenario's RMS window (``sim.rms_window``).
 
     Returns
     -------
@@ -111,10 +112,10 @@ def run_point(doc: Mapping, metrics: Sequence[str] = DEFAULT_METRICS,
             kept[name] = _plain(m[name])
     if "failure" in m:
         kept["failure"] = _plain(m["failure"])
-    if window is not None and "window_max_error_over_bound" in metrics:
-        kept["window_max_error_over_bound"] = _window_ratio(res.signals, window)
-    if "du_rms" in metrics:
-        kept["du_rms"] = _du_rms(res.signals, window)
+    if "window_max_error_over_bound" in metrics:
+        win = window if window is not None else m.get("rms_window_requested")
+        if win is not None:
+            kept["window_max_error_over_bound"] = _window_ratio(res.signals, win)
     ok = m.get("status_code") == 0
     error = None
     if not ok:
@@ -135,34 +136,22 @@ def run_point(doc: Mapping, metrics: Sequence[str] = DEFAULT_METRICS,
 
 
 def _window_ratio(sig: Mapping, window: Sequence) -> list[float]:
+    """Per joint, the largest ``e / eu`` (or ``e / el`` below zero) over the logged rows with
+    ``start <= t <= end``, from the rows' envelopes ``e_min``, ``e_max`` (every step of the
+    logged interval, docs/metrics.md) against the bounds at the row: with any
+    ``sim.log_every``, no step's error is missed."""
     import numpy as np
 
-    t, e, lo, hi = (np.asarray(sig[k]) for k in ("t", "e", "el", "eu"))
+    t, lo, hi = (np.asarray(sig[k]) for k in ("t", "el", "eu"))
+    e_lo = np.asarray(sig["e_min"] if "e_min" in sig else sig["e"])
+    e_hi = np.asarray(sig["e_max"] if "e_max" in sig else sig["e"])
     t1 = np.inf if len(window) < 2 or window[1] is None else window[1]
-    sel = (t >= window[0]) & (t <= t1) & np.all(np.isfinite(e), axis=1)
+    sel = (t >= window[0]) & (t <= t1) & np.all(np.isfinite(e_lo) & np.isfinite(e_hi), axis=1)
     if not sel.any():
-        return [float("nan")] * e.shape[1]
+        return [float("nan")] * e_hi.shape[1]
     with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.where(e[sel] >= 0, e[sel] / hi[sel], e[sel] / lo[sel])
+        ratio = np.maximum(e_hi[sel] / hi[sel], e_lo[sel] / lo[sel])
     return [float(v) for v in ratio.max(axis=0)]
-
-
-def _du_rms(sig: Mapping, window: Sequence | None) -> list[float]:
-    """Per joint, the RMS rate of the command: ``sqrt(mean(((u[k+1] - u[k]) / dt_k)**2))``
-    over consecutive logged samples of ``u_cmd`` (every ``sim.log_every`` steps) whose two
-    times lie in ``window`` (the whole run without one), in N.m/s.  A noise-sensitivity
-    measure: measurement noise amplified by the law shows as a fast-changing command."""
-    import numpy as np
-
-    t, u = np.asarray(sig["t"]), np.asarray(sig["u_cmd"])
-    t0 = 0.0 if window is None else window[0]
-    t1 = np.inf if window is None or len(window) < 2 or window[1] is None else window[1]
-    sel = (t >= t0) & (t <= t1)
-    t, u = t[sel], u[sel]
-    if len(t) < 2:
-        return [float("nan")] * u.shape[1]
-    rate = np.diff(u, axis=0) / np.diff(t)[:, None]
-    return [float(v) for v in np.sqrt(np.mean(rate * rate, axis=0))]
 
 
 def _plain(v):

@@ -1,11 +1,17 @@
-"""Reports of a study store: probability of holding the bounds (Wilson interval), quantiles,
-peak torque and saturation, the worst point (as a scenario TOML), and the export to a table.
+"""Reports of a study store: the probabilities of holding the bounds and of being
+implementable (Wilson intervals), quantiles of the metrics, the worst point (as a scenario
+TOML), paired comparisons of cells on the same draws (McNemar's exact test) and the export
+to a table.
 
 Statistics use the ``grid``/``random`` points only (a sample of the study's distribution);
 the ``worst_case`` points (chosen by the search) count only for the worst point.  A point is
 *inside* when its run finished (``ok``) with zero time outside the bounds on every joint; a
 ``diverged`` run counts as outside; an ``error`` point (the run raised) is left out of the
-statistics and counted apart.
+statistics and counted apart.  A point is *implementable* when it is inside and meets the
+study's implementability limits (``[implementable]``, :class:`ftoc.studies.spec.Limits`).
+Each cell's counts are its own: cells share their draws (common random numbers), so two
+cells are compared by pairing their points sample by sample (:func:`paired`), never by
+pooling their counts as if they were independent.
 """
 
 from __future__ import annotations
@@ -20,11 +26,19 @@ from typing import Any
 import numpy as np
 
 from ftoc._format import series_format
-from ftoc.studies.spec import PER_JOINT_METRICS, StudyError
+from ftoc.studies.points import base_doc
+from ftoc.studies.spec import (
+    IMPLEMENTABILITY_METRICS,
+    PER_JOINT_METRICS,
+    ResolvedLimits,
+    StudyError,
+    StudySpec,
+)
 from ftoc.studies.store import STORE_NAME, StudyStore
 
 __all__ = ["wilson", "quantiles", "Group", "summarise", "format_report", "worst_point",
-           "write_worst", "to_frame", "export", "open_store", "Z95"]
+           "write_worst", "to_frame", "export", "open_store", "Z95", "mcnemar_exact",
+           "Paired", "paired", "format_compare", "study_limits", "verdicts"]
 
 #: the standard normal quantile of 97.5 %
 Z95 = 1.959963984540054
@@ -59,6 +73,24 @@ def quantiles(x: Sequence[float], qs: Sequence[float] = (0.5, 0.95, 1.0)) -> lis
     return [float(v) for v in np.quantile(a, qs)]
 
 
+def mcnemar_exact(b: int, c: int) -> float:
+    """McNemar's exact test: the two-sided p-value of ``b`` pairs that changed one way and
+    ``c`` the other, under the hypothesis that both ways are equally likely.
+
+    It is the binomial test of ``b`` successes in ``b + c`` trials with probability 1/2:
+    ``min(1, 2 P(X <= min(b, c)))``, ``X ~ Binomial(b + c, 1/2)``; 1 when ``b + c = 0``.
+    """
+    if b < 0 or c < 0:
+        raise ValueError(f"mcnemar_exact: needs b, c >= 0, got b = {b}, c = {c}")
+    n = b + c
+    if n == 0:
+        return 1.0
+    k = min(b, c)
+    # sum of C(n, i) / 2^n for i <= k, in exact integers
+    tail = sum(math.comb(n, i) for i in range(k + 1))
+    return min(1.0, 2.0 * tail / 2.0 ** n)
+
+
 def open_store(out_dir: str | Path) -> StudyStore:
     """The store of a study folder; :class:`StudyError` if there is none."""
     p = Path(out_dir)
@@ -81,6 +113,9 @@ class Group:
     diverged: int = 0
     errors: int = 0
     pending: int = 0
+    implementable: int = 0
+    #: points whose implementability could not be judged (a limited metric not recorded)
+    unjudged: int = 0
     rows: list = field(default_factory=list)
 
     @property
@@ -92,6 +127,19 @@ class Group:
     def interval(self) -> tuple[float, float]:
         """Its Wilson 95 % interval."""
         return wilson(self.inside, self.n)
+
+    @property
+    def p_implementable(self) -> float:
+        """The fraction of points inside the bounds and within the limits (``nan`` when a
+        point could not be judged)."""
+        return self.implementable / self.n if self.n and not self.unjudged else math.nan
+
+    @property
+    def implementable_interval(self) -> tuple[float, float]:
+        """Its Wilson 95 % interval."""
+        if self.unjudged:
+            return (math.nan, math.nan)
+        return wilson(self.implementable, self.n)
 
     def metric(self, name: str, joint: int | None = None) -> list[float]:
         """A metric over the finished (``ok``) points: joint ``joint`` or the max over them."""
@@ -115,10 +163,31 @@ def _inside(metrics: dict) -> bool:
                      "no probability of holding the bounds")
 
 
-def summarise(store: StudyStore, rows: list[dict] | None = None) -> list[Group]:
+def study_limits(spec: StudySpec) -> ResolvedLimits:
+    """The study's implementability limits in numbers (defaults resolved on its base)."""
+    return spec.limits.resolve(base_doc(spec))
+
+
+def verdicts(row: dict, limits: ResolvedLimits) -> tuple[bool | None, bool | None]:
+    """``(inside, implementable)`` of a finished point (``None``: not judged: an ``error`` or
+    pending point, or a limited metric not recorded); a diverged run is neither."""
+    if row["status"] == "diverged":
+        return False, False
+    if row["status"] != "ok":
+        return None, None
+    inside = _inside(row["metrics"])
+    ok = limits.holds(row["metrics"])
+    return inside, (None if ok is None else inside and ok)
+
+
+def summarise(store: StudyStore, rows: list[dict] | None = None,
+              limits: ResolvedLimits | None = None) -> list[Group]:
     """One :class:`Group` per (grid cell, controller), from the grid/random points
     (``rows``: the store's rows, if already read; the points of ``ftoc tune``'s trials,
-    phase ``tune``, are left out like the worst-case search's)."""
+    phase ``tune``, are left out like the worst-case search's; ``limits``: the
+    implementability limits, default the study's)."""
+    if limits is None:
+        limits = study_limits(store.spec())
     cells = store.cells()
     groups: dict[tuple[int, str], Group] = {}
     for r in store.rows() if rows is None else rows:
@@ -139,11 +208,104 @@ def summarise(store: StudyStore, rows: list[dict] | None = None) -> list[Group]:
             continue
         g.n += 1
         g.rows.append(r)
-        if r["status"] == "diverged":
-            g.diverged += 1
-        elif _inside(r["metrics"]):
-            g.inside += 1
+        inside, impl = verdicts(r, limits)
+        g.diverged += r["status"] == "diverged"
+        g.inside += bool(inside)
+        if impl is None:
+            g.unjudged += 1
+        else:
+            g.implementable += impl
     return [groups[k] for k in sorted(groups)]
+
+
+@dataclass
+class Paired:
+    """Two groups compared on the same draws (their points paired by sample index).
+
+    ``both``, ``only_a``, ``only_b``, ``neither``: pairs by verdict (``only_a``: A holds, B
+    does not); ``p``: McNemar's exact two-sided p-value of ``only_a`` against ``only_b``;
+    ``n``: the pairs judged on both sides.
+    """
+
+    a: Group
+    b: Group
+    what: str
+    both: int
+    only_a: int
+    only_b: int
+    neither: int
+
+    @property
+    def n(self) -> int:
+        return self.both + self.only_a + self.only_b + self.neither
+
+    @property
+    def p(self) -> float:
+        return mcnemar_exact(self.only_a, self.only_b)
+
+
+def paired(a: Group, b: Group, limits: ResolvedLimits) -> list[Paired]:
+    """McNemar's tables of ``a`` against ``b`` for ``inside`` and ``implementable``: their
+    points paired by ``sample`` (the draws they share); a sample judged on one side only
+    (an error point, a metric not recorded) is left out of that table."""
+    out = []
+    for k, what in ((0, "inside"), (1, "implementable")):
+        va = {r["sample"]: verdicts(r, limits)[k] for r in a.rows}
+        vb = {r["sample"]: verdicts(r, limits)[k] for r in b.rows}
+        t = {(True, True): 0, (True, False): 0, (False, True): 0, (False, False): 0}
+        for s_, x in va.items():
+            y = vb.get(s_)
+            if x is None or y is None:
+                continue
+            t[(bool(x), bool(y))] += 1
+        out.append(Paired(a, b, what, t[(True, True)], t[(True, False)], t[(False, True)],
+                          t[(False, False)]))
+    return out
+
+
+def format_compare(store: StudyStore, a: int | None = None, b: int | None = None) -> str:
+    """The text of ``ftoc study compare``: cells ``a`` and ``b`` in detail, or (neither
+    given) one line per pair of cells, each with McNemar's exact test on the paired
+    verdicts."""
+    spec = store.spec()
+    limits = study_limits(spec)
+    groups = summarise(store, limits=limits)
+    by_cell: dict[int, Group] = {}
+    for g in groups:
+        by_cell.setdefault(g.cell, g)
+    lines = [f"study {spec.name!r}: paired comparisons on the same draws (points paired by "
+             f"sample index; McNemar's exact test, two-sided)",
+             f"implementable: inside the bounds and {limits.describe()}"]
+    if a is not None or b is not None:
+        for c in (a, b):
+            if c not in by_cell:
+                raise StudyError(f"study compare: no cell {c} (cells: "
+                                 f"{', '.join(str(i) for i in sorted(by_cell))})")
+        ga, gb = by_cell[a], by_cell[b]
+        lines += ["", f"A = [cell {a}] {ga.label} | controller {ga.controller}",
+                  f"B = [cell {b}] {gb.label} | controller {gb.controller}"]
+        for t in paired(ga, gb, limits):
+            lines += ["", f"{t.what}: {t.n} pairs",
+                      f"  {'':>14} {'B holds':>9} {'B fails':>9}",
+                      f"  {'A holds':>14} {t.both:>9} {t.only_a:>9}",
+                      f"  {'A fails':>14} {t.only_b:>9} {t.neither:>9}",
+                      f"  discordant pairs {t.only_a} (A only) against {t.only_b} (B only): "
+                      f"exact p = {t.p:.3g}"]
+        return "\n".join(lines)
+    lines += ["", f"{'A':>3} {'B':>3} {'pairs':>6} | inside: {'A only':>6} {'B only':>6} "
+              f"{'p':>8} | implementable: {'A only':>6} {'B only':>6} {'p':>8}"]
+    cs = sorted(by_cell)
+    for i, ca in enumerate(cs):
+        for cb in cs[i + 1:]:
+            ti, tm = paired(by_cell[ca], by_cell[cb], limits)
+            lines.append(f"{ca:>3} {cb:>3} {ti.n:>6} | inside: {ti.only_a:>6} {ti.only_b:>6} "
+                         f"{ti.p:>8.3g} | implementable: {tm.only_a:>6} {tm.only_b:>6} "
+                         f"{tm.p:>8.3g}")
+    lines += ["", "cells: " + "; ".join(f"{c} = {by_cell[c].label}" for c in cs),
+              "A small p says the two cells' verdicts differ on the same draws by more than "
+              "chance; with many pairs compared, some small p are expected by chance alone "
+              "(at 0.05, one in twenty)."]
+    return "\n".join(lines)
 
 
 def _score(r: dict) -> float:
@@ -207,9 +369,13 @@ def format_report(store: StudyStore, worst_dir: str | Path | None = None) -> str
     counts = store.counts()
     all_rows = store.rows()
     total = sum(counts.values())
+    limits = study_limits(spec)
     lines = [f"study {spec.name!r}: {total} points; " + ", ".join(
-        f"{v} {k}" for k, v in sorted(counts.items()))]
-    for g in summarise(store, all_rows):
+        f"{v} {k}" for k, v in sorted(counts.items())),
+        f"implementable: inside the bounds and {limits.describe()}",
+        "metrics over each point's RMS window unless named otherwise; paired comparisons "
+        "of cells on the same draws: ftoc study compare DIR"]
+    for g in summarise(store, all_rows, limits):
         lo, hi = g.interval
         n_joints = max((len(r["metrics"].get("rms", [])) for r in g.rows if r["metrics"]),
                        default=0)
@@ -226,13 +392,22 @@ def format_report(store: StudyStore, worst_dir: str | Path | None = None) -> str
         lines.append(f"  inside the bounds: {g.inside}/{g.n} = {pf(g.probability)}  "
                      f"Wilson 95 % [{pf(lo)}, {pf(hi)}]"
                      + (f"  ({', '.join(extra)})" if extra else ""))
+        if g.unjudged:
+            lines.append(f"  implementable: not judged ({g.unjudged} points did not record "
+                         f"the limited metrics)")
+        else:
+            ilo, ihi = g.implementable_interval
+            pi = series_format((g.p_implementable, ilo, ihi))
+            lines.append(f"  implementable:     {g.implementable}/{g.n} = "
+                         f"{pi(g.p_implementable)}  Wilson 95 % [{pi(ilo)}, {pi(ihi)}]")
         lines.append(f"  {'quantile 50 / 95 / max':<28}" + "".join(
             f" {'joint ' + str(j + 1):>29}" for j in range(n_joints)))
         for name, label in (("rms", "rms (rad)"), ("max_error_over_bound", "max |e|/bound"),
                             ("window_max_error_over_bound",
                              f"max |e|/bound {_window_text(spec.window)}"),
                             ("peak_u", "peak |u| (N.m)"),
-                            ("saturation_fraction", "saturated fraction")):
+                            ("saturation_fraction", "saturated fraction"),
+                            *_IMPL_LABELS):
             if not any(name in (r["metrics"] or {}) for r in g.rows):
                 continue
             qs = [quantiles(g.metric(name, j)) for j in range(n_joints)]
@@ -264,9 +439,20 @@ def format_report(store: StudyStore, worst_dir: str | Path | None = None) -> str
     return "\n".join(lines)
 
 
+#: the implementability metrics' rows in ``study show``: (metric, label with its unit)
+_IMPL_LABELS = tuple((k, lab) for k, lab in (
+    ("command_change_rms", "du per sample rms (N.m)"),
+    ("command_variation_rate", "variation rate (N.m/s)"),
+    ("command_reversal_fraction", "reversal fraction"),
+    ("command_rms", "command rms (N.m)"),
+    ("torque_rms", "torque rms (N.m)"),
+    ("mechanical_work", "mechanical work (J)"),
+    ("saturation_after_startup", "saturated after start-up")) if k in IMPLEMENTABILITY_METRICS)
+
+
 def _window_text(window) -> str:
     if not window:
-        return ""
+        return "(RMS window)"
     return f"t>={window[0]:g}" + (f",<={window[1]:g}" if window[1] is not None else "")
 
 
@@ -282,6 +468,7 @@ def to_frame(store: StudyStore):
 
     pd = pandas_module("studies", "ftoc study export")
     cells = store.cells()
+    limits = study_limits(store.spec())
     recs: list[dict[str, Any]] = []
     for r in store.rows():
         rec: dict[str, Any] = {"index": r["idx"], "phase": r["phase"], "cell": r["cell"],
@@ -295,6 +482,7 @@ def to_frame(store: StudyStore):
                     "attempts": r["attempts"]})
         m = r["metrics"] or {}
         rec["controller"] = m.get("controller")
+        rec["inside"], rec["implementable"] = verdicts(r, limits)
         for name, v in m.items():
             if name in ("controller", "status", "status_code", "failure"):
                 continue

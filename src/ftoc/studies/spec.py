@@ -47,27 +47,46 @@ import numpy as np
 from ftoc._files import json_safe
 from ftoc._optional import MissingExtra as MissingDependency
 from ftoc.errors import TOP_KEYS
+from ftoc.record import IMPLEMENTABILITY
 from ftoc.schema import Table, integer, number
 
 __all__ = ["StudyError", "MissingDependency", "require", "Distribution", "Uniform",
            "LogUniform", "Normal", "Choice", "Integer", "Seed", "WorstCaseSpec", "StudySpec",
            "parse_study", "resolve_base", "DEFAULT_METRICS",
-           "PER_JOINT_METRICS", "SCALAR_METRICS", "SIGNAL_NAMES", "SCENARIO_DIR"]
+           "PER_JOINT_METRICS", "SCALAR_METRICS", "SIGNAL_NAMES", "SCENARIO_DIR", "Limits",
+           "ResolvedLimits", "parse_limits", "LIMITS", "IMPLEMENTABILITY_METRICS",
+           "DEFAULT_CHANGE_FRACTION", "DEFAULT_SATURATION_AFTER_STARTUP", "REPLACED_METRICS"]
 
+#: the implementability metrics of every run (``ftoc.record.IMPLEMENTABILITY``,
+#: docs/metrics.md): per joint, from every step of the engine, over ``sim.metrics_window``
+IMPLEMENTABILITY_METRICS = tuple(IMPLEMENTABILITY)
 #: per-joint metrics of a run that a study can record (one value per joint)
 PER_JOINT_METRICS = ("rms", "rms_deg", "max_abs_error", "violation_time",
                      "max_error_over_bound", "peak_u", "saturation_fraction",
-                     "window_max_error_over_bound", "du_rms")
-#: computed by the study from the logged signals over ``study.window`` (needs the window)
+                     "window_max_error_over_bound") + IMPLEMENTABILITY_METRICS
+#: computed by the study from the logged envelopes of the error over ``study.window``
+#: (each point's RMS window, ``sim.rms_window``, when the study gives none)
 WINDOW_METRIC = "window_max_error_over_bound"
+#: the metrics that replaced ones a study or tuning file may still name
+REPLACED_METRICS = {"du_rms": "command_change_rms (N.m per sample, from every step of the "
+                              "engine; docs/metrics.md)"}
 #: scalar metrics that a study can record
 SCALAR_METRICS = ("guarded_fraction", "guarded_evaluations", "controller_evaluations", "steps")
 #: recorded when ``study.metrics`` is not given
 DEFAULT_METRICS = ("rms", "max_abs_error", "violation_time", "max_error_over_bound", "peak_u",
-                   "saturation_fraction", "guarded_fraction")
+                   "saturation_fraction", "guarded_fraction", WINDOW_METRIC
+                   ) + IMPLEMENTABILITY_METRICS
 #: logged signals of a run (``Result.signals``) that ``study.signals`` may name
 SIGNAL_NAMES = ("t", "q", "qd", "y", "xd", "e", "el", "eu", "u_cmd", "u_sat", "tau", "delta",
                 "x3", "z", "alpha1", "xhat1", "xhat2", "xhat3")
+#: the implementability limits of ``[implementable]`` (a study) and ``[constraints]`` (a
+#: tuning), with their defaults (docs/studies.md, "Implementable")
+LIMITS = ("command_change_rms", "saturation_after_startup")
+#: ``command_change_rms``'s default limit: this fraction of the joint's ``plant.saturation``
+#: per command sample (20 N.m per sample on the paper's 2000 N.m arm)
+DEFAULT_CHANGE_FRACTION = 0.01
+#: ``saturation_after_startup``'s default limit: no saturated step after the start-up
+DEFAULT_SATURATION_AFTER_STARTUP = 0.0
 
 
 class StudyError(ValueError):
@@ -269,6 +288,159 @@ def parse_distribution(v: Any, key: str) -> Distribution:
     return Seed()
 
 
+# --- implementability limits --------------------------------------------------------------
+@dataclass(frozen=True)
+class Limits:
+    """The implementability limits of a study's ``[implementable]`` (or a tuning's
+    ``[constraints]``), as written: ``"default"``, ``None`` (off), a number or, for
+    ``command_change_rms``, one number per joint.
+
+    A run is *implementable* when it finished inside its bounds on every joint, its
+    ``command_change_rms`` (N.m per command sample) is at most the limit on every joint and
+    its ``saturation_after_startup`` (a fraction) at most the limit on every joint
+    (docs/studies.md, "Implementable").  :meth:`resolve` turns the defaults into numbers.
+    """
+
+    command_change_rms: Any = "default"
+    saturation_after_startup: Any = "default"
+
+    def to_dict(self) -> dict:
+        """The file form (``false`` for a limit that is off)."""
+        return {k: (False if v is None else list(v) if isinstance(v, tuple) else v)
+                for k, v in self.__dict__.items()}
+
+    def resolve(self, base: Mapping, error: type[StudyError] = StudyError,
+                where: str = "implementable") -> ResolvedLimits:
+        """The limits in numbers for the base scenario ``base`` (a scenario dict): the
+        default ``command_change_rms`` is :data:`DEFAULT_CHANGE_FRACTION` of each joint's
+        ``plant.saturation`` (no limit on a joint without one), the default
+        ``saturation_after_startup`` :data:`DEFAULT_SATURATION_AFTER_STARTUP`."""
+        n = len(base["initial"]["q0"])
+        ccr = self.command_change_rms
+        if ccr == "default":
+            sat = base.get("plant", {}).get("saturation", math.inf)
+            sat = [float(sat)] * n if not isinstance(sat, list) else [float(x) for x in sat]
+            vals = tuple(DEFAULT_CHANGE_FRACTION * x for x in sat)
+            ccr = None if all(math.isinf(v) for v in vals) else vals
+            ccr_how = (f"{100 * DEFAULT_CHANGE_FRACTION:g} % of plant.saturation (default)"
+                       if ccr is not None else "none (the plant has no saturation limit; "
+                       "set it in [" + where + "])")
+        elif ccr is not None:
+            vals = tuple(ccr) if isinstance(ccr, tuple) else (float(ccr),) * n
+            if len(vals) != n:
+                raise error(f"{where}.command_change_rms: needs one limit or {n} (one per "
+                            f"joint), got {len(vals)}")
+            ccr, ccr_how = vals, "set"
+        else:
+            ccr_how = "off"
+        sas = self.saturation_after_startup
+        sas_how = "default" if sas == "default" else ("off" if sas is None else "set")
+        if sas == "default":
+            sas = DEFAULT_SATURATION_AFTER_STARTUP
+        return ResolvedLimits(command_change_rms=ccr, saturation_after_startup=sas,
+                              how={"command_change_rms": ccr_how,
+                                   "saturation_after_startup": sas_how})
+
+
+@dataclass(frozen=True)
+class ResolvedLimits:
+    """:class:`Limits` in numbers (``None``: the limit is off); ``how`` says where each
+    came from (``default``, ``set``, ``off``)."""
+
+    command_change_rms: tuple | None
+    saturation_after_startup: float | None
+    how: dict = field(default_factory=dict)
+
+    def margins(self, metrics: Mapping) -> dict[str, float]:
+        """Per limit, ``max over joints of value / limit - 1`` (``command_change_rms``) or
+        ``max over joints of value - limit`` (``saturation_after_startup``): <= 0 when it
+        holds; ``nan`` when the run did not record the metric, ``inf`` for a NaN value (no
+        sample in the window)."""
+        out: dict[str, float] = {}
+        if self.command_change_rms is not None:
+            v = metrics.get("command_change_rms")
+            if v is None:
+                out["command_change_rms"] = math.nan
+            else:
+                r = [math.inf if x is None or math.isnan(x) else x / lim - 1.0
+                     for x, lim in zip(v, self.command_change_rms, strict=True)]
+                out["command_change_rms"] = max(r)
+        if self.saturation_after_startup is not None:
+            v = metrics.get("saturation_after_startup")
+            if v is None:
+                out["saturation_after_startup"] = math.nan
+            else:
+                out["saturation_after_startup"] = max(
+                    math.inf if x is None or math.isnan(x) else x - self.saturation_after_startup
+                    for x in v)
+        return out
+
+    def holds(self, metrics: Mapping) -> bool | None:
+        """True when every limit holds for a run's ``metrics`` (the bounds not included),
+        ``None`` when a limited metric was not recorded."""
+        m = self.margins(metrics)
+        if any(math.isnan(v) for v in m.values()):
+            return None
+        return all(v <= 0 for v in m.values())
+
+    def describe(self) -> str:
+        """``command_change_rms <= 20 / 20 / 20 N.m per sample, ...``-style text."""
+        parts = []
+        c = self.command_change_rms
+        if c is not None:
+            vals = "/".join(f"{v:g}" for v in c) if len(set(c)) > 1 else f"{c[0]:g}"
+            parts.append(f"command_change_rms <= {vals} N.m per sample"
+                         + (f" ({self.how['command_change_rms']})"
+                            if "default" in self.how.get("command_change_rms", "") else ""))
+        elif self.how.get("command_change_rms", "off") != "off":
+            parts.append(f"command_change_rms: {self.how['command_change_rms']}")
+        if self.saturation_after_startup is not None:
+            parts.append(f"saturation_after_startup <= {self.saturation_after_startup:g}"
+                         + (" (default)" if self.how.get("saturation_after_startup")
+                            == "default" else ""))
+        return ", ".join(parts) if parts else "no limit"
+
+
+def parse_limits(t: Mapping, where: str, error: type[StudyError] = StudyError,
+                 extra: tuple[str, ...] = ()) -> Limits:
+    """The limits of a table (``[implementable]``; a tuning's ``[constraints]``, whose other
+    keys are ``extra``): each a number, ``command_change_rms`` also a list (one per joint),
+    or ``false`` to turn it off; missing: the default.  Named errors for a limit that is not
+    positive and finite (``saturation_after_startup``: not in [0, 1))."""
+    Table(t, where, error).only((*LIMITS, *extra))
+    out: dict[str, Any] = {}
+    for key in LIMITS:
+        v = t.get(key, "default")
+        name = f"{where}.{key}"
+        if v is False:
+            out[key] = None
+            continue
+        if v == "default":
+            out[key] = v
+            continue
+        if key == "command_change_rms" and isinstance(v, list):
+            if not v:
+                raise error(f"{name} must be a number or one per joint, got []")
+            vals = tuple(_limit(x, f"{name}[{i}]", error) for i, x in enumerate(v))
+            out[key] = vals
+            continue
+        if key == "command_change_rms":
+            out[key] = _limit(v, name, error)
+        else:
+            x = number(v, name, error, finite=True) if not isinstance(v, bool) else v
+            if isinstance(x, bool) or not 0 <= x < 1:
+                raise error(f"{name} must be a fraction in [0, 1) (or false: no limit), got "
+                            f"{v!r}")
+            out[key] = float(x)
+    return Limits(**out)
+
+
+def _limit(v: Any, name: str, error: type[StudyError]) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v <= 0:
+        raise error(f"{name} must be positive and finite (N.m per command sample), got {v!r}")
+    return float(v)
+
+
 # --- the study -----------------------------------------------------------------------------
 @dataclass(frozen=True)
 class WorstCaseSpec:
@@ -320,6 +492,7 @@ class StudySpec:
     signals: tuple = ()
     window: tuple | None = None
     source: str | None = None
+    limits: Limits = field(default_factory=Limits)
 
     def to_dict(self) -> dict:
         """The study as a JSON-able dict (the store keeps it; :func:`study_from_dict` reads
@@ -337,6 +510,8 @@ class StudySpec:
         if self.random:
             d["random"] = {"samples": self.samples, "seed": self.seed,
                            **{k: dist.to_dict() for k, dist in self.random.items()}}
+        if self.limits != Limits():
+            d["implementable"] = self.limits.to_dict()
         if self.worst_case is not None:
             wc = self.worst_case
             d["worst_case"] = {"budget": wc.budget, "metric": wc.metric, "sigma0": wc.sigma0,
@@ -352,6 +527,7 @@ class StudySpec:
 
         d = self.to_dict()
         d["study"] = {k: v for k, v in d["study"].items() if k not in ("name", "base")}
+        d.pop("implementable", None)  # the limits judge the points, they do not change them
         text = json.dumps(d, sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -403,7 +579,8 @@ def parse_study(d: Mapping, source=None, base_doc: Mapping | None = None) -> Stu
     if "tune" in d and "study" not in d:
         raise StudyError("this is a tuning file, not a study: run it with 'ftoc tune' "
                          "(docs/design-tuning.md)", key="")
-    check_tables(d, ("study", "set", "grid", "random", "worst_case", "base_scenario"),
+    check_tables(d, ("study", "set", "grid", "random", "worst_case", "implementable",
+                     "base_scenario"),
                  "a study", "a study names its scenario in a [study] table (base = "
                  "\"NAME_OR_FILE\") and varies it with [grid], [random] or [worst_case] "
                  "(docs/studies.md)", shown=5)
@@ -435,6 +612,9 @@ def parse_study(d: Mapping, source=None, base_doc: Mapping | None = None) -> Stu
     if not isinstance(metrics, list) or not metrics:
         raise StudyError(f"study.metrics must be a non-empty list of: {', '.join(allowed)}")
     for i, m in enumerate(metrics):
+        if m in REPLACED_METRICS:
+            raise StudyError(f"study.metrics[{i}]: {m!r} was replaced by "
+                             f"{REPLACED_METRICS[m]}")
         if m not in allowed:
             hint = difflib.get_close_matches(str(m), allowed, n=1)
             raise StudyError(f"study.metrics[{i}]: unknown metric {m!r}"
@@ -452,8 +632,10 @@ def parse_study(d: Mapping, source=None, base_doc: Mapping | None = None) -> Stu
         window = (t0, t1)
         if WINDOW_METRIC not in metrics:
             metrics = [*metrics, WINDOW_METRIC]
-    elif WINDOW_METRIC in metrics:
-        raise StudyError(f"study.metrics: {WINDOW_METRIC!r} needs study.window = [start, end]")
+    lim = d.get("implementable", {})
+    if not isinstance(lim, Mapping):
+        raise StudyError("[implementable] must be a table of limits")
+    limits = parse_limits(lim, "implementable")
     signals = st.get("signals", [])
     if signals is True:
         signals = list(SIGNAL_NAMES)
@@ -525,8 +707,6 @@ def parse_study(d: Mapping, source=None, base_doc: Mapping | None = None) -> Stu
         if budget < 1:
             raise StudyError(f"worst_case.budget must be >= 1 run, got {budget}")
         metric = w.get("metric", "max_error_over_bound")
-        if metric == WINDOW_METRIC and window is None:
-            raise StudyError(f"worst_case.metric = {metric!r} needs study.window")
         if metric not in PER_JOINT_METRICS:
             raise StudyError(f"worst_case.metric must be one of {', '.join(PER_JOINT_METRICS)}"
                              f", got {metric!r}")
@@ -559,4 +739,4 @@ def parse_study(d: Mapping, source=None, base_doc: Mapping | None = None) -> Stu
                      grid=grid,
                      random=random, samples=samples, seed=seed, worst_case=wc,
                      metrics=tuple(metrics), signals=tuple(signals), window=window,
-                     source=str(source) if source is not None else None)
+                     source=str(source) if source is not None else None, limits=limits)

@@ -16,7 +16,11 @@ from ftoc.studies.points import apply_params, base_doc
 from ftoc.tuning.spec import TuneSpec
 
 __all__ = ["FAIL_VALUE", "FAIL_RATIO", "Evaluation", "evaluate_samples", "joint_max",
-           "TuneResult", "design_doc", "pareto_front"]
+           "TuneResult", "design_doc", "pareto_front", "STAT_METRICS"]
+
+#: the metrics summarised in :attr:`Evaluation.stats` (and report.md)
+STAT_METRICS = ("rms", "peak_u", "saturation_fraction", "max_abs_error", "command_change_rms",
+                "saturation_after_startup", "command_reversal_fraction")
 
 #: objective value of a sample whose run did not finish (diverged, or raised)
 FAIL_VALUE = 1e6
@@ -34,7 +38,8 @@ class Evaluation:
         The objective(s) (finite: a sample that did not finish counts :data:`FAIL_VALUE`).
     constraints : dict
         Name -> value, feasible when <= 0: ``inside`` is ``worst_ratio - 1``, the others
-        ``worst / limit - 1`` (``saturation_fraction``: ``worst - limit``).
+        ``worst / limit - 1`` (``saturation_fraction`` and ``saturation_after_startup``:
+        ``worst - limit``); a sample that did not finish breaks every one.
     worst_ratio : float
         The largest max |e|/bound over samples and joints (finite: :data:`FAIL_RATIO` for a
         sample that did not finish without a finite ratio).
@@ -42,7 +47,13 @@ class Evaluation:
         Samples run, samples inside their bounds for the whole run, diverged, raised.
     stats : dict
         ``rms_max``, ``rms_q95``, ``peak_u_max``, ``peak_u_q95``, ``saturation_fraction_max``,
-        ``du_rms_max`` (when recorded): over the finished samples, largest joint per sample.
+        ``command_change_rms_max``, ``saturation_after_startup_max`` and the others of
+        :data:`STAT_METRICS` (when recorded): over the finished samples, largest joint per
+        sample.
+    verdicts : list of [bool, bool]
+        Per sample, in sample order: inside its bounds, and implementable (inside and within
+        the implementability limits); the paired comparison of two designs on the same
+        samples (McNemar's test, ``report.md``) reads them.
     screened : bool
         True for a trial that failed ``tune.screen`` (only the screening samples ran: its
         worst ratio is a lower bound of the one over all samples).
@@ -57,6 +68,7 @@ class Evaluation:
     errors: int
     stats: dict
     screened: bool = False
+    verdicts: list = field(default_factory=list)
 
     @property
     def feasible(self) -> bool:
@@ -87,15 +99,20 @@ def evaluate_samples(outcomes: Sequence[Mapping], spec: TuneSpec) -> Evaluation:
     ok = [o for o in outcomes if o.get("status") == "ok"]
     diverged = sum(o.get("status") == "diverged" for o in outcomes)
     errors = sum(o.get("status") not in ("ok", "diverged") for o in outcomes)
-    ratios, inside = [], 0
+    limits = spec.limits()
+    ratios, inside, verdicts = [], 0, []
     for o in outcomes:
         m = o.get("metrics")
         r = joint_max(m, "max_error_over_bound")
+        ins = impl = False
         if o.get("status") != "ok":
             r = r if math.isfinite(r) and r > 1.0 else FAIL_RATIO
         elif max(cast(Mapping, m)["violation_time"]) == 0.0:  # a finished run has metrics
             inside += 1
+            ins = True
+            impl = bool(limits.holds(cast(Mapping, m)))
         ratios.append(r)
+        verdicts.append([ins, impl])
     worst_ratio = float(max(ratios)) if ratios else FAIL_RATIO
 
     def per_sample(name: str) -> list[float]:
@@ -117,17 +134,24 @@ def evaluate_samples(outcomes: Sequence[Mapping], spec: TuneSpec) -> Evaluation:
     if cons.saturation_fraction is not None:
         constraints["saturation_fraction"] = (max(per_sample("saturation_fraction"))
                                               - cons.saturation_fraction)
-    if cons.du_rms is not None:
-        constraints["du_rms"] = max(per_sample("du_rms")) / cons.du_rms - 1.0
+    margins = [limits.margins(o["metrics"]) if o.get("status") == "ok" else None
+               for o in outcomes]
+    for name in ("command_change_rms", "saturation_after_startup"):
+        if getattr(limits, name) is None:
+            continue
+        vals = [FAIL_VALUE if mg is None or not math.isfinite(mg.get(name, math.nan))
+                else mg[name] for mg in margins]
+        constraints[name] = max(vals) if vals else 0.0
     stats = {}
-    for name in ("rms", "peak_u", "saturation_fraction", "du_rms", "max_abs_error"):
+    for name in STAT_METRICS:
         vals = [joint_max(o.get("metrics"), name) for o in ok]
         vals = [v for v in vals if math.isfinite(v)]
         if vals:
             stats[f"{name}_max"] = float(np.max(vals))
             stats[f"{name}_q95"] = float(np.quantile(vals, 0.95))
     return Evaluation(values=values, constraints=constraints, worst_ratio=worst_ratio, n=n,
-                      inside=inside, diverged=diverged, errors=errors, stats=stats)
+                      inside=inside, diverged=diverged, errors=errors, stats=stats,
+                      verdicts=verdicts)
 
 
 @dataclass

@@ -8,7 +8,7 @@ import json
 import math
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -149,10 +149,40 @@ def _design_rows(spec: TuneSpec, name: str, ev: Mapping) -> str:
     if ev.get("screened"):
         name += f" (screened: {ev['n']} samples)"
     st = ev["stats"]
+    verdicts = ev.get("verdicts") or []
+    if len(verdicts) == ev["n"] and ev["n"]:
+        k = sum(bool(v[1]) for v in verdicts)
+        ilo, ihi = wilson(k, ev["n"])
+        impl = f"{k}/{ev['n']} = {k / ev['n']:.2f} [{ilo:.2f}, {ihi:.2f}]"
+    else:
+        impl = "-"
     return (f"| {name} | {ev['inside']}/{ev['n']} = {ev['inside'] / ev['n']:.2f} "
-            f"[{lo:.2f}, {hi:.2f}] | {_fmt(st.get('rms_max'))} | {_fmt(st.get('rms_q95'))} | "
-            f"{_fmt(st.get('peak_u_max'))} | {_fmt(ev['worst_ratio'])} | "
+            f"[{lo:.2f}, {hi:.2f}] | {impl} | {_fmt(st.get('rms_max'))} | "
+            f"{_fmt(st.get('rms_q95'))} | {_fmt(st.get('peak_u_max'))} | "
+            f"{_fmt(st.get('command_change_rms_max'))} | "
+            f"{_fmt(st.get('saturation_after_startup_max'))} | {_fmt(ev['worst_ratio'])} | "
             f"{'yes' if ev['feasible'] else 'no'} | {ev['diverged']} |")
+
+
+def _mcnemar_lines(base: Mapping, other: Mapping, name: str) -> list[str]:
+    """McNemar's exact test of the base design against ``other`` on the same samples."""
+    from ftoc.studies.report import mcnemar_exact
+
+    va, vb = base.get("verdicts") or [], other.get("verdicts") or []
+    if not va or len(va) != len(vb):
+        return []
+    out = ["", f"Paired on the same {len(va)} samples (McNemar's exact test, two-sided; "
+           f"the base against the {name}):", "",
+           "| verdict | both hold | base only | " + name + " only | neither | p |",
+           "|---|---|---|---|---|---|"]
+    for k, what in ((0, "inside"), (1, "implementable")):
+        t = [0, 0, 0, 0]
+        for x, y in zip(va, vb, strict=True):
+            t[{(True, True): 0, (True, False): 1, (False, True): 2,
+               (False, False): 3}[(bool(x[k]), bool(y[k]))]] += 1
+        out.append(f"| {what} | {t[0]} | {t[1]} | {t[2]} | {t[3]} | "
+                   f"{mcnemar_exact(t[1], t[2]):.3g} |")
+    return out
 
 
 def format_report(spec: TuneSpec, result: TuneResult,
@@ -173,26 +203,38 @@ def format_report(spec: TuneSpec, result: TuneResult,
               + (f"; effort: {spec.objective.describe(spec.objective.effort)} (Pareto mode)"
                  if spec.pareto else ""),
               "- constraints: " + ", ".join(_constraint_text(spec, k)
-                                               for k in spec.constraints.active()),
+                                               for k in spec.constraints.active(
+                                                   spec.limits())),
               f"- search: {spec.sampler}, {len(result.trials)} trials in batches of "
               f"{spec.batch}, seed {spec.seed}; {result.ran} runs in this call, "
               f"{result.elapsed:.0f} s", ""]
     n_feas = sum(r["evaluation"]["feasible"] for r in result.trials)
     lines += [f"{n_feas} of {len(result.trials)} trials feasible.", ""]
     lines += ["## Base design against the tuned design, on the same samples", "",
-              "| design | inside the bounds (Wilson 95 %) | worst RMS (rad) | 95 % RMS (rad) | "
-              "peak \\|u\\| (N.m) | worst max \\|e\\|/bound | feasible | diverged |",
-              "|---|---|---|---|---|---|---|---|", _design_rows(spec, "base", b)]
+              "| design | inside the bounds (Wilson 95 %) | implementable (Wilson 95 %) | "
+              "worst RMS (rad) | 95 % RMS (rad) | peak \\|u\\| (N.m) | worst command change "
+              "per sample, RMS (N.m) | worst saturated fraction after start-up | "
+              "worst max \\|e\\|/bound | feasible | diverged |",
+              "|---|---|---|---|---|---|---|---|---|---|---|", _design_rows(spec, "base", b)]
+    other, other_name = None, ""
     if result.best is not None:
-        lines.append(_design_rows(spec, f"tuned (trial {result.best['number']})",
-                                  result.best["evaluation"]))
+        other, other_name = result.best["evaluation"], "tuned"
+        lines.append(_design_rows(spec, f"tuned (trial {result.best['number']})", other))
     else:
         least = min(result.trials, key=lambda r: r["evaluation"]["worst_ratio"], default=None)
         if least is not None:
+            other, other_name = least["evaluation"], "least infeasible"
             lines.append(_design_rows(spec, f"least infeasible (trial {least['number']})",
-                                      least["evaluation"]))
+                                      other))
     lines += ["", "RMS: the largest joint's RMS per sample; peak \\|u\\|: the largest "
-              "commanded torque over samples and joints (before saturation).", ""]
+              "commanded torque over samples and joints (before saturation); the command "
+              "change and the saturated fraction after start-up are the engine's "
+              "`command_change_rms` and `saturation_after_startup` over the metrics window, "
+              "largest joint (docs/metrics.md).  Implementable: inside the bounds and "
+              f"{spec.limits().describe()}."]
+    if other is not None and not other.get("screened") and not b.get("screened"):
+        lines += _mcnemar_lines(b, other, other_name)
+    lines += [""]
     if result.best is None:
         lines += ["**No feasible design was found**: every trial left the bounds on at "
                   "least one sample (or broke another constraint); no best.toml written.",
@@ -263,4 +305,11 @@ def _constraint_text(spec: TuneSpec, k: str) -> str:
         return f"peak \\|u_cmd\\| <= {spec.saturation():g} N.m"
     if k == "saturation_fraction":
         return f"saturated fraction <= {c.saturation_fraction:g}"
-    return f"RMS command rate du_rms <= {c.du_rms:g} N.m/s"
+    lim = spec.limits()
+    if k == "command_change_rms":
+        v = cast(tuple, lim.command_change_rms)
+        vals = "/".join(f"{x:g}" for x in v) if len(set(v)) > 1 else f"{v[0]:g}"
+        return (f"command change per sample (RMS, every joint) <= {vals} N.m ("
+                f"{lim.how['command_change_rms']})")
+    return (f"saturated fraction after the start-up <= {lim.saturation_after_startup:g} "
+            f"({lim.how['saturation_after_startup']})")

@@ -23,7 +23,18 @@ import numpy as np
 from ftoc._files import json_safe
 from ftoc.schema import Table, integer, number, read_toml
 from ftoc.studies.points import apply_params, base_doc, cells, get_key, n_points
-from ftoc.studies.spec import PER_JOINT_METRICS, StudyError, StudySpec, check_tables
+from ftoc.studies.spec import (
+    IMPLEMENTABILITY_METRICS,
+    LIMITS,
+    PER_JOINT_METRICS,
+    REPLACED_METRICS,
+    Limits,
+    ResolvedLimits,
+    StudyError,
+    StudySpec,
+    check_tables,
+    parse_limits,
+)
 from ftoc.studies.study import load_study, study_from_dict
 
 __all__ = ["TuneError", "Parameter", "Objective", "Constraints", "TuneSpec", "parse_tuning",
@@ -33,10 +44,11 @@ __all__ = ["TuneError", "Parameter", "Objective", "Constraints", "TuneSpec", "pa
 SAMPLERS = ("tpe", "cmaes", "random")
 #: metrics every tuning records (the objective's and the constraints' come on top)
 BASE_METRICS = ("rms", "max_abs_error", "violation_time", "max_error_over_bound", "peak_u",
-                "saturation_fraction")
-#: the constraints of ``[constraints]`` and the metric each bounds
+                "saturation_fraction") + IMPLEMENTABILITY_METRICS
+#: the constraints of ``[constraints]`` and the metric each bounds (the implementability
+#: limits, :data:`ftoc.studies.spec.LIMITS`, are on by default)
 CONSTRAINTS = {"peak_u": "peak_u", "saturation_fraction": "saturation_fraction",
-               "du_rms": "du_rms"}
+               **{k: k for k in LIMITS}}
 class TuneError(StudyError):
     """Bad tuning input: the message names the file and the key."""
 
@@ -107,19 +119,25 @@ class Constraints:
 
     ``inside`` (always on unless set false): no sample leaves its bounds.  ``peak_u``: the
     largest commanded |u| (N.m, or ``"saturation"``: the plant's limit).
-    ``saturation_fraction``: the largest fraction of time at the limit.  ``du_rms``: the
-    largest RMS command rate (N.m/s, :func:`ftoc.studies.execute._du_rms`).
+    ``saturation_fraction``: the largest fraction of the whole run at the limit.
+    ``limits``: the implementability limits (:class:`ftoc.studies.spec.Limits`, on by
+    default): ``command_change_rms`` (N.m per command sample, per joint; default 1 % of
+    ``plant.saturation``) and ``saturation_after_startup`` (default 0), from every step of
+    the engine (docs/metrics.md).
     """
 
     inside: bool = True
     peak_u: float | str | None = None
     saturation_fraction: float | None = None
-    du_rms: float | None = None
+    limits: Limits = field(default_factory=Limits)
 
-    def active(self) -> list[str]:
-        """The names of the constraints that apply, ``inside`` first."""
+    def active(self, resolved: ResolvedLimits | None = None) -> list[str]:
+        """The names of the constraints that apply, ``inside`` first (``resolved``: the
+        limits in numbers, to leave out one whose default resolves to none)."""
         out = ["inside"] if self.inside else []
-        return out + [k for k in CONSTRAINTS if getattr(self, k) is not None]
+        out += [k for k in ("peak_u", "saturation_fraction") if getattr(self, k) is not None]
+        src = resolved if resolved is not None else self.limits
+        return out + [k for k in LIMITS if getattr(src, k) is not None]
 
 
 @dataclass(frozen=True)
@@ -156,6 +174,10 @@ class TuneSpec:
         """True in multi-objective (Pareto) mode."""
         return self.objective.effort is not None
 
+    def limits(self) -> ResolvedLimits:
+        """The implementability limits in numbers (defaults resolved on the base)."""
+        return self.constraints.limits.resolve(base_doc(self.study), TuneError, "constraints")
+
     def saturation(self) -> float:
         """The limit of ``constraints.peak_u`` in N.m."""
         lim = self.constraints.peak_u
@@ -170,7 +192,9 @@ class TuneSpec:
             "study": self.study.to_dict(),
             "parameters": {p.key: {"low": p.low, "high": p.high, "scale": p.scale}
                            for p in self.parameters},
-            "objective": self.objective.__dict__, "constraints": self.constraints.__dict__,
+            "objective": self.objective.__dict__,
+            "constraints": {**{k: v for k, v in self.constraints.__dict__.items()
+                               if k != "limits"}, **self.constraints.limits.to_dict()},
             "tune": {"trials": self.trials, "batch": self.batch, "sampler": self.sampler,
                      "seed": self.seed, "startup": self.startup, "sigma0": self.sigma0,
                      "screen": self.screen}})
@@ -321,18 +345,22 @@ def _parse(d: Mapping, source: str | Path | None, text: str | None) -> TuneSpec:
     sigma0 = _number(t.get("sigma0", 0.3), "tune.sigma0")
     if not 0 < sigma0 <= 1:
         raise TuneError(f"tune.sigma0 must be in (0, 1] (interval widths), got {sigma0}")
-    return TuneSpec(name=name, study=study, parameters=params, objective=obj,
+    spec = TuneSpec(name=name, study=study, parameters=params, objective=obj,
                     constraints=cons, trials=trials, batch=batch, sampler=sampler,
                     seed=_integer(t.get("seed", 1), "tune.seed", 0),
                     startup=_integer(t.get("startup", 10), "tune.startup", 1),
                     sigma0=sigma0, screen=_integer(t.get("screen", 0), "tune.screen", 0),
                     source=str(source) if source is not None else None,
                     text=text)
+    spec.limits()  # a per-joint limit list of the wrong length: a named error, now
+    return spec
 
 
 def _per_joint(m: Any, key: str) -> str:
     allowed = [x for x in PER_JOINT_METRICS if x != "window_max_error_over_bound"] + [
         "window_max_error_over_bound"]
+    if m in REPLACED_METRICS:
+        raise TuneError(f"{key}: {m!r} was replaced by {REPLACED_METRICS[m]}")
     if m not in allowed:
         hint = difflib.get_close_matches(str(m), allowed, n=1)
         raise TuneError(f"{key}: unknown metric {m!r}" + (
@@ -368,8 +396,12 @@ def _parse_objective(o: Any) -> Objective:
 def _parse_constraints(c: Any) -> Constraints:
     if not isinstance(c, Mapping):
         raise TuneError("[constraints] must be a table", key="constraints")
-    c = Table(c, "constraints", TuneError).only(("inside", "peak_u", "saturation_fraction",
-                                                  "du_rms"))
+    if "du_rms" in c:
+        raise TuneError(f"constraints.du_rms was replaced by constraints."
+                        f"{REPLACED_METRICS['du_rms']}")
+    limits = parse_limits(c, "constraints", TuneError,
+                          extra=("inside", "peak_u", "saturation_fraction"))
+    c = Table(c, "constraints", TuneError)
     inside = c.boolean("inside", True)
     peak = c.get("peak_u")
     if peak is not None and peak != "saturation":
@@ -381,12 +413,7 @@ def _parse_constraints(c: Any) -> Constraints:
         frac = _number(frac, "constraints.saturation_fraction")
         if not 0 <= frac < 1:
             raise TuneError(f"constraints.saturation_fraction must be in [0, 1), got {frac}")
-    du = c.get("du_rms")
-    if du is not None:
-        du = _number(du, "constraints.du_rms")
-        if du <= 0:
-            raise TuneError(f"constraints.du_rms must be > 0 N.m/s, got {du}")
-    return Constraints(inside=inside, peak_u=peak, saturation_fraction=frac, du_rms=du)
+    return Constraints(inside=inside, peak_u=peak, saturation_fraction=frac, limits=limits)
 
 
 def _check_parameters(study: StudySpec, params: Sequence[Parameter]) -> None:
