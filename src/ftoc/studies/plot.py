@@ -41,7 +41,7 @@ def _styles(groups) -> dict:
     for g in groups:
         k = rest.index(_short(g)[len(g.controller):])
         out[id(g)] = (colours[ctrl.index(g.controller) % len(colours)],
-                      _STYLES[k % len(_STYLES)], _MARKERS[k % len(_MARKERS)])
+                      _STYLES[k % len(_STYLES)], _MARKERS[k % len(_MARKERS)], k)
     return out
 
 
@@ -58,7 +58,7 @@ def _ecdf(ax, groups, style, values, label_of) -> None:
         if x.size == 0:
             continue
         y = np.arange(1, x.size + 1) / x.size
-        colour, ls, _ = style[id(g)]
+        colour, ls = style[id(g)][:2]
         fin = np.isfinite(x)
         if fin.any():
             ax.step(np.concatenate([[x[fin][0]], x[fin]]), np.concatenate([[0.0], y[fin]]),
@@ -96,7 +96,8 @@ def plot_study(out_dir: str | Path, dest: str | Path | None = None) -> list[Path
                              squeeze=False)
     ax = axes[0][0]
     _ecdf(ax, groups, style, lambda g: g.metric(ratio),
-          lambda g: f"{_short(g)} (n = {g.n}, inside {g.inside})")
+          lambda g: f"{_short(g)} (n = {g.n}: inside {g.inside}, implementable "
+                    f"{'-' if g.unjudged else g.implementable})")
     ax.axvline(1.0, color="k", lw=0.8, ls="--")
     ax.set_xscale("log")
     ax.set_xlabel(f"max over joints of max |e| / bound, {where} (1; log scale; 1 = the bound)")
@@ -106,7 +107,7 @@ def plot_study(out_dir: str | Path, dest: str | Path | None = None) -> list[Path
     if has_du:
         ax2 = axes[0][1]
         _ecdf(ax2, groups, style, lambda g: g.metric("command_change_rms"),
-              lambda g: f"{_short(g)} (implementable {g.implementable})")
+              lambda g: _short(g))
         lim = limits.command_change_rms
         if lim is not None and all(math.isfinite(v) for v in lim):
             for v in sorted(set(lim)):
@@ -133,13 +134,16 @@ def plot_study(out_dir: str | Path, dest: str | Path | None = None) -> list[Path
                        and ratio in r["metrics"]]
                 if pts and not isinstance(pts[0][0], str):
                     a = np.asarray(pts, dtype=float)
-                    colour, _, marker = style[id(g)]
-                    ax.scatter(a[:, 0], a[:, 1], s=18, marker=marker, facecolors="none",
+                    colour, _, marker, k = style[id(g)]
+                    # hollow, and larger for each further cell: points that coincide across
+                    # cells (the same draw) show as nested markers
+                    ax.scatter(a[:, 0], a[:, 1], s=16 + 22 * k, marker=marker,
+                               facecolors="none",
                                edgecolors=colour, linewidths=0.9, alpha=0.8, label=_short(g))
             ax.axhline(1.0, color="k", lw=0.8, ls="--")
             ax.set_yscale("log")
             ax.set_xlabel(_key_label(key))
-            ax.set_ylabel(f"max |e| / bound, {where} (1; log)")
+            ax.set_ylabel(f"max |e| / bound, {where} (log)")
             ax.grid(alpha=0.3, which="both")
         handles, labels = axes[0][0].get_legend_handles_labels()
         fig.tight_layout(rect=(0, 0.04 + 0.04 * math.ceil(len(labels) / 3), 1, 1))

@@ -322,7 +322,7 @@ class Limits:
             sat = [float(sat)] * n if not isinstance(sat, list) else [float(x) for x in sat]
             vals = tuple(DEFAULT_CHANGE_FRACTION * x for x in sat)
             ccr = None if all(math.isinf(v) for v in vals) else vals
-            ccr_how = (f"{100 * DEFAULT_CHANGE_FRACTION:g} % of plant.saturation (default)"
+            ccr_how = (f"default: {100 * DEFAULT_CHANGE_FRACTION:g} % of plant.saturation"
                        if ccr is not None else "none (the plant has no saturation limit; "
                        "set it in [" + where + "])")
         elif ccr is not None:

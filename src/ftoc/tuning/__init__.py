@@ -32,7 +32,8 @@ and constraints::
     [constraints]                   # "no sample outside the bounds" always holds
     peak_u = "saturation"           # peak |u_cmd| <= the plant's limit (or a number, N.m)
     saturation_fraction = 0.05      # largest saturated fraction <= 0.05
-    du_rms = 1e6                    # RMS command rate <= 1e6 N.m/s (noise sensitivity)
+    command_change_rms = 20.0       # on by default: 1 % of plant.saturation, N.m per sample
+    saturation_after_startup = 0.0  # on by default: no saturation after sim.startup
 
 :func:`load_tuning` parses and checks everything (named errors) before anything runs;
 :func:`run_tuning` evaluates the candidates on a Dask cluster (each candidate's samples are
