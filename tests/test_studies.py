@@ -79,6 +79,9 @@ def _metrics(out_dir) -> dict[int, str]:
     ({"implementable": {"command_change_rms": [5.0, 5.0]}}, r"one limit or 3"),
     ({"implementable": {"saturation_after_startup": -0.1}}, r"fraction in \[0, 1\)"),
     ({"implementable": {"command_chnage_rms": 5.0}}, r"unknown key"),
+    ({"study": {"base": "paper_reproduction", "window": [0.6]}},
+     r"study.window = \[0.6\] s lies outside the run of cell 0"),
+    ({"study": {"base": "paper_reproduction", "window": [0.1, 0.7]}}, r"outside the run"),
     ({"study": {"base": "paper_reproduction", "metrics": ["du_rms"]}},
      r"'du_rms' was replaced by command_change_rms"),
 ])

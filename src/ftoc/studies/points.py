@@ -280,6 +280,13 @@ def check_study(spec: StudySpec) -> None:
         except ValueError as err:
             raise StudyError(f"[grid] cell {cell.index} ({cell.label}): {err}") from None
         cell_docs[cell.index] = doc
+        if spec.window is not None:  # a window outside the run: a named error, not NaN
+            dur = float(doc["sim"]["duration"])
+            t0, t1 = spec.window
+            if t0 >= dur or (t1 is not None and t1 > dur):
+                raise StudyError(f"study.window = [{t0:g}{'' if t1 is None else f', {t1:g}'}]"
+                                 f" s lies outside the run of cell {cell.index} ({cell.label}"
+                                 f": sim.duration = {dur:g} s)")
     if spec.random:
         for p in generate_points(spec):
             drawn = {k: p.params[k] for k in spec.random}
