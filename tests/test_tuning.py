@@ -107,6 +107,9 @@ def test_finds_the_constrained_optimum(client, tmp_path):
     text = (tmp_path / "t" / "report.md").read_text()
     assert "Theorem 1" not in text or "gamma" in text  # FBCST: no observer condition
     assert "kappa1" in text and "inside the bounds" in text
+    # the implementability constraints, on by default, and the paired test of the designs
+    assert "command change per sample (RMS, every joint) <= 20 N.m" in text
+    assert "implementable (Wilson 95 %)" in text and "McNemar's exact test" in text
 
 
 BC = tuning({"controller.K1": {"low": 2.0, "high": 400.0, "scale": "log"}},
