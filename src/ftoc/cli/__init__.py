@@ -259,6 +259,7 @@ def _run(argv: list[str], debug: bool, command_line: list[str] | None = None) ->
         parser.error(f"unrecognized arguments: {' '.join(extra)}")
     args.args = extra
     args.debug = debug
+    args.as_program = _program[0]
     from ftoc._optional import MissingExtra
     from ftoc.provenance import set_command_line
     from ftoc.record import SimulationError
@@ -298,7 +299,9 @@ def _error(err: BaseException, code: int, debug: bool, text: str | None = None) 
         import traceback
 
         traceback.print_exception(err, file=sys.stderr)
-    print(f"ftoc: error: {text or _one_line(err)}", file=sys.stderr)
+    from ftoc._format import one_line
+
+    print(f"ftoc: error: {one_line(text or _one_line(err))}", file=sys.stderr)
     return code
 
 
