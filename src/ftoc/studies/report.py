@@ -283,6 +283,7 @@ def format_compare(store: StudyStore, a: int | None = None, b: int | None = None
             if c not in by_cell:
                 raise StudyError(f"study compare: no cell {c} (cells: "
                                  f"{', '.join(str(i) for i in sorted(by_cell))})")
+        assert a is not None and b is not None  # neither is a cell key otherwise
         ga, gb = by_cell[a], by_cell[b]
         lines += ["", f"A = [cell {a}] {ga.label} | controller {ga.controller}",
                   f"B = [cell {b}] {gb.label} | controller {gb.controller}"]
