@@ -14,7 +14,12 @@ import pytest
 from ftoc import simulate
 from ftoc.actuators import HYD_PARAMS, ForceLoop, HydraulicActuator
 from ftoc.paper import EXPERIMENT_BC, STEADY_WINDOW_S
-from ftoc.reproduce import format_section_v, run_section_v, section_v_verdicts
+from ftoc.reproduce import (
+    format_section_v,
+    run_section_v,
+    section_v_figures,
+    section_v_verdicts,
+)
 from ftoc.scenario import load_scenario
 
 FILE = Path(__file__).resolve().parents[1] / "scenarios" / "paper_experiment.toml"
@@ -84,7 +89,7 @@ def _short(sc, duration):
 
 
 @pytest.mark.parametrize("bench", ["valve", "force"])
-def test_one_second_on_the_bench_runs_and_reports(sc, sc_force, bench):
+def test_one_second_on_the_bench_runs_and_reports(sc, sc_force, bench, tmp_path):
     """Not slow: 1 s of BC and the proposed controller on each bench (with each bench's
     gains), the verdict rows, and the actuators' null at t = 0 (zero torque)."""
     base = sc if bench == "valve" else sc_force
@@ -104,9 +109,33 @@ def test_one_second_on_the_bench_runs_and_reports(sc, sc_force, bench):
                                    np.degrees(np.abs(s["e"][late]).max(axis=0)), rtol=1e-12)
         out = (s["e"] <= s["el"]) | (s["e"] >= s["eu"])
         assert r["inside"] == (~out.any(axis=0)).tolist()
+        # implementability from the start-up on: the valve at +-10 V over the logged rows
+        # (one per 1 ms sample) and the command beyond its limit over every plant step
+        # (held between samples on the valve-only bench: the rows give the same fraction)
+        m = res[name].metrics
+        after = s["t"] >= m["startup"]
+        np.testing.assert_array_equal(r["volts_limit_fraction"],
+                                      (np.abs(s["volts"][after]) >= 10.0 * (1 - 1e-9))
+                                      .mean(axis=0))
+        if bench == "valve":
+            sat = (np.abs(s["u_cmd"][after]) > np.asarray(base.plant.saturation)).mean(0)
+            np.testing.assert_allclose(r["saturation_after_startup"], sat, atol=2 / after.sum())
+            np.testing.assert_allclose(r["volts_limit_fraction"], sat, atol=2 / after.sum())
     # the first second: both inside the (wide) bounds
     assert all(rows["Proposed"]["inside"]) and all(rows["BC"]["inside"])
     assert "verdicts:" in format_section_v(rows)
+    # Figs. 9-10 of the bench, and the arrays behind them (with the force loop: the torque
+    # command and the applied torque too)
+    key = {"valve": "valve_only", "force": "force_loop"}[bench]
+    paths = section_v_figures(res, tmp_path, bench=key, title=key)
+    assert [p.name for p in paths] == [f"fig9_{key}_errors.png", f"fig10_{key}_volts.png"]
+    sp = res["Proposed"].signals
+    with np.load(tmp_path / f"fig10_{key}_volts.npz") as z:
+        np.testing.assert_array_equal(z["volts"], sp["volts"])
+        np.testing.assert_array_equal(z["p2"], sp["p2"])
+        assert ("tau" in z) == (bench == "force")
+        if bench == "force":
+            np.testing.assert_array_equal(z["tau"], sp["tau"])
 
 
 def test_the_applied_torque_is_not_the_assumed_map(sc):
@@ -169,3 +198,110 @@ def test_section_v_verdicts_with_the_force_loop(sc_force):
         imp = _implementability(res[name], sc_force)
         for key, v in imp.items():
             assert np.all(v == 0.0), (name, key, v)
+
+
+def test_valve_limit_fraction_counts_the_rows_at_the_rated_volts():
+    """ftoc.actuators.valve_limit_fraction: per joint, the rows from t0 on at |v| >= rated."""
+    from ftoc.actuators import valve_limit_fraction
+
+    t = np.array([0.0, 0.1, 0.2, 0.3, 0.4])
+    v = np.array([[10.0, 0.0], [-10.0, 5.0], [9.99, -5.0], [-10.0, 4.0], [3.0, 5.0]])
+    np.testing.assert_array_equal(valve_limit_fraction(t, v, 10.0, 0.15), [1 / 3, 0.0])
+    np.testing.assert_array_equal(valve_limit_fraction(t, v, [10.0, 5.0]), [0.6, 0.6])
+    assert np.isnan(valve_limit_fraction(t, v, 10.0, 1.0)).all()
+
+
+def test_the_sensitivity_study_runs_the_two_benches():
+    """studies/section_v_sensitivity.toml: 4 designs x 14 levels; its designs are the
+    shipped benches (the force-loop cell: paper_experiment_force_loop.toml with K_f written
+    out at the rule's values; the valve-only cell: paper_experiment.toml with k_tv written
+    out at its default); a level sets the parameter it names (C_i on joints 1-2)."""
+    from ftoc.scenario import scenario_from_dict
+    from ftoc.studies.points import cells, point_doc
+    from ftoc.studies.study import load_study
+
+    spec = load_study(FILE.parents[1] / "studies" / "section_v_sensitivity.toml")
+    cs = cells(spec)
+    assert len(cs) == 56
+    by = {c.label: c for c in cs}
+    valve = scenario_from_dict(point_doc(spec, by["design: valve only, proposed; "
+                                                  "parameter: nominal"].params))
+    base = load_scenario(FILE)
+    assert valve.controller == base.controller
+    np.testing.assert_array_equal(valve.plant.actuator.compile(3),
+                                  base.plant.actuator.compile(3))
+    force = scenario_from_dict(point_doc(spec, by["design: force loop, proposed; "
+                                                  "parameter: nominal"].params))
+    ref = load_scenario(FORCE_FILE)
+    assert force.controller == ref.controller
+    rule = ref.plant.actuator.force_loop_design(3).gain
+    np.testing.assert_array_equal(force.plant.actuator.force_loop.gain, rule)
+    np.testing.assert_array_equal(force.plant.actuator.compile(3),
+                                  ref.plant.actuator.compile(3))
+    bc = scenario_from_dict(point_doc(spec, by["design: force loop, BC; "
+                                               "parameter: C_i 4e-12"].params))
+    assert bc.controller.to_dict() == EXPERIMENT_BC[ref.name].to_dict()
+    assert [j.leak_internal for j in bc.plant.actuator.joints] == [4e-12, 4e-12, 1e-14]
+
+
+def test_draw_band_mean_draws_each_windows_range_and_mean():
+    """ftoc.plots.draw_band_mean: per window of ``width`` s, the band from the minimum to
+    the maximum (of the signal and its envelopes) and the line through the mean."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ftoc.plots import draw_band_mean
+
+    t = np.arange(0.0, 1.0, 0.01)  # 100 rows, windows of 0.25 s: 25 rows each
+    y = np.sin(40 * t) + t
+    hi = y + 0.5 * (t > 0.5)
+    fig, ax = plt.subplots()
+    draw_band_mean(ax, t, y, 0.25, y, hi, scale=2.0)
+    line = ax.get_lines()[0]
+    w = y.reshape(4, 25)
+    np.testing.assert_allclose(line.get_ydata(), 2 * w.mean(axis=1), rtol=1e-12)
+    np.testing.assert_allclose(line.get_xdata(), t[::25] + 0.125, rtol=1e-12)
+    band = ax.collections[0].get_paths()[0].vertices
+    np.testing.assert_allclose(band[:, 1].max(), 2 * hi.max(), rtol=1e-12)
+    np.testing.assert_allclose(band[:, 1].min(), 2 * y.min(), rtol=1e-12)
+    plt.close(fig)
+
+
+def test_the_force_loop_actuator_compiles_once_per_parameters(sc_force):
+    """HydraulicActuator.compile with a force loop keeps its vector per (actuator, n): the
+    same parameters give the same vector (a copy: changing it changes no later call), other
+    parameters their own, as computed without the store."""
+    from ftoc import actuators
+
+    act = sc_force.plant.actuator
+    first = act.compile(3)
+    again = act.compile(3)
+    np.testing.assert_array_equal(first, again)
+    again[:] = 0.0
+    np.testing.assert_array_equal(act.compile(3), first)
+    np.testing.assert_array_equal(first, act._compile(3))  # the uncached computation
+    other = dataclasses.replace(act, supply_pressure=80e5)
+    np.testing.assert_array_equal(other.compile(3), other._compile(3))
+    assert not np.array_equal(other.compile(3), first)
+    assert len(actuators._COMPILED) <= 64
+
+
+def test_a_study_point_records_the_valve_at_its_limit(sc):
+    """The study metric volts_limit_fraction (and saturation_after_startup) of a point of
+    the valve-only bench: the fraction of its logged samples from sim.startup on with the
+    valve at +-10 V, recomputed here from the same run's signals."""
+    from ftoc.studies.execute import run_point
+
+    short = _short(sc, 0.8)
+    out = run_point(short.to_dict(), metrics=("volts_limit_fraction",
+                                               "saturation_after_startup"))
+    assert out["status"] == "ok"
+    res = simulate(short)
+    s = res.signals
+    after = s["t"] >= res.metrics["startup"]
+    want = (np.abs(s["volts"][after]) >= 10.0 * (1 - 1e-9)).mean(axis=0)
+    np.testing.assert_array_equal(out["metrics"]["volts_limit_fraction"], want)
+    np.testing.assert_array_equal(out["metrics"]["saturation_after_startup"],
+                                  res.metrics["saturation_after_startup"])

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 import os
 import re
 import secrets
@@ -133,31 +134,93 @@ def _incomplete(err: BaseException, file: Path) -> ResultError:
                        key="signals", file=file)
 
 
-def _npz_members(fh: IO[bytes], file: Path) -> tuple[dict[str, tuple], str | None]:
-    """Shapes of the arrays of an open ``.npz`` after checking every member's CRC, and the
-    run id of its archive comment (None when it has none)."""
+#: the largest ``signals.npz`` (its arrays' bytes, uncompressed) that is read: 4 GiB, or
+#: half the memory available when that is less (``FTOC_MAX_SIGNAL_BYTES`` sets it)
+MAX_SIGNAL_BYTES = 4 << 30
+#: the largest ``.npy`` header (numpy's own limit is 64 kB for version 1.0 files)
+_MAX_NPY_HEADER = 1 << 20
+
+
+def signal_cap() -> int:
+    """The cap on a ``signals.npz``'s uncompressed bytes (:data:`MAX_SIGNAL_BYTES`)."""
+    env = os.environ.get("FTOC_MAX_SIGNAL_BYTES", "")
+    if env.isdigit():
+        return int(env)
+    from ftoc.config import available_memory
+
+    avail = available_memory()
+    return MAX_SIGNAL_BYTES if avail is None else min(MAX_SIGNAL_BYTES, avail // 2)
+
+
+def _declared(z: zipfile.ZipFile, file: Path, expect_rows: int | None) -> dict[str, tuple]:
+    """The shapes of the arrays of an open ``.npz``, from their ``.npy`` headers alone.
+
+    Before anything is decompressed beyond the headers, every member's declared shape is
+    checked against its declared size in the zip directory, the rows against
+    ``expect_rows`` (the metrics' ``rows``), and the total against :func:`signal_cap`: a
+    "decompression bomb" is refused in milliseconds."""
+    shapes = {}
+    total = 0
+    for info in z.infolist():
+        if not info.filename.endswith(".npy"):
+            continue
+        with z.open(info) as m:
+            version = np.lib.format.read_magic(m)
+            if version == (1, 0):
+                shape, _, dtype = np.lib.format.read_array_header_1_0(m)
+            else:
+                shape, _, dtype = np.lib.format.read_array_header_2_0(
+                    m, max_header_size=_MAX_NPY_HEADER)
+        name = info.filename[:-4]
+        nbytes = math.prod(shape) * dtype.itemsize
+        if dtype.hasobject:
+            raise ResultError(f"member {name!r} holds Python objects (refused)",
+                              key=f"signals.{name}", file=file)
+        if not 0 <= info.file_size - nbytes <= _MAX_NPY_HEADER:
+            raise ResultError(f"member {name!r} declares shape {tuple(shape)} "
+                              f"({nbytes} bytes) but holds {info.file_size} bytes",
+                              key=f"signals.{name}", file=file)
+        if expect_rows is not None and (not shape or shape[0] != expect_rows):
+            raise ResultError(f"signal {name!r} declares {shape[0] if shape else 0} "
+                              f"rows, metrics.json says {expect_rows}: the files are "
+                              f"of two different runs", key=f"signals.{name}",
+                              file=file)
+        total += nbytes
+        cap = signal_cap()
+        if total > cap:
+            raise ResultError(f"its arrays declare more than {total} bytes, above the "
+                              f"cap of {cap} bytes (half the available memory, at "
+                              f"most 4 GiB; FTOC_MAX_SIGNAL_BYTES raises it)",
+                              key=f"signals.{name}", file=file)
+        shapes[name] = (shape, dtype)
+    return shapes
+
+
+def _npz_members(fh: IO[bytes], file: Path,
+                 expect_rows: int | None = None) -> tuple[dict[str, tuple], str | None]:
+    """Shapes of the arrays of an open ``.npz`` (:func:`_declared`) after checking every
+    member's CRC, and the run id of its archive comment (None when it has none)."""
     try:
         with zipfile.ZipFile(fh) as z:
+            shapes = _declared(z, file, expect_rows)
             broken = z.testzip()
             if broken is not None:
                 raise ResultError(f"member {broken} is corrupt (CRC mismatch)",
                                   key="signals", file=file)
-            shapes = {}
-            for info in z.infolist():
-                if not info.filename.endswith(".npy"):
-                    continue
-                with z.open(info) as m:
-                    version = np.lib.format.read_magic(m)
-                    if version == (1, 0):
-                        shape, _, dtype = np.lib.format.read_array_header_1_0(m)
-                    else:
-                        shape, _, dtype = np.lib.format.read_array_header_2_0(m)
-                shapes[info.filename[:-4]] = (shape, dtype)
             return shapes, _comment_id(z.comment)
     except ResultError:
         raise
     except _ZIP_ERRORS as err:
         raise _incomplete(err, file) from None
+
+
+def _rows_of(data: bytes) -> int | None:
+    """The ``rows`` a ``metrics.json`` text declares (None when it cannot tell)."""
+    try:
+        rows = json.loads(data)["metrics"]["rows"]
+    except Exception:  # noqa: BLE001 - the full check of the file comes later
+        return None
+    return rows if isinstance(rows, int) and not isinstance(rows, bool) else None
 
 
 def check_pair(doc: dict, shapes: dict, folder: str | os.PathLike[str]) -> None:
@@ -201,8 +264,9 @@ def inspect_run(path: str | os.PathLike[str], *,
         if need_signals or (need_signals is None and "run_id" in m):
             raise ResultError("is missing: the run is incomplete", key="signals", file=sfile)
         return doc, None, mfile
+    rows = m.get("rows")
     with open(sfile, "rb") as fh:
-        shapes, rid = _npz_members(fh, sfile)
+        shapes, rid = _npz_members(fh, sfile, rows if isinstance(rows, int) else None)
     check_pair(doc, shapes, folder)
     if ("run_id" in m or rid is not None) and rid != m.get("run_id"):
         raise ResultError(f"has run id {rid}, {mfile} has {m.get('run_id')}: the files are of "
@@ -210,12 +274,14 @@ def inspect_run(path: str | os.PathLike[str], *,
     return doc, shapes, mfile
 
 
-def _read_npz(fh: IO[bytes],
-              file: Path) -> tuple[dict[str, np.ndarray], dict[str, tuple], str | None]:
+def _read_npz(fh: IO[bytes], file: Path, expect_rows: int | None = None
+              ) -> tuple[dict[str, np.ndarray], dict[str, tuple], str | None]:
     """The arrays of an open ``.npz``, their shapes, and the run id of its archive comment
-    (None when it has none).  Each member is decompressed once, which checks its CRC."""
+    (None when it has none).  The headers are checked first (:func:`_declared`: sizes, rows,
+    the cap), then each member is decompressed once, which checks its CRC."""
     try:
         with zipfile.ZipFile(fh) as z:
+            _declared(z, file, expect_rows)
             arrays, shapes = {}, {}
             for info in z.infolist():
                 try:
@@ -277,7 +343,7 @@ def load_run(out_dir: str | os.PathLike[str]) -> tuple[dict[str, np.ndarray], di
             with os.fdopen(os.open("metrics.json", os.O_RDONLY, dir_fd=dfd), "rb") as fh:
                 data = fh.read()
             with os.fdopen(os.open("signals.npz", os.O_RDONLY, dir_fd=dfd), "rb") as fh:
-                sig, shapes, rid = _read_npz(fh, folder / "signals.npz")
+                sig, shapes, rid = _read_npz(fh, folder / "signals.npz", _rows_of(data))
         except FileNotFoundError:
             if attempt == 4:
                 raise

@@ -34,7 +34,7 @@ The package: :mod:`~ftoc.actuators.kernels` (the layouts and compiled kernels),
 :mod:`~ftoc.actuators.simple` (ideal, lag), :mod:`~ftoc.actuators.force_loop` (the inner
 torque loop and its design), :mod:`~ftoc.actuators.hydraulic` (valve, joints, actuator);
 this module re-exports their names and holds :func:`actuator_from_dict` (the table's
-``type``, then the class's ``from_dict``) and :func:`volts_sent`.
+``type``, then the class's ``from_dict``) and :func:`volts_sent`, :func:`valve_limit_fraction`.
 """
 
 from __future__ import annotations
@@ -70,7 +70,8 @@ __all__ = ["ACT_HYDRAULIC", "ACT_IDEAL", "ACT_LAG", "A_KTV", "A_VMAX", "HYD_PARA
            "HYD_STATE", "IDEAL_PARAMS", "LAG_PARAMS", "LAG_STATE", "Actuator", "ForceLoop",
            "ForceLoopDesign", "HydraulicActuator", "HydraulicJoint", "IdealActuator",
            "LagActuator", "ServoValve", "_ssqrt", "actuator_derivative", "actuator_limit",
-           "actuator_from_dict", "chamber_pressures", "command_volts", "volts_sent"]
+           "actuator_from_dict", "chamber_pressures", "command_volts", "valve_limit_fraction",
+           "volts_sent"]
 
 
 Actuator = IdealActuator | LagActuator | HydraulicActuator
@@ -96,6 +97,27 @@ def volts_sent(actuator: Actuator, u_sat: np.ndarray) -> np.ndarray:
         command_volts(ap, u[k], out[k])
     return out.reshape(np.shape(u_sat))
 
+
+
+def valve_limit_fraction(t: np.ndarray, volts: np.ndarray, rated_volts, t0: float = 0.0
+                         ) -> np.ndarray:
+    """Per joint, the fraction of the logged rows with ``t >= t0`` at which the valve
+    command ``volts`` (the run's logged signal, rows of n) is at its limit: ``|v| >=
+    rated_volts`` (a scalar or one per joint), to a relative 1e-9.  NaN for a joint when no
+    row is at or after ``t0``.
+
+    The rows are the run's log (every ``sim.log_every`` plant steps): with the valve-only
+    bench's 1 ms zero-order hold and a log at every sample that is every command the valve
+    received; an inner force loop changes the command between the rows too.
+    """
+    t = np.asarray(t, dtype=float)
+    v = np.atleast_2d(np.asarray(volts, dtype=float))
+    n = v.shape[1]
+    sel = t >= t0
+    if not sel.any():
+        return np.full(n, np.nan)
+    lim = np.broadcast_to(np.asarray(rated_volts, dtype=float), (n,))
+    return (np.abs(v[sel]) >= lim * (1.0 - 1e-9)).mean(axis=0)
 
 #: the actuator classes by the scenario's ``plant.actuator.type``
 ACTUATOR_TYPES: dict[str, type[IdealActuator] | type[LagActuator] | type[HydraulicActuator]] = {

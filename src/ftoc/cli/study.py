@@ -1,10 +1,11 @@
-"""``ftoc study`` (``run``, ``show``, ``export``, ``plot``) and ``ftoc sweep``: studies on
-Dask (:mod:`ftoc.studies`, docs/studies.md).
+"""``ftoc study`` (``run``, ``show``, ``compare``, ``export``, ``plot``) and ``ftoc sweep``:
+studies on Dask (:mod:`ftoc.studies`, docs/studies.md).
 
 ::
 
     ftoc study run STUDY --out DIR [--workers N | --scheduler ADDR] [--resume]
     ftoc study show DIR
+    ftoc study compare DIR [CELL_A CELL_B]
     ftoc study export DIR [--to DEST]
     ftoc study plot DIR [--to DEST]
     ftoc sweep SCENARIO --set KEY=[V1,...] [--set ...] --out DIR [--workers N]
@@ -22,9 +23,11 @@ import json
 import sys
 from pathlib import Path
 
+from ftoc._format import terminal_safe
 from ftoc.cli.common import EXIT_INPUT, add_version
 
-__all__ = ["register", "cmd_run", "cmd_show", "cmd_export", "cmd_plot", "cmd_sweep",
+__all__ = ["register", "cmd_run", "cmd_show", "cmd_compare", "cmd_export", "cmd_plot",
+           "cmd_sweep",
            "cluster_options", "study_guard"]
 
 
@@ -46,12 +49,34 @@ def study_guard(what: str = "points"):
             except StudyInterrupted as err:
                 print(f"ftoc: {err}; finished {what} are stored, run again with --resume",
                       file=sys.stderr)
+                if getattr(args, "as_program", False):  # the cluster is down, the store
+                    _exit_now(128 + err.signum)          # closed: skip the slow teardown
                 return 128 + err.signum
 
         run.__doc__ = func.__doc__
         return run
 
     return wrap
+
+
+def _exit_now(code: int) -> None:
+    """End the program at once (no interpreter teardown: distributed's exit handlers can
+    take seconds after a cluster was killed), after multiprocessing's own exit clean-up
+    (the semaphores of the nannies' queues) and the end of its resource tracker."""
+    import os
+
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        import multiprocessing.resource_tracker as rt
+        import multiprocessing.util as mu
+
+        mu._exit_function()  # type: ignore[attr-defined]
+        rt._resource_tracker._stop()  # type: ignore[attr-defined]
+    except Exception:  # noqa: BLE001, S110 - best effort: the exit must happen
+        pass
+    finally:
+        os._exit(code)
 
 
 def _run_spec(load, args) -> int:
@@ -80,7 +105,7 @@ def _run_spec(load, args) -> int:
           f"{summary.elapsed:.1f} s ({rate:.2f} points/s); store: "
           f"{Path(args.out) / 'study.sqlite'}")
     with open_store(args.out) as store:
-        print(format_report(store, Path(args.out) / "worst"))
+        print(terminal_safe(format_report(store, Path(args.out) / "worst")))
     return 0
 
 
@@ -90,7 +115,7 @@ def cmd_run(args) -> int:
     from ftoc.studies.study import load_study
 
     def load():
-        spec = load_study(args.study)  # a file, or a shipped study's name
+        spec = load_study(args.study, max_points=args.max_points)  # a file or a shipped name
         return spec, Path(spec.source).read_text(encoding="utf-8")
 
     return _run_spec(load, args)
@@ -99,10 +124,32 @@ def cmd_run(args) -> int:
 @study_guard()
 def cmd_show(args) -> int:
     """``ftoc study show``: the report; the worst points go to DIR/worst/."""
+    import os
+
     from ftoc.studies.report import format_report, open_store
 
     with open_store(args.dir) as store:
-        print(format_report(store, Path(args.dir) / "worst"))
+        folder = store.path.parent
+        worst = folder / "worst"
+        writable = os.access(worst if worst.is_dir() else folder, os.W_OK)
+        print(terminal_safe(format_report(store, worst if writable else None)))
+    if not writable:
+        print(f"ftoc: note: {folder} is read-only: the worst points are not written to "
+              f"{worst}", file=sys.stderr)
+    return 0
+
+
+@study_guard()
+def cmd_compare(args) -> int:
+    """``ftoc study compare``: McNemar's exact test on the paired verdicts of two cells (or
+    of every pair)."""
+    from ftoc.studies.report import format_compare, open_store
+
+    if len(args.cells) not in (0, 2):
+        raise ValueError(f"study compare: give two cell indices or none, got "
+                         f"{len(args.cells)}")
+    with open_store(args.dir) as store:
+        print(format_compare(store, *args.cells))
     return 0
 
 
@@ -148,7 +195,7 @@ def cmd_sweep(args) -> int:
 
     doc = {"study": {"name": Path(args.scenario).stem, "base": str(Path(args.scenario))},
            "grid": dict(args.set)}
-    return _run_spec(lambda: (study_from_dict(doc), None), args)
+    return _run_spec(lambda: (study_from_dict(doc, max_points=args.max_points), None), args)
 
 
 def _workers(text: str) -> int:
@@ -174,6 +221,9 @@ def cluster_options(p: argparse.ArgumentParser, *,
     g.add_argument("--scheduler", metavar="ADDR",
                    help="address of a running Dask scheduler (tcp://HOST:PORT) instead")
     p.add_argument("--resume", action="store_true", help=resume_help)
+    p.add_argument("--max-points", type=_workers, metavar="N", default=None,
+                   help="the most runs allowed (default 100000; checked before anything "
+                   "runs)")
     p.add_argument("--quiet", action="store_true",
                    help="plain progress lines even on a terminal")
 
@@ -197,11 +247,21 @@ def register(subparsers) -> None:
     r.set_defaults(func=cmd_run)
 
     s = sub.add_parser("show", help="print a study's report",
-                       description="Per cell and controller: probability of holding the "
-                       "bounds (Wilson 95 %), quantiles of RMS and max |e|/bound, peak torque, "
-                       "saturation; the worst points written to DIR/worst/*.toml.")
+                       description="Per cell and controller: probabilities of holding the "
+                       "bounds and of being implementable (Wilson 95 %), quantiles of RMS, "
+                       "max |e|/bound, peak torque, saturation and the implementability "
+                       "metrics; the worst points written to DIR/worst/*.toml.")
     s.add_argument("dir", metavar="DIR", help="the study's output folder")
     s.set_defaults(func=cmd_show)
+
+    c = sub.add_parser("compare", help="paired comparison of cells on the same draws",
+                       description="McNemar's exact test on the inside and implementable "
+                       "verdicts of two cells whose points share their draws (paired by "
+                       "sample index); without CELL_A CELL_B, one line per pair of cells.")
+    c.add_argument("dir", metavar="DIR", help="the study's output folder")
+    c.add_argument("cells", metavar="CELL", type=int, nargs="*",
+                   help="two cell indices (as 'study show' numbers them)")
+    c.set_defaults(func=cmd_compare)
 
     e = sub.add_parser("export", help="write points.parquet and points.csv",
                        description="One row per point, one column per parameter, metric "
@@ -228,4 +288,4 @@ def register(subparsers) -> None:
                    "for a grid")
     cluster_options(w)
     w.set_defaults(func=cmd_sweep)
-    add_version(r, s, e, pl)  # the CLI adds it to `study` and `sweep` themselves
+    add_version(r, s, c, e, pl)  # the CLI adds it to `study` and `sweep` themselves
