@@ -395,20 +395,24 @@ def test_show_truncated_or_corrupt_signals(saved_run, capsys):
 
 
 def test_load_decompresses_each_signal_once(saved_run, monkeypatch):
-    """Result.load reads each member of signals.npz once (its CRC checked on that read),
-    not once to check it and once more to load it."""
-    opened = []
-    real = zipfile.ZipFile.open
+    """Result.load reads each member of signals.npz in full once (its CRC checked on that
+    read; before it, only the .npy headers), not once to check it and once more to load it."""
+    read = []
+    real = zipfile.ZipFile.read
 
     def counting(self, name, *args, **kwargs):
-        opened.append(name.filename if isinstance(name, zipfile.ZipInfo) else name)
+        read.append(name.filename if isinstance(name, zipfile.ZipInfo) else name)
         return real(self, name, *args, **kwargs)
 
-    monkeypatch.setattr(zipfile.ZipFile, "open", counting)
+    def no_testzip(self):
+        raise AssertionError("testzip decompresses every member a second time")
+
+    monkeypatch.setattr(zipfile.ZipFile, "read", counting)
+    monkeypatch.setattr(zipfile.ZipFile, "testzip", no_testzip)
     res = Result.load(saved_run)
     members = [f"{k}.npy" for k in res.signals]
-    assert sorted(opened) == sorted(members)
-    monkeypatch.setattr(zipfile.ZipFile, "open", real)
+    assert sorted(read) == sorted(members)
+    monkeypatch.setattr(zipfile.ZipFile, "read", real)
     with zipfile.ZipFile(saved_run / "signals.npz") as z:  # the same arrays as np.load's
         with np.load(saved_run / "signals.npz") as direct:
             assert sorted(direct.files) == sorted(res.signals) and z.comment

@@ -42,7 +42,7 @@ __all__ = ["atomic_write", "temporary_beside", "discard_unfinished", "interrupt_
 
 #: the temporary and set-aside names of this module's writers
 TMP_RE = re.compile(r"^\.(?P<name>.+)\.ftoc-(?:tmp|old)-(?P<pid>\d+)-[0-9a-z_]+(?:-\d+)?"
-                    r"(?:\.tmp)?$")
+                    r"(?:\.tmp|\.sqlite)?$")
 
 
 def umask_mode(base: int = 0o666) -> int:
@@ -53,19 +53,20 @@ def umask_mode(base: int = 0o666) -> int:
 
 
 @contextlib.contextmanager
-def temporary_beside(path: str | Path) -> Iterator[Path]:
+def temporary_beside(path: str | Path, suffix: str = ".tmp") -> Iterator[Path]:
     """A new temporary name in the folder of ``path``, renamed over ``path`` when the block
     ends: the one way ftoc replaces a file.
 
     The block creates the file at the yielded name (``.NAME.ftoc-tmp-PID-TOKEN.tmp``, not yet
-    existing); the rename runs with signals held.  On any error or interrupt the temporary
-    file is removed and ``path`` is unchanged.  Leftovers of killed writers of the same name
-    are removed first (:func:`remove_stale`); the folder is created if needed.
+    existing; ``suffix`` ``".sqlite"`` for a database); the rename runs with signals held.
+    On any error or interrupt the temporary file is removed and ``path`` is unchanged.
+    Leftovers of killed writers of the same name are removed first (:func:`remove_stale`);
+    the folder is created if needed.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     remove_stale(path.parent, path.name)
-    tmp = path.parent / f".{path.name}.ftoc-tmp-{os.getpid()}-{secrets.token_hex(4)}.tmp"
+    tmp = path.parent / f".{path.name}.ftoc-tmp-{os.getpid()}-{secrets.token_hex(4)}{suffix}"
     try:
         yield tmp
         with signals_held():

@@ -18,6 +18,7 @@ import numpy as np
 from ftoc._critical import in_critical_section, signals_held
 from ftoc._files import atomic_write, discard_unfinished, remove_stale
 from ftoc.diagnosis import MEANINGLESS_RATIO, MEANINGLESS_RMS, failing_model, verdict
+from ftoc.errors import OutputError, ResultError
 from ftoc.metrics_schema import check_metrics, read_metrics
 from ftoc.provenance import provenance
 from ftoc.record import (
@@ -31,10 +32,10 @@ from ftoc.record import (
 )
 from ftoc.run_folder import RUN_FILES, check_output, check_pair, inspect_run, load_run, save_run
 
-__all__ = ["MEANINGLESS_RATIO", "MEANINGLESS_RMS", "RUN_FILES", "Result", "atomic_write_bytes",
-           "check_metrics", "check_output", "check_pair", "discard_unfinished",
-           "in_critical_section", "inspect_run", "read_metrics", "remove_stale",
-           "signals_held"]
+__all__ = ["MEANINGLESS_RATIO", "MEANINGLESS_RMS", "RUN_FILES", "OutputError", "Result",
+           "ResultError", "atomic_write_bytes", "check_metrics", "check_output", "check_pair",
+           "discard_unfinished", "in_critical_section", "inspect_run", "read_metrics",
+           "remove_stale", "signals_held"]
 
 #: the one atomic write (:func:`ftoc._files.atomic_write`), under its older name
 atomic_write_bytes = atomic_write

@@ -395,7 +395,7 @@ class StudyStore:
         """Write a new store with its tables and ``meta`` under a temporary name, then
         rename it to ``db`` (:func:`ftoc._files.temporary_beside`): a reader finds a whole
         store or none (never an empty file)."""
-        with temporary_beside(db) as tmp:
+        with temporary_beside(db, suffix=".sqlite") as tmp:
             try:
                 store = cls(tmp)
                 try:
