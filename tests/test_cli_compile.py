@@ -53,16 +53,28 @@ class _Tty(io.StringIO):
         return True
 
 
-def test_notice_is_one_plain_line_on_a_file():
+def test_notice_is_one_plain_line_per_burst_on_a_file(monkeypatch):
+    import ftoc.cli.common as common
+
+    clock = [100.0]
+    monkeypatch.setattr("time.perf_counter", lambda: clock[0])
     s = io.StringIO()
     n = CompileNotice(s, estimate=12)
     n.on_start()
+    clock[0] += 5.0
     n.on_end()
-    n.on_start()  # a second compilation: nothing more
+    clock[0] += common.NOTICE_GAP_S / 2  # the same run's next kernel: the same notice
+    n.on_start()
     n.on_end()
-    n.close(3.0)
-    assert s.getvalue() == ("compiling the simulation kernels, about 12 s, once per machine "
-                            "(`ftoc warmup` does it ahead of time)\n")
+    clock[0] += common.NOTICE_GAP_S + 1.0  # the next run's loop: a notice of its own
+    n.on_start()
+    n.on_end()
+    n.close(9.0)
+    msg = ("compiling the simulation kernels, about 12 s, once per controller, timing and "
+           "integrator (cached; `ftoc warmup` compiles the shipped ones ahead of time)\n")
+    assert s.getvalue() == (msg + msg + "compiling the simulation kernels took 9.0 s in all; "
+                            "cached: later runs of the same kinds start at once\n")
+    assert n.bursts == 2
 
 
 def test_notice_spins_on_a_terminal_and_ends_with_the_time():
@@ -78,8 +90,8 @@ def test_notice_spins_on_a_terminal_and_ends_with_the_time():
     assert "\r| compiling the simulation kernels, about 12 s" in text or \
         "\r/ compiling the simulation kernels, about 12 s" in text
     assert text.count("\r") >= 3  # at least two spinner frames and the final line
-    assert text.endswith("\r\033[Ksimulation kernels compiled in 2.5 s and cached: later runs "
-                         "start at once\n")
+    assert text.endswith("\r\033[Kcompiling the simulation kernels took 2.5 s in all; "
+                         "cached: later runs of the same kinds start at once\n")
 
 
 def test_no_notice_without_compilation():
@@ -118,14 +130,16 @@ def test_metrics_split_compile_and_loop_time(tmp_path):
 
 @pytest.mark.slow
 def test_cold_cache_cli_says_it_compiles_and_library_stays_silent(tmp_path):
-    """A new, empty numba cache: `ftoc simulate` prints the notice once (stderr is a pipe);
+    """A new, empty numba cache: `ftoc simulate` prints the notice once and the time it took
+    (stderr is a pipe);
     `ftoc.simulate` from a script prints nothing; the second CLI run is silent."""
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"), PYTHONPATH=str(SRC))
     cli = [sys.executable, "-m", "ftoc.cli", "simulate", "paper_reproduction", "--duration",
            "0.2"]
     first = subprocess.run(cli + ["--out", str(tmp_path / "a")], env=env, capture_output=True,
                            text=True, check=True)
-    assert first.stderr.count("compiling the simulation kernels") == 1
+    assert first.stderr.count("compiling the simulation kernels, about") == 1
+    assert first.stderr.count("compiling the simulation kernels took") == 1
     m = json.loads((tmp_path / "a" / "metrics.json").read_text())["metrics"]
     assert m["compile_time_s"] > 1.0
     second = subprocess.run(cli + ["--out", str(tmp_path / "b")], env=env,

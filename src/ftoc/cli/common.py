@@ -216,55 +216,80 @@ def _verdict_line(metrics: dict) -> str:
 
 
 # --- the first run: a notice while numba compiles ----------------------------------------
-#: what a cold start of one run costs on the reference 2-core machine (s): the figure of
-#: ``benchmarks/bench_simulate.py --cold`` (BC 48 s, Proposed 54 s of CPU time,
-#: docs/performance.md, "Cold start") rounded; the notice quotes it
-COLD_START_S = 50
+#: what compiling one run's loop costs on the reference 2-core machine (s of CPU, a quiet
+#: machine's wall time): the loop is compiled once per controller, timing, integrator and
+#: actuator combination (benchmarks/bench_first_run.py, docs/performance.md, "First run");
+#: the notices quote it
+COLD_START_S = 30
+
+#: compilations that start within this many seconds of the previous one's end belong to one
+#: notice (a run compiles its reference, its bounds and its loop in one burst)
+NOTICE_GAP_S = 2.0
+
+
+def compile_message(estimate: float = COLD_START_S) -> str:
+    """The one sentence every compile notice starts with (the CLI's and the studies')."""
+    return (f"compiling the simulation kernels, about {estimate:.0f} s, once per controller, "
+            f"timing and integrator (cached; `ftoc warmup` compiles the shipped ones ahead "
+            f"of time)")
 
 
 class CompileNotice:
     """What the command line says on ``stream`` while numba compiles (it is silent on a
-    warm cache): ``compiling the simulation kernels, about N s, once per machine``, then, on
-    a terminal, a spinner with the seconds elapsed and at the end the time it took; on a
-    file or pipe that one plain line only.  Use through :func:`compile_notice`."""
+    warm cache).
+
+    Every burst of compilations (a run's loop for a controller, timing and integrator not yet
+    in the cache; bursts apart by more than :data:`NOTICE_GAP_S`) gets its notice
+    (:func:`compile_message`): on a terminal a spinner with the seconds elapsed, on a file or
+    pipe one plain line.  :meth:`close` ends with the total time compiling.  Use through
+    :func:`compile_notice`."""
 
     def __init__(self, stream, estimate: float = COLD_START_S):
         self.stream = stream
         self.estimate = estimate
         self.tty = bool(getattr(stream, "isatty", lambda: False)())
         self.started = False
+        self.bursts = 0
         # (threading's objects, made when the first compilation starts)
         self._active: Any = None  # an Event, set while a compilation runs
         self._stop: Any = None
         self._lock: Any = None
         self._thread: Any = None
-        self._t0 = 0.0
+        self._t0 = 0.0  # when this burst started
+        self._end = -math.inf  # when the last compilation ended
 
     @property
     def message(self) -> str:
-        return (f"compiling the simulation kernels, about {self.estimate:.0f} s, once per "
-                f"machine (`ftoc warmup` does it ahead of time)")
+        return compile_message(self.estimate)
 
     def on_start(self) -> None:
         import threading
         import time
 
+        now = time.perf_counter()
+        new_burst = now - self._end > NOTICE_GAP_S
+        if new_burst:
+            self.bursts += 1
+            self._t0 = now
         if not self.started:
             self.started = True
-            self._t0 = time.perf_counter()
-            if not self.tty:
+            if self.tty:
+                self._active = threading.Event()
+                self._stop = threading.Event()
+                self._lock = threading.Lock()
+                self._thread = threading.Thread(target=self._spin, name="ftoc-compile-notice",
+                                                daemon=True)
+                self._thread.start()
+        if not self.tty:
+            if new_burst:
                 print(self.message, file=self.stream, flush=True)
-                return
-            self._active = threading.Event()
-            self._stop = threading.Event()
-            self._lock = threading.Lock()
-            self._thread = threading.Thread(target=self._spin, name="ftoc-compile-notice",
-                                            daemon=True)
-            self._thread.start()
-        if self._active is not None:
-            self._active.set()
+            return
+        self._active.set()
 
     def on_end(self) -> None:
+        import time
+
+        self._end = time.perf_counter()
         if self._active is not None:  # the spinner's line is cleared for other output
             with self._lock:
                 self._active.clear()
@@ -286,13 +311,16 @@ class CompileNotice:
                 self.stream.flush()
 
     def close(self, seconds: float) -> None:
-        """Stop the spinner and, on a terminal, replace it with the time compiling took."""
-        if self._thread is None:
+        """Stop the spinner and say how long compiling took in all (nothing if nothing
+        compiled)."""
+        if not self.started:
             return
-        self._stop.set()
-        self._thread.join()
-        self.stream.write(f"\r\033[Ksimulation kernels compiled in {seconds:.1f} s and "
-                          f"cached: later runs start at once\n")
+        if self._thread is not None:
+            self._stop.set()
+            self._thread.join()
+            self.stream.write("\r\033[K")
+        self.stream.write(f"compiling the simulation kernels took {seconds:.1f} s in all; "
+                          f"cached: later runs of the same kinds start at once\n")
         self.stream.flush()
 
 
