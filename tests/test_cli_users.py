@@ -265,12 +265,14 @@ def test_bare_import_error_of_an_optional_module_names_the_extra(monkeypatch, ca
     assert "Traceback" not in err and "pip install 'ftoc[mujoco]'" in err
 
 
-def test_warmup_runs_every_controller(capsys):
-    code, out, err = run(capsys, "warmup")
+def test_warmup_compiles_the_shipped_combinations_in_a_pool(capsys):
+    """The suite's integer kinds (FTOC_STATIC_KINDS=0) make every shipped scenario one
+    combination of the fixed-step loop: one pool process, then the check that it loads."""
+    code, out, err = run(capsys, "warmup", "--jobs", "2")
     assert code == EXIT_OK
-    assert "kernels compiled and cached" in out
-    for name in ("BC", "FBCST", "Proposed"):
-        assert name in err
+    assert "kernels compiled and cached" in out and "(1 combinations" in out
+    assert err.startswith("1 kind combinations, compiling on 1 processes")
+    assert "reproduce BC" in err and "compiled again" not in err
 
 
 def test_set_on_a_run_folder(short_file, tmp_path, capsys):

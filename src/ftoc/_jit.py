@@ -85,6 +85,20 @@ class CompileWatch(_event.Listener):
                 self._on_end()
 
 
+#: what compiling one run's loop costs on the reference 2-core machine (s of CPU, a quiet
+#: machine's wall time): the loop is compiled once per controller, timing, integrator and
+#: actuator combination (benchmarks/bench_first_run.py, docs/performance.md, "First run");
+#: the notices quote it
+COLD_START_S = 30
+
+
+def compile_message(estimate: float = COLD_START_S) -> str:
+    """The one sentence every compile notice starts with (the CLI's and the studies')."""
+    return (f"compiling the simulation kernels, about {estimate:.0f} s, once per controller, "
+            f"timing and integrator (cached; `ftoc warmup` compiles the shipped ones ahead "
+            f"of time)")
+
+
 class watch_compilation:  # noqa: N801 - used as a context manager, like open()
     """Context manager: time numba's compilations inside the block (nothing else changes).
 
@@ -92,11 +106,14 @@ class watch_compilation:  # noqa: N801 - used as a context manager, like open()
     ``"numba:compile"``), after its on-disk cache missed and before it compiles; the
     callbacks ``on_start`` / ``on_end`` run when compilation starts from idle and when it
     returns to idle (the command line shows its notice there).  Yields a
-    :class:`CompileWatch`.  Blocks may nest.
+    :class:`CompileWatch` (``watch``, if given: one made with no callbacks, so that the
+    caller holds it even if the block raises, and the callbacks here are its).  Blocks may
+    nest.
     """
 
-    def __init__(self, on_start=None, on_end=None):
-        self._watch = CompileWatch(on_start, on_end)
+    def __init__(self, on_start=None, on_end=None, watch: CompileWatch | None = None):
+        self._watch = watch if watch is not None else CompileWatch()
+        self._watch._on_start, self._watch._on_end = on_start, on_end
 
     def __enter__(self) -> CompileWatch:
         _event.register("numba:compile", self._watch)

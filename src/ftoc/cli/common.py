@@ -216,22 +216,9 @@ def _verdict_line(metrics: dict) -> str:
 
 
 # --- the first run: a notice while numba compiles ----------------------------------------
-#: what compiling one run's loop costs on the reference 2-core machine (s of CPU, a quiet
-#: machine's wall time): the loop is compiled once per controller, timing, integrator and
-#: actuator combination (benchmarks/bench_first_run.py, docs/performance.md, "First run");
-#: the notices quote it
-COLD_START_S = 30
-
 #: compilations that start within this many seconds of the previous one's end belong to one
 #: notice (a run compiles its reference, its bounds and its loop in one burst)
 NOTICE_GAP_S = 2.0
-
-
-def compile_message(estimate: float = COLD_START_S) -> str:
-    """The one sentence every compile notice starts with (the CLI's and the studies')."""
-    return (f"compiling the simulation kernels, about {estimate:.0f} s, once per controller, "
-            f"timing and integrator (cached; `ftoc warmup` compiles the shipped ones ahead "
-            f"of time)")
 
 
 class CompileNotice:
@@ -240,13 +227,16 @@ class CompileNotice:
 
     Every burst of compilations (a run's loop for a controller, timing and integrator not yet
     in the cache; bursts apart by more than :data:`NOTICE_GAP_S`) gets its notice
-    (:func:`compile_message`): on a terminal a spinner with the seconds elapsed, on a file or
+    (:func:`ftoc._jit.compile_message`, with the figure of ``estimate``, default
+    :data:`ftoc._jit.COLD_START_S`): on a terminal a spinner with the seconds elapsed, on a file or
     pipe one plain line.  :meth:`close` ends with the total time compiling.  Use through
     :func:`compile_notice`."""
 
-    def __init__(self, stream, estimate: float = COLD_START_S):
+    def __init__(self, stream, estimate: float | None = None):
+        from ftoc._jit import COLD_START_S  # (numba is imported only by a command that runs)
+
         self.stream = stream
-        self.estimate = estimate
+        self.estimate = COLD_START_S if estimate is None else estimate
         self.tty = bool(getattr(stream, "isatty", lambda: False)())
         self.started = False
         self.bursts = 0
@@ -260,6 +250,8 @@ class CompileNotice:
 
     @property
     def message(self) -> str:
+        from ftoc._jit import compile_message
+
         return compile_message(self.estimate)
 
     def on_start(self) -> None:

@@ -5,7 +5,10 @@ thread each, as many workers as cores (``workers``).  ``scheduler="tcp://host:po
 an existing cluster (``dask scheduler`` / ``dask worker``); it must answer within
 :data:`CONNECT_TIMEOUT` seconds (a refused connection fails at once).  Each worker process
 imports ftoc and loads the compiled loop once (a warm-up run when it starts,
-:func:`warmup_plugin`), then runs points.
+:func:`warmup_plugin`), then runs points.  A worker that compiles (a cold numba cache, or a
+kind of point its cache lacks) says so on the topic :data:`COMPILE_TOPIC`, which the client
+hands to a progress with a ``compile_event`` method (:class:`ftoc.studies.progress.
+StudyProgress` shows "compiling" and leaves the compile out of its ETA).
 
 The client keeps at most ``2 x threads`` points in flight and commits each finished point
 at once.  SIGINT/SIGTERM stop submitting, cancel what is in flight, close the client and the
@@ -44,10 +47,14 @@ from ftoc.studies.store import StudyStore, check_out_dir
 
 __all__ = ["run_point", "run_study", "StudyInterrupted", "RunSummary", "CONNECT_TIMEOUT",
            "default_workers", "metric_value", "open_client", "probe_scheduler", "Signals",
-           "Runner", "Session", "session", "shutdown"]
+           "Runner", "Session", "session", "shutdown", "COMPILE_TOPIC"]
 
 #: seconds to wait for an external scheduler
 CONNECT_TIMEOUT = 6.0
+
+#: the Dask event topic on which workers announce numba compiling (``{"worker", "state":
+#: "start" | "end", "seconds"}``; seconds of the compile, at its end)
+COMPILE_TOPIC = "ftoc-compile"
 
 
 class StudyInterrupted(KeyboardInterrupt):
@@ -67,6 +74,29 @@ def default_workers() -> int:
 
 
 # --- the worker side -----------------------------------------------------------------------
+def _announce_compiling(worker=None):
+    """``watch_compilation``'s callbacks that log compiling on :data:`COMPILE_TOPIC` as
+    ``worker`` (default: the Dask worker running this task; both ``None`` outside one)."""
+    if worker is None:
+        try:
+            from distributed import get_worker
+
+            worker = get_worker()
+        except (ImportError, ValueError):  # not in a worker's task: nobody to tell
+            return None, None
+    t0 = [0.0]
+
+    def start() -> None:
+        t0[0] = time.perf_counter()
+        worker.log_event(COMPILE_TOPIC, {"worker": worker.address, "state": "start"})
+
+    def end() -> None:
+        worker.log_event(COMPILE_TOPIC, {"worker": worker.address, "state": "end",
+                                         "seconds": time.perf_counter() - t0[0]})
+
+    return start, end
+
+
 def run_point(doc: Mapping, metrics: Sequence[str] = DEFAULT_METRICS,
               signals: Sequence[str] = (), window: Sequence | None = None) -> dict:
     """Run one point's scenario and return its outcome (never raises for a bad run).
@@ -88,21 +118,25 @@ def run_point(doc: Mapping, metrics: Sequence[str] = DEFAULT_METRICS,
     dict
         ``status`` (``ok``, ``diverged`` or ``error``), ``status_code``, ``metrics`` (``None``
         on error), ``error`` (message or ``None``), ``wall_time`` (the whole call, s),
-        ``loop_time`` (the simulation loop, s), ``worker`` (host:pid), ``signals`` (bytes or
-        ``None``).
+        ``loop_time`` (the simulation loop, s), ``compile_time`` (numba compiling, s: 0 on a
+        warm cache), ``worker`` (host:pid), ``signals`` (bytes or ``None``).  In a Dask
+        worker, compiling is announced on :data:`COMPILE_TOPIC`.
     """
     from ftoc import simulate
+    from ftoc._jit import CompileWatch, watch_compilation
     from ftoc.scenario import scenario_from_dict
 
     t0 = time.perf_counter()
     worker = f"{socket.gethostname()}:{os.getpid()}"
+    watch = CompileWatch()
     try:
-        res = simulate(scenario_from_dict(doc), raise_on_failure=False)
+        with watch_compilation(*_announce_compiling(), watch=watch):
+            res = simulate(scenario_from_dict(doc), raise_on_failure=False)
     except Exception as err:  # a point that raises is recorded, the study goes on
         tb = traceback.format_exception_only(type(err), err)[-1].strip()
         return {"status": "error", "status_code": None, "metrics": None, "error": tb,
-                "wall_time": time.perf_counter() - t0, "loop_time": None, "worker": worker,
-                "signals": None}
+                "wall_time": time.perf_counter() - t0, "loop_time": None,
+                "compile_time": watch.seconds, "worker": worker, "signals": None}
     m = res.metrics
     kept: dict[str, Any] = {"controller": m.get("controller"), "status": m.get("status"),
                             "status_code": m.get("status_code")}
@@ -131,7 +165,8 @@ def run_point(doc: Mapping, metrics: Sequence[str] = DEFAULT_METRICS,
         blob = buf.getvalue()
     return {"status": "ok" if ok else "diverged", "status_code": m.get("status_code"),
             "metrics": kept, "error": error, "wall_time": time.perf_counter() - t0,
-            "loop_time": _plain(m.get("loop_time_s")), "worker": worker, "signals": blob}
+            "loop_time": _plain(m.get("loop_time_s")), "compile_time": watch.seconds,
+            "worker": worker, "signals": blob}
 
 
 def _window_ratio(sig: Mapping, window: Sequence) -> list[float]:
@@ -189,7 +224,9 @@ def _tiny(doc: Mapping) -> dict:
 
 def warmup_plugin(doc: Mapping):
     """A ``WorkerPlugin`` that runs a 10-step version of ``doc`` when a worker starts (or
-    joins later), so that each worker loads the compiled loop once, before its first point."""
+    joins later), so that each worker loads the compiled loop once, before its first point.
+    The run is in a thread: the worker's event loop stays free to announce a compile
+    (:data:`COMPILE_TOPIC`) and to answer the scheduler's heartbeats meanwhile."""
     plugin = require("distributed.diagnostics.plugin", "ftoc study run")
 
     class WarmUp(plugin.WorkerPlugin):  # type: ignore[name-defined]  # (an optional module)
@@ -198,10 +235,20 @@ def warmup_plugin(doc: Mapping):
         def __init__(self, doc: Mapping):
             self.doc = dict(doc)
 
-        def setup(self, worker=None) -> None:
-            run_point(self.doc, ())
+        async def setup(self, worker=None) -> None:
+            import asyncio
+
+            await asyncio.get_running_loop().run_in_executor(None, _warm_up, self.doc, worker)
 
     return WarmUp(_tiny(doc))
+
+
+def _warm_up(doc: Mapping, worker) -> None:
+    """The warm-up run of :func:`warmup_plugin`, its compiling announced as ``worker``."""
+    from ftoc._jit import watch_compilation
+
+    with watch_compilation(*_announce_compiling(worker) if worker is not None else ()):
+        run_point(doc, ())
 
 
 def metric_value(outcome: Mapping | None, metric: str) -> float:
@@ -574,6 +621,7 @@ def session(spec: StudySpec, out_dir: str | Path, *, workers: int | None = None,
         try:
             store = StudyStore.open_for_run(out_dir, spec, resume=resume,
                                             study_text=study_text)
+            listening = _listen_for_compiling(client, progress)
             try:
                 with client.as_current():
                     store.add_cells(cells(spec))
@@ -582,10 +630,34 @@ def session(spec: StudySpec, out_dir: str | Path, *, workers: int | None = None,
                                   runner=Runner(client, store, spec, stop, progress,
                                                 max_in_flight))
             finally:
+                if listening:
+                    _stop_listening(client)
                 store.close()
         finally:
             if own:
                 shutdown(client, cluster)
+
+
+def _listen_for_compiling(client, progress) -> bool:
+    """Hand the workers' compile announcements (:data:`COMPILE_TOPIC`) to
+    ``progress.compile_event`` (in the client's event-loop thread), if it has one."""
+    handler = getattr(progress, "compile_event", None)
+    if handler is None:
+        return False
+
+    def on_event(event) -> None:
+        _, msg = event
+        handler(msg)
+
+    client.subscribe_topic(COMPILE_TOPIC, on_event)
+    return True
+
+
+def _stop_listening(client) -> None:
+    try:
+        client.unsubscribe_topic(COMPILE_TOPIC)
+    except Exception:  # noqa: BLE001 - a client already closing: nothing left to hear
+        pass
 
 
 def _run(spec: StudySpec, run: Session, progress, t0: float, out: Path) -> RunSummary:
