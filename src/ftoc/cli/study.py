@@ -3,7 +3,8 @@ Dask (:mod:`ftoc.studies`, docs/studies.md).
 
 ::
 
-    ftoc study run STUDY --out DIR [--workers N | --scheduler ADDR] [--resume]
+    ftoc study run STUDY --out DIR [--workers N | --scheduler ADDR] [--dashboard [ADDR]]
+                   [--resume]
     ftoc study show DIR
     ftoc study export DIR [--to DEST]
     ftoc study plot DIR [--to DEST]
@@ -25,7 +26,10 @@ from pathlib import Path
 from ftoc.cli.common import EXIT_INPUT, add_version
 
 __all__ = ["register", "cmd_run", "cmd_show", "cmd_export", "cmd_plot", "cmd_sweep",
-           "cluster_options", "study_guard"]
+           "cluster_options", "open_cluster", "study_guard", "DASHBOARD"]
+
+#: where ``--dashboard`` without an address serves Dask's dashboard (the loopback only)
+DASHBOARD = "127.0.0.1:8787"
 
 
 def study_guard(what: str = "points"):
@@ -54,16 +58,40 @@ def study_guard(what: str = "points"):
     return wrap
 
 
+def open_cluster(args):
+    """``(client, cluster)`` for a command's cluster options, or ``(None, None)`` to let the
+    runner start its own local cluster: ``--scheduler`` connects first (a clear error within
+    seconds) and prints the cluster's own dashboard link; ``--dashboard`` starts the local
+    cluster here with Dask's dashboard and prints its URL.  Close with
+    :func:`ftoc.studies.execute.shutdown`."""
+    from ftoc.studies.execute import open_client
+
+    dashboard = getattr(args, "dashboard", None)
+    if args.scheduler is not None:
+        client, cluster = open_client(scheduler=args.scheduler)
+        try:
+            link = client.dashboard_link
+        except Exception:  # noqa: BLE001 - a scheduler started with --no-dashboard
+            link = None
+        print(f"dashboard: {link}" if link else "dashboard: the scheduler has none (it was "
+              "started with --no-dashboard)", file=sys.stderr, flush=True)
+        return client, cluster
+    if dashboard is None:
+        return None, None
+    client, cluster = open_client(workers=args.workers, dashboard=dashboard)
+    print(f"dashboard: {client.dashboard_link} (task stream, worker memory and CPU; open it "
+          f"in a browser while the points run)", file=sys.stderr, flush=True)
+    return client, cluster
+
+
 def _run_spec(load, args) -> int:
-    """Connect to ``--scheduler`` first (a clear error within seconds), then ``load()`` the
-    study (which checks every point) and run it."""
-    from ftoc.studies.execute import open_client, run_study
+    """Open the cluster of the options (:func:`open_cluster`), then ``load()`` the study
+    (which checks every point) and run it."""
+    from ftoc.studies.execute import run_study, shutdown
     from ftoc.studies.progress import StudyProgress
     from ftoc.studies.report import format_report, open_store
 
-    client = None
-    if args.scheduler is not None:
-        client, _ = open_client(scheduler=args.scheduler)
+    client, cluster = open_cluster(args)
     try:
         spec, study_text = load()
         prog = StudyProgress(live=False if args.quiet else None)
@@ -74,7 +102,7 @@ def _run_spec(load, args) -> int:
             prog.close()
     finally:
         if client is not None:
-            client.close(timeout=10)
+            shutdown(client, cluster)
     rate = summary.ran / summary.elapsed if summary.elapsed > 0 else float("nan")
     print(f"ran {summary.ran} points on {summary.workers} worker threads in "
           f"{summary.elapsed:.1f} s ({rate:.2f} points/s); store: "
@@ -173,6 +201,10 @@ def cluster_options(p: argparse.ArgumentParser, *,
                    help="workers of the local Dask cluster (default: the number of cores)")
     g.add_argument("--scheduler", metavar="ADDR",
                    help="address of a running Dask scheduler (tcp://HOST:PORT) instead")
+    p.add_argument("--dashboard", nargs="?", const=DASHBOARD, default=None, metavar="ADDR",
+                   help="start Dask's dashboard (task stream, worker memory and CPU) at ADDR "
+                   f"(default {DASHBOARD}; port 0: any free one) and print its URL; with "
+                   "--scheduler, the cluster's own dashboard link is printed")
     p.add_argument("--resume", action="store_true", help=resume_help)
     p.add_argument("--quiet", action="store_true",
                    help="plain progress lines even on a terminal")

@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 
 from ftoc.cli.common import EXIT_MEANINGLESS, EXIT_OK
-from ftoc.cli.study import cluster_options, study_guard
+from ftoc.cli.study import cluster_options, open_cluster, study_guard
 
 __all__ = ["register", "cmd_tune"]
 
@@ -23,13 +23,11 @@ __all__ = ["register", "cmd_tune"]
 @study_guard("runs")
 def cmd_tune(args) -> int:
     """Run ``ftoc tune``."""
-    from ftoc.studies.execute import open_client
+    from ftoc.studies.execute import shutdown
     from ftoc.studies.progress import StudyProgress
     from ftoc.tuning import load_tuning, run_tuning
 
-    client = None
-    if args.scheduler is not None:
-        client, _ = open_client(scheduler=args.scheduler)
+    client, cluster = open_cluster(args)
     try:
         spec = load_tuning(args.tuning)  # a file, or a shipped tuning's name
         print(f"tuning {spec.name}: {len(spec.parameters)} parameters, {spec.trials} "
@@ -43,7 +41,7 @@ def cmd_tune(args) -> int:
             prog.close()
     finally:
         if client is not None:
-            client.close(timeout=10)
+            shutdown(client, cluster)
     n_feas = sum(r["evaluation"]["feasible"] for r in res.trials)
     print(f"{len(res.trials)} trials ({n_feas} feasible), {res.ran} runs in "
           f"{res.elapsed:.0f} s")

@@ -328,9 +328,15 @@ def _connect(distributed, addr: str):
     raise TimeoutError(f"no Dask handshake from {addr} within {CONNECT_TIMEOUT:g} s")
 
 
-def open_client(workers: int | None = None, scheduler: str | None = None):
+def open_client(workers: int | None = None, scheduler: str | None = None,
+                dashboard: str | None = None):
     """A ``distributed.Client`` and the ``LocalCluster`` it owns (``None`` for an external
     scheduler).
+
+    ``dashboard`` (``HOST:PORT``, e.g. ``127.0.0.1:8787``; port 0: any free one) starts the
+    local cluster's Dask dashboard there (task stream, worker memory and CPU; it needs
+    ``bokeh``, in the studies extra); its address is then ``client.dashboard_link``.  Without
+    it the local cluster has no dashboard.  An external scheduler has its own.
 
     Raises
     ------
@@ -338,6 +344,8 @@ def open_client(workers: int | None = None, scheduler: str | None = None):
         The scheduler does not answer within :data:`CONNECT_TIMEOUT` s, or ``workers`` < 1.
     """
     distributed = require("distributed", "ftoc study run")
+    if dashboard is not None and scheduler is None:
+        require("bokeh", "the Dask dashboard (--dashboard)")
     if scheduler is not None:
         addr = probe_scheduler(scheduler)
         try:
@@ -354,7 +362,7 @@ def open_client(workers: int | None = None, scheduler: str | None = None):
     with warnings.catch_warnings():  # the HTTP (health) server moving off a busy port 8787
         warnings.filterwarnings("ignore", message="Port .* is already in use")
         cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                           host="127.0.0.1", dashboard_address=None,
+                                           host="127.0.0.1", dashboard_address=dashboard,
                                            silence_logs=logging.ERROR)
     try:
         client = distributed.Client(cluster, set_as_default=False)
