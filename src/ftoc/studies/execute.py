@@ -129,8 +129,9 @@ def run_point(doc: Mapping, metrics: Sequence[str] = DEFAULT_METRICS,
     t0 = time.perf_counter()
     worker = f"{socket.gethostname()}:{os.getpid()}"
     watch = CompileWatch()
+    start, end = _announce_compiling()
     try:
-        with watch_compilation(*_announce_compiling(), watch=watch):
+        with watch_compilation(start, end, watch=watch):
             res = simulate(scenario_from_dict(doc), raise_on_failure=False)
     except Exception as err:  # a point that raises is recorded, the study goes on
         tb = traceback.format_exception_only(type(err), err)[-1].strip()
@@ -247,7 +248,7 @@ def _warm_up(doc: Mapping, worker) -> None:
     """The warm-up run of :func:`warmup_plugin`, its compiling announced as ``worker``."""
     from ftoc._jit import watch_compilation
 
-    with watch_compilation(*_announce_compiling(worker) if worker is not None else ()):
+    with watch_compilation(*_announce_compiling(worker)):
         run_point(doc, ())
 
 
