@@ -426,6 +426,20 @@ def figures(results: dict[str, Result], out_dir: Path, nominal=None, *,
 
 
 # --- Section V: the simulated hydraulic bench -------------------------------------------
+def section_v_scenarios(scenario=None) -> dict:
+    """The runs of :func:`run_section_v` by controller name: the bench (default: the shipped
+    ``paper_experiment`` scenario) with each of :data:`EXPERIMENT_CONTROLLERS` (BC with the
+    bench's gains, :data:`ftoc.paper.EXPERIMENT_BC`, by the scenario's name)."""
+    from ftoc.scenario import controller_for, load_scenario
+
+    base = scenario if scenario is not None else load_scenario(EXPERIMENT_SCENARIO)
+    bc = EXPERIMENT_BC.get(base.name)  # the bench's BC gains (docs/digital.md)
+    return {name: base if name == "Proposed" else base.with_(
+        controller=bc if bc is not None and name == "BC"
+        else controller_for(name.lower(), base.controller, n=base.robot.n))
+        for name in EXPERIMENT_CONTROLLERS}
+
+
 def run_section_v(out_dir: Path | None = None, progress=print, scenario=None
                   ) -> dict[str, Result]:
     """BC and the proposed controller on the bench (default: the shipped
@@ -434,17 +448,11 @@ def run_section_v(out_dir: Path | None = None, progress=print, scenario=None
     name; the paper's Section IV gains for any other scenario).  A run that fails (non-finite state)
     keeps its partial result (``metrics["status"]`` says why).  Saved under
     ``out_dir/section_v/runs/<name>`` if given."""
-    from ftoc.scenario import controller_for, load_scenario
-
-    base = scenario if scenario is not None else load_scenario(EXPERIMENT_SCENARIO)
     results = {}
-    for i, name in enumerate(EXPERIMENT_CONTROLLERS, 1):
-        progress(f"[{i}/{len(EXPERIMENT_CONTROLLERS)}] {name:8s} ... ", end="")
+    runs = section_v_scenarios(scenario)
+    for i, (name, sc) in enumerate(runs.items(), 1):
+        progress(f"[{i}/{len(runs)}] {name:8s} ... ", end="")
         t0 = time.perf_counter()
-        bc = EXPERIMENT_BC.get(base.name)  # the bench's BC gains (docs/digital.md)
-        sc = base if name == "Proposed" else base.with_(
-            controller=bc if bc is not None and name == "BC"
-            else controller_for(name.lower(), base.controller, n=base.robot.n))
         try:
             res = simulate(sc)
         except SimulationError as err:

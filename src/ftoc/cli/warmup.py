@@ -56,6 +56,10 @@ def _candidates():
     for cls in CONTROLLERS.values():
         name = cls().name
         yield f"reproduce {name}", lambda name=name: reproduction_scenario(name)
+    from ftoc.reproduce import section_v_scenarios
+
+    for name, sc in section_v_scenarios().items():
+        yield f"reproduce section V {name}", lambda sc=sc: sc
     for name, item in shipped().items():
         yield f"scenario {name}", lambda p=item.path: load_scenario(p)
 
