@@ -79,3 +79,35 @@ def test_eta_rates_the_points_without_the_compile(monkeypatch):
     last = buf.getvalue().splitlines()[-1]
     assert last.startswith("[study] 2/10 done") and last.endswith("60 s elapsed, ETA 40 s")
     assert "compiling on" not in last
+
+
+def test_study_kinds_one_loop_per_kind_without_compiling(monkeypatch):
+    """The loops a study compiles, found from the cells' loop models: with the default
+    per-kind loops, one per controller and timing; with integer kinds (the suite's), one."""
+    from ftoc._jit import watch_compilation
+    from ftoc.studies import study_from_dict
+    from ftoc.studies.execute import study_kinds
+
+    spec = study_from_dict({
+        "study": {"base": "paper_reproduction"},
+        "set": {"sim.duration": 0.01, "sim.rms_window": [0.0, None]},
+        "grid": {"controller.type": ["bc", "proposed"],
+                 "timing": [{"label": "continuous", "sim.timing": "continuous"},
+                            {"label": "0.1 ms", "sim.timing": "sampled",
+                             "sim.sample_period": 1e-4},
+                            {"label": "0.2 ms", "sim.timing": "sampled",
+                             "sim.sample_period": 2e-4}]},
+        "random": {"samples": 2, "seed": 1,
+                   "plant.robot.payload": {"dist": "uniform", "low": 0.0, "high": 1.0}}})
+    with watch_compilation() as w:
+        monkeypatch.setenv("FTOC_STATIC_KINDS", "1")
+        tagged = study_kinds(spec)
+        monkeypatch.setenv("FTOC_STATIC_KINDS", "0")
+        shared = study_kinds(spec)
+    assert w.compiled == []  # nothing compiled to find them
+    assert len(tagged) == 4  # bc and proposed, continuous and sampled (two periods: one loop)
+    assert len(shared) == 1
+    docs = list(tagged.values())
+    assert {d["controller"]["type"] for d in docs} == {"bc", "proposed"}
+    assert {d["sim"]["timing"] for d in docs} == {"continuous", "sampled"}
+    assert all(d["sim"]["duration"] == 10 * d["sim"]["dt"] for d in docs)

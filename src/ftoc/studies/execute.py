@@ -47,7 +47,8 @@ from ftoc.studies.store import StudyStore, check_out_dir
 
 __all__ = ["run_point", "run_study", "StudyInterrupted", "RunSummary", "CONNECT_TIMEOUT",
            "default_workers", "metric_value", "open_client", "probe_scheduler", "Signals",
-           "Runner", "Session", "session", "shutdown", "COMPILE_TOPIC"]
+           "Runner", "Session", "session", "shutdown", "COMPILE_TOPIC", "compile_kinds",
+           "study_kinds"]
 
 #: seconds to wait for an external scheduler
 CONNECT_TIMEOUT = 6.0
@@ -242,6 +243,54 @@ def warmup_plugin(doc: Mapping):
             await asyncio.get_running_loop().run_in_executor(None, _warm_up, self.doc, worker)
 
     return WarmUp(_tiny(doc))
+
+
+def study_kinds(spec: StudySpec) -> dict[str, dict]:
+    """One 10-step scenario dict per loop the study's cells compile: keyed by the engine, the
+    integrator and the numba type of the loop model (with the default per-kind loops,
+    :func:`ftoc.loop.static_kinds`, each controller, timing and actuator is its own loop;
+    with integer kinds every cell shares one).  Found without compiling anything; a cell
+    whose short version does not build is left out (its points compile their own)."""
+    from numba import typeof
+
+    from ftoc.loop import prepare
+    from ftoc.scenario import scenario_from_dict
+
+    base = base_doc(spec)
+    out: dict[str, dict] = {}
+    for c in cells(spec):
+        doc = _tiny(point_doc(spec, c.params, base=base))
+        try:
+            sc = scenario_from_dict(doc)
+            pr = prepare(sc)
+        except Exception:  # noqa: BLE001 - e.g. a window beyond the short run: not warmed
+            continue
+        out.setdefault(f"{sc.plant.engine}|{pr.integrator}|{typeof(pr.model)}", doc)
+    return out
+
+
+def compile_kinds(client, spec: StudySpec, stop: Signals | None = None) -> int:
+    """Compile the study's loops (:func:`study_kinds`) before any point runs: one short run
+    of each, spread over the workers, so that each kind is compiled once (on a cold cache,
+    every worker compiling every kind at its first point would multiply the CPU time by the
+    workers) and the kinds compile in parallel; the workers then load them from the cache.
+    Returns the number of kinds.  A stop flag set by a signal cancels the runs and raises
+    :class:`StudyInterrupted`."""
+    distributed = require("distributed")
+    token = uuid.uuid4().hex[:8]
+    futs = [client.submit(run_point, doc, (), key=f"ftoc-compile-{token}-{i}", pure=False)
+            for i, doc in enumerate(study_kinds(spec).values())]
+    pending = list(futs)
+    while pending:
+        if stop is not None and stop.signum is not None:
+            client.cancel(pending)
+            raise StudyInterrupted(stop.signum)
+        try:
+            res = distributed.wait(pending, timeout=0.5)
+        except TimeoutError:
+            continue
+        pending = list(res.not_done)
+    return len(futs)
 
 
 def _warm_up(doc: Mapping, worker) -> None:
@@ -612,8 +661,9 @@ def session(spec: StudySpec, out_dir: str | Path, *, workers: int | None = None,
     SIGINT/SIGTERM become a flag (:class:`Signals`); a local cluster is started
     (:func:`open_client`, unless ``client`` is given); the store ``out_dir/study.sqlite`` is
     opened for the run (:meth:`StudyStore.open_for_run`: a new one, or ``resume``) and the
-    study's cells added; every worker loads the compiled loop before its first point
-    (:func:`warmup_plugin`).  The :class:`Runner` yielded (in :class:`Session`) runs any
+    study's cells added; the loop of each kind the cells use is compiled once, spread over
+    the workers (:func:`compile_kinds`), and every worker loads the compiled loop before its
+    first point (:func:`warmup_plugin`).  The :class:`Runner` yielded (in :class:`Session`) runs any
     points.  On the way out, normal or not, the store is closed and the cluster shut down
     (:func:`shutdown`; a ``client`` given is left open), and the signal handlers restored.
 
@@ -634,6 +684,7 @@ def session(spec: StudySpec, out_dir: str | Path, *, workers: int | None = None,
             try:
                 with client.as_current():
                     store.add_cells(cells(spec))
+                    compile_kinds(client, spec, stop)  # each kind once, before the warm-up
                     client.register_plugin(warmup_plugin(base_doc(spec)), name="ftoc-warmup")
                     yield Session(client=client, store=store, stop=stop,
                                   runner=Runner(client, store, spec, stop, progress,
