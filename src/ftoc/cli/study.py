@@ -99,8 +99,8 @@ def _exit_now(code: int) -> None:
         import multiprocessing.resource_tracker as rt
         import multiprocessing.util as mu
 
-        mu._exit_function()
-        rt._resource_tracker._stop()
+        mu._exit_function()  # type: ignore[attr-defined]
+        rt._resource_tracker._stop()  # type: ignore[attr-defined]
     except Exception:  # noqa: BLE001, S110 - best effort: the exit must happen
         pass
     finally:
