@@ -21,7 +21,8 @@ PKG = Path(ftoc.__file__).parent
 OPTIONAL = {"mujoco": ["ftoc.engines.mujoco_model"], "pinocchio": ["ftoc.robots.urdf"],
             "distributed": ["ftoc.studies.execute"], "cma": ["ftoc.studies.search"],
             "pandas": ["ftoc.export"], "pyarrow": ["ftoc.export"], "xarray": ["ftoc.export"],
-            "rich": ["ftoc.studies.progress"], "optuna": ["ftoc.tuning.search"]}
+            "rich": ["ftoc.studies.progress"], "optuna": ["ftoc.tuning.search"],
+            "bokeh": ["ftoc.studies.execute"]}  # (the dashboard: checked, never imported)
 #: the required dependencies (pyproject.toml's [project] dependencies), importable anywhere
 REQUIRED = {"numpy", "scipy", "matplotlib", "numba", "llvmlite"}
 
