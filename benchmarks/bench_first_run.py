@@ -16,7 +16,9 @@ revisions alternated phase by phase so that they see the same load:
 Each phase reports its wall time and its CPU time: user + sys of every process it started and
 waited for (``RUSAGE_CHILDREN``: pip, the Dask workers and compilers included), which the
 load of a shared machine does not inflate as it does the wall time; and the load averages
-before and after.  ``--nice`` runs the commands under ``nice -n N``.
+before and after.  ``--nice`` runs the commands under ``nice -n N`` (do not wrap the script in
+another ``nice``: the levels add up).  ``--rev HEAD --rev main`` compares a change with main,
+phase by phase.
 
 Targets (docs/performance.md, "First run"): cold ``make reproduce`` <= 100 s of CPU (pip
 included) and <= 75 s wall on a quiet machine; warm <= 8 s wall; the quick study from a cold
