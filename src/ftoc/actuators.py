@@ -32,6 +32,7 @@ torque per volt, N.m/V) and ``vmax`` (the command limit, V), so that
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -399,6 +400,11 @@ def _bench_joints() -> tuple[HydraulicJoint, ...]:
             HydraulicJoint("cylinder", q_mid=math.radians(40.0), leak_internal=1.0e-14))
 
 
+#: compiled parameter vectors of actuators with an inner force loop, by (serialised actuator,
+#: n): :meth:`HydraulicActuator.compile` returns a copy
+_COMPILED: dict[tuple[str, int], np.ndarray] = {}
+
+
 @dataclass(frozen=True)
 class HydraulicActuator:
     """Valve-controlled hydraulic actuators (Merritt 1967; Jelali & Kroll 2003).
@@ -525,6 +531,19 @@ class HydraulicActuator:
         return vals
 
     def compile(self, n: int) -> np.ndarray:
+        if self.force_loop is None:
+            return self._compile(n)
+        # the inner loop's rule (a linearisation and a root search, about 0.5 s) runs once per
+        # actuator and n: a run compiles its actuator several times (build, checks, records)
+        key = (json.dumps(self.to_dict(), sort_keys=True, default=repr), n)
+        hit = _COMPILED.get(key)
+        if hit is None:
+            if len(_COMPILED) >= 64:
+                _COMPILED.clear()
+            hit = _COMPILED[key] = self._compile(n)
+        return hit.copy()
+
+    def _compile(self, n: int) -> np.ndarray:
         vals = self._base(n)
         vals.update(fl=0.0, pres=0.0, kf=np.zeros(n), kffp=np.zeros(n), kffn=np.zeros(n))
         if self.force_loop is not None:
@@ -811,6 +830,27 @@ def volts_sent(actuator: Actuator, u_sat: np.ndarray) -> np.ndarray:
     for k in range(u.shape[0]):
         command_volts(ap, u[k], out[k])
     return out.reshape(np.shape(u_sat))
+
+
+def valve_limit_fraction(t: np.ndarray, volts: np.ndarray, rated_volts, t0: float = 0.0
+                         ) -> np.ndarray:
+    """Per joint, the fraction of the logged rows with ``t >= t0`` at which the valve
+    command ``volts`` (the run's logged signal, rows of n) is at its limit: ``|v| >=
+    rated_volts`` (a scalar or one per joint), to a relative 1e-9.  NaN for a joint when no
+    row is at or after ``t0``.
+
+    The rows are the run's log (every ``sim.log_every`` plant steps): with the valve-only
+    bench's 1 ms zero-order hold and a log at every sample that is every command the valve
+    received; an inner force loop changes the command between the rows too.
+    """
+    t = np.asarray(t, dtype=float)
+    v = np.atleast_2d(np.asarray(volts, dtype=float))
+    n = v.shape[1]
+    sel = t >= t0
+    if not sel.any():
+        return np.full(n, np.nan)
+    lim = np.broadcast_to(np.asarray(rated_volts, dtype=float), (n,))
+    return (np.abs(v[sel]) >= lim * (1.0 - 1e-9)).mean(axis=0)
 
 
 # --- compiled kernels ----------------------------------------------------------------------

@@ -167,6 +167,8 @@ def run_point(doc: Mapping, metrics: Sequence[str] = DEFAULT_METRICS,
         win = window if window is not None else m.get("rms_window_requested")
         if win is not None:
             kept["window_max_error_over_bound"] = _window_ratio(res.signals, win)
+    if "volts_limit_fraction" in metrics:
+        kept["volts_limit_fraction"] = _volts_limit_fraction(res, m.get("startup"))
     ok = m.get("status_code") == 0
     error = None
     if not ok:
@@ -204,6 +206,27 @@ def _window_ratio(sig: Mapping, window: Sequence) -> list[float]:
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = np.maximum(e_hi[sel] / hi[sel], e_lo[sel] / lo[sel])
     return [float(v) for v in ratio.max(axis=0)]
+
+
+def _volts_limit_fraction(res, startup) -> list[float]:
+    """Per joint, the fraction of the logged samples from ``startup`` (s, the run's
+    ``sim.startup``) on with the valve command (``volts``, a hydraulic actuator's logged
+    signal) at its rated volts (:func:`ftoc.actuators.valve_limit_fraction`); NaN without
+    a valve command."""
+    import numpy as np
+
+    from ftoc.actuators import valve_limit_fraction
+
+    sig = res.signals
+    n = np.asarray(sig["e"]).shape[1]
+    if "volts" not in sig:
+        return [float("nan")] * n
+    valve = (res.scenario.get("plant", {}).get("actuator", {}) or {}).get("valve", {})
+    rated = ([v.get("rated_volts", 10.0) for v in valve] if isinstance(valve, list)
+             else valve.get("rated_volts", 10.0))
+    frac = valve_limit_fraction(sig["t"], sig["volts"], rated,
+                                0.0 if startup is None else float(startup))
+    return [float(x) for x in frac]
 
 
 def _plain(v):

@@ -283,6 +283,7 @@ def format_compare(store: StudyStore, a: int | None = None, b: int | None = None
             if c not in by_cell:
                 raise StudyError(f"study compare: no cell {c} (cells: "
                                  f"{', '.join(str(i) for i in sorted(by_cell))})")
+        assert a is not None and b is not None  # neither is a cell key otherwise
         ga, gb = by_cell[a], by_cell[b]
         lines += ["", f"A = [cell {a}] {ga.label} | controller {ga.controller}",
                   f"B = [cell {b}] {gb.label} | controller {gb.controller}"]
@@ -379,8 +380,10 @@ def format_report(store: StudyStore, worst_dir: str | Path | None = None) -> str
         "of cells on the same draws: ftoc study compare DIR"]
     for g in summarise(store, all_rows, limits):
         lo, hi = g.interval
-        n_joints = max((len(r["metrics"].get("rms", [])) for r in g.rows if r["metrics"]),
-                       default=0)
+        # the joints: the length of any per-joint metric the study records (not only rms)
+        n_joints = max((len(v) for r in g.rows if r["metrics"]
+                        for k, v in r["metrics"].items()
+                        if k in PER_JOINT_METRICS and isinstance(v, list)), default=0)
         lines.append("")
         lines.append(f"[cell {g.cell}] {g.label} | controller {g.controller}")
         extra = []

@@ -63,7 +63,9 @@ IMPLEMENTABILITY_METRICS = tuple(IMPLEMENTABILITY)
 #: per-joint metrics of a run that a study can record (one value per joint)
 PER_JOINT_METRICS = ("rms", "rms_deg", "max_abs_error", "violation_time",
                      "max_error_over_bound", "peak_u", "saturation_fraction",
-                     "window_max_error_over_bound") + IMPLEMENTABILITY_METRICS
+                     "window_max_error_over_bound",
+                     # computed by the study from the logged valve command (hydraulic)
+                     "volts_limit_fraction") + IMPLEMENTABILITY_METRICS
 #: computed by the study from the logged envelopes of the error over ``study.window``
 #: (each point's RMS window, ``sim.rms_window``, when the study gives none)
 WINDOW_METRIC = "window_max_error_over_bound"
