@@ -5,7 +5,10 @@ thread each, as many workers as cores (``workers``).  ``scheduler="tcp://host:po
 an existing cluster (``dask scheduler`` / ``dask worker``); it must answer within
 :data:`CONNECT_TIMEOUT` seconds (a refused connection fails at once).  Each worker process
 imports ftoc and loads the compiled loop once (a warm-up run when it starts,
-:func:`warmup_plugin`), then runs points.
+:func:`warmup_plugin`), then runs points.  A worker that compiles (a cold numba cache, or a
+kind of point its cache lacks) says so on the topic :data:`COMPILE_TOPIC`, which the client
+hands to a progress with a ``compile_event`` method (:class:`ftoc.studies.progress.
+StudyProgress` shows "compiling" and leaves the compile out of its ETA).
 
 The client keeps at most ``2 x threads`` points in flight and commits each finished point
 at once.  SIGINT/SIGTERM raise :class:`StudyInterrupted` at once in whatever phase the run is
@@ -55,7 +58,7 @@ from ftoc.studies.store import STORE_NAME, StudyStore, check_out_dir, lock_out_d
 __all__ = ["run_point", "run_study", "StudyInterrupted", "RunSummary", "CONNECT_TIMEOUT",
            "default_workers", "metric_value", "open_client", "probe_scheduler", "Signals",
            "Runner", "Session", "session", "shutdown", "bounded", "register_warmup",
-           "CLUSTER_TIMEOUT"]
+           "CLUSTER_TIMEOUT", "COMPILE_TOPIC", "compile_kinds", "study_kinds"]
 
 #: seconds to wait for an external scheduler
 CONNECT_TIMEOUT = 6.0
@@ -64,6 +67,10 @@ CONNECT_TIMEOUT = 6.0
 CLUSTER_TIMEOUT = 60.0
 #: seconds between two checks of a wait on the cluster
 POLL = 0.2
+
+#: the Dask event topic on which workers announce numba compiling (``{"worker", "state":
+#: "start" | "end", "seconds"}``; seconds of the compile, at its end)
+COMPILE_TOPIC = "ftoc-compile"
 
 
 class StudyInterrupted(KeyboardInterrupt):
@@ -83,6 +90,29 @@ def default_workers() -> int:
 
 
 # --- the worker side -----------------------------------------------------------------------
+def _announce_compiling(worker=None):
+    """``watch_compilation``'s callbacks that log compiling on :data:`COMPILE_TOPIC` as
+    ``worker`` (default: the Dask worker running this task; both ``None`` outside one)."""
+    if worker is None:
+        try:
+            from distributed import get_worker
+
+            worker = get_worker()
+        except (ImportError, ValueError):  # not in a worker's task: nobody to tell
+            return None, None
+    t0 = [0.0]
+
+    def start() -> None:
+        t0[0] = time.perf_counter()
+        worker.log_event(COMPILE_TOPIC, {"worker": worker.address, "state": "start"})
+
+    def end() -> None:
+        worker.log_event(COMPILE_TOPIC, {"worker": worker.address, "state": "end",
+                                         "seconds": time.perf_counter() - t0[0]})
+
+    return start, end
+
+
 def run_point(doc: Mapping, metrics: Sequence[str] = DEFAULT_METRICS,
               signals: Sequence[str] = (), window: Sequence | None = None) -> dict:
     """Run one point's scenario and return its outcome (never raises for a bad run).
@@ -105,21 +135,26 @@ def run_point(doc: Mapping, metrics: Sequence[str] = DEFAULT_METRICS,
     dict
         ``status`` (``ok``, ``diverged`` or ``error``), ``status_code``, ``metrics`` (``None``
         on error), ``error`` (message or ``None``), ``wall_time`` (the whole call, s),
-        ``loop_time`` (the simulation loop, s), ``worker`` (host:pid), ``signals`` (bytes or
-        ``None``).
+        ``loop_time`` (the simulation loop, s), ``compile_time`` (numba compiling, s: 0 on a
+        warm cache), ``worker`` (host:pid), ``signals`` (bytes or ``None``).  In a Dask
+        worker, compiling is announced on :data:`COMPILE_TOPIC`.
     """
     from ftoc import simulate
+    from ftoc._jit import CompileWatch, watch_compilation
     from ftoc.scenario import scenario_from_dict
 
     t0 = time.perf_counter()
     worker = f"{socket.gethostname()}:{os.getpid()}"
+    watch = CompileWatch()
+    start, end = _announce_compiling()
     try:
-        res = simulate(scenario_from_dict(doc), raise_on_failure=False)
+        with watch_compilation(start, end, watch=watch):
+            res = simulate(scenario_from_dict(doc), raise_on_failure=False)
     except Exception as err:  # a point that raises is recorded, the study goes on
         tb = traceback.format_exception_only(type(err), err)[-1].strip()
         return {"status": "error", "status_code": None, "metrics": None, "error": tb,
-                "wall_time": time.perf_counter() - t0, "loop_time": None, "worker": worker,
-                "signals": None}
+                "wall_time": time.perf_counter() - t0, "loop_time": None,
+                "compile_time": watch.seconds, "worker": worker, "signals": None}
     m = res.metrics
     kept: dict[str, Any] = {"controller": m.get("controller"), "status": m.get("status"),
                             "status_code": m.get("status_code")}
@@ -150,7 +185,8 @@ def run_point(doc: Mapping, metrics: Sequence[str] = DEFAULT_METRICS,
         blob = buf.getvalue()
     return {"status": "ok" if ok else "diverged", "status_code": m.get("status_code"),
             "metrics": kept, "error": error, "wall_time": time.perf_counter() - t0,
-            "loop_time": _plain(m.get("loop_time_s")), "worker": worker, "signals": blob}
+            "loop_time": _plain(m.get("loop_time_s")), "compile_time": watch.seconds,
+            "worker": worker, "signals": blob}
 
 
 def _window_ratio(sig: Mapping, window: Sequence) -> list[float]:
@@ -217,7 +253,9 @@ def _tiny(doc: Mapping) -> dict:
 
 def warmup_plugin(doc: Mapping):
     """A ``WorkerPlugin`` that runs a 10-step version of ``doc`` when a worker starts (or
-    joins later), so that each worker loads the compiled loop once, before its first point."""
+    joins later), so that each worker loads the compiled loop once, before its first point.
+    The run is in a thread: the worker's event loop stays free to announce a compile
+    (:data:`COMPILE_TOPIC`) and to answer the scheduler's heartbeats meanwhile."""
     plugin = require("distributed.diagnostics.plugin", "ftoc study run")
 
     class WarmUp(plugin.WorkerPlugin):  # type: ignore[name-defined]  # (an optional module)
@@ -226,10 +264,76 @@ def warmup_plugin(doc: Mapping):
         def __init__(self, doc: Mapping):
             self.doc = dict(doc)
 
-        def setup(self, worker=None) -> None:
-            run_point(self.doc, ())
+        async def setup(self, worker=None) -> None:
+            import asyncio
+
+            await asyncio.get_running_loop().run_in_executor(None, _warm_up, self.doc, worker)
 
     return WarmUp(_tiny(doc))
+
+
+def study_kinds(spec: StudySpec) -> dict[str, dict]:
+    """One 10-step scenario dict per loop the study's base scenario and cells compile (the
+    base's first), keyed by the engine, the integrator and the numba type of the loop model
+    (with the default per-kind loops, :func:`ftoc.loop.static_kinds`, each controller,
+    timing and actuator is its own loop; with integer kinds every cell shares one).  Found
+    without compiling anything; a cell whose short version does not build is left out (its
+    points compile their own)."""
+    from numba import typeof
+
+    from ftoc.loop import prepare
+    from ftoc.scenario import scenario_from_dict
+
+    base = base_doc(spec)
+    out: dict[str, dict] = {}
+    # the base scenario first: the warm-up plugin's run (it then only loads from the cache)
+    for doc in [_tiny(base)] + [_tiny(point_doc(spec, c.params, base=base))
+                                for c in cells(spec)]:
+        try:
+            sc = scenario_from_dict(doc)
+            pr = prepare(sc)
+        except Exception:  # noqa: BLE001 - e.g. a window beyond the short run: not warmed
+            continue
+        out.setdefault(f"{sc.plant.engine}|{pr.integrator}|{typeof(pr.model)}", doc)
+    return out
+
+
+def compile_kinds(client, spec: StudySpec, stop: Signals | None = None) -> int:
+    """Compile the study's loops (:func:`study_kinds`) before any point runs: one short run
+    of each, spread over the workers, so that each kind is compiled once (on a cold cache,
+    every worker compiling every kind at its first point would multiply the CPU time by the
+    workers) and the kinds compile in parallel; the workers then load them from the cache.
+    Returns the number of kinds.  A signal (:class:`Signals`) cancels the runs and raises
+    :class:`StudyInterrupted`."""
+    distributed = require("distributed")
+    token = uuid.uuid4().hex[:8]
+    futs = [client.submit(run_point, doc, (), key=f"ftoc-compile-{token}-{i}", pure=False)
+            for i, doc in enumerate(study_kinds(spec).values())]
+    pending = list(futs)
+    try:
+        while pending:
+            if stop is not None:
+                stop.check()
+            try:
+                res = distributed.wait(pending, timeout=POLL)
+            except TimeoutError:
+                continue
+            pending = list(res.not_done)
+    except BaseException:  # a signal (raised at once by Signals) or a lost scheduler
+        try:
+            client.cancel(pending)
+        except Exception:  # noqa: BLE001 - a cluster going down: the shutdown ends them
+            pass
+        raise
+    return len(futs)
+
+
+def _warm_up(doc: Mapping, worker) -> None:
+    """The warm-up run of :func:`warmup_plugin`, its compiling announced as ``worker``."""
+    from ftoc._jit import watch_compilation
+
+    with watch_compilation(*_announce_compiling(worker)):
+        run_point(doc, ())
 
 
 def metric_value(outcome: Mapping | None, metric: str) -> float:
@@ -347,9 +451,15 @@ def _drop_half_made_client(err: BaseException, distributed) -> None:
         tb = tb.tb_next
 
 
-def open_client(workers: int | None = None, scheduler: str | None = None):
+def open_client(workers: int | None = None, scheduler: str | None = None,
+                dashboard: str | None = None):
     """A ``distributed.Client`` and the ``LocalCluster`` it owns (``None`` for an external
     scheduler).
+
+    ``dashboard`` (``HOST:PORT``, e.g. ``127.0.0.1:8787``; port 0: any free one) starts the
+    local cluster's Dask dashboard there (task stream, worker memory and CPU; it needs
+    ``bokeh``, in the studies extra); its address is then ``client.dashboard_link``.  Without
+    it the local cluster has no dashboard.  An external scheduler has its own.
 
     Raises
     ------
@@ -357,6 +467,8 @@ def open_client(workers: int | None = None, scheduler: str | None = None):
         The scheduler does not answer within :data:`CONNECT_TIMEOUT` s, or ``workers`` < 1.
     """
     distributed = require("distributed", "ftoc study run")
+    if dashboard is not None and scheduler is None:
+        require("bokeh", "the Dask dashboard (--dashboard)")
     if scheduler is not None:
         addr = probe_scheduler(scheduler)
         try:
@@ -373,7 +485,7 @@ def open_client(workers: int | None = None, scheduler: str | None = None):
     with warnings.catch_warnings():  # the HTTP (health) server moving off a busy port 8787
         warnings.filterwarnings("ignore", message="Port .* is already in use")
         cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                           host="127.0.0.1", dashboard_address=None,
+                                           host="127.0.0.1", dashboard_address=dashboard,
                                            silence_logs=logging.ERROR)
     try:
         client = distributed.Client(cluster, set_as_default=False)
@@ -798,8 +910,9 @@ def session(spec: StudySpec, out_dir: str | Path, *, workers: int | None = None,
     SIGINT/SIGTERM become a flag (:class:`Signals`); a local cluster is started
     (:func:`open_client`, unless ``client`` is given); the store ``out_dir/study.sqlite`` is
     opened for the run (:meth:`StudyStore.open_for_run`: a new one, or ``resume``) and the
-    study's cells added; every worker loads the compiled loop before its first point
-    (:func:`warmup_plugin`).  The :class:`Runner` yielded (in :class:`Session`) runs any
+    study's cells added; the loop of each kind the cells use is compiled once, spread over
+    the workers (:func:`compile_kinds`), and every worker loads the compiled loop before its
+    first point (:func:`warmup_plugin`).  The :class:`Runner` yielded (in :class:`Session`) runs any
     points.  On the way out, normal or not, the store is closed and the cluster shut down
     (:func:`shutdown`; a ``client`` given is left open), and the signal handlers restored.
 
@@ -822,17 +935,21 @@ def session(spec: StudySpec, out_dir: str | Path, *, workers: int | None = None,
                 client, cluster = _start_local(workers, scheduler, stop, before)
             store = StudyStore.open_for_run(out_dir, spec, resume=resume,
                                             study_text=study_text)
+            listening = _listen_for_compiling(client, progress)
             try:
                 with client.as_current():
                     with stop.held():
                         store.add_cells(cells(spec))
                     stop.check()
+                    compile_kinds(client, spec, stop)  # each kind once, before the warm-up
                     register_warmup(client, warmup_plugin(base_doc(spec)))
                     yield Session(client=client, store=store, stop=stop,
                                   runner=Runner(client, store, spec, stop, progress,
                                                 max_in_flight))
                 failed = False
             finally:
+                if listening:
+                    _stop_listening(client)
                 store.close()
         finally:
             stop.closing = True  # the shutdown is not cut short by a second signal
@@ -904,6 +1021,28 @@ def register_warmup(client, plugin, timeout: float = CLUSTER_TIMEOUT) -> None:
         if time.monotonic() > t_end:
             raise StudyError(f"the Dask workers did not start within {timeout:g} s ({last})")
         time.sleep(POLL)
+
+
+def _listen_for_compiling(client, progress) -> bool:
+    """Hand the workers' compile announcements (:data:`COMPILE_TOPIC`) to
+    ``progress.compile_event`` (in the client's event-loop thread), if it has one."""
+    handler = getattr(progress, "compile_event", None)
+    if handler is None:
+        return False
+
+    def on_event(event) -> None:
+        _, msg = event
+        handler(msg)
+
+    client.subscribe_topic(COMPILE_TOPIC, on_event)
+    return True
+
+
+def _stop_listening(client) -> None:
+    try:
+        client.unsubscribe_topic(COMPILE_TOPIC)
+    except Exception:  # noqa: BLE001 - a client already closing: nothing left to hear
+        pass
 
 
 def _run(spec: StudySpec, run: Session, progress, t0: float, out: Path) -> RunSummary:
