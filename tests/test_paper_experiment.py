@@ -273,7 +273,6 @@ def test_the_force_loop_actuator_compiles_once_per_parameters(sc_force):
     """HydraulicActuator.compile with a force loop keeps its vector per (actuator, n): the
     same parameters give the same vector (a copy: changing it changes no later call), other
     parameters their own, as computed without the store."""
-    from ftoc import actuators
 
     act = sc_force.plant.actuator
     first = act.compile(3)
@@ -285,7 +284,9 @@ def test_the_force_loop_actuator_compiles_once_per_parameters(sc_force):
     other = dataclasses.replace(act, supply_pressure=80e5)
     np.testing.assert_array_equal(other.compile(3), other._compile(3))
     assert not np.array_equal(other.compile(3), first)
-    assert len(actuators._COMPILED) <= 64
+    from ftoc.actuators import hydraulic
+
+    assert len(hydraulic._COMPILED) <= 64
 
 
 def test_a_study_point_records_the_valve_at_its_limit(sc):

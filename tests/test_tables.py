@@ -135,13 +135,20 @@ class _FakeStore:
                 m = {"controller": "FBCST", "rms": [1e-5 * (k + 1), 0.02 * scale, 0.3],
                      "max_error_over_bound": [0.01 * (k + 1), 0.9 * scale, 0.5],
                      "violation_time": [0.0, 0.0, 0.01 * k], "peak_u": [12.5, 800.0, 1e-3],
-                     "saturation_fraction": [0.0, 0.5, 0.0]}
+                     "saturation_fraction": [0.0, 0.5, 0.0],
+                     "command_change_rms": [0.5 * k, 1.0, 30.0 * scale],
+                     "saturation_after_startup": [0.0, 0.0, 0.0]}
                 self._rows.append({"idx": i, "cell": cell, "phase": "random", "status": "ok",
                                    "metrics": m, "params": {"plant.robot.payload": 0.1 * k}})
                 i += 1
 
     def spec(self):
-        return SimpleNamespace(name="fake", window=None, worst_case=None)
+        from ftoc.studies.spec import Limits
+
+        return SimpleNamespace(name="fake", window=None, worst_case=None, limits=Limits(),
+                               overrides=None,
+                               base_doc={"initial": {"q0": [0.0, 0.0, 0.0]},
+                                         "plant": {"saturation": 2000.0}})
 
     def counts(self):
         return {"ok": len(self._rows)}
@@ -159,12 +166,14 @@ def test_study_show_has_one_format_per_metric_row():
     text = format_report(_FakeStore())
     rows = [line for line in text.splitlines()
             if line.startswith("  ") and not line.startswith("  quantile")
-            and not line.startswith("  inside")]
-    assert len(rows) == 8, text  # 2 cells x (rms, max |e|/bound, peak |u|, saturated fraction)
+            and not line.startswith(("  inside", "  implementable"))]
+    # 2 cells x (rms, max |e|/bound, peak |u|, saturated fraction, du per sample, saturated
+    # after start-up)
+    assert len(rows) == 12, text
     for line in rows:
         cells = [c for c in re.split(r"[\s/]+", line[30:]) if c]
         assert len(cells) == 9 and one_format(cells), line
     for line in text.splitlines():
-        if line.startswith("  inside"):
+        if line.startswith(("  inside", "  implementable")):
             nums = re.findall(r"= (\S+)\s+Wilson 95 % \[(\S+), (\S+)\]", line)[0]
             assert one_format(nums), line
