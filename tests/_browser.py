@@ -44,17 +44,22 @@ async def _drive(ws_url: str, url: str, ready_js: str, deadline: float, size) ->
                                   timeout=max(deadline - time.monotonic(), 1.0))
     ids = iter(range(1, 1 << 30))
 
-    async def call(method: str, **params):
+    async def call(method: str, session: str | None = None, **params):
+        """One DevTools command (to the browser, or to the page's ``session``), and its
+        answer before the deadline."""
         i = next(ids)
-        conn.write_message(json.dumps({"id": i, "method": method, "params": params}))
+        msg = {"id": i, "method": method, "params": params}
+        if session is not None:
+            msg["sessionId"] = session
+        conn.write_message(json.dumps(msg))
         while True:
             left = deadline - time.monotonic()
             if left <= 0:
                 raise PageError(f"no answer to {method} before the deadline")
-            msg = await asyncio.wait_for(conn.read_message(), timeout=left)
-            if msg is None:
+            answer = await asyncio.wait_for(conn.read_message(), timeout=left)
+            if answer is None:
                 raise PageError("the browser closed the DevTools connection")
-            doc = json.loads(msg)
+            doc = json.loads(answer)
             if doc.get("id") == i:
                 if "error" in doc:
                     raise PageError(f"{method}: {doc['error']}")
@@ -65,22 +70,8 @@ async def _drive(ws_url: str, url: str, ready_js: str, deadline: float, size) ->
     session = (await call("Target.attachToTarget", targetId=page["targetId"],
                           flatten=True))["sessionId"]
 
-    async def scall(method: str, **params):
-        i = next(ids)
-        conn.write_message(json.dumps({"id": i, "method": method, "params": params,
-                                       "sessionId": session}))
-        while True:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                raise PageError(f"no answer to {method} before the deadline")
-            msg = await asyncio.wait_for(conn.read_message(), timeout=left)
-            if msg is None:
-                raise PageError("the browser closed the DevTools connection")
-            doc = json.loads(msg)
-            if doc.get("id") == i:
-                if "error" in doc:
-                    raise PageError(f"{method}: {doc['error']}")
-                return doc.get("result", {})
+    def scall(method: str, **params):
+        return call(method, session, **params)
 
     await scall("Emulation.setDeviceMetricsOverride", width=size[0], height=size[1],
                 deviceScaleFactor=1, mobile=False)

@@ -1,7 +1,13 @@
-"""Shared fixtures of the foundation tests (robot model, plant, simulator)."""
+"""Shared fixtures of the foundation tests (robot model, plant, simulator) and of the
+distributed tests (an external Dask cluster)."""
 
 import dataclasses
+import json
 import os
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 # One compiled loop for every robot and controller kind (ftoc.loop.static_kinds): the suite
 # runs every kind, and one generic specialisation compiles in a fraction of the time of one
@@ -73,3 +79,43 @@ def short_scenario():
                                                   noise=MeasurementNoise(hold=duration)))
 
     return make
+
+
+def _subprocess_env() -> dict:
+    """The environment of a process the tests start: this checkout's ``src`` first."""
+    src = str(Path(__file__).resolve().parent.parent / "src")
+    return {**os.environ, "PYTHONPATH": src + os.pathsep + os.environ.get("PYTHONPATH", "")}
+
+
+@pytest.fixture
+def external_cluster(tmp_path):
+    """A ``dask scheduler`` and two ``dask worker`` processes (no nanny) on 127.0.0.1."""
+    sf = tmp_path / "scheduler.json"
+    dask, env = str(Path(sys.executable).parent / "dask"), _subprocess_env()
+    procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", "0",
+                               "--no-dashboard", "--scheduler-file", str(sf)],
+                              env=env, start_new_session=True, stderr=subprocess.DEVNULL)]
+    t0 = time.monotonic()
+    while not sf.exists() and time.monotonic() - t0 < 30:
+        time.sleep(0.1)
+    for name in ("wa", "wb"):
+        procs.append(subprocess.Popen(
+            [dask, "worker", "--scheduler-file", str(sf), "--nthreads", "1", "--no-nanny",
+             "--host", "127.0.0.1", "--no-dashboard", "--name", name],
+            env=env, start_new_session=True, stderr=subprocess.DEVNULL))
+    addr = json.loads(sf.read_text())["address"]
+    from distributed import Client
+
+    with Client(addr, timeout=30) as c:
+        c.wait_for_workers(2, timeout=60)
+    yield addr, procs
+    for group in (procs[1:], procs[:1]):  # the workers, then the scheduler
+        for p in group:
+            if p.poll() is None:
+                p.terminate()
+        for p in group:
+            try:
+                p.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(timeout=5)

@@ -444,39 +444,6 @@ def test_faults_recorded_per_point(tmp_path, one_worker):
     assert rows[2]["metrics"] is None and "outside its bounds" in rows[2]["error"]
 
 
-@pytest.fixture
-def external_cluster(tmp_path):
-    """A ``dask scheduler`` and two ``dask worker`` processes (no nanny) on 127.0.0.1."""
-    sf = tmp_path / "scheduler.json"
-    procs = [subprocess.Popen([str(BIN / "dask"), "scheduler", "--host", "127.0.0.1",
-                               "--port", "0", "--no-dashboard", "--scheduler-file", str(sf)],
-                              env=_env(), start_new_session=True, stderr=subprocess.DEVNULL)]
-    t0 = time.monotonic()
-    while not sf.exists() and time.monotonic() - t0 < 30:
-        time.sleep(0.1)
-    for name in ("wa", "wb"):
-        procs.append(subprocess.Popen(
-            [str(BIN / "dask"), "worker", "--scheduler-file", str(sf), "--nthreads", "1",
-             "--no-nanny", "--host", "127.0.0.1", "--no-dashboard", "--name", name],
-            env=_env(), start_new_session=True, stderr=subprocess.DEVNULL))
-    addr = json.loads(sf.read_text())["address"]
-    from distributed import Client
-
-    with Client(addr, timeout=30) as c:
-        c.wait_for_workers(2, timeout=60)
-    yield addr, procs
-    for group in (procs[1:], procs[:1]):  # the workers, then the scheduler
-        for p in group:
-            if p.poll() is None:
-                p.terminate()
-        for p in group:
-            try:
-                p.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(timeout=5)
-
-
 def test_external_scheduler_and_killed_worker(external_cluster, tmp_path):
     import threading
 
