@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _procs import session_procs
 from proc_util import wait_for_handlers
 
 from ftoc.studies import StudyError, study_from_dict
@@ -73,21 +74,6 @@ def _metrics(out) -> dict[int, str]:
     with open_store(out) as st:
         return {r["idx"]: json.dumps(r["metrics"]) for r in st.rows()
                 if r["status"] != "pending"}
-
-
-def _session_procs(sid: int) -> list[int]:
-    """Live (not zombie) processes of session ``sid``."""
-    out = []
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                stat = (d / "stat").read_text()
-            except OSError:
-                continue
-            fields = stat[stat.rindex(")") + 2:].split()
-            if int(fields[3]) == sid and fields[0] != "Z":
-                out.append(int(d.name))
-    return out
 
 
 def _cli(*argv: str, capsys) -> tuple[int, str]:
@@ -471,10 +457,10 @@ def _interrupt_at(study: Path, out: Path, delay: float | None) -> tuple[int, flo
     err = p.stderr.read().decode()
     p.stderr.close()
     t_end = time.monotonic() + 2.0
-    left = _session_procs(p.pid)
+    left = session_procs(p.pid)
     while left and time.monotonic() < t_end:
         time.sleep(0.1)
-        left = _session_procs(p.pid)
+        left = session_procs(p.pid)
     return p.returncode, dt, err, left
 
 

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _procs import session_procs
 
 from ftoc import simulate
 from ftoc.scenario import controller_for, load_scenario, scenario_from_dict
@@ -364,20 +365,6 @@ def _assert_identical(out_dir, oracle, *, complete=True):
     return rows
 
 
-def _session_procs(sid: int) -> list[int]:
-    out = []
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                stat = (d / "stat").read_text()
-            except OSError:
-                continue
-            fields = stat[stat.rindex(")") + 2:].split()
-            if int(fields[3]) == sid and fields[0] != "Z":
-                out.append(int(d.name))
-    return out
-
-
 def _env() -> dict:
     return {**os.environ, "PYTHONPATH": str(SRC) + os.pathsep + os.environ.get("PYTHONPATH", "")}
 
@@ -524,7 +511,7 @@ def test_signal_then_resume_identical(sig, tmp_path, one_worker):
     assert proc.returncode == 128 + sig, err
     assert "--resume" in err
     time.sleep(0.5)
-    assert _session_procs(proc.pid) == []  # no worker, nanny or scheduler left behind
+    assert session_procs(proc.pid) == []  # no worker, nanny or scheduler left behind
     with open_store(out) as st:
         stored = st.counts()
     assert 3 <= stored.get("ok", 0) < 20 and stored["ok"] + stored["pending"] == 20
