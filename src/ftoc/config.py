@@ -87,6 +87,57 @@ LOG_SIGNALS = 26
 
 #: the integrators of the native engine (``sim.integrator``)
 INTEGRATORS = ("rk4", "dopri5", "rodas4")
+class Timebase(NamedTuple):
+    """The run's clock, made once from the settings (:meth:`SimConfig.timebase`): every
+    engine and kernel reads its steps and periods here, and none converts between seconds
+    and steps on its own.
+
+    A NamedTuple of scalars, so that compiled kernels take it as one argument.
+
+    Attributes
+    ----------
+    dt : the step in s.
+    nsteps : steps of the run (its duration is ``nsteps * dt``).
+    sub : steps per controller sample; 0 for continuous timing (no samples).
+    ts : the sample period ``sub * dt`` in s (0.0 for continuous timing), the one product
+        every kernel and the observer's discretisation use.
+    """
+
+    dt: float
+    nsteps: int
+    sub: int
+    ts: float
+
+    @classmethod
+    def of(cls, dt: float, nsteps: int, sub: int) -> Timebase:
+        """The timebase of ``nsteps`` steps of ``dt`` with ``sub`` steps per sample."""
+        return cls(float(dt), int(nsteps), int(sub), sub * dt if sub > 0 else 0.0)
+
+    @property
+    def sample_period(self) -> float | None:
+        """The controller's period in s, or None for continuous timing."""
+        return self.ts if self.sub > 0 else None
+
+    @property
+    def controller_steps(self) -> int:
+        """Steps per controller evaluation of a stepping controller (the MuJoCo engine's):
+        ``sub``, or every step for continuous timing."""
+        return max(self.sub, 1)
+
+    @property
+    def controller_period(self) -> float:
+        """``controller_steps * dt`` in s (``ts`` for sampled timing)."""
+        return self.controller_steps * self.dt
+
+    def first_step(self, t: float) -> int:
+        """The first step k with k dt >= t (a window's start)."""
+        return int(math.ceil(t / self.dt - 1e-9))
+
+    def last_step(self, t: float) -> int:
+        """The last step k with k dt <= t (a window's end)."""
+        return int(math.floor(t / self.dt + 1e-9))
+
+
 #: the default start-up (s) after which the saturation fraction ``saturation_after_startup``
 #: is counted (``sim.startup``; docs/metrics.md)
 STARTUP_DEFAULT = 0.5
@@ -156,6 +207,12 @@ class SimConfig:
             return float(self.startup)
         t0, t1 = self.metrics_window_s()
         return STARTUP_DEFAULT if STARTUP_DEFAULT < t1 else t0
+
+    def timebase(self) -> Timebase:
+        """The run's :class:`Timebase` (validated: the one place the timing's rule, a sample
+        period exactly for ``timing = 'sampled'``, becomes steps)."""
+        nsteps, sub = self.validate()
+        return Timebase.of(self.dt, nsteps, sub)
 
     def delay_steps(self) -> int:
         """The computation delay in steps dt (validated; 0 without a delay)."""
@@ -436,10 +493,19 @@ def check_digital(sc: Scenario) -> None:
 class Checked(NamedTuple):
     """What :func:`validate_scenario` counted: the run's steps of ``dt``."""
 
-    nsteps: int  # steps of the whole run
-    sub: int  # steps per controller sample (0: continuous timing)
+    timebase: Timebase  # the run's steps and sample period
     delay_steps: int  # the computation delay
     hold_steps: int  # steps per noise sample (nsteps + 1 without noise)
+
+    @property
+    def nsteps(self) -> int:
+        """Steps of the whole run."""
+        return self.timebase.nsteps
+
+    @property
+    def sub(self) -> int:
+        """Steps per controller sample (0: continuous timing)."""
+        return self.timebase.sub
 
 
 def validate_scenario(sc: Scenario) -> Checked:
@@ -474,8 +540,9 @@ def validate_scenario(sc: Scenario) -> Checked:
     if sc.reference.n != n:
         raise ScenarioError(f"reference has {sc.reference.n} joints and robot {n}",
                             key="reference")
-    nsteps, sub = sc.sim.validate()
-    delay_steps = sc.sim._delay(sub)
+    tb = sc.sim.timebase()
+    nsteps = tb.nsteps
+    delay_steps = sc.sim._delay(tb.sub)
     check_digital(sc)
     sc.plant.validate()
     sc.funnel.validate(n)
@@ -513,4 +580,4 @@ def validate_scenario(sc: Scenario) -> Checked:
                 key="initial.q0")
     # what the law itself needs of the initial state (PPC: its second performance function)
     sc.controller.check_initial(q0, qd0, r0, b0)
-    return Checked(nsteps=nsteps, sub=sub, delay_steps=delay_steps, hold_steps=hold_steps)
+    return Checked(timebase=tb, delay_steps=delay_steps, hold_steps=hold_steps)

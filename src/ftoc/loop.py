@@ -26,7 +26,7 @@ import numpy as np
 
 from ftoc._jit import Kind, kernel, kernel_inline, kind_tag, static_kind
 from ftoc.actuators import IdealActuator
-from ftoc.config import LOG_SIGNALS, Scenario, validate_scenario
+from ftoc.config import LOG_SIGNALS, Scenario, Timebase, validate_scenario
 from ftoc.controllers import CONTROLLERS
 from ftoc.controllers.dispatch import control_eval
 from ftoc.controllers.proposed import CTRL_PROPOSED
@@ -399,7 +399,8 @@ class Prepared:
     model : the compiled parameters.
     x0 : initial integrated state [q0, qd0] (+ the NESO's [y(0), 0, 0]) (+ the actuator's
         initial state, from ``model.act_off`` on).
-    nsteps, dt, sub : steps of ``dt``; ``sub`` = controller period in steps (0: continuous).
+    timebase : the run's steps of ``dt`` and its sample period (:class:`ftoc.config.Timebase`;
+        ``nsteps``, ``dt`` and ``sub`` read it).
     log_every, nlog : logging decimation and the number of logged rows of a complete run.
     hold_steps : steps per noise sample.
     rms_k0, rms_k1 : first and last step of the RMS window.
@@ -411,9 +412,7 @@ class Prepared:
     model: LoopModel
     x0: np.ndarray
     n: int
-    nsteps: int
-    dt: float
-    sub: int
+    timebase: Timebase
     log_every: int
     nlog: int
     hold_steps: int
@@ -428,6 +427,21 @@ class Prepared:
     min_step: float = 0.0
     delay_steps: int = 0
 
+    @property
+    def nsteps(self) -> int:
+        """Steps of the run."""
+        return self.timebase.nsteps
+
+    @property
+    def dt(self) -> float:
+        """The step (s)."""
+        return self.timebase.dt
+
+    @property
+    def sub(self) -> int:
+        """Steps per controller sample (0: continuous timing)."""
+        return self.timebase.sub
+
     def new_data(self) -> LoopData:
         """Fresh buffers for a run, the integrated state at ``x0``."""
         return new_data(self.n, self.x0.shape[0], self.x0,
@@ -438,16 +452,6 @@ class Prepared:
 
     def new_stats(self) -> np.ndarray:
         return np.zeros(STATS.size(self.n))
-
-
-def _first_step(t: float, dt: float) -> int:
-    """The first step k with k dt >= t (a window's start)."""
-    return int(math.ceil(t / dt - 1e-9))
-
-
-def _last_step(t: float, dt: float) -> int:
-    """The last step k with k dt <= t (a window's end)."""
-    return int(math.floor(t / dt + 1e-9))
 
 
 def prepare(sc: Scenario) -> Prepared:
@@ -461,8 +465,8 @@ def prepare(sc: Scenario) -> Prepared:
     """
     checked = validate_scenario(sc)
     n = sc.robot.n
-    nsteps, sub, delay_steps = checked.nsteps, checked.sub, checked.delay_steps
-    dt = sc.sim.dt
+    tb = checked.timebase
+    nsteps, dt, delay_steps = tb.nsteps, tb.dt, checked.delay_steps
     q0 = np.asarray(sc.q0, dtype=float)
     qd0 = np.zeros(n) if sc.qd0 is None else np.asarray(sc.qd0, dtype=float)
     pfp, ft, fv = sc.plant.compile()
@@ -476,12 +480,12 @@ def prepare(sc: Scenario) -> Prepared:
     act_off = 2 * n + (3 * n if sc.controller.has_observer else 0)
     mt0, mt1 = sc.sim.metrics_window_s()
     mts = max(mt0, sc.sim.startup_s())
-    met_k = (_first_step(mt0, dt), _last_step(mt1, dt), _first_step(mts, dt))
+    met_k = (tb.first_step(mt0), tb.last_step(mt1), tb.first_step(mts))
     model = controller_model(sc.controller, sc.robot, sc.reference, sc.funnel, None, n=n,
                              true_robot=sc.plant.robot, plant_p=pfp, force=(ft, fv),
                              noise=noise_tab, grid=grid,
                              actuator=(act.kind, sc.plant.compile_actuator(), act_off),
-                             sample_period=sub * dt if sub > 0 else None,
+                             sample_period=tb.sample_period,
                              encoder=sc.plant.encoder, delay_steps=delay_steps,
                              metrics_window=(met_k, (mt0, mt1, mts)))
     sim = sc.sim
@@ -497,10 +501,10 @@ def prepare(sc: Scenario) -> Prepared:
     assert x0.shape[0] == act_off + act.state_size(n)
     t0, t1 = sc.sim.rms_window
     t1 = sc.sim.duration if t1 is None else t1
-    return Prepared(model=model, x0=x0, n=n, nsteps=nsteps, dt=dt, sub=sub,
+    return Prepared(model=model, x0=x0, n=n, timebase=tb,
                     log_every=int(sc.sim.log_every),
                     nlog=nsteps // int(sc.sim.log_every) + 1, hold_steps=hold_steps,
-                    rms_k0=_first_step(t0, dt), rms_k1=_last_step(t1, dt), rms_t0=float(t0),
+                    rms_k0=tb.first_step(t0), rms_k1=tb.last_step(t1), rms_t0=float(t0),
                     rms_t1=float(t1), integrator=sim.integrator, rtol=float(sim.rtol),
                     atol=float(sim.atol),
                     max_step=math.inf if sim.max_step is None else float(sim.max_step),

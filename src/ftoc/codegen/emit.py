@@ -295,7 +295,7 @@ def generate(sc: Scenario, *, precision: str = "double", provenance: str = "",
                            f"call), not {pr.delay_steps} steps of {sub} per sample",
                            key="sim.delay")
     delay = pr.delay_steps // sub
-    ts = sub * pr.dt  # the period the loop steps the observer over (ftoc.engines.native)
+    ts = pr.timebase.ts  # the period the loop steps the observer over (ftoc.engines.native)
     ck = int(m.ctrl_kind)
     law = LAWS[ck]
     nk = int(m.nom_kind)

@@ -514,9 +514,10 @@ def run(scenario: Scenario, *, friction: str = "damping") -> RawRun:
     pr = prepare(sc)
     mdl = pr.model
     log = pr.new_log()
-    nsteps, dt, log_every = pr.nsteps, pr.dt, pr.log_every
+    tb = pr.timebase
+    nsteps, dt, log_every = tb.nsteps, tb.dt, pr.log_every
     noise_tab, hold_steps, x0 = mdl.noise, pr.hold_steps, pr.x0
-    sub = max(pr.sub, 1)  # continuous timing: the controller samples at every step
+    sub = tb.controller_steps  # continuous timing: the controller samples at every step
     n = sc.robot.n
     if pr.delay_steps % sub:
         raise ScenarioError(f"sim.delay = {sc.sim.delay} samples is not a whole number of "
@@ -524,7 +525,7 @@ def run(scenario: Scenario, *, friction: str = "damping") -> RawRun:
                             f"SteppingController); use plant.engine = 'ftoc'", key="sim.delay")
     arm = MujocoPlant(sc.plant, dt, friction=friction)
     ctrl = SteppingController(sc.controller, sc.robot, sc.reference, sc.funnel,
-                              sample_period=sub * dt, saturation=arm.umax,
+                              sample_period=tb.controller_period, saturation=arm.umax,
                               delay=pr.delay_steps // sub)
     arm.reset(x0[:n], x0[n:2 * n])
     # the NESO starts at the measurement (through the encoders), as in ftoc
@@ -593,4 +594,5 @@ def run(scenario: Scenario, *, friction: str = "damping") -> RawRun:
             log[:, 1 + j * n:1 + (j + 1) * n] = cols[name]
     return RawRun(log=log, stats=stats, wall=wall,
                   extra={"engine": "mujoco", "mujoco_version": mujoco.__version__,
-                         "friction_mode": friction, "controller_period": sub * dt})
+                         "friction_mode": friction,
+                         "controller_period": tb.controller_period})

@@ -1,0 +1,245 @@
+"""The loop driver's cost: warm instructions per step (callgrind) and a cold compile's CPU time.
+
+    nice -n 5 python benchmarks/bench_driver.py --src src --src /tmp/main/src [--callgrind]
+                                                [--cold] [--rounds 2]
+
+Each ``--src`` is the ``src`` folder of one version of ftoc (default: this tree's); the
+versions are measured alternated, round by round, so that they see the same machine.
+
+``--callgrind``: a child process under ``valgrind --tool=callgrind`` advances each case,
+uninstrumented, into its run, then counts the instructions of a window of ``--steps`` steps
+(RK4) or accepted steps (dopri5, rodas4) of the compiled loop, the collection switched on
+around the window only.  The count is repeatable whatever the load.  As in
+``bench_c_floor.py``, numba compiles for one instruction set valgrind runs (``--isa``,
+default haswell), its cache warmed by a native child first; every version has its own fresh
+numba cache.  Cases: the Section IV scenario (``ftoc.paper.paper_scenario``) with BC and with
+the proposed controller, continuous timing, RK4;
+BC with dopri5 and with rodas4 (three compiled loops: the two error-controlled methods share
+one).  The first, native child of each version compiles them into its fresh cache: its CPU
+time (user + sys) is printed, the cold compile of those three kind combinations.
+
+``--cold``: the CPU time (user + sys) of a child that prepares and runs 10 steps of one kind
+combination (the proposed controller, continuous, RK4; ``FTOC_STATIC_KINDS=1``) with
+``NUMBA_CACHE_DIR`` at a fresh empty folder: what a first run compiles.
+
+Prints figures; asserts nothing.  The figures of docs/design.md ("One loop driver") come from
+this script.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import glob
+import os
+import re
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+TOGGLE_C = r"""
+#include <valgrind/callgrind.h>
+void bench_start(void) { CALLGRIND_START_INSTRUMENTATION; }
+void bench_toggle(void) { CALLGRIND_TOGGLE_COLLECT; }
+void bench_dump(const char *name) { CALLGRIND_DUMP_STATS_AT(name); }
+"""
+#: name -> (controller, sim changes, steps into the run before the window)
+CASES = {
+    "BC rk4": ("BC", {}, 2_000),
+    "Proposed rk4": ("Proposed", {}, 2_000),
+    "BC dopri5": ("BC", {"integrator": "dopri5"}, 200),
+    "BC rodas4": ("BC", {"integrator": "rodas4"}, 100),
+}
+
+
+def _load() -> str:
+    return " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+# ------------------------------------------------------------------------------ the child
+class Runner:
+    """One case's prepared run and a function advancing it, with whichever API the version
+    of ftoc on the path has (one driver, or main's two kernels)."""
+
+    def __init__(self, name: str):
+        from ftoc.engines import native
+        from ftoc.loop import prepare
+        from ftoc.paper import paper_scenario
+
+        ctrl, changes, self.lead = CASES[name]
+        sc = paper_scenario(ctrl)
+        sc = sc.with_(sim=replace(sc.sim, duration=2.0, **changes))
+        self.pr = pr = prepare(sc)
+        self.native = native
+        self.old = hasattr(native, "integrate_adaptive")  # main's two drivers
+        if self.old and pr.integrator != "rk4":
+            self.adaptive_args = native.adaptive_args(pr)
+
+    def start(self):
+        from ftoc._jit import entry_point
+
+        pr, nat = self.pr, self.native
+        d, log, stats = nat.start(pr)
+        if not self.old:
+            kern = nat.entry(pr, d, log, stats)
+            return lambda steps: nat.advance(pr, d, log, stats, steps, kern)
+        if pr.integrator == "rk4":
+            kern = entry_point(nat.integrate, (0, 1, pr.nsteps, pr.dt, pr.sub, pr.log_every,
+                                               pr.hold_steps, pr.rms_k0, pr.rms_k1, pr.model,
+                                               d, log, stats))
+            return lambda steps: nat.advance(pr, d, log, stats, steps, kern)
+        from ftoc.engines.adaptive import integrate_adaptive
+
+        (method, nsteps, dt, sub, log_every, rtol, atol, max_step, min_step, rms_t0, rms_t1,
+         bp_t, bp_row, bp_sample) = self.adaptive_args
+        d.fprog[1] = min(dt, max_step)
+        args = (method, 1, nsteps, dt, sub, log_every, rtol, atol, max_step, min_step, rms_t0,
+                rms_t1, bp_t, bp_row, bp_sample, pr.model, d, log, stats)
+        kern = entry_point(integrate_adaptive, args)
+        return lambda steps: kern(method, steps, *args[2:])
+
+
+def child(a) -> None:
+    tg = ctypes.CDLL(a.toggle) if a.toggle else None
+    runners = {name: Runner(name) for name in CASES}
+    ready = {}
+    for name, r in runners.items():  # uninstrumented: compile or load, then into the run
+        adv = r.start()
+        adv(r.lead)
+        r.start()(10)  # every path touched once
+        ready[name] = adv
+    if tg is None:
+        return
+    tg.bench_dump.argtypes = [ctypes.c_char_p]
+    tg.bench_start()
+    tg.bench_dump(b"startup")
+    for name, adv in ready.items():
+        steps = a.steps if runners[name].pr.integrator == "rk4" else a.steps // 10
+        tg.bench_toggle()
+        adv(steps)
+        tg.bench_toggle()
+        tg.bench_dump(f"{name}|{steps}".encode())
+
+
+# ------------------------------------------------------------------------------ the parent
+def callgrind(srcs: list[str], rounds: int, steps: int, isa: str, tmp: Path,
+              reuse: list[str]) -> None:
+    (tmp / "toggle.c").write_text(TOGGLE_C)
+    subprocess.run(["gcc", "-O2", "-shared", "-fPIC", "-o", str(tmp / "toggle.so"),
+                    str(tmp / "toggle.c")], check=True)
+    res: dict[tuple[str, str], list[float]] = {}
+    for rnd in range(rounds):
+        for si, src in enumerate(srcs):
+            cache = tmp / f"cache{si}"
+            if src in reuse:  # a version that does not change: its cache is kept
+                cache = Path(tempfile.gettempdir()) / "bench_driver_cache" / \
+                    re.sub(r"[^A-Za-z0-9]+", "_", f"{src}_{isa}")
+            env = dict(os.environ, PYTHONPATH=src, NUMBA_CPU_NAME=isa, NUMBA_CPU_FEATURES="",
+                       NUMBA_CACHE_DIR=str(cache), FTOC_STATIC_KINDS="1",
+                       PYTHONDONTWRITEBYTECODE="1")
+            cmd = [sys.executable, __file__, "--child", "--steps", str(steps)]
+            if rnd == 0:
+                before = resource.getrusage(resource.RUSAGE_CHILDREN)
+                load0 = _load()
+                t0 = time.perf_counter()
+                subprocess.run(cmd, check=True, env=env)  # numba's cache for the ISA
+                after = resource.getrusage(resource.RUSAGE_CHILDREN)
+                cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+                print(f"({src}: loops compiled or loaded for {isa}: {cpu:.1f} s CPU, "
+                      f"{time.perf_counter() - t0:.0f} s wall, load before {load0}, after "
+                      f"{_load()})", flush=True)
+            out = tmp / f"cg_{rnd}_{si}"
+            out.mkdir()
+            load0 = _load()
+            t0 = time.perf_counter()
+            run = subprocess.run(["valgrind", "--tool=callgrind", "--instr-atstart=no",
+                                  "--collect-atstart=no",
+                                  f"--callgrind-out-file={out}/cg.out", *cmd, "--toggle",
+                                  str(tmp / "toggle.so")], capture_output=True, text=True,
+                                 env=env)
+            if run.returncode != 0:
+                sys.exit(f"valgrind failed:\n{run.stdout}\n{run.stderr[-3000:]}")
+            print(f"round {rnd + 1}, {src}: valgrind {time.perf_counter() - t0:.0f} s, load "
+                  f"before {load0}", flush=True)
+            for f in sorted(glob.glob(f"{out}/cg.out*")):
+                text = Path(f).read_text(errors="replace")
+                m = re.search(r"^desc: Trigger: Client Request: (.*)$", text, re.M)
+                s = re.search(r"^(?:summary|totals): (\d+)", text, re.M)
+                if m and s and "|" in m.group(1):
+                    name, n = m.group(1).split("|")
+                    res.setdefault((name, src), []).append(int(s.group(1)) / int(n))
+    print(f"\nInstructions per step (callgrind, -march={isa}; {rounds} alternated rounds)")
+    print("| case | " + " | ".join(srcs) + " | ratio (last / first) |")
+    print("|---|" + "---|" * (len(srcs) + 1))
+    for name in CASES:
+        vals = [res[(name, s)] for s in srcs]
+        cells = " | ".join("/".join(f"{v:.0f}" for v in vs) for vs in vals)
+        print(f"| {name} | {cells} | {min(vals[-1]) / min(vals[0]):.4f} |")
+
+
+def cold(srcs: list[str], rounds: int, tmp: Path) -> None:
+    code = ("from dataclasses import replace\n"
+            "from ftoc.paper import paper_scenario\n"
+            "from ftoc.loop import prepare\n"
+            "from ftoc.engines import native\n"
+            "sc = paper_scenario('Proposed')\n"
+            "sc = sc.with_(sim=replace(sc.sim, duration=1e-3))\n"
+            "native.run_prepared(prepare(sc))\n")
+    res: dict[str, list[float]] = {}
+    for rnd in range(rounds):
+        for si, src in enumerate(srcs):
+            cache = tmp / f"cold_{rnd}_{si}"
+            cache.mkdir()
+            env = dict(os.environ, PYTHONPATH=src, NUMBA_CACHE_DIR=str(cache),
+                       FTOC_STATIC_KINDS="1", PYTHONDONTWRITEBYTECODE="1")
+            before = resource.getrusage(resource.RUSAGE_CHILDREN)
+            load0 = _load()
+            t0 = time.perf_counter()
+            subprocess.run([sys.executable, "-c", code], check=True, env=env)
+            wall = time.perf_counter() - t0
+            after = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+            res.setdefault(src, []).append(cpu)
+            print(f"round {rnd + 1}, {src}: cold compile {cpu:.1f} s CPU, {wall:.1f} s wall, "
+                  f"load before {load0}, after {_load()}", flush=True)
+    print("\n| version | cold compile CPU (s), each round | min |")
+    print("|---|---|---|")
+    for src in srcs:
+        print(f"| {src} | {' / '.join(f'{x:.1f}' for x in res[src])} | {min(res[src]):.1f} |")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--src", action="append", help="a version's src folder (repeatable)")
+    ap.add_argument("--callgrind", action="store_true", help="instructions per step")
+    ap.add_argument("--cold", action="store_true", help="a cold compile's CPU time")
+    ap.add_argument("--rounds", type=int, default=2, help="alternated rounds")
+    ap.add_argument("--steps", type=int, default=5000, help="RK4 steps per window (the "
+                    "error-controlled integrators: a tenth of it, accepted steps)")
+    ap.add_argument("--isa", default="haswell", help="the instruction set under callgrind")
+    ap.add_argument("--reuse-cache", action="append", default=[], metavar="SRC",
+                    help="keep the numba cache of this --src between invocations (a version "
+                    "that does not change, such as main's)")
+    ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--toggle", default=None, help=argparse.SUPPRESS)
+    a = ap.parse_args()
+    if a.child:
+        child(a)
+        return
+    srcs = [str(Path(s).resolve()) for s in (a.src or [str(ROOT / "src")])]
+    tmp = Path(tempfile.mkdtemp(prefix="bench_driver_"))
+    print(f"load average {_load()}; scratch {tmp}", flush=True)
+    if a.callgrind:
+        callgrind(srcs, a.rounds, a.steps, a.isa, tmp,
+                  [str(Path(s).resolve()) for s in a.reuse_cache])
+    if a.cold:
+        cold(srcs, a.rounds, tmp)
+
+
+if __name__ == "__main__":
+    main()
