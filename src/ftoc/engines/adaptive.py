@@ -192,7 +192,7 @@ def breakpoints(nsteps: int, dt: float, sub: int, hold_steps: int, noisy: bool,
 
 
 @kernel
-def rhs(t, t0, X, out, nrow, m, d):  # pragma: no cover - compiled
+def _rhs(t, t0, X, out, nrow, m, d):  # pragma: no cover - compiled
     """f(t, X) of the closed loop into ``out`` (inputs of the interval starting at t0)."""
     st, g, bad = stage(t, 0, t0, X, d.K, 0, nrow, m, d)
     d.prog[PROG_RHS] += 1
@@ -268,7 +268,7 @@ def _dopri5_step(t, h, t0, nrow, m, d):  # pragma: no cover - compiled
             Xt[i] = acc
             if not math.isfinite(acc):
                 return 1, i
-        st, g, bad = rhs(t + _DP_C[s] * h, t0, Xt, d.Fw, nrow, m, d)
+        st, g, bad = _rhs(t + _DP_C[s] * h, t0, Xt, d.Fw, nrow, m, d)
         if st != 0:
             return st, bad
         for i in range(nx):
@@ -347,14 +347,14 @@ def _jacobian(t, t0, nrow, m, d):  # pragma: no cover - compiled
         dx = 1.4901161193847656e-08 * max(abs(X[j]), 1e-3)
         Xt[j] = X[j] + dx
         dx = Xt[j] - X[j]  # the representable increment
-        st, g, bad = rhs(t, t0, Xt, d.Fw, nrow, m, d)
+        st, g, bad = _rhs(t, t0, Xt, d.Fw, nrow, m, d)
         if st != 0:
             return st, bad
         for i in range(nx):
             d.Jac[i, j] = (d.Fw[i] - d.F0[i]) / dx
         Xt[j] = X[j]
     dt_ = 1.4901161193847656e-08 * max(abs(t), 1e-3)
-    st, g, bad = rhs(t + dt_, t0, X, d.Fw, nrow, m, d)
+    st, g, bad = _rhs(t + dt_, t0, X, d.Fw, nrow, m, d)
     if st != 0:
         return st, bad
     for i in range(nx):
@@ -391,7 +391,7 @@ def _rodas4_step(t, h, t0, nrow, m, d):  # pragma: no cover - compiled
                 Xt[i] = acc
                 if not math.isfinite(acc):
                     return 1, i
-            st, g, bad = rhs(t + _RO_ALPHA[s] * h, t0, Xt, d.Fw, nrow, m, d)
+            st, g, bad = _rhs(t + _RO_ALPHA[s] * h, t0, Xt, d.Fw, nrow, m, d)
             if st != 0:
                 return st, bad
         for i in range(nx):
@@ -410,7 +410,7 @@ def _rodas4_step(t, h, t0, nrow, m, d):  # pragma: no cover - compiled
         d.Xe[i] = e
         if not math.isfinite(acc):
             return 1, i
-    st, g, bad = rhs(t + h, t0, d.Xn, d.F1, nrow, m, d)
+    st, g, bad = _rhs(t + h, t0, d.Xn, d.F1, nrow, m, d)
     if st != 0:
         return st, bad
     return 0, -1
@@ -546,7 +546,7 @@ def step(t, t0, nrow, li, dt, log_every, method, rtol, atol, max_step, min_step,
         _interpolate(method, X, d.F0, d.Xn, d.F1, d.Ka, hs, (tg - t) / hs, d.Xt)
         for i in range(nx):
             d.Xs[i] = d.Xt[i]
-        st, g, bad = rhs(tg, t0, d.Xs, d.Fw, nrow, m, d)
+        st, g, bad = _rhs(tg, t0, d.Xs, d.Fw, nrow, m, d)
         if st != 0:
             return st, bad, int(round(tg / dt)), li, False
         if not continuous:

@@ -144,12 +144,12 @@ def derivative(kind, t, h, t0, X, K, s, nrow, m, d):  # pragma: no cover - compi
     """The closed loop's derivative at (t, X) into row ``s`` of K (:func:`stage`), by the
     step kernel's tag: inlined for RK4, whose stages are the driver's loop (one inlined
     copy of the stage in the loop); a call for the error-controlled integrators
-    (:func:`ftoc.engines.adaptive.rhs`, which their trial steps call too, and which also
+    (:func:`ftoc.engines.adaptive._rhs`, which their trial steps call too, and which also
     keeps f(t, X) in ``d.F0`` and counts the evaluation).  Returns (status, guarded, bad).
     """
     if kind == STEP_RK4:
         return stage(t, h, t0, X, K, s, nrow, m, d)
-    return adaptive.rhs(t, t0, X, d.F0, nrow, m, d)
+    return adaptive._rhs(t, t0, X, d.F0, nrow, m, d)
 
 
 @kernel_inline
