@@ -18,8 +18,8 @@ BC with dopri5 and with rodas4 (three compiled loops: the two error-controlled m
 one).  The first, native child of each version compiles them into its fresh cache: its CPU
 time (user + sys) is printed, the cold compile of those three kind combinations.
 
-``--cold``: the CPU time (user + sys) of a child that prepares and runs 10 steps of one kind
-combination (the proposed controller, continuous, RK4; ``FTOC_STATIC_KINDS=1``) with
+``--cold``: the CPU time (user + sys) of a child that prepares and runs 0.2 s (2000 steps)
+of one kind combination (the proposed controller, continuous, RK4; ``FTOC_STATIC_KINDS=1``) with
 ``NUMBA_CACHE_DIR`` at a fresh empty folder: what a first run compiles.
 
 Prints figures; asserts nothing.  The figures of docs/design.md ("One loop driver") come from
@@ -188,7 +188,7 @@ def cold(srcs: list[str], rounds: int, tmp: Path) -> None:
             "from ftoc.loop import prepare\n"
             "from ftoc.engines import native\n"
             "sc = paper_scenario('Proposed')\n"
-            "sc = sc.with_(sim=replace(sc.sim, duration=1e-3))\n"
+            "sc = sc.with_(sim=replace(sc.sim, duration=0.2, rms_window=(0.0, None)))\n"
             "native.run_prepared(prepare(sc))\n")
     res: dict[str, list[float]] = {}
     for rnd in range(rounds):

@@ -208,6 +208,38 @@ class SimConfig:
         t0, t1 = self.metrics_window_s()
         return STARTUP_DEFAULT if STARTUP_DEFAULT < t1 else t0
 
+    def retimed(self, timing: str | None = None, sample_period: float | None = None, *,
+                names: tuple[str, str] = ("sim.timing", "sim.sample_period")) -> SimConfig:
+        """These settings with the timing and the sample period changed by the rule
+        :meth:`validate` checks: a sample period given alone means sampled timing;
+        continuous timing has no sample period (the one here is dropped); sampled timing
+        keeps this one when none is given.  Nothing given: unchanged.
+
+        ``names`` are the two settings as the caller's user spells them (the command
+        line's ``--timing``, ``--sample-period``), for the message.
+
+        Raises
+        ------
+        ScenarioError
+            With key ``sim.sample_period``: a period with continuous timing, or sampled
+            timing without one.
+        """
+        tname, pname = names
+        if timing is None and sample_period is not None:
+            timing = "sampled"
+        if timing == "continuous":
+            if sample_period is not None:
+                raise ScenarioError(f"{pname} is only used with {tname} sampled",
+                                    key="sim.sample_period")
+            return replace(self, timing="continuous", sample_period=None)
+        if timing == "sampled":
+            period = sample_period if sample_period is not None else self.sample_period
+            if period is None:
+                raise ScenarioError(f"{tname} sampled needs {pname} (the scenario has none)",
+                                    key="sim.sample_period")
+            return replace(self, timing="sampled", sample_period=period)
+        return self if timing is None else replace(self, timing=timing)
+
     def timebase(self) -> Timebase:
         """The run's :class:`Timebase` (validated: the one place the timing's rule, a sample
         period exactly for ``timing = 'sampled'``, becomes steps)."""

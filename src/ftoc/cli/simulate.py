@@ -91,19 +91,13 @@ def _apply_overrides(sc, args):
         if t1 is not None and t1 > args.duration:
             t1 = None  # the RMS window then ends with the (shorter) run
         sim = replace(sim, duration=args.duration, rms_window=(t0, t1))
-    timing = args.timing
-    if timing is None and args.sample_period is not None:
-        timing = "sampled"
-    if timing == "continuous":
-        if args.sample_period is not None:
-            raise Failure("--sample-period is only used with --timing sampled", EXIT_USAGE)
-        sim = replace(sim, timing="continuous", sample_period=None)
-    elif timing == "sampled":
-        period = args.sample_period if args.sample_period is not None else sim.sample_period
-        if period is None:
-            raise Failure("--timing sampled needs --sample-period (the scenario has none)",
-                           EXIT_USAGE)
-        sim = replace(sim, timing="sampled", sample_period=period)
+    from ftoc.errors import ScenarioError
+
+    try:  # the rule of sim.timing and sim.sample_period: ftoc.config.SimConfig.retimed
+        sim = sim.retimed(args.timing, args.sample_period,
+                          names=("--timing", "--sample-period"))
+    except ScenarioError as err:
+        raise Failure(err.detail, EXIT_USAGE) from None
     return sc.with_(sim=sim), notes
 
 
