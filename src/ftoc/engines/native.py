@@ -15,14 +15,16 @@ Timing
 Exogenous piecewise-constant inputs (measurement noise, end-effector force, fault onset) are
 read at the start of each step and held over its four stages.
 
-One driver (:func:`integrate`) runs every integrator: the sample, delay, log and statistics
+One driver (:func:`drive`) runs every integrator: the sample, delay, log and statistics
 flow of a step is written once, and the step itself is the kernel of the integrator's tag
-(``kind``, a :class:`ftoc._jit.Kind`, as :func:`ftoc._jit.static_kind` selects the robot's
-or the controller's branch): RK4's three remaining stages (:func:`rk4_step`), or the
-error-controlled step of :mod:`ftoc.engines.adaptive` (dopri5, rodas4).  Compiled for one
-tag, the driver holds that step only.
+(``kind``, a constant of each compiled entry, pruned before typing as
+:func:`ftoc._jit.static_kind` prunes the robot's or the controller's branches): RK4's
+update of its four stages (:func:`rk4_step`), or the error-controlled step of
+:mod:`ftoc.engines.adaptive` (dopri5, rodas4).  Compiled for one tag, the driver holds that
+step only.
 
-The loop runs in chunks (:func:`integrate`, up to ``max_steps`` steps) on a
+The loop runs in chunks (:func:`integrate` for RK4, :func:`integrate_error_controlled`,
+up to ``max_steps`` steps) on a
 :class:`~ftoc.loop.LoopData` that Python allocates once per run: between chunks control
 returns to the interpreter, so that signal handlers (Ctrl-C, SIGTERM) run within one chunk's
 time (:data:`CHUNK_SECONDS`), and the chunk results are bit-identical to one long call.  The
@@ -37,7 +39,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ftoc._jit import entry_point, kernel, kernel_inline, kind_tag, static_kind
+from ftoc._jit import entry_point, kernel, kernel_inline
 from ftoc.actuators import actuator_limit
 from ftoc.config import Scenario, Timebase
 from ftoc.engines import adaptive
@@ -113,7 +115,6 @@ class Settings(NamedTuple):
     bp_sample: np.ndarray
 
 
-@static_kind
 @kernel_inline
 def clock(kind, continuous, s, m, d):  # pragma: no cover - compiled
     """The next step's start, by the step kernel's tag ``kind``.
@@ -138,7 +139,6 @@ def clock(kind, continuous, s, m, d):  # pragma: no cover - compiled
     return adaptive.clock(continuous, tb.dt, s.bp_t, s.bp_row, s.bp_sample, m, d)
 
 
-@static_kind
 @kernel_inline
 def derivative(kind, t, h, t0, X, K, s, nrow, m, d):  # pragma: no cover - compiled
     """The closed loop's derivative at (t, X) into row ``s`` of K (:func:`stage`), by the
@@ -172,7 +172,6 @@ def rk4_step(k, dt, d, stats):  # pragma: no cover - compiled
     return st, bad, k, True
 
 
-@static_kind
 @kernel_inline
 def step(kind, t, t0, k, nrow, li, s, m, d, log, stats):  # pragma: no cover - compiled
     """The step from (t, X) by the step kernel's tag ``kind``, its stages evaluated by the
@@ -189,10 +188,16 @@ def step(kind, t, t0, k, nrow, li, s, m, d, log, stats):  # pragma: no cover - c
                          stats)
 
 
-@kernel
-def integrate(kind, max_steps, s, m, d, log, stats):  # pragma: no cover - compiled
+@kernel_inline
+def drive(kind, max_steps, s, m, d, log, stats):  # pragma: no cover - compiled
     """Run up to ``max_steps`` more steps of the closed loop (accepted steps for the
     error-controlled integrators); return True when the run has ended (completed or failed).
+
+    ``kind`` is the step kernel's tag, a constant of each compiled entry (:func:`integrate`,
+    :func:`integrate_error_controlled`): numba inlines this body into the entry, sees the
+    tag bound to a constant and prunes the other kind's branches (of :func:`clock`,
+    :func:`derivative`, :func:`step`) before it types anything, so that an RK4 loop holds
+    no error-controlled code, and the stage is inlined once, directly.
 
     One step: its clock (:func:`clock`), the controller's sample and a delayed command's
     arrival, the stages of the fixed step (:func:`derivative`; the first, at the step start,
@@ -311,6 +316,18 @@ def integrate(kind, max_steps, s, m, d, log, stats):  # pragma: no cover - compi
     return d.prog[PROG_STATUS] != 0 or d.prog[PROG_NEXT] > tb.nsteps
 
 
+@kernel
+def integrate(max_steps, s, m, d, log, stats):  # pragma: no cover - compiled
+    """:func:`drive` with RK4's step: the loop of ``sim.integrator = 'rk4'``."""
+    return drive(STEP_RK4, max_steps, s, m, d, log, stats)
+
+
+@kernel
+def integrate_error_controlled(max_steps, s, m, d, log, stats):  # pragma: no cover
+    """:func:`drive` with the error-controlled step (dopri5, rodas4: ``s.method``)."""
+    return drive(STEP_ERROR_CONTROLLED, max_steps, s, m, d, log, stats)
+
+
 def settings(pr: Prepared) -> Settings:
     """The driver's settings of a prepared run (the breakpoints of an error-controlled one:
     :func:`ftoc.engines.adaptive.breakpoints`)."""
@@ -331,25 +348,19 @@ def settings(pr: Prepared) -> Settings:
                     bp_sample=bp_sample)
 
 
-def step_kind(pr: Prepared):
-    """The tag of the run's step kernel (:data:`STEP_RK4` or :data:`STEP_ERROR_CONTROLLED`)."""
-    return kind_tag(STEP_RK4 if pr.integrator == "rk4" else STEP_ERROR_CONTROLLED)
-
-
 class Driver:
     """:func:`integrate` resolved once for one prepared run (:func:`ftoc._jit.entry_point`:
     no type dispatch per chunk), with its settings: ``driver(d, log, stats, steps)``."""
 
     def __init__(self, pr: Prepared, d: LoopData, log: np.ndarray, stats: np.ndarray):
         self.pr = pr
-        self.kind = step_kind(pr)
         self.settings = settings(pr)
-        self.fn = entry_point(integrate, (self.kind, 1, self.settings, pr.model, d, log,
-                                          stats))
+        entry = integrate if pr.integrator == "rk4" else integrate_error_controlled
+        self.fn = entry_point(entry, (1, self.settings, pr.model, d, log, stats))
 
     def __call__(self, d: LoopData, log: np.ndarray, stats: np.ndarray, steps: int) -> bool:
         """Run up to ``steps`` more steps; True once the run has ended."""
-        return self.fn(self.kind, steps, self.settings, self.pr.model, d, log, stats)
+        return self.fn(steps, self.settings, self.pr.model, d, log, stats)
 
 
 def start(pr: Prepared) -> tuple[LoopData, np.ndarray, np.ndarray]:
