@@ -55,27 +55,41 @@ import math
 
 import numpy as np
 
-from ftoc._jit import kernel, kernel_inline
+from ftoc._jit import kernel
+from ftoc.actuators import actuator_limit
 from ftoc.engines.stage import (
+    command_change,
+    command_stats,
     effort_add,
+    effort_point,
     envelope_add,
     error_stats,
     log_row,
     stage,
+    take_sample,
 )
 from ftoc.funnel import funnel_eval
 from ftoc.loop import (
     PROG_ACCEPTED,
     PROG_BP,
+    PROG_FAIL_INDEX,
+    PROG_FAIL_STEP,
     PROG_FLOORED,
     PROG_JAC,
+    PROG_LOGGED,
     PROG_REJECTED,
     PROG_RHS,
+    PROG_STATUS,
     TIMING_CONTINUOUS,
 )
+from ftoc.plant import force_at
 from ftoc.record import (
     _STB,
+    ST_FAIL_INDEX,
+    ST_FAIL_STEP,
+    ST_FIRST_GUARD_T,
     ST_SAT_STEPS,
+    ST_STATUS,
     ST_STEPS_DONE,
     STATUS_SINGULAR_STEP,
     STATUS_STEP_UNDERFLOW,
@@ -424,146 +438,192 @@ def _error_stats(t, X, w, in_rms, m, d, stats):  # pragma: no cover - compiled
     error_stats(X, w, in_rms, d, stats)
 
 
-@kernel_inline
-def clock(continuous, dt, bp_t, bp_row, bp_sample, m, d):  # pragma: no cover - compiled
-    """The next step's start for the loop driver (:func:`ftoc.engines.native.clock`): the
-    time ``d.fprog[0]`` inside breakpoint interval ``d.prog[PROG_BP]``, whose start holds
-    the piecewise-constant inputs; a controller sample where the interval starts at a
-    sample instant.  The RMS window is integrated over each step (:func:`step`), not
-    counted at its start; the start's weight is 0."""
-    t = d.fprog[0]
-    ib = d.prog[PROG_BP]
-    T = bp_t[bp_t.shape[0] - 1]
-    t_start = bp_t[ib]
-    sample = not continuous and t == t_start and bp_sample[ib]
-    in_met = t >= m.met_t[0] - 1e-12 * T and t <= m.met_t[1] + 1e-12 * T
-    return (t, t_start, int(round(t / dt)), 0, bp_row[ib], sample, False, in_met, False, 0.0,
-            t >= T, 1)
+@kernel
+def _fail(k_equiv, status, bad, d, stats):  # pragma: no cover - compiled
+    n = d.q.shape[0]
+    b0 = _STB * n
+    d.prog[PROG_STATUS] = status
+    d.prog[PROG_FAIL_STEP] = k_equiv
+    d.prog[PROG_FAIL_INDEX] = bad
+    stats[b0 + ST_STATUS] = status
+    stats[b0 + ST_FAIL_STEP] = k_equiv
+    stats[b0 + ST_FAIL_INDEX] = bad
 
 
-@kernel_inline
-def _trial(method, t, t_end, T, t0, nrow, rtol, atol, max_step, min_step, m, d):
+@kernel
+def integrate_adaptive(method, max_steps, nsteps, dt, sub, log_every, rtol, atol, max_step,
+                       min_step, rms_t0, rms_t1, bp_t, bp_row, bp_sample, m, d, log, stats):
     # pragma: no cover - compiled
-    """Trial steps from (t, X) until one is accepted, the first of length ``d.fprog[1]``.
+    """Up to ``max_steps`` accepted steps of an error-controlled integrator.
 
-    Returns ``(status, bad, h, last, err)``: a failure (the step underflowed, or a stage
-    failed with nothing left to shrink), else the accepted step's length, whether it ends at
-    the breakpoint ``t_end``, and its error norm; ``d.Xn``, ``d.F1``, ``d.Ka`` hold it.
-    """
-    q = 5.0 if method == METHOD_DOPRI5 else 4.0
-    h = d.fprog[1]
-    last_st = 0
-    last_bad = -1
-    below = False  # the step went below the floor for a large error
-    while True:
-        to_bp = t_end - t
-        last = h >= 0.99 * to_bp  # a step ending within 1 % of h before the breakpoint
-        if last:                  # is stretched to it, not followed by a sliver
-            h = to_bp
-        if h > max_step:
-            h = max_step
-            last = h >= to_bp
-        if h < H_FLOOR * T:  # report the stage failure that shrank the step, if any
-            if last_st != 0:
-                return last_st, last_bad, h, last, np.inf
-            return STATUS_STEP_UNDERFLOW, -1, h, last, np.inf
-        floored = h <= min_step and not last and not below
-        if floored:  # never past the breakpoint
-            h = min_step
-            if h >= 0.99 * to_bp:
-                h = to_bp
-                last = True
-        if method == METHOD_DOPRI5:
-            st, bad = _dopri5_step(t, h, t0, nrow, m, d)
-        else:
-            st, bad = _rodas4_step(t, h, t0, nrow, m, d)
-        if st == 0:
-            err = _err_norm(d.X, d.Xn, d.Xe, rtol, atol)
-        else:
-            err = np.inf  # a failed stage: retry with a smaller step
-            last_st = st
-            last_bad = bad
-        if err <= 1.0:
-            return 0, -1, h, last, err
-        if floored and err <= FLOOR_ERR:  # at the floor: taken as it is, and counted
-            d.prog[PROG_FLOORED] += 1
-            return 0, -1, h, last, err
-        if floored and h <= H_FLOOR * T * 2.0 and st != 0:  # nothing left to shrink
-            return st, bad, h, last, err
-        d.prog[PROG_REJECTED] += 1
-        if floored:
-            below = True
-        if err == np.inf:
-            fac = 0.25
-        else:
-            fac = max(0.2, 0.9 * err ** (-1.0 / q))
-        h = h * fac
-
-
-@kernel_inline
-def step(t, t0, nrow, li, dt, log_every, method, rtol, atol, max_step, min_step,
-         rms_t0, rms_t1, bp_t, m, d, log, stats):  # pragma: no cover - compiled
-    """One accepted step from (t, X) for the loop driver, f(t, X) in ``d.F0``: the
-    Jacobian (rodas4), the trial steps (:func:`_trial`), the statistics over the step
-    (saturated time and effort weighted by its length, Gauss-Legendre on the interpolant),
-    the logged rows inside it, and the new state with the next trial step.
-
-    Returns ``(status, bad component, failing step, logged rows, moved)``; on a failure X
-    is as it was (``moved`` False).
+    Progress (time, next step size, breakpoint interval, logged rows, counts) lives in
+    ``d.prog`` and ``d.fprog``, so that consecutive calls continue one run exactly.  Returns
+    True when the run has ended (completed or failed).
     """
     X = d.X
     n = d.q.shape[0]
     nx = X.shape[0]
     b0 = _STB * n
-    continuous = m.timing == TIMING_CONTINUOUS
+    continuous = m.timing == TIMING_CONTINUOUS  # (then sub = 0: checked by the engine)
     T = bp_t[bp_t.shape[0] - 1]
+    t = d.fprog[0]
+    h = d.fprog[1]
     ib = d.prog[PROG_BP]
-    t_end = bp_t[ib + 1] if ib + 1 < bp_t.shape[0] else T
-    k_equiv = int(round(t / dt))
-    if method == METHOD_RODAS4:
-        st, bad = _jacobian(t, t0, nrow, m, d)
+    li = d.prog[PROG_LOGGED]
+    nlog = log.shape[0]
+    q = 5.0 if method == METHOD_DOPRI5 else 4.0
+    Ts = sub * dt
+    if t == 0.0 and d.prog[PROG_ACCEPTED] == 0:
+        for i in range(stats.shape[0]):
+            stats[i] = 0.0
+        stats[b0 + ST_FIRST_GUARD_T] = np.nan
+    steps = 0
+    while steps < max_steps:
+        t_start = bp_t[ib]
+        t_end = bp_t[ib + 1] if ib + 1 < bp_t.shape[0] else T
+        nrow = bp_row[ib]
+        force_at(m.force_t, m.force_v, t_start, d.f)
+        k_equiv = int(round(t / dt))
+        guarded = 0
+        sample = not continuous and t == t_start and bp_sample[ib]
+        if sample:
+            st, guarded, bad = take_sample(m.timing, t, 0, X, nrow, Ts, m, d,
+                                           d.ucmd_hold, d.usat_hold)
+            if st != 0:
+                _fail(k_equiv, st, bad, d, stats)
+                return True
+        # f at the step start; the controller's outputs at t are then in the buffers
+        st, g0, bad = _rhs(t, t_start, X, d.F0, nrow, m, d)
         if st != 0:
-            return st, bad, k_equiv, li, False
-    st, bad, h, last, err = _trial(method, t, t_end, T, t0, nrow, rtol, atol, max_step,
-                                   min_step, m, d)
-    if st != 0:
-        return st, bad, k_equiv, li, False
-    d.prog[PROG_ACCEPTED] += 1
-    t1 = t_end if last else t + h
-    hs = t1 - t
-    for i in range(n):
-        stats[ST_SAT_STEPS * n + i] += d.satw[i] * hs / dt
-    in_met = t >= m.met_t[0] - 1e-12 * T and t1 <= m.met_t[1] + 1e-12 * T
-    effort_add(hs / dt, in_met, in_met and t >= m.met_t[2] - 1e-12 * T, d, stats)
-    # statistics over the step: Gauss-Legendre on the interpolant
-    in_rms = t >= rms_t0 - 1e-12 * T and t1 <= rms_t1 + 1e-12 * T
-    for j in range(3):
-        _interpolate(method, X, d.F0, d.Xn, d.F1, d.Ka, hs, _GL_X[j], d.Xt)
-        _error_stats(t + _GL_X[j] * hs, d.Xt, _GL_W[j] * hs / dt, in_rms, m, d, stats)
-    # the log at grid times inside the step
-    while li < log.shape[0] and (li * log_every) * dt < t1 - 1e-9 * dt:
-        tg = (li * log_every) * dt  # the rk4 loop's grid time, to the bit
-        _interpolate(method, X, d.F0, d.Xn, d.F1, d.Ka, hs, (tg - t) / hs, d.Xt)
-        for i in range(nx):
-            d.Xs[i] = d.Xt[i]
-        st, g, bad = _rhs(tg, t0, d.Xs, d.Fw, nrow, m, d)
-        if st != 0:
-            return st, bad, int(round(tg / dt)), li, False
-        if not continuous:
+            _fail(k_equiv, st, bad, d, stats)
+            return True
+        if continuous:
+            guarded = g0
+        else:
             for i in range(n):
                 d.ucmd[i] = d.ucmd_hold[i]
-                d.y[i] = d.Xs[i] + m.noise[nrow, i]
-        envelope_add(d.Xs, d)
-        log_row(li, tg, d.Xs, m, d, log)
-        li += 1
-    # accept
-    for i in range(nx):
-        X[i] = d.Xn[i]
-    err_ = max(err, 1e-10)
-    q = 5.0 if method == METHOD_DOPRI5 else 4.0
-    d.fprog[0] = t1
-    d.fprog[1] = h * min(5.0, max(0.2, 0.9 * err_ ** (-1.0 / q)))
-    if last:
-        d.prog[PROG_BP] = ib + 1
-    stats[b0 + ST_STEPS_DONE] = int(round(t1 / dt))
-    return 0, -1, k_equiv, li, True
+                d.y[i] = X[i] + m.noise[nrow, i]
+        # the log at a grid time equal to this step start (the observer before its update);
+        # the envelope of the next row holds the step start
+        envelope_add(X, d)
+        while li < nlog and abs((li * log_every) * dt - t) <= 1e-9 * dt:
+            log_row(li, (li * log_every) * dt, X, m, d, log)
+            li += 1
+        _error_stats(t, X, 0.0, False, m, d, stats)  # maxima at the step's start
+        # the command's statistics; its saturated time is added once the step is accepted
+        command_stats(t, True, guarded, 0.0, m, d, stats)
+        # implementability: the change at each command sample, the effort of the step start
+        # (added with the step's length once it is accepted)
+        if continuous or sample:
+            command_change(t >= m.met_t[0] - 1e-12 * T and t <= m.met_t[1] + 1e-12 * T, d,
+                           stats)
+        effort_point(d)
+        if t >= T:  # the end
+            stats[b0 + ST_STEPS_DONE] = nsteps
+            d.prog[PROG_LOGGED] = li
+            d.fprog[0] = t
+            return True
+        if sample and m.has_obs:  # the observer, advanced over the period by take_sample
+            for i in range(3 * n):
+                X[2 * n + i] = d.xh[i]
+        if method == METHOD_RODAS4:
+            st, bad = _jacobian(t, t_start, nrow, m, d)
+            if st != 0:
+                _fail(k_equiv, st, bad, d, stats)
+                return True
+        # trial steps until one is accepted
+        last_st = 0
+        last_bad = -1
+        below = False  # the step went below the floor for a large error
+        while True:
+            to_bp = t_end - t
+            last = h >= 0.99 * to_bp  # a step ending within 1 % of h before the breakpoint
+            if last:                  # is stretched to it, not followed by a sliver
+                h = to_bp
+            if h > max_step:
+                h = max_step
+                last = h >= to_bp
+            if h < H_FLOOR * T:  # report the stage failure that shrank the step, if any
+                if last_st != 0:
+                    _fail(k_equiv, last_st, last_bad, d, stats)
+                else:
+                    _fail(k_equiv, STATUS_STEP_UNDERFLOW, -1, d, stats)
+                return True
+            floored = h <= min_step and not last and not below
+            if floored:  # never past the breakpoint
+                h = min_step
+                if h >= 0.99 * to_bp:
+                    h = to_bp
+                    last = True
+            if method == METHOD_DOPRI5:
+                st, bad = _dopri5_step(t, h, t_start, nrow, m, d)
+            else:
+                st, bad = _rodas4_step(t, h, t_start, nrow, m, d)
+            if st == 0:
+                err = _err_norm(X, d.Xn, d.Xe, rtol, atol)
+            else:
+                err = np.inf  # a failed stage: retry with a smaller step
+                last_st = st
+                last_bad = bad
+            if err <= 1.0:
+                break
+            if floored and err <= FLOOR_ERR:  # at the floor: taken as it is, and counted
+                d.prog[PROG_FLOORED] += 1
+                break
+            if floored and h <= H_FLOOR * T * 2.0 and st != 0:  # nothing left to shrink
+                _fail(k_equiv, st, bad, d, stats)
+                return True
+            d.prog[PROG_REJECTED] += 1
+            if floored:
+                below = True
+            if err == np.inf:
+                fac = 0.25
+            else:
+                fac = max(0.2, 0.9 * err ** (-1.0 / q))
+            h = h * fac
+        d.prog[PROG_ACCEPTED] += 1
+        t1 = t_end if last else t + h
+        hs = t1 - t
+        for i in range(n):
+            stats[ST_SAT_STEPS * n + i] += d.satw[i] * hs / dt
+        in_met = t >= m.met_t[0] - 1e-12 * T and t1 <= m.met_t[1] + 1e-12 * T
+        effort_add(hs / dt, in_met, in_met and t >= m.met_t[2] - 1e-12 * T, d, stats)
+        # statistics over the step: Gauss-Legendre on the Hermite interpolant
+        in_rms = t >= rms_t0 - 1e-12 * T and t1 <= rms_t1 + 1e-12 * T
+        for j in range(3):
+            _interpolate(method, X, d.F0, d.Xn, d.F1, d.Ka, hs, _GL_X[j], d.Xt)
+            _error_stats(t + _GL_X[j] * hs, d.Xt, _GL_W[j] * hs / dt, in_rms, m, d, stats)
+        # the log at grid times inside the step
+        while li < nlog and (li * log_every) * dt < t1 - 1e-9 * dt:
+            tg = (li * log_every) * dt  # the rk4 loop's grid time, to the bit
+            _interpolate(method, X, d.F0, d.Xn, d.F1, d.Ka, hs, (tg - t) / hs, d.Xt)
+            for i in range(nx):
+                d.Xs[i] = d.Xt[i]
+            st, g, bad = _rhs(tg, t_start, d.Xs, d.Fw, nrow, m, d)
+            if st != 0:
+                _fail(int(round(tg / dt)), st, bad, d, stats)
+                return True
+            if not continuous:
+                for i in range(n):
+                    d.ucmd[i] = d.ucmd_hold[i]
+                    d.y[i] = d.Xs[i] + m.noise[nrow, i]
+            envelope_add(d.Xs, d)
+            log_row(li, tg, d.Xs, m, d, log)
+            li += 1
+        # accept
+        for i in range(nx):
+            X[i] = d.Xn[i]
+        actuator_limit(m.act_kind, m.act_p, X[m.act_off:])  # spool stops, cavitation floor
+        err_ = max(err, 1e-10)
+        hn = h * min(5.0, max(0.2, 0.9 * err_ ** (-1.0 / q)))
+        t = t1
+        if last:
+            ib += 1
+        h = hn
+        stats[b0 + ST_STEPS_DONE] = int(round(t / dt))
+        steps += 1
+        d.fprog[0] = t
+        d.fprog[1] = h
+        d.prog[PROG_BP] = ib
+        d.prog[PROG_LOGGED] = li
+    return False

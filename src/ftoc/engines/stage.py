@@ -276,19 +276,13 @@ def envelope_add(X, d):  # pragma: no cover - compiled
 
 
 @kernel_inline
-def record(t, evaluated, guarded, change, w, in_rms, in_met, late, li, log_every, dt, m, d,
-           log, stats):  # pragma: no cover - compiled
-    """Statistics and the logged rows at a step start t, from the buffers its derivative
-    evaluation left (the driver's, :func:`ftoc.engines.native.integrate`).
+def record(k, t, evaluated, guarded, li, log_every, rms_k0, rms_k1, m, d, log, stats):
+    # pragma: no cover - compiled
+    """Statistics (every step) and the logged row (every ``log_every`` steps) at t_k.
 
-    ``evaluated``: the controller's evaluations are counted there; ``change``: the command's
-    change is taken there (a controller sample: every step in continuous timing).  ``w`` is
-    the step start's weight in units of ``dt``: 1 for an RK4 step (a rectangle rule on the
-    step starts), 0 for the error-controlled integrators, whose accepted step adds its
-    quadrature (:func:`ftoc.engines.adaptive.step`): then only the maxima are taken here.
-    ``in_rms``, ``in_met`` and ``late``: the step start is in the RMS window, in the metrics
-    window, after the start-up.  Rows of the uniform log grid ``j log_every dt`` at t are
-    written (:func:`log_row`).  Returns the number of logged rows so far.
+    Called after the first RK4 stage, whose buffers hold the outputs at t_k.  The command's
+    change is taken at the controller samples (``evaluated``: every step in continuous
+    timing).  Returns the number of logged rows so far.
 
     Inlined into the loop: as a call, passing the model and data bundles (some 700 words)
     cost more instructions than the statistics themselves (callgrind: 15,211 instructions
@@ -297,18 +291,17 @@ def record(t, evaluated, guarded, change, w, in_rms, in_met, late, li, log_every
     ``NumbaIRAssumptionWarning``.
     """
     X = d.X
-    # statistics at t, on the true error
-    command_stats(t, evaluated, guarded, w, m, d, stats)
-    error_stats(X, w, in_rms, d, stats)
-    if change:
+    # statistics at t_k, on the true error, each step counting once
+    command_stats(t, evaluated, guarded, 1.0, m, d, stats)
+    error_stats(X, 1.0, k >= rms_k0 and k <= rms_k1, d, stats)
+    in_met = k >= m.met_k[0] and k <= m.met_k[1]
+    if evaluated:
         command_change(in_met, d, stats)
     effort_point(d)
-    if w > 0.0:
-        effort_add(w, in_met, late, d, stats)
+    effort_add(1.0, in_met, in_met and k >= m.met_k[2], d, stats)
     envelope_add(X, d)
-    # the log at a grid time equal to this step start (the observer before its update)
-    while li < log.shape[0] and abs((li * log_every) * dt - t) <= 1e-9 * dt:
-        log_row(li, (li * log_every) * dt, X, m, d, log)
+    if k % log_every == 0:
+        log_row(li, t, X, m, d, log)
         li += 1
     return li
 
