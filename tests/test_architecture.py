@@ -19,10 +19,10 @@ PKG = Path(ftoc.__file__).parent
 #: optional dependencies (import names) and the one module allowed to import each (through
 #: ftoc._optional.require); the extras of pyproject.toml bring them
 OPTIONAL = {"mujoco": ["ftoc.engines.mujoco_model"], "pinocchio": ["ftoc.robots.urdf"],
-            "distributed": ["ftoc.studies.execute"], "cma": ["ftoc.studies.search"],
+            "distributed": ["ftoc.studies.cluster"], "cma": ["ftoc.studies.search"],
             "pandas": ["ftoc.export"], "pyarrow": ["ftoc.export"], "xarray": ["ftoc.export"],
             "rich": ["ftoc.studies.progress"], "optuna": ["ftoc.tuning.search"],
-            "bokeh": ["ftoc.studies.execute"]}  # (the dashboard: checked, never imported)
+            "bokeh": ["ftoc.studies.cluster"]}  # (the dashboard: checked, never imported)
 #: the required dependencies (pyproject.toml's [project] dependencies), importable anywhere
 REQUIRED = {"numpy", "scipy", "matplotlib", "numba", "llvmlite"}
 
@@ -64,7 +64,12 @@ LAYERS = [
     ["ftoc.codegen.folder", "ftoc.codegen.check"], ["ftoc.codegen"],
     # 10. studies, tuning, the command line
     ["ftoc.studies.spec"], ["ftoc.studies.points"], ["ftoc.studies.study"],
-    ["ftoc.studies.store"], ["ftoc.studies.search"], ["ftoc.studies.execute"],
+    ["ftoc.studies.store"], ["ftoc.studies.search"],
+    # running a study: signals, the cluster and its bounded waits, the shutdown, one point's
+    # run, the warm-up, the public runner, the worst-case phase, the study's phases
+    ["ftoc.studies.signals"], ["ftoc.studies.cluster"], ["ftoc.studies.shutdown"],
+    ["ftoc.studies.outcome"], ["ftoc.studies.warmup"], ["ftoc.studies.runner"],
+    ["ftoc.studies.worst_case"], ["ftoc.studies.execute"],
     ["ftoc.studies.report", "ftoc.studies"], ["ftoc.studies.plot", "ftoc.studies.progress"],
     ["ftoc.tuning.spec"], ["ftoc.tuning.evaluate"], ["ftoc.tuning.report"],
     ["ftoc.tuning.search"], ["ftoc.tuning"],
@@ -365,11 +370,7 @@ LONG_KERNELS = {
 
 #: functions over the limit that are not kernels, each a target not yet met and the reason:
 #: the list may only shrink
-NOT_YET_SPLIT = {
-    "ftoc.studies.spec.parse_study": "the study file's reader (167 lines): another change "
-    "of this round rewrites studies/spec.py (its version: 171 lines); to be split into one "
-    "reader per table (study, vary, search) once it has landed",
-}
+NOT_YET_SPLIT: dict[str, str] = {}
 
 
 def _own_lines(node: ast.AST) -> int:
@@ -411,9 +412,6 @@ def _long_functions(path: Path, name: str | None = None,
 
 #: modules over the limit, each a target not yet met and the reason: the list may only shrink
 MODULES_NOT_YET_SPLIT = {
-    "ftoc.studies.execute": "998 lines after this round's study metrics and fault handling "
-    "(merged while the size check was written): the session and Runner, the point's run "
-    "and its metrics, and the worker processes' supervision are three modules",
     "ftoc.reproduce": "866 lines after this round's second Section V bench: Section IV "
     "(Table 1, Figs. 3-7) and Section V (Figs. 9-10, verdicts) are two modules",
 }

@@ -42,7 +42,7 @@ def study_guard(what: str = "points"):
     def wrap(func):
         def run(args) -> int:
             from ftoc._optional import MissingExtra
-            from ftoc.studies.execute import StudyInterrupted
+            from ftoc.studies.signals import StudyInterrupted
 
             try:
                 return func(args)
@@ -67,8 +67,8 @@ def open_cluster(args):
     runner start its own local cluster: ``--scheduler`` connects first (a clear error within
     seconds) and prints the cluster's own dashboard link; ``--dashboard`` starts the local
     cluster here with Dask's dashboard and prints its URL.  Close with
-    :func:`ftoc.studies.execute.shutdown`."""
-    from ftoc.studies.execute import open_client
+    :func:`ftoc.studies.shutdown.shutdown`."""
+    from ftoc.studies.cluster import open_client
 
     dashboard = getattr(args, "dashboard", None)
     if args.scheduler is not None:
@@ -111,9 +111,10 @@ def _exit_now(code: int) -> None:
 def _run_spec(load, args) -> int:
     """Open the cluster of the options (:func:`open_cluster`), then ``load()`` the study
     (which checks every point) and run it."""
-    from ftoc.studies.execute import run_study, shutdown
+    from ftoc.studies.execute import run_study
     from ftoc.studies.progress import StudyProgress
     from ftoc.studies.report import format_report, open_store
+    from ftoc.studies.shutdown import shutdown
 
     client, cluster = open_cluster(args)
     try:

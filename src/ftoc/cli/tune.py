@@ -23,8 +23,8 @@ __all__ = ["register", "cmd_tune"]
 @study_guard("runs")
 def cmd_tune(args) -> int:
     """Run ``ftoc tune``."""
-    from ftoc.studies.execute import shutdown
     from ftoc.studies.progress import StudyProgress
+    from ftoc.studies.shutdown import shutdown
     from ftoc.tuning import load_tuning, run_tuning
 
     client, cluster = open_cluster(args)

@@ -129,7 +129,7 @@ def _cmd_warmup(args) -> int:
     from ftoc._jit import watch_compilation
     from ftoc.run import simulate
     from ftoc.scenario import scenario_from_dict
-    from ftoc.studies.execute import default_workers
+    from ftoc.studies.cluster import default_workers
 
     total = time.perf_counter()
     todo = combinations()

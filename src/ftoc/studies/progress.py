@@ -18,7 +18,7 @@ class StudyProgress:
     most every ``every`` seconds and at the end.
 
     Workers that compile (:meth:`compile_event`, fed by the runner from
-    :data:`ftoc.studies.execute.COMPILE_TOPIC`) show as "compiling on N workers", with a
+    :data:`ftoc.studies.outcome.COMPILE_TOPIC`) show as "compiling on N workers", with a
     plain line when each starts and ends; the time during which any worker compiled is left
     out of the ETA (the rate is that of the points run, not of the compile).
 

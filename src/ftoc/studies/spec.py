@@ -99,58 +99,6 @@ class StudyError(ValueError):
         self.key = key
 
 
-#: the most runs a study (grid cells x random samples + grid cells x worst-case budget) or a
-#: tuning ((trials + 1) x samples) may have, unless ``--max-points`` raises it
-MAX_POINTS = 100_000
-#: what one grid cell and one point cost while a study is planned and stored (bytes, rounded
-#: up from the cell's scenario dict and a point's row with its index)
-_CELL_BYTES, _POINT_BYTES = 16384, 1024
-
-
-def study_size(spec: StudySpec) -> tuple[int, int]:
-    """``(grid cells, runs)`` of a study, computed from its tables (nothing is expanded):
-    the runs are the grid/random points plus the worst-case budget of every cell."""
-    n_cells = math.prod(len(v) for v in spec.grid.values()) if spec.grid else 1
-    total = n_cells * spec.samples
-    if spec.worst_case is not None:
-        total += n_cells * spec.worst_case.budget
-    return n_cells, total
-
-
-def check_size(total: int, what: str, max_points: int | None = None,
-               n_cells: int = 1) -> None:
-    """Refuse a study or tuning of ``total`` runs (``what`` says how they add up) above
-    ``max_points`` (default :data:`MAX_POINTS`), or whose plan and store would need more
-    than half the memory available, before anything is expanded.
-
-    Raises
-    ------
-    StudyError
-        Naming the count, the limit and ``--max-points``.
-    """
-    limit = MAX_POINTS if max_points is None else int(max_points)
-    if total > limit:
-        raise StudyError(f"{what} = {total:,} runs, above the limit of {limit:,}: reduce it, or "
-                         f"pass --max-points {total} to run it anyway")
-    from ftoc.config import available_memory
-
-    need = n_cells * _CELL_BYTES + total * _POINT_BYTES
-    avail = available_memory()
-    if avail is not None and need > avail // 2:
-        raise StudyError(f"{what} = {total:,} runs would need about {need / 1e9:.2g} GB of "
-                         f"memory to plan and store, more than half of the "
-                         f"{avail / 1e9:.2g} GB available")
-
-
-def size_text(spec: StudySpec) -> str:
-    """How a study's runs add up, for :func:`check_size`'s message."""
-    n_cells, _ = study_size(spec)
-    text = f"{n_cells:,} grid cells x {spec.samples:,} samples"
-    if spec.worst_case is not None:
-        text += f" + {n_cells:,} cells x worst_case.budget {spec.worst_case.budget:,}"
-    return text
-
-
 def require(module: str, what: str = "ftoc studies"):
     """Import ``module`` or raise :class:`MissingDependency` (``pip install 'ftoc[studies]'``).
 
@@ -625,9 +573,9 @@ def _dotted(key: str, where: str) -> str:
 
 def parse_study(d: Mapping, source=None, base_doc: Mapping | None = None) -> StudySpec:
     """Parse a study document into a :class:`StudySpec` (no point is built here: see
-    :func:`ftoc.studies.study.study_from_dict`, which also checks every point)."""
-    from ftoc.scenario import read_document, scenario_from_dict
-
+    :func:`ftoc.studies.study.study_from_dict`, which also checks every point).  One reader
+    a table: ``[study]`` (:func:`_parse_study_table`, with its metrics and signals),
+    ``[implementable]``, ``[set]``, ``[grid]``, ``[random]`` and ``[worst_case]``."""
     if not isinstance(d, Mapping):
         raise StudyError("a study must be a table", key="")
     if "tune" in d and "study" not in d:
@@ -638,6 +586,30 @@ def parse_study(d: Mapping, source=None, base_doc: Mapping | None = None) -> Stu
                  "a study", "a study names its scenario in a [study] table (base = "
                  "\"NAME_OR_FILE\") and varies it with [grid], [random] or [worst_case] "
                  "(docs/studies.md)", shown=5)
+    name, base, base_doc, metrics, window, signals = _parse_study_table(d, source, base_doc)
+    lim = d.get("implementable", {})
+    if not isinstance(lim, Mapping):
+        raise StudyError("[implementable] must be a table of limits")
+    limits = parse_limits(lim, "implementable")
+    overrides = d.get("set", {})
+    if not isinstance(overrides, Mapping):
+        raise StudyError("[set] must be a table of dotted keys")
+    overrides = {_dotted(k, "[set]"): v for k, v in overrides.items()}
+    grid = _parse_grid(d)
+    random, samples, seed = _parse_random(d.get("random"))
+    wc = _parse_worst_case(d.get("worst_case"))
+    return StudySpec(name=name, base=base, base_doc=dict(base_doc), overrides=overrides,
+                     grid=grid,
+                     random=random, samples=samples, seed=seed, worst_case=wc,
+                     metrics=tuple(metrics), signals=tuple(signals), window=window,
+                     source=str(source) if source is not None else None, limits=limits)
+
+
+def _parse_study_table(d: Mapping, source, base_doc: Mapping | None
+                       ) -> tuple[str, str, dict, list, tuple | None, list]:
+    """``[study]``: (name, base, the base scenario's dict, metrics, window, signals)."""
+    from ftoc.scenario import read_document, scenario_from_dict
+
     st = d.get("study")
     if not isinstance(st, Mapping):
         raise StudyError("missing table '[study]' (with at least 'base')", key="study")
@@ -660,7 +632,12 @@ def parse_study(d: Mapping, source=None, base_doc: Mapping | None = None) -> Stu
             raise StudyError(f"study.base = {base!r} ({path}): {err}") from None
         base_doc = sc.to_dict()
     base_doc = json_safe(base_doc)
+    metrics, window = _parse_metrics(st)
+    return name, base, base_doc, metrics, window, _parse_signals(st)
 
+
+def _parse_metrics(st: Mapping) -> tuple[list, tuple | None]:
+    """``study.metrics`` and ``study.window`` (which adds :data:`WINDOW_METRIC`)."""
     metrics = st.get("metrics", list(DEFAULT_METRICS))
     allowed = PER_JOINT_METRICS + SCALAR_METRICS
     if not isinstance(metrics, list) or not metrics:
@@ -686,10 +663,11 @@ def parse_study(d: Mapping, source=None, base_doc: Mapping | None = None) -> Stu
         window = (t0, t1)
         if WINDOW_METRIC not in metrics:
             metrics = [*metrics, WINDOW_METRIC]
-    lim = d.get("implementable", {})
-    if not isinstance(lim, Mapping):
-        raise StudyError("[implementable] must be a table of limits")
-    limits = parse_limits(lim, "implementable")
+    return metrics, window
+
+
+def _parse_signals(st: Mapping) -> list:
+    """``study.signals``: names, or true (all) / false (none)."""
     signals = st.get("signals", [])
     if signals is True:
         signals = list(SIGNAL_NAMES)
@@ -701,12 +679,11 @@ def parse_study(d: Mapping, source=None, base_doc: Mapping | None = None) -> Stu
         if s not in SIGNAL_NAMES:
             raise StudyError(f"study.signals[{i}]: unknown signal {s!r} "
                              f"(expected one of: {', '.join(SIGNAL_NAMES)})")
+    return signals
 
-    overrides = d.get("set", {})
-    if not isinstance(overrides, Mapping):
-        raise StudyError("[set] must be a table of dotted keys")
-    overrides = {_dotted(k, "[set]"): v for k, v in overrides.items()}
 
+def _parse_grid(d: Mapping) -> dict[str, list]:
+    """``[grid]``: plain axes (a dotted key, its values) and compound ones (tables)."""
     grid: dict[str, list] = {}
     g = d.get("grid", {})
     if not isinstance(g, Mapping):
@@ -728,69 +705,69 @@ def parse_study(d: Mapping, source=None, base_doc: Mapping | None = None) -> Stu
         else:
             _dotted(axis, "[grid]")
         grid[axis] = list(values)
+    return grid
 
+
+def _parse_random(r: Any) -> tuple[dict[str, Distribution], int, int]:
+    """``[random]`` (or ``None``): (distributions by dotted key, samples, seed)."""
     random: dict[str, Distribution] = {}
-    samples, seed = 1, 0
-    r = d.get("random")
-    if r is not None:
-        if not isinstance(r, Mapping):
-            raise StudyError("[random] must be a table")
-        if "samples" not in r:
-            raise StudyError("random.samples is required (points per grid cell)")
-        samples = _int(r["samples"], "random.samples", 1)
-        seed = _int(r.get("seed", 0), "random.seed", 0)
-        for k, v in r.items():
-            if k in ("samples", "seed"):
-                continue
-            if "." not in k:
-                Table({k: v}, "random", StudyError).only(("samples", "seed"))
-            random[_dotted(k, "[random]")] = parse_distribution(v, f"random '{k}'")
-        if not random:
-            raise StudyError("[random] names no key: add e.g. "
-                             "\"plant.robot.payload\" = {dist = \"uniform\", low = 0, high = 1}")
+    if r is None:
+        return random, 1, 0
+    if not isinstance(r, Mapping):
+        raise StudyError("[random] must be a table")
+    if "samples" not in r:
+        raise StudyError("random.samples is required (points per grid cell)")
+    samples = _int(r["samples"], "random.samples", 1)
+    seed = _int(r.get("seed", 0), "random.seed", 0)
+    for k, v in r.items():
+        if k in ("samples", "seed"):
+            continue
+        if "." not in k:
+            Table({k: v}, "random", StudyError).only(("samples", "seed"))
+        random[_dotted(k, "[random]")] = parse_distribution(v, f"random '{k}'")
+    if not random:
+        raise StudyError("[random] names no key: add e.g. "
+                         "\"plant.robot.payload\" = {dist = \"uniform\", low = 0, high = 1}")
+    return random, samples, seed
 
-    wc = None
-    w = d.get("worst_case")
-    if w is not None:
-        if not isinstance(w, Mapping):
-            raise StudyError("[worst_case] must be a table")
-        reserved = ("budget", "metric", "popsize", "sigma0", "seed")
-        if "budget" not in w:
-            raise StudyError("worst_case.budget is required (runs per grid cell)")
-        budget = _int(w["budget"], "worst_case.budget")
-        if budget < 1:
-            raise StudyError(f"worst_case.budget must be >= 1 run, got {budget}")
-        metric = w.get("metric", "max_error_over_bound")
-        if metric not in PER_JOINT_METRICS:
-            raise StudyError(f"worst_case.metric must be one of {', '.join(PER_JOINT_METRICS)}"
-                             f", got {metric!r}")
-        popsize = w.get("popsize")
-        if popsize is not None:
-            popsize = _int(popsize, "worst_case.popsize", 2)
-        sigma0 = _num(w.get("sigma0", 0.3), "worst_case.sigma0")
-        if not 0 < sigma0 <= 1:
-            raise StudyError(f"worst_case.sigma0 must be in (0, 1] (box widths), got {sigma0}")
-        box = {}
-        for k, v in w.items():
-            if k in reserved:
-                continue
-            if "." not in k:
-                Table({k: v}, "worst_case", StudyError).only(reserved)
-            _dotted(k, "[worst_case]")
-            if not isinstance(v, list) or len(v) != 2:
-                raise StudyError(f"worst_case '{k}' must be [low, high], got {v!r}")
-            lo, hi = _num(v[0], f"worst_case '{k}'[0]"), _num(v[1], f"worst_case '{k}'[1]")
-            if not lo < hi:
-                raise StudyError(f"worst_case '{k}': needs low < high, got [{lo}, {hi}]")
-            box[k] = (lo, hi)
-        if not box:
-            raise StudyError("[worst_case] names no key: add e.g. "
-                             "\"plant.robot.payload\" = [0.0, 1.5]")
-        wc = WorstCaseSpec(box=box, budget=budget, metric=metric, popsize=popsize,
-                           sigma0=sigma0, seed=_int(w.get("seed", 1), "worst_case.seed", 0))
 
-    return StudySpec(name=name, base=base, base_doc=dict(base_doc), overrides=overrides,
-                     grid=grid,
-                     random=random, samples=samples, seed=seed, worst_case=wc,
-                     metrics=tuple(metrics), signals=tuple(signals), window=window,
-                     source=str(source) if source is not None else None, limits=limits)
+def _parse_worst_case(w: Any) -> WorstCaseSpec | None:
+    """``[worst_case]`` (or ``None``): the CMA-ES search's settings and box."""
+    if w is None:
+        return None
+    if not isinstance(w, Mapping):
+        raise StudyError("[worst_case] must be a table")
+    reserved = ("budget", "metric", "popsize", "sigma0", "seed")
+    if "budget" not in w:
+        raise StudyError("worst_case.budget is required (runs per grid cell)")
+    budget = _int(w["budget"], "worst_case.budget")
+    if budget < 1:
+        raise StudyError(f"worst_case.budget must be >= 1 run, got {budget}")
+    metric = w.get("metric", "max_error_over_bound")
+    if metric not in PER_JOINT_METRICS:
+        raise StudyError(f"worst_case.metric must be one of {', '.join(PER_JOINT_METRICS)}"
+                         f", got {metric!r}")
+    popsize = w.get("popsize")
+    if popsize is not None:
+        popsize = _int(popsize, "worst_case.popsize", 2)
+    sigma0 = _num(w.get("sigma0", 0.3), "worst_case.sigma0")
+    if not 0 < sigma0 <= 1:
+        raise StudyError(f"worst_case.sigma0 must be in (0, 1] (box widths), got {sigma0}")
+    box = {}
+    for k, v in w.items():
+        if k in reserved:
+            continue
+        if "." not in k:
+            Table({k: v}, "worst_case", StudyError).only(reserved)
+        _dotted(k, "[worst_case]")
+        if not isinstance(v, list) or len(v) != 2:
+            raise StudyError(f"worst_case '{k}' must be [low, high], got {v!r}")
+        lo, hi = _num(v[0], f"worst_case '{k}'[0]"), _num(v[1], f"worst_case '{k}'[1]")
+        if not lo < hi:
+            raise StudyError(f"worst_case '{k}': needs low < high, got [{lo}, {hi}]")
+        box[k] = (lo, hi)
+    if not box:
+        raise StudyError("[worst_case] names no key: add e.g. "
+                         "\"plant.robot.payload\" = [0.0, 1.5]")
+    return WorstCaseSpec(box=box, budget=budget, metric=metric, popsize=popsize,
+                         sigma0=sigma0, seed=_int(w.get("seed", 1), "worst_case.seed", 0))

@@ -492,7 +492,7 @@ class StudyStore:
         return self._row(cur.description, row)
 
     def record(self, index: int, outcome: Mapping) -> None:
-        """Store a point's outcome (from :func:`ftoc.studies.execute.run_point`), committed
+        """Store a point's outcome (from :func:`ftoc.studies.outcome.run_point`), committed
         (after checking that the file is still the one opened: :meth:`check_identity`)."""
         self.check_identity()
         self.conn.execute(

@@ -48,7 +48,7 @@ The package, one module per job (each imports only those before it):
 * :mod:`ftoc.tuning.evaluate`: a design's score on the uncertainty set;
 * :mod:`ftoc.tuning.report`: the files a tuning writes;
 * :mod:`ftoc.tuning.search`: the optuna / CMA-ES search on the studies' public runner
-  (:func:`ftoc.studies.execute.session`), and :func:`run_tuning`.
+  (:func:`ftoc.studies.runner.session`), and :func:`run_tuning`.
 
 The shipped tuning files (``ftoc/tuning/shipped``, the repository's ``tuning/`` folder) run
 by name: ``ftoc tune payload`` (``ftoc scenarios`` lists them).

@@ -92,7 +92,7 @@ def joint_max(metrics: Mapping | None, name: str) -> float:
 
 
 def evaluate_samples(outcomes: Sequence[Mapping], spec: TuneSpec) -> Evaluation:
-    """Score a design from the outcomes of its samples (:func:`ftoc.studies.execute.
+    """Score a design from the outcomes of its samples (:func:`ftoc.studies.outcome.
     run_point` results, or store rows), in sample order."""
     obj, cons = spec.objective, spec.constraints
     n = len(outcomes)

@@ -1,6 +1,6 @@
 """The search: the optuna study (TPE or random) or CMA-ES over the tuned parameters, each
 candidate scored on the uncertainty set by running its samples as points of a study
-(:func:`ftoc.studies.execute.session`, the studies' public runner).  :func:`run_tuning` is
+(:func:`ftoc.studies.runner.session`, the studies' public runner).  :func:`run_tuning` is
 the entry point."""
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from ftoc.tuning.report import write_outputs
 from ftoc.tuning.spec import TuneError, TuneSpec
 
 if TYPE_CHECKING:  # the store and the runner need the studies extra; annotations only
-    from ftoc.studies.execute import Runner
+    from ftoc.studies.runner import Runner
     from ftoc.studies.store import StudyStore
 
 __all__ = ["OPTUNA_DB", "OPTUNA_NAME", "Tuner", "run_tuning"]
@@ -55,7 +55,7 @@ def _constraints_of(trial: Any) -> list[float]:
 class Tuner:
     """The loop of :func:`run_tuning`: the optuna study in ``out/optuna.db``, and the
     candidates' samples run as points of a study (``store``, ``runner``: an open
-    :func:`ftoc.studies.execute.session`'s)."""
+    :func:`ftoc.studies.runner.session`'s)."""
 
     def __init__(self, spec: TuneSpec, out: Path, store: StudyStore, runner: Runner,
                  progress: Callable[[dict], None] | None):
@@ -333,7 +333,7 @@ def run_tuning(spec: TuneSpec, out_dir: str | Path, *, workers: int | None = Non
     StudyInterrupted
         SIGINT/SIGTERM (the cluster is shut down; ``resume`` continues).
     """
-    from ftoc.studies.execute import session
+    from ftoc.studies.runner import session
     from ftoc.studies.store import check_out_dir
 
     _optuna()

@@ -32,11 +32,10 @@ from ftoc.studies.spec import (
     ResolvedLimits,
     StudyError,
     StudySpec,
-    check_size,
     check_tables,
     parse_limits,
 )
-from ftoc.studies.study import load_study, study_from_dict
+from ftoc.studies.study import check_size, load_study, study_from_dict
 
 __all__ = ["TuneError", "Parameter", "Objective", "Constraints", "TuneSpec", "parse_tuning",
            "load_tuning", "SAMPLERS", "BASE_METRICS", "CONSTRAINTS"]

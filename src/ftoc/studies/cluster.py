@@ -1,0 +1,210 @@
+"""The Dask cluster of a study: started or connected, and every wait on it bounded.
+
+The default cluster is a :class:`distributed.LocalCluster` on 127.0.0.1: processes, one
+thread each, as many workers as cores (``workers``).  ``scheduler="tcp://host:port"`` uses
+an existing cluster (``dask scheduler`` / ``dask worker``); it must answer within
+:data:`CONNECT_TIMEOUT` seconds (a refused connection fails at once).
+
+No wait is without a deadline: every call that waits on the cluster either polls with a
+short timeout (:data:`POLL`) or runs under :func:`bounded` (:data:`CLUSTER_TIMEOUT`).  The
+environment variable ``FTOC_CLUSTER_TIMEOUT`` (seconds) sets both deadlines for a process
+(read once, at import): a shorter one for tests, a longer one for a slow network.
+
+This is the one module that imports ``distributed`` (:func:`load_distributed`): the other
+modules of the studies ask it for the module.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import socket
+import threading
+import time
+import warnings
+from collections.abc import Callable
+from typing import Any
+
+from ftoc.studies.spec import StudyError, require
+
+__all__ = ["CONNECT_TIMEOUT", "CLUSTER_TIMEOUT", "POLL", "load_distributed", "current_worker",
+           "default_workers", "probe_scheduler", "bounded", "open_client"]
+
+
+def _env_seconds(name: str, default: float) -> float:
+    """``default``, or the positive number of seconds in the environment variable ``name``
+    (a bad value is an error naming the variable)."""
+    text = os.environ.get(name, "").strip()
+    if not text:
+        return default
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not 0 < value < float("inf"):
+        raise StudyError(f"{name}={text!r}: expected a positive number of seconds")
+    return value
+
+
+#: seconds any other call on the cluster may take (registering the warm-up with the workers,
+#: asking the threads, fetching a finished point's result, waiting for a lost scheduler, a
+#: scheduler that stops answering); ``FTOC_CLUSTER_TIMEOUT`` sets it
+CLUSTER_TIMEOUT = _env_seconds("FTOC_CLUSTER_TIMEOUT", 60.0)
+#: seconds to wait for an external scheduler (at most :data:`CLUSTER_TIMEOUT`)
+CONNECT_TIMEOUT = min(6.0, CLUSTER_TIMEOUT)
+#: seconds between two checks of a wait on the cluster
+POLL = 0.2
+
+
+def load_distributed(what: str = "ftoc study run"):
+    """The ``distributed`` module (:class:`ftoc.studies.spec.MissingDependency` naming
+    ``what`` without it)."""
+    return require("distributed", what)
+
+
+def current_worker():
+    """The Dask worker running this task, or ``None`` outside one (or without Dask)."""
+    try:
+        from distributed import get_worker
+
+        return get_worker()
+    except (ImportError, ValueError):  # not in a worker's task
+        return None
+
+
+def default_workers() -> int:
+    """The number of cores this process may use."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+def probe_scheduler(scheduler: str, timeout: float = 5.0) -> str:
+    """Check that something listens at a ``tcp://HOST:PORT`` scheduler address; return the
+    address with its ``tcp://``.  A refused connection fails at once, an address that does
+    not answer within ``timeout`` s fails then.
+
+    Raises
+    ------
+    StudyError
+        Naming the address.
+    """
+    addr = scheduler if "://" in scheduler else f"tcp://{scheduler}"
+    proto, _, rest = addr.partition("://")
+    host, sep, port = rest.rpartition(":")
+    if proto != "tcp" or not sep or not port.isdigit() or not host:
+        raise StudyError(f"--scheduler {scheduler}: expected tcp://HOST:PORT")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
+            pass
+    except OSError as err:
+        raise StudyError(f"--scheduler {scheduler}: no Dask scheduler answered "
+                         f"({type(err).__name__}: {err}); start one with 'dask scheduler' "
+                         f"(docs/studies.md)") from None
+    return addr
+
+
+def _connect(distributed, addr: str):
+    """``distributed.Client(addr)``, given up after :data:`CONNECT_TIMEOUT` s even if the
+    other end accepts the connection but never completes Dask's handshake."""
+    box: dict[str, Any] = {}
+
+    def target():
+        try:
+            box["client"] = distributed.Client(addr, timeout=max(CONNECT_TIMEOUT - 1.0,
+                                                                  CONNECT_TIMEOUT / 2),
+                                               set_as_default=False)
+        except BaseException as err:  # noqa: BLE001 - handed to the caller
+            _drop_half_made_client(err, distributed)
+            box["error"] = err.with_traceback(None)
+
+    th = threading.Thread(target=target, name="ftoc-connect", daemon=True)
+    th.start()
+    th.join(CONNECT_TIMEOUT)
+    if "client" in box:
+        return box["client"]
+    if "error" in box:
+        raise box["error"]
+    raise TimeoutError(f"no Dask handshake from {addr} within {CONNECT_TIMEOUT:g} s")
+
+
+def bounded(fn: Callable[[], Any], timeout: float, what: str) -> Any:
+    """``fn()`` run in a helper thread and given up after ``timeout`` s (``TimeoutError``
+    naming ``what``); its exception is raised here.  The main thread waits in short
+    ``join``s, so that a signal still interrupts it."""
+    box: dict[str, Any] = {}
+
+    def target():
+        try:
+            box["value"] = fn()
+        except BaseException as err:  # noqa: BLE001 - handed to the caller
+            box["error"] = err
+
+    th = threading.Thread(target=target, name="ftoc-bounded", daemon=True)
+    th.start()
+    t_end = time.monotonic() + timeout
+    while th.is_alive() and time.monotonic() < t_end:
+        th.join(POLL)
+    if "error" in box:
+        raise box["error"]
+    if "value" in box or not th.is_alive():
+        return box.get("value")
+    raise TimeoutError(f"{what}: no answer from the Dask cluster within {timeout:g} s")
+
+
+def _drop_half_made_client(err: BaseException, distributed) -> None:
+    """Mark the ``Client`` whose constructor raised ``err`` closed: otherwise its
+    ``__del__`` tries to close it at exit, waits 10 s for a scheduler that is not there and
+    prints "Exception ignored in Client.__del__"."""
+    tb = err.__traceback__
+    while tb is not None:
+        obj = tb.tb_frame.f_locals.get("self")
+        if isinstance(obj, distributed.Client):
+            obj.status = "closed"
+            return
+        tb = tb.tb_next
+
+
+def open_client(workers: int | None = None, scheduler: str | None = None,
+                dashboard: str | None = None):
+    """A ``distributed.Client`` and the ``LocalCluster`` it owns (``None`` for an external
+    scheduler).
+
+    ``dashboard`` (``HOST:PORT``, e.g. ``127.0.0.1:8787``; port 0: any free one) starts the
+    local cluster's Dask dashboard there (task stream, worker memory and CPU; it needs
+    ``bokeh``, in the studies extra); its address is then ``client.dashboard_link``.  Without
+    it the local cluster has no dashboard.  An external scheduler has its own.
+
+    Raises
+    ------
+    StudyError
+        The scheduler does not answer within :data:`CONNECT_TIMEOUT` s, or ``workers`` < 1.
+    """
+    distributed = require("distributed", "ftoc study run")
+    if dashboard is not None and scheduler is None:
+        require("bokeh", "the Dask dashboard (--dashboard)")
+    if scheduler is not None:
+        addr = probe_scheduler(scheduler)
+        try:
+            client = _connect(distributed, addr)
+        except Exception as err:  # noqa: BLE001 - timeouts, refusals, a non-Dask service
+            msg = " ".join(str(err).split())[:200]
+            raise StudyError(f"--scheduler {scheduler}: no Dask scheduler answered within "
+                             f"{CONNECT_TIMEOUT:g} s ({type(err).__name__}: {msg}); start one "
+                             f"with 'dask scheduler' (docs/studies.md)") from None
+        return client, None
+    n = default_workers() if workers is None else int(workers)
+    if n < 1:
+        raise StudyError(f"--workers must be >= 1, got {n}")
+    with warnings.catch_warnings():  # the HTTP (health) server moving off a busy port 8787
+        warnings.filterwarnings("ignore", message="Port .* is already in use")
+        cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                           host="127.0.0.1", dashboard_address=dashboard,
+                                           silence_logs=logging.ERROR)
+    try:
+        client = distributed.Client(cluster, set_as_default=False)
+    except BaseException:
+        cluster.close()
+        raise
+    return client, cluster

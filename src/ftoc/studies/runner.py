@@ -1,0 +1,321 @@
+"""The studies' public runner: a session on the cluster, and points run through it.
+
+:func:`session` opens the cluster (:mod:`ftoc.studies.cluster`), the store and the signal
+handling (:class:`ftoc.studies.signals.Signals`), compiles the study's loops on the workers
+(:mod:`ftoc.studies.warmup`), and closes them on the way out (:func:`ftoc.studies.shutdown.
+shutdown`).  Its :class:`Runner` runs any ``(index, cell, params)`` points and commits each
+as it finishes: a study's phases (:mod:`ftoc.studies.execute`, :mod:`ftoc.studies.
+worst_case`) and what runs points of a study but is not one (``ftoc tune``'s candidates).
+
+The runner keeps at most ``2 x threads`` points in flight and commits each finished point at
+once.  A worker that dies has its points rerun elsewhere by the scheduler; a point whose
+workers keep dying is recorded as ``error``.  A lost scheduler stops the run with a
+:class:`StudyError` naming its address (the points in flight stay ``pending``).  After a
+signal the worker processes of a local cluster are killed and the client and cluster
+closed, each within a deadline, so the process ends within about a second with no process
+left; the points that were in flight stay ``pending`` and ``resume=True`` runs them.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+import uuid
+from collections.abc import Callable, Iterable, Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ftoc.studies.cluster import CLUSTER_TIMEOUT, POLL, bounded, load_distributed, open_client
+from ftoc.studies.outcome import run_point
+from ftoc.studies.points import base_doc, cells, point_doc
+from ftoc.studies.shutdown import _kill_children, children, shutdown
+from ftoc.studies.signals import Signals
+from ftoc.studies.spec import StudyError, StudySpec
+from ftoc.studies.store import STORE_NAME, StudyStore, lock_out_dir
+from ftoc.studies.warmup import (
+    _listen_for_compiling,
+    _stop_listening,
+    compile_kinds,
+    register_warmup,
+    warmup_plugin,
+)
+
+__all__ = ["Runner", "Session", "session"]
+
+
+class Runner:
+    """Submit points, keep a bounded number in flight, commit each result.
+
+    Parameters
+    ----------
+    client : distributed.Client
+        The cluster's client.
+    store : StudyStore
+        The open store: each finished point is recorded at once (:meth:`StudyStore.record`).
+    spec : StudySpec
+        The study whose base scenario and cells the points' parameters change.
+    stop : Signals
+        Its flag ends a wait with :class:`StudyInterrupted`.
+    progress : callable, optional
+        Called with ``{"done", "failed", "in_flight"}`` as points finish.
+    max_in_flight : int, optional
+        Points submitted at a time (default: twice the cluster's threads).
+
+    :meth:`run_all` runs ``(index, cell, params)`` points; ``done``, ``failed``,
+    ``loop_time`` and ``wall_time`` count what it ran.
+    """
+
+    def __init__(self, client, store: StudyStore, spec: StudySpec, stop: Signals,
+                 progress: Callable[[dict], None] | None = None,
+                 max_in_flight: int | None = None):
+        distributed = load_distributed()
+        self.distributed = distributed
+        self.client = client
+        self.store = store
+        self.spec = spec
+        self.stop = stop
+        self.progress = progress
+        self.max_in_flight = max_in_flight
+        self.base = base_doc(spec)
+        self.cell_docs: dict[int, dict] = {}
+        self.token = uuid.uuid4().hex[:8]
+        self.in_flight: dict[Any, int] = {}
+        self.done = 0
+        self.failed = 0
+        self.loop_time = 0.0
+        self.wall_time = 0.0
+        self._limit_at = 0.0
+        self._limit = 2
+
+    def limit(self) -> int:
+        if self.max_in_flight is not None:
+            return self.max_in_flight
+        now = time.monotonic()
+        if now > self._limit_at:
+            threads = sum(bounded(self.client.nthreads, CLUSTER_TIMEOUT,
+                                  "asking the workers' threads").values())
+            self._limit = max(2, 2 * threads)
+            self._limit_at = now + 2.0
+        return self._limit
+
+    def doc(self, cell: int, params: Mapping) -> dict:
+        """The scenario dict of a point: the base, its cell's parameters, then ``params``."""
+        if cell not in self.cell_docs:
+            cell_params = next(c.params for c in cells(self.spec) if c.index == cell)
+            self.cell_docs[cell] = point_doc(self.spec, cell_params, base=self.base)
+        return point_doc(self.spec, params, base=self.cell_docs[cell])
+
+    def submit(self, index: int, doc: Mapping) -> None:
+        fut = self.client.submit(run_point, doc, list(self.spec.metrics),
+                                 list(self.spec.signals), self.spec.window,
+                                 key=f"ftoc-{self.token}-{index}", pure=False)
+        self.in_flight[fut] = index
+
+    def _check_stop(self) -> None:
+        self.stop.check()
+
+    def _check_client(self, since: list[float]) -> None:
+        """Raise :class:`StudyError` when the client has been cut from its scheduler for
+        :data:`CLUSTER_TIMEOUT` s (``since``: when it was first seen so)."""
+        status = getattr(self.client, "status", "running")
+        if status == "running":
+            since.clear()
+            return
+        if not since:
+            since.append(time.monotonic())
+        if status in ("closed", "failed") or time.monotonic() - since[0] > CLUSTER_TIMEOUT:
+            raise self.lost_scheduler(f"client {status}")
+
+    def lost_scheduler(self, why: str) -> StudyError:
+        """The named error of a scheduler that went away (the points in flight stay
+        pending)."""
+        addr = getattr(getattr(self.client, "scheduler", None), "address", None) or "?"
+        return StudyError(f"lost the Dask scheduler at {addr} ({why}); the finished points "
+                          f"are stored: restart the scheduler (or drop --scheduler) and run "
+                          f"again with --resume")
+
+    def _result(self, fut) -> dict:
+        """The outcome of a finished future, fetched within :data:`CLUSTER_TIMEOUT` s (a
+        failed point, or one whose result cannot be fetched, is an ``error`` outcome; a
+        cancelled one means the scheduler is gone)."""
+        cancelled = getattr(self.distributed, "CancelledError", ())
+        t_end = time.monotonic() + CLUSTER_TIMEOUT
+        while True:
+            try:
+                return fut.result(timeout=POLL)
+            except TimeoutError as err:
+                if time.monotonic() < t_end:
+                    continue
+                msg = f"TimeoutError: no result from the cluster within {CLUSTER_TIMEOUT:g} s"
+                del err
+            except Exception as err:  # KilledWorker after repeated deaths, cancellation
+                if (isinstance(err, cancelled) or type(err).__name__.endswith("CancelledError")
+                        or getattr(self.client, "status", "running") != "running"):
+                    raise self.lost_scheduler(type(err).__name__) from None
+                msg = f"{type(err).__name__}: {' '.join(str(err).split())[:300]}"
+            return {"status": "error", "status_code": None, "metrics": None, "error": msg,
+                    "wall_time": None, "loop_time": None, "worker": None, "signals": None}
+
+    def wait_some(self) -> dict[int, dict]:
+        """Wait for at least one future; commit and return the finished outcomes."""
+        cut: list[float] = []
+        while True:
+            self._check_stop()
+            self._check_client(cut)
+            try:
+                res = self.distributed.wait(list(self.in_flight), timeout=POLL,
+                                            return_when="FIRST_COMPLETED")
+            except TimeoutError:
+                continue
+            except Exception as err:  # noqa: BLE001 - FuturesCancelledError: the scheduler
+                raise self.lost_scheduler(type(err).__name__) from None
+            if res.done:
+                break
+        out = {}
+        for fut in res.done:
+            outcome = self._result(fut)
+            index = self.in_flight.pop(fut)
+            with self.stop.held():  # a commit is never cut by a signal
+                self.store.record(index, outcome)
+            self.done += 1
+            self.failed += outcome["status"] != "ok"
+            self.loop_time += outcome.get("loop_time") or 0.0
+            self.wall_time += outcome.get("wall_time") or 0.0
+            out[index] = outcome
+        self._check_stop()
+        self.report()
+        return out
+
+    def report(self) -> None:
+        if self.progress is not None:
+            self.progress({"done": self.done, "failed": self.failed,
+                           "in_flight": len(self.in_flight)})
+
+    def run_all(self, todo: Iterable[tuple[int, int, dict]], keep: bool = True
+                ) -> dict[int, dict]:
+        """Run ``(index, cell, params)`` points; return their outcomes by index (none unless
+        ``keep``)."""
+        out: dict[int, dict] = {}
+        it = iter(todo)
+        exhausted = False
+        while True:
+            while not exhausted and len(self.in_flight) < self.limit():
+                self._check_stop()
+                try:
+                    index, cell, params = next(it)
+                except StopIteration:
+                    exhausted = True
+                    break
+                self.submit(index, self.doc(cell, params))
+            if not self.in_flight:
+                return out
+            done = self.wait_some()
+            if keep:
+                out.update(done)
+
+
+@dataclass
+class Session:
+    """What :func:`session` opened: the client, the store, the runner and the stop flag."""
+
+    client: Any
+    store: StudyStore
+    runner: Runner
+    stop: Signals
+
+
+@contextmanager
+def session(spec: StudySpec, out_dir: str | Path, *, workers: int | None = None,
+            scheduler: str | None = None, resume: bool = False,
+            study_text: str | None = None, client=None,
+            progress: Callable[[dict], None] | None = None,
+            max_in_flight: int | None = None) -> Iterator[Session]:
+    """Everything the points of ``spec`` run in, opened in order and closed on the way out.
+
+    SIGINT/SIGTERM become a flag (:class:`Signals`); a local cluster is started
+    (:func:`open_client`, unless ``client`` is given); the store ``out_dir/study.sqlite`` is
+    opened for the run (:meth:`StudyStore.open_for_run`: a new one, or ``resume``) and the
+    study's cells added; the loop of each kind the cells use is compiled once, spread over
+    the workers (:func:`compile_kinds`), and every worker loads the compiled loop before its
+    first point (:func:`warmup_plugin`).  The :class:`Runner` yielded (in :class:`Session`) runs any
+    points.  On the way out, normal or not, the store is closed and the cluster shut down
+    (:func:`shutdown`; a ``client`` given is left open), and the signal handlers restored.
+
+    Raises
+    ------
+    StudyError
+        Bad output folder, unreachable scheduler, a store of another study.
+    """
+    out = Path(out_dir)
+    with Signals() as stop, lock_out_dir(out):
+        if not resume and (out / STORE_NAME).exists():  # refused before the cluster starts
+            raise StudyError(f"{out / STORE_NAME} already exists: pass --resume to continue "
+                             f"that study, or choose another --out")
+        own = client is None
+        cluster = None
+        failed = True
+        before = children()
+        try:
+            if own:
+                client, cluster = _start_local(workers, scheduler, stop, before)
+            store = StudyStore.open_for_run(out_dir, spec, resume=resume,
+                                            study_text=study_text)
+            listening = _listen_for_compiling(client, progress)
+            try:
+                with client.as_current():
+                    with stop.held():
+                        store.add_cells(cells(spec))
+                    stop.check()
+                    compile_kinds(client, spec, stop)  # each kind once, before the warm-up
+                    register_warmup(client, warmup_plugin(base_doc(spec)))
+                    yield Session(client=client, store=store, stop=stop,
+                                  runner=Runner(client, store, spec, stop, progress,
+                                                max_in_flight))
+                failed = False
+            finally:
+                if listening:
+                    _stop_listening(client)
+                store.close()
+        finally:
+            stop.closing = True  # the shutdown is not cut short by a second signal
+            if own and client is not None:
+                shutdown(client, cluster, fast=failed, spare=before)
+
+
+def _start_local(workers: int | None, scheduler: str | None, stop: Signals,
+                 spare: set[int] | None = None):
+    """:func:`open_client` in a helper thread, so that a signal interrupts the wait for the
+    workers; a cluster that comes up after the signal is shut down there (no process left)."""
+    box: dict[str, Any] = {}
+    done = threading.Event()
+    abandoned = threading.Event()
+
+    def target():
+        try:
+            box["value"] = open_client(workers, scheduler)
+        except BaseException as err:  # noqa: BLE001 - handed to the caller
+            box["error"] = err
+        if abandoned.is_set() and "value" in box:
+            shutdown(*box["value"], fast=True)
+        done.set()
+
+    th = threading.Thread(target=target, name="ftoc-cluster-start", daemon=True)
+    th.start()
+    t_end = time.monotonic() + CLUSTER_TIMEOUT
+    try:
+        while not done.wait(POLL):
+            if time.monotonic() > t_end:
+                raise StudyError(f"the local Dask cluster did not start within "
+                                 f"{CLUSTER_TIMEOUT:g} s")
+    except BaseException:
+        abandoned.set()
+        if done.is_set() and "value" in box:
+            shutdown(*box["value"], fast=True, spare=spare)
+        else:  # the workers started so far are killed; the thread closes what comes up
+            _kill_children(sorted(children() - (spare or set())))
+        raise
+    if "error" in box:
+        raise box["error"]
+    return box["value"]
