@@ -332,7 +332,7 @@ def _private_imports(path: Path, name: str | None = None) -> list[str]:
 
 def test_no_module_imports_a_private_name_of_another_package():
     """A private name (``_x``) belongs to its package: the studies' runner that tuning needs is
-    public (``ftoc.studies.execute.Runner``), not ``_Runner``."""
+    public (``ftoc.studies.runner.Runner``), not ``_Runner``."""
     bad = sorted(x for p in PKG.rglob("*.py") for x in _private_imports(p))
     assert bad == []
 

@@ -13,9 +13,9 @@ are modules of their own:
 - :mod:`ftoc.studies.runner`: the public runner (:func:`session`, :class:`Runner`), which
   ``ftoc tune`` uses too.
 
-Their public names are importable from here as well.  SIGINT/SIGTERM end the run at once in
-whatever phase it is (the points in flight stay ``pending``; ``resume=True`` runs them) with
-:class:`StudyInterrupted`, after the cluster is shut down.
+Their main public names are importable from here as well (``__all__``).  SIGINT/SIGTERM
+end the run at once in whatever phase it is (the points in flight stay ``pending``;
+``resume=True`` runs them) with :class:`StudyInterrupted`, after the cluster is shut down.
 """
 
 from __future__ import annotations
@@ -25,14 +25,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ftoc.studies.cluster import (
-    CLUSTER_TIMEOUT,
-    CONNECT_TIMEOUT,
-    bounded,
-    default_workers,
-    open_client,
-    probe_scheduler,
-)
+from ftoc.studies.cluster import CLUSTER_TIMEOUT, bounded, open_client
 from ftoc.studies.outcome import COMPILE_TOPIC, metric_value, run_point
 from ftoc.studies.outcome import _announce_compiling as _announce_compiling
 from ftoc.studies.outcome import _window_ratio as _window_ratio
@@ -47,10 +40,10 @@ from ftoc.studies.warmup import _stop_listening as _stop_listening
 from ftoc.studies.warmup import compile_kinds, register_warmup, study_kinds
 from ftoc.studies.worst_case import run_worst_case, worst_case_pending
 
-__all__ = ["run_point", "run_study", "StudyInterrupted", "RunSummary", "CONNECT_TIMEOUT",
-           "default_workers", "metric_value", "open_client", "probe_scheduler", "Signals",
-           "Runner", "Session", "session", "shutdown", "bounded", "register_warmup",
-           "CLUSTER_TIMEOUT", "COMPILE_TOPIC", "compile_kinds", "study_kinds"]
+#: the names of the study modules importable from here too (the tests', the API pages')
+__all__ = ["run_study", "RunSummary", "run_point", "metric_value", "COMPILE_TOPIC",
+           "StudyInterrupted", "Signals", "open_client", "shutdown", "session", "Runner",
+           "Session", "compile_kinds", "register_warmup", "study_kinds"]
 
 
 @dataclass
