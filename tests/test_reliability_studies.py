@@ -708,3 +708,96 @@ def test_garbage_scheduler_answer_is_one_line(tmp_path):
     assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert "no Dask scheduler answered" in r.stderr and "Exception ignored" not in r.stderr
     assert time.monotonic() - t0 < 30
+
+
+# --- a cluster that never answers -------------------------------------------------------------
+#: the deadline of a call on the cluster in these tests' ``ftoc`` processes (docs/studies.md,
+#: FTOC_CLUSTER_TIMEOUT; 60 s by default)
+SHORT_TIMEOUT = 8.0
+
+
+def test_silent_listener_as_scheduler_is_a_named_error_within_the_deadline(tmp_path):
+    """A TCP listener that accepts and never says a word: one named line, within the
+    connect deadline (``min(6 s, FTOC_CLUSTER_TIMEOUT)``) of the connection."""
+    import socket
+
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen()
+    accepted: list[float] = []
+    conns = []
+
+    def serve():  # accepts every connection and keeps it open, silent
+        while True:
+            try:
+                c, _ = srv.accept()
+            except OSError:
+                return
+            accepted.append(time.monotonic())
+            conns.append(c)
+
+    threading.Thread(target=serve, daemon=True).start()
+    f = tmp_path / "s.toml"
+    f.write_text(_toml(_study(samples=1)))
+    try:
+        r = subprocess.run([str(BIN / "ftoc"), "study", "run", str(f), "--out",
+                            str(tmp_path / "o"), "--scheduler",
+                            f"tcp://127.0.0.1:{srv.getsockname()[1]}"],
+                           env={**_env(), "FTOC_CLUSTER_TIMEOUT": "2"}, capture_output=True,
+                           text=True, timeout=60)
+        t_exit = time.monotonic()
+    finally:
+        srv.close()
+        for c in conns:
+            c.close()
+    assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert "no Dask scheduler answered within 2 s" in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr and "Exception ignored" not in r.stderr
+    assert accepted and t_exit - accepted[0] < 2 + 3, t_exit - accepted[0]
+    assert not (tmp_path / "o" / "study.sqlite").exists()
+
+
+def test_frozen_scheduler_while_points_run_is_a_named_error(external_cluster, tmp_path):
+    """A real scheduler stopped (SIGSTOP: its connections stay open, it answers nothing)
+    while points run: ``ftoc study run`` ends with one named line within the deadline
+    (FTOC_CLUSTER_TIMEOUT, the runner asking every PING s), the committed points kept."""
+    from ftoc.studies.cluster import PING
+
+    addr, procs = external_cluster
+    f = tmp_path / "s.toml"
+    f.write_text(_toml(_study(samples=12, duration=1.0)))
+    out = tmp_path / "o"
+    p = subprocess.Popen([str(BIN / "ftoc"), "study", "run", str(f), "--out", str(out),
+                          "--scheduler", addr, "--quiet"],
+                         env={**_env(), "FTOC_CLUSTER_TIMEOUT": str(SHORT_TIMEOUT)},
+                         start_new_session=True, stdout=subprocess.DEVNULL,
+                         stderr=subprocess.PIPE)
+    try:
+        t_end = time.monotonic() + 120
+        while _ok_points(out) < 1 and time.monotonic() < t_end and p.poll() is None:
+            time.sleep(0.05)
+        assert p.poll() is None, p.stderr.read().decode()
+        os.kill(procs[0].pid, signal.SIGSTOP)  # the scheduler
+        t0 = time.monotonic()
+        try:
+            p.wait(timeout=SHORT_TIMEOUT + PING + 30)
+        except subprocess.TimeoutExpired:
+            pytest.fail("ftoc study run hung on a frozen scheduler")
+        dt = time.monotonic() - t0
+        err = p.stderr.read().decode()
+    finally:
+        os.kill(procs[0].pid, signal.SIGCONT)
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+        p.stderr.close()
+    print(f"frozen scheduler reported {dt:.1f} s after SIGSTOP (deadline {SHORT_TIMEOUT:g} s "
+          f"+ a question every {PING:g} s)")
+    lines = [ln for ln in err.splitlines() if not ln.startswith("dashboard: ")]
+    assert p.returncode == 1 and len(lines) == 1, err
+    assert "lost the Dask scheduler" in err and addr in err and "--resume" in err, err
+    assert f"no answer within {SHORT_TIMEOUT:g} s" in err, err
+    assert dt < SHORT_TIMEOUT + PING + 5, dt
+    with open_store(out) as st:
+        c = st.counts()
+    assert c.get("ok", 0) >= 1 and c.get("ok", 0) + c.get("pending", 0) == 24, c

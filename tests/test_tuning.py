@@ -182,6 +182,103 @@ def test_resume_gives_the_uninterrupted_designs(client, bc_run, tmp_path):
         run_tuning(other, tmp_path / "cut", client=client, resume=True)
 
 
+#: BC as the tuning file a user writes
+BC_TOML = """
+[tune]
+base = "paper_reproduction"
+trials = 6
+batch = 2
+startup = 2
+seed = 3
+
+[set]
+"sim.duration" = 1.0
+"plant.force.times" = [0.5]
+"sim.log_every" = 100
+"controller.type" = "bc"
+"funnel.upper.rate" = 5.0
+
+[parameters]
+"controller.K1" = {low = 2.0, high = 400.0, scale = "log"}
+
+[random]
+samples = 2
+seed = 5
+"plant.robot.payload" = {dist = "uniform", low = 0.0, high = 1.5}
+"""
+
+
+def test_sigint_to_ftoc_tune_then_resume(client, bc_run, tmp_path):
+    """Ctrl-C (SIGINT to the process group) while ``ftoc tune`` runs: exit 130 within 10 s
+    with one line, no process left, no worker's traceback; ``--resume`` then gives the trials
+    and the best design of the uninterrupted run (docs/design-tuning.md, "resume")."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    import tomllib
+    from pathlib import Path
+
+    from _procs import session_procs
+    from proc_util import wait_for_handlers
+
+    from ftoc.studies.report import open_store
+    from ftoc.studies.spec import StudyError
+
+    assert tomllib.loads(BC_TOML) == BC
+    f = tmp_path / "bc.toml"
+    f.write_text(BC_TOML)
+    out = tmp_path / "cut"
+    src = str(Path(__file__).resolve().parents[1] / "src")
+    env = {**os.environ, "PYTHONPATH": src + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    p = subprocess.Popen([str(Path(sys.executable).parent / "ftoc"), "tune", str(f), "--out",
+                          str(out), "--workers", "1", "--quiet"], env=env,
+                         start_new_session=True, stdout=subprocess.DEVNULL,
+                         stderr=subprocess.PIPE)
+
+    def done() -> int:
+        try:
+            with open_store(out) as st:
+                return st.counts().get("ok", 0)
+        except StudyError:
+            return 0
+
+    wait_for_handlers(p)
+    t_end = time.monotonic() + 120
+    while done() < 3 and time.monotonic() < t_end and p.poll() is None:
+        time.sleep(0.02)  # the base design's 2 runs, and a trial's first
+    assert p.poll() is None, p.stderr.read().decode()
+    os.killpg(p.pid, signal.SIGINT)
+    t0 = time.monotonic()
+    try:
+        p.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        os.killpg(p.pid, signal.SIGKILL)
+        p.wait()
+        pytest.fail("ftoc tune hung after SIGINT")
+    dt = time.monotonic() - t0
+    err = p.stderr.read().decode()
+    p.stderr.close()
+    t_end = time.monotonic() + 2.0
+    left = session_procs(p.pid)
+    while left and time.monotonic() < t_end:
+        time.sleep(0.1)
+        left = session_procs(p.pid)
+    print(f"ftoc tune: exit {p.returncode} {dt:.2f} s after SIGINT")
+    assert p.returncode == 130 and dt < 10, (p.returncode, dt, err)
+    assert left == []
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+    assert [ln for ln in err.splitlines() if ln.startswith("ftoc: ")] == [
+        "ftoc: study interrupted by SIGINT; finished runs are stored, run again with --resume"]
+    again = run_tuning(parse_tuning(BC), out, client=client, resume=True, write=False)
+    whole = bc_run[1]
+    assert [r["params"] for r in again.trials] == [r["params"] for r in whole.trials]
+    assert [r["evaluation"]["values"] for r in again.trials] == \
+        [r["evaluation"]["values"] for r in whole.trials]
+    assert again.best == whole.best
+
+
 def test_evaluate_samples_scores_and_constraints():
     spec = parse_tuning(tuning({"controller.K20": [5.0, 50.0]},
                                objective={"statistic": "quantile", "q": 0.5},

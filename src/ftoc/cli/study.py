@@ -117,6 +117,7 @@ def _run_spec(load, args) -> int:
     from ftoc.studies.shutdown import shutdown
 
     client, cluster = open_cluster(args)
+    ok = False
     try:
         spec, study_text = load()
         prog = StudyProgress(live=False if args.quiet else None)
@@ -125,9 +126,10 @@ def _run_spec(load, args) -> int:
                                 progress=prog, study_text=study_text, client=client)
         finally:
             prog.close()
+        ok = True
     finally:
-        if client is not None:
-            shutdown(client, cluster)
+        if client is not None:  # after a signal or an error: within about a second
+            shutdown(client, cluster, fast=not ok)
     rate = summary.ran / summary.elapsed if summary.elapsed > 0 else float("nan")
     print(f"ran {summary.ran} points on {summary.workers} worker threads in "
           f"{summary.elapsed:.1f} s ({rate:.2f} points/s); store: "

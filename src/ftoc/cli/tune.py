@@ -28,6 +28,7 @@ def cmd_tune(args) -> int:
     from ftoc.tuning import load_tuning, run_tuning
 
     client, cluster = open_cluster(args)
+    ok = False
     try:
         spec = load_tuning(args.tuning, max_points=args.max_points)  # a file or a shipped name
         print(f"tuning {spec.name}: {len(spec.parameters)} parameters, {spec.trials} "
@@ -39,9 +40,10 @@ def cmd_tune(args) -> int:
                              point_progress=prog, client=client)
         finally:
             prog.close()
+        ok = True
     finally:
-        if client is not None:
-            shutdown(client, cluster)
+        if client is not None:  # after a signal or an error: within about a second
+            shutdown(client, cluster, fast=not ok)
     n_feas = sum(r["evaluation"]["feasible"] for r in res.trials)
     print(f"{len(res.trials)} trials ({n_feas} feasible), {res.ran} runs in "
           f"{res.elapsed:.0f} s")

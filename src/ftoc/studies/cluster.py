@@ -8,7 +8,9 @@ an existing cluster (``dask scheduler`` / ``dask worker``); it must answer withi
 No wait is without a deadline: every call that waits on the cluster either polls with a
 short timeout (:data:`POLL`) or runs under :func:`bounded` (:data:`CLUSTER_TIMEOUT`).  The
 environment variable ``FTOC_CLUSTER_TIMEOUT`` (seconds) sets both deadlines for a process
-(read once, at import): a shorter one for tests, a longer one for a slow network.
+(read once, at import): a shorter one for tests, a longer one for a slow network.  A
+scheduler that stops answering while points run (a frozen host, a cut network) is reported
+after :data:`CLUSTER_TIMEOUT` s: the runner asks it every :data:`PING` s.
 
 This is the one module that imports ``distributed`` (:func:`load_distributed`): the other
 modules of the studies ask it for the module.
@@ -18,6 +20,7 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
 import socket
 import threading
 import time
@@ -27,8 +30,9 @@ from typing import Any
 
 from ftoc.studies.spec import StudyError, require
 
-__all__ = ["CONNECT_TIMEOUT", "CLUSTER_TIMEOUT", "POLL", "load_distributed", "current_worker",
-           "default_workers", "probe_scheduler", "bounded", "open_client"]
+__all__ = ["CONNECT_TIMEOUT", "CLUSTER_TIMEOUT", "POLL", "PING", "dask_setup",
+           "load_distributed", "current_worker", "default_workers", "probe_scheduler",
+           "bounded", "open_client"]
 
 
 def _env_seconds(name: str, default: float) -> float:
@@ -54,6 +58,8 @@ CLUSTER_TIMEOUT = _env_seconds("FTOC_CLUSTER_TIMEOUT", 60.0)
 CONNECT_TIMEOUT = min(6.0, CLUSTER_TIMEOUT)
 #: seconds between two checks of a wait on the cluster
 POLL = 0.2
+#: seconds between two questions to the scheduler while points run (is it still there?)
+PING = 2.0
 
 
 def load_distributed(what: str = "ftoc study run"):
@@ -166,6 +172,16 @@ def _drop_half_made_client(err: BaseException, distributed) -> None:
         tb = tb.tb_next
 
 
+def dask_setup(worker) -> None:
+    """distributed's preload hook, run in each worker process of :func:`open_client`'s local
+    cluster as it starts (its ``preload`` is this module): SIGINT is ignored there, so that a
+    Ctrl-C to the process group reaches ftoc, which kills the workers, and not the workers,
+    which would each print a ``KeyboardInterrupt`` traceback.  (Before the hook, in the
+    first second or so of a worker's interpreter start-up, a Ctrl-C still reaches it.)"""
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def open_client(workers: int | None = None, scheduler: str | None = None,
                 dashboard: str | None = None):
     """A ``distributed.Client`` and the ``LocalCluster`` it owns (``None`` for an external
@@ -201,7 +217,7 @@ def open_client(workers: int | None = None, scheduler: str | None = None,
         warnings.filterwarnings("ignore", message="Port .* is already in use")
         cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                            host="127.0.0.1", dashboard_address=dashboard,
-                                           silence_logs=logging.ERROR)
+                                           silence_logs=logging.ERROR, preload=[__name__])
     try:
         client = distributed.Client(cluster, set_as_default=False)
     except BaseException:

@@ -25,7 +25,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ftoc.studies.cluster import CLUSTER_TIMEOUT, bounded, open_client
+from ftoc.studies.cluster import open_client
 from ftoc.studies.outcome import COMPILE_TOPIC, metric_value, run_point
 from ftoc.studies.outcome import _announce_compiling as _announce_compiling
 from ftoc.studies.outcome import _window_ratio as _window_ratio
@@ -112,7 +112,7 @@ def run_study(spec: StudySpec, out_dir: str | Path, *, workers: int | None = Non
 
 
 def _run(spec: StudySpec, run: Session, progress, t0: float, out: Path) -> RunSummary:
-    store, client = run.store, run.client
+    store = run.store
     store.add_points(generate_points(spec))
     n_todo = store.conn.execute("SELECT COUNT(*) FROM points WHERE status = 'pending' AND "
                                 "phase != 'worst_case'").fetchone()[0]
@@ -127,7 +127,7 @@ def _run(spec: StudySpec, run: Session, progress, t0: float, out: Path) -> RunSu
     wc = {}
     if spec.worst_case is not None:
         wc = run_worst_case(spec, store, runner)
-    nthreads = sum(bounded(client.nthreads, CLUSTER_TIMEOUT, "asking the workers").values())
+    nthreads = runner.threads()
     return RunSummary(out_dir=out, total=total, ran=runner.done, counts=store.counts(),
                       elapsed=time.perf_counter() - t0, workers=nthreads,
                       loop_time=runner.loop_time, wall_time=runner.wall_time, worst_case=wc)

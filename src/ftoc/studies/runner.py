@@ -27,7 +27,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ftoc.studies.cluster import CLUSTER_TIMEOUT, POLL, bounded, load_distributed, open_client
+from ftoc.studies.cluster import (
+    CLUSTER_TIMEOUT,
+    PING,
+    POLL,
+    bounded,
+    load_distributed,
+    open_client,
+)
 from ftoc.studies.outcome import run_point
 from ftoc.studies.points import base_doc, cells, point_doc
 from ftoc.studies.shutdown import _kill_children, children, shutdown
@@ -88,17 +95,29 @@ class Runner:
         self.wall_time = 0.0
         self._limit_at = 0.0
         self._limit = 2
+        self._asked_at = time.monotonic()
 
     def limit(self) -> int:
         if self.max_in_flight is not None:
             return self.max_in_flight
         now = time.monotonic()
         if now > self._limit_at:
-            threads = sum(bounded(self.client.nthreads, CLUSTER_TIMEOUT,
-                                  "asking the workers' threads").values())
-            self._limit = max(2, 2 * threads)
+            self._limit = max(2, 2 * self.threads())
             self._limit_at = now + 2.0
         return self._limit
+
+    def threads(self) -> int:
+        """The cluster's threads, asked of the scheduler: one that does not answer within
+        :data:`CLUSTER_TIMEOUT` s, or cannot be asked, is lost (:meth:`lost_scheduler`)."""
+        try:
+            n = sum(bounded(self.client.nthreads, CLUSTER_TIMEOUT,
+                            "asking the workers' threads").values())
+        except TimeoutError:
+            raise self.lost_scheduler(f"no answer within {CLUSTER_TIMEOUT:g} s") from None
+        except Exception as err:  # noqa: BLE001 - a closed comm: the scheduler is gone
+            raise self.lost_scheduler(type(err).__name__) from None
+        self._asked_at = time.monotonic()
+        return n
 
     def doc(self, cell: int, params: Mapping) -> dict:
         """The scenario dict of a point: the base, its cell's parameters, then ``params``."""
@@ -164,6 +183,8 @@ class Runner:
         while True:
             self._check_stop()
             self._check_client(cut)
+            if time.monotonic() - self._asked_at > PING:  # a frozen scheduler answers nothing
+                self.threads()
             try:
                 res = self.distributed.wait(list(self.in_flight), timeout=POLL,
                                             return_when="FIRST_COMPLETED")

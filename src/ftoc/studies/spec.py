@@ -643,7 +643,7 @@ def _parse_metrics(st: Mapping) -> tuple[list, tuple | None]:
     if not isinstance(metrics, list) or not metrics:
         raise StudyError(f"study.metrics must be a non-empty list of: {', '.join(allowed)}")
     for i, m in enumerate(metrics):
-        if m in REPLACED_METRICS:
+        if isinstance(m, str) and m in REPLACED_METRICS:
             raise StudyError(f"study.metrics[{i}]: {m!r} was replaced by "
                              f"{REPLACED_METRICS[m]}")
         if m not in allowed:

@@ -365,7 +365,7 @@ def _parse(d: Mapping, source: str | Path | None, text: str | None,
 def _per_joint(m: Any, key: str) -> str:
     allowed = [x for x in PER_JOINT_METRICS if x != "window_max_error_over_bound"] + [
         "window_max_error_over_bound"]
-    if m in REPLACED_METRICS:
+    if isinstance(m, str) and m in REPLACED_METRICS:  # (a list is not a name either)
         raise TuneError(f"{key}: {m!r} was replaced by {REPLACED_METRICS[m]}")
     if m not in allowed:
         hint = difflib.get_close_matches(str(m), allowed, n=1)

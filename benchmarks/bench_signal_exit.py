@@ -1,0 +1,209 @@
+"""Where the time goes between a Ctrl-C and the exit of ``ftoc study run``.
+
+Each trial starts ``ftoc study run`` (2 local workers) in its own session, waits until a
+point is committed, sends SIGINT to the whole process group (as a terminal's Ctrl-C does)
+and measures, from the signal:
+
+- the wall time to the exit, and the CPU time (user + sys) of the ftoc process, from
+  ``os.wait4`` (its workers' CPU is theirs);
+- per phase of the shutdown, the wall time and the process's CPU time: the phases are timed
+  inside the ftoc process by wrapping its functions (the signal handler, the store's close,
+  the worker kills, the client's and the cluster's close, the final kill-and-reap, the
+  multiprocessing exit clean-up) and printed to stderr just before ``os._exit``;
+
+and prints the median and the maximum of each over the trials, with the load average
+before and after.  The machine's load changes the figures: run it alone, and report the
+load.
+
+    python benchmarks/bench_signal_exit.py [--trials 5] [--workers 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+STUDY = """
+[study]
+base = "paper_reproduction"
+metrics = ["rms"]
+[set]
+"sim.duration" = 1.0
+"plant.force.times" = [0.5]
+"sim.log_every" = 100
+[random]
+samples = 40
+seed = 1
+"plant.noise.seed" = {dist = "seed"}
+"""
+
+TAG = "bench-signal-exit "
+
+
+# --- the ftoc process, its phases timed ----------------------------------------------------
+def child(argv: list[str]) -> None:
+    """Run ``ftoc`` with ``argv``, timing the phases after the signal (to stderr, as one JSON
+    line starting with :data:`TAG`, before the process ends)."""
+    import multiprocessing.resource_tracker as rt
+    import multiprocessing.util as mu
+
+    import ftoc.cli.study as cli_study
+    import ftoc.studies.runner as runner
+    import ftoc.studies.shutdown as sd
+    import ftoc.studies.signals as sig
+    import ftoc.studies.store as store
+
+    events: list[tuple[str, str, float, float]] = []
+
+    def mark(name: str, edge: str) -> None:
+        events.append((name, edge, time.monotonic(), time.process_time()))
+
+    def timed(owner, attr: str, name: str | None = None, label=None) -> None:
+        fn = getattr(owner, attr)
+
+        def wrapper(*a, **k):
+            nm = label(*a, **k) if label is not None else (name or attr)
+            mark(nm, "start")
+            try:
+                return fn(*a, **k)
+            finally:
+                mark(nm, "end")
+
+        setattr(owner, attr, wrapper)
+
+    handle = sig.Signals._handle
+
+    def on_signal(self, signum, frame):
+        if not any(e[0] == "signal" for e in events):
+            mark("signal", "start")
+        return handle(self, signum, frame)
+
+    sig.Signals._handle = on_signal
+    timed(store.StudyStore, "close", "store close")
+    timed(runner, "shutdown", "shutdown (all)")
+    timed(sd, "children", "read /proc")
+    timed(sd, "_kill_children", "kill + reap")
+    timed(sd, "bounded", label=lambda fn, timeout, what: what)
+    timed(mu, "_exit_function", "multiprocessing exit")
+    timed(rt._resource_tracker, "_stop", "resource tracker stop")
+    exit_now = cli_study._exit_now
+
+    def report_then_exit(code: int) -> None:
+        mark("exit", "start")
+        sys.stderr.write(TAG + json.dumps(events) + "\n")
+        exit_now(code)
+
+    cli_study._exit_now = report_then_exit
+    from ftoc.cli import main
+
+    sys.argv = ["ftoc", *argv]  # as the console script runs it (its fast exit included)
+    sys.exit(main())
+
+
+# --- the driver ------------------------------------------------------------------------------
+def _ok_points(out: Path) -> int:
+    from ftoc.studies.report import open_store
+    from ftoc.studies.spec import StudyError
+
+    try:
+        with open_store(out) as st:
+            return st.counts().get("ok", 0)
+    except StudyError:
+        return 0
+
+
+def _handlers_in_place(pid: int) -> bool:
+    bit = 1 << (signal.SIGTERM - 1)
+    try:
+        with open(f"/proc/{pid}/status") as fh:
+            return any(ln.startswith("SigCgt:") and int(ln.split()[1], 16) & bit for ln in fh)
+    except OSError:
+        return False
+
+
+def trial(tmp: Path, k: int, workers: int) -> dict:
+    f = tmp / "s.toml"
+    f.write_text(STUDY)
+    out = tmp / f"out{k}"
+    p = subprocess.Popen([sys.executable, __file__, "--child", "study", "run", str(f),
+                          "--out", str(out), "--workers", str(workers), "--quiet"],
+                         start_new_session=True, stdout=subprocess.DEVNULL,
+                         stderr=subprocess.PIPE)
+    t_end = time.monotonic() + 180
+    while not _handlers_in_place(p.pid) and time.monotonic() < t_end:
+        time.sleep(0.005)
+    while _ok_points(out) < 1 and time.monotonic() < t_end:
+        time.sleep(0.02)
+    t0 = time.monotonic()
+    os.killpg(p.pid, signal.SIGINT)
+    _, status, ru = os.wait4(p.pid, 0)
+    dt = time.monotonic() - t0
+    err = p.stderr.read().decode()
+    p.stderr.close()
+    line = next((ln for ln in err.splitlines() if ln.startswith(TAG)), None)
+    phases: dict[str, list[float]] = {}
+    if line is not None:
+        events = json.loads(line[len(TAG):])
+        sig0 = next((e for e in events if e[0] == "signal"), None)
+        c0 = sig0[3] if sig0 else 0.0
+        opened: dict[str, tuple[float, float]] = {}
+        for name, edge, t, c in events:
+            if name == "signal":
+                phases["signal to handler"] = [t - t0, 0.0]
+            elif edge == "start":
+                opened[name] = (t, c)
+            elif name in opened:
+                ts, cs = opened.pop(name)
+                w, cpu = phases.get(name, [0.0, 0.0])
+                phases[name] = [w + t - ts, cpu + c - cs]
+        ex = next((e for e in events if e[0] == "exit"), None)
+        if ex is not None and sig0 is not None:
+            phases["handler to os._exit"] = [ex[2] - sig0[2], ex[3] - c0]
+            phases["os._exit to reaped"] = [t0 + dt - ex[2], float("nan")]
+    return {"wall": dt, "cpu": ru.ru_utime + ru.ru_stime, "phases": phases,
+            "code": os.waitstatus_to_exitcode(status), "stderr": "" if line else err[-600:]}
+
+
+def main() -> None:
+    if len(sys.argv) > 1 and sys.argv[1] == "--child":
+        child(sys.argv[2:])
+        return
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--trials", type=int, default=5)
+    ap.add_argument("--workers", type=int, default=2)
+    a = ap.parse_args()
+    load0 = os.getloadavg()
+    rows = []
+    with tempfile.TemporaryDirectory() as d:
+        for k in range(a.trials):
+            r = trial(Path(d), k, a.workers)
+            rows.append(r)
+            print(f"trial {k}: exit {r['code']} {r['wall']:.2f} s after SIGINT (ftoc's CPU "
+                  f"over its whole run {r['cpu']:.2f} s) "
+                  + ", ".join(f"{n} {w:.3f}/{c:.3f}" for n, (w, c) in r["phases"].items())
+                  + (f"\n  {r['stderr']}" if r["stderr"] else ""), flush=True)
+    load1 = os.getloadavg()
+    walls = sorted(r["wall"] for r in rows)
+    print(f"\nexit after SIGINT to the group, {a.trials} trials, {a.workers} workers: median "
+          f"{walls[len(walls) // 2]:.2f} s, max {walls[-1]:.2f} s; load average "
+          f"{load0[0]:.1f} before, {load1[0]:.1f} after")
+    names = []
+    for r in rows:
+        names += [n for n in r["phases"] if n not in names]
+    print("phase (wall s / ftoc's CPU s over the phase), median and max over the trials:")
+    for n in names:
+        ws = sorted(r["phases"][n][0] for r in rows if n in r["phases"])
+        cs = sorted(r["phases"][n][1] for r in rows if n in r["phases"])
+        print(f"  {n:28s} wall {ws[len(ws) // 2]:.3f} (max {ws[-1]:.3f})   CPU "
+              f"{cs[len(cs) // 2]:.3f} (max {cs[-1]:.3f})")
+
+
+if __name__ == "__main__":
+    main()
