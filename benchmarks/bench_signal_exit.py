@@ -9,13 +9,16 @@ and measures, from the signal:
 - per phase of the shutdown, the wall time and the process's CPU time: the phases are timed
   inside the ftoc process by wrapping its functions (the signal handler, the store's close,
   the worker kills, the client's and the cluster's close, the final kill-and-reap, the
-  multiprocessing exit clean-up) and printed to stderr just before ``os._exit``;
+  multiprocessing exit clean-up), each edge written to stderr as it happens;
 
 and prints the median and the maximum of each over the trials, with the load average
-before and after.  The machine's load changes the figures: run it alone, and report the
-load.
+before and after.  ``--compare`` alternates the trials between the shutdown as it is (after
+a signal the command line ends the process, so the client and the cluster are not closed:
+:func:`ftoc.studies.shutdown.ending_process`) and the shutdown that closes them (each close
+bounded at 1 s), and prints both.  The machine's load changes the figures: run it alone,
+and report the load.
 
-    python benchmarks/bench_signal_exit.py [--trials 5] [--workers 2]
+    python benchmarks/bench_signal_exit.py [--trials 5] [--workers 2] [--compare]
 """
 
 from __future__ import annotations
@@ -60,10 +63,11 @@ def child(argv: list[str]) -> None:
     import ftoc.studies.signals as sig
     import ftoc.studies.store as store
 
-    events: list[tuple[str, str, float, float]] = []
+    seen = set()
 
-    def mark(name: str, edge: str) -> None:
-        events.append((name, edge, time.monotonic(), time.process_time()))
+    def mark(name: str, edge: str) -> None:  # one line at once: the exit may come any time
+        os.write(2, (TAG + json.dumps([name, edge, time.monotonic(), time.process_time()])
+                     + "\n").encode())
 
     def timed(owner, attr: str, name: str | None = None, label=None) -> None:
         fn = getattr(owner, attr)
@@ -81,7 +85,8 @@ def child(argv: list[str]) -> None:
     handle = sig.Signals._handle
 
     def on_signal(self, signum, frame):
-        if not any(e[0] == "signal" for e in events):
+        if not seen:
+            seen.add(signum)
             mark("signal", "start")
         return handle(self, signum, frame)
 
@@ -93,11 +98,12 @@ def child(argv: list[str]) -> None:
     timed(sd, "bounded", label=lambda fn, timeout, what: what)
     timed(mu, "_exit_function", "multiprocessing exit")
     timed(rt._resource_tracker, "_stop", "resource tracker stop")
+    if os.environ.get("BENCH_CLOSE") == "1":  # the shutdown that closes (--compare)
+        sd.ending_process = lambda on=True: None
     exit_now = cli_study._exit_now
 
     def report_then_exit(code: int) -> None:
         mark("exit", "start")
-        sys.stderr.write(TAG + json.dumps(events) + "\n")
         exit_now(code)
 
     cli_study._exit_now = report_then_exit
@@ -128,14 +134,15 @@ def _handlers_in_place(pid: int) -> bool:
         return False
 
 
-def trial(tmp: Path, k: int, workers: int) -> dict:
+def trial(tmp: Path, k: int, workers: int, close: bool = False) -> dict:
     f = tmp / "s.toml"
     f.write_text(STUDY)
     out = tmp / f"out{k}"
     p = subprocess.Popen([sys.executable, __file__, "--child", "study", "run", str(f),
                           "--out", str(out), "--workers", str(workers), "--quiet"],
                          start_new_session=True, stdout=subprocess.DEVNULL,
-                         stderr=subprocess.PIPE)
+                         stderr=subprocess.PIPE,
+                         env={**os.environ, "BENCH_CLOSE": str(int(close))})
     t_end = time.monotonic() + 180
     while not _handlers_in_place(p.pid) and time.monotonic() < t_end:
         time.sleep(0.005)
@@ -147,10 +154,9 @@ def trial(tmp: Path, k: int, workers: int) -> dict:
     dt = time.monotonic() - t0
     err = p.stderr.read().decode()
     p.stderr.close()
-    line = next((ln for ln in err.splitlines() if ln.startswith(TAG)), None)
+    events = [json.loads(ln[len(TAG):]) for ln in err.splitlines() if ln.startswith(TAG)]
     phases: dict[str, list[float]] = {}
-    if line is not None:
-        events = json.loads(line[len(TAG):])
+    if events:
         sig0 = next((e for e in events if e[0] == "signal"), None)
         c0 = sig0[3] if sig0 else 0.0
         opened: dict[str, tuple[float, float]] = {}
@@ -166,9 +172,9 @@ def trial(tmp: Path, k: int, workers: int) -> dict:
         ex = next((e for e in events if e[0] == "exit"), None)
         if ex is not None and sig0 is not None:
             phases["handler to os._exit"] = [ex[2] - sig0[2], ex[3] - c0]
-            phases["os._exit to reaped"] = [t0 + dt - ex[2], float("nan")]
+            phases["_exit_now to reaped"] = [t0 + dt - ex[2], float("nan")]
     return {"wall": dt, "cpu": ru.ru_utime + ru.ru_stime, "phases": phases,
-            "code": os.waitstatus_to_exitcode(status), "stderr": "" if line else err[-600:]}
+            "code": os.waitstatus_to_exitcode(status), "stderr": "" if events else err[-600:]}
 
 
 def main() -> None:
@@ -178,23 +184,33 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=5)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--compare", action="store_true",
+                    help="alternate with the shutdown that closes the client and cluster")
     a = ap.parse_args()
     load0 = os.getloadavg()
-    rows = []
+    rows: dict[str, list[dict]] = {"as it is": [], "closing": []}
     with tempfile.TemporaryDirectory() as d:
-        for k in range(a.trials):
-            r = trial(Path(d), k, a.workers)
-            rows.append(r)
-            print(f"trial {k}: exit {r['code']} {r['wall']:.2f} s after SIGINT (ftoc's CPU "
-                  f"over its whole run {r['cpu']:.2f} s) "
-                  + ", ".join(f"{n} {w:.3f}/{c:.3f}" for n, (w, c) in r["phases"].items())
+        for k in range(a.trials * (2 if a.compare else 1)):
+            close = a.compare and k % 2 == 1
+            r = trial(Path(d), k, a.workers, close)
+            rows["closing" if close else "as it is"].append(r)
+            print(f"trial {k} ({'closing' if close else 'as it is'}): exit {r['code']} "
+                  f"{r['wall']:.2f} s after SIGINT (ftoc's CPU over its whole run "
+                  f"{r['cpu']:.2f} s) " + ", ".join(f"{n} {w:.3f}/{c:.3f}" for n, (w, c)
+                                                    in r["phases"].items())
                   + (f"\n  {r['stderr']}" if r["stderr"] else ""), flush=True)
     load1 = os.getloadavg()
+    for label, rs in rows.items():
+        if rs:
+            summary(label, rs, a.workers)
+    print(f"load average {load0[0]:.1f} before, {load1[0]:.1f} after")
+
+
+def summary(label: str, rows: list[dict], workers: int) -> None:
     walls = sorted(r["wall"] for r in rows)
-    print(f"\nexit after SIGINT to the group, {a.trials} trials, {a.workers} workers: median "
-          f"{walls[len(walls) // 2]:.2f} s, max {walls[-1]:.2f} s; load average "
-          f"{load0[0]:.1f} before, {load1[0]:.1f} after")
-    names = []
+    print(f"\n{label}: exit after SIGINT to the group, {len(rows)} trials, {workers} workers: "
+          f"median {walls[len(walls) // 2]:.2f} s, max {walls[-1]:.2f} s")
+    names: list[str] = []
     for r in rows:
         names += [n for n in r["phases"] if n not in names]
     print("phase (wall s / ftoc's CPU s over the phase), median and max over the trials:")

@@ -757,6 +757,7 @@ def test_silent_listener_as_scheduler_is_a_named_error_within_the_deadline(tmp_p
     assert not (tmp_path / "o" / "study.sqlite").exists()
 
 
+@pytest.mark.slow  # (40 s: an external cluster, a CLI run, the deadline)
 def test_frozen_scheduler_while_points_run_is_a_named_error(external_cluster, tmp_path):
     """A real scheduler stopped (SIGSTOP: its connections stay open, it answers nothing)
     while points run: ``ftoc study run`` ends with one named line within the deadline
@@ -793,8 +794,9 @@ def test_frozen_scheduler_while_points_run_is_a_named_error(external_cluster, tm
         p.stderr.close()
     print(f"frozen scheduler reported {dt:.1f} s after SIGSTOP (deadline {SHORT_TIMEOUT:g} s "
           f"+ a question every {PING:g} s)")
-    lines = [ln for ln in err.splitlines() if not ln.startswith("dashboard: ")]
-    assert p.returncode == 1 and len(lines) == 1, err
+    # (the others: the dashboard's link and the progress, plain lines under --quiet)
+    lines = [ln for ln in err.splitlines() if ln.startswith("ftoc: ")]
+    assert p.returncode == 1 and len(lines) == 1 and "Traceback" not in err, err
     assert "lost the Dask scheduler" in err and addr in err and "--resume" in err, err
     assert f"no answer within {SHORT_TIMEOUT:g} s" in err, err
     assert dt < SHORT_TIMEOUT + PING + 5, dt

@@ -208,6 +208,7 @@ seed = 5
 """
 
 
+@pytest.mark.slow  # (about 30 s: a CLI run with its own cluster, then the resume)
 def test_sigint_to_ftoc_tune_then_resume(client, bc_run, tmp_path):
     """Ctrl-C (SIGINT to the process group) while ``ftoc tune`` runs: exit 130 within 10 s
     with one line, no process left, no worker's traceback; ``--resume`` then gives the trials

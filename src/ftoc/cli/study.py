@@ -22,13 +22,17 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 from ftoc._format import terminal_safe
 from ftoc.cli.common import EXIT_INPUT, add_version
 
 __all__ = ["register", "cmd_run", "cmd_show", "cmd_compare", "cmd_export", "cmd_plot",
-           "cmd_sweep", "cluster_options", "open_cluster", "study_guard", "DASHBOARD"]
+           "cmd_sweep", "cluster_options", "open_cluster", "cluster_of", "study_guard",
+           "DASHBOARD"]
 
 #: where ``--dashboard`` without an address serves Dask's dashboard (the loopback only)
 DASHBOARD = "127.0.0.1:8787"
@@ -42,8 +46,11 @@ def study_guard(what: str = "points"):
     def wrap(func):
         def run(args) -> int:
             from ftoc._optional import MissingExtra
+            from ftoc.studies.shutdown import ending_process
             from ftoc.studies.signals import StudyInterrupted
 
+            if getattr(args, "as_program", False):  # a signal ends it at once (below)
+                ending_process()
             try:
                 return func(args)
             except MissingExtra as err:
@@ -88,6 +95,25 @@ def open_cluster(args):
     return client, cluster
 
 
+@contextmanager
+def cluster_of(args) -> Iterator[Any]:
+    """The client of a command's cluster options (:func:`open_cluster`; ``None``: the runner
+    starts its own), shut down on the way out: at once after an error or a signal."""
+    from ftoc.studies.shutdown import shutdown
+
+    client, cluster = open_cluster(args)
+    ok = signalled = False
+    try:
+        yield client
+        ok = True
+    except KeyboardInterrupt:  # StudyInterrupted: study_guard ends the program
+        signalled = True
+        raise
+    finally:
+        if client is not None:
+            shutdown(client, cluster, fast=not ok, signalled=signalled)
+
+
 def _exit_now(code: int) -> None:
     """End the program at once (no interpreter teardown: distributed's exit handlers can
     take seconds after a cluster was killed), after multiprocessing's own exit clean-up
@@ -114,11 +140,8 @@ def _run_spec(load, args) -> int:
     from ftoc.studies.execute import run_study
     from ftoc.studies.progress import StudyProgress
     from ftoc.studies.report import format_report, open_store
-    from ftoc.studies.shutdown import shutdown
 
-    client, cluster = open_cluster(args)
-    ok = False
-    try:
+    with cluster_of(args) as client:
         spec, study_text = load()
         prog = StudyProgress(live=False if args.quiet else None)
         try:
@@ -126,10 +149,6 @@ def _run_spec(load, args) -> int:
                                 progress=prog, study_text=study_text, client=client)
         finally:
             prog.close()
-        ok = True
-    finally:
-        if client is not None:  # after a signal or an error: within about a second
-            shutdown(client, cluster, fast=not ok)
     rate = summary.ran / summary.elapsed if summary.elapsed > 0 else float("nan")
     print(f"ran {summary.ran} points on {summary.workers} worker threads in "
           f"{summary.elapsed:.1f} s ({rate:.2f} points/s); store: "

@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 
 from ftoc.cli.common import EXIT_MEANINGLESS, EXIT_OK
-from ftoc.cli.study import cluster_options, open_cluster, study_guard
+from ftoc.cli.study import cluster_of, cluster_options, study_guard
 
 __all__ = ["register", "cmd_tune"]
 
@@ -24,12 +24,9 @@ __all__ = ["register", "cmd_tune"]
 def cmd_tune(args) -> int:
     """Run ``ftoc tune``."""
     from ftoc.studies.progress import StudyProgress
-    from ftoc.studies.shutdown import shutdown
     from ftoc.tuning import load_tuning, run_tuning
 
-    client, cluster = open_cluster(args)
-    ok = False
-    try:
+    with cluster_of(args) as client:
         spec = load_tuning(args.tuning, max_points=args.max_points)  # a file or a shipped name
         print(f"tuning {spec.name}: {len(spec.parameters)} parameters, {spec.trials} "
               f"trials x {spec.n_samples} samples ({spec.sampler}, batches of "
@@ -40,10 +37,6 @@ def cmd_tune(args) -> int:
                              point_progress=prog, client=client)
         finally:
             prog.close()
-        ok = True
-    finally:
-        if client is not None:  # after a signal or an error: within about a second
-            shutdown(client, cluster, fast=not ok)
     n_feas = sum(r["evaluation"]["feasible"] for r in res.trials)
     print(f"{len(res.trials)} trials ({n_feas} feasible), {res.ran} runs in "
           f"{res.elapsed:.0f} s")

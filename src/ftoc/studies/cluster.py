@@ -32,7 +32,7 @@ from ftoc.studies.spec import StudyError, require
 
 __all__ = ["CONNECT_TIMEOUT", "CLUSTER_TIMEOUT", "POLL", "PING", "dask_setup",
            "load_distributed", "current_worker", "default_workers", "probe_scheduler",
-           "bounded", "open_client"]
+           "bounded", "open_client", "stop_restarts"]
 
 
 def _env_seconds(name: str, default: float) -> float:
@@ -180,6 +180,15 @@ def dask_setup(worker) -> None:
     first second or so of a worker's interpreter start-up, a Ctrl-C still reaches it.)"""
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def stop_restarts(cluster) -> None:
+    """Mark a local cluster's nannies closing, so that none restarts its worker when it is
+    killed (a fast shutdown before the process ends, which does not close the cluster)."""
+    status = load_distributed().core.Status
+    for nanny in list(getattr(cluster, "workers", {}).values()):
+        if hasattr(nanny, "status"):
+            nanny.status = status.closing
 
 
 def open_client(workers: int | None = None, scheduler: str | None = None,

@@ -302,7 +302,8 @@ def session(spec: StudySpec, out_dir: str | Path, *, workers: int | None = None,
         finally:
             stop.closing = True  # the shutdown is not cut short by a second signal
             if own and client is not None:
-                shutdown(client, cluster, fast=failed, spare=before)
+                shutdown(client, cluster, fast=failed, spare=before,
+                         signalled=stop.signum is not None)
 
 
 def _start_local(workers: int | None, scheduler: str | None, stop: Signals,

@@ -16,9 +16,9 @@ from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 
-from ftoc.studies.cluster import bounded
+from ftoc.studies.cluster import bounded, stop_restarts
 
-__all__ = ["shutdown", "children"]
+__all__ = ["shutdown", "children", "ending_process"]
 
 
 def _worker_pids(cluster) -> list[int]:
@@ -32,38 +32,64 @@ def _worker_pids(cluster) -> list[int]:
     return pids
 
 
-def _proc_table() -> dict[int, tuple[int, str]]:
-    """``{pid: (parent pid, command line)}`` of the processes in ``/proc`` (Linux)."""
+def _stat(pid: int) -> tuple[str, int] | None:
+    """``(state, parent pid)`` of a process from ``/proc/PID/stat``, ``None`` if gone."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    fields = stat[stat.rindex(")") + 2:].split()
+    return fields[0], int(fields[1])
+
+
+def _parents() -> dict[int, int]:
+    """``{pid: parent pid}`` of the live (not zombie) processes in ``/proc`` (Linux)."""
     out = {}
     for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            stat = (d / "stat").read_text()
-            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-        except OSError:
-            continue
-        fields = stat[stat.rindex(")") + 2:].split()
-        if fields[0] != "Z":
-            out[int(d.name)] = (int(fields[1]), cmd)
+        if d.name.isdigit():
+            st = _stat(int(d.name))
+            if st is not None and st[0] != "Z":
+                out[int(d.name)] = st[1]
     return out
 
 
 def children() -> set[int]:
     """The process ids of this process's worker processes: its descendants started by
-    ``multiprocessing``'s spawn (as a nanny starts its worker; not its resource tracker)."""
-    table = _proc_table()
+    ``multiprocessing``'s spawn (as a nanny starts its worker; not its resource tracker).
+    Every process's parent is read, the command line of this process's descendants only."""
+    table = _parents()
     mine, todo = set(), [os.getpid()]
     while todo:
         parent = todo.pop()
-        for pid, (ppid, _) in table.items():
+        for pid, ppid in table.items():
             if ppid == parent and pid not in mine:
                 mine.add(pid)
                 todo.append(pid)
-    return {pid for pid in mine if "spawn_main" in table[pid][1]}
+    out = set()
+    for pid in mine:
+        try:
+            if b"spawn_main" in Path(f"/proc/{pid}/cmdline").read_bytes():
+                out.add(pid)
+        except OSError:
+            continue
+    return out
 
 
-def shutdown(client, cluster, *, fast: bool = False, spare: set[int] | None = None) -> None:
+#: whether the process ends right after a signal's shutdown (:func:`ending_process`)
+_ENDING = [False]
+
+
+def ending_process(on: bool = True) -> None:
+    """Say that this process ends as soon as a signal's shutdown is done, without the
+    interpreter's teardown (the command line run as the program: ``os._exit``, the store
+    committed and closed first).  A fast shutdown after a signal then kills the local
+    workers and skips closing the client and the cluster, which the exit makes moot: each
+    close is bounded at 1 s, but under heavy load it is most of the time to the exit."""
+    _ENDING[0] = on
+
+
+def shutdown(client, cluster, *, fast: bool = False, spare: set[int] | None = None,
+             signalled: bool = False) -> None:
     """Close ``client`` (best effort, 10 s) and then ``cluster`` (when not ``None``, 20 s):
     no worker process is left.
 
@@ -71,13 +97,15 @@ def shutdown(client, cluster, *, fast: bool = False, spare: set[int] | None = No
     first (their points are ``pending`` in the store anyway), then the client and the
     cluster closed within about 2 s in all; any worker process still alive is killed at the
     end, and so is every child process started since ``spare`` (the children before the
-    cluster started: a worker the nanny restarted meanwhile).
+    cluster started: a worker the nanny restarted meanwhile).  ``signalled`` (the fast
+    shutdown after a signal), when the process ends right after (:func:`ending_process`):
+    only the kills, no close.
     """
     pids = _worker_pids(cluster) if cluster is not None else []
     with _quiet_logs(fast):
         if fast and spare is not None and cluster is not None:
             pids = sorted(set(pids) | (children() - spare))
-        _shutdown(client, cluster, pids, fast)
+        _shutdown(client, cluster, pids, fast, close=not (fast and signalled and _ENDING[0]))
         if fast and spare is not None and cluster is not None:
             _kill_children(sorted(children() - spare))
 
@@ -100,13 +128,21 @@ def _quiet_logs(quiet: bool) -> Iterator[None]:
             lg.setLevel(lev)
 
 
-def _shutdown(client, cluster, pids: list[int], fast: bool) -> None:
+def _shutdown(client, cluster, pids: list[int], fast: bool, close: bool = True) -> None:
+    if not close and cluster is not None:
+        try:
+            stop_restarts(cluster)  # (a worker restarted now would outlive the kills)
+        except Exception:  # noqa: BLE001 - best effort: the kills below still happen
+            pass
     if fast:
         for pid in pids:
             try:
                 os.kill(pid, signal.SIGKILL)
             except OSError:
                 pass
+    if not close:
+        _kill_children(pids)  # reaped, so that the exit finds no worker left
+        return
     try:
         if fast:
             bounded(lambda: client.close(timeout=1), 1.0, "closing the client")
@@ -130,10 +166,11 @@ def _shutdown(client, cluster, pids: list[int], fast: bool) -> None:
 def _kill_children(pids: Sequence[int]) -> None:
     """SIGKILL those of ``pids`` that are still this process's children (not a reused id),
     and wait (2 s at most) until each is dead (multiprocessing reaps it)."""
-    table = _proc_table()
+    me = os.getpid()
     killed = []
     for pid in pids:
-        if table.get(pid, (None,))[0] != os.getpid():
+        st = _stat(pid)
+        if st is None or st[0] == "Z" or st[1] != me:
             continue  # gone, or not ours (any more)
         try:
             os.kill(pid, signal.SIGKILL)
@@ -142,6 +179,6 @@ def _kill_children(pids: Sequence[int]) -> None:
             continue
     t_end = time.monotonic() + 2.0
     while killed and time.monotonic() < t_end:
-        killed = [pid for pid in killed if pid in _proc_table()]  # zombies are left out
-        if killed:
+        killed = [pid for pid in killed if (_stat(pid) or ("Z",))[0] != "Z"]  # dead: reaped
+        if killed:                                                              # or a zombie
             time.sleep(0.01)
