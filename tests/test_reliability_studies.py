@@ -481,10 +481,12 @@ def _process_group_trials(tmp_path: Path, one_worker, moments: list[float | None
         code, dt, err, left = _interrupt_at(f, out, delay)
         assert code in (130, 0), (delay, code, err)
         assert left == [], (delay, left)
-        if code == 130:  # ftoc's line (a worker may print its KeyboardInterrupt around it)
+        if code == 130:  # ftoc's line
             assert any(ln.startswith("ftoc: ") and "interrupted by SIGINT" in ln
                        for ln in err.splitlines()), err
             times.append(dt)
+        if delay is None:  # while points run, the workers ignore SIGINT: no traceback of
+            assert "Traceback" not in err and "KeyboardInterrupt" not in err, err  # theirs
         if (out / "study.sqlite").exists():
             before = _metrics(out)
             assert all(oracle[i] == m for i, m in before.items())  # nothing committed wrong
