@@ -115,13 +115,17 @@ def child(argv: list[str]) -> None:
 
 # --- the driver ------------------------------------------------------------------------------
 def _ok_points(out: Path) -> int:
-    from ftoc.studies.report import open_store
-    from ftoc.studies.spec import StudyError
+    """The points committed ``ok`` in ``out``'s store (0 while there is none)."""
+    import sqlite3
+    from contextlib import closing
 
+    db = out / "study.sqlite"
+    if not db.exists():
+        return 0
     try:
-        with open_store(out) as st:
-            return st.counts().get("ok", 0)
-    except StudyError:
+        with closing(sqlite3.connect(f"file:{db}?mode=ro", uri=True)) as c:
+            return c.execute("SELECT COUNT(*) FROM points WHERE status = 'ok'").fetchone()[0]
+    except sqlite3.Error:
         return 0
 
 

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _procs import session_procs
+from _procs import interrupt_group
 from proc_util import wait_for_handlers
 
 from ftoc.studies import StudyError, study_from_dict
@@ -445,22 +445,8 @@ def _interrupt_at(study: Path, out: Path, delay: float | None) -> tuple[int, flo
             time.sleep(0.02)
     else:
         time.sleep(delay)
-    t0 = time.monotonic()
-    os.killpg(p.pid, signal.SIGINT)
-    try:
-        p.wait(timeout=10)
-    except subprocess.TimeoutExpired:
-        os.killpg(p.pid, signal.SIGKILL)
-        p.wait()
-        pytest.fail(f"ftoc study run hung after SIGINT at {delay:.2f} s")
-    dt = time.monotonic() - t0
-    err = p.stderr.read().decode()
-    p.stderr.close()
-    t_end = time.monotonic() + 2.0
-    left = session_procs(p.pid)
-    while left and time.monotonic() < t_end:
-        time.sleep(0.1)
-        left = session_procs(p.pid)
+    when = "once a point is committed" if delay is None else f"at {delay:.2f} s"
+    dt, err, left = interrupt_group(p, f"ftoc study run (SIGINT {when})")
     return p.returncode, dt, err, left
 
 

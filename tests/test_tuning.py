@@ -214,14 +214,13 @@ def test_sigint_to_ftoc_tune_then_resume(client, bc_run, tmp_path):
     with one line, no process left, no worker's traceback; ``--resume`` then gives the trials
     and the best design of the uninterrupted run (docs/design-tuning.md, "resume")."""
     import os
-    import signal
     import subprocess
     import sys
     import time
     import tomllib
     from pathlib import Path
 
-    from _procs import session_procs
+    from _procs import interrupt_group
     from proc_util import wait_for_handlers
 
     from ftoc.studies.report import open_store
@@ -250,22 +249,7 @@ def test_sigint_to_ftoc_tune_then_resume(client, bc_run, tmp_path):
     while done() < 3 and time.monotonic() < t_end and p.poll() is None:
         time.sleep(0.02)  # the base design's 2 runs, and a trial's first
     assert p.poll() is None, p.stderr.read().decode()
-    os.killpg(p.pid, signal.SIGINT)
-    t0 = time.monotonic()
-    try:
-        p.wait(timeout=10)
-    except subprocess.TimeoutExpired:
-        os.killpg(p.pid, signal.SIGKILL)
-        p.wait()
-        pytest.fail("ftoc tune hung after SIGINT")
-    dt = time.monotonic() - t0
-    err = p.stderr.read().decode()
-    p.stderr.close()
-    t_end = time.monotonic() + 2.0
-    left = session_procs(p.pid)
-    while left and time.monotonic() < t_end:
-        time.sleep(0.1)
-        left = session_procs(p.pid)
+    dt, err, left = interrupt_group(p, "ftoc tune")
     print(f"ftoc tune: exit {p.returncode} {dt:.2f} s after SIGINT")
     assert p.returncode == 130 and dt < 10, (p.returncode, dt, err)
     assert left == []
