@@ -28,9 +28,13 @@ $(DEV): pyproject.toml | $(BIN)/python
 reproduce: $(CORE)
 	$(BIN)/ftoc reproduce --out results/paper
 
+# the loops most tests share compile once (tests/_precompile.py) while ruff and mypy run
 test: $(DEV)
-	$(BIN)/python -m ruff check src tests benchmarks docs/_griffe $(wildcard examples)
-	$(BIN)/python -m mypy
+	@$(BIN)/python tests/_precompile.py >$(VENV)/precompile.log 2>&1 & pre=$$!; \
+	$(BIN)/python -m ruff check src tests benchmarks docs/_griffe $(wildcard examples) \
+	  && $(BIN)/python -m mypy; st=$$?; \
+	wait $$pre || echo "precompile failed: see $(VENV)/precompile.log"; \
+	grep '^precompile' $(VENV)/precompile.log; exit $$st
 	$(BIN)/python -m pytest -q -m "not slow" -n $(TEST_WORKERS)
 
 docs: $(DEV)
