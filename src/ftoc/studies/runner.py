@@ -158,13 +158,17 @@ class Runner:
     def _result(self, fut) -> dict:
         """The outcome of a finished future, fetched within :data:`CLUSTER_TIMEOUT` s (a
         failed point, or one whose result cannot be fetched, is an ``error`` outcome; a
-        cancelled one means the scheduler is gone)."""
+        cancelled one means the scheduler is gone).  While it waits the scheduler is asked
+        every :data:`PING` s: one that does not answer is lost (the point stays
+        ``pending``), not the point's error."""
         cancelled = getattr(self.distributed, "CancelledError", ())
         t_end = time.monotonic() + CLUSTER_TIMEOUT
         while True:
             try:
                 return fut.result(timeout=POLL)
             except TimeoutError as err:
+                if time.monotonic() - self._asked_at > PING:
+                    self.threads()  # a frozen scheduler: StudyError, the point kept pending
                 if time.monotonic() < t_end:
                     continue
                 msg = f"TimeoutError: no result from the cluster within {CLUSTER_TIMEOUT:g} s"
