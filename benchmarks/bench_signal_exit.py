@@ -18,7 +18,7 @@ a signal the command line ends the process, so the client and the cluster are no
 bounded at 1 s), and prints both.  The machine's load changes the figures: run it alone,
 and report the load.
 
-    python benchmarks/bench_signal_exit.py [--trials 5] [--workers 2] [--compare]
+    python benchmarks/bench_signal_exit.py [--trials 5] [--workers 2] [--compare] [--at S]
 """
 
 from __future__ import annotations
@@ -36,13 +36,13 @@ from pathlib import Path
 STUDY = """
 [study]
 base = "paper_reproduction"
-metrics = ["rms"]
+metrics = ["rms", "max_error_over_bound"]
 [set]
 "sim.duration" = 1.0
 "plant.force.times" = [0.5]
 "sim.log_every" = 100
 [random]
-samples = 40
+samples = 80
 seed = 1
 "plant.noise.seed" = {dist = "seed"}
 """
@@ -138,7 +138,8 @@ def _handlers_in_place(pid: int) -> bool:
         return False
 
 
-def trial(tmp: Path, k: int, workers: int, close: bool = False) -> dict:
+def trial(tmp: Path, k: int, workers: int, close: bool = False,
+          at: float | None = None) -> dict:
     f = tmp / "s.toml"
     f.write_text(STUDY)
     out = tmp / f"out{k}"
@@ -150,7 +151,9 @@ def trial(tmp: Path, k: int, workers: int, close: bool = False) -> dict:
     t_end = time.monotonic() + 180
     while not _handlers_in_place(p.pid) and time.monotonic() < t_end:
         time.sleep(0.005)
-    while _ok_points(out) < 1 and time.monotonic() < t_end:
+    if at is not None:  # a moment of the start-up (or later), after ftoc's handlers
+        time.sleep(at)
+    while at is None and _ok_points(out) < 1 and time.monotonic() < t_end:
         time.sleep(0.02)
     t0 = time.monotonic()
     os.killpg(p.pid, signal.SIGINT)
@@ -188,6 +191,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=5)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--at", type=float, default=None, metavar="SECONDS",
+                    help="signal this long after ftoc's handlers are in place (default: once "
+                    "a point is committed)")
     ap.add_argument("--compare", action="store_true",
                     help="alternate with the shutdown that closes the client and cluster")
     a = ap.parse_args()
@@ -196,7 +202,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as d:
         for k in range(a.trials * (2 if a.compare else 1)):
             close = a.compare and k % 2 == 1
-            r = trial(Path(d), k, a.workers, close)
+            r = trial(Path(d), k, a.workers, close, a.at)
             rows["closing" if close else "as it is"].append(r)
             print(f"trial {k} ({'closing' if close else 'as it is'}): exit {r['code']} "
                   f"{r['wall']:.2f} s after SIGINT (ftoc's CPU over its whole run "
