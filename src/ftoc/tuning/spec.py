@@ -32,11 +32,10 @@ from ftoc.studies.spec import (
     ResolvedLimits,
     StudyError,
     StudySpec,
-    check_size,
     check_tables,
     parse_limits,
 )
-from ftoc.studies.study import load_study, study_from_dict
+from ftoc.studies.study import check_size, load_study, study_from_dict
 
 __all__ = ["TuneError", "Parameter", "Objective", "Constraints", "TuneSpec", "parse_tuning",
            "load_tuning", "SAMPLERS", "BASE_METRICS", "CONSTRAINTS"]
@@ -366,7 +365,7 @@ def _parse(d: Mapping, source: str | Path | None, text: str | None,
 def _per_joint(m: Any, key: str) -> str:
     allowed = [x for x in PER_JOINT_METRICS if x != "window_max_error_over_bound"] + [
         "window_max_error_over_bound"]
-    if m in REPLACED_METRICS:
+    if isinstance(m, str) and m in REPLACED_METRICS:  # (a list is not a name either)
         raise TuneError(f"{key}: {m!r} was replaced by {REPLACED_METRICS[m]}")
     if m not in allowed:
         hint = difflib.get_close_matches(str(m), allowed, n=1)
