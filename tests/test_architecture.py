@@ -48,7 +48,7 @@ LAYERS = [
      "ftoc.controllers.ppc", "ftoc.controllers.proposed"], ["ftoc.controllers.dispatch"],
     ["ftoc.controllers"],
     # 5.-6.
-    ["ftoc.config", "ftoc.record", "ftoc.diagnosis"], ["ftoc.loop"],
+    ["ftoc.implementable"], ["ftoc.config", "ftoc.record", "ftoc.diagnosis"], ["ftoc.loop"],
     # 7. the engines (siblings, tested below) and the stepping API
     ["ftoc.stepping", "ftoc.engines", "ftoc.engines.stage", "ftoc.engines.adaptive",
      "ftoc.engines.native", "ftoc.engines.mujoco_model", "ftoc.engines.mujoco"],

@@ -214,3 +214,63 @@ def test_default_startup_fits_short_runs():
     """The default start-up (0.5 s) gives way to the window's start in a shorter run."""
     assert SimConfig(duration=1.0).startup_s() == 0.5
     assert SimConfig(duration=0.3).startup_s() == 0.1
+
+
+def _verdicts_by_hand(m, ccr, sas):
+    """Per joint: no time outside, change per sample <= ccr_j, saturated after start-up
+    <= sas (numpy on metrics.json's numbers)."""
+    return list((np.array(m["violation_time"]) == 0)
+                & (np.array(m["command_change_rms"]) <= np.asarray(ccr))
+                & (np.array(m["saturation_after_startup"]) <= sas))
+
+
+def test_scenario_implementable_limits_give_the_verdict_per_joint(sampled_runs):
+    from ftoc.cli.common import format_metrics
+    from ftoc.implementable import Limits
+
+    res = sampled_runs[0]
+    m = res.metrics
+    # the default limits: 1 % of each joint's saturation per sample, no saturation after
+    # the start-up (this run saturates after it on every joint)
+    assert m["implementable_limits"]["command_change_rms"] == pytest.approx(0.01 * UMAX)
+    assert m["implementable"] == _verdicts_by_hand(m, 0.01 * UMAX, 0.0) == [False] * N
+    assert res.scenario["implementable"] == {"command_change_rms": "default",
+                                             "saturation_after_startup": "default"}
+    # the scenario's own [implementable], through the file form (serialised in the run)
+    doc = res.scenario
+    doc["implementable"] = {"command_change_rms": [1e3, 1e3, 1e-6],
+                            "saturation_after_startup": 0.9}
+    sc = scenario_from_dict(doc)
+    assert sc.implementable == Limits((1e3, 1e3, 1e-6), 0.9)
+    again = simulate(sc)
+    want = _verdicts_by_hand(again.metrics, [1e3, 1e3, 1e-6], 0.9)
+    assert again.metrics["implementable"] == want and want[2] is np.False_
+    assert any(want), "the loose limits should pass a joint inside its bounds"
+    assert again.scenario["implementable"] == doc["implementable"]
+    text = format_metrics(again.metrics, again.scenario)
+    row = next(line for line in text.splitlines() if line.startswith("implementable "))
+    assert row.split()[1:] == ["yes" if v else "no" for v in want]
+    assert "change per sample <= 1000/1000/1e-06 N.m" in text
+    # a study's or a tuning's limits override the scenario's key by key
+    r = Limits(command_change_rms=5.0).resolve(doc)
+    assert r.command_change_rms == (5.0,) * N and r.saturation_after_startup == 0.9
+    assert Limits().resolve(doc).command_change_rms == (1e3, 1e3, 1e-6)
+    assert Limits(saturation_after_startup=None).resolve(doc).saturation_after_startup is None
+
+
+@pytest.mark.parametrize("table, match", [
+    ({"command_change_rms": 0.0}, r"implementable\.command_change_rms must be positive"),
+    ({"command_change_rms": -1.0}, r"implementable\.command_change_rms must be positive"),
+    ({"command_change_rms": math.inf}, r"implementable\.command_change_rms must be positive"),
+    ({"command_change_rms": "big"}, r"implementable\.command_change_rms must be positive"),
+    ({"command_change_rms": [1.0, 2.0]}, r"implementable\.command_change_rms: needs one "),
+    ({"command_change_rms": [1.0, 0.0, 1.0]}, r"implementable\.command_change_rms\[1\]"),
+    ({"saturation_after_startup": 1.0}, r"implementable\.saturation_after_startup must be"),
+    ({"saturation_after_startup": -0.1}, r"implementable\.saturation_after_startup must be"),
+    ({"comand_change_rms": 1.0}, r"implementable\.comand_change_rms"),
+])
+def test_scenario_implementable_bad_values_are_named(table, match):
+    doc = paper_scenario("BC").to_dict()
+    doc["implementable"] = table
+    with pytest.raises(ScenarioError, match=match):
+        scenario_from_dict(doc)

@@ -361,3 +361,91 @@ def test_pareto_mode_front_and_plot(client, tmp_path):
     assert all(len(r["evaluation"]["values"]) == 2 for r in res.trials)
     assert (tmp_path / "p" / "pareto.png").is_file() and (tmp_path / "p" / "pareto.pdf").is_file()
     assert "Pareto front" in (tmp_path / "p" / "report.md").read_text()
+
+
+def _brute_front(vals, directions):
+    """The non-dominated rows of ``vals`` by direct comparison of every pair (numpy)."""
+    a = np.asarray(vals, dtype=float) * np.where(np.array(directions) == "maximize", -1, 1)
+    keep = []
+    for i in range(len(a)):
+        dom = np.all(a <= a[i], axis=1) & np.any(a < a[i], axis=1)
+        if not dom.any():
+            keep.append(i)
+    return keep
+
+
+def test_pareto_front_mixed_directions_against_brute_force():
+    rng = np.random.default_rng(0)
+    # a small grid (ties included): P in {0, .5, 1} maximised, two minimised objectives
+    vals = np.c_[rng.choice([0.0, 0.5, 1.0], 60), rng.integers(0, 5, 60), rng.integers(0, 4, 60)]
+    dirs = ["maximize", "minimize", "minimize"]
+    trials = [{"number": i, "evaluation": {"values": list(v)}} for i, v in enumerate(vals)]
+    front = pareto_front(trials, dirs)
+    assert sorted(r["number"] for r in front) == _brute_front(vals, dirs)
+    assert front[0]["evaluation"]["values"][0] == vals[:, 0].max()  # best P first
+    # a known front: on the line P = x / 4, y = x (more P costs more y), 3 dominated points
+    line = [[x / 4, x, 0] for x in range(5)] + [[0.0, 2, 0], [0.5, 3, 1], [0.25, 4, 0]]
+    f = pareto_front([{"number": i, "evaluation": {"values": v}} for i, v in enumerate(line)],
+                     dirs)
+    assert sorted(r["number"] for r in f) == [0, 1, 2, 3, 4]
+
+
+def test_objectives_list_scores_probabilities_and_parameters():
+    spec = parse_tuning(tuning({"controller.K20": [5.0, 50.0], "controller.K21": [10.0, 90.0]},
+                               objective={"objectives": ["p_inside", "command_change_rms",
+                                                         "controller.K20"]}))
+    assert spec.pareto and spec.objective.directions == ("maximize", "minimize", "minimize")
+    assert spec.active_constraints() == []  # the probability replaces inside and the limits
+
+    def ok(du, vt=0.0):
+        return {"status": "ok", "metrics": {"rms": [0.1] * 3, "violation_time": [vt, 0, 0],
+                                            "max_error_over_bound": [0.5 + vt, 0.1, 0.1],
+                                            "command_change_rms": [du, 1.0, 0.0],
+                                            "saturation_after_startup": [0.0] * 3}}
+
+    ev = evaluate_samples([ok(5.0), ok(30.0), ok(2.0, vt=0.1)], spec, {"controller.K20": 7.5})
+    assert ev.values == [pytest.approx(2 / 3), 30.0, 7.5] and ev.feasible
+    assert ev.verdicts == [[True, True], [True, False], [False, False]]
+    # the base design's value of a tuned key: the base scenario's (the paper's K20 = 15)
+    assert evaluate_samples([ok(1.0)], spec).values[2] == 15.0
+    bad = [({"objectives": ["p_inside"]}, "two objectives or more"),
+           ({"objectives": ["p_inside", "comand_change_rms"]}, "did you mean"),
+           ({"objectives": ["p_inside", "controller.K10"]}, "not a tuned parameter"),
+           ({"objectives": ["p_inside", "rms"], "metric": "rms"}, "exclude each other"),
+           ({"objectives": ["rms", "rms"]}, "listed twice")]
+    for obj, match in bad:
+        with pytest.raises(TuneError, match=match):
+            parse_tuning(tuning({"controller.K20": [5.0, 50.0]}, objective=obj))
+    with pytest.raises(TuneError, match="tune.screen"):
+        parse_tuning(tuning({"controller.K20": [5.0, 50.0]}, tune={"screen": 1},
+                            objective={"objectives": ["p_inside", "rms"]}))
+    with pytest.raises(TuneError, match="nsga2"):
+        parse_tuning(tuning({"controller.K20": [5.0, 50.0]}, tune={"sampler": "nsga2"}))
+    with pytest.raises(TuneError, match="cmaes"):
+        parse_tuning(tuning({"controller.K20": [5.0, 50.0]}, tune={"sampler": "cmaes"},
+                            objective={"objectives": ["p_inside", "rms"]}))
+
+
+@pytest.mark.parametrize("sampler", ["tpe", "nsga2"])
+def test_pareto_probability_against_gain_matches_direct_runs(client, tmp_path, sampler):
+    """P(inside) (maximised) against BC's K1 (minimised): every trial's P equals the
+    fraction of direct run_point runs inside, and the front is the brute-force front of
+    those oracle values."""
+    d = {**BC, "tune": {**BC["tune"], "trials": 6, "batch": 3, "startup": 3,
+                        "sampler": sampler},
+         "objective": {"objectives": ["p_inside", "controller.K1"]}}
+    spec = parse_tuning(d)
+    res = run_tuning(spec, tmp_path / sampler, client=client)
+    oracle = []
+    for r in res.trials:
+        outs = [run_point(point_doc(spec.study, {**p.params, **r["params"]}),
+                          metrics=("violation_time",)) for p in _points(spec)]
+        p_in = sum(max(o["metrics"]["violation_time"]) == 0.0 for o in outs) / len(outs)
+        assert r["evaluation"]["values"] == [p_in, r["params"]["controller.K1"]]
+        oracle.append([p_in, r["params"]["controller.K1"]])
+    assert len({v[0] for v in oracle}) > 1, "the trials should span two verdicts"
+    want = {res.trials[i]["number"] for i in _brute_front(oracle, ["maximize", "minimize"])}
+    assert {r["number"] for r in res.front} == want
+    text = (tmp_path / sampler / "report.md").read_text()
+    assert "## Pareto front" in text and "P(inside)" in text and "constraints: none" in text
+    assert (tmp_path / sampler / "pareto.png").is_file()

@@ -18,6 +18,7 @@ import numpy as np
 from ftoc.controllers import Controller
 from ftoc.errors import ScenarioError
 from ftoc.funnel import Funnel
+from ftoc.implementable import Limits
 from ftoc.plant import Plant, same_joints
 from ftoc.reference import Reference
 from ftoc.robots.base import RobotModel
@@ -378,6 +379,7 @@ class Scenario:
     qd0: tuple[float, ...] | None = None
     sim: SimConfig = field(default_factory=SimConfig)
     name: str = "scenario"
+    implementable: Limits = field(default_factory=Limits)
 
     def describe(self) -> str:
         """A one-line summary: controller, timing, step, duration, plant options."""
@@ -400,7 +402,7 @@ class Scenario:
                 "initial": {"q0": list(map(float, self.q0)),
                             "qd0": list(map(float, self.qd0)) if self.qd0 is not None
                             else [0.0] * len(self.q0)},
-                "sim": self.sim.to_dict()}
+                "sim": self.sim.to_dict(), "implementable": self.implementable.to_dict()}
 
 
 def check_digital(sc: Scenario) -> None:

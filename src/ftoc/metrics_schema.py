@@ -95,6 +95,14 @@ def check_metrics(doc: Any, file: str | os.PathLike[str] | None = None) -> dict:
     for key in ("mass_model", "failing_model", "numerics_reason", "rms_note"):
         if key in m and m[key] is not None and not isinstance(m[key], str):
             bad(f"metrics.{key}", f"must be a string, got {_short(m[key])}")
+    if "implementable" in m:
+        v = m["implementable"]
+        if not (isinstance(v, list) and len(v) == n and all(isinstance(x, bool) for x in v)):
+            bad("metrics.implementable", f"must be a list of {n} booleans (one per joint), "
+                f"got {_short(v)}")
+    if "implementable_limits" in m and not isinstance(m["implementable_limits"], dict):
+        bad("metrics.implementable_limits", f"must be a table, got "
+            f"{_short(m['implementable_limits'])}")
     if "meaningless" in m and not isinstance(m["meaningless"], bool):
         bad("metrics.meaningless", f"must be true or false, got {_short(m['meaningless'])}")
     sc = doc.get("scenario")

@@ -19,6 +19,7 @@ from ftoc._critical import in_critical_section, signals_held
 from ftoc._files import atomic_write, discard_unfinished, remove_stale
 from ftoc.diagnosis import MEANINGLESS_RATIO, MEANINGLESS_RMS, failing_model, verdict
 from ftoc.errors import OutputError, ResultError
+from ftoc.implementable import joint_verdicts
 from ftoc.metrics_schema import check_metrics, read_metrics
 from ftoc.provenance import provenance
 from ftoc.record import (
@@ -151,11 +152,21 @@ class Result:
                                                 max(sc.sim.metrics_window_s()[0],
                                                     sc.sim.startup_s()), end_time))
         metrics.update(verdict(status, rms, ratio, viol))
+        # implementable per joint, against the scenario's limits (its [implementable])
+        scd = sc.to_dict()
+        lim = sc.implementable.resolve_own(scd)
+        per_joint = joint_verdicts(metrics, lim) if status == STATUS_OK else None
+        metrics["implementable"] = per_joint if per_joint is not None else [False] * n
+        metrics["implementable_limits"] = {
+            "command_change_rms": (None if lim.command_change_rms is None
+                                   else list(lim.command_change_rms)),
+            "saturation_after_startup": lim.saturation_after_startup,
+            "how": dict(lim.how)}
         if status != STATUS_OK:
             fi = int(s("fail_index")[0])
             metrics["failure"] = {"step": fail_step, "time": end_time, "index": fi}
             metrics.update(failing_model(sc, status, fi, sig))
-        return cls(sig, metrics, sc.to_dict())
+        return cls(sig, metrics, scd)
 
     # -- queries ---------------------------------------------------------------------------
     @property

@@ -34,6 +34,7 @@ from ftoc.config import Scenario, SimConfig, validate_scenario
 from ftoc.controllers import CONTROLLERS, FBCST
 from ftoc.errors import ScenarioError
 from ftoc.funnel import Funnel
+from ftoc.implementable import parse_limits
 from ftoc.plant import Plant
 from ftoc.reference import Reference
 from ftoc.robots import ROBOT_TYPES, robot_from_dict
@@ -50,7 +51,8 @@ MAX_DEPTH = 32
 CONTROLLER_TYPES = {typ: cls.name for typ, cls in CONTROLLERS.items()}
 
 #: the top-level keys of a scenario document
-_TOP_KEYS = ("name", "robot", "plant", "reference", "funnel", "controller", "initial", "sim")
+_TOP_KEYS = ("name", "robot", "plant", "reference", "funnel", "controller", "initial", "sim",
+             "implementable")
 
 
 def _controller(t: Table, n: int):
@@ -161,9 +163,14 @@ def scenario_from_dict(d: Mapping, *, default_name: str = "scenario") -> Scenari
         controller.validate(n)
         section = "initial"
         q0, qd0 = _initial(t.table("initial"), n)
+        section = "implementable"
+        limits = parse_limits(t.table("implementable", {}), "implementable", ScenarioError)
         section = "scenario"
-        return Scenario(robot=robot, plant=plant, reference=reference, funnel=funnel,
-                        controller=controller, q0=q0, qd0=qd0, sim=sim, name=name)
+        sc = Scenario(robot=robot, plant=plant, reference=reference, funnel=funnel,
+                      controller=controller, q0=q0, qd0=qd0, sim=sim, name=name,
+                      implementable=limits)
+        limits.resolve_own(sc.to_dict())  # a per-joint list of the wrong length: named
+        return sc
     except ScenarioError:
         raise
     except ValueError as err:  # a library's own check, naming no key: the table at fault

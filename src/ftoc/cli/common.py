@@ -146,6 +146,10 @@ def format_metrics(metrics: dict, scenario: dict | None = None) -> str:
             continue
         lines.append(f"{label:<{label_w}}" + "".join(f"{c:>{width}}"
                                                     for c in format_series(vals)))
+    impl = metrics.get("implementable")
+    if isinstance(impl, list) and impl:
+        lines.append(f"{'implementable':<{label_w}}" + "".join(
+            f"{'yes' if v else 'no':>{width}}" for v in impl))
     win = metrics.get("rms_window")
     tail = []
     if win:
@@ -157,6 +161,9 @@ def format_metrics(metrics: dict, scenario: dict | None = None) -> str:
             per = f"sample ({_fmt(scenario['sim'].get('sample_period'))} s)"
         tail.append(f"command metrics over {_fmt(mwin[0])} to {_fmt(mwin[1])} s per {per}, "
                     f"start-up {_fmt(metrics.get('startup'))} s")
+    lim = metrics.get("implementable_limits")
+    if isinstance(lim, dict) and isinstance(impl, list):
+        tail.append("implementable: inside, " + _limits_text(lim))
     if "guarded_evaluations" in metrics:
         tail.append(f"guarded evaluations {metrics['guarded_evaluations']} "
                     f"({100 * _float(metrics.get('guarded_fraction', 0)):.3g} %)")
@@ -186,6 +193,23 @@ def format_metrics(metrics: dict, scenario: dict | None = None) -> str:
         lines.append("MEANINGLESS: " + ("; ".join(map(str, reasons)) if isinstance(reasons, list)
                                         else str(reasons)))
     return "\n".join(lines)
+
+
+def _limits_text(lim: dict) -> str:
+    """``change per sample <= 20 N.m (default), saturated after start-up <= 0``."""
+    how = lim.get("how") or {}
+    parts = []
+    c = lim.get("command_change_rms")
+    if isinstance(c, list) and c:
+        vals = "/".join(_fmt(v) for v in c) if len(set(c)) > 1 else _fmt(c[0])
+        parts.append(f"change per sample <= {vals} N.m"
+                     + (" (default)" if "default" in str(how.get("command_change_rms")) else ""))
+    s = lim.get("saturation_after_startup")
+    if s is not None:
+        parts.append(f"saturated after start-up <= {_fmt(s)}"
+                     + (" (default)" if how.get("saturation_after_startup") == "default"
+                        else ""))
+    return ", ".join(parts) if parts else "no limit"
 
 
 def _loop_time(metrics: dict):

@@ -268,7 +268,7 @@ def check_study(spec: StudySpec) -> None:
         scenario_from_dict(base)
     except ValueError as err:
         raise StudyError(f"[set]: {err}") from None
-    spec.limits.resolve(base)  # a per-joint limit list of the wrong length: a named error
+    spec.limits.resolve(base, StudyError)  # a per-joint list of the wrong length: named
     clash = set(spec.random) & {k for c in cells(spec) for k in c.params}
     if clash:
         raise StudyError(f"key {sorted(clash)[0]!r} is both a [grid] axis and a [random] key")

@@ -28,6 +28,8 @@ and constraints::
     metric = "rms"                  # a per-joint metric; its largest joint value per sample
     statistic = "max"               # "max" (worst case) | "quantile" (with q) | "mean"
     effort = "peak_u"               # optional second objective: Pareto mode
+    # objectives = ["p_inside", "command_change_rms", "controller.K20"]: Pareto mode with
+    # any number (a metric, p_inside / p_implementable maximised, or a tuned key)
 
     [constraints]                   # "no sample outside the bounds" always holds
     peak_u = "saturation"           # peak |u_cmd| <= the plant's limit (or a number, N.m)

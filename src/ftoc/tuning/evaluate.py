@@ -12,11 +12,11 @@ from typing import cast
 import numpy as np
 
 from ftoc._files import json_safe
-from ftoc.studies.points import apply_params, base_doc
+from ftoc.studies.points import apply_params, base_doc, get_key
 from ftoc.tuning.spec import TuneSpec
 
 __all__ = ["FAIL_VALUE", "FAIL_RATIO", "Evaluation", "evaluate_samples", "joint_max",
-           "TuneResult", "design_doc", "pareto_front", "STAT_METRICS"]
+           "TuneResult", "design_doc", "pareto_front", "parameter_value", "STAT_METRICS"]
 
 #: the metrics summarised in :attr:`Evaluation.stats` (and report.md)
 STAT_METRICS = ("rms", "peak_u", "saturation_fraction", "max_abs_error", "command_change_rms",
@@ -91,10 +91,13 @@ def joint_max(metrics: Mapping | None, name: str) -> float:
     return max(vals) if vals else math.nan
 
 
-def evaluate_samples(outcomes: Sequence[Mapping], spec: TuneSpec) -> Evaluation:
+def evaluate_samples(outcomes: Sequence[Mapping], spec: TuneSpec,
+                     params: Mapping[str, float] | None = None) -> Evaluation:
     """Score a design from the outcomes of its samples (:func:`ftoc.studies.execute.
-    run_point` results, or store rows), in sample order."""
+    run_point` results, or store rows), in sample order; ``params``: the design's tuned
+    values (an objective on a tuned parameter reads them; missing: the base scenario's)."""
     obj, cons = spec.objective, spec.constraints
+    skip = obj.replaced()
     n = len(outcomes)
     ok = [o for o in outcomes if o.get("status") == "ok"]
     diverged = sum(o.get("status") == "diverged" for o in outcomes)
@@ -122,22 +125,31 @@ def evaluate_samples(outcomes: Sequence[Mapping], spec: TuneSpec) -> Evaluation:
             out.append(v if math.isfinite(v) else FAIL_VALUE)
         return out
 
-    values = [obj.reduce(per_sample(name)) for name in obj.names]
+    def value(name: str) -> float:
+        kind = obj.kind(name)
+        if kind == "probability":
+            k = 0 if name == "p_inside" else 1
+            return sum(bool(v[k]) for v in verdicts) / n if n else 0.0
+        if kind == "parameter":
+            return parameter_value(spec, name, params)
+        return obj.reduce(per_sample(name))
+
+    values = [value(name) for name in obj.names]
     constraints: dict[str, float] = {}
-    if cons.inside:
+    if cons.inside and "inside" not in skip:
         constraints["inside"] = worst_ratio - 1.0 if inside < n else min(worst_ratio - 1.0,
                                                                            0.0)
         if inside < n and constraints["inside"] <= 0:  # outside for a moment, ratio ~ 1
             constraints["inside"] = 1e-12
-    if cons.peak_u is not None:
+    if cons.peak_u is not None and "peak_u" not in skip:
         constraints["peak_u"] = max(per_sample("peak_u")) / spec.saturation() - 1.0
-    if cons.saturation_fraction is not None:
+    if cons.saturation_fraction is not None and "saturation_fraction" not in skip:
         constraints["saturation_fraction"] = (max(per_sample("saturation_fraction"))
                                               - cons.saturation_fraction)
     margins = [limits.margins(o["metrics"]) if o.get("status") == "ok" else None
                for o in outcomes]
     for name in ("command_change_rms", "saturation_after_startup"):
-        if getattr(limits, name) is None:
+        if getattr(limits, name) is None or name in skip:
             continue
         vals = [FAIL_VALUE if mg is None or not math.isfinite(mg.get(name, math.nan))
                 else mg[name] for mg in margins]
@@ -152,6 +164,15 @@ def evaluate_samples(outcomes: Sequence[Mapping], spec: TuneSpec) -> Evaluation:
     return Evaluation(values=values, constraints=constraints, worst_ratio=worst_ratio, n=n,
                       inside=inside, diverged=diverged, errors=errors, stats=stats,
                       verdicts=verdicts)
+
+
+def parameter_value(spec: TuneSpec, key: str, params: Mapping[str, float] | None) -> float:
+    """A design's value of tuned key ``key``: ``params[key]``, else the base scenario's
+    (with ``[set]``; the largest entry of a per-joint list)."""
+    if params is not None and key in params:
+        return float(params[key])
+    v = get_key(base_doc(spec.study), key)
+    return float(max(v)) if isinstance(v, list) else float(v)
 
 
 @dataclass
@@ -179,14 +200,20 @@ def design_doc(spec: TuneSpec, params: Mapping[str, float]) -> dict:
     return apply_params(base_doc(spec.study), dict(params))
 
 
-def pareto_front(trials: Sequence[Mapping]) -> list:
-    """The trials no other trial dominates (all objectives <= and one <), by the first
-    objective."""
+def pareto_front(trials: Sequence[Mapping], directions: Sequence[str] | None = None) -> list:
+    """The trials no other trial dominates (no worse in every objective, better in one;
+    ``directions``: ``"minimize"`` (default) or ``"maximize"`` per objective), sorted by
+    the first objective (best first), then the next ones."""
     vals = [tuple(r["evaluation"]["values"]) for r in trials]
+    if not vals:
+        return []
+    sign = [(-1.0 if d == "maximize" else 1.0) for d in (directions or ["minimize"]
+                                                          * len(vals[0]))]
+    keys = [tuple(s * x for s, x in zip(sign, v, strict=True)) for v in vals]
     front = []
-    for i, v in enumerate(vals):
+    for i, v in enumerate(keys):
         dominated = any(all(w[k] <= v[k] for k in range(len(v))) and w != v
-                        for j, w in enumerate(vals) if j != i)
+                        for j, w in enumerate(keys) if j != i)
         if not dominated:
-            front.append(trials[i])
-    return sorted(front, key=lambda r: tuple(r["evaluation"]["values"]))
+            front.append((v, trials[i]))
+    return [r for _, r in sorted(front, key=lambda x: x[0])]

@@ -91,10 +91,13 @@ def plot_history(spec: TuneSpec, result: TuneResult) -> list[Path]:
     val = np.array([r["evaluation"]["values"][0] for r in result.trials])
     ratio = np.array([r["evaluation"]["worst_ratio"] for r in result.trials])
     feas = np.array([r["evaluation"]["feasible"] for r in result.trials], dtype=bool)
+    up = spec.objective.directions[0] == "maximize"
+    plot1 = ax.plot if up else ax.semilogy
     if len(num):
-        ax.semilogy(num[feas], val[feas], "o", color="tab:blue", label="feasible")
-        ax.semilogy(num[~feas], val[~feas], "x", color="tab:red", label="infeasible")
-        best = np.minimum.accumulate(np.where(feas, val, np.inf))
+        plot1(num[feas], val[feas], "o", color="tab:blue", label="feasible")
+        plot1(num[~feas], val[~feas], "x", color="tab:red", label="infeasible")
+        best = (np.maximum.accumulate(np.where(feas, val, -np.inf)) if up
+                else np.minimum.accumulate(np.where(feas, val, np.inf)))
         ok = np.isfinite(best)
         if ok.any():
             ax.step(num[ok], best[ok], where="post", color="k", label="best feasible so far")
@@ -105,7 +108,7 @@ def plot_history(spec: TuneSpec, result: TuneResult) -> list[Path]:
                label="base design" + ("" if b.feasible else " (infeasible)"))
     ax2.axhline(b.worst_ratio, color="tab:gray", ls="--")
     ax2.axhline(1.0, color="k", lw=0.8)
-    ax.set_ylabel(f"{spec.objective.statistic} {spec.objective.metric}")
+    ax.set_ylabel(spec.objective.label(spec.objective.names[0]))
     ax.set_title(f"tuning {spec.name}: {spec.sampler}, {len(result.trials)} trials x "
                  f"{spec.n_samples} samples", fontsize=10)
     ax.legend(fontsize=8)
@@ -116,28 +119,60 @@ def plot_history(spec: TuneSpec, result: TuneResult) -> list[Path]:
 
 
 def plot_pareto(spec: TuneSpec, result: TuneResult) -> list[Path]:
-    """``pareto.png/.pdf``: accuracy against effort of every trial, the Pareto front of the
-    feasible ones, and the base design."""
+    """``pareto.png/.pdf``: the first objective against each other one (one panel each),
+    every trial (feasible and infeasible), the Pareto front of the feasible ones (ringed, and
+    joined when there are two objectives), the base design; with three objectives or more,
+    the colour is the third (the second's in the panel of the third)."""
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(6.5, 4.8))
-    for feas, style, lab in ((True, dict(color="tab:blue", marker="o", ls=""), "feasible"),
-                             (False, dict(color="tab:red", marker="x", ls=""), "infeasible")):
-        pts = [r["evaluation"]["values"] for r in result.trials
-               if r["evaluation"]["feasible"] == feas]
-        if pts:
-            a = np.array(pts)
-            ax.plot(a[:, 1], a[:, 0], alpha=0.5, label=lab, **style)
-    if result.front:
-        a = np.array([r["evaluation"]["values"] for r in result.front])
-        ax.plot(a[:, 1], a[:, 0], "-o", color="k", label="Pareto front (feasible)")
+    from matplotlib.colors import LogNorm, Normalize
+
+    obj = spec.objective
+    names = obj.names
+    n = len(names) - 1
+    fig, axes = plt.subplots(1, n, figsize=(6.0 * n + 0.5, 4.8), squeeze=False)
+    vals = np.array([r["evaluation"]["values"] for r in result.trials], dtype=float)
+    feas = np.array([r["evaluation"]["feasible"] for r in result.trials], dtype=bool)
+    front = {r["number"] for r in result.front}
+    on_front = np.array([r["number"] in front for r in result.trials], dtype=bool)
     b = result.baseline.values
-    ax.plot([b[1]], [b[0]], "s", color="tab:gray", ms=9, label="base design")
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel(f"{spec.objective.statistic} {spec.objective.effort}")
-    ax.set_ylabel(f"{spec.objective.statistic} {spec.objective.metric}")
-    ax.set_title(f"tuning {spec.name}: accuracy against effort", fontsize=10)
-    ax.legend(fontsize=8)
+
+    def positive(k: int) -> bool:
+        col = np.r_[vals[:, k] if len(vals) else [], b[k]]
+        return obj.kind(names[k]) != "probability" and bool(np.all(col > 0))
+
+    for i, ax in enumerate(axes[0], start=1):
+        c_k = (2 if i != 2 else 1) if len(names) > 2 else None
+        sc = None
+        if len(vals):
+            if c_k is None:
+                ax.plot(vals[feas, i], vals[feas, 0], "o", color="tab:blue", alpha=0.6,
+                        label="feasible")
+            else:
+                norm = (LogNorm() if positive(c_k) else Normalize())
+                sc = ax.scatter(vals[feas, i], vals[feas, 0], c=vals[feas, c_k], norm=norm,
+                                cmap="viridis", marker="o", label="feasible")
+            ax.plot(vals[~feas, i], vals[~feas, 0], "x", color="tab:red", alpha=0.6,
+                    label="infeasible")
+            if on_front.any():
+                f = vals[on_front]
+                if n == 1:
+                    order = np.argsort(f[:, 1])
+                    ax.plot(f[order, 1], f[order, 0], "-", color="k", lw=1)
+                ax.plot(f[:, i], f[:, 0], "o", mfc="none", mec="k", ms=10, mew=1.5,
+                        label="Pareto front (feasible)")
+        ax.plot([b[i]], [b[0]], "s", color="tab:gray", ms=9, label="base design")
+        if sc is not None:
+            fig.colorbar(sc, ax=ax, label=obj.label(names[c_k]))
+        if positive(i):
+            ax.set_xscale("log")
+        if positive(0):
+            ax.set_yscale("log")
+        ax.set_xlabel(obj.label(names[i]) + (" (N.m)" if names[i] in (
+            "command_change_rms", "peak_u", "u_rms", "tau_rms") else ""))
+        ax.set_ylabel(obj.label(names[0]))
+        ax.legend(fontsize=8)
+    fig.suptitle(f"tuning {spec.name}: Pareto front, {len(result.trials)} trials x "
+                 f"{spec.n_samples} samples", fontsize=10)
     fig.tight_layout()
     return save(fig, result.out_dir / "pareto")
 
@@ -199,12 +234,15 @@ def format_report(spec: TuneSpec, result: TuneResult,
               f"(seed {spec.study.seed}: the same samples for every design)",
               "- tuned: " + ", ".join(f"`{p.key}` in [{p.low:g}, {p.high:g}] ({p.scale})"
                                        for p in spec.parameters),
-              f"- objective: {spec.objective.describe()}"
-              + (f"; effort: {spec.objective.describe(spec.objective.effort)} (Pareto mode)"
-                 if spec.pareto else ""),
-              "- constraints: " + ", ".join(_constraint_text(spec, k)
-                                               for k in spec.constraints.active(
-                                                   spec.limits())),
+              (f"- objective: {spec.objective.describe()}"
+               + (f"; effort: {spec.objective.describe(spec.objective.effort)} (Pareto mode)"
+                  if spec.objective.effort else "")) if not spec.objective.terms else
+              "- objectives (Pareto mode): " + "; ".join(spec.objective.describe(n)
+                                                        for n in spec.objective.names)
+              + (" (each replaces its constraint)" if spec.objective.replaced() else ""),
+              "- constraints: " + (", ".join(_constraint_text(spec, k)
+                                                for k in spec.active_constraints())
+                                      or "none"),
               f"- search: {spec.sampler}, {len(result.trials)} trials in batches of "
               f"{spec.batch}, seed {spec.seed}; {result.ran} runs in this call, "
               f"{result.elapsed:.0f} s", ""]
@@ -243,16 +281,8 @@ def format_report(spec: TuneSpec, result: TuneResult,
         lines += ["Tuned values (best.toml):", ""]
         lines += [f"- `{k}` = {v:.6g}" for k, v in result.best["params"].items()]
         lines += [""]
-    if spec.pareto and result.front:
-        lines += ["## Pareto front (feasible trials)", "",
-                  f"| trial | {spec.objective.metric} | {spec.objective.effort} | "
-                  + " | ".join(f"`{k}`" for k in spec.keys) + " |",
-                  "|---|---|---|" + "---|" * len(spec.keys)]
-        for r in result.front:
-            v = r["evaluation"]["values"]
-            lines.append(f"| {r['number']} | {_fmt(v[0])} | {_fmt(v[1])} | "
-                         + " | ".join(_fmt(r["params"][k]) for k in spec.keys) + " |")
-        lines += ["", "![Pareto front](pareto.png)", ""]
+    if spec.pareto:
+        lines += _front_lines(spec, result)
     lines += ["## Stability conditions (ftoc.analysis, docs/analysis.md)", ""]
     designs: list[tuple[str, Mapping[str, float]]] = [("base", {})] + (
         [("tuned", result.best["params"])] if result.best else [])
@@ -295,6 +325,35 @@ def format_report(spec: TuneSpec, result: TuneResult,
                      + " | ".join(_fmt(r["params"][k]) for k in spec.keys) + " |")
     lines += ["", "## Optimisation history", "", "![history](history.png)", ""]
     return "\n".join(lines)
+
+
+def _front_lines(spec: TuneSpec, result: TuneResult) -> list[str]:
+    """The Pareto front's section of report.md: every front trial's objectives, verdicts
+    and tuned values."""
+    obj = spec.objective
+    lines = ["## Pareto front (feasible trials)", ""]
+    if not result.front:
+        return lines + ["No feasible trial: the front is empty.", "",
+                        "![Pareto front](pareto.png)", ""]
+    lines += [f"{len(result.front)} of {len(result.trials)} trials are on the front (no "
+              f"other feasible trial is as good in every objective and better in one; "
+              + ", ".join(f"{obj.label(nm)} {'maximised' if d == 'maximize' else 'minimised'}"
+                          for nm, d in zip(obj.names, obj.directions, strict=True)) + ").",
+              "", "| trial | " + " | ".join(obj.label(nm) for nm in obj.names)
+              + " | inside | implementable | worst command change per sample (N.m) | "
+              + " | ".join(f"`{k}`" for k in spec.keys if k not in obj.names) + " |",
+              "|---|" + "---|" * (len(obj.names) + 3)
+              + "---|" * len([k for k in spec.keys if k not in obj.names])]
+    for r in result.front:
+        ev = r["evaluation"]
+        impl = sum(bool(v[1]) for v in ev.get("verdicts") or [])
+        lines.append(f"| {r['number']} | "
+                     + " | ".join(_fmt(v) for v in ev["values"])
+                     + f" | {ev['inside']}/{ev['n']} | {impl}/{ev['n']} | "
+                     f"{_fmt(ev['stats'].get('command_change_rms_max'))} | "
+                     + " | ".join(_fmt(r["params"][k]) for k in spec.keys
+                                  if k not in obj.names) + " |")
+    return lines + ["", "![Pareto front](pareto.png)", ""]
 
 
 def _constraint_text(spec: TuneSpec, k: str) -> str:

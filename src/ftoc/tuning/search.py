@@ -73,8 +73,8 @@ class Tuner:
         optuna = _optuna()
         optuna.logging.set_verbosity(optuna.logging.WARNING)
         storage = f"sqlite:///{(self.out / OPTUNA_DB).resolve()}"
-        kw = ({"directions": ["minimize"] * len(self.spec.objective.names)}
-              if self.spec.pareto else {"direction": "minimize"})
+        kw = ({"directions": list(self.spec.objective.directions)}
+              if self.spec.pareto else {"direction": self.spec.objective.directions[0]})
         db = self.out / OPTUNA_DB
         if db.exists():  # --resume: a damaged or foreign file is named, not "internal error"
             with open(db, "rb") as fh:
@@ -111,6 +111,12 @@ class Tuner:
         seed = _trial_seed(self.spec.seed, number)
         if self.spec.sampler == "random":
             return optuna.samplers.RandomSampler(seed=seed)
+        if self.spec.sampler == "nsga2":  # generation 0: tune.startup random trials
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                return optuna.samplers.NSGAIISampler(
+                    seed=seed, population_size=max(self.spec.startup, 2),
+                    constraints_func=_constraints_of)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # constraints_func is "experimental"
             return optuna.samplers.TPESampler(seed=seed, n_startup_trials=self.spec.startup,
@@ -145,7 +151,7 @@ class Tuner:
         self.runner.run_all(todo, keep=False)
         self.ran += len(todo)
         return [evaluate_samples([self._stored((slot + 1) * self.S + j) for j in samples],
-                                 self.spec) for slot, _ in designs]
+                                 self.spec, params) for slot, params in designs]
 
     def _stored(self, index: int) -> dict:
         """The store's row of a sample that has run."""
@@ -269,7 +275,8 @@ class Tuner:
         if self.progress is not None:
             trials = self.study.get_trials(deepcopy=False)
             feas = [t for t in trials if t.user_attrs.get("evaluation", {}).get("feasible")]
-            best = min((t.values[0] for t in feas), default=math.nan)
+            pick = max if self.spec.objective.directions[0] == "maximize" else min
+            best = pick((t.values[0] for t in feas), default=math.nan)
             self.progress({"trials": sum(t.state.is_finished() for t in trials),
                            "feasible": len(feas), "best": best})
 
@@ -379,7 +386,8 @@ def _result(spec: TuneSpec, out: Path, tuner: Tuner, baseline: Evaluation) -> Tu
                        "evaluation": t.user_attrs["evaluation"]})
     trials.sort(key=lambda r: r["number"])
     feasible = [r for r in trials if r["evaluation"]["feasible"]]
-    best = min(feasible, key=lambda r: (r["evaluation"]["values"][0], r["number"]),
-               default=None)
-    front = pareto_front(feasible) if spec.pareto else []
+    sign = [-1.0 if d == "maximize" else 1.0 for d in spec.objective.directions]
+    best = min(feasible, key=lambda r: (*[s * v for s, v in zip(
+        sign, r["evaluation"]["values"], strict=True)], r["number"]), default=None)
+    front = pareto_front(feasible, spec.objective.directions) if spec.pareto else []
     return TuneResult(out_dir=out, best=best, baseline=baseline, trials=trials, front=front)

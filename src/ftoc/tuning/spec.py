@@ -39,10 +39,13 @@ from ftoc.studies.spec import (
 from ftoc.studies.study import load_study, study_from_dict
 
 __all__ = ["TuneError", "Parameter", "Objective", "Constraints", "TuneSpec", "parse_tuning",
-           "load_tuning", "SAMPLERS", "BASE_METRICS", "CONSTRAINTS"]
+           "load_tuning", "SAMPLERS", "BASE_METRICS", "CONSTRAINTS", "PROBABILITY_OBJECTIVES"]
 
-#: the samplers of ``tune.sampler``
-SAMPLERS = ("tpe", "cmaes", "random")
+#: the samplers of ``tune.sampler`` (``nsga2``: Pareto mode only)
+SAMPLERS = ("tpe", "cmaes", "random", "nsga2")
+#: objectives that are the fraction of the samples with a verdict (maximised): inside the
+#: bounds for the whole run, and implementable (inside and within the limits)
+PROBABILITY_OBJECTIVES = ("p_inside", "p_implementable")
 #: metrics every tuning records (the objective's and the constraints' come on top)
 BASE_METRICS = ("rms", "max_abs_error", "violation_time", "max_error_over_bound", "peak_u",
                 "saturation_fraction") + IMPLEMENTABILITY_METRICS
@@ -84,22 +87,77 @@ class Objective:
     """``[objective]``: minimise ``statistic`` over the samples of ``max_j metric_j``.
 
     ``effort`` (optional) is a second objective with the same statistic: the tuning then
-    returns the Pareto front of accuracy against effort.
+    returns the Pareto front of accuracy against effort.  ``terms`` (``objectives = [...]``,
+    Pareto mode with any number of objectives) lists the objectives in order, each a
+    per-joint metric (``statistic`` over the samples of its largest joint, minimised), a
+    probability of :data:`PROBABILITY_OBJECTIVES` (the fraction of the samples, maximised)
+    or a tuned parameter's key (its value, minimised: e.g. the observer gain).
     """
 
     metric: str = "rms"
     statistic: str = "max"
     q: float = 0.95
     effort: str | None = None
+    terms: tuple[str, ...] = ()
+    parameters: tuple[str, ...] = ()
 
     @property
     def names(self) -> tuple[str, ...]:
-        """The objectives' metrics (one, or two in Pareto mode)."""
+        """The objectives (one, or two or more in Pareto mode)."""
+        if self.terms:
+            return self.terms
         return (self.metric,) if self.effort is None else (self.metric, self.effort)
+
+    def kind(self, name: str) -> str:
+        """``"probability"``, ``"parameter"`` or ``"metric"``."""
+        if name in PROBABILITY_OBJECTIVES:
+            return "probability"
+        return "parameter" if name in self.parameters else "metric"
+
+    @property
+    def directions(self) -> tuple[str, ...]:
+        """``"maximize"`` for a probability, ``"minimize"`` otherwise, per objective."""
+        return tuple("maximize" if self.kind(n) == "probability" else "minimize"
+                     for n in self.names)
+
+    @property
+    def metrics(self) -> tuple[str, ...]:
+        """The objectives that are per-joint metrics."""
+        return tuple(n for n in self.names if self.kind(n) == "metric")
+
+    def replaced(self) -> frozenset[str]:
+        """The constraints an objective measures, so not also applied as constraints: a
+        probability (``p_inside``, ``p_implementable``) replaces ``inside`` and the
+        implementability limits (a design that fails some samples is on the front with its
+        fraction; the limits still define every sample's implementable verdict); a metric
+        objective replaces the constraint on that metric."""
+        out: set[str] = set()
+        for n in self.terms:
+            if n in PROBABILITY_OBJECTIVES:
+                out |= {"inside", *LIMITS}
+            elif self.kind(n) == "metric":
+                out.add(n)
+        return frozenset(out)
+
+    def label(self, name: str) -> str:
+        """A short axis or column label of objective ``name``."""
+        kind = self.kind(name)
+        if kind == "probability":
+            return {"p_inside": "P(inside)", "p_implementable": "P(implementable)"}[name]
+        if kind == "parameter":
+            return name
+        st = {"max": "max", "mean": "mean", "quantile": f"q{100 * self.q:g}"}[self.statistic]
+        return f"{st} {name}"
 
     def describe(self, metric: str | None = None) -> str:
         """``"max over samples of max_j rms_j"``-style text."""
         m = metric or self.metric
+        if self.kind(m) == "probability":
+            return ("the fraction of the samples inside their bounds for the whole run"
+                    if m == "p_inside" else "the fraction of the samples implementable "
+                    "(inside, and within the implementability limits)") + " (maximised)"
+        if self.kind(m) == "parameter":
+            return f"the value of `{m}` (minimised)"
         st = {"max": "worst case (max)", "mean": "mean",
               "quantile": f"{100 * self.q:g} % quantile"}[self.statistic]
         return f"{st} over the samples of the largest per-joint {m}"
@@ -132,13 +190,16 @@ class Constraints:
     saturation_fraction: float | None = None
     limits: Limits = field(default_factory=Limits)
 
-    def active(self, resolved: ResolvedLimits | None = None) -> list[str]:
+    def active(self, resolved: ResolvedLimits | None = None,
+               replaced: frozenset[str] = frozenset()) -> list[str]:
         """The names of the constraints that apply, ``inside`` first (``resolved``: the
-        limits in numbers, to leave out one whose default resolves to none)."""
+        limits in numbers, to leave out one whose default resolves to none; ``replaced``:
+        those an objective measures, :meth:`Objective.replaced`)."""
         out = ["inside"] if self.inside else []
         out += [k for k in ("peak_u", "saturation_fraction") if getattr(self, k) is not None]
         src = resolved if resolved is not None else self.limits
-        return out + [k for k in LIMITS if getattr(src, k) is not None]
+        out += [k for k in LIMITS if getattr(src, k) is not None]
+        return [k for k in out if k not in replaced]
 
 
 @dataclass(frozen=True)
@@ -173,7 +234,12 @@ class TuneSpec:
     @property
     def pareto(self) -> bool:
         """True in multi-objective (Pareto) mode."""
-        return self.objective.effort is not None
+        return len(self.objective.names) > 1
+
+    def active_constraints(self) -> list[str]:
+        """The constraints that apply (:meth:`Constraints.active`, without those an
+        objective replaces)."""
+        return self.constraints.active(self.limits(), self.objective.replaced())
 
     def limits(self) -> ResolvedLimits:
         """The implementability limits in numbers (defaults resolved on the base)."""
@@ -286,10 +352,15 @@ def _parse(d: Mapping, source: str | Path | None, text: str | None,
         raise TuneError("tune needs exactly one of 'base' (a scenario) and 'study' (a study "
                         "file whose [set], [grid] and [random] are the uncertainty set)")
 
-    obj = _parse_objective(d.get("objective", {}))
+    p = d.get("parameters")
+    if not isinstance(p, Mapping) or not p:
+        raise TuneError("[parameters] names no key: add e.g. "
+                        "\"controller.K20\" = {low = 5.0, high = 200.0, scale = \"log\"}")
+    params = tuple(_parse_parameter(k, v) for k, v in p.items())
+    obj = _parse_objective(d.get("objective", {}), tuple(x.key for x in params))
     cons = _parse_constraints(d.get("constraints", {}))
     metrics = list(BASE_METRICS)
-    for m in (*obj.names, *[CONSTRAINTS[k] for k in cons.active() if k != "inside"]):
+    for m in (*obj.metrics, *[CONSTRAINTS[k] for k in cons.active() if k != "inside"]):
         if m not in metrics:
             metrics.append(m)
 
@@ -335,20 +406,24 @@ def _parse(d: Mapping, source: str | Path | None, text: str | None,
     except StudyError as err:
         raise TuneError(str(err)) from None
 
-    p = d.get("parameters")
-    if not isinstance(p, Mapping) or not p:
-        raise TuneError("[parameters] names no key: add e.g. "
-                        "\"controller.K20\" = {low = 5.0, high = 200.0, scale = \"log\"}")
-    params = tuple(_parse_parameter(k, v) for k, v in p.items())
     _check_parameters(study, params)
 
     batch = _integer(t.get("batch", 4), "tune.batch", 1)
     sampler = t.get("sampler", "tpe")
     if sampler not in SAMPLERS:
         raise TuneError(f"tune.sampler must be one of {', '.join(SAMPLERS)}, got {sampler!r}")
-    if sampler == "cmaes" and obj.effort is not None:
-        raise TuneError("tune.sampler = \"cmaes\" minimises one objective: use \"tpe\" for the "
-                        "Pareto mode (objective.effort)")
+    if sampler == "cmaes" and len(obj.names) > 1:
+        raise TuneError("tune.sampler = \"cmaes\" minimises one objective: use \"tpe\" or "
+                        "\"nsga2\" for the Pareto mode (objective.effort or objectives)")
+    if sampler == "nsga2" and len(obj.names) < 2:
+        raise TuneError("tune.sampler = \"nsga2\" is for the Pareto mode (two objectives or "
+                        "more: objective.objectives); use \"tpe\" or \"cmaes\" for one")
+    screen = _integer(t.get("screen", 0), "tune.screen", 0)
+    probs = [n for n in obj.names if obj.kind(n) == "probability"]
+    if screen and probs:
+        raise TuneError(f"tune.screen: the objective {probs[0]!r} is a fraction of all the "
+                        f"samples, which a screened-out candidate never runs: remove "
+                        f"tune.screen")
     sigma0 = _number(t.get("sigma0", 0.3), "tune.sigma0")
     if not 0 < sigma0 <= 1:
         raise TuneError(f"tune.sigma0 must be in (0, 1] (interval widths), got {sigma0}")
@@ -356,7 +431,7 @@ def _parse(d: Mapping, source: str | Path | None, text: str | None,
                     constraints=cons, trials=trials, batch=batch, sampler=sampler,
                     seed=_integer(t.get("seed", 1), "tune.seed", 0),
                     startup=_integer(t.get("startup", 10), "tune.startup", 1),
-                    sigma0=sigma0, screen=_integer(t.get("screen", 0), "tune.screen", 0),
+                    sigma0=sigma0, screen=screen,
                     source=str(source) if source is not None else None,
                     text=text)
     spec.limits()  # a per-joint limit list of the wrong length: a named error, now
@@ -376,11 +451,11 @@ def _per_joint(m: Any, key: str) -> str:
     return m
 
 
-def _parse_objective(o: Any) -> Objective:
+def _parse_objective(o: Any, keys: tuple[str, ...] = ()) -> Objective:
     if not isinstance(o, Mapping):
         raise TuneError("[objective] must be a table", key="objective")
-    o = Table(o, "objective", TuneError).only(("metric", "statistic", "q", "effort"))
-    metric = _per_joint(o.get("metric", "rms"), "objective.metric")
+    o = Table(o, "objective", TuneError).only(("metric", "statistic", "q", "effort",
+                                                "objectives"))
     stat = o.get("statistic", "max")
     if stat not in ("max", "quantile", "mean"):
         raise TuneError(f"objective.statistic must be \"max\", \"quantile\" or \"mean\", "
@@ -392,12 +467,47 @@ def _parse_objective(o: Any) -> Objective:
         q = _number(o["q"], "objective.q")
         if not 0 < q <= 1:
             raise TuneError(f"objective.q must be in (0, 1], got {q}")
+    if "objectives" in o:
+        return _parse_objectives(o, stat, q, keys)
+    metric = _per_joint(o.get("metric", "rms"), "objective.metric")
     effort = o.get("effort")
     if effort is not None:
         effort = _per_joint(effort, "objective.effort")
         if effort == metric:
             raise TuneError("objective.effort must differ from objective.metric")
-    return Objective(metric=metric, statistic=stat, q=q, effort=effort)
+    return Objective(metric=metric, statistic=stat, q=q, effort=effort, parameters=keys)
+
+
+def _parse_objectives(o: Mapping, stat: str, q: float, keys: tuple[str, ...]) -> Objective:
+    """``objective.objectives``: the Pareto mode's list (metrics, probabilities, tuned
+    parameters)."""
+    for k in ("metric", "effort"):
+        if k in o:
+            raise TuneError(f"objective.{k} and objective.objectives exclude each other: "
+                            f"list every objective in objective.objectives")
+    terms = o["objectives"]
+    if not isinstance(terms, list) or len(terms) < 2:
+        raise TuneError(f"objective.objectives must list two objectives or more (Pareto "
+                        f"mode), got {terms!r}")
+    out: list[str] = []
+    for i, t in enumerate(terms):
+        where = f"objective.objectives[{i}]"
+        if not isinstance(t, str):
+            raise TuneError(f"{where} must be a string, got {t!r}")
+        if t in out:
+            raise TuneError(f"{where}: {t!r} is listed twice")
+        if t not in PROBABILITY_OBJECTIVES and t not in keys:
+            if "." in t or "[" in t:
+                raise TuneError(f"{where}: {t!r} is not a tuned parameter (a key of "
+                                f"[parameters]: {', '.join(keys)})")
+            try:
+                _per_joint(t, where)
+            except TuneError as err:
+                raise TuneError(f"{err} (or one of {', '.join(PROBABILITY_OBJECTIVES)}, or a "
+                                f"key of [parameters])") from None
+        out.append(t)
+    first = next((t for t in out if t not in PROBABILITY_OBJECTIVES and t not in keys), "rms")
+    return Objective(metric=first, statistic=stat, q=q, terms=tuple(out), parameters=keys)
 
 
 def _parse_constraints(c: Any) -> Constraints:
