@@ -277,6 +277,17 @@ def test_shipped_example_parses():
     spec = load_tuning(Path(__file__).resolve().parents[1] / "tuning" / "payload.toml")
     assert spec.n_samples == 50 and spec.screen == 10
     assert spec.study.base_doc["controller"]["type"] == "proposed"
+    # its Pareto twin: 11 of its draws, exactly (the label names the sample), 3 objectives
+    from ftoc.studies.points import cells, generate_points
+
+    par = load_tuning(Path(__file__).resolve().parents[1] / "tuning" / "payload_pareto.toml")
+    draws = [p.params for p in generate_points(spec.study)]
+    grid = cells(par.study)
+    assert len(grid) == par.n_samples == 11
+    for c in grid:
+        assert c.params == draws[int(c.label.split()[-1])], c.label
+    assert par.objective.names == ("p_inside", "command_change_rms",
+                                   "controller.observer.gamma") and par.screen == 0
 
 
 def test_cmaes_sampler_records_and_replays(client, tmp_path):
