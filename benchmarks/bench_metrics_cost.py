@@ -34,7 +34,7 @@ ROOT = Path(__file__).resolve().parent.parent
 #: controller in continuous timing, and sampled at 0.1 ms (the shipped tuned design)
 CASES = (("BC, continuous", "paper_reproduction", "bc"),
          ("proposed, continuous", "paper_reproduction", None),
-         ("proposed, sampled 0.1 ms", "tuned_payload", None))
+         ("proposed, sampled 0.1 ms", "tuned_payload_chattering", None))
 
 CHILD = r"""
 import json, os, subprocess, sys, time

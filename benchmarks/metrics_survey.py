@@ -3,7 +3,7 @@
 Runs, 30 s each (20 s for the bench), at the scenarios' own ``log_every`` (the metrics come
 from every step of the engine, whatever the logging):
 
-* ``tuned_payload``: the shipped tuned design (gamma 3317, sampled at 0.1 ms);
+* ``tuned_payload_chattering``: the formerly shipped tuned design (gamma 3317, sampled at 0.1 ms);
 * the same scenario with the paper's gains (``paper``), without the measurement noise
   (``paper, no noise``), and with the noise drawn at every sample instead of held for 0.1 s
   (``paper, noise per sample``): how the metrics respond to measurement noise;
@@ -40,7 +40,7 @@ KEYS = (("command_change_rms", "dU rms (N.m/sample)", ".3g"),
 
 
 def cases():
-    tp = load_scenario("tuned_payload")
+    tp = load_scenario("tuned_payload_chattering")
     paper = tp.with_(controller=paper_controller("Proposed"))
     quiet = paper.with_(plant=replace(paper.plant, noise=replace(paper.plant.noise, power=0.0)))
     fast = paper.with_(plant=replace(paper.plant, noise=replace(paper.plant.noise,
@@ -50,7 +50,7 @@ def cases():
     def window(sc, w):
         return sc.with_(sim=replace(sc.sim, metrics_window=w))
 
-    yield "tuned_payload (gamma 3317, Ts 0.1 ms)", tp
+    yield "tuned_payload_chattering (gamma 3317, Ts 0.1 ms)", tp
     yield "paper gains, same setting", paper
     yield "paper gains, same setting, 0.1-15 s", window(paper, before)
     yield "paper gains, no noise, 0.1-15 s", window(quiet, before)

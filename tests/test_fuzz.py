@@ -42,7 +42,8 @@ KEYS = sorted({"name", "robot", "plant", "reference", "funnel", "controller", "i
                "guard", "alpha_dot", "observer", "gamma", "eps", "lam", "q0", "qd0",
                "duration", "dt", "timing", "sample_period", "log_every", "rms_window", "path",
                "example_robot_data", "ee_frame", "locked_joints", "locked_positions",
-               "metrics", "scenario", "frictoin", "", " ", "Sim", "dt\x00"})
+               "metrics", "scenario", "frictoin", "", " ", "Sim", "dt\x00", "implementable",
+               "command_change_rms", "saturation_after_startup"})
 
 scalars = st.one_of(
     st.none(), st.booleans(), st.integers(min_value=-10 ** 30, max_value=10 ** 30),

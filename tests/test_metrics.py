@@ -250,7 +250,7 @@ def test_scenario_implementable_limits_give_the_verdict_per_joint(sampled_runs):
     text = format_metrics(again.metrics, again.scenario)
     row = next(line for line in text.splitlines() if line.startswith("implementable "))
     assert row.split()[1:] == ["yes" if v else "no" for v in want]
-    assert "change per sample <= 1000/1000/1e-06 N.m" in text
+    assert "change per sample <= 1000/1000/1.000e-06 N.m" in text
     # a study's or a tuning's limits override the scenario's key by key
     r = Limits(command_change_rms=5.0).resolve(doc)
     assert r.command_change_rms == (5.0,) * N and r.saturation_after_startup == 0.9

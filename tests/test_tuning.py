@@ -305,10 +305,10 @@ def test_cmaes_sampler_records_and_replays(client, tmp_path):
 
 
 def test_default_constraints_refuse_the_chattering_design():
-    """The shipped tuned_payload.toml (gamma 3317) holds its bounds but its command changes
-    by 37 N.m per sample on joint 3 within 0.6 s: the default limit (1 % of the 2000 N.m
-    saturation, 20 N.m) refuses it; the paper's gains in the same setting pass (1.9 N.m,
-    most of it the measurement noise's)."""
+    """The shipped tuned_payload_chattering.toml (gamma 3317) holds its bounds but its
+    command changes by 37 N.m per sample on joint 3 within 0.6 s: the default limit (1 % of
+    the 2000 N.m saturation, 20 N.m) refuses it; the paper's gains in the same setting pass
+    (1.9 N.m, most of it the measurement noise's)."""
     from pathlib import Path
 
     from ftoc.studies.points import cells
@@ -320,7 +320,8 @@ def test_default_constraints_refuse_the_chattering_design():
                                                    "controller.K20": 15.0,
                                                    "controller.K21": 60.0,
                                                    "controller.observer.gamma": 500.0})):
-        spec = parse_tuning({"tune": {"base": str(root / "scenarios" / "tuned_payload.toml")},
+        chatter = root / "scenarios" / "tuned_payload_chattering.toml"
+        spec = parse_tuning({"tune": {"base": str(chatter)},
                              "set": {"sim.duration": 0.6, **gains},
                              "grid": {"plant.robot.payload": [1.0]},
                              "parameters": {"controller.K21": [10.0, 1000.0]}})

@@ -13,7 +13,8 @@ from __future__ import annotations
 import os
 
 #: the top-level tables of a scenario document (a key named in a message starts with one)
-TOP_KEYS = ("name", "robot", "plant", "reference", "funnel", "controller", "initial", "sim")
+TOP_KEYS = ("name", "robot", "plant", "reference", "funnel", "controller", "initial", "sim",
+            "implementable")
 
 
 class ScenarioError(ValueError):

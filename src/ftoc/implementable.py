@@ -90,7 +90,7 @@ class Limits:
             vals = tuple(ccr) if isinstance(ccr, tuple) else (float(ccr),) * n
             if len(vals) != n:
                 raise error(f"{where}.command_change_rms: needs one limit or {n} (one per "
-                            f"joint), got {len(vals)}")
+                            f"joint), got {len(vals)}", key=f"{where}.command_change_rms")
             ccr, ccr_how = vals, "set"
         else:
             ccr_how = "off"
@@ -181,7 +181,7 @@ def parse_limits(t: Mapping, where: str, error: type[ValueError] = ScenarioError
             continue
         if key == "command_change_rms" and isinstance(v, list):
             if not v:
-                raise error(f"{name} must be a number or one per joint, got []")
+                raise error(f"{name} must be a number or one per joint, got []", key=name)
             vals = tuple(_limit(x, f"{name}[{i}]", error) for i, x in enumerate(v))
             out[key] = vals
             continue
@@ -191,14 +191,15 @@ def parse_limits(t: Mapping, where: str, error: type[ValueError] = ScenarioError
             x = number(v, name, error, finite=True) if not isinstance(v, bool) else v
             if isinstance(x, bool) or not 0 <= x < 1:
                 raise error(f"{name} must be a fraction in [0, 1) (or false: no limit), got "
-                            f"{v!r}")
+                            f"{v!r}", key=name)
             out[key] = float(x)
     return Limits(**out)
 
 
 def _limit(v: Any, name: str, error: type[ValueError]) -> float:
     if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v <= 0:
-        raise error(f"{name} must be positive and finite (N.m per command sample), got {v!r}")
+        raise error(f"{name} must be positive and finite (N.m per command sample), got {v!r}",
+                    key=name)
     return float(v)
 
 

@@ -32,7 +32,7 @@ from typing import Any
 
 from ftoc.config import Scenario, SimConfig, validate_scenario
 from ftoc.controllers import CONTROLLERS, FBCST
-from ftoc.errors import ScenarioError
+from ftoc.errors import TOP_KEYS, ScenarioError
 from ftoc.funnel import Funnel
 from ftoc.implementable import parse_limits
 from ftoc.plant import Plant
@@ -51,8 +51,7 @@ MAX_DEPTH = 32
 CONTROLLER_TYPES = {typ: cls.name for typ, cls in CONTROLLERS.items()}
 
 #: the top-level keys of a scenario document
-_TOP_KEYS = ("name", "robot", "plant", "reference", "funnel", "controller", "initial", "sim",
-             "implementable")
+_TOP_KEYS = TOP_KEYS
 
 
 def _controller(t: Table, n: int):
