@@ -1,10 +1,10 @@
-"""The shipped tuning example's claim (docs/design-tuning.md), checked on its 50 samples:
-scenarios/tuned_payload.toml (the tuned gains) keeps every sample of tuning/payload.toml's
-uncertainty set inside its bounds for the whole 30 s run, and chatters on every one; the base
-design does not hold them all; scenarios/tuned_payload_implementable.toml holds 39 of the 50
-with an implementable command on each of those 39.
+"""The shipped payload designs' claims (docs/design-tuning.md), checked on tuning/payload.toml's
+50 samples: scenarios/tuned_payload.toml, the best trade-off found, holds 39 of the 50 with
+an implementable command on each of those 39; scenarios/tuned_payload_chattering.toml (the
+gains tuned before the implementability constraints) keeps every sample inside its bounds
+for the whole 30 s run and chatters on every one; the base design does not hold them all.
 
-Slow: 100 runs of 30 s (about 3-6 min on 2 workers).
+Slow: 150 runs of 30 s (about 5-9 min on 2 workers).
 """
 
 from pathlib import Path
@@ -44,31 +44,26 @@ def _design_doc(name):
 
 
 @pytest.mark.slow
-def test_tuned_payload_holds_every_sample_and_the_base_does_not(tmp_path):
+def test_chattering_design_holds_every_sample_and_the_base_does_not(tmp_path):
     tune = load_tuning(ROOT / "tuning" / "payload.toml")
     study = tune.study.to_dict()
-    tuned = load_scenario(ROOT / "src" / "ftoc" / "scenarios" / "tuned_payload.toml")
+    doc, tuned = _design_doc("tuned_payload_chattering")
     assert tuned.sim.timing == "sampled" and tuned.sim.sample_period == pytest.approx(1e-4)
     assert tuned.plant.robot.payload == pytest.approx(1.0)
-    # the tuned design on the same samples: its own controller, the study's draws
-    doc = {k: v for k, v in study.items() if k != "base_scenario"}
-    doc["set"] = {k: v for k, v in doc.get("set", {}).items() if not k.startswith("controller")}
-    inside, n = _inside(doc, tuned.to_dict(), tmp_path / "tuned")
-    assert (inside, n) == (50, 50)
+    # the design on the same samples: its own controller, the study's draws
+    g = _groups(doc, tuned.to_dict(), tmp_path / "chatter")
+    assert (g.inside, g.implementable, g.n) == (50, 0, 50)
     inside, n = _inside(doc | {"set": study.get("set", {})}, study["base_scenario"],
                         tmp_path / "base")
     assert n == 50 and inside < 50
 
 
 @pytest.mark.slow
-def test_implementable_trade_off_on_the_payload_samples(tmp_path):
-    doc, sc = _design_doc("tuned_payload_implementable")
+def test_shipped_payload_design_trade_off(tmp_path):
+    doc, sc = _design_doc("tuned_payload")
     assert sc.sim.timing == "sampled" and sc.plant.robot.payload == pytest.approx(1.0)
     g = _groups(doc, sc.to_dict(), tmp_path / "impl")
     assert (g.inside, g.implementable, g.n) == (39, 39, 50)
     worst = max(max(r["metrics"]["command_change_rms"]) for r in g.rows
                 if max(r["metrics"]["violation_time"]) == 0.0)
     assert worst < 2.0  # N.m per sample on the samples it holds (measured: 1.22)
-    doc, sc = _design_doc("tuned_payload")
-    g = _groups(doc, sc.to_dict(), tmp_path / "chatter")
-    assert (g.inside, g.implementable) == (50, 0)
