@@ -59,11 +59,11 @@ def test_chattering_design_holds_every_sample_and_the_base_does_not(tmp_path):
 
 
 @pytest.mark.slow
-def test_shipped_payload_design_trade_off(tmp_path):
+def test_shipped_payload_design_holds_every_sample_and_is_implementable(tmp_path):
     doc, sc = _design_doc("tuned_payload")
     assert sc.sim.timing == "sampled" and sc.plant.robot.payload == pytest.approx(1.0)
     g = _groups(doc, sc.to_dict(), tmp_path / "impl")
-    assert (g.inside, g.implementable, g.n) == (39, 39, 50)
-    worst = max(max(r["metrics"]["command_change_rms"]) for r in g.rows
-                if max(r["metrics"]["violation_time"]) == 0.0)
-    assert worst < 2.0  # N.m per sample on the samples it holds (measured: 1.22)
+    assert (g.inside, g.implementable, g.n) == (50, 50, 50)
+    du = [max(r["metrics"]["command_change_rms"]) for r in g.rows]
+    assert max(du) < 20.0  # N.m per sample, every sample (measured: 15.1 to 18.0)
+    assert max(max(r["metrics"]["saturation_after_startup"]) for r in g.rows) == 0.0

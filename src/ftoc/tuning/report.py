@@ -48,8 +48,13 @@ def write_outputs(spec: TuneSpec, result: TuneResult) -> list[Path]:
         doc = design_doc(spec, result.best["params"])
         doc["name"] = f"{spec.name}_best"
         ev = result.best["evaluation"]
+        obj = spec.objective
+        what = (f"{obj.describe()} = {ev['values'][0]:.6g}" if not obj.terms else
+                "best in the first objective of the Pareto front: " + ", ".join(
+                    f"{obj.label(nm)} = {v:.6g}" for nm, v in zip(obj.names, ev["values"],
+                                                                   strict=True)))
         head = (f"# best feasible design of tuning {spec.name!r}: trial {result.best['number']}"
-                f", {spec.objective.describe()} = {ev['values'][0]:.6g}\n"
+                f", {what}\n"
                 f"# inside the bounds on {ev['inside']}/{ev['n']} samples, worst max |e|/bound "
                 f"{ev['worst_ratio']:.4g}\n"
                 f"# tuned: {json.dumps(result.best['params'])}\n")
@@ -125,6 +130,7 @@ def plot_pareto(spec: TuneSpec, result: TuneResult) -> list[Path]:
     the colour is the third (the second's in the panel of the third)."""
     plt = _pyplot()
     from matplotlib.colors import LogNorm, Normalize
+    from matplotlib.ticker import NullFormatter
 
     obj = spec.objective
     names = obj.names
@@ -163,10 +169,17 @@ def plot_pareto(spec: TuneSpec, result: TuneResult) -> list[Path]:
         ax.plot([b[i]], [b[0]], "s", color="tab:gray", ms=9, label="base design")
         if sc is not None:
             fig.colorbar(sc, ax=ax, label=obj.label(names[c_k]))
+        if names[i] == "command_change_rms":
+            lim = spec.limits().command_change_rms
+            if lim is not None:
+                ax.axvline(max(lim), color="k", ls=":", lw=1,
+                           label=f"implementability limit ({max(lim):g} N.m)")
         if positive(i):
             ax.set_xscale("log")
+            ax.xaxis.set_minor_formatter(NullFormatter())
         if positive(0):
             ax.set_yscale("log")
+            ax.yaxis.set_minor_formatter(NullFormatter())
         ax.set_xlabel(obj.label(names[i]) + (" (N.m)" if names[i] in (
             "command_change_rms", "peak_u", "u_rms", "tau_rms") else ""))
         ax.set_ylabel(obj.label(names[0]))
