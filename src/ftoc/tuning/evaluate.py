@@ -93,7 +93,7 @@ def joint_max(metrics: Mapping | None, name: str) -> float:
 
 def evaluate_samples(outcomes: Sequence[Mapping], spec: TuneSpec,
                      params: Mapping[str, float] | None = None) -> Evaluation:
-    """Score a design from the outcomes of its samples (:func:`ftoc.studies.execute.
+    """Score a design from the outcomes of its samples (:func:`ftoc.studies.outcome.
     run_point` results, or store rows), in sample order; ``params``: the design's tuned
     values (an objective on a tuned parameter reads them; missing: the base scenario's)."""
     obj, cons = spec.objective, spec.constraints
