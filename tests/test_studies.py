@@ -431,6 +431,26 @@ def test_faults_recorded_per_point(tmp_path, one_worker):
     assert rows[2]["metrics"] is None and "outside its bounds" in rows[2]["error"]
 
 
+def test_a_result_slower_to_fetch_than_a_poll_is_fetched(tmp_path, one_worker, monkeypatch):
+    """A finished point's result takes time to move (its signals, a loaded machine).  Were
+    it fetched in short polls, each poll would cancel the fetch under way (and distributed
+    reports that as an UnboundLocalError): the point would be recorded as an error.  Here
+    every poll of the runner is 1 ms, shorter than the fetch of these signals."""
+    from ftoc.studies import runner
+    from ftoc.studies.execute import run_study
+
+    monkeypatch.setattr(runner, "POLL", 1e-3)
+    d = _study(set={"sim.duration": 0.2, "sim.log_every": 1, "sim.rms_window": [0.0, None],
+                    "controller.type": "bc", "plant.noise.power": 0.0},
+               grid={"case": [{"label": "a"}, {"label": "b", "plant.robot.payload": 0.5}]})
+    d["study"]["signals"] = ["t", "e", "u_cmd", "q", "qd"]
+    run_study(study_from_dict(d), tmp_path, client=one_worker)
+    with open_store(tmp_path) as st:
+        rows = st.rows(signals=True)
+    assert [(r["status"], r["error"]) for r in rows] == [("ok", None), ("ok", None)]
+    assert all(len(r["signals"]) > 10_000 for r in rows)
+
+
 def test_external_scheduler_and_killed_worker(external_cluster, tmp_path):
     import threading
 

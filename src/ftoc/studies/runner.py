@@ -106,14 +106,14 @@ class Runner:
             self._limit_at = now + 2.0
         return self._limit
 
-    def threads(self) -> int:
+    def threads(self, timeout: float = CLUSTER_TIMEOUT) -> int:
         """The cluster's threads, asked of the scheduler: one that does not answer within
-        :data:`CLUSTER_TIMEOUT` s, or cannot be asked, is lost (:meth:`lost_scheduler`)."""
+        ``timeout`` s, or cannot be asked, is lost (:meth:`lost_scheduler`)."""
         try:
-            n = sum(bounded(self.client.nthreads, CLUSTER_TIMEOUT,
+            n = sum(bounded(self.client.nthreads, timeout,
                             "asking the workers' threads").values())
         except TimeoutError:
-            raise self.lost_scheduler(f"no answer within {CLUSTER_TIMEOUT:g} s") from None
+            raise self.lost_scheduler(f"no answer within {timeout:g} s") from None
         except Exception as err:  # noqa: BLE001 - a closed comm: the scheduler is gone
             raise self.lost_scheduler(type(err).__name__) from None
         self._asked_at = time.monotonic()
@@ -158,28 +158,29 @@ class Runner:
     def _result(self, fut) -> dict:
         """The outcome of a finished future, fetched within :data:`CLUSTER_TIMEOUT` s (a
         failed point, or one whose result cannot be fetched, is an ``error`` outcome; a
-        cancelled one means the scheduler is gone).  While it waits the scheduler is asked
-        every :data:`PING` s: one that does not answer is lost (the point stays
-        ``pending``), not the point's error."""
+        cancelled one means the scheduler is gone).
+
+        The fetch is one call with the whole deadline, never a loop of short ones:
+        ``Future.result(timeout)`` cancels a fetch still under way at its timeout, and
+        distributed's ``sync`` then lets the cancellation escape as an ``UnboundLocalError``
+        (its ``result`` never assigned) instead of a ``TimeoutError``.  A loop of 0.2 s
+        fetches thus never fetched a result that takes longer to move (a point's signals, a
+        loaded machine), and recorded every such point as an error.  A fetch that ends
+        without a result asks the scheduler: one that does not answer is lost (the point
+        stays ``pending``), not the point's error."""
         cancelled = getattr(self.distributed, "CancelledError", ())
-        t_end = time.monotonic() + CLUSTER_TIMEOUT
-        while True:
-            try:
-                return fut.result(timeout=POLL)
-            except TimeoutError as err:
-                if time.monotonic() - self._asked_at > PING:
-                    self.threads()  # a frozen scheduler: StudyError, the point kept pending
-                if time.monotonic() < t_end:
-                    continue
-                msg = f"TimeoutError: no result from the cluster within {CLUSTER_TIMEOUT:g} s"
-                del err
-            except Exception as err:  # KilledWorker after repeated deaths, cancellation
-                if (isinstance(err, cancelled) or type(err).__name__.endswith("CancelledError")
-                        or getattr(self.client, "status", "running") != "running"):
-                    raise self.lost_scheduler(type(err).__name__) from None
-                msg = f"{type(err).__name__}: {' '.join(str(err).split())[:300]}"
-            return {"status": "error", "status_code": None, "metrics": None, "error": msg,
-                    "wall_time": None, "loop_time": None, "worker": None, "signals": None}
+        try:
+            return fut.result(timeout=CLUSTER_TIMEOUT)
+        except (TimeoutError, UnboundLocalError):
+            self.threads()  # a frozen scheduler: StudyError, the point kept pending
+            msg = f"TimeoutError: no result from the cluster within {CLUSTER_TIMEOUT:g} s"
+        except Exception as err:  # KilledWorker after repeated deaths, cancellation
+            if (isinstance(err, cancelled) or type(err).__name__.endswith("CancelledError")
+                    or getattr(self.client, "status", "running") != "running"):
+                raise self.lost_scheduler(type(err).__name__) from None
+            msg = f"{type(err).__name__}: {' '.join(str(err).split())[:300]}"
+        return {"status": "error", "status_code": None, "metrics": None, "error": msg,
+                "wall_time": None, "loop_time": None, "worker": None, "signals": None}
 
     def wait_some(self) -> dict[int, dict]:
         """Wait for at least one future; commit and return the finished outcomes."""
