@@ -19,6 +19,7 @@ from ftoc.controllers import Controller
 from ftoc.errors import ScenarioError
 from ftoc.funnel import Funnel
 from ftoc.plant import Plant, same_joints
+from ftoc.record import STOP_ON
 from ftoc.reference import Reference
 from ftoc.robots.base import RobotModel
 from ftoc.schema import Table, field_names, read_fields
@@ -85,8 +86,10 @@ def _size(nbytes: float) -> str:
 #: 20 signals and the 6 envelopes
 LOG_SIGNALS = 26
 
-#: the integrators of the native engine (``sim.integrator``)
-INTEGRATORS = ("rk4", "dopri5", "rodas4")
+#: the integrators of the native engine (``sim.integrator``); ``"auto"`` picks one of the
+#: others by :func:`resolve_integrator`'s rule (docs/integrators.md, "auto")
+INTEGRATORS = ("rk4", "dopri5", "rodas4", "auto")
+
 #: the default start-up (s) after which the saturation fraction ``saturation_after_startup``
 #: is counted (``sim.startup``; docs/metrics.md)
 STARTUP_DEFAULT = 0.5
@@ -106,8 +109,10 @@ class SimConfig:
         ``log_every * dt`` whatever the integrator).
     rms_window : (start, end) of the RMS window in s; ``end = None`` means the end of the run.
     integrator : ``"rk4"`` (fixed step ``dt``, the reference), ``"dopri5"`` (Dormand-Prince
-        5(4), error-controlled) or ``"rodas4"`` (Hairer-Wanner's L-stable Rosenbrock method of
-        order 4, error-controlled); see docs/integrators.md.
+        5(4), error-controlled), ``"rodas4"`` (Hairer-Wanner's L-stable Rosenbrock method of
+        order 4, error-controlled) or ``"auto"`` (the fastest of them for the run at
+        ``rtol``/``atol``, by the measured rule of :func:`resolve_integrator`; the metrics
+        name the one that ran); see docs/integrators.md.
     rtol, atol : relative and absolute tolerances of the error-controlled integrators
         (0 < tol <= 1).
     max_step : largest step of the error-controlled integrators in s (> 0; ``None``: no
@@ -128,6 +133,10 @@ class SimConfig:
         first one arrives).  An integer, or any number whose delay * Ts is a whole number
         of steps dt (0.3 at Ts = 10 dt is 3 steps); sampled timing and ``rk4`` only.  The
         controller (law and observer) does not know about it (docs/digital.md).
+    stop_on : ``"end"`` (the default: the run ends at ``duration``) or ``"violation"``: it
+        ends at its first step with a joint error outside its bounds, where its
+        inside/outside verdict is decided; its metrics are then ``truncated`` (averages over
+        the run NaN, maxima those of the completed part: docs/studies.md, "stop_on").
     """
 
     duration: float = 30.0
@@ -144,6 +153,7 @@ class SimConfig:
     delay: float = 0
     metrics_window: tuple[float, float | None] | None = None
     startup: float | None = None
+    stop_on: str = field(default="end", metadata={"options": STOP_ON})
 
     def metrics_window_s(self) -> tuple[float, float]:
         """The metrics window (start, end) in s, ``None`` entries resolved (unvalidated)."""
@@ -173,7 +183,7 @@ class SimConfig:
             raise ScenarioError(f"sim.delay = {v} needs sim.timing = 'sampled' (a "
                                 f"continuous controller has no samples to delay)",
                                 key="sim.delay")
-        if self.integrator != "rk4":
+        if self.integrator not in ("rk4", "auto"):  # ("auto" is rk4 in sampled timing)
             raise ScenarioError(f"sim.delay = {v} needs sim.integrator = 'rk4', got "
                                 f"{self.integrator!r}", key="sim.delay")
         with decimal.localcontext() as ctx:
@@ -226,6 +236,9 @@ class SimConfig:
                                 f"got {self.rms_window}", key="sim.rms_window")
         self._validate_metrics_window()
         self.validate_integrator()
+        if self.stop_on not in STOP_ON:
+            raise ScenarioError(f"sim.stop_on must be one of {STOP_ON}, got {self.stop_on!r}",
+                                key="sim.stop_on")
         self._delay(sub)
         return nsteps, sub
 
@@ -346,7 +359,8 @@ class SimConfig:
                 "min_step": self.min_step, "delay": self.delay,
                 "metrics_window": (None if self.metrics_window is None
                                    else list(self.metrics_window)),
-                "startup": self.startup}
+                "startup": self.startup, **({} if self.stop_on == "end" else
+                                            {"stop_on": self.stop_on})}
 
 
 def _rms_window(value: Any, key: str) -> tuple[float, float | None]:
@@ -428,7 +442,7 @@ def check_digital(sc: Scenario) -> None:
                             f"observer's discretisation belong to a digital controller; "
                             f"continuous timing measures q + noise and integrates the "
                             f"observer with the plant)", key=used[0].split(" ")[0])
-    if sc.sim.integrator != "rk4":
+    if sc.sim.integrator not in ("rk4", "auto"):
         raise ScenarioError(f"{used[0]} needs sim.integrator = 'rk4', got "
                             f"{sc.sim.integrator!r}", key=used[0].split(" ")[0])
 
@@ -491,7 +505,7 @@ def validate_scenario(sc: Scenario) -> Checked:
     hold_steps = (multiple_of_dt("plant.noise.hold", noise.hold, sc.sim.dt)
                   if noise.power > 0 else nsteps + 1)
     sim = sc.sim
-    if sim.integrator != "rk4":  # what the error-controlled integrators cannot do
+    if sim.integrator not in ("rk4", "auto"):  # what the error-controlled ones cannot do
         if sc.reference.kind != 0 or sc.funnel.kind != 0:
             raise ScenarioError(f"sim.integrator = {sim.integrator!r} needs analytic "
                                 "references and bounds (a tabulated reference or funnel is "
@@ -514,3 +528,29 @@ def validate_scenario(sc: Scenario) -> Checked:
     # what the law itself needs of the initial state (PPC: its second performance function)
     sc.controller.check_initial(q0, qd0, r0, b0)
     return Checked(nsteps=nsteps, sub=sub, delay_steps=delay_steps, hold_steps=hold_steps)
+
+
+#: ``sim.integrator = "auto"``: the controllers for which the L-stable Rosenbrock method is the
+#: fastest in continuous timing (measured: docs/integrators.md, "auto"), and the loosest
+#: ``sim.rtol`` at which it still is
+AUTO_RODAS4 = ("BC",)
+
+
+def resolve_integrator(sc: Scenario) -> str:
+    """The integrator a run of ``sc`` uses: ``sim.integrator``, or for ``"auto"`` the rule
+    measured in docs/integrators.md ("auto").
+
+    ``"auto"`` is ``"rk4"`` (at ``sim.dt``) wherever only RK4 runs or RK4 is the fastest:
+    sampled timing, ``plant.engine = "mujoco"``, tabulated references or bounds,
+    ``controller.alpha_dot = "backward"``, and every controller but those of
+    :data:`AUTO_RODAS4`; for those, in continuous timing, it is ``"rodas4"`` at the run's
+    ``sim.rtol`` and ``sim.atol`` (the stated accuracy).
+    """
+    sim = sc.sim
+    if sim.integrator != "auto":
+        return sim.integrator
+    if (sim.timing != "continuous" or sc.plant.engine != "ftoc" or sc.reference.kind != 0
+            or sc.funnel.kind != 0
+            or getattr(sc.controller, "alpha_dot", "analytic") == "backward"):
+        return "rk4"
+    return "rodas4" if sc.controller.name in AUTO_RODAS4 else "rk4"

@@ -26,7 +26,7 @@ import numpy as np
 
 from ftoc._jit import Kind, kernel, kernel_inline, kind_tag, static_kind
 from ftoc.actuators import IdealActuator
-from ftoc.config import LOG_SIGNALS, Scenario, validate_scenario
+from ftoc.config import LOG_SIGNALS, Scenario, resolve_integrator, validate_scenario
 from ftoc.controllers import CONTROLLERS
 from ftoc.controllers.dispatch import control_eval
 from ftoc.controllers.proposed import CTRL_PROPOSED
@@ -87,6 +87,9 @@ class LoopModel(NamedTuple):
     # error-controlled integrators)
     met_k: np.ndarray
     met_t: np.ndarray
+    # stop the run at the first step with a joint error outside its bounds (``sim.stop_on =
+    # "violation"``: the inside/outside verdict is then decided; docs/studies.md)
+    stop_viol: bool = False
 
 
 class LoopData(NamedTuple):
@@ -162,9 +165,10 @@ class LoopData(NamedTuple):
 
 #: entries of ``LoopData.prog``: next step (rk4), logged rows, status, failing step and
 #: component, then (error-controlled integrators) the breakpoint interval, accepted and
-#: rejected steps, right-hand-side evaluations, Jacobians, steps taken at the step floor
+#: rejected steps, right-hand-side evaluations, Jacobians, steps taken at the step floor;
+#: last, 1 when the run stopped at its first violation (``LoopModel.stop_viol``)
 (PROG_NEXT, PROG_LOGGED, PROG_STATUS, PROG_FAIL_STEP, PROG_FAIL_INDEX, PROG_BP, PROG_ACCEPTED,
- PROG_REJECTED, PROG_RHS, PROG_JAC, PROG_FLOORED) = range(11)
+ PROG_REJECTED, PROG_RHS, PROG_JAC, PROG_FLOORED, PROG_STOPPED) = range(12)
 
 
 def new_data(n: int, nx: int, x0: np.ndarray | None = None, delay_slots: int = 1
@@ -177,7 +181,7 @@ def new_data(n: int, nx: int, x0: np.ndarray | None = None, delay_slots: int = 1
     mem = np.zeros((2, n + 1))
     mem[0, 0] = -np.inf
     X = np.zeros(nx) if x0 is None else np.array(x0, dtype=float)
-    prog = np.zeros(11, dtype=np.int64)
+    prog = np.zeros(12, dtype=np.int64)
     prog[PROG_FAIL_STEP] = -1
     prog[PROG_FAIL_INDEX] = -1
     return LoopData(
@@ -325,7 +329,7 @@ def controller_model(controller, robot, reference, funnel, saturation, *, n: int
                      true_robot=None, plant_p=None, force=None, noise=None, grid=None,
                      actuator=None, sample_period: float | None = None,
                      encoder: Encoder | None = None, delay_steps: int = 0,
-                     metrics_window=None) -> LoopModel:
+                     metrics_window=None, stop_viol: bool = False) -> LoopModel:
     """A :class:`LoopModel` from its parts (the plant parts default to an ideal actuator).
 
     ``actuator`` is ``(kind, packed parameters, offset of its state in X)``; default: the
@@ -335,6 +339,7 @@ def controller_model(controller, robot, reference, funnel, saturation, *, n: int
     ``encoder`` quantises the measurement; ``delay_steps`` is the computation delay.
     ``metrics_window`` is ``(steps, times)``: the implementability metrics' first and last
     step and first step after the start-up, and the same in s (default: the whole run).
+    ``stop_viol`` ends the run at its first step outside the bounds (``sim.stop_on``).
     """
     from ftoc.plant import PLANT_PARAMS
 
@@ -387,7 +392,7 @@ def controller_model(controller, robot, reference, funnel, saturation, *, n: int
         act_kind=tag(int(actuator[0])), act_p=actuator[1], act_off=int(actuator[2]),
         disc_p=disc_p, euler_obs=euler_obs, enc_p=enc_p, delay_steps=int(delay_steps),
         timing=tag(TIMING_CONTINUOUS if sample_period is None else TIMING_SAMPLED),
-        met_k=met_k, met_t=met_t)
+        met_k=met_k, met_t=met_t, stop_viol=bool(stop_viol))
 
 
 @dataclass(frozen=True)
@@ -405,7 +410,8 @@ class Prepared:
     rms_k0, rms_k1 : first and last step of the RMS window.
     rms_t0, rms_t1 : the RMS window in s.
     integrator, rtol, atol, max_step, min_step : the integrator and its settings
-        (``max_step`` inf for none).
+        (``max_step`` inf for none); ``integrator_requested`` is ``sim.integrator``
+        (``"auto"`` resolved into ``integrator``: :func:`ftoc.config.resolve_integrator`).
     """
 
     model: LoopModel
@@ -427,6 +433,7 @@ class Prepared:
     max_step: float = math.inf
     min_step: float = 0.0
     delay_steps: int = 0
+    integrator_requested: str = "rk4"  # sim.integrator ("auto" resolved into integrator)
 
     def new_data(self) -> LoopData:
         """Fresh buffers for a run, the integrated state at ``x0``."""
@@ -483,7 +490,8 @@ def prepare(sc: Scenario) -> Prepared:
                              actuator=(act.kind, sc.plant.compile_actuator(), act_off),
                              sample_period=sub * dt if sub > 0 else None,
                              encoder=sc.plant.encoder, delay_steps=delay_steps,
-                             metrics_window=(met_k, (mt0, mt1, mts)))
+                             metrics_window=(met_k, (mt0, mt1, mts)),
+                             stop_viol=sc.sim.stop_on == "violation")
     sim = sc.sim
     x0 = np.concatenate([q0, qd0])
     if model.has_obs:  # NESO starts at the measured position, zero velocity and disturbance
@@ -501,9 +509,9 @@ def prepare(sc: Scenario) -> Prepared:
                     log_every=int(sc.sim.log_every),
                     nlog=nsteps // int(sc.sim.log_every) + 1, hold_steps=hold_steps,
                     rms_k0=_first_step(t0, dt), rms_k1=_last_step(t1, dt), rms_t0=float(t0),
-                    rms_t1=float(t1), integrator=sim.integrator, rtol=float(sim.rtol),
+                    rms_t1=float(t1), integrator=resolve_integrator(sc), rtol=float(sim.rtol),
                     atol=float(sim.atol),
                     max_step=math.inf if sim.max_step is None else float(sim.max_step),
                     min_step=float(sim.dt if sim.min_step is None else sim.min_step),
-                    delay_steps=delay_steps)
+                    delay_steps=delay_steps, integrator_requested=sim.integrator)
 

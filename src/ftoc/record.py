@@ -15,6 +15,10 @@ import numpy as np
 
 from ftoc.layout import Layout
 
+#: when a run ends (``sim.stop_on``): at ``sim.duration``, or at its first step with a joint
+#: error outside its bounds, its inside/outside verdict then decided (docs/studies.md)
+STOP_ON = ("end", "violation")
+
 # --- status codes ------------------------------------------------------------------------
 STATUS_OK = 0
 STATUS_NONFINITE_STATE = 1

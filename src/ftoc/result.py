@@ -33,12 +33,39 @@ from ftoc.record import (
 from ftoc.run_folder import RUN_FILES, check_output, check_pair, inspect_run, load_run, save_run
 
 __all__ = ["MEANINGLESS_RATIO", "MEANINGLESS_RMS", "RUN_FILES", "OutputError", "Result",
+           "TRUNCATED_NAN", "truncate",
            "ResultError", "atomic_write_bytes", "check_metrics", "check_output", "check_pair",
            "discard_unfinished", "in_critical_section", "inspect_run", "read_metrics",
            "remove_stale", "signals_held"]
 
 #: the one atomic write (:func:`ftoc._files.atomic_write`), under its older name
 atomic_write_bytes = atomic_write
+
+
+#: the metrics of a run that describe the whole run (averages, fractions, rates and sums over
+#: a window) and are NaN when it stopped at its first violation (``sim.stop_on``); the maxima,
+#: the violation time and the counts keep the completed part's values, lower bounds of the
+#: whole run's (docs/studies.md, "stop_on")
+TRUNCATED_NAN = ("rms", "rms_deg", "saturation_fraction", "guarded_fraction",
+                 "command_change_rms", "command_variation_rate", "command_reversal_fraction",
+                 "command_rms", "torque_rms", "mechanical_work", "saturation_after_startup",
+                 "volts_limit_fraction")
+
+
+def truncate(metrics: dict) -> dict:
+    """Mark the metrics of a run stopped at its first violation: the entries of
+    :data:`TRUNCATED_NAN` present become NaN (per joint where they are lists), in place;
+    returns ``metrics``."""
+    for name in TRUNCATED_NAN:
+        v = metrics.get(name)
+        if isinstance(v, list):
+            metrics[name] = [math.nan] * len(v)
+        elif v is not None:
+            metrics[name] = math.nan
+    if "rms" in metrics:
+        metrics["rms_note"] = ("truncated: the run stopped at its first violation "
+                               "(sim.stop_on = 'violation')")
+    return metrics
 
 
 class Result:
@@ -59,7 +86,7 @@ class Result:
     # -- construction --------------------------------------------------------------------
     @classmethod
     def from_run(cls, sc, log: np.ndarray, stats: np.ndarray, wall: float,
-                 compile_time: float = 0.0) -> Result:
+                 compile_time: float = 0.0, stopped: bool = False) -> Result:
         """Signals and metrics of a raw run (see :mod:`ftoc.record`).
 
         The signals are views of ``log`` (no copy: the log is the largest allocation of a
@@ -74,7 +101,8 @@ class Result:
         ``compile_time_s`` the time numba spent compiling for this run (0 on a warm cache).
         The implementability metrics (:data:`ftoc.record.IMPLEMENTABILITY`, over
         ``metrics_window``; docs/metrics.md) come from the engine's every step, not from the
-        logged rows.
+        logged rows.  ``stopped``: the run ended at its first violation (``sim.stop_on =
+        "violation"``): its metrics are ``truncated`` (:func:`truncate`).
         """
         n = sc.robot.n
         sig = {"t": log[:, 0]}
@@ -95,6 +123,9 @@ class Result:
         t1 = sc.sim.duration if t1 is None else t1
         fail_step = int(s("fail_step")[0]) if status != STATUS_OK else -1
         end_time = fail_step * dt if status != STATUS_OK else sc.sim.duration
+        stopped = stopped and status == STATUS_OK
+        if stopped:  # the step of the first violation
+            end_time = steps_done * dt
         if count > 0:
             rms = np.sqrt(s("sum_e2") / count)
             if status == STATUS_OK:
@@ -151,6 +182,10 @@ class Result:
                                                 max(sc.sim.metrics_window_s()[0],
                                                     sc.sim.startup_s()), end_time))
         metrics.update(verdict(status, rms, ratio, viol))
+        metrics["truncated"] = stopped
+        if stopped:
+            metrics["stopped_on"] = "violation"
+            truncate(metrics)
         if status != STATUS_OK:
             fi = int(s("fail_index")[0])
             metrics["failure"] = {"step": fail_step, "time": end_time, "index": fi}

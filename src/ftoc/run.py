@@ -26,7 +26,8 @@ def simulate(scenario: Scenario, *, raise_on_failure: bool = True, **engine_opti
     with watch_compilation() as compiling:
         raw = engine(scenario.plant.engine).run(scenario, **engine_options)
     res = Result.from_run(scenario, raw.log, raw.stats, raw.wall,
-                          compile_time=compiling.seconds)
+                          compile_time=compiling.seconds,
+                          stopped=raw.extra.get("stopped_on") is not None)
     res.metrics.update(raw.extra)
     if res.status != STATUS_OK and raise_on_failure:
         raise SimulationError(res.failure_message(), result=res)

@@ -65,6 +65,7 @@ from ftoc.engines.stage import (
     envelope_add,
     error_stats,
     log_row,
+    outside,
     stage,
     take_sample,
 )
@@ -80,6 +81,7 @@ from ftoc.loop import (
     PROG_REJECTED,
     PROG_RHS,
     PROG_STATUS,
+    PROG_STOPPED,
     TIMING_CONTINUOUS,
 )
 from ftoc.plant import force_at
@@ -626,4 +628,7 @@ def integrate_adaptive(method, max_steps, nsteps, dt, sub, log_every, rtol, atol
         d.fprog[1] = h
         d.prog[PROG_BP] = ib
         d.prog[PROG_LOGGED] = li
+        if m.stop_viol and outside(stats, n):  # sim.stop_on: the verdict is decided
+            d.prog[PROG_STOPPED] = 1
+            return True
     return False

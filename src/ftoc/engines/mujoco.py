@@ -505,11 +505,15 @@ def run(scenario: Scenario, *, friction: str = "damping") -> RawRun:
     from ftoc.stepping import SteppingController
 
     sc = scenario
-    if sc.sim.integrator != "rk4":  # MuJoCo integrates with its own RK4 at sim.dt
+    if sc.sim.integrator not in ("rk4", "auto"):  # MuJoCo integrates with its own RK4
         raise ScenarioError(f"sim.integrator = {sc.sim.integrator!r} cannot run with "
                             f"plant.engine = 'mujoco', which integrates with MuJoCo's RK4 at "
                             f"sim.dt; use sim.integrator = 'rk4' or plant.engine = 'ftoc'",
                             key="sim.integrator")
+    if sc.sim.stop_on != "end":  # the check lives in the native engine's drivers
+        raise ScenarioError(f"sim.stop_on = {sc.sim.stop_on!r} cannot run with plant.engine = "
+                            f"'mujoco'; use sim.stop_on = 'end' or plant.engine = 'ftoc'",
+                            key="sim.stop_on")
     # the shared validation, noise table, initial state and log layout
     pr = prepare(sc)
     mdl = pr.model

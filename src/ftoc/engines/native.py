@@ -33,7 +33,7 @@ from ftoc._jit import entry_point, kernel
 from ftoc.actuators import actuator_limit
 from ftoc.config import Scenario
 from ftoc.engines.adaptive import METHODS, breakpoints, integrate_adaptive
-from ftoc.engines.stage import record, stage, take_sample
+from ftoc.engines.stage import outside, record, stage, take_sample
 from ftoc.loop import (
     PROG_ACCEPTED,
     PROG_FAIL_INDEX,
@@ -45,6 +45,7 @@ from ftoc.loop import (
     PROG_REJECTED,
     PROG_RHS,
     PROG_STATUS,
+    PROG_STOPPED,
     TIMING_CONTINUOUS,
     LoopData,
     Prepared,
@@ -95,6 +96,7 @@ def integrate(k0, k1, nsteps, dt, sub, log_every, hold_steps, rms_k0, rms_k1, m,
     fail_index = -1
     li = d.prog[PROG_LOGGED]
     Ts = sub * dt
+    stop_viol = m.stop_viol
     k = k0
     while k < k1:
         t = k * dt
@@ -154,6 +156,10 @@ def integrate(k0, k1, nsteps, dt, sub, log_every, hold_steps, rms_k0, rms_k1, m,
                 if k == nsteps:
                     last = True
                     break
+                if stop_viol and outside(stats, n):  # sim.stop_on: the verdict is decided
+                    d.prog[PROG_STOPPED] = 1
+                    last = True
+                    break
                 if sample and m.has_obs:  # the observer, advanced at the sample
                     for i in range(3 * n):
                         X[2 * n + i] = d.xh[i]
@@ -203,7 +209,8 @@ def advance(pr: Prepared, d: LoopData, log: np.ndarray, stats: np.ndarray, steps
     k1 = min(k0 + steps, pr.nsteps + 1)
     (kernel or integrate)(k0, k1, pr.nsteps, pr.dt, pr.sub, pr.log_every, pr.hold_steps,
                           pr.rms_k0, pr.rms_k1, pr.model, d, log, stats)
-    return d.prog[PROG_STATUS] == 0 and d.prog[PROG_NEXT] <= pr.nsteps
+    return (d.prog[PROG_STATUS] == 0 and d.prog[PROG_NEXT] <= pr.nsteps
+            and d.prog[PROG_STOPPED] == 0)
 
 
 def run_prepared(pr: Prepared) -> RawRun:
@@ -226,7 +233,16 @@ def run_prepared(pr: Prepared) -> RawRun:
         if dt_wall > 0:  # size the next chunk from the measured speed
             steps = max(100, min(int(steps * CHUNK_SECONDS / dt_wall), 1_000_000))
     return RawRun(log=log[: int(d.prog[PROG_LOGGED])], stats=stats, wall=wall,
-                  extra={"engine": "ftoc"})
+                  extra=_extra(pr, d, {"engine": "ftoc", "integrator": "rk4"}))
+
+
+def _extra(pr: Prepared, d: LoopData, extra: dict) -> dict:
+    """The engine's metrics with the stop (``sim.stop_on``) and the integrator's choice."""
+    if d.prog[PROG_STOPPED]:
+        extra["stopped_on"] = "violation"
+    if pr.integrator_requested != pr.integrator:
+        extra["integrator_requested"] = pr.integrator_requested
+    return extra
 
 
 def run(scenario: Scenario) -> RawRun:
@@ -278,4 +294,5 @@ def _run_adaptive(pr: Prepared) -> RawRun:
              "rejected_steps": int(d.prog[PROG_REJECTED]),
              "rhs_evaluations": int(d.prog[PROG_RHS]), "jacobians": int(d.prog[PROG_JAC]),
              "floored_steps": int(d.prog[PROG_FLOORED])}
-    return RawRun(log=log[: int(d.prog[PROG_LOGGED])], stats=stats, wall=wall, extra=extra)
+    return RawRun(log=log[: int(d.prog[PROG_LOGGED])], stats=stats, wall=wall,
+                  extra=_extra(pr, d, extra))

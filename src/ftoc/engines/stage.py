@@ -170,6 +170,16 @@ def error_stats(X, w, in_rms, d, stats):  # pragma: no cover - compiled
 
 
 @kernel_inline
+def outside(stats, n):  # pragma: no cover - compiled
+    """Whether a joint's error has left its bounds so far (its violation time is not zero:
+    the run's inside/outside verdict is decided, ``LoopModel.stop_viol``)."""
+    for i in range(n):
+        if stats[ST_VIOL_STEPS * n + i] > 0.0:
+            return True
+    return False
+
+
+@kernel_inline
 def command_stats(t, evaluated, guarded, w_sat, m, d, stats):  # pragma: no cover - compiled
     """The command's statistics from the buffers at time t: controller evaluations and
     guarded ones, peak commanded and applied torque; ``d.satw`` flags the saturated joints,

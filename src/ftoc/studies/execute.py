@@ -51,7 +51,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, cast
 
-from ftoc.studies.points import Point, base_doc, cells, generate_points, n_points, point_doc
+from ftoc.studies.points import (
+    Point,
+    base_doc,
+    cells,
+    generate_points,
+    n_points,
+    point_doc,
+    with_stop,
+)
 from ftoc.studies.spec import DEFAULT_METRICS, StudyError, StudySpec, WorstCaseSpec, require
 from ftoc.studies.store import STORE_NAME, StudyStore, check_out_dir, lock_out_dir
 
@@ -141,6 +149,7 @@ def run_point(doc: Mapping, metrics: Sequence[str] = DEFAULT_METRICS,
     """
     from ftoc import simulate
     from ftoc._jit import CompileWatch, watch_compilation
+    from ftoc.result import truncate
     from ftoc.scenario import scenario_from_dict
 
     t0 = time.perf_counter()
@@ -163,12 +172,15 @@ def run_point(doc: Mapping, metrics: Sequence[str] = DEFAULT_METRICS,
             kept[name] = _plain(m[name])
     if "failure" in m:
         kept["failure"] = _plain(m["failure"])
+    kept["truncated"] = bool(m.get("truncated"))  # sim.stop_on: stopped at its first violation
     if "window_max_error_over_bound" in metrics:
         win = window if window is not None else m.get("rms_window_requested")
         if win is not None:
             kept["window_max_error_over_bound"] = _window_ratio(res.signals, win)
     if "volts_limit_fraction" in metrics:
         kept["volts_limit_fraction"] = _volts_limit_fraction(res, m.get("startup"))
+    if kept["truncated"]:
+        truncate(kept)
     ok = m.get("status_code") == 0
     error = None
     if not ok:
@@ -184,7 +196,7 @@ def run_point(doc: Mapping, metrics: Sequence[str] = DEFAULT_METRICS,
         np.savez_compressed(buf, **arrays)
         blob = buf.getvalue()
     return {"status": "ok" if ok else "diverged", "status_code": m.get("status_code"),
-            "metrics": kept, "error": error, "wall_time": time.perf_counter() - t0,
+            "metrics": kept, "error": error, "truncated": kept["truncated"], "wall_time": time.perf_counter() - t0,
             "loop_time": _plain(m.get("loop_time_s")), "compile_time": watch.seconds,
             "worker": worker, "signals": blob}
 
@@ -705,7 +717,7 @@ class Runner:
                 except StopIteration:
                     exhausted = True
                     break
-                self.submit(index, self.doc(cell, params))
+                self.submit(index, with_stop(self.spec, self.doc(cell, params), index))
             if not self.in_flight:
                 return out
             done = self.wait_some()

@@ -27,7 +27,7 @@ from ftoc._files import json_safe
 from ftoc.studies.spec import StudyError, StudySpec
 
 __all__ = ["set_key", "get_key", "apply_params", "Point", "Cell", "cells", "point_rng",
-           "generate_points", "point_doc", "check_study", "n_points"]
+           "generate_points", "point_doc", "check_study", "n_points", "with_stop"]
 
 _SEG = re.compile(r"^([A-Za-z_]\w*)((?:\[\d+\])*)$")
 
@@ -251,6 +251,16 @@ def generate_points(spec: StudySpec) -> Iterator[Point]:
 def point_doc(spec: StudySpec, params: Mapping[str, Any], *, base: dict | None = None) -> dict:
     """The scenario dict of a point with parameters ``params``."""
     return apply_params(base if base is not None else base_doc(spec), params)
+
+
+def with_stop(spec: StudySpec, doc: dict, index: int) -> dict:
+    """The scenario dict of point ``index`` with the study's ``stop_on`` (``sim.stop_on``)
+    when it is a grid/random point: the worst-case search's points (after
+    :func:`n_points`) run whole, since the search ranks them by a whole run's metric."""
+    stop_on = getattr(spec, "stop_on", "end")
+    if stop_on == "end" or index >= n_points(spec):
+        return doc
+    return set_key(doc, "sim.stop_on", stop_on)
 
 
 def check_study(spec: StudySpec) -> None:

@@ -118,6 +118,8 @@ class Group:
     implementable: int = 0
     #: points whose implementability could not be judged (a limited metric not recorded)
     unjudged: int = 0
+    #: points that stopped at their first violation (``study.stop_on``; truncated metrics)
+    truncated: int = 0
     rows: list = field(default_factory=list)
 
     @property
@@ -212,6 +214,7 @@ def summarise(store: StudyStore, rows: list[dict] | None = None,
         g.rows.append(r)
         inside, impl = verdicts(r, limits)
         g.diverged += r["status"] == "diverged"
+        g.truncated += bool(r.get("truncated"))
         g.inside += bool(inside)
         if impl is None:
             g.unjudged += 1
@@ -378,6 +381,11 @@ def format_report(store: StudyStore, worst_dir: str | Path | None = None) -> str
         f"implementable: inside the bounds and {limits.describe()}",
         "metrics over each point's RMS window unless named otherwise; paired comparisons "
         "of cells on the same draws: ftoc study compare DIR"]
+    if spec.stop_on != "end":
+        lines.append(f"stop_on = {spec.stop_on!r}: a grid/random point stops at its first step "
+                     f"outside the bounds (truncated); its RMS, fractions and rates are NaN and "
+                     f"left out of the quantiles, its maxima are those up to the stop (lower "
+                     f"bounds)")
     for g in summarise(store, all_rows, limits):
         lo, hi = g.interval
         # the joints: the length of any per-joint metric the study records (not only rms)
@@ -389,6 +397,8 @@ def format_report(store: StudyStore, worst_dir: str | Path | None = None) -> str
         extra = []
         if g.diverged:
             extra.append(f"{g.diverged} diverged")
+        if g.truncated:
+            extra.append(f"{g.truncated} truncated")
         if g.errors:
             extra.append(f"{g.errors} errors (not counted)")
         if g.pending:
@@ -484,12 +494,13 @@ def to_frame(store: StudyStore):
         rec.update({"status": r["status"], "status_code": r["status_code"],
                     "error": r["error"], "wall_time_s": r["wall_time"],
                     "loop_time_s": r["loop_time"], "worker": r["worker"],
-                    "attempts": r["attempts"]})
+                    "attempts": r["attempts"],
+                    "truncated": None if r.get("truncated") is None else bool(r["truncated"])})
         m = r["metrics"] or {}
         rec["controller"] = m.get("controller")
         rec["inside"], rec["implementable"] = verdicts(r, limits)
         for name, v in m.items():
-            if name in ("controller", "status", "status_code", "failure"):
+            if name in ("controller", "status", "status_code", "failure", "truncated"):
                 continue
             if isinstance(v, list):
                 for j, x in enumerate(v):

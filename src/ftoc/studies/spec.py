@@ -8,6 +8,7 @@ A study file is a TOML document (``docs/studies.md``)::
     metrics = ["rms", "max_error_over_bound"]   # optional; default: DEFAULT_METRICS
     signals = ["e", "u_sat"]         # optional; logged signals stored per point
     window = [15.0]                  # optional; adds window_max_error_over_bound (t >= 15 s)
+    stop_on = "violation"            # optional; each point stops once its verdict is decided
 
     [set]                            # fixed overrides of the base scenario
     "sim.duration" = 2.0
@@ -47,7 +48,7 @@ import numpy as np
 from ftoc._files import json_safe
 from ftoc._optional import MissingExtra as MissingDependency
 from ftoc.errors import TOP_KEYS
-from ftoc.record import IMPLEMENTABILITY
+from ftoc.record import IMPLEMENTABILITY, STOP_ON
 from ftoc.schema import Table, integer, number
 
 __all__ = ["StudyError", "MissingDependency", "require", "Distribution", "Uniform",
@@ -547,6 +548,9 @@ class StudySpec:
     window: tuple | None = None
     source: str | None = None
     limits: Limits = field(default_factory=Limits)
+    #: ``"end"`` or ``"violation"``: the grid/random points stop at their first violation
+    #: (``sim.stop_on``; the worst-case search runs whole runs)
+    stop_on: str = "end"
 
     def to_dict(self) -> dict:
         """The study as a JSON-able dict (the store keeps it; :func:`study_from_dict` reads
@@ -555,7 +559,9 @@ class StudySpec:
                                        "metrics": list(self.metrics),
                                        "signals": list(self.signals),
                                        **({"window": [w for w in self.window if w is not None]}
-                                          if self.window else {})},
+                                          if self.window else {}),
+                                       **({"stop_on": self.stop_on}
+                                          if self.stop_on != "end" else {})},
                              "base_scenario": self.base_doc}
         if self.overrides:
             d["set"] = dict(self.overrides)
@@ -641,7 +647,13 @@ def parse_study(d: Mapping, source=None, base_doc: Mapping | None = None) -> Stu
     st = d.get("study")
     if not isinstance(st, Mapping):
         raise StudyError("missing table '[study]' (with at least 'base')", key="study")
-    st = Table(st, "study", StudyError).only(("name", "base", "metrics", "signals", "window"))
+    st = Table(st, "study", StudyError).only(("name", "base", "metrics", "signals", "window",
+                                              "stop_on"))
+    stop_on = st.get("stop_on", "end")
+    if stop_on not in STOP_ON:
+        raise StudyError(f"study.stop_on must be one of {', '.join(map(repr, STOP_ON))} ("
+                         f"'violation': each grid/random point stops at its first step outside "
+                         f"the bounds, its verdict decided), got {stop_on!r}", key="study.stop_on")
     if "base" not in st or not isinstance(st["base"], str):
         raise StudyError("study.base must name a scenario (a path or a shipped name)")
     base = st["base"]
@@ -793,4 +805,5 @@ def parse_study(d: Mapping, source=None, base_doc: Mapping | None = None) -> Stu
                      grid=grid,
                      random=random, samples=samples, seed=seed, worst_case=wc,
                      metrics=tuple(metrics), signals=tuple(signals), window=window,
-                     source=str(source) if source is not None else None, limits=limits)
+                     source=str(source) if source is not None else None, limits=limits,
+                     stop_on=stop_on)

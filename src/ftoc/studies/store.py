@@ -7,7 +7,10 @@ Tables:
   study file's text and the creation time;
 - ``cells(idx, label, params)``: the grid cells;
 - ``points(idx, phase, cell, sample, params, status, status_code, metrics, wall_time,
-  loop_time, error, worker, attempts, finished_at, signals)``: one row per point.
+  loop_time, error, worker, attempts, finished_at, signals, truncated)``: one row per point;
+  ``truncated`` is 1 for a point that stopped at its first violation (``study.stop_on``; its
+  metrics are then truncated, :func:`ftoc.result.truncate`), 0 for a whole run (NULL in a
+  store written before the column existed, which a writer adds).
 
 ``status`` is ``pending`` until the point has run, then ``ok``, ``diverged`` (the run stopped
 on numerical trouble; ``error`` holds the reason) or ``error`` (it raised; ``error`` holds
@@ -63,7 +66,8 @@ CREATE TABLE IF NOT EXISTS points (
     idx INTEGER PRIMARY KEY, phase TEXT NOT NULL, cell INTEGER NOT NULL,
     sample INTEGER NOT NULL, params TEXT NOT NULL, status TEXT NOT NULL DEFAULT 'pending',
     status_code INTEGER, metrics TEXT, wall_time REAL, loop_time REAL, error TEXT,
-    worker TEXT, attempts INTEGER NOT NULL DEFAULT 0, finished_at REAL, signals BLOB);
+    worker TEXT, attempts INTEGER NOT NULL DEFAULT 0, finished_at REAL, signals BLOB,
+    truncated INTEGER);
 CREATE INDEX IF NOT EXISTS points_status ON points (status);
 """
 
@@ -263,6 +267,8 @@ class StudyStore:
             self.conn.execute("PRAGMA journal_mode=WAL")
             self.conn.execute("PRAGMA synchronous=NORMAL")
             self.conn.executescript(_SCHEMA)
+            if "truncated" not in self._columns():  # a store of an older version
+                self.conn.execute("ALTER TABLE points ADD COLUMN truncated INTEGER")
             st = os.stat(self.path)
         except BaseException:
             self.conn.close()
@@ -302,6 +308,10 @@ class StudyStore:
                 last = err
         assert last is not None
         raise store_error(path, last) from None
+
+    def _columns(self) -> set[str]:
+        """The columns of the ``points`` table."""
+        return {r[1] for r in self.conn.execute("PRAGMA table_info(points)").fetchall()}
 
     @classmethod
     def open_read(cls, path: str | Path) -> StudyStore:
@@ -498,11 +508,13 @@ class StudyStore:
         self.conn.execute(
             "UPDATE points SET status = ?, status_code = ?, metrics = ?, wall_time = ?, "
             "loop_time = ?, error = ?, worker = ?, attempts = attempts + 1, finished_at = ?, "
-            "signals = ? WHERE idx = ?",
+            "signals = ?, truncated = ? WHERE idx = ?",
             (outcome["status"], outcome.get("status_code"),
              None if outcome.get("metrics") is None else _dumps(outcome["metrics"]),
              outcome.get("wall_time"), outcome.get("loop_time"), outcome.get("error"),
-             outcome.get("worker"), time.time(), outcome.get("signals"), int(index)))
+             outcome.get("worker"), time.time(), outcome.get("signals"),
+             None if outcome.get("metrics") is None else int(bool(outcome.get("truncated"))),
+             int(index)))
 
     def counts(self) -> dict[str, int]:
         """Number of points per status."""
@@ -523,9 +535,13 @@ class StudyStore:
         """Every point, by index (``signals``: with the stored signal blob)."""
         cols = "*" if signals else ("idx, phase, cell, sample, params, status, status_code, "
                                     "metrics, wall_time, loop_time, error, worker, attempts, "
-                                    "finished_at")
+                                    "finished_at" + (", truncated" if "truncated" in
+                                                     self._columns() else ""))
         cur = self.conn.execute(f"SELECT {cols} FROM points ORDER BY idx")
-        return [self._row(cur.description, r) for r in cur.fetchall()]
+        rows = [self._row(cur.description, r) for r in cur.fetchall()]
+        for r in rows:
+            r.setdefault("truncated", None)  # (a store older than the column)
+        return rows
 
     def cells(self) -> dict[int, dict]:
         """``{cell index: {"label": ..., "axes": ...}}``."""
