@@ -196,7 +196,8 @@ def run_point(doc: Mapping, metrics: Sequence[str] = DEFAULT_METRICS,
         np.savez_compressed(buf, **arrays)
         blob = buf.getvalue()
     return {"status": "ok" if ok else "diverged", "status_code": m.get("status_code"),
-            "metrics": kept, "error": error, "truncated": kept["truncated"], "wall_time": time.perf_counter() - t0,
+            "metrics": kept, "error": error, "truncated": kept["truncated"],
+            "wall_time": time.perf_counter() - t0,
             "loop_time": _plain(m.get("loop_time_s")), "compile_time": watch.seconds,
             "worker": worker, "signals": blob}
 
