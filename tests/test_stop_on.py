@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from ftoc import SimConfig, simulate
+from ftoc.cli.common import format_metrics
 from ftoc.config import resolve_integrator
 from ftoc.errors import ScenarioError
 from ftoc.paper import reproduction_scenario
@@ -67,6 +68,7 @@ def test_stop_on_keeps_the_verdict_and_marks_only_stopped_runs(sim):
             assert sm["end_time"] == fm["end_time"] == 0.5
             continue
         assert sm["truncated"] is True and sm["stopped_on"] == "violation"
+        assert f"truncated: stopped at t = {sm['end_time']:.4g} s" in format_metrics(sm)
         assert sm["end_time"] < 0.4  # well before the end
         assert max(sm["violation_time"]) > 0 and max(sm["max_error_over_bound"]) >= 1.0
         for k in ("max_abs_error", "violation_time", "max_error_over_bound", "peak_u"):
@@ -85,9 +87,12 @@ def test_stop_on_keeps_the_verdict_and_marks_only_stopped_runs(sim):
 
 
 def test_bad_stop_on_and_auto_values_are_named():
-    with pytest.raises(ScenarioError, match=r"sim\.stop_on must be one of") as err:
-        scenario_from_dict(set_key(_doc(0.4), "sim.stop_on", "sometimes"))
-    assert err.value.key == "sim.stop_on"
+    for make in (lambda: scenario_from_dict(set_key(_doc(0.4), "sim.stop_on", "sometimes")),
+                 lambda: SimConfig(stop_on="sometimes").validate()):
+        with pytest.raises(ScenarioError, match=r"sim\.stop_on must be 'end' or 'violation', "
+                                                r"got 'sometimes'") as err:
+            make()
+        assert err.value.key == "sim.stop_on"
     with pytest.raises(ScenarioError, match=r"sim\.integrator must be"):
         scenario_from_dict(set_key(_doc(0.4), "sim.integrator", "fastest"))
     study = {"study": {"base": "paper_reproduction", "stop_on": "sometimes"},
@@ -137,6 +142,7 @@ def test_auto_runs_its_choice_says_so_and_meets_a_fine_rk4():
     res = simulate(sc)
     m = res.metrics
     assert m["integrator"] == "rodas4" and m["integrator_requested"] == "auto"
+    assert "rodas4 (sim.integrator = 'auto') steps" in format_metrics(m)  # ftoc show
     named = simulate(sc.with_(sim=dataclasses.replace(sc.sim, integrator="rodas4")))
     assert named.metrics["rms"] == m["rms"]  # the same run as naming rodas4
     assert "integrator_requested" not in named.metrics

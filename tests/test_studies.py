@@ -407,6 +407,61 @@ def test_local_cluster_identical_to_simulate(small, workers, tmp_path, one_worke
         run_study(other, tmp_path, resume=True, client=one_worker)
 
 
+#: BC (which does not read its bounds) under a funnel narrowed at a random rate: some points
+#: leave the bounds within the 0.5 s, others stay inside (test_stop_on.py: rate 20 against 0.4)
+STOPPING = _study(study={"base": "paper_reproduction", "stop_on": "violation",
+                         "metrics": ["rms", "violation_time", "max_error_over_bound"]},
+                  set={**SMALL["set"], "controller.type": "bc", "funnel.upper.rho_inf": 1e-3,
+                       "funnel.lower.rho_inf": 1e-3},
+                  grid={"rates": [{"label": "slow", "funnel.upper.rate": 0.4,
+                                   "funnel.lower.rate": 0.4},
+                                  {"label": "fast", "funnel.upper.rate": 20.0,
+                                   "funnel.lower.rate": 20.0}]},
+                  random={"samples": 2, "seed": 3,
+                          "plant.robot.payload": {"dist": "uniform", "low": 0.0, "high": 1.5}})
+
+
+def test_stop_on_study_is_deterministic_and_keeps_the_verdicts(tmp_path, one_worker):
+    """stop_on on 1 and 2 workers: the same store as each point run alone with
+    sim.stop_on, the verdicts of the whole runs, truncated set on the stopped points only;
+    study show and the export say so."""
+    from ftoc.studies.execute import run_study
+    from ftoc.studies.report import export, format_report
+
+    spec = study_from_dict(STOPPING)
+    oracle, whole = {}, {}
+    for p in generate_points(spec):
+        d = point_doc(spec, p.params)
+        whole[p.index] = simulate(scenario_from_dict(d)).metrics["constraint"]
+        m = simulate(scenario_from_dict(set_key(d, "sim.stop_on", "violation"))).metrics
+        oracle[p.index] = {k: m[k] for k in (*spec.metrics, "truncated")}
+    assert set(whole.values()) == {"inside", "violated"}
+    stores = []
+    for workers, kw in ((1, {"client": one_worker}), (2, {"workers": 2})):
+        out = tmp_path / f"w{workers}"
+        run_study(spec, out, **kw)
+        rows = _assert_identical(out, {i: {k: v for k, v in o.items() if k != "rms"}
+                                       for i, o in oracle.items()})
+        for r in rows:  # NaN != NaN: the RMS of a truncated point compared apart
+            o = oracle[r["idx"]]
+            assert np.array_equal(r["metrics"]["rms"], o["rms"], equal_nan=True)
+            assert r["truncated"] == int(o["truncated"])
+            assert bool(r["truncated"]) == (whole[r["idx"]] == "violated")
+            assert (max(r["metrics"]["violation_time"]) == 0) == (whole[r["idx"]] == "inside")
+        stores.append(_metrics(out))
+    assert stores[0] == stores[1]
+    with open_store(tmp_path / "w1") as st:
+        text = format_report(st)
+    assert "stop_on = 'violation'" in text and "2 truncated" in text
+    assert "inside the bounds: 2/2" in text and "inside the bounds: 0/2" in text
+    pytest.importorskip("pyarrow")
+    import pandas as pd
+
+    df = pd.read_csv(export(tmp_path / "w1")[1])
+    assert sorted(df["truncated"]) == [False, False, True, True]
+    assert (df["truncated"] == ~df["inside"]).all()
+
+
 def test_faults_recorded_per_point(tmp_path, one_worker):
     from ftoc.studies.execute import run_study
 

@@ -237,8 +237,8 @@ class SimConfig:
         self._validate_metrics_window()
         self.validate_integrator()
         if self.stop_on not in STOP_ON:
-            raise ScenarioError(f"sim.stop_on must be one of {STOP_ON}, got {self.stop_on!r}",
-                                key="sim.stop_on")
+            raise ScenarioError(f"sim.stop_on must be {' or '.join(map(repr, STOP_ON))}, got "
+                                f"{self.stop_on!r}", key="sim.stop_on")
         self._delay(sub)
         return nsteps, sub
 

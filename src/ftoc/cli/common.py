@@ -160,19 +160,26 @@ def format_metrics(metrics: dict, scenario: dict | None = None) -> str:
     if "guarded_evaluations" in metrics:
         tail.append(f"guarded evaluations {metrics['guarded_evaluations']} "
                     f"({100 * _float(metrics.get('guarded_fraction', 0)):.3g} %)")
+    chosen = (f" (sim.integrator = {metrics['integrator_requested']!r})"
+              if metrics.get("integrator_requested") else "")
     if "accepted_steps" in metrics:  # an error-controlled integrator: its own steps
-        tail.append(f"{metrics['accepted_steps']} {metrics.get('integrator', '')} steps "
+        tail.append(f"{metrics['accepted_steps']} {metrics.get('integrator', '')}{chosen} steps "
                     f"({metrics.get('rejected_steps', 0)} rejected, "
                     f"{metrics.get('floored_steps', 0)} at the floor) in "
                     f"{_fmt(_loop_time(metrics))} s" + _compile_note(metrics))
     elif "steps" in metrics:
-        tail.append(f"{metrics['steps']} steps in {_fmt(_loop_time(metrics))} s"
+        integ = f" {metrics['integrator']}{chosen}" if chosen else ""
+        tail.append(f"{metrics['steps']}{integ} steps in {_fmt(_loop_time(metrics))} s"
                     + _compile_note(metrics))
     if tail:
         lines.append("; ".join(tail))
     verdict = _verdict_line(metrics)
     if verdict:
         lines.append(verdict)
+    if metrics.get("truncated"):
+        lines.append(f"truncated: stopped at t = {_fmt(metrics.get('end_time'))} s, its first "
+                     f"step outside the bounds (sim.stop_on = 'violation'); RMS, fractions and "
+                     f"rates are NaN, the maxima those up to the stop")
     if metrics.get("rms_note"):
         lines.append(f"rms: {metrics['rms_note']}")
     if isinstance(metrics.get("failure"), dict):
