@@ -120,11 +120,15 @@ def _sc(controller, **sim):
 
 
 @pytest.mark.parametrize("controller, sim, expected", [
-    ("BC", {}, "rodas4"),
+    ("BC", {}, "rodas4"),  # the default rtol, 1e-6
+    ("BC", {"rtol": 1e-7}, "rk4"),  # tighter than measured
     ("BC", {"rtol": 1e-4, "atol": 1e-6}, "rodas4"),
-    ("FBCST", {}, "rk4"),
     ("PPC", {}, "rk4"),
-    ("Proposed", {}, "rk4"),
+    ("PPC", {"rtol": 1e-5}, "rodas4"),
+    ("FBCST", {"rtol": 1e-5}, "rk4"),
+    ("FBCST", {"rtol": 1e-4}, "rodas4"),
+    ("Proposed", {"rtol": 1e-4}, "rk4"),
+    ("Proposed", {"rtol": 1e-3}, "rodas4"),
     ("BC", {"timing": "sampled", "sample_period": 1e-4}, "rk4"),
 ])
 def test_auto_follows_its_documented_rule(controller, sim, expected):

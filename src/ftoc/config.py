@@ -530,21 +530,22 @@ def validate_scenario(sc: Scenario) -> Checked:
     return Checked(nsteps=nsteps, sub=sub, delay_steps=delay_steps, hold_steps=hold_steps)
 
 
-#: ``sim.integrator = "auto"``: the controllers for which the L-stable Rosenbrock method is the
-#: fastest in continuous timing (measured: docs/integrators.md, "auto"), and the loosest
-#: ``sim.rtol`` at which it still is
-AUTO_RODAS4 = ("BC",)
+#: ``sim.integrator = "auto"`` in continuous timing: per controller, the tightest ``sim.rtol``
+#: from which on Rodas4 at that tolerance was measured faster than RK4 at ``sim.dt`` and at
+#: the stated accuracy (its RMS within 10 rtol of a fine RK4's, or no further off than RK4 at
+#: ``dt``: docs/integrators.md, "auto"); a tighter ``rtol`` runs RK4
+AUTO_RODAS4_RTOL = {"BC": 1e-6, "PPC": 1e-5, "FBCST": 1e-4, "Proposed": 1e-3}
 
 
 def resolve_integrator(sc: Scenario) -> str:
     """The integrator a run of ``sc`` uses: ``sim.integrator``, or for ``"auto"`` the rule
     measured in docs/integrators.md ("auto").
 
-    ``"auto"`` is ``"rk4"`` (at ``sim.dt``) wherever only RK4 runs or RK4 is the fastest:
-    sampled timing, ``plant.engine = "mujoco"``, tabulated references or bounds,
-    ``controller.alpha_dot = "backward"``, and every controller but those of
-    :data:`AUTO_RODAS4`; for those, in continuous timing, it is ``"rodas4"`` at the run's
-    ``sim.rtol`` and ``sim.atol`` (the stated accuracy).
+    ``"auto"`` is ``"rk4"`` (at ``sim.dt``) wherever only RK4 runs (sampled timing,
+    ``plant.engine = "mujoco"``, tabulated references or bounds, ``controller.alpha_dot =
+    "backward"``) or RK4 was measured the fastest; it is ``"rodas4"`` at the run's
+    ``sim.rtol`` and ``sim.atol`` (the stated accuracy) in continuous timing for a
+    controller whose ``rtol`` is at least its entry of :data:`AUTO_RODAS4_RTOL`.
     """
     sim = sc.sim
     if sim.integrator != "auto":
@@ -553,4 +554,6 @@ def resolve_integrator(sc: Scenario) -> str:
             or sc.funnel.kind != 0
             or getattr(sc.controller, "alpha_dot", "analytic") == "backward"):
         return "rk4"
-    return "rodas4" if sc.controller.name in AUTO_RODAS4 else "rk4"
+    floor = AUTO_RODAS4_RTOL.get(sc.controller.name)
+    # (a relative margin: an rtol written as 1e-4 meets the listed 1e-4)
+    return "rodas4" if floor is not None and sim.rtol >= floor * (1 - 1e-9) else "rk4"
