@@ -97,7 +97,8 @@ def test_bad_stop_on_and_auto_values_are_named():
         scenario_from_dict(set_key(_doc(0.4), "sim.integrator", "fastest"))
     study = {"study": {"base": "paper_reproduction", "stop_on": "sometimes"},
              "set": {"sim.duration": 0.5}}
-    with pytest.raises(StudyError, match=r"study\.stop_on must be one of 'end', 'violation'"):
+    with pytest.raises(StudyError, match=r"study\.stop_on must be 'end' or 'violation', "
+                                         r"got 'sometimes'"):
         study_from_dict(study)
     spec = study_from_dict({**study, "study": {**study["study"], "stop_on": "violation"}})
     assert spec.stop_on == "violation" and spec.to_dict()["study"]["stop_on"] == "violation"

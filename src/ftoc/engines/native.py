@@ -96,7 +96,6 @@ def integrate(k0, k1, nsteps, dt, sub, log_every, hold_steps, rms_k0, rms_k1, m,
     fail_index = -1
     li = d.prog[PROG_LOGGED]
     Ts = sub * dt
-    stop_viol = m.stop_viol
     k = k0
     while k < k1:
         t = k * dt
@@ -153,11 +152,8 @@ def integrate(k0, k1, nsteps, dt, sub, log_every, hold_steps, rms_k0, rms_k1, m,
                     measure(m.enc_p, d.q, m.noise[nrow], d.y)
                 li = record(k, t, evaluated, guarded, li, log_every, rms_k0, rms_k1, m, d,
                              log, stats)
-                if k == nsteps:
-                    last = True
-                    break
-                if stop_viol and outside(stats, n):  # sim.stop_on: the verdict is decided
-                    d.prog[PROG_STOPPED] = 1
+                if k == nsteps or (m.stop_viol and outside(stats, n)):  # (sim.stop_on)
+                    d.prog[PROG_STOPPED] = k < nsteps  # the verdict decided: outside
                     last = True
                     break
                 if sample and m.has_obs:  # the observer, advanced at the sample

@@ -142,10 +142,12 @@ def run_point(doc: Mapping, metrics: Sequence[str] = DEFAULT_METRICS,
     -------
     dict
         ``status`` (``ok``, ``diverged`` or ``error``), ``status_code``, ``metrics`` (``None``
-        on error), ``error`` (message or ``None``), ``wall_time`` (the whole call, s),
-        ``loop_time`` (the simulation loop, s), ``compile_time`` (numba compiling, s: 0 on a
-        warm cache), ``worker`` (host:pid), ``signals`` (bytes or ``None``).  In a Dask
-        worker, compiling is announced on :data:`COMPILE_TOPIC`.
+        on error), ``error`` (message or ``None``), ``truncated`` (the run stopped at its
+        first violation, ``sim.stop_on``: its metrics as :func:`ftoc.result.truncate`
+        leaves them), ``wall_time`` (the whole call, s), ``loop_time`` (the simulation
+        loop, s), ``compile_time`` (numba compiling, s: 0 on a warm cache), ``worker``
+        (host:pid), ``signals`` (bytes or ``None``).  In a Dask worker, compiling is
+        announced on :data:`COMPILE_TOPIC`.
     """
     from ftoc import simulate
     from ftoc._jit import CompileWatch, watch_compilation

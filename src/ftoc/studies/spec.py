@@ -8,7 +8,6 @@ A study file is a TOML document (``docs/studies.md``)::
     metrics = ["rms", "max_error_over_bound"]   # optional; default: DEFAULT_METRICS
     signals = ["e", "u_sat"]         # optional; logged signals stored per point
     window = [15.0]                  # optional; adds window_max_error_over_bound (t >= 15 s)
-    stop_on = "violation"            # optional; each point stops once its verdict is decided
 
     [set]                            # fixed overrides of the base scenario
     "sim.duration" = 2.0
@@ -53,10 +52,10 @@ from ftoc.schema import Table, integer, number
 
 __all__ = ["StudyError", "MissingDependency", "require", "Distribution", "Uniform",
            "LogUniform", "Normal", "Choice", "Integer", "Seed", "WorstCaseSpec", "StudySpec",
-           "parse_study", "resolve_base", "DEFAULT_METRICS",
-           "PER_JOINT_METRICS", "SCALAR_METRICS", "SIGNAL_NAMES", "SCENARIO_DIR", "Limits",
-           "ResolvedLimits", "parse_limits", "LIMITS", "IMPLEMENTABILITY_METRICS",
-           "DEFAULT_CHANGE_FRACTION", "DEFAULT_SATURATION_AFTER_STARTUP", "REPLACED_METRICS"]
+           "parse_study", "resolve_base", "DEFAULT_METRICS", "PER_JOINT_METRICS",
+           "SCALAR_METRICS", "SIGNAL_NAMES", "SCENARIO_DIR", "Limits", "ResolvedLimits",
+           "parse_limits", "LIMITS", "IMPLEMENTABILITY_METRICS", "DEFAULT_CHANGE_FRACTION",
+           "DEFAULT_SATURATION_AFTER_STARTUP", "REPLACED_METRICS"]
 
 #: the implementability metrics of every run (``ftoc.record.IMPLEMENTABILITY``,
 #: docs/metrics.md): per joint, from every step of the engine, over ``sim.metrics_window``
@@ -118,8 +117,7 @@ def study_size(spec: StudySpec) -> tuple[int, int]:
     return n_cells, total
 
 
-def check_size(total: int, what: str, max_points: int | None = None,
-               n_cells: int = 1) -> None:
+def check_size(total: int, what: str, max_points: int | None = None, n_cells: int = 1) -> None:
     """Refuse a study or tuning of ``total`` runs (``what`` says how they add up) above
     ``max_points`` (default :data:`MAX_POINTS`), or whose plan and store would need more
     than half the memory available, before anything is expanded.
@@ -548,21 +546,18 @@ class StudySpec:
     window: tuple | None = None
     source: str | None = None
     limits: Limits = field(default_factory=Limits)
-    #: ``"end"`` or ``"violation"``: the grid/random points stop at their first violation
-    #: (``sim.stop_on``; the worst-case search runs whole runs)
-    stop_on: str = "end"
+    stop_on: str = "end"  # "violation": grid/random points stop there (docs/studies.md)
 
     def to_dict(self) -> dict:
         """The study as a JSON-able dict (the store keeps it; :func:`study_from_dict` reads
         it back with the base scenario embedded)."""
         d: dict[str, Any] = {"study": {"name": self.name, "base": self.base,
-                                       "metrics": list(self.metrics),
-                                       "signals": list(self.signals),
+                                       "metrics": list(self.metrics), "signals": list(self.signals),
                                        **({"window": [w for w in self.window if w is not None]}
-                                          if self.window else {}),
-                                       **({"stop_on": self.stop_on}
-                                          if self.stop_on != "end" else {})},
+                                          if self.window else {})},
                              "base_scenario": self.base_doc}
+        if self.stop_on != "end":
+            d["study"]["stop_on"] = self.stop_on
         if self.overrides:
             d["set"] = dict(self.overrides)
         if self.grid:
@@ -649,11 +644,8 @@ def parse_study(d: Mapping, source=None, base_doc: Mapping | None = None) -> Stu
         raise StudyError("missing table '[study]' (with at least 'base')", key="study")
     st = Table(st, "study", StudyError).only(("name", "base", "metrics", "signals", "window",
                                               "stop_on"))
-    stop_on = st.get("stop_on", "end")
-    if stop_on not in STOP_ON:
-        raise StudyError(f"study.stop_on must be one of {', '.join(map(repr, STOP_ON))} ("
-                         f"'violation': each grid/random point stops at its first step outside "
-                         f"the bounds, its verdict decided), got {stop_on!r}", key="study.stop_on")
+    if (stop_on := st.get("stop_on", "end")) not in STOP_ON:
+        raise StudyError(f"study.stop_on must be 'end' or 'violation', got {stop_on!r}")
     if "base" not in st or not isinstance(st["base"], str):
         raise StudyError("study.base must name a scenario (a path or a shipped name)")
     base = st["base"]
@@ -802,8 +794,7 @@ def parse_study(d: Mapping, source=None, base_doc: Mapping | None = None) -> Stu
                            sigma0=sigma0, seed=_int(w.get("seed", 1), "worst_case.seed", 0))
 
     return StudySpec(name=name, base=base, base_doc=dict(base_doc), overrides=overrides,
-                     grid=grid,
-                     random=random, samples=samples, seed=seed, worst_case=wc,
+                     grid=grid, random=random, samples=samples, seed=seed, worst_case=wc,
                      metrics=tuple(metrics), signals=tuple(signals), window=window,
                      source=str(source) if source is not None else None, limits=limits,
                      stop_on=stop_on)
