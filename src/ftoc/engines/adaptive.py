@@ -628,7 +628,7 @@ def integrate_adaptive(method, max_steps, nsteps, dt, sub, log_every, rtol, atol
         d.fprog[1] = h
         d.prog[PROG_BP] = ib
         d.prog[PROG_LOGGED] = li
-        if m.stop_viol and outside(stats, n):  # sim.stop_on: the verdict is decided
+        if m.stop_viol and t < T and outside(stats, n):  # sim.stop_on: the verdict decided
             d.prog[PROG_STOPPED] = 1
             return True
     return False
