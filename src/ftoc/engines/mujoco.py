@@ -597,4 +597,7 @@ def run(scenario: Scenario, *, friction: str = "damping") -> RawRun:
             log[:, 1 + j * n:1 + (j + 1) * n] = cols[name]
     return RawRun(log=log, stats=stats, wall=wall,
                   extra={"engine": "mujoco", "mujoco_version": mujoco.__version__,
-                         "friction_mode": friction, "controller_period": sub * dt})
+                         "friction_mode": friction, "controller_period": sub * dt,
+                         "integrator": "rk4",  # MuJoCo's own, at sim.dt
+                         **({"integrator_requested": "auto"}
+                            if sc.sim.integrator == "auto" else {})})
