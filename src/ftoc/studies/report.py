@@ -381,8 +381,8 @@ def format_report(store: StudyStore, worst_dir: str | Path | None = None) -> str
         f"implementable: inside the bounds and {limits.describe()}",
         "metrics over each point's RMS window unless named otherwise; paired comparisons "
         "of cells on the same draws: ftoc study compare DIR"]
-    if spec.stop_on != "end":
-        lines.append(f"stop_on = {spec.stop_on!r}: a grid/random point stops at its first step "
+    if (stop_on := getattr(spec, "stop_on", "end")) != "end":
+        lines.append(f"stop_on = {stop_on!r}: a grid/random point stops at its first step "
                      f"outside the bounds (truncated); its RMS, fractions and rates are NaN and "
                      f"left out of the quantiles, its maxima are those up to the stop (lower "
                      f"bounds)")
