@@ -22,13 +22,17 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 from ftoc._format import terminal_safe
 from ftoc.cli.common import EXIT_INPUT, add_version
 
 __all__ = ["register", "cmd_run", "cmd_show", "cmd_compare", "cmd_export", "cmd_plot",
-           "cmd_sweep", "cluster_options", "open_cluster", "study_guard", "DASHBOARD"]
+           "cmd_sweep", "cluster_options", "open_cluster", "cluster_of", "study_guard",
+           "DASHBOARD"]
 
 #: where ``--dashboard`` without an address serves Dask's dashboard (the loopback only)
 DASHBOARD = "127.0.0.1:8787"
@@ -42,8 +46,11 @@ def study_guard(what: str = "points"):
     def wrap(func):
         def run(args) -> int:
             from ftoc._optional import MissingExtra
-            from ftoc.studies.execute import StudyInterrupted
+            from ftoc.studies.shutdown import ending_process
+            from ftoc.studies.signals import StudyInterrupted
 
+            if getattr(args, "as_program", False):  # a signal ends it at once (below)
+                ending_process()
             try:
                 return func(args)
             except MissingExtra as err:
@@ -67,8 +74,8 @@ def open_cluster(args):
     runner start its own local cluster: ``--scheduler`` connects first (a clear error within
     seconds) and prints the cluster's own dashboard link; ``--dashboard`` starts the local
     cluster here with Dask's dashboard and prints its URL.  Close with
-    :func:`ftoc.studies.execute.shutdown`."""
-    from ftoc.studies.execute import open_client
+    :func:`ftoc.studies.shutdown.shutdown`."""
+    from ftoc.studies.cluster import open_client
 
     dashboard = getattr(args, "dashboard", None)
     if args.scheduler is not None:
@@ -86,6 +93,25 @@ def open_cluster(args):
     print(f"dashboard: {client.dashboard_link} (task stream, worker memory and CPU; open it "
           f"in a browser while the points run)", file=sys.stderr, flush=True)
     return client, cluster
+
+
+@contextmanager
+def cluster_of(args) -> Iterator[Any]:
+    """The client of a command's cluster options (:func:`open_cluster`; ``None``: the runner
+    starts its own), shut down on the way out: at once after an error or a signal."""
+    from ftoc.studies.shutdown import shutdown
+
+    client, cluster = open_cluster(args)
+    ok = signalled = False
+    try:
+        yield client
+        ok = True
+    except KeyboardInterrupt:  # StudyInterrupted: study_guard ends the program
+        signalled = True
+        raise
+    finally:
+        if client is not None:
+            shutdown(client, cluster, fast=not ok, signalled=signalled)
 
 
 def _exit_now(code: int) -> None:
@@ -111,12 +137,11 @@ def _exit_now(code: int) -> None:
 def _run_spec(load, args) -> int:
     """Open the cluster of the options (:func:`open_cluster`), then ``load()`` the study
     (which checks every point) and run it."""
-    from ftoc.studies.execute import run_study, shutdown
+    from ftoc.studies.execute import run_study
     from ftoc.studies.progress import StudyProgress
     from ftoc.studies.report import format_report, open_store
 
-    client, cluster = open_cluster(args)
-    try:
+    with cluster_of(args) as client:
         spec, study_text = load()
         prog = StudyProgress(live=False if args.quiet else None)
         try:
@@ -124,9 +149,6 @@ def _run_spec(load, args) -> int:
                                 progress=prog, study_text=study_text, client=client)
         finally:
             prog.close()
-    finally:
-        if client is not None:
-            shutdown(client, cluster)
     rate = summary.ran / summary.elapsed if summary.elapsed > 0 else float("nan")
     print(f"ran {summary.ran} points on {summary.workers} worker threads in "
           f"{summary.elapsed:.1f} s ({rate:.2f} points/s); store: "
