@@ -505,15 +505,7 @@ def run(scenario: Scenario, *, friction: str = "damping") -> RawRun:
     from ftoc.stepping import SteppingController
 
     sc = scenario
-    if sc.sim.integrator not in ("rk4", "auto"):  # MuJoCo integrates with its own RK4
-        raise ScenarioError(f"sim.integrator = {sc.sim.integrator!r} cannot run with "
-                            f"plant.engine = 'mujoco', which integrates with MuJoCo's RK4 at "
-                            f"sim.dt; use sim.integrator = 'rk4' or plant.engine = 'ftoc'",
-                            key="sim.integrator")
-    if sc.sim.stop_on != "end":  # the check lives in the native engine's drivers
-        raise ScenarioError(f"sim.stop_on = {sc.sim.stop_on!r} cannot run with plant.engine = "
-                            f"'mujoco'; use sim.stop_on = 'end' or plant.engine = 'ftoc'",
-                            key="sim.stop_on")
+    _check_sim(sc)
     # the shared validation, noise table, initial state and log layout
     pr = prepare(sc)
     mdl = pr.model
@@ -595,9 +587,23 @@ def run(scenario: Scenario, *, friction: str = "damping") -> RawRun:
     for j, name in enumerate(SIGNALS):
         if name in cols:
             log[:, 1 + j * n:1 + (j + 1) * n] = cols[name]
-    return RawRun(log=log, stats=stats, wall=wall,
-                  extra={"engine": "mujoco", "mujoco_version": mujoco.__version__,
-                         "friction_mode": friction, "controller_period": sub * dt,
-                         "integrator": "rk4",  # MuJoCo's own, at sim.dt
-                         **({"integrator_requested": "auto"}
-                            if sc.sim.integrator == "auto" else {})})
+    extra = {"engine": "mujoco", "mujoco_version": mujoco.__version__,
+             "friction_mode": friction, "controller_period": sub * dt,
+             "integrator": "rk4"}  # MuJoCo's own, at sim.dt
+    if sc.sim.integrator == "auto":
+        extra["integrator_requested"] = "auto"
+    return RawRun(log=log, stats=stats, wall=wall, extra=extra)
+
+
+def _check_sim(sc) -> None:
+    """The settings MuJoCo cannot run: an error-controlled integrator (it integrates with its
+    own RK4 at sim.dt) and ``sim.stop_on`` (the check lives in the native engine's drivers)."""
+    if sc.sim.integrator not in ("rk4", "auto"):  # (auto is rk4 here)
+        raise ScenarioError(f"sim.integrator = {sc.sim.integrator!r} cannot run with "
+                            f"plant.engine = 'mujoco', which integrates with MuJoCo's RK4 at "
+                            f"sim.dt; use sim.integrator = 'rk4' or plant.engine = 'ftoc'",
+                            key="sim.integrator")
+    if sc.sim.stop_on != "end":
+        raise ScenarioError(f"sim.stop_on = {sc.sim.stop_on!r} cannot run with plant.engine = "
+                            f"'mujoco'; use sim.stop_on = 'end' or plant.engine = 'ftoc'",
+                            key="sim.stop_on")
