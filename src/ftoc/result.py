@@ -17,8 +17,10 @@ import numpy as np
 
 from ftoc._critical import in_critical_section, signals_held
 from ftoc._files import atomic_write, discard_unfinished, remove_stale
+from ftoc.config import resolve_integrator
 from ftoc.diagnosis import MEANINGLESS_RATIO, MEANINGLESS_RMS, failing_model, verdict
 from ftoc.errors import OutputError, ResultError
+from ftoc.implementable import joint_verdicts
 from ftoc.metrics_schema import check_metrics, read_metrics
 from ftoc.provenance import provenance
 from ftoc.record import (
@@ -132,7 +134,7 @@ class Result:
                 window = [t0, t1]
             else:  # the completed part: steps k0.. (rk4), or a quadrature weight (in dt)
                 k0 = int(math.ceil(t0 / dt - 1e-9))
-                reached = ((k0 + count - 1) * dt if getattr(sc.sim, "integrator", "rk4") == "rk4"
+                reached = ((k0 + count - 1) * dt if resolve_integrator(sc) == "rk4"
                            else t0 + count * dt)
                 window = [t0, min(reached, t1, end_time)]
             note = (None if status == STATUS_OK else
@@ -185,12 +187,22 @@ class Result:
         metrics["truncated"] = stopped
         if stopped:
             metrics["stopped_on"] = "violation"
-            truncate(metrics)
+            truncate(metrics)  # (so no joint of it is judged implementable below)
+        # implementable per joint, against the scenario's limits (its [implementable])
+        scd = sc.to_dict()
+        lim = sc.implementable.resolve_own(scd)
+        per_joint = joint_verdicts(metrics, lim) if status == STATUS_OK else None
+        metrics["implementable"] = per_joint if per_joint is not None else [False] * n
+        metrics["implementable_limits"] = {
+            "command_change_rms": (None if lim.command_change_rms is None
+                                   else list(lim.command_change_rms)),
+            "saturation_after_startup": lim.saturation_after_startup,
+            "how": dict(lim.how)}
         if status != STATUS_OK:
             fi = int(s("fail_index")[0])
             metrics["failure"] = {"step": fail_step, "time": end_time, "index": fi}
             metrics.update(failing_model(sc, status, fi, sig))
-        return cls(sig, metrics, sc.to_dict())
+        return cls(sig, metrics, scd)
 
     # -- queries ---------------------------------------------------------------------------
     @property
