@@ -72,13 +72,16 @@ def run_point(doc: Mapping, metrics: Sequence[str] = DEFAULT_METRICS,
     -------
     dict
         ``status`` (``ok``, ``diverged`` or ``error``), ``status_code``, ``metrics`` (``None``
-        on error), ``error`` (message or ``None``), ``wall_time`` (the whole call, s),
-        ``loop_time`` (the simulation loop, s), ``compile_time`` (numba compiling, s: 0 on a
-        warm cache), ``worker`` (host:pid), ``signals`` (bytes or ``None``).  In a Dask
-        worker, compiling is announced on :data:`COMPILE_TOPIC`.
+        on error), ``error`` (message or ``None``), ``truncated`` (the run stopped at its
+        first violation, ``sim.stop_on``: its metrics as :func:`ftoc.result.truncate`
+        leaves them), ``wall_time`` (the whole call, s), ``loop_time`` (the simulation
+        loop, s), ``compile_time`` (numba compiling, s: 0 on a warm cache), ``worker``
+        (host:pid), ``signals`` (bytes or ``None``).  In a Dask worker, compiling is
+        announced on :data:`COMPILE_TOPIC`.
     """
     from ftoc import simulate
     from ftoc._jit import CompileWatch, watch_compilation
+    from ftoc.result import truncate
     from ftoc.scenario import scenario_from_dict
 
     t0 = time.perf_counter()
@@ -101,12 +104,15 @@ def run_point(doc: Mapping, metrics: Sequence[str] = DEFAULT_METRICS,
             kept[name] = _plain(m[name])
     if "failure" in m:
         kept["failure"] = _plain(m["failure"])
+    kept["truncated"] = bool(m.get("truncated"))  # sim.stop_on: stopped at its first violation
     if "window_max_error_over_bound" in metrics:
         win = window if window is not None else m.get("rms_window_requested")
         if win is not None:
             kept["window_max_error_over_bound"] = _window_ratio(res.signals, win)
     if "volts_limit_fraction" in metrics:
         kept["volts_limit_fraction"] = _volts_limit_fraction(res, m.get("startup"))
+    if kept["truncated"]:
+        truncate(kept)
     ok = m.get("status_code") == 0
     error = None
     if not ok:
@@ -122,7 +128,8 @@ def run_point(doc: Mapping, metrics: Sequence[str] = DEFAULT_METRICS,
         np.savez_compressed(buf, **arrays)
         blob = buf.getvalue()
     return {"status": "ok" if ok else "diverged", "status_code": m.get("status_code"),
-            "metrics": kept, "error": error, "wall_time": time.perf_counter() - t0,
+            "metrics": kept, "error": error, "truncated": kept["truncated"],
+            "wall_time": time.perf_counter() - t0,
             "loop_time": _plain(m.get("loop_time_s")), "compile_time": watch.seconds,
             "worker": worker, "signals": blob}
 

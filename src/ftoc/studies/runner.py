@@ -36,7 +36,7 @@ from ftoc.studies.cluster import (
     open_client,
 )
 from ftoc.studies.outcome import run_point
-from ftoc.studies.points import base_doc, cells, point_doc
+from ftoc.studies.points import base_doc, cells, point_doc, with_stop
 from ftoc.studies.shutdown import _kill_children, children, shutdown
 from ftoc.studies.signals import Signals
 from ftoc.studies.spec import StudyError, StudySpec
@@ -234,7 +234,7 @@ class Runner:
                 except StopIteration:
                     exhausted = True
                     break
-                self.submit(index, self.doc(cell, params))
+                self.submit(index, with_stop(self.spec, self.doc(cell, params), index))
             if not self.in_flight:
                 return out
             done = self.wait_some()

@@ -55,7 +55,7 @@ from ftoc.implementable import (
     ResolvedLimits,
     parse_limits,
 )
-from ftoc.record import IMPLEMENTABILITY
+from ftoc.record import IMPLEMENTABILITY, STOP_ON
 from ftoc.schema import Table, integer, number
 
 __all__ = ["StudyError", "MissingDependency", "require", "Distribution", "Uniform",
@@ -340,6 +340,9 @@ class StudySpec:
     window: tuple | None = None
     source: str | None = None
     limits: Limits = field(default_factory=Limits)
+    #: ``"end"`` or ``"violation"``: the grid/random points stop at their first violation
+    #: (``sim.stop_on``; the worst-case search runs whole runs; docs/studies.md)
+    stop_on: str = "end"
 
     def to_dict(self) -> dict:
         """The study as a JSON-able dict (the store keeps it; :func:`study_from_dict` reads
@@ -350,6 +353,8 @@ class StudySpec:
                                        **({"window": [w for w in self.window if w is not None]}
                                           if self.window else {})},
                              "base_scenario": self.base_doc}
+        if self.stop_on != "end":  # (a study without it keeps its fingerprint)
+            d["study"]["stop_on"] = self.stop_on
         if self.overrides:
             d["set"] = dict(self.overrides)
         if self.grid:
@@ -432,6 +437,10 @@ def parse_study(d: Mapping, source=None, base_doc: Mapping | None = None) -> Stu
                  "\"NAME_OR_FILE\") and varies it with [grid], [random] or [worst_case] "
                  "(docs/studies.md)", shown=5)
     name, base, base_doc, metrics, window, signals = _parse_study_table(d, source, base_doc)
+    stop_on = d["study"].get("stop_on", "end")
+    if stop_on not in STOP_ON:
+        raise StudyError(f"study.stop_on must be 'end' or 'violation', got {stop_on!r}",
+                         key="study.stop_on")
     lim = d.get("implementable", {})
     if not isinstance(lim, Mapping):
         raise StudyError("[implementable] must be a table of limits")
@@ -447,7 +456,8 @@ def parse_study(d: Mapping, source=None, base_doc: Mapping | None = None) -> Stu
                      grid=grid,
                      random=random, samples=samples, seed=seed, worst_case=wc,
                      metrics=tuple(metrics), signals=tuple(signals), window=window,
-                     source=str(source) if source is not None else None, limits=limits)
+                     source=str(source) if source is not None else None, limits=limits,
+                     stop_on=stop_on)
 
 
 def _parse_study_table(d: Mapping, source, base_doc: Mapping | None
@@ -458,7 +468,8 @@ def _parse_study_table(d: Mapping, source, base_doc: Mapping | None
     st = d.get("study")
     if not isinstance(st, Mapping):
         raise StudyError("missing table '[study]' (with at least 'base')", key="study")
-    st = Table(st, "study", StudyError).only(("name", "base", "metrics", "signals", "window"))
+    st = Table(st, "study", StudyError).only(("name", "base", "metrics", "signals", "window",
+                                              "stop_on"))
     if "base" not in st or not isinstance(st["base"], str):
         raise StudyError("study.base must name a scenario (a path or a shipped name)")
     base = st["base"]
