@@ -57,7 +57,10 @@ LAYERS = [
     ["ftoc.export"], ["ftoc.plots"], ["ftoc.metrics_schema", "ftoc.run_folder"],
     ["ftoc.result"], ["ftoc.run"],
     # 9.
-    ["ftoc.scenario", "ftoc.paper", "ftoc.analysis", "ftoc.reproduce", "ftoc.overrides"],
+    ["ftoc.scenario", "ftoc.paper", "ftoc.analysis", "ftoc.overrides"],
+    # `ftoc reproduce`: the figures' helpers and Figs. 3-7 -> Section IV, Section V -> main
+    ["ftoc.reproduce.drawing"], ["ftoc.reproduce.section_iv", "ftoc.reproduce.section_v"],
+    ["ftoc.reproduce"],
     # generated C: the emitter (and its kernels' fingerprints), the compiler, the folder and
     # the checks against the kernels
     ["ftoc.codegen.emit", "ftoc.codegen.mirrors"], ["ftoc.codegen.build"],
@@ -414,8 +417,6 @@ MODULES_NOT_YET_SPLIT = {
     "ftoc.studies.execute": "998 lines after this round's study metrics and fault handling "
     "(merged while the size check was written): the session and Runner, the point's run "
     "and its metrics, and the worker processes' supervision are three modules",
-    "ftoc.reproduce": "866 lines after this round's second Section V bench: Section IV "
-    "(Table 1, Figs. 3-7) and Section V (Figs. 9-10, verdicts) are two modules",
 }
 
 

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import ftoc.reproduce as reproduce
+import ftoc.reproduce.drawing as drawing
 from ftoc import Result
 from ftoc.plots import joint_grid
 from ftoc.record import SIGNALS
@@ -53,13 +54,13 @@ def test_paper_figures_any_number_of_joints(tmp_path, monkeypatch, n):
     from PIL import Image
 
     captured = {}
-    real_save = reproduce.save
+    real_save = drawing.save
 
     def spy(fig, path, **kw):
         captured[path.name] = [ax.get_ylim() for ax in fig.axes]
         return real_save(fig, path, **kw)
 
-    monkeypatch.setattr(reproduce, "save", spy)
+    monkeypatch.setattr(drawing, "save", spy)
     results = _results(n)
     paths = reproduce.figures(results, tmp_path, nominal=_UnitMass())
     assert [p.name for p in paths] == ["fig3_positions.png", "fig4_errors.png",

@@ -1,0 +1,106 @@
+"""``ftoc reproduce``: Sections IV and V of the paper in one command.
+
+Section IV (:mod:`ftoc.reproduce.section_iv`): runs BC, FBCST and the proposed controller on
+the Section IV scenario with the defaults of :func:`ftoc.paper.reproduction_scenario`
+(documented in ``docs/reproduction.md``) and the PPC peer beside them, prints Table 1 beside
+the paper's and the constraint verdicts; :mod:`ftoc.reproduce.drawing` writes Figures 3-7 and
+their data.  Section V (:mod:`ftoc.reproduce.section_v`): BC and the proposed controller on
+both simulated hydraulic benches, their verdicts and Figures 9 and 10 of each bench.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+from ftoc._files import atomic_write, json_safe
+from ftoc.paper import reproduction_scenario
+from ftoc.reproduce.drawing import estimate_figure, figures, lumped_estimate
+from ftoc.reproduce.section_iv import format_table, run_all, table1, violation_split
+from ftoc.reproduce.section_v import (
+    SECTION_V_BENCHES,
+    format_section_v,
+    run_section_v,
+    section_v,
+    section_v_figures,
+    section_v_scenarios,
+    section_v_verdicts,
+)
+from ftoc.run import simulate
+
+__all__ = ["main", "run_all", "table1", "format_table", "violation_split", "figures",
+           "estimate_figure", "lumped_estimate", "SECTION_V_BENCHES", "section_v",
+           "section_v_scenarios", "run_section_v", "section_v_verdicts", "format_section_v",
+           "section_v_figures"]
+
+
+def main(out_dir="results/paper", stream=sys.stdout, argv=None, svg: bool = False,
+         **overrides) -> dict:
+    """Run the reproduction, print Table 1 and the verdicts, write figures and data.
+
+    ``argv`` holds the extra arguments of ``ftoc reproduce`` (``--svg``: also write SVG
+    figures); ``overrides`` go to :func:`ftoc.paper.reproduction_scenario`.
+    """
+    scenario = None
+    sections = "all"
+    if argv:
+        import argparse
+
+        ap = argparse.ArgumentParser(prog="ftoc reproduce")
+        ap.add_argument("--svg", action="store_true", help="also write SVG figures")
+        ap.add_argument("--scenario", metavar="SCENARIO",
+                        help="run the three controllers on this scenario (a file or a shipped "
+                        "name, any robot) instead of the paper's")
+        ap.add_argument("--section", choices=("all", "iv", "v"), default="all",
+                        help="the paper's Section IV (simulations), V (the simulated "
+                        "hydraulic bench) or both (default)")
+        opts = ap.parse_args(list(argv))
+        svg = opts.svg or svg
+        sections = opts.section
+        if opts.scenario is not None:
+            from ftoc.scenario import load_scenario
+
+            scenario = load_scenario(opts.scenario)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+
+    def progress(msg, end="\n"):
+        print(msg, end=end, file=stream, flush=True)
+
+    t0 = time.perf_counter()
+    if sections == "v" and scenario is None:
+        rows = section_v(out, progress=progress, svg=svg)
+        progress(f"total {time.perf_counter() - t0:.1f} s; runs saved under "
+                 f"{out / 'section_v' / 'runs'}")
+        return rows
+    base = scenario if scenario is not None else reproduction_scenario("Proposed", **overrides)
+    progress(("Reproducing Section IV (Tran et al. 2022): " if scenario is None else
+              "BC, FBCST and the proposed controller on: ") + base.describe())
+    results = run_all(out, progress=progress, scenario=scenario, **overrides)
+    # a fourth line, not in the paper: the best-known peer for the same constraint problem
+    from ftoc.controllers import PPC
+
+    progress("[+]   PPC (not in the paper) ... ", end="")
+    peer = simulate(base.with_(controller=PPC()))
+    peer.save(out / "runs" / "PPC")
+    progress(f"done ({peer.metrics['loop_time_s']:.2f} s in the loop)")
+    rows = table1({**results, "PPC": peer})
+    text = format_table(rows)
+    progress("")
+    progress(text)
+    atomic_write(out / "table1.txt", (text + "\n").encode())
+    atomic_write(out / "table1.json", json.dumps(json_safe(rows), indent=2).encode())
+    progress("")
+    progress("writing figures ... ", end="")
+    paths = figures(results, out, nominal=base.robot, svg=svg)
+    progress("done")
+    for p in paths:
+        progress(f"  {p}")
+    if scenario is None and sections == "all":  # another scenario: Section IV's table only
+        progress("")
+        section_v(out, progress=progress, svg=svg)
+    progress(f"total {time.perf_counter() - t0:.1f} s; runs saved under {out / 'runs'}"
+             + (f" and {out / 'section_v' / 'runs'}" if scenario is None else ""))
+    return rows
