@@ -207,8 +207,12 @@ def test_plot_and_compare_write_png_and_pdf(tmp_path, capsys, n):
     b = _fake_run(tmp_path / "b", n, "Proposed")
     code, out, _ = run(capsys, "plot", a, "--out", tmp_path / "figs")
     assert code == 0
-    for stem in ("errors", "positions", "torques", "observer"):
+    for stem in ("errors", "positions", "torques", "observer"):  # PNG only by default
         _nonempty(tmp_path / "figs" / f"{stem}.png", b"\x89PNG")
+        assert not (tmp_path / "figs" / f"{stem}.pdf").exists()
+    code, out, _ = run(capsys, "plot", a, "--out", tmp_path / "figs", "--pdf")
+    assert code == 0
+    for stem in ("errors", "positions", "torques", "observer"):
         _nonempty(tmp_path / "figs" / f"{stem}.pdf", b"%PDF")
     from PIL import Image  # a dependency of matplotlib
 

@@ -217,5 +217,5 @@ def test_a_whole_run_with_static_kinds_is_the_run_with_integer_kinds(case, monke
     assert a.metrics["rms"] == b.metrics["rms"]
     assert a.metrics["status"] == "ok"
     monkeypatch.setenv("FTOC_STATIC_KINDS", "yes")
-    with pytest.raises(ValueError, match="FTOC_STATIC_KINDS must be 0 or 1"):
+    with pytest.raises(ValueError, match="FTOC_STATIC_KINDS must be 0, 1 or plant"):
         static_kinds()

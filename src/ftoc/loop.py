@@ -304,21 +304,34 @@ def measure_and_sample(t, q, qd, xh, Ts, m, d, ucmd, usat):  # pragma: no cover
     return sample_and_observe(t, 0, d.ys, qd, xh, Ts, m, d, ucmd, usat)
 
 
-def static_kinds() -> bool:
-    """Whether :func:`controller_model` gives the robot and controller kinds as compile-time
-    tags (:class:`ftoc._jit.Kind`), so that a run compiles only its own kinds' branches.
+#: the values of ``FTOC_STATIC_KINDS`` (:func:`kind_mode`)
+KIND_MODES = ("1", "plant", "0")
 
-    Set by the environment variable ``FTOC_STATIC_KINDS``: ``1`` (the default) compiles one
-    specialisation of the loop per kind combination, the fastest first run; ``0`` gives
-    integer kinds, one specialisation with every kind's branch, which is faster when a
-    process runs many kinds (the test suite sets it; docs/design.md, "Compile only what a run
-    uses").  Both run the same code body, bit for bit (tests/test_kinds.py).
+
+def kind_mode() -> str:
+    """Which kinds :func:`controller_model` gives as compile-time tags
+    (:class:`ftoc._jit.Kind`), so that a run compiles only their branches.
+
+    Set by the environment variable ``FTOC_STATIC_KINDS``: ``1`` (the default) tags every
+    kind: one specialisation of the loop per kind combination, the fastest first run;
+    ``plant`` tags the robot, the timing and the actuator but leaves the controller's and the
+    observer's kinds run-time integers: one specialisation serves every controller on one
+    plant (the four laws compiled together); ``0`` gives integer kinds throughout, one
+    specialisation with every kind's branch, which is faster when a process runs many kinds
+    (the test suite sets it; docs/design.md, "Compile only what a run uses").  All run the
+    same code body, bit for bit (tests/test_kinds.py).
     """
     value = os.environ.get("FTOC_STATIC_KINDS", "1")
-    if value not in ("0", "1"):
-        raise ValueError(f"the environment variable FTOC_STATIC_KINDS must be 0 or 1, got "
-                         f"{value!r}")
-    return value == "1"
+    if value not in KIND_MODES:
+        raise ValueError(f"the environment variable FTOC_STATIC_KINDS must be 0, 1 or plant, "
+                         f"got {value!r}")
+    return value
+
+
+def static_kinds() -> bool:
+    """Whether the plant's kinds (robot, timing, actuator) are compile-time tags
+    (:func:`kind_mode` ``1`` or ``plant``)."""
+    return kind_mode() != "0"
 
 
 def controller_model(controller, robot, reference, funnel, saturation, *, n: int,
@@ -369,7 +382,9 @@ def controller_model(controller, robot, reference, funnel, saturation, *, n: int
     else:
         disc_p = np.zeros(1)
     enc_p = (encoder if encoder is not None else Encoder(counts_per_rev=math.inf)).compile(n)
-    tag: Callable[[int], Any] = kind_tag if static_kinds() else int
+    mode = kind_mode()
+    tag: Callable[[int], Any] = kind_tag if mode != "0" else int
+    law: Callable[[int], Any] = kind_tag if mode == "1" else int  # the controller's, observer's
     if metrics_window is None:
         big = np.iinfo(np.int64).max
         metrics_window = ((0, big, 0), (0.0, math.inf, 0.0))
@@ -381,9 +396,9 @@ def controller_model(controller, robot, reference, funnel, saturation, *, n: int
         nom_ip=robot.iparams, nom_fp=robot.fparams, plant_p=plant_p, force_t=ft, force_v=fv,
         noise=noise if noise is not None else np.zeros((1, n)), ref_kind=rk, ref_ip=rip,
         ref_fp=rfp, ref_tab=rtab, fun_kind=fk, fun_fp=ffp, fun_tab=ftab,
-        ctrl_kind=tag(controller.kind), ctrl_p=cp, obs_p=op,
+        ctrl_kind=law(controller.kind), ctrl_p=cp, obs_p=op,
         has_obs=controller.has_observer,
-        obs_kind=tag(OBS_NESO if controller.has_observer else OBS_NONE),
+        obs_kind=law(OBS_NESO if controller.has_observer else OBS_NONE),
         act_kind=tag(int(actuator[0])), act_p=actuator[1], act_off=int(actuator[2]),
         disc_p=disc_p, euler_obs=euler_obs, enc_p=enc_p, delay_steps=int(delay_steps),
         timing=tag(TIMING_CONTINUOUS if sample_period is None else TIMING_SAMPLED),

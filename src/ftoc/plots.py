@@ -57,8 +57,9 @@ _DASHES = ["-", "--", "-.", ":"]
 BOUND_STYLE = {"color": "0.25", "ls": (0, (4, 2)), "lw": 0.9}
 #: the unit of torque in figure labels
 NM = "N\u00b7m"
-#: bins of a drawn line (:func:`reduce_rows`): a panel is at most about 1300 pixels wide at
-#: :data:`DPI`; the minimum and maximum of each bin are drawn, so nothing is hidden
+#: the most bins of a drawn line (:func:`reduce_rows`): a panel is at most about 1300 pixels
+#: wide at :data:`DPI`; :func:`draw_signal` uses one bin per pixel column of its axes (fewer
+#: for a narrow panel), drawing the minimum and maximum of each, so nothing is hidden
 DRAW_BINS = 1500
 #: the band between a signal's envelopes (its colour is the line's)
 BAND_ALPHA = 0.3
@@ -259,6 +260,18 @@ def reduce_rows(t, y, lo=None, hi=None, bins: int = DRAW_BINS):
     return t[idx], y[idx], band
 
 
+def pixel_columns(ax) -> int:
+    """The pixel columns of ``ax`` at :data:`DPI` (at most :data:`DRAW_BINS`, at least 100):
+    the bins of a line that a figure can show (an inset's own width, from its locator)."""
+    try:
+        locator = ax.get_axes_locator()
+        box = locator(ax, None) if locator is not None else ax.get_position()
+        width = box.width * ax.get_figure(root=True).get_figwidth() * DPI
+    except (AttributeError, TypeError, ValueError):  # an axes of another kind
+        return DRAW_BINS
+    return int(min(DRAW_BINS, max(100, math.ceil(width))))
+
+
 def envelope(signals: dict, name: str, j: int):
     """The envelopes (lo, hi) of signal ``name``, joint ``j``, or (None, None) when the run
     has none (runs saved before envelopes were recorded, signals without one)."""
@@ -288,7 +301,8 @@ def draw_signal(ax, t, y, lo=None, hi=None, *, scale: float = 1.0, band: bool = 
                       np.maximum(np.abs(lo), np.abs(hi)))
     if semilog_floor is not None:
         y = np.maximum(np.abs(y), semilog_floor)
-    tl, yl, bd = reduce_rows(t, y, lo if band else None, hi if band else None)
+    tl, yl, bd = reduce_rows(t, y, lo if band else None, hi if band else None,
+                             bins=pixel_columns(ax))
     line, = (ax.semilogy if semilog_floor is not None else ax.plot)(tl, yl, **kw)
     if bd is None:
         return False

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 from ftoc.cli.common import EXIT_OK, Failure
@@ -14,16 +15,19 @@ def register(sub) -> None:
                        "tracking errors with their bounds (with a zoom once the bounds have "
                        "closed), joint positions against the references, commanded and "
                        "applied torques, and the observer's velocity error when the "
-                       "controller has an observer. Each figure is written as PNG (200 dpi) "
-                       "and PDF. The error and the torques are drawn with a band from the "
-                       "minimum to the maximum between logged samples, so that a command "
+                       "controller has an observer. Each figure is written as PNG (200 dpi), "
+                       "and as PDF with --pdf. The error and the torques are drawn with a "
+                       "band from the minimum to the maximum between logged samples, so that "
+                       "a command "
                        "that chatters faster than the log shows as a band. A figure already "
                        "drawn from the same run by the same version is not drawn again.")
     p.add_argument("run", metavar="RUN_DIR", help="a run folder written by ftoc simulate")
     p.add_argument("--out", metavar="DIR", help="where to write the figures (default: RUN_DIR)")
     p.add_argument("--svg", action="store_true", help="also write SVG files")
-    p.add_argument("--no-pdf", action="store_true",
-                   help="write no PDF files (about half the drawing time)")
+    p.add_argument("--pdf", action="store_true",
+                   help="also write PDF files (about twice the drawing time: the fonts are "
+                   "embedded in each)")
+    p.add_argument("--no-pdf", action="store_true", help=argparse.SUPPRESS)  # the default now
     p.set_defaults(func=_cmd_plot)
 
 
@@ -46,6 +50,6 @@ def _cmd_plot(args) -> int:
 
     res = load_run(args.run)
     out = Path(args.out) if args.out else Path(args.run)
-    for p in run_figures(res, out, svg=args.svg, pdf=not args.no_pdf):
+    for p in run_figures(res, out, svg=args.svg, pdf=args.pdf and not args.no_pdf):
         print(f"wrote {p}")
     return EXIT_OK
