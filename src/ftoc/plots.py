@@ -46,6 +46,10 @@ RC = {
     "axes.spines.top": False, "axes.spines.right": False, "legend.frameon": False,
     "savefig.dpi": DPI, "figure.dpi": 100, "pdf.fonttype": 42, "svg.fonttype": "none",
     "axes.formatter.limits": (-3, 4),
+    # titles at a fixed height (matplotlib otherwise measures every axis's tick labels to
+    # place each title above them: an eighth of a figure's drawing; ftoc's axes have none
+    # on top)
+    "axes.titley": 1.0,
 }
 #: line styles of the paper's three controllers (colour-blind safe, distinct dashes)
 CONTROLLER_STYLE = {"BC": {"color": "#0072B2", "ls": "--"},

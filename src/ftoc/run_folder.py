@@ -303,6 +303,23 @@ def _read_npz(fh: IO[bytes], file: Path, expect_rows: int | None = None
         raise _incomplete(err, file) from None
 
 
+#: the zlib level of ``signals.npz``: the signals are mostly noisy floats, which level 1
+#: compresses to within 1 % of numpy's default (level 6) in about half its time (0.48 s
+#: against 0.88 s of CPU for a 30 s run's 19 MB; docs/performance.md)
+NPZ_LEVEL = 1
+
+
+def _write_npz(fh: IO[bytes], arrays: dict[str, Any], comment: bytes) -> None:
+    """``arrays`` as a compressed ``.npz`` (what :func:`numpy.savez_compressed` writes, at
+    :data:`NPZ_LEVEL`) to ``fh``, with the zip comment ``comment`` (the run id)."""
+    with zipfile.ZipFile(fh, "w", compression=zipfile.ZIP_DEFLATED,
+                         compresslevel=NPZ_LEVEL) as z:
+        for name, a in arrays.items():
+            with z.open(name + ".npy", "w", force_zip64=True) as member:
+                np.lib.format.write_array(member, np.asanyarray(a), allow_pickle=False)
+        z.comment = comment
+
+
 def save_run(out_dir: str | os.PathLike[str], signals: dict, metrics: dict, scenario: dict, *,
              extra: Callable[[Path], object] | None = None) -> dict:
     """Write ``signals.npz`` and ``metrics.json`` as one unit into the folder ``out_dir``.
@@ -317,9 +334,8 @@ def save_run(out_dir: str | os.PathLike[str], signals: dict, metrics: dict, scen
     text = json.dumps(json_safe({"metrics": metrics, "scenario": scenario}), indent=2).encode()
     with new_folder(target) as tmp:
         arrays: dict[str, Any] = {k: np.asarray(v) for k, v in signals.items()}
-        _files.write_new(tmp, "signals.npz", lambda fh: np.savez_compressed(fh, **arrays))
-        with zipfile.ZipFile(tmp / "signals.npz", "a") as z:  # the run id, as a comment
-            z.comment = _ID_PREFIX + run_id.encode("ascii")
+        _files.write_new(tmp, "signals.npz",
+                         lambda fh: _write_npz(fh, arrays, _ID_PREFIX + run_id.encode("ascii")))
         _files.write_new(tmp, "metrics.json", lambda fh: fh.write(text))
         if extra is not None:
             extra(tmp)

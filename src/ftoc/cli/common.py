@@ -61,12 +61,25 @@ def missing_extra_message(err: ImportError) -> str | None:
             f"pip install 'ftoc[{extra}]'")
 
 
+class _Version(argparse.Action):
+    """``--version``: the versions, looked up when asked (``import numba`` and the git
+    queries of :func:`ftoc.provenance.version_string` cost about a second that no other
+    command should wait for)."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS,
+                 help=None):
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        from ftoc.provenance import version_string
+
+        parser.exit(message=version_string() + "\n")
+
+
 def add_version(*parsers: argparse.ArgumentParser) -> None:
     """Give each parser a ``--version`` option printing ftoc's and its libraries' versions."""
-    from ftoc.provenance import version_string
-
     for p in parsers:
-        p.add_argument("--version", action="version", version=version_string(),
+        p.add_argument("--version", action=_Version,
                        help="print the versions of ftoc, Python, numpy and numba and exit")
 
 

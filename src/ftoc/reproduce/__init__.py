@@ -28,12 +28,47 @@ from ftoc.reproduce.section_v import (
     section_v_scenarios,
     section_v_verdicts,
 )
+from ftoc.result import Result
 from ftoc.run import simulate
 
 __all__ = ["main", "run_all", "table1", "format_table", "violation_split", "figures",
            "estimate_figure", "lumped_estimate", "SECTION_V_BENCHES", "section_v",
            "section_v_scenarios", "run_section_v", "section_v_verdicts", "format_section_v",
            "section_v_figures"]
+
+
+class BackgroundSaves:
+    """Save runs in a background thread while the next one simulates (the compression of
+    ``signals.npz`` is most of a save, and zlib releases the GIL): a context manager whose
+    :meth:`save` queues ``result.save(folder)``; :meth:`wait` (and leaving the block) waits
+    for every queued save and raises the first error.  Each save is atomic
+    (:func:`ftoc.run_folder.save_run`), so an interruption leaves no half-written run."""
+
+    def __init__(self) -> None:
+        from concurrent.futures import Future, ThreadPoolExecutor
+
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ftoc-save")
+        self._pending: list[Future] = []
+
+    def save(self, result: Result, folder: Path) -> None:
+        """Queue ``result.save(folder)``."""
+        self._pending.append(self._pool.submit(result.save, folder))
+
+    def wait(self) -> None:
+        """Wait for every queued save; raise the first one's error."""
+        pending, self._pending = self._pending, []
+        for f in pending:
+            f.result()
+
+    def __enter__(self) -> BackgroundSaves:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        try:
+            if exc[0] is None:
+                self.wait()
+        finally:
+            self._pool.shutdown(wait=True)
 
 
 def main(out_dir="results/paper", stream=sys.stdout, argv=None, svg: bool = False,
@@ -70,37 +105,42 @@ def main(out_dir="results/paper", stream=sys.stdout, argv=None, svg: bool = Fals
         print(msg, end=end, file=stream, flush=True)
 
     t0 = time.perf_counter()
-    if sections == "v" and scenario is None:
-        rows = section_v(out, progress=progress, svg=svg)
-        progress(f"total {time.perf_counter() - t0:.1f} s; runs saved under "
-                 f"{out / 'section_v' / 'runs'}")
-        return rows
-    base = scenario if scenario is not None else reproduction_scenario("Proposed", **overrides)
-    progress(("Reproducing Section IV (Tran et al. 2022): " if scenario is None else
-              "BC, FBCST and the proposed controller on: ") + base.describe())
-    results = run_all(out, progress=progress, scenario=scenario, **overrides)
-    # a fourth line, not in the paper: the best-known peer for the same constraint problem
-    from ftoc.controllers import PPC
+    with BackgroundSaves() as saves:
+        if sections == "v" and scenario is None:
+            rows = section_v(out, progress=progress, svg=svg, save=saves.save)
+            saves.wait()
+            progress(f"total {time.perf_counter() - t0:.1f} s; runs saved under "
+                     f"{out / 'section_v' / 'runs'}")
+            return rows
+        base = (scenario if scenario is not None
+                else reproduction_scenario("Proposed", **overrides))
+        progress(("Reproducing Section IV (Tran et al. 2022): " if scenario is None else
+                  "BC, FBCST and the proposed controller on: ") + base.describe())
+        results = run_all(out, progress=progress, scenario=scenario, save=saves.save,
+                          **overrides)
+        # a fourth line, not in the paper: the best-known peer for the same constraint problem
+        from ftoc.controllers import PPC
 
-    progress("[+]   PPC (not in the paper) ... ", end="")
-    peer = simulate(base.with_(controller=PPC()))
-    peer.save(out / "runs" / "PPC")
-    progress(f"done ({peer.metrics['loop_time_s']:.2f} s in the loop)")
-    rows = table1({**results, "PPC": peer})
-    text = format_table(rows)
-    progress("")
-    progress(text)
-    atomic_write(out / "table1.txt", (text + "\n").encode())
-    atomic_write(out / "table1.json", json.dumps(json_safe(rows), indent=2).encode())
-    progress("")
-    progress("writing figures ... ", end="")
-    paths = figures(results, out, nominal=base.robot, svg=svg)
-    progress("done")
-    for p in paths:
-        progress(f"  {p}")
-    if scenario is None and sections == "all":  # another scenario: Section IV's table only
+        progress("[+]   PPC (not in the paper) ... ", end="")
+        peer = simulate(base.with_(controller=PPC()))
+        saves.save(peer, out / "runs" / "PPC")
+        progress(f"done ({peer.metrics['loop_time_s']:.2f} s in the loop)")
+        rows = table1({**results, "PPC": peer})
+        text = format_table(rows)
         progress("")
-        section_v(out, progress=progress, svg=svg)
+        progress(text)
+        atomic_write(out / "table1.txt", (text + "\n").encode())
+        atomic_write(out / "table1.json", json.dumps(json_safe(rows), indent=2).encode())
+        progress("")
+        progress("writing figures ... ", end="")
+        paths = figures(results, out, nominal=base.robot, svg=svg)
+        progress("done")
+        for p in paths:
+            progress(f"  {p}")
+        if scenario is None and sections == "all":  # another scenario: Section IV's table only
+            progress("")
+            section_v(out, progress=progress, svg=svg, save=saves.save)
+        saves.wait()
     progress(f"total {time.perf_counter() - t0:.1f} s; runs saved under {out / 'runs'}"
              + (f" and {out / 'section_v' / 'runs'}" if scenario is None else ""))
     return rows

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -19,9 +20,11 @@ from ftoc.result import Result
 from ftoc.run import simulate
 
 
-def run_all(out_dir: Path | None = None, progress=print, scenario=None,
+def run_all(out_dir: Path | None = None, progress=print, scenario=None, *,
+            save: Callable[[Result, Path], object] | None = None,
             **overrides) -> dict[str, Result]:
-    """Run the three controllers; save each run under ``out_dir/runs/<name>`` if given.
+    """Run the three controllers; save each run under ``out_dir/runs/<name>`` if given
+    (through ``save(result, folder)`` if given, else :meth:`~ftoc.result.Result.save`).
 
     ``scenario`` (a :class:`~ftoc.config.Scenario`, any robot): run the three controllers on
     it instead of the paper's (its own controller is replaced through
@@ -43,7 +46,7 @@ def run_all(out_dir: Path | None = None, progress=print, scenario=None,
         progress(f"done in {time.perf_counter() - t0:5.1f} s "
                  f"({res.metrics['steps']} steps, {res.metrics['loop_time_s']:.2f} s in the loop)")
         if out_dir is not None:
-            res.save(Path(out_dir) / "runs" / name)
+            (save or Result.save)(res, Path(out_dir) / "runs" / name)
         results[name] = res
     return results
 

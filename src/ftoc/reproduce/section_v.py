@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -73,12 +74,14 @@ def section_v_scenarios(scenario=None) -> dict:
 
 
 def run_section_v(out_dir: Path | None = None, progress=print, scenario=None,
-                  bench: str | None = None) -> dict[str, Result]:
+                  bench: str | None = None, *,
+                  save: Callable[[Result, Path], object] | None = None) -> dict[str, Result]:
     """BC and the proposed controller on one bench (:func:`section_v_scenarios`: default
     the shipped ``paper_experiment`` scenario, whose controller is the proposed one with the
     bench's gains).  A run that fails (non-finite state) keeps its partial result
     (``metrics["status"]`` says why).  Saved under ``out_dir/section_v/runs/<bench>/<name>``
-    (``bench`` given) or ``out_dir/section_v/runs/<name>``."""
+    (``bench`` given) or ``out_dir/section_v/runs/<name>``, through ``save(result, folder)``
+    if given (else :meth:`~ftoc.result.Result.save`)."""
     results = {}
     runs = section_v_scenarios(scenario)
     for i, (name, sc) in enumerate(runs.items(), 1):
@@ -91,7 +94,7 @@ def run_section_v(out_dir: Path | None = None, progress=print, scenario=None,
         progress(f"done in {time.perf_counter() - t0:5.1f} s ({res.metrics['status']})")
         if out_dir is not None:
             folder = Path(out_dir) / "section_v" / "runs"
-            res.save((folder / bench if bench else folder) / name)
+            (save or Result.save)(res, (folder / bench if bench else folder) / name)
         results[name] = res
     return results
 
@@ -387,7 +390,8 @@ def section_v_figures(results: dict[str, Result], out_dir: Path, *, svg: bool = 
     return paths
 
 
-def section_v(out_dir: Path, progress=print, svg: bool = False) -> dict:
+def section_v(out_dir: Path, progress=print, svg: bool = False, *,
+              save: Callable[[Result, Path], object] | None = None) -> dict:
     """Section V on both benches (:data:`SECTION_V_BENCHES`): run BC and the proposed
     controller on each, print and write the verdicts (``section_v.txt``, and
     ``section_v.json`` keyed by bench), write Figs. 9-10 of each.  Returns the rows by
@@ -401,7 +405,7 @@ def section_v(out_dir: Path, progress=print, svg: bool = False) -> dict:
     for key, title, name in SECTION_V_BENCHES:
         base = load_scenario(name)
         progress(f"Section V, {title}: " + base.describe())
-        results = run_section_v(out, progress=progress, scenario=base, bench=key)
+        results = run_section_v(out, progress=progress, scenario=base, bench=key, save=save)
         rows = section_v_verdicts(results)
         text = format_section_v(rows, title)
         progress("")

@@ -1,0 +1,138 @@
+"""The compile and the warm loop of the kind modes (``FTOC_STATIC_KINDS``, ``kind_mode``).
+
+* ``--cold``: a fresh interpreter per mode with an empty numba cache runs the four Section IV
+  controllers (BC, FBCST, Proposed, PPC) for 0.05 s each, one after the other, and prints the
+  CPU time (user + sys) of each first run: per-kind tags (``1``) compile a loop per
+  controller, ``plant`` one loop for the four.
+* ``--callgrind``: ``valgrind --tool=callgrind`` counts the instructions per step of a warm
+  run in each mode (a run of 0.2 s and one of 1.2 s, the instrumentation switched on around
+  each; their difference is 10,000 steps of 0.1 ms), independent of the machine's load.  Each
+  mode uses the cache its ``--cold`` pass filled (or compiles first).
+
+    PYTHONPATH=src nice -n 10 python benchmarks/bench_kind_modes.py --cold --callgrind
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+MODES = ("1", "plant")
+CONTROLLERS = ("BC", "FBCST", "Proposed", "PPC")
+
+COLD = r"""
+import json, resource, sys
+from dataclasses import replace
+def cpu():
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+c0 = cpu()
+from ftoc.controllers import PPC
+from ftoc.paper import reproduction_scenario
+from ftoc.run import simulate
+out = {"imports": cpu() - c0}
+for name in sys.argv[1:]:
+    sc = reproduction_scenario("Proposed" if name == "PPC" else name)
+    if name == "PPC":
+        sc = sc.with_(controller=PPC())
+    sc = sc.with_(sim=replace(sc.sim, duration=0.05, rms_window=(0.0, None)))
+    c1 = cpu()
+    simulate(sc)
+    out[name] = cpu() - c1
+print(json.dumps(out))
+"""
+
+WARM = r"""
+import os, subprocess, sys
+from dataclasses import replace
+from ftoc.controllers import PPC
+from ftoc.loop import prepare
+from ftoc.engines.native import run_prepared
+from ftoc.paper import reproduction_scenario
+name = sys.argv[1]
+sc = reproduction_scenario("Proposed" if name == "PPC" else name)
+if name == "PPC":
+    sc = sc.with_(controller=PPC())
+short = prepare(sc.with_(sim=replace(sc.sim, duration=0.2, rms_window=(0.0, None))))
+longer = prepare(sc.with_(sim=replace(sc.sim, duration=1.2, rms_window=(0.0, None))))
+run_prepared(short)
+run_prepared(longer)  # both loaded (or compiled)
+def control(*args):
+    subprocess.run(["callgrind_control", *args, str(os.getpid())], check=True,
+                   capture_output=True)
+control("-i", "on")
+run_prepared(short)
+control("-d")
+run_prepared(longer)
+control("-d")
+control("-i", "off")
+"""
+
+
+def run(code: str, mode: str, cache: Path, args: list[str], wrap=()) -> str:
+    env = dict(os.environ, PYTHONPATH=str(ROOT / "src"), NUMBA_CACHE_DIR=str(cache),
+               FTOC_STATIC_KINDS=mode)
+    res = subprocess.run([*wrap, sys.executable, "-c", code, *args], env=env,
+                         capture_output=True, text=True)
+    if res.returncode != 0:
+        raise RuntimeError(f"mode {mode} failed:\n{res.stderr[-3000:]}")
+    return res.stdout
+
+
+def callgrind_ir(mode: str, cache: Path, name: str, tmp: Path) -> float:
+    out = tmp / f"cg-{mode}-{name}"
+    run(WARM, mode, cache, [name], wrap=("valgrind", "--tool=callgrind", "--instr-atstart=no",
+                                         f"--callgrind-out-file={out}"))
+    totals = []
+    for f in sorted(tmp.glob(out.name + ".*"), key=lambda f: int(f.suffix[1:])):
+        totals += [int(line.split()[1]) for line in f.read_text().splitlines()
+                   if line.startswith("totals:")]
+    if len(totals) != 2:
+        raise RuntimeError(f"expected two dumps of {out}, got {totals}")
+    return (totals[1] - totals[0]) / 10_000
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cold", action="store_true", help="the first runs' CPU, empty caches")
+    ap.add_argument("--callgrind", action="store_true", help="instructions per warm step")
+    ap.add_argument("--modes", nargs="+", default=list(MODES), choices=("1", "plant", "0"))
+    ap.add_argument("--cases", nargs="+", default=["BC", "Proposed"], choices=CONTROLLERS)
+    ap.add_argument("--keep", metavar="DIR", help="keep the caches in DIR (reused if there)")
+    args = ap.parse_args()
+    tmp = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="ftoc-kind-modes-"))
+    tmp.mkdir(parents=True, exist_ok=True)
+    print(f"load average {os.getloadavg()[0]:.2f}", flush=True)
+    try:
+        if args.cold:
+            for mode in args.modes:
+                cache = tmp / f"cache-{mode}"
+                shutil.rmtree(cache, ignore_errors=True)
+                cpu = json.loads(run(COLD, mode, cache, list(CONTROLLERS)).splitlines()[-1])
+                total = sum(cpu[c] for c in CONTROLLERS)
+                print(f"FTOC_STATIC_KINDS={mode:5s} first runs, CPU: "
+                      + ", ".join(f"{c} {cpu[c]:.1f} s" for c in CONTROLLERS)
+                      + f"; the four {total:.1f} s (imports {cpu['imports']:.1f} s; load "
+                      f"{os.getloadavg()[0]:.2f})", flush=True)
+        if args.callgrind:
+            for name in args.cases:
+                ir = {m: callgrind_ir(m, tmp / f"cache-{m}", name, tmp) for m in args.modes}
+                ref = ir[args.modes[0]]
+                print(f"{name:9s} instructions per step: " + ", ".join(
+                    f"{m} {v:8.0f} ({100 * (v / ref - 1):+5.1f} %)" for m, v in ir.items()),
+                    flush=True)
+        print(f"load average {os.getloadavg()[0]:.2f}")
+    finally:
+        if not args.keep:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
