@@ -219,3 +219,25 @@ def test_a_whole_run_with_static_kinds_is_the_run_with_integer_kinds(case, monke
     monkeypatch.setenv("FTOC_STATIC_KINDS", "yes")
     with pytest.raises(ValueError, match="FTOC_STATIC_KINDS must be 0, 1 or plant"):
         static_kinds()
+
+
+def test_the_plant_mode_tags_the_plant_and_leaves_the_laws_to_run_time(monkeypatch):
+    """``FTOC_STATIC_KINDS=plant``: the robot, timing and actuator are tags, the controller's
+    and observer's kinds integers (one loop for every law on one plant); every law on one
+    plant then has one numba type of its model, so one compiled loop serves them."""
+    from numba import typeof
+
+    from ftoc.controllers import PPC
+    from ftoc.loop import kind_mode, prepare, static_kinds
+
+    monkeypatch.setenv("FTOC_STATIC_KINDS", "plant")
+    assert kind_mode() == "plant" and static_kinds()
+    models = [prepare(paper_scenario(name)).model for name in ("BC", "FBCST", "Proposed")]
+    models.append(prepare(paper_scenario("BC").with_(controller=PPC())).model)
+    for m in models:
+        assert isinstance(m.true_kind, Kind) and isinstance(m.timing, Kind)
+        assert isinstance(m.act_kind, Kind)
+        assert not isinstance(m.ctrl_kind, Kind) and not isinstance(m.obs_kind, Kind)
+    assert len({typeof(m) for m in models}) == 1
+    monkeypatch.setenv("FTOC_STATIC_KINDS", "1")
+    assert len({typeof(prepare(paper_scenario(name)).model) for name in ("BC", "Proposed")}) == 2

@@ -283,7 +283,8 @@ def estimate_figure(t, truth, estimate, labels, *, ylabels, titles, color, title
         _focus(ax, t, err)
         ax.set_ylabel(ylabels[1].format(j=j + 1))
         ax.set_title(f"joint {j + 1}: {titles[1]}", loc="left")
-    h, lab = [], []
+    h: list = []
+    lab: list[str] = []
     for col in cols:
         hc, lc = axes[(0, col)].get_legend_handles_labels()
         h, lab = h + hc, lab + lc
