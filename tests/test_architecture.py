@@ -58,8 +58,8 @@ LAYERS = [
     ["ftoc.result"], ["ftoc.run"],
     # 9.
     ["ftoc.scenario", "ftoc.paper", "ftoc.analysis", "ftoc.overrides"],
-    # `ftoc reproduce`: the figures' helpers and Figs. 3-7 -> Section IV, Section V -> main
-    ["ftoc.reproduce.drawing"], ["ftoc.reproduce.section_iv", "ftoc.reproduce.section_v"],
+    # `ftoc reproduce`: the figures' helpers, Figs. 3-7 -> Section IV, Section V -> main
+    ["ftoc.reproduce.drawing"], ["ftoc.reproduce.section_iv", "ftoc.reproduce.benches"],
     ["ftoc.reproduce"],
     # generated C: the emitter (and its kernels' fingerprints), the compiler, the folder and
     # the checks against the kernels

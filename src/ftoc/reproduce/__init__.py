@@ -4,7 +4,7 @@ Section IV (:mod:`ftoc.reproduce.section_iv`): runs BC, FBCST and the proposed c
 the Section IV scenario with the defaults of :func:`ftoc.paper.reproduction_scenario`
 (documented in ``docs/reproduction.md``) and the PPC peer beside them, prints Table 1 beside
 the paper's and the constraint verdicts; :mod:`ftoc.reproduce.drawing` writes Figures 3-7 and
-their data.  Section V (:mod:`ftoc.reproduce.section_v`): BC and the proposed controller on
+their data.  Section V (:mod:`ftoc.reproduce.benches`): BC and the proposed controller on
 both simulated hydraulic benches, their verdicts and Figures 9 and 10 of each bench.
 """
 
@@ -17,9 +17,7 @@ from pathlib import Path
 
 from ftoc._files import atomic_write, json_safe
 from ftoc.paper import reproduction_scenario
-from ftoc.reproduce.drawing import estimate_figure, figures, lumped_estimate
-from ftoc.reproduce.section_iv import format_table, run_all, table1, violation_split
-from ftoc.reproduce.section_v import (
+from ftoc.reproduce.benches import (
     SECTION_V_BENCHES,
     format_section_v,
     run_section_v,
@@ -28,6 +26,8 @@ from ftoc.reproduce.section_v import (
     section_v_scenarios,
     section_v_verdicts,
 )
+from ftoc.reproduce.drawing import estimate_figure, figures, lumped_estimate
+from ftoc.reproduce.section_iv import format_table, run_all, table1, violation_split
 from ftoc.result import Result
 from ftoc.run import simulate
 
