@@ -70,8 +70,9 @@ def test_notice_is_one_plain_line_per_burst_on_a_file(monkeypatch):
     n.on_start()
     n.on_end()
     n.close(9.0)
-    msg = ("compiling the simulation kernels, about 12 s, once per controller, timing and "
-           "integrator (cached; `ftoc warmup` compiles the shipped ones ahead of time)\n")
+    msg = ("compiling the simulation kernels, about 12 s of CPU, once per robot, timing, "
+           "actuator and integrator, for every controller (cached; `ftoc warmup` compiles the "
+           "shipped ones ahead of time)\n")
     assert s.getvalue() == (msg + msg + "compiling the simulation kernels took 9.0 s in all; "
                             "cached: later runs of the same kinds start at once\n")
     assert n.bursts == 2

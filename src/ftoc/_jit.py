@@ -103,17 +103,17 @@ class CompileWatch(_event.Listener):
 
 
 #: what compiling one run's loop costs on the reference 2-core machine (s of CPU, a quiet
-#: machine's wall time): the loop is compiled once per controller, timing, integrator and
-#: actuator combination (benchmarks/bench_first_run.py, docs/performance.md, "First run");
-#: the notices quote it
-COLD_START_S = 30
+#: machine's wall time): the loop is compiled once per robot, timing, actuator and
+#: integrator, one loop serving every controller (:func:`ftoc.loop.kind_mode`, ``plant``;
+#: benchmarks/bench_kind_modes.py, docs/performance.md, "First run"); the notices quote it
+COLD_START_S = 55
 
 
 def compile_message(estimate: float = COLD_START_S) -> str:
     """The one sentence every compile notice starts with (the CLI's and the studies')."""
-    return (f"compiling the simulation kernels, about {estimate:.0f} s, once per controller, "
-            f"timing and integrator (cached; `ftoc warmup` compiles the shipped ones ahead "
-            f"of time)")
+    return (f"compiling the simulation kernels, about {estimate:.0f} s of CPU, once per "
+            f"robot, timing, actuator and integrator, for every controller (cached; `ftoc "
+            f"warmup` compiles the shipped ones ahead of time)")
 
 
 class watch_compilation:  # noqa: N801 - used as a context manager, like open()

@@ -312,16 +312,18 @@ def kind_mode() -> str:
     """Which kinds :func:`controller_model` gives as compile-time tags
     (:class:`ftoc._jit.Kind`), so that a run compiles only their branches.
 
-    Set by the environment variable ``FTOC_STATIC_KINDS``: ``1`` (the default) tags every
-    kind: one specialisation of the loop per kind combination, the fastest first run;
-    ``plant`` tags the robot, the timing and the actuator but leaves the controller's and the
-    observer's kinds run-time integers: one specialisation serves every controller on one
-    plant (the four laws compiled together); ``0`` gives integer kinds throughout, one
-    specialisation with every kind's branch, which is faster when a process runs many kinds
-    (the test suite sets it; docs/design.md, "Compile only what a run uses").  All run the
-    same code body, bit for bit (tests/test_kinds.py).
+    Set by the environment variable ``FTOC_STATIC_KINDS``: ``plant`` (the default) tags the
+    robot, the timing and the actuator but leaves the controller's and the observer's kinds
+    run-time integers: one specialisation of the loop serves every controller on one plant
+    (the four laws compiled together: 56 s of CPU where one law alone took 29-49 s, four
+    took 160 s; the warm loop +0.4 % instructions per step on BC; docs/performance.md);
+    ``1`` tags every kind: one specialisation per kind combination, the fastest first run
+    of a single controller; ``0`` gives integer kinds throughout, one specialisation with
+    every kind's branch, which is faster when a process runs many robots and actuators (the
+    test suite sets it; docs/design.md, "Compile only what a run uses").  All run the same
+    code body, bit for bit (tests/test_kinds.py).
     """
-    value = os.environ.get("FTOC_STATIC_KINDS", "1")
+    value = os.environ.get("FTOC_STATIC_KINDS", "plant")
     if value not in KIND_MODES:
         raise ValueError(f"the environment variable FTOC_STATIC_KINDS must be 0, 1 or plant, "
                          f"got {value!r}")
