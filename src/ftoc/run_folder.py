@@ -21,6 +21,7 @@ import math
 import os
 import re
 import secrets
+import tokenize
 import zipfile
 import zlib
 from collections.abc import Callable
@@ -114,7 +115,7 @@ def check_output(out: str | os.PathLike[str], *, option: str = "--out") -> Path:
 #: what reading a damaged ``.npz`` can raise (zip, zlib, numpy's header parser)
 _ZIP_ERRORS = (zipfile.BadZipFile, zipfile.LargeZipFile, zlib.error, ValueError, OSError,
                EOFError, KeyError, NotImplementedError, SyntaxError, TypeError, OverflowError,
-               MemoryError, UnicodeDecodeError)
+               MemoryError, UnicodeDecodeError, tokenize.TokenError)
 
 
 #: the archive comment of a ``signals.npz`` that names its run (invisible to ``np.load``)
