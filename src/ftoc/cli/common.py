@@ -71,9 +71,12 @@ class _Version(argparse.Action):
         super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
 
     def __call__(self, parser, namespace, values, option_string=None):
+        import sys
+
         from ftoc.provenance import version_string
 
-        parser.exit(message=version_string() + "\n")
+        print(version_string(), file=sys.stdout)  # (argparse's own version action's stream)
+        parser.exit()
 
 
 def add_version(*parsers: argparse.ArgumentParser) -> None:
