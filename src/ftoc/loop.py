@@ -316,7 +316,8 @@ def kind_mode() -> str:
     robot, the timing and the actuator but leaves the controller's and the observer's kinds
     run-time integers: one specialisation of the loop serves every controller on one plant
     (the four laws compiled together: 56 s of CPU where one law alone took 29-49 s, four
-    took 160 s; the warm loop +0.4 % instructions per step on BC; docs/performance.md);
+    took 160 s; the warm loop's instructions per step +0.4 % on BC, -0.1 % on the
+    proposed controller; docs/performance.md);
     ``1`` tags every kind: one specialisation per kind combination, the fastest first run
     of a single controller; ``0`` gives integer kinds throughout, one specialisation with
     every kind's branch, which is faster when a process runs many robots and actuators (the
