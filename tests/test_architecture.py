@@ -57,7 +57,10 @@ LAYERS = [
     ["ftoc.export"], ["ftoc.plots"], ["ftoc.metrics_schema", "ftoc.run_folder"],
     ["ftoc.result"], ["ftoc.run"],
     # 9.
-    ["ftoc.scenario", "ftoc.paper", "ftoc.analysis", "ftoc.reproduce", "ftoc.overrides"],
+    ["ftoc.scenario", "ftoc.paper", "ftoc.analysis", "ftoc.overrides"],
+    # `ftoc reproduce`: the figures' helpers, Figs. 3-7 -> Section IV, Section V -> main
+    ["ftoc.reproduce.drawing"], ["ftoc.reproduce.section_iv", "ftoc.reproduce.benches"],
+    ["ftoc.reproduce"],
     # generated C: the emitter (and its kernels' fingerprints), the compiler, the folder and
     # the checks against the kernels
     ["ftoc.codegen.emit", "ftoc.codegen.mirrors"], ["ftoc.codegen.build"],
@@ -411,10 +414,7 @@ def _long_functions(path: Path, name: str | None = None,
 
 
 #: modules over the limit, each a target not yet met and the reason: the list may only shrink
-MODULES_NOT_YET_SPLIT = {
-    "ftoc.reproduce": "866 lines after this round's second Section V bench: Section IV "
-    "(Table 1, Figs. 3-7) and Section V (Figs. 9-10, verdicts) are two modules",
-}
+MODULES_NOT_YET_SPLIT: dict[str, str] = {}
 
 
 def test_no_module_over_800_lines():
