@@ -13,7 +13,7 @@ verdict per joint.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -58,7 +58,7 @@ class Limits:
         return {k: (False if v is None else list(v) if isinstance(v, tuple) else v)
                 for k, v in self.__dict__.items()}
 
-    def resolve(self, base: Mapping, error: type[ValueError] = ScenarioError,
+    def resolve(self, base: Mapping, error: Callable[..., ValueError] = ScenarioError,
                 where: str = "implementable") -> ResolvedLimits:
         """The limits in numbers for the base scenario ``base`` (a scenario dict).  A limit
         written ``"default"`` is the scenario's own (its ``[implementable]`` table), else the
@@ -73,7 +73,7 @@ class Limits:
             return Limits(**inherited).resolve_own(base, error, where)
         return self.resolve_own(base, error, where)
 
-    def resolve_own(self, base: Mapping, error: type[ValueError] = ScenarioError,
+    def resolve_own(self, base: Mapping, error: Callable[..., ValueError] = ScenarioError,
                     where: str = "implementable") -> ResolvedLimits:
         """:meth:`resolve` without the scenario's ``[implementable]``."""
         n = len(base["initial"]["q0"])
@@ -162,7 +162,7 @@ class ResolvedLimits:
         return ", ".join(parts) if parts else "no limit"
 
 
-def parse_limits(t: Mapping, where: str, error: type[ValueError] = ScenarioError,
+def parse_limits(t: Mapping, where: str, error: Callable[..., ValueError] = ScenarioError,
                  extra: tuple[str, ...] = ()) -> Limits:
     """The limits of a table (``[implementable]``; a tuning's ``[constraints]``, whose other
     keys are ``extra``): each a number, ``command_change_rms`` also a list (one per joint),
@@ -196,7 +196,7 @@ def parse_limits(t: Mapping, where: str, error: type[ValueError] = ScenarioError
     return Limits(**out)
 
 
-def _limit(v: Any, name: str, error: type[ValueError]) -> float:
+def _limit(v: Any, name: str, error: Callable[..., ValueError]) -> float:
     if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v <= 0:
         raise error(f"{name} must be positive and finite (N.m per command sample), got {v!r}",
                     key=name)
@@ -216,7 +216,7 @@ def joint_verdicts(metrics: Mapping, limits: ResolvedLimits) -> list[bool] | Non
         return None
     n = len(viol)
     ok = [v is not None and v == 0.0 for v in viol]
-    checks: list[tuple[Sequence, Sequence[float]]] = []
+    checks: list[tuple[Any, Sequence[float]]] = []
     if limits.command_change_rms is not None:
         checks.append((metrics.get("command_change_rms"), limits.command_change_rms))
     if limits.saturation_after_startup is not None:

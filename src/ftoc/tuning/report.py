@@ -167,7 +167,7 @@ def plot_pareto(spec: TuneSpec, result: TuneResult) -> list[Path]:
                 ax.plot(f[:, i], f[:, 0], "o", mfc="none", mec="k", ms=10, mew=1.5,
                         label="Pareto front (feasible)")
         ax.plot([b[i]], [b[0]], "s", color="tab:gray", ms=9, label="base design")
-        if sc is not None:
+        if sc is not None and c_k is not None:
             fig.colorbar(sc, ax=ax, label=obj.label(names[c_k]))
         if names[i] == "command_change_rms":
             lim = spec.limits().command_change_rms
