@@ -166,13 +166,17 @@ class Runner:
         (its ``result`` never assigned) instead of a ``TimeoutError``.  A loop of 0.2 s
         fetches thus never fetched a result that takes longer to move (a point's signals, a
         loaded machine), and recorded every such point as an error.  A fetch that ends
-        without a result asks the scheduler: one that does not answer is lost (the point
-        stays ``pending``), not the point's error."""
+        without a result asks the scheduler, which must then answer within :data:`PING` s
+        (it has had the whole deadline already): one that does not is lost (the point stays
+        ``pending``), not the point's error."""
         cancelled = getattr(self.distributed, "CancelledError", ())
         try:
             return fut.result(timeout=CLUSTER_TIMEOUT)
         except (TimeoutError, UnboundLocalError):
-            self.threads()  # a frozen scheduler: StudyError, the point kept pending
+            try:  # a frozen scheduler: StudyError, the point kept pending
+                self.threads(PING)
+            except StudyError:
+                raise self.lost_scheduler(f"no answer within {CLUSTER_TIMEOUT:g} s") from None
             msg = f"TimeoutError: no result from the cluster within {CLUSTER_TIMEOUT:g} s"
         except Exception as err:  # KilledWorker after repeated deaths, cancellation
             if (isinstance(err, cancelled) or type(err).__name__.endswith("CancelledError")
