@@ -68,25 +68,26 @@ ENV_E_MIN, ENV_E_MAX, ENV_U_MIN, ENV_U_MAX, ENV_TAU_MIN, ENV_TAU_MAX = range(6)
 #: window, ``sum_du2``, ``sum_abs_du`` and ``reversals`` per command sample (the applied
 #: u_sat at each controller sample; at each step start in continuous timing), ``sum_u2``,
 #: ``sum_tau2`` and ``work`` (|tau qd|) per step in units of ``dt``, ``sat_late`` the
-#: saturated steps after the start-up; their counts are the scalars ``du_count``,
-#: ``rev_count``, ``met_count`` and ``late_count``; ``cmd_samples`` counts every command
-#: sample of the run.
+#: saturated steps after the start-up, ``du_max_late`` the largest |change| of the command
+#: samples after the start-up (0 before any); their counts are the scalars ``du_count``,
+#: ``rev_count``, ``met_count``, ``late_count`` and ``du_late_count``; ``cmd_samples``
+#: counts every command sample of the run.
 STATS = Layout(
     per_joint=("sum_e2", "max_abs_e", "viol_steps", "max_ratio", "peak_u", "sat_steps",
                "guard_joint_evals", "peak_tau", "sum_du2", "sum_abs_du", "reversals",
-               "sum_u2", "sum_tau2", "work", "sat_late"),
+               "sum_u2", "sum_tau2", "work", "sat_late", "du_max_late"),
     scalars=("rms_count", "guard_evals", "first_guard_t", "evals", "status", "fail_step",
              "fail_index", "steps_done", "met_count", "du_count", "rev_count", "late_count",
-             "cmd_samples"),
+             "cmd_samples", "du_late_count"),
 )
 
 
 (ST_SUM_E2, ST_MAX_ABS_E, ST_VIOL_STEPS, ST_MAX_RATIO, ST_PEAK_U, ST_SAT_STEPS, ST_GUARD_JOINT,
  ST_PEAK_TAU, ST_SUM_DU2, ST_SUM_ABS_DU, ST_REVERSALS, ST_SUM_U2, ST_SUM_TAU2, ST_WORK,
- ST_SAT_LATE) = STATS.blocks()
+ ST_SAT_LATE, ST_DU_MAX_LATE) = STATS.blocks()
 (ST_RMS_COUNT, ST_GUARD_EVALS, ST_FIRST_GUARD_T, ST_EVALS, ST_STATUS, ST_FAIL_STEP,
  ST_FAIL_INDEX, ST_STEPS_DONE, ST_MET_COUNT, ST_DU_COUNT, ST_REV_COUNT, ST_LATE_COUNT,
- ST_CMD_SAMPLES) = STATS.scalar_index()
+ ST_CMD_SAMPLES, ST_DU_LATE_COUNT) = STATS.scalar_index()
 _STB = STATS.nblocks
 
 
@@ -96,6 +97,9 @@ _STB = STATS.nblocks
 IMPLEMENTABILITY = {
     "command_change_rms": ("N.m", "u_sat",
                            "RMS of the command's change from one sample to the next"),
+    "command_change_max": ("N.m", "u_sat",
+                           "largest change of the command from one sample to the next, "
+                           "after the start-up"),
     "command_variation_rate": ("N.m/s", "u_sat",
                                "total variation of the command per second of the window"),
     "command_reversal_fraction": ("1", "u_sat",
@@ -132,8 +136,11 @@ def implementability_metrics(stats: np.ndarray, n: int, dt: float, window: tuple
     span = reached - t0
     met, du, rev, late = (float(s(k)[0]) for k in ("met_count", "du_count", "rev_count",
                                                    "late_count"))
+    late_du = float(s("du_late_count")[0])
     out = {
         "command_change_rms": np.sqrt(ratio(s("sum_du2"), du)).tolist(),
+        "command_change_max": (s("du_max_late").tolist() if late_du > 0
+                               else [math.nan] * n),
         "command_variation_rate": ratio(s("sum_abs_du"), span if du > 0 else 0.0),
         "command_reversal_fraction": ratio(s("reversals"), rev),
         "command_rms": np.sqrt(ratio(s("sum_u2"), met)).tolist(),

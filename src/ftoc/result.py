@@ -197,6 +197,8 @@ class Result:
             "command_change_rms": (None if lim.command_change_rms is None
                                    else list(lim.command_change_rms)),
             "saturation_after_startup": lim.saturation_after_startup,
+            "command_change_max": (None if lim.command_change_max is None
+                                   else list(lim.command_change_max)),
             "how": dict(lim.how)}
         if status != STATUS_OK:
             fi = int(s("fail_index")[0])

@@ -145,6 +145,7 @@ def format_metrics(metrics: dict, scenario: dict | None = None) -> str:
         ("saturated fraction", metrics.get("saturation_fraction")),
         # implementability (docs/metrics.md), over the metrics window
         ("change per sample rms (N.m)", metrics.get("command_change_rms")),
+        ("largest change (N.m)", metrics.get("command_change_max")),
         ("command variation (N.m/s)", metrics.get("command_variation_rate")),
         ("command reversals", metrics.get("command_reversal_fraction")),
         ("command rms (N.m)", metrics.get("command_rms")),
@@ -232,6 +233,10 @@ def _limits_text(lim: dict) -> str:
         parts.append(f"saturated after start-up <= {_fmt(s)}"
                      + (" (default)" if how.get("saturation_after_startup") == "default"
                         else ""))
+    c = lim.get("command_change_max")
+    if isinstance(c, list) and c:
+        vals = "/".join(_fmt(v) for v in c) if len(set(c)) > 1 else _fmt(c[0])
+        parts.append(f"largest change after start-up <= {vals} N.m")
     return ", ".join(parts) if parts else "no limit"
 
 

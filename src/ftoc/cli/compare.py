@@ -35,6 +35,7 @@ _ROWS = (("rms", "rms (rad)"), ("max_abs_error", "max |e| (rad)"),
          ("saturation_fraction", "saturated fraction"),
          # implementability (docs/metrics.md)
          ("command_change_rms", "change per sample rms (N.m)"),
+         ("command_change_max", "largest change (N.m)"),
          ("command_variation_rate", "command variation (N.m/s)"),
          ("command_reversal_fraction", "command reversals"),
          ("command_rms", "command rms (N.m)"),

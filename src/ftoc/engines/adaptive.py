@@ -517,8 +517,8 @@ def integrate_adaptive(method, max_steps, nsteps, dt, sub, log_every, rtol, atol
         # implementability: the change at each command sample, the effort of the step start
         # (added with the step's length once it is accepted)
         if continuous or sample:
-            command_change(t >= m.met_t[0] - 1e-12 * T and t <= m.met_t[1] + 1e-12 * T, d,
-                           stats)
+            c_in = t >= m.met_t[0] - 1e-12 * T and t <= m.met_t[1] + 1e-12 * T
+            command_change(c_in, c_in and t >= m.met_t[2] - 1e-12 * T, d, stats)
         effort_point(d)
         if t >= T:  # the end
             stats[b0 + ST_STEPS_DONE] = nsteps

@@ -297,6 +297,10 @@ def step_statistics(n: int, e, el, eu, u_cmd, umax, rms_k0: int, rms_k1: int,
         stats[lay["du_count"]] = np.count_nonzero(din)
         stats[lay["sum_du2"]] = np.sum(du[din] ** 2, axis=0)
         stats[lay["sum_abs_du"]] = np.sum(np.abs(du[din]), axis=0)
+        dlate = din & (ks_[1:] >= ks)
+        stats[lay["du_late_count"]] = np.count_nonzero(dlate)
+        if np.any(dlate):
+            stats[lay["du_max_late"]] = np.max(np.abs(du[dlate]), axis=0)
         rin = din[1:]
         stats[lay["rev_count"]] = np.count_nonzero(rin)
         stats[lay["reversals"]] = np.count_nonzero((du[1:] * du[:-1] < 0.0)[rin], axis=0)

@@ -48,6 +48,8 @@ from ftoc.record import (
     PD_TRUE,
     ST_CMD_SAMPLES,
     ST_DU_COUNT,
+    ST_DU_LATE_COUNT,
+    ST_DU_MAX_LATE,
     ST_EVALS,
     ST_FIRST_GUARD_T,
     ST_GUARD_EVALS,
@@ -206,10 +208,11 @@ def command_stats(t, evaluated, guarded, w_sat, m, d, stats):  # pragma: no cove
 
 
 @kernel_inline
-def command_change(in_win, d, stats):  # pragma: no cover - compiled
+def command_change(in_win, late, d, stats):  # pragma: no cover - compiled
     """One command sample (``d.usat``, the command applied at the sample): its change from
     the previous sample and whether it reverses the previous change, added to the sums when
-    ``in_win`` (docs/metrics.md).  ``d.cprev`` keeps the previous sample and change."""
+    ``in_win``, and its largest size after the start-up when ``late`` (docs/metrics.md).
+    ``d.cprev`` keeps the previous sample and change."""
     n = d.q.shape[0]
     b0 = _STB * n
     c = stats[b0 + ST_CMD_SAMPLES]
@@ -218,15 +221,20 @@ def command_change(in_win, d, stats):  # pragma: no cover - compiled
         if c >= 1.0:
             du = u - d.cprev[0, i]
             if in_win:
+                adu = abs(du)
                 stats[ST_SUM_DU2 * n + i] += du * du
-                stats[ST_SUM_ABS_DU * n + i] += abs(du)
+                stats[ST_SUM_ABS_DU * n + i] += adu
                 if c >= 2.0 and du * d.cprev[1, i] < 0.0:
                     stats[ST_REVERSALS * n + i] += 1.0
+                if late and adu > stats[ST_DU_MAX_LATE * n + i]:
+                    stats[ST_DU_MAX_LATE * n + i] = adu
             d.cprev[1, i] = du
         d.cprev[0, i] = u
     if in_win:
         if c >= 1.0:
             stats[b0 + ST_DU_COUNT] += 1.0
+            if late:
+                stats[b0 + ST_DU_LATE_COUNT] += 1.0
         if c >= 2.0:
             stats[b0 + ST_REV_COUNT] += 1.0
     stats[b0 + ST_CMD_SAMPLES] = c + 1.0
@@ -305,10 +313,11 @@ def record(k, t, evaluated, guarded, li, log_every, rms_k0, rms_k1, m, d, log, s
     command_stats(t, evaluated, guarded, 1.0, m, d, stats)
     error_stats(X, 1.0, k >= rms_k0 and k <= rms_k1, d, stats)
     in_met = k >= m.met_k[0] and k <= m.met_k[1]
+    late = in_met and k >= m.met_k[2]
     if evaluated:
-        command_change(in_met, d, stats)
+        command_change(in_met, late, d, stats)
     effort_point(d)
-    effort_add(1.0, in_met, in_met and k >= m.met_k[2], d, stats)
+    effort_add(1.0, in_met, late, d, stats)
     envelope_add(X, d)
     if k % log_every == 0:
         log_row(li, t, X, m, d, log)

@@ -457,6 +457,7 @@ def format_report(store: StudyStore, worst_dir: str | Path | None = None) -> str
 #: the implementability metrics' rows in ``study show``: (metric, label with its unit)
 _IMPL_LABELS = tuple((k, lab) for k, lab in (
     ("command_change_rms", "du per sample rms (N.m)"),
+    ("command_change_max", "largest du after start-up (N.m)"),
     ("command_variation_rate", "variation rate (N.m/s)"),
     ("command_reversal_fraction", "reversal fraction"),
     ("command_rms", "command rms (N.m)"),

@@ -20,7 +20,8 @@ __all__ = ["FAIL_VALUE", "FAIL_RATIO", "Evaluation", "evaluate_samples", "joint_
 
 #: the metrics summarised in :attr:`Evaluation.stats` (and report.md)
 STAT_METRICS = ("rms", "peak_u", "saturation_fraction", "max_abs_error", "command_change_rms",
-                "saturation_after_startup", "command_reversal_fraction")
+                "saturation_after_startup", "command_reversal_fraction",
+                "command_change_max")
 
 #: objective value of a sample whose run did not finish (diverged, or raised)
 FAIL_VALUE = 1e6
@@ -47,7 +48,8 @@ class Evaluation:
         Samples run, samples inside their bounds for the whole run, diverged, raised.
     stats : dict
         ``rms_max``, ``rms_q95``, ``peak_u_max``, ``peak_u_q95``, ``saturation_fraction_max``,
-        ``command_change_rms_max``, ``saturation_after_startup_max`` and the others of
+        ``command_change_rms_max``, ``command_change_max_max``,
+        ``saturation_after_startup_max`` and the others of
         :data:`STAT_METRICS` (when recorded): over the finished samples, largest joint per
         sample.
     verdicts : list of [bool, bool]
@@ -148,7 +150,7 @@ def evaluate_samples(outcomes: Sequence[Mapping], spec: TuneSpec,
                                               - cons.saturation_fraction)
     margins = [limits.margins(o["metrics"]) if o.get("status") == "ok" else None
                for o in outcomes]
-    for name in ("command_change_rms", "saturation_after_startup"):
+    for name in ("command_change_rms", "saturation_after_startup", "command_change_max"):
         if getattr(limits, name) is None or name in skip:
             continue
         vals = [FAIL_VALUE if mg is None or not math.isfinite(mg.get(name, math.nan))

@@ -169,8 +169,8 @@ def plot_pareto(spec: TuneSpec, result: TuneResult) -> list[Path]:
         ax.plot([b[i]], [b[0]], "s", color="tab:gray", ms=9, label="base design")
         if sc is not None and c_k is not None:
             fig.colorbar(sc, ax=ax, label=obj.label(names[c_k]))
-        if names[i] == "command_change_rms":
-            lim = spec.limits().command_change_rms
+        if names[i] in ("command_change_rms", "command_change_max"):
+            lim = getattr(spec.limits(), names[i])
             if lim is not None:
                 ax.axvline(max(lim), color="k", ls=":", lw=1,
                            label=f"implementability limit ({max(lim):g} N.m)")
@@ -181,7 +181,8 @@ def plot_pareto(spec: TuneSpec, result: TuneResult) -> list[Path]:
             ax.set_yscale("log")
             ax.yaxis.set_minor_formatter(NullFormatter())
         ax.set_xlabel(obj.label(names[i]) + (" (N.m)" if names[i] in (
-            "command_change_rms", "peak_u", "u_rms", "tau_rms") else ""))
+            "command_change_rms", "command_change_max", "peak_u", "u_rms", "tau_rms")
+            else ""))
         ax.set_ylabel(obj.label(names[0]))
         ax.legend(fontsize=8)
     fig.suptitle(f"tuning {spec.name}: Pareto front, {len(result.trials)} trials x "
@@ -208,6 +209,7 @@ def _design_rows(spec: TuneSpec, name: str, ev: Mapping) -> str:
             f"[{lo:.2f}, {hi:.2f}] | {impl} | {_fmt(st.get('rms_max'))} | "
             f"{_fmt(st.get('rms_q95'))} | {_fmt(st.get('peak_u_max'))} | "
             f"{_fmt(st.get('command_change_rms_max'))} | "
+            f"{_fmt(st.get('command_change_max_max'))} | "
             f"{_fmt(st.get('saturation_after_startup_max'))} | {_fmt(ev['worst_ratio'])} | "
             f"{'yes' if ev['feasible'] else 'no'} | {ev['diverged']} |")
 
@@ -264,9 +266,10 @@ def format_report(spec: TuneSpec, result: TuneResult,
     lines += ["## Base design against the tuned design, on the same samples", "",
               "| design | inside the bounds (Wilson 95 %) | implementable (Wilson 95 %) | "
               "worst RMS (rad) | 95 % RMS (rad) | peak \\|u\\| (N.m) | worst command change "
-              "per sample, RMS (N.m) | worst saturated fraction after start-up | "
+              "per sample, RMS (N.m) | worst largest change in one sample after start-up "
+              "(N.m) | worst saturated fraction after start-up | "
               "worst max \\|e\\|/bound | feasible | diverged |",
-              "|---|---|---|---|---|---|---|---|---|---|---|", _design_rows(spec, "base", b)]
+              "|---|---|---|---|---|---|---|---|---|---|---|---|", _design_rows(spec, "base", b)]
     other, other_name = None, ""
     if result.best is not None:
         other, other_name = result.best["evaluation"], "tuned"
@@ -280,7 +283,8 @@ def format_report(spec: TuneSpec, result: TuneResult,
     lines += ["", "RMS: the largest joint's RMS per sample; peak \\|u\\|: the largest "
               "commanded torque over samples and joints (before saturation); the command "
               "change and the saturated fraction after start-up are the engine's "
-              "`command_change_rms` and `saturation_after_startup` over the metrics window, "
+              "`command_change_rms` and `saturation_after_startup` over the metrics window "
+              "(the largest change: `command_change_max`, after the start-up), "
               "largest joint (docs/metrics.md).  Implementable: inside the bounds and "
               f"{spec.limits().describe()}."]
     if other is not None and not other.get("screened") and not b.get("screened"):
@@ -353,9 +357,10 @@ def _front_lines(spec: TuneSpec, result: TuneResult) -> list[str]:
               + ", ".join(f"{obj.label(nm)} {'maximised' if d == 'maximize' else 'minimised'}"
                           for nm, d in zip(obj.names, obj.directions, strict=True)) + ").",
               "", "| trial | " + " | ".join(obj.label(nm) for nm in obj.names)
-              + " | inside | implementable | worst command change per sample (N.m) | "
+              + " | inside | implementable | worst command change per sample, RMS (N.m) | "
+              "worst largest change in one sample (N.m) | "
               + " | ".join(f"`{k}`" for k in spec.keys if k not in obj.names) + " |",
-              "|---|" + "---|" * (len(obj.names) + 3)
+              "|---|" + "---|" * (len(obj.names) + 4)
               + "---|" * len([k for k in spec.keys if k not in obj.names])]
     for r in result.front:
         ev = r["evaluation"]
@@ -364,6 +369,7 @@ def _front_lines(spec: TuneSpec, result: TuneResult) -> list[str]:
                      + " | ".join(_fmt(v) for v in ev["values"])
                      + f" | {ev['inside']}/{ev['n']} | {impl}/{ev['n']} | "
                      f"{_fmt(ev['stats'].get('command_change_rms_max'))} | "
+                     f"{_fmt(ev['stats'].get('command_change_max_max'))} | "
                      + " | ".join(_fmt(r["params"][k]) for k in spec.keys
                                   if k not in obj.names) + " |")
     return lines + ["", "![Pareto front](pareto.png)", ""]
@@ -383,5 +389,10 @@ def _constraint_text(spec: TuneSpec, k: str) -> str:
         vals = "/".join(f"{x:g}" for x in v) if len(set(v)) > 1 else f"{v[0]:g}"
         return (f"command change per sample (RMS, every joint) <= {vals} N.m ("
                 f"{lim.how['command_change_rms']})")
+    if k == "command_change_max":
+        v = cast(tuple, lim.command_change_max)
+        vals = "/".join(f"{x:g}" for x in v) if len(set(v)) > 1 else f"{v[0]:g}"
+        return (f"largest command change in one sample after the start-up (every joint) "
+                f"<= {vals} N.m ({lim.how['command_change_max']})")
     return (f"saturated fraction after the start-up <= {lim.saturation_after_startup:g} "
             f"({lim.how['saturation_after_startup']})")
