@@ -7,7 +7,8 @@ Oracles:
   rows with the formulas of docs/metrics.md (windows found from the logged times, not from
   the engine's step indices);
 * a synthetic command (±A at every sample) through the compiled accumulator and the
-  metrics' formulas: a change of 2A per sample, every change a reversal;
+  metrics' formulas: a change of 2A per sample (RMS and largest), every change a reversal;
+  a spike before the start-up is left out of the largest change, one after it is not;
 * the run logged at every step for the envelopes of a decimated run: min and max over the
   steps of each logged interval, bit for bit;
 * the MuJoCo engine's vectorised statistics against the same numpy formulas.
@@ -67,8 +68,10 @@ def numpy_metrics(res, sub: int) -> dict:
     du = np.diff(us, axis=0)
     din = (tsamp[1:] >= t0 - eps) & (tsamp[1:] <= t1 + eps)
     rev = (du[1:] * du[:-1] < 0)[din[1:]]
+    dlate = din & (tsamp[1:] >= ts - eps)
     return {
         "command_change_rms": np.sqrt(np.mean(du[din] ** 2, axis=0)),
+        "command_change_max": np.max(np.abs(du[dlate]), axis=0),
         "command_variation_rate": np.sum(np.abs(du[din]), axis=0) / (t1 - t0),
         "command_reversal_fraction": np.mean(rev, axis=0),
         "command_rms": np.sqrt(np.mean(u[met] ** 2, axis=0)),
@@ -144,13 +147,36 @@ def test_alternating_command_changes_2A_per_sample_and_always_reverses():
     for j in range(samples):
         d.usat[:] = A if j % 2 == 0 else -A
         d.usat[2] = 0.25 * j  # a ramp on joint 3: changes of 0.25, never a reversal
-        command_change(True, d, stats)
+        command_change(True, True, d, stats)
     m = implementability_metrics(stats, N, 1e-3, (0.0, 1.0), 0.0, 1.0)
     assert m["command_change_rms"][:2] == [2 * A, 2 * A]
+    assert m["command_change_max"] == [2 * A, 2 * A, 0.25]
     assert m["command_reversal_fraction"][:2] == [1.0, 1.0]
     assert m["command_variation_rate"][:2] == [2 * A * (samples - 1)] * 2
     assert m["command_change_rms"][2] == 0.25 and m["command_reversal_fraction"][2] == 0.0
     assert m["command_samples"] == samples
+
+
+def test_largest_change_counts_only_the_samples_after_the_start_up():
+    """A spike of 100 before the start-up is left out, one of 30 after it is the largest
+    change; a run with no change after the start-up has none (NaN)."""
+    Fake = namedtuple("Fake", "q usat cprev")
+    d = Fake(q=np.zeros(N), usat=np.zeros(N), cprev=np.zeros((2, N)))
+    stats = new_stats(N)
+    cmd = [0.0, 1.0, 101.0, 2.0, 3.0, 4.0, 34.0, 5.0]  # spikes at samples 2 and 6
+    for j, u in enumerate(cmd):
+        d.usat[:] = u
+        command_change(True, j >= 4, d, stats)  # the start-up ends at sample 4
+    m = implementability_metrics(stats, N, 1e-3, (0.0, 1.0), 0.5, 1.0)
+    assert m["command_change_max"] == [30.0] * N  # |34 - 4|, not |101 - 1| = 100
+    assert m["command_change_rms"][0] == pytest.approx(
+        math.sqrt(np.mean(np.diff(cmd) ** 2)), rel=1e-15)
+    early = new_stats(N)
+    for u in cmd:
+        d.usat[:] = u
+        command_change(True, False, d, early)
+    m = implementability_metrics(early, N, 1e-3, (0.0, 1.0), 0.5, 1.0)
+    assert all(math.isnan(x) for x in m["command_change_max"])
 
 
 def test_mujoco_statistics_agree_with_numpy():
@@ -258,6 +284,40 @@ def test_scenario_implementable_limits_give_the_verdict_per_joint(sampled_runs):
     assert Limits(saturation_after_startup=None).resolve(doc).saturation_after_startup is None
 
 
+def test_largest_change_limit_is_off_by_default_and_judges_each_joint(sampled_runs):
+    """``command_change_max`` (off by default) in a scenario's [implementable]: the run's
+    verdict per joint, by hand from metrics.json's numbers, and in ``ftoc show``."""
+    from ftoc.cli.common import format_metrics
+    from ftoc.implementable import Limits, joint_verdicts
+
+    res = sampled_runs[0]
+    m = res.metrics
+    assert m["implementable_limits"]["command_change_max"] is None
+    assert m["implementable_limits"]["how"]["command_change_max"] == "off"
+    assert "command_change_max" not in res.scenario["implementable"]  # its file form
+    doc = res.scenario
+    big = m["command_change_max"]
+    lim = [2 * big[0], 0.5 * big[1], 2 * big[2]]  # joint 2 over its limit
+    doc["implementable"] = {"command_change_rms": 1e6, "saturation_after_startup": 0.99,
+                            "command_change_max": lim}
+    sc = scenario_from_dict(doc)
+    assert sc.implementable == Limits(1e6, 0.99, tuple(lim))
+    again = simulate(sc)
+    am = again.metrics
+    inside = [v == 0.0 for v in am["violation_time"]]
+    want = [ins and x <= c for ins, x, c in zip(inside, am["command_change_max"], lim)]
+    assert am["implementable"] == want and want[1] is False and any(want)
+    assert am["implementable_limits"]["command_change_max"] == lim
+    assert again.scenario["implementable"]["command_change_max"] == lim
+    text = format_metrics(am, again.scenario)
+    assert "largest change after start-up <= " in text
+    assert "largest change (N.m)" in text
+    # a study's or a tuning's limit overrides the scenario's; false turns it off
+    r = Limits(command_change_max=1e9).resolve(doc)
+    assert r.command_change_max == (1e9,) * N and joint_verdicts(am, r) == inside
+    assert Limits(command_change_max=None).resolve(doc).command_change_max is None
+
+
 @pytest.mark.parametrize("table, match", [
     ({"command_change_rms": 0.0}, r"implementable\.command_change_rms must be positive"),
     ({"command_change_rms": -1.0}, r"implementable\.command_change_rms must be positive"),
@@ -265,6 +325,9 @@ def test_scenario_implementable_limits_give_the_verdict_per_joint(sampled_runs):
     ({"command_change_rms": "big"}, r"implementable\.command_change_rms must be positive"),
     ({"command_change_rms": [1.0, 2.0]}, r"implementable\.command_change_rms: needs one "),
     ({"command_change_rms": [1.0, 0.0, 1.0]}, r"implementable\.command_change_rms\[1\]"),
+    ({"command_change_max": 0.0}, r"implementable\.command_change_max must be positive"),
+    ({"command_change_max": math.nan}, r"implementable\.command_change_max must be positive"),
+    ({"command_change_max": [1.0, 2.0]}, r"implementable\.command_change_max: needs one "),
     ({"saturation_after_startup": 1.0}, r"implementable\.saturation_after_startup must be"),
     ({"saturation_after_startup": -0.1}, r"implementable\.saturation_after_startup must be"),
     ({"comand_change_rms": 1.0}, r"implementable\.comand_change_rms"),

@@ -61,9 +61,12 @@ class Limits:
     command_change_max: Any = "default"
 
     def to_dict(self) -> dict:
-        """The file form (``false`` for a limit that is off)."""
+        """The file form (``false`` for a limit that is off).  ``command_change_max`` at its
+        default (off) is left out, so that the scenarios and tunings written before it had
+        a limit keep their form and fingerprint."""
         return {k: (False if v is None else list(v) if isinstance(v, tuple) else v)
-                for k, v in self.__dict__.items()}
+                for k, v in self.__dict__.items()
+                if not (k == "command_change_max" and v == "default")}
 
     def resolve(self, base: Mapping, error: Callable[..., ValueError] = ScenarioError,
                 where: str = "implementable") -> ResolvedLimits:
