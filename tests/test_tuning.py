@@ -297,6 +297,21 @@ def test_evaluate_samples_scores_and_constraints():
                           spec)
     assert not ev.feasible and ev.diverged == 1 and ev.inside == 0
     assert ev.worst_ratio == FAIL_RATIO and math.isfinite(ev.values[0])
+    # the largest-change limit: off by default, a constraint and a verdict when set
+    assert "command_change_max" not in ev.constraints
+    spec_max = parse_tuning(tuning({"controller.K20": [5.0, 50.0]},
+                                   constraints={"command_change_max": 100.0}))
+
+    def spiky(big):
+        o = ok(1.0, 0.5, 1000.0, 5.0)
+        o["metrics"]["command_change_max"] = [big, 1.0, 1.0]
+        return o
+
+    ev = evaluate_samples([spiky(50.0), spiky(250.0)], spec_max)
+    assert ev.constraints["command_change_max"] == pytest.approx(1.5)  # 250 / 100 - 1
+    assert not ev.feasible and ev.verdicts == [[True, True], [True, False]]
+    assert ev.stats["command_change_max_max"] == 250.0
+    assert "command_change_max" in spec_max.active_constraints()
     front = pareto_front([{"evaluation": {"values": v}} for v in
                           ([1, 5], [2, 3], [3, 4], [4, 1], [2, 3])])
     assert [r["evaluation"]["values"] for r in front] == [[1, 5], [2, 3], [2, 3], [4, 1]]
@@ -370,6 +385,11 @@ def test_shipped_example_parses():
         assert c.params == draws[int(c.label.split()[-1])], c.label
     assert par.objective.names == ("p_inside", "command_change_rms",
                                    "controller.observer.gamma") and par.screen == 0
+    # the spike search: the same 11 draws, the largest change as the second objective
+    spk = load_tuning(Path(__file__).resolve().parents[1] / "tuning" / "payload_spikes.toml")
+    assert [c.params for c in cells(spk.study)] == [c.params for c in grid]
+    assert spk.objective.names == ("p_inside", "command_change_max")
+    assert spk.limits().command_change_max == (100.0,) * 3
 
 
 def test_cmaes_sampler_records_and_replays(client, tmp_path):
@@ -429,7 +449,9 @@ def test_constraint_limits_named_errors():
                         ({"command_change_rms": [1.0, -2.0, 1.0]},
                          r"command_change_rms\[1\] must be positive"),
                         ({"saturation_after_startup": 1.5}, "in \\[0, 1\\)"),
-                        ({"command_change_rms": [1.0, 2.0]}, "one limit or 3")):
+                        ({"command_change_rms": [1.0, 2.0]}, "one limit or 3"),
+                        ({"command_change_max": -5.0}, "command_change_max must be positive"),
+                        ({"command_change_max": [1.0, 2.0]}, "one limit or 3")):
         with pytest.raises(TuneError, match=match):
             spec = parse_tuning(tuning({"controller.K20": [5.0, 50.0]}, constraints=cons))
             spec.limits()
