@@ -15,6 +15,7 @@ without the metrics (default: the merge base with ``main``; ``--base REV``), exp
   the load.
 
     PYTHONPATH=src nice -n 5 python benchmarks/bench_metrics_cost.py [--callgrind]
+        [--no-timing] [--base REV] [--only 'BC,sampled']
 """
 
 from __future__ import annotations
@@ -119,7 +120,11 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=4, help="alternations of the versions")
     ap.add_argument("--callgrind", action="store_true", help="also count instructions")
     ap.add_argument("--no-timing", action="store_true", help="skip the CPU-time comparison")
+    ap.add_argument("--only", default=None, help="run only the cases whose label contains "
+                    "one of these comma-separated texts (e.g. 'BC,sampled')")
     args = ap.parse_args()
+    cases = [c for c in CASES if args.only is None
+             or any(w in c[0] for w in args.only.split(","))]
     base = args.base or subprocess.run(["git", "-C", str(ROOT), "merge-base", "HEAD", "main"],
                                        check=True, capture_output=True,
                                        text=True).stdout.strip()
@@ -129,10 +134,10 @@ def main() -> None:
                     "metrics": (ROOT / "src", tmp / "cache-metrics")}
         print(f"base {base[:12]} against the working tree; load average "
               f"{os.getloadavg()[0]:.2f}")
-        for case in CASES:  # warm both caches (compiles on the first run)
+        for case in cases:  # warm both caches (compiles on the first run)
             for src, cache in versions.values():
                 child(src, cache, case, 0.2, 0)
-        for case in CASES if not args.no_timing else ():
+        for case in cases if not args.no_timing else ():
             times = {v: [] for v in versions}
             for _ in range(args.rounds):
                 for v, (src, cache) in versions.items():
@@ -145,7 +150,7 @@ def main() -> None:
         if args.callgrind:
             if shutil.which("valgrind") is None:
                 raise SystemExit("valgrind is not installed")
-            for case in CASES:
+            for case in cases:
                 ir = {v: callgrind_ir(src, cache, case, 0.2, tmp)
                       for v, (src, cache) in versions.items()}
                 rel = 100 * (ir["metrics"] / ir["base"] - 1)

@@ -305,7 +305,8 @@ def test_largest_change_limit_is_off_by_default_and_judges_each_joint(sampled_ru
     again = simulate(sc)
     am = again.metrics
     inside = [v == 0.0 for v in am["violation_time"]]
-    want = [ins and x <= c for ins, x, c in zip(inside, am["command_change_max"], lim)]
+    want = [ins and x <= c for ins, x, c in zip(inside, am["command_change_max"], lim,
+                                                         strict=True)]
     assert am["implementable"] == want and want[1] is False and any(want)
     assert am["implementable_limits"]["command_change_max"] == lim
     assert again.scenario["implementable"]["command_change_max"] == lim

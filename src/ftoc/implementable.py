@@ -22,8 +22,9 @@ from typing import Any
 from ftoc.errors import ScenarioError
 from ftoc.schema import Table, number
 
-__all__ = ["LIMITS", "CHANGE_LIMITS", "DEFAULT_CHANGE_FRACTION", "DEFAULT_SATURATION_AFTER_STARTUP", "Limits",
-           "ResolvedLimits", "parse_limits", "joint_verdicts", "SCENARIO_DEFAULT"]
+__all__ = ["LIMITS", "CHANGE_LIMITS", "DEFAULT_CHANGE_FRACTION",
+           "DEFAULT_SATURATION_AFTER_STARTUP", "Limits", "ResolvedLimits", "parse_limits",
+           "joint_verdicts", "SCENARIO_DEFAULT"]
 
 #: the implementability limits of ``[implementable]`` (a scenario, a
 #: study) and ``[constraints]`` (a tuning), with their defaults (docs/studies.md, "Implementable")
