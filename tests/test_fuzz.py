@@ -43,7 +43,7 @@ KEYS = sorted({"name", "robot", "plant", "reference", "funnel", "controller", "i
                "duration", "dt", "timing", "sample_period", "log_every", "rms_window", "path",
                "example_robot_data", "ee_frame", "locked_joints", "locked_positions",
                "metrics", "scenario", "frictoin", "", " ", "Sim", "dt\x00", "implementable",
-               "command_change_rms", "saturation_after_startup"})
+               "command_change_rms", "saturation_after_startup", "command_change_max"})
 
 scalars = st.one_of(
     st.none(), st.booleans(), st.integers(min_value=-10 ** 30, max_value=10 ** 30),

@@ -224,6 +224,19 @@ def test_implementable_limits_and_paired_verdicts():
     lim2 = study_limits(spec2)
     assert verdicts(row(0, du=(40.0, 20.0, 40.0), sat=(0.5, 0.5, 0.5)), lim2) == (True, True)
     assert spec2.fingerprint() == spec.fingerprint()  # the limits judge, they do not run
+    # the largest-change limit: off by default; set, it judges each joint's largest jump
+    assert lim.command_change_max is None
+    spec3 = study_from_dict(_study(implementable={"command_change_max": 100.0}))
+    lim3 = study_limits(spec3)
+    assert lim3.command_change_max == (100.0,) * 3 and "command_change_max <= 100" in \
+        lim3.describe()
+    spiky = row(0)
+    spiky["metrics"]["command_change_max"] = [10.0, 150.0, 10.0]
+    assert verdicts(spiky, lim) == (True, True) and verdicts(spiky, lim3) == (True, False)
+    spiky["metrics"]["command_change_max"] = [10.0, 100.0, 10.0]
+    assert verdicts(spiky, lim3) == (True, True)
+    # a store written before the metric existed: not judged under that limit
+    assert verdicts(row(0), lim3) == (True, None)
     # paired by sample: A holds where B fails on samples 0, 1; B alone on 2; 3 both; 4 an
     # error point on B's side is left out
     a = Group(0, "a", "bc", rows=[row(0), row(1), row(2, inside=False), row(3), row(4)])
