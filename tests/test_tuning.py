@@ -390,6 +390,12 @@ def test_shipped_example_parses():
     assert [c.params for c in cells(spk.study)] == [c.params for c in grid]
     assert spk.objective.names == ("p_inside", "command_change_max")
     assert spk.limits().command_change_max == (100.0,) * 3
+    con = load_tuning(Path(__file__).resolve().parents[1] / "tuning"
+                      / "payload_spikes_constrained.toml")
+    assert [c.params for c in cells(con.study)] == [c.params for c in grid]
+    assert con.objective.names == ("command_change_max",)
+    assert con.active_constraints() == ["inside", "command_change_rms",
+                                        "saturation_after_startup", "command_change_max"]
 
 
 def test_cmaes_sampler_records_and_replays(client, tmp_path):
