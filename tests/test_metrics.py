@@ -113,6 +113,16 @@ def test_metrics_agree_with_numpy_in_continuous_timing():
                                             metrics_window=(0.02, 0.18), startup=0.05)), sub=1)
 
 
+def test_metrics_agree_with_numpy_with_an_error_controlled_integrator():
+    """Dormand-Prince, sampled: the changes at the samples among its own step starts."""
+    res = simulate(_scenario(integrator="dopri5"))
+    ref = numpy_metrics(res, sub=2)
+    for key in ("command_change_rms", "command_change_max", "command_reversal_fraction",
+                "command_variation_rate"):
+        np.testing.assert_allclose(res.metrics[key], ref[key], rtol=1e-12, atol=0,
+                                   err_msg=key)
+
+
 def test_metrics_do_not_depend_on_the_logging(sampled_runs):
     """The engine computes them at every step: a decimated run has the same metrics."""
     full, dec = sampled_runs
