@@ -224,6 +224,10 @@ def test_implementable_limits_and_paired_verdicts():
     lim2 = study_limits(spec2)
     assert verdicts(row(0, du=(40.0, 20.0, 40.0), sat=(0.5, 0.5, 0.5)), lim2) == (True, True)
     assert spec2.fingerprint() == spec.fingerprint()  # the limits judge, they do not run
+    # the largest change is a study metric, and [worst_case] may search for the worst one
+    wc = study_from_dict(_study(worst_case={"budget": 3, "metric": "command_change_max",
+                                            "plant.robot.payload": [0.0, 1.5]}))
+    assert wc.worst_case.metric == "command_change_max"
     # the largest-change limit: off by default; set, it judges each joint's largest jump
     assert lim.command_change_max is None
     spec3 = study_from_dict(_study(implementable={"command_change_max": 100.0}))
@@ -668,7 +672,7 @@ metric = "window_max_error_over_bound"
     assert len(df) == len(csv) == 21
     assert {"plant.robot.payload", "rms_1", "rms_3", "max_error_over_bound_2", "status",
             "window_max_error_over_bound_3", "cell_label", "command_change_rms_3",
-            "saturation_after_startup_1", "mechanical_work_2", "inside",
+            "command_change_max_2", "saturation_after_startup_1", "mechanical_work_2", "inside",
             "implementable"} <= set(df.columns)
     assert df["rms_2"].tolist() == pytest.approx(csv["rms_2"].tolist(), rel=1e-15)
     assert main(["study", "plot", str(out)]) == 0
