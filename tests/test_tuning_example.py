@@ -1,7 +1,8 @@
 """The shipped payload designs' claims (docs/design-tuning.md), checked on tuning/payload.toml's
-50 samples: scenarios/tuned_payload.toml, the best trade-off found, holds 39 of the 50 with
-an implementable command on each of those 39; scenarios/tuned_payload_chattering.toml (the
-gains tuned before the implementability constraints) keeps every sample inside its bounds
+50 samples: scenarios/tuned_payload.toml holds all 50 with an implementable command under
+the default limits, and jumps by over 800 N.m in one sample on every one;
+scenarios/tuned_payload_chattering.toml (the gains tuned before the implementability
+constraints) keeps every sample inside its bounds
 for the whole 30 s run and chatters on every one; the base design does not hold them all.
 
 Slow: 150 runs of 30 s (about 5-9 min on 2 workers).
@@ -67,3 +68,7 @@ def test_shipped_payload_design_holds_every_sample_and_is_implementable(tmp_path
     du = [max(r["metrics"]["command_change_rms"]) for r in g.rows]
     assert max(du) < 20.0  # N.m per sample, every sample (measured: 15.1 to 18.0)
     assert max(max(r["metrics"]["saturation_after_startup"]) for r in g.rows) == 0.0
+    # its spikes (docs/design-tuning.md, "Spikes"): the largest change in one sample after
+    # the start-up is far above 100 N.m on every sample (measured: 845 to 849 N.m)
+    big = [max(r["metrics"]["command_change_max"]) for r in g.rows]
+    assert min(big) > 800.0 and max(big) < 900.0
