@@ -488,6 +488,35 @@ def test_sigint_to_the_process_group_while_points_run(tmp_path, one_worker):
     assert len(times) == 1 and times[0] < 10
 
 
+def test_a_signal_during_the_normal_close_cuts_it_short(tmp_path, monkeypatch):
+    """A finished study closes its cluster (about 2 s); a SIGINT then takes the fast
+    shutdown at once (workers killed, the close given up), the points all committed."""
+    import ftoc.studies.shutdown as sd
+    from ftoc.studies.execute import run_study
+    from ftoc.studies.signals import StudyInterrupted
+
+    real, calls = sd._shutdown, []
+
+    def closing(client, cluster, pids, fast, close=True):
+        calls.append((fast, time.monotonic()))
+        if not fast and len(calls) == 1:  # the normal close, in its thread: Ctrl-C now
+            os.kill(os.getpid(), signal.SIGINT)
+        return real(client, cluster, pids, fast, close)
+
+    monkeypatch.setattr(sd, "_shutdown", closing)
+    before = sd.children()
+    spec = study_from_dict(_study(samples=1))
+    with pytest.raises(StudyInterrupted, match="SIGINT"):
+        run_study(spec, tmp_path / "out", workers=1)
+    t_end = time.monotonic()
+    assert [fast for fast, _ in calls] == [False, True]  # cut short for the fast one
+    assert calls[1][1] - calls[0][1] < 0.5  # the signal seen at once
+    assert t_end - calls[0][1] < 5.0  # (kills, then 1 s for each close at most)
+    assert sd.children() - before == set()  # no worker left
+    with open_store(tmp_path / "out") as st:
+        assert st.counts() == {"ok": 2}  # nothing committed lost
+
+
 @pytest.mark.slow
 def test_sigint_to_the_process_group_at_30_moments(tmp_path, one_worker):
     rng = random.Random(23)

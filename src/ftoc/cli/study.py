@@ -98,8 +98,10 @@ def open_cluster(args):
 @contextmanager
 def cluster_of(args) -> Iterator[Any]:
     """The client of a command's cluster options (:func:`open_cluster`; ``None``: the runner
-    starts its own), shut down on the way out: at once after an error or a signal."""
+    starts its own), shut down on the way out: at once after an error or a signal, which
+    also cuts a normal close short (``StudyInterrupted`` then)."""
     from ftoc.studies.shutdown import shutdown
+    from ftoc.studies.signals import Signals, StudyInterrupted
 
     client, cluster = open_cluster(args)
     ok = signalled = False
@@ -110,8 +112,13 @@ def cluster_of(args) -> Iterator[Any]:
         signalled = True
         raise
     finally:
-        if client is not None:
-            shutdown(client, cluster, fast=not ok, signalled=signalled)
+        if client is not None and not ok:
+            shutdown(client, cluster, fast=True, signalled=signalled)
+    if client is not None:
+        with Signals() as stop:
+            stop.closing = True
+            if shutdown(client, cluster, stop=stop):
+                raise StudyInterrupted(stop.signum or 2)
 
 
 def _exit_now(code: int) -> None:

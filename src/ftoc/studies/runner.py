@@ -13,7 +13,9 @@ workers keep dying is recorded as ``error``.  A lost scheduler stops the run wit
 :class:`StudyError` naming its address (the points in flight stay ``pending``).  After a
 signal the worker processes of a local cluster are killed and the client and cluster
 closed, each within a deadline, so the process ends within about a second with no process
-left; the points that were in flight stay ``pending`` and ``resume=True`` runs them.
+left; the points that were in flight stay ``pending`` and ``resume=True`` runs them.  A
+signal during the normal close of a finished run cuts that close short the same way (and
+raises :class:`~ftoc.studies.signals.StudyInterrupted` after it).
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ from ftoc.studies.cluster import (
 from ftoc.studies.outcome import run_point
 from ftoc.studies.points import base_doc, cells, point_doc, with_stop
 from ftoc.studies.shutdown import _kill_children, children, shutdown
-from ftoc.studies.signals import Signals
+from ftoc.studies.signals import Signals, StudyInterrupted
 from ftoc.studies.spec import StudyError, StudySpec
 from ftoc.studies.store import STORE_NAME, StudyStore, lock_out_dir
 from ftoc.studies.warmup import (
@@ -305,14 +307,19 @@ def session(spec: StudySpec, out_dir: str | Path, *, workers: int | None = None,
                                                 max_in_flight))
                 failed = False
             finally:
-                if listening:
-                    _stop_listening(client)
-                store.close()
+                with stop.held():  # the store is closed, whatever signal comes
+                    if listening:
+                        _stop_listening(client)
+                    store.close()
+                    stop.closing = True
         finally:
             stop.closing = True  # the shutdown is not cut short by a second signal
-            if own and client is not None:
-                shutdown(client, cluster, fast=failed, spare=before,
-                         signalled=stop.signum is not None)
+            signalled = stop.signum is not None
+            if own and client is not None:  # a signal cuts a normal close short (stop)
+                shutdown(client, cluster, fast=failed or signalled, spare=before,
+                         signalled=signalled, stop=None if failed or signalled else stop)
+            if not failed and stop.signum is not None:  # a signal once the points were done
+                raise StudyInterrupted(stop.signum)
 
 
 def _start_local(workers: int | None, scheduler: str | None, stop: Signals,

@@ -2,8 +2,10 @@
 
 :func:`shutdown` closes the client and the cluster, each within a deadline; after a signal or
 an error (``fast``) the local cluster's worker processes are killed first, so that the
-process ends within about a second.  The worker processes are found in ``/proc``
-(:func:`children`: this process's descendants started by ``multiprocessing``'s spawn).
+process ends within about a second.  A signal during the normal close (``stop``: the run
+finished, its store closed) cuts it short for that fast shutdown.  The worker processes
+are found in ``/proc`` (:func:`children`: this process's descendants started by
+``multiprocessing``'s spawn).
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from ftoc.studies.cluster import bounded, stop_restarts
+from ftoc.studies.signals import Signals, StudyInterrupted
 
 __all__ = ["shutdown", "children", "ending_process"]
 
@@ -89,7 +92,7 @@ def ending_process(on: bool = True) -> None:
 
 
 def shutdown(client, cluster, *, fast: bool = False, spare: set[int] | None = None,
-             signalled: bool = False) -> None:
+             signalled: bool = False, stop: Signals | None = None) -> bool:
     """Close ``client`` (best effort, 10 s) and then ``cluster`` (when not ``None``, 20 s):
     no worker process is left.
 
@@ -100,14 +103,39 @@ def shutdown(client, cluster, *, fast: bool = False, spare: set[int] | None = No
     cluster started: a worker the nanny restarted meanwhile).  ``signalled`` (the fast
     shutdown after a signal), when the process ends right after (:func:`ending_process`):
     only the kills, no close.
+
+    ``stop`` (the run's :class:`~ftoc.studies.signals.Signals`, during a normal close): a
+    signal that comes while the client and the cluster close (which takes about 2 s, more
+    under load) cuts the close short, and the fast shutdown after a signal follows at once.
+    Returns whether that happened (the caller then raises :class:`StudyInterrupted`).
     """
     pids = _worker_pids(cluster) if cluster is not None else []
+    cut = False
+    if not fast and stop is not None:
+        try:
+            with stop.cuttable():
+                _closed_in_thread(client, cluster, pids)
+            return False
+        except StudyInterrupted:  # the close goes on in its thread, or is moot (the exit)
+            fast = signalled = cut = True
     with _quiet_logs(fast):
         if fast and spare is not None and cluster is not None:
             pids = sorted(set(pids) | (children() - spare))
         _shutdown(client, cluster, pids, fast, close=not (fast and signalled and _ENDING[0]))
         if fast and spare is not None and cluster is not None:
             _kill_children(sorted(children() - spare))
+    return cut
+
+
+def _closed_in_thread(client, cluster, pids: list[int]) -> None:
+    """The normal close (:func:`_shutdown`, within its own deadlines: 10 s and 20 s) run in a
+    helper thread, so that the main thread, waiting for it, takes a signal at once."""
+    try:
+        bounded(lambda: _shutdown(client, cluster, pids, fast=False), 32.0,
+                "closing the client and the cluster")
+    except TimeoutError:
+        _kill_children(pids)
+        raise
 
 
 @contextmanager

@@ -3,7 +3,8 @@
 :class:`Signals` turns either signal into :class:`StudyInterrupted`, raised at once in
 whatever phase the run is (starting the cluster, registering the warm-up, submitting,
 waiting, importing the search), except inside a commit to the store, which ends first
-(:meth:`Signals.held`), and during the shutdown (:attr:`Signals.closing`).  Every wait on
+(:meth:`Signals.held`), and during the shutdown (:attr:`Signals.closing`), whose normal
+close of the cluster a signal still cuts short (:meth:`Signals.cuttable`).  Every wait on
 the cluster polls or runs under :func:`ftoc.studies.cluster.bounded`, so that the main
 thread sees the signal within :data:`ftoc.studies.cluster.POLL` s.
 """
@@ -34,13 +35,16 @@ class Signals:
     and raises :class:`StudyInterrupted` at once, wherever the main thread is (every wait on
     the cluster is interruptible); inside a :meth:`held` section (a commit to the store) or
     once :attr:`closing` is set (the shutdown), it is only recorded, and :meth:`check` raises
-    it when the section ends.  The previous handlers come back on exit.
+    it when the section ends; inside a :meth:`cuttable` section (the normal close of the
+    cluster, during the shutdown) the first signal raises it even so.  The previous handlers
+    come back on exit.
     """
 
     def __init__(self):
         self.signum: int | None = None
         self.closing = False
         self._held = 0
+        self._cut = False
         self._old: dict[int, Any] = {}
 
     def __enter__(self) -> Signals:
@@ -51,8 +55,24 @@ class Signals:
 
     def _handle(self, signum, frame) -> None:
         self.signum = signum
+        if self._cut:  # once: the fast shutdown it starts is not cut again
+            self._cut = False
+            raise StudyInterrupted(signum)
         if not self._held and not self.closing:
             raise StudyInterrupted(signum)
+
+    @contextmanager
+    def cuttable(self) -> Iterator[None]:
+        """A section of the shutdown that the first signal cuts short, with
+        :class:`StudyInterrupted` (raised at once if a signal came already): the normal
+        close of the cluster after a finished run, which the fast shutdown then replaces."""
+        if self.signum is not None:
+            raise StudyInterrupted(self.signum)
+        self._cut = True
+        try:
+            yield
+        finally:
+            self._cut = False
 
     @contextmanager
     def held(self) -> Iterator[None]:
