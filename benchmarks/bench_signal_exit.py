@@ -19,6 +19,11 @@ bounded at 1 s), and prints both.  The machine's load changes the figures: run i
 and report the load.
 
     python benchmarks/bench_signal_exit.py [--trials 5] [--workers 2] [--compare] [--at S]
+                                           [--samples N] [--duration S] [--after N]
+
+With ``--after N`` the moment ``--at`` is counted from the N-th committed point: with
+``--after`` = ``--samples``, the signal comes as the finished study closes its cluster, or
+after (an exit status 0 is a study that ended before the signal).
 """
 
 from __future__ import annotations
@@ -38,13 +43,13 @@ STUDY = """
 base = "paper_reproduction"
 metrics = ["rms", "max_error_over_bound"]
 [set]
-"sim.duration" = 1.0
-"plant.force.times" = [0.5]
+"sim.duration" = {duration}
+"plant.force.times" = [{force}]
 "sim.log_every" = 100
 [random]
-samples = 80
+samples = {samples}
 seed = 1
-"plant.noise.seed" = {dist = "seed"}
+"plant.noise.seed" = {{dist = "seed"}}
 """
 
 TAG = "bench-signal-exit "
@@ -139,9 +144,10 @@ def _handlers_in_place(pid: int) -> bool:
 
 
 def trial(tmp: Path, k: int, workers: int, close: bool = False,
-          at: float | None = None) -> dict:
+          at: float | None = None, samples: int = 80, duration: float = 1.0,
+          after: int | None = None) -> dict:
     f = tmp / "s.toml"
-    f.write_text(STUDY)
+    f.write_text(STUDY.format(samples=samples, duration=duration, force=duration / 2))
     out = tmp / f"out{k}"
     p = subprocess.Popen([sys.executable, __file__, "--child", "study", "run", str(f),
                           "--out", str(out), "--workers", str(workers), "--quiet"],
@@ -151,10 +157,11 @@ def trial(tmp: Path, k: int, workers: int, close: bool = False,
     t_end = time.monotonic() + 180
     while not _handlers_in_place(p.pid) and time.monotonic() < t_end:
         time.sleep(0.005)
+    while (at is None or after is not None) and _ok_points(out) < (after or 1) and \
+            time.monotonic() < t_end and p.poll() is None:
+        time.sleep(0.005)
     if at is not None:  # a moment of the start-up (or later), after ftoc's handlers
-        time.sleep(at)
-    while at is None and _ok_points(out) < 1 and time.monotonic() < t_end:
-        time.sleep(0.02)
+        time.sleep(at)  # (or after that many points are committed)
     t0 = time.monotonic()
     os.killpg(p.pid, signal.SIGINT)
     _, status, ru = os.wait4(p.pid, 0)
@@ -194,6 +201,12 @@ def main() -> None:
     ap.add_argument("--at", type=float, default=None, metavar="SECONDS",
                     help="signal this long after ftoc's handlers are in place (default: once "
                     "a point is committed)")
+    ap.add_argument("--samples", type=int, default=80,
+                    help="random points of the study (a few: a signal while it ends)")
+    ap.add_argument("--duration", type=float, default=1.0, help="each point's seconds")
+    ap.add_argument("--after", type=int, default=None, metavar="N",
+                    help="count --at from the moment N points are committed (N = --samples: "
+                    "the study's end, its cluster's close)")
     ap.add_argument("--compare", action="store_true",
                     help="alternate with the shutdown that closes the client and cluster")
     a = ap.parse_args()
@@ -202,7 +215,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as d:
         for k in range(a.trials * (2 if a.compare else 1)):
             close = a.compare and k % 2 == 1
-            r = trial(Path(d), k, a.workers, close, a.at)
+            r = trial(Path(d), k, a.workers, close, a.at, a.samples, a.duration, a.after)
             rows["closing" if close else "as it is"].append(r)
             print(f"trial {k} ({'closing' if close else 'as it is'}): exit {r['code']} "
                   f"{r['wall']:.2f} s after SIGINT (ftoc's CPU over its whole run "

@@ -125,11 +125,11 @@ def _defer(frame) -> bool:
 
 def _exit_now(signum: int) -> bool:
     """Inside an import or numba's compiler, for a command that exits at once on an interrupt
-    (:data:`_FAST_EXIT`, run as the program): discard the saves in progress, print the line
+    (:func:`_exits_in_import`, run as the program): discard the saves in progress, print the line
     and exit here, rather than wait for the import to end (``import numba`` alone takes
     0.3-0.7 s; loading the cached kernels as long).  False inside a commit, which must end
     first, and when ``main`` was called as a function."""
-    if not (_program[0] and _command[0] in _FAST_EXIT) or _in_commit():
+    if not (_program[0] and _exits_in_import()) or _in_commit():
         return False
     _quiet_exit()
     _files.discard_unfinished()
@@ -137,6 +137,20 @@ def _exit_now(signum: int) -> bool:
     print(f"{clear}ftoc: interrupted by {signal.Signals(signum).name}", file=sys.stderr)
     _fast_exit(128 + signum)
     return True  # pragma: no cover - os._exit does not return
+
+
+def _exits_in_import() -> bool:
+    """Whether an interrupt inside an import may end the command at once: a command of
+    :data:`_FAST_EXIT`, or one that runs a cluster (:data:`_CLUSTER_COMMANDS`: the imports of
+    its study, numba's among them, take about a second) before it has started any (no worker
+    process, store or lock yet; once one is started, its session's own handlers take the
+    signals, then the wrapper that ends the command; :func:`ftoc.studies.cluster.started`)."""
+    if _command[0] in _FAST_EXIT:
+        return True
+    if _command[0] not in _CLUSTER_COMMANDS:
+        return False
+    cluster = sys.modules.get("ftoc.studies.cluster")  # (no import in a signal handler)
+    return cluster is None or not cluster.started()
 
 
 def _on_signal(signum, frame):
@@ -219,6 +233,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 #: commands whose interrupt exits at once (their clean-up is done when the exception reaches
 #: ``main``; the interpreter's teardown of numba/llvmlite would take ~1 s more)
 _FAST_EXIT = {None, "simulate", "show"}
+#: commands that run a Dask cluster: inside an import, an interrupt ends them at once as long
+#: as no cluster is started (:func:`_exits_in_import`)
+_CLUSTER_COMMANDS = {"study", "sweep", "tune"}
 _command: list = [None]
 #: True while ``main`` runs as the program (``argv`` not given), in the main thread
 _program: list = [False]

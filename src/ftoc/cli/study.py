@@ -38,30 +38,46 @@ __all__ = ["register", "cmd_run", "cmd_show", "cmd_compare", "cmd_export", "cmd_
 DASHBOARD = "127.0.0.1:8787"
 
 
-def study_guard(what: str = "points"):
+def study_guard(what: str = "points", end_at_once: bool = False):
     """A command's wrapper mapping a missing extra (exit 1) and an interrupted study
     (``StudyInterrupted``: 128 + the signal, the cluster shut down) to an exit status;
-    ``what`` the command keeps of an interrupted run ("points", "runs")."""
+    ``what`` the command keeps of an interrupted run ("points", "runs").
+
+    Run as the program, an interrupted command ends at once (:func:`_exit_now`: its cluster
+    is down and its store closed by then, and the interpreter's teardown after
+    ``distributed`` and numba takes 1-1.5 s, during which a signal would be ignored); so does
+    a signal that comes before the run's session or after it (while the report is printed),
+    and, with ``end_at_once`` (the commands that run a cluster), the command that finished."""
 
     def wrap(func):
         def run(args) -> int:
             from ftoc._optional import MissingExtra
+            from ftoc.cli.common import Interrupted
             from ftoc.studies.shutdown import ending_process
             from ftoc.studies.signals import StudyInterrupted
 
-            if getattr(args, "as_program", False):  # a signal ends it at once (below)
+            program = getattr(args, "as_program", False)
+            if program:  # a signal ends it at once (below)
                 ending_process()
             try:
-                return func(args)
+                code = func(args)
             except MissingExtra as err:
                 print(f"ftoc: error: {err}", file=sys.stderr)
                 return EXIT_INPUT
             except StudyInterrupted as err:
                 print(f"ftoc: {err}; finished {what} are stored, run again with --resume",
                       file=sys.stderr)
-                if getattr(args, "as_program", False):  # the cluster is down, the store
-                    _exit_now(128 + err.signum)          # closed: skip the slow teardown
+                if program:  # the cluster is down, the store closed: skip the slow teardown
+                    _exit_now(128 + err.signum)
                 return 128 + err.signum
+            except Interrupted as err:  # outside the session: every block is closed by now
+                if program:
+                    print(f"ftoc: interrupted by {err.name}", file=sys.stderr)
+                    _exit_now(128 + err.signum)
+                raise
+            if program and end_at_once:  # the work is done, its files closed
+                _exit_now(code)
+            return code
 
         run.__doc__ = func.__doc__
         return run
@@ -165,7 +181,7 @@ def _run_spec(load, args) -> int:
     return 0
 
 
-@study_guard()
+@study_guard(end_at_once=True)
 def cmd_run(args) -> int:
     """``ftoc study run``."""
     from ftoc.studies.study import load_study
@@ -244,7 +260,7 @@ def _parse_set(text: str) -> tuple[str, list]:
     return key.strip(), vals
 
 
-@study_guard()
+@study_guard(end_at_once=True)
 def cmd_sweep(args) -> int:
     """``ftoc sweep``: a grid study over ``--set`` values of one scenario."""
     from ftoc.studies.study import study_from_dict

@@ -20,7 +20,7 @@ from ftoc.cli.study import cluster_of, cluster_options, study_guard
 __all__ = ["register", "cmd_tune"]
 
 
-@study_guard("runs")
+@study_guard("runs", end_at_once=True)
 def cmd_tune(args) -> int:
     """Run ``ftoc tune``."""
     from ftoc.studies.progress import StudyProgress

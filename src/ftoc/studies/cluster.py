@@ -32,7 +32,7 @@ from ftoc.studies.spec import StudyError, require
 
 __all__ = ["CONNECT_TIMEOUT", "CLUSTER_TIMEOUT", "POLL", "PING", "dask_setup",
            "load_distributed", "current_worker", "default_workers", "probe_scheduler",
-           "bounded", "open_client", "stop_restarts"]
+           "bounded", "open_client", "stop_restarts", "started"]
 
 
 def _env_seconds(name: str, default: float) -> float:
@@ -191,6 +191,16 @@ def stop_restarts(cluster) -> None:
             nanny.status = status.closing
 
 
+#: whether this process has started (or connected) a cluster (:func:`open_client`, :func:`started`)
+_STARTED = [False]
+
+
+def started() -> bool:
+    """Whether this process has started a local cluster or connected to a scheduler (so far,
+    a signal may end it without a shutdown: the command line does so inside an import)."""
+    return _STARTED[0]
+
+
 def open_client(workers: int | None = None, scheduler: str | None = None,
                 dashboard: str | None = None):
     """A ``distributed.Client`` and the ``LocalCluster`` it owns (``None`` for an external
@@ -206,6 +216,7 @@ def open_client(workers: int | None = None, scheduler: str | None = None,
     StudyError
         The scheduler does not answer within :data:`CONNECT_TIMEOUT` s, or ``workers`` < 1.
     """
+    _STARTED[0] = True
     distributed = require("distributed", "ftoc study run")
     if dashboard is not None and scheduler is None:
         require("bokeh", "the Dask dashboard (--dashboard)")
