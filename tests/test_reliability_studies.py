@@ -517,6 +517,57 @@ def test_a_signal_during_the_normal_close_cuts_it_short(tmp_path, monkeypatch):
         assert st.counts() == {"ok": 2}  # nothing committed lost
 
 
+def _spawned_children(pid: int) -> list[int]:
+    """The worker processes (multiprocessing's spawn) whose parent is ``pid``."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                stat = (d / "stat").read_text()
+                if (int(stat[stat.rindex(")") + 2:].split()[1]) == pid
+                        and b"spawn_main" in (d / "cmdline").read_bytes()):
+                    out.append(int(d.name))
+            except (OSError, ValueError):
+                continue
+    return out
+
+
+def _sig_masks(pid: int) -> dict[str, int]:
+    return {ln.split(":")[0]: int(ln.split()[1], 16)
+            for ln in Path(f"/proc/{pid}/status").read_text().splitlines()
+            if ln.startswith(("SigBlk:", "SigIgn:"))}
+
+
+def test_sigint_as_the_first_worker_starts_prints_no_traceback(tmp_path):
+    """A Ctrl-C to the process group the moment the first worker process exists (its
+    interpreter starting, before the hook that ignores SIGINT): the worker has SIGINT
+    blocked from its first instruction, so no KeyboardInterrupt traceback of its own."""
+    f = tmp_path / "s.toml"
+    f.write_text(_toml(_study(samples=2)))
+    bit = 1 << (signal.SIGINT - 1)
+    for k in range(2):  # at once, and 0.3 s later (amid the worker's imports)
+        p = subprocess.Popen([str(BIN / "ftoc"), "study", "run", str(f), "--out",
+                              str(tmp_path / f"out{k}"), "--workers", "2", "--quiet"],
+                             env=_env(), start_new_session=True, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.PIPE)
+        t_end = time.monotonic() + 120
+        workers: list[int] = []
+        while not workers and time.monotonic() < t_end and p.poll() is None:
+            workers = _spawned_children(p.pid)
+        assert workers, p.communicate()[1].decode()[-2000:]
+        try:
+            masks = _sig_masks(workers[0])
+        except OSError:  # (gone already: nothing to check in it)
+            masks = {"SigBlk": bit}
+        assert (masks["SigBlk"] | masks["SigIgn"]) & bit, masks  # it cannot take SIGINT
+        time.sleep(0.3 * k)
+        dt, err, left = interrupt_group(p, "ftoc study run (SIGINT as a worker starts)")
+        assert p.returncode == 130, err
+        assert left == []
+        assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+        assert dt < 10
+
+
 @pytest.mark.slow
 def test_sigint_to_the_process_group_at_30_moments(tmp_path, one_worker):
     rng = random.Random(23)

@@ -143,7 +143,8 @@ def _exit_now(code: int) -> None:
     (the semaphores of the nannies' queues) and the end of its resource tracker."""
     import os
 
-    try:
+    sys.unraisablehook = lambda unraisable: None  # (a semaphore's finalizer in a thread of
+    try:                                          # a cluster still starting, after the stop)
         sys.stdout.flush()
         sys.stderr.flush()
         import multiprocessing.resource_tracker as rt

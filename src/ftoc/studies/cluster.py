@@ -25,7 +25,8 @@ import socket
 import threading
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from typing import Any
 
 from ftoc.studies.spec import StudyError, require
@@ -176,10 +177,40 @@ def dask_setup(worker) -> None:
     """distributed's preload hook, run in each worker process of :func:`open_client`'s local
     cluster as it starts (its ``preload`` is this module): SIGINT is ignored there, so that a
     Ctrl-C to the process group reaches ftoc, which kills the workers, and not the workers,
-    which would each print a ``KeyboardInterrupt`` traceback.  (Before the hook, in the
-    first second or so of a worker's interpreter start-up, a Ctrl-C still reaches it.)"""
+    which would each print a ``KeyboardInterrupt`` traceback.  Before the hook, in the first
+    second or so of a worker's interpreter start-up, SIGINT is blocked (inherited from the
+    thread that started the cluster: :func:`_sigint_blocked`), so a Ctrl-C then waits, and
+    is discarded here; the hook unblocks it.  (A cluster made in the main thread, as
+    ``--dashboard`` does, has no such mask: a Ctrl-C in that first second can reach its
+    workers.)"""
     if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # (a SIGINT pending is discarded)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # (_sigint_blocked)
+
+
+@contextmanager
+def _sigint_blocked() -> Iterator[None]:
+    """SIGINT blocked in this thread (not the main thread, which takes the signals) while a
+    local cluster is made: the threads it starts inherit the mask (its event loop's, each
+    nanny's process-starting one), and so does each worker process they spawn, since a
+    signal mask is kept across ``fork`` and ``execve``.  A Ctrl-C to the process group in a
+    worker's first second (its interpreter's start-up, before :func:`dask_setup` ignores
+    SIGINT) thus stays pending and is discarded, instead of printing a ``KeyboardInterrupt``
+    traceback; a worker the nanny restarts later is covered too.  SIGTERM and SIGKILL are
+    not blocked: the shutdown still ends every worker.  multiprocessing's resource tracker
+    is started first: its launch ends with ``SIG_UNBLOCK`` of SIGINT in the thread that
+    starts it (the cluster's event loop's, which the nannies' queues would make do so)."""
+    if threading.current_thread() is threading.main_thread():
+        yield  # (blocked here, the process's own Ctrl-C would wait for the cluster)
+        return
+    from multiprocessing import resource_tracker
+
+    resource_tracker.ensure_running()  # its first start unblocks SIGINT in its thread
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 def stop_restarts(cluster) -> None:
@@ -233,7 +264,8 @@ def open_client(workers: int | None = None, scheduler: str | None = None,
     n = default_workers() if workers is None else int(workers)
     if n < 1:
         raise StudyError(f"--workers must be >= 1, got {n}")
-    with warnings.catch_warnings():  # the HTTP (health) server moving off a busy port 8787
+    with warnings.catch_warnings(), _sigint_blocked():  # (the workers ignore SIGINT at once)
+        # the HTTP (health) server moving off a busy port 8787
         warnings.filterwarnings("ignore", message="Port .* is already in use")
         cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                            host="127.0.0.1", dashboard_address=dashboard,
