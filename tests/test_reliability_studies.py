@@ -126,6 +126,23 @@ def test_sizes_refused_before_anything_is_expanded(change, match):
     assert "--max-points" in str(err.value)
 
 
+def test_a_study_larger_than_the_memory_is_refused_even_with_max_points():
+    """The plan's and store's memory (1 kB a point) against MemAvailable, read here from
+    /proc/meminfo: a study that needs about all of it is refused (the limit is half), before
+    anything is expanded, however far --max-points is raised."""
+    avail = next(int(ln.split()[1]) * 1024 for ln in Path("/proc/meminfo").read_text()
+                 .splitlines() if ln.startswith("MemAvailable:"))
+    d = _study()
+    d.pop("grid")
+    big = avail // 1024  # about the memory available
+    d["random"]["samples"] = big
+    t0 = time.process_time()
+    with pytest.raises(StudyError, match=r"would need about .* GB of memory to plan and "
+                                         r"store, more than half of the .* GB available"):
+        study_from_dict(d, max_points=big)
+    assert time.process_time() - t0 < 1.0
+
+
 def test_max_points_raises_the_limit_and_tuning_is_counted(tmp_path):
     from ftoc.tuning.spec import TuneError, parse_tuning
 
