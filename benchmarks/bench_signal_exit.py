@@ -20,6 +20,7 @@ and report the load.
 
     python benchmarks/bench_signal_exit.py [--trials 5] [--workers 2] [--compare] [--at S]
                                            [--samples N] [--duration S] [--after N]
+                                           [--worst-case BUDGET]
 
 With ``--after N`` the moment ``--at`` is counted from the N-th committed point: with
 ``--after`` = ``--samples``, the signal comes as the finished study closes its cluster, or
@@ -50,6 +51,13 @@ metrics = ["rms", "max_error_over_bound"]
 samples = {samples}
 seed = 1
 "plant.noise.seed" = {{dist = "seed"}}
+"""
+#: the worst-case search added by ``--worst-case BUDGET``
+WORST_CASE = """
+[worst_case]
+budget = {budget}
+metric = "max_error_over_bound"
+"plant.robot.payload" = [0.0, 1.5]
 """
 
 TAG = "bench-signal-exit "
@@ -145,9 +153,10 @@ def _handlers_in_place(pid: int) -> bool:
 
 def trial(tmp: Path, k: int, workers: int, close: bool = False,
           at: float | None = None, samples: int = 80, duration: float = 1.0,
-          after: int | None = None) -> dict:
+          after: int | None = None, worst_case: int = 0) -> dict:
     f = tmp / "s.toml"
-    f.write_text(STUDY.format(samples=samples, duration=duration, force=duration / 2))
+    f.write_text(STUDY.format(samples=samples, duration=duration, force=duration / 2)
+                 + (WORST_CASE.format(budget=worst_case) if worst_case else ""))
     out = tmp / f"out{k}"
     p = subprocess.Popen([sys.executable, __file__, "--child", "study", "run", str(f),
                           "--out", str(out), "--workers", str(workers), "--quiet"],
@@ -204,6 +213,9 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=80,
                     help="random points of the study (a few: a signal while it ends)")
     ap.add_argument("--duration", type=float, default=1.0, help="each point's seconds")
+    ap.add_argument("--worst-case", type=int, default=0, metavar="BUDGET",
+                    help="add a worst-case search of BUDGET points on the payload (with "
+                    "--after = --samples: a signal as the search starts, 'import cma')")
     ap.add_argument("--after", type=int, default=None, metavar="N",
                     help="count --at from the moment N points are committed (N = --samples: "
                     "the study's end, its cluster's close)")
@@ -215,7 +227,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as d:
         for k in range(a.trials * (2 if a.compare else 1)):
             close = a.compare and k % 2 == 1
-            r = trial(Path(d), k, a.workers, close, a.at, a.samples, a.duration, a.after)
+            r = trial(Path(d), k, a.workers, close, a.at, a.samples, a.duration, a.after,
+                      a.worst_case)
             rows["closing" if close else "as it is"].append(r)
             print(f"trial {k} ({'closing' if close else 'as it is'}): exit {r['code']} "
                   f"{r['wall']:.2f} s after SIGINT (ftoc's CPU over its whole run "
