@@ -32,6 +32,10 @@ kernel = njit(cache=True, _nrt=False)  # type: ignore[call-overload]
 #: the same, inlined into the caller at numba's IR level (small hot kernels of the loop)
 kernel_inline = njit(cache=True, _nrt=False, inline="always")  # type: ignore[call-overload]
 
+#: the same, inlined by LLVM (``alwaysinline``) into every compiled caller: numba types and
+#: compiles it once, as a :data:`kernel`, and the call passes no array structs at run time
+kernel_flat = njit(cache=True, _nrt=False, forceinline=True)  # type: ignore[call-overload]
+
 
 def entry_point(dispatcher, args: tuple):
     """The compiled function of ``dispatcher`` for the types of ``args``, without dispatch.

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ftoc._jit import kernel
+from ftoc._jit import kernel_flat
 from ftoc.controllers.common import Gain, LawConfig, plain, vector
 from ftoc.layout import Layout
 
@@ -52,7 +52,7 @@ class BC(LawConfig):
 
 
 
-@kernel
+@kernel_flat
 def bc_law(cp, y, v, ref, M0, C0, G0, alpha, alphad, u):  # pragma: no cover - compiled
     """BC torque into u; ``cp`` laid out by :data:`BC_PARAMS`; M0, C0, G0 at (y, v)."""
     n = y.shape[0]
