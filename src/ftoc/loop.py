@@ -36,6 +36,7 @@ from ftoc.observers import NESO, OBS_NESO, OBS_NONE, observer_derivative
 from ftoc.plant import saturate
 from ftoc.record import PD_NOMINAL, SIGNALS, STATS
 from ftoc.reference import reference_eval
+from ftoc.robots.model import robot_joints
 from ftoc.sensors import Encoder, measure
 
 assert len(SIGNALS) == LOG_SIGNALS, "ftoc.config.LOG_SIGNALS must count ftoc.record.SIGNALS"
@@ -199,6 +200,40 @@ def new_data(n: int, nx: int, x0: np.ndarray | None = None, delay_slots: int = 1
         volts=np.zeros(n), tau_act=np.zeros(n), uq=np.zeros((delay_slots, n)),
         sq=np.zeros((delay_slots, n)), ys=np.zeros(n), ov=np.zeros(n), ow=new_work(n),
         cprev=np.zeros((2, n)), effw=np.zeros((3, n)), env=new_envelope(n))
+
+
+@kernel_inline
+def sized(m, d):  # pragma: no cover - compiled
+    """Whether the per-joint buffers of ``d`` have the joint count the plant's robot fixes
+    (:func:`ftoc.robots.model.robot_joints`; True when the robot fixes none).
+
+    The loop refuses to run otherwise, so that the code after the check may take n = 3 as
+    known: given the robot's kind as a :class:`ftoc._jit.Kind`, the compiler then unrolls
+    the per-joint loops of the 3-DOF arm and folds their indices into the packed parameter
+    vectors, as if n were a compile-time constant (docs/performance.md, "The C floor").
+    """
+    n = robot_joints(m.true_kind)
+    if n == 0:
+        return True
+    return (d.q.shape[0] == n and d.qd.shape[0] == n and d.y.shape[0] == n
+            and d.ys.shape[0] == n and d.ucmd.shape[0] == n and d.usat.shape[0] == n
+            and d.tau.shape[0] == n and d.qdd.shape[0] == n and d.G.shape[0] == n
+            and d.G0.shape[0] == n and d.Gt.shape[0] == n and d.rhs.shape[0] == n
+            and d.acc.shape[0] == n and d.v.shape[0] == n and d.z.shape[0] == n
+            and d.phi.shape[0] == n and d.alpha.shape[0] == n and d.alphad.shape[0] == n
+            and d.gflag.shape[0] == n and d.satw.shape[0] == n and d.volts.shape[0] == n
+            and d.tau_act.shape[0] == n and d.usat_hold.shape[0] == n
+            and d.ucmd_hold.shape[0] == n and d.ov.shape[0] == n
+            and d.xh.shape[0] == 3 * n and d.dxh.shape[0] == 3 * n
+            and d.ref.shape[1] == n and d.bnd.shape[1] == n and d.J.shape[1] == n
+            and d.env.shape[1] == n and d.effw.shape[1] == n and d.cprev.shape[1] == n
+            and d.uq.shape[1] == n and d.sq.shape[1] == n and d.mem.shape[1] == n + 1
+            and m.noise.shape[1] == n
+            and d.M.shape[0] == n and d.M.shape[1] == n and d.C.shape[0] == n
+            and d.C.shape[1] == n and d.M0.shape[0] == n and d.M0.shape[1] == n
+            and d.C0.shape[0] == n and d.C0.shape[1] == n and d.Mt.shape[0] == n
+            and d.Mt.shape[1] == n and d.Ct.shape[0] == n and d.Ct.shape[1] == n
+            and d.L.shape[0] == n and d.L.shape[1] == n)
 
 
 def new_envelope(n: int) -> np.ndarray:

@@ -50,6 +50,7 @@ from ftoc.loop import (
     LoopData,
     Prepared,
     prepare,
+    sized,
 )
 from ftoc.plant import PLANT_PARAMS, force_at
 from ftoc.record import (
@@ -83,6 +84,8 @@ def integrate(k0, k1, nsteps, dt, sub, log_every, hold_steps, rms_k0, rms_k1, m,
     n = d.q.shape[0]
     nx = X.shape[0]
     continuous = m.timing == TIMING_CONTINUOUS  # (then sub = 0: checked by run_prepared)
+    if not sized(m, d):  # (what follows may take the arm's n = 3 as known)
+        raise ValueError("the loop's buffers do not have the robot's joint count")
     b0 = _STB * n
     if k0 == 0:
         for i in range(stats.shape[0]):

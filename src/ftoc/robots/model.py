@@ -34,6 +34,16 @@ def robot_dynamics(kind, ip, fp, q, qd, M, C, G):  # pragma: no cover - compiled
         raise ValueError("unknown robot kind")
 
 
+@static_kind
+@kernel_inline
+def robot_joints(kind):  # pragma: no cover - compiled
+    """The joint count that robot ``kind`` fixes (3 for the closed-form arm), or 0 when it
+    is the model's (a URDF tree).  Given a :class:`ftoc._jit.Kind`, a constant."""
+    if kind == KIND_ARM3:
+        return 3
+    return 0
+
+
 @kernel
 def robot_end_effector(kind, ip, fp, q, p, J):  # pragma: no cover - compiled
     """Write the end-effector position p(q) and linear Jacobian J(q) into p, J."""
