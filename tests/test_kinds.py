@@ -241,3 +241,21 @@ def test_the_plant_mode_tags_the_plant_and_leaves_the_laws_to_run_time(monkeypat
     assert len({typeof(m) for m in models}) == 1
     monkeypatch.setenv("FTOC_STATIC_KINDS", "1")
     assert len({typeof(prepare(paper_scenario(name)).model) for name in ("BC", "Proposed")}) == 2
+
+
+def test_the_loop_refuses_buffers_without_the_arms_three_joints():
+    """``ftoc.loop.sized``: the loop's code after its check may take the arm's n = 3 as known
+    (with the robot's tag, the compiler unrolls the per-joint loops); data whose per-joint
+    buffers have another size is refused before any step, not read out of bounds."""
+    from ftoc import SimConfig
+    from ftoc.engines.native import advance, start
+    from ftoc.loop import prepare
+
+    pr = prepare(paper_scenario("BC", sim=SimConfig(duration=0.01, rms_window=(0.0, None))))
+    d, log, stats = start(pr)
+    for bad in (d._replace(ref=np.zeros((4, 2))), d._replace(L=np.zeros((3, 4))),
+                d._replace(satw=np.zeros(4))):
+        with pytest.raises(ValueError, match="joint count"):
+            advance(pr, bad, log, stats, 5)
+        assert d.prog[0] == 0  # no step taken
+    assert advance(pr, d, log, stats, 5) and d.prog[0] == 5
