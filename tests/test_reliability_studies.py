@@ -126,6 +126,23 @@ def test_sizes_refused_before_anything_is_expanded(change, match):
     assert "--max-points" in str(err.value)
 
 
+def test_a_study_larger_than_the_memory_is_refused_even_with_max_points():
+    """The plan's and store's memory (1 kB a point) against MemAvailable, read here from
+    /proc/meminfo: a study that needs about all of it is refused (the limit is half), before
+    anything is expanded, however far --max-points is raised."""
+    avail = next(int(ln.split()[1]) * 1024 for ln in Path("/proc/meminfo").read_text()
+                 .splitlines() if ln.startswith("MemAvailable:"))
+    d = _study()
+    d.pop("grid")
+    big = avail // 1024  # about the memory available
+    d["random"]["samples"] = big
+    t0 = time.process_time()
+    with pytest.raises(StudyError, match=r"would need about .* GB of memory to plan and "
+                                         r"store, more than half of the .* GB available"):
+        study_from_dict(d, max_points=big)
+    assert time.process_time() - t0 < 1.0
+
+
 def test_max_points_raises_the_limit_and_tuning_is_counted(tmp_path):
     from ftoc.tuning.spec import TuneError, parse_tuning
 
@@ -486,6 +503,86 @@ def _process_group_trials(tmp_path: Path, one_worker, moments: list[float | None
 def test_sigint_to_the_process_group_while_points_run(tmp_path, one_worker):
     times = _process_group_trials(tmp_path, one_worker, [None])
     assert len(times) == 1 and times[0] < 10
+
+
+def test_a_signal_during_the_normal_close_cuts_it_short(tmp_path, monkeypatch):
+    """A finished study closes its cluster (about 2 s); a SIGINT then takes the fast
+    shutdown at once (workers killed, the close given up), the points all committed."""
+    import ftoc.studies.shutdown as sd
+    from ftoc.studies.execute import run_study
+    from ftoc.studies.signals import StudyInterrupted
+
+    real, calls = sd._shutdown, []
+
+    def closing(client, cluster, pids, fast, close=True):
+        calls.append((fast, time.monotonic()))
+        if not fast and len(calls) == 1:  # the normal close, in its thread: Ctrl-C now
+            os.kill(os.getpid(), signal.SIGINT)
+        return real(client, cluster, pids, fast, close)
+
+    monkeypatch.setattr(sd, "_shutdown", closing)
+    before = sd.children()
+    spec = study_from_dict(_study(samples=1))
+    with pytest.raises(StudyInterrupted, match="SIGINT"):
+        run_study(spec, tmp_path / "out", workers=1)
+    t_end = time.monotonic()
+    assert [fast for fast, _ in calls] == [False, True]  # cut short for the fast one
+    assert calls[1][1] - calls[0][1] < 0.5  # the signal seen at once
+    assert t_end - calls[0][1] < 5.0  # (kills, then 1 s for each close at most)
+    assert sd.children() - before == set()  # no worker left
+    with open_store(tmp_path / "out") as st:
+        assert st.counts() == {"ok": 2}  # nothing committed lost
+
+
+def _spawned_children(pid: int) -> list[int]:
+    """The worker processes (multiprocessing's spawn) whose parent is ``pid``."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                stat = (d / "stat").read_text()
+                if (int(stat[stat.rindex(")") + 2:].split()[1]) == pid
+                        and b"spawn_main" in (d / "cmdline").read_bytes()):
+                    out.append(int(d.name))
+            except (OSError, ValueError):
+                continue
+    return out
+
+
+def _sig_masks(pid: int) -> dict[str, int]:
+    return {ln.split(":")[0]: int(ln.split()[1], 16)
+            for ln in Path(f"/proc/{pid}/status").read_text().splitlines()
+            if ln.startswith(("SigBlk:", "SigIgn:"))}
+
+
+def test_sigint_as_the_first_worker_starts_prints_no_traceback(tmp_path):
+    """A Ctrl-C to the process group the moment the first worker process exists (its
+    interpreter starting, before the hook that ignores SIGINT): the worker has SIGINT
+    blocked from its first instruction, so no KeyboardInterrupt traceback of its own."""
+    f = tmp_path / "s.toml"
+    f.write_text(_toml(_study(samples=2)))
+    bit = 1 << (signal.SIGINT - 1)
+    for k in range(2):  # at once, and 0.3 s later (amid the worker's imports)
+        p = subprocess.Popen([str(BIN / "ftoc"), "study", "run", str(f), "--out",
+                              str(tmp_path / f"out{k}"), "--workers", "2", "--quiet"],
+                             env=_env(), start_new_session=True, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.PIPE)
+        t_end = time.monotonic() + 120
+        workers: list[int] = []
+        while not workers and time.monotonic() < t_end and p.poll() is None:
+            workers = _spawned_children(p.pid)
+        assert workers, p.communicate()[1].decode()[-2000:]
+        try:
+            masks = _sig_masks(workers[0])
+        except OSError:  # (gone already: nothing to check in it)
+            masks = {"SigBlk": bit}
+        assert (masks["SigBlk"] | masks["SigIgn"]) & bit, masks  # it cannot take SIGINT
+        time.sleep(0.3 * k)
+        dt, err, left = interrupt_group(p, "ftoc study run (SIGINT as a worker starts)")
+        assert p.returncode == 130, err
+        assert left == []
+        assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+        assert dt < 10
 
 
 @pytest.mark.slow
