@@ -38,7 +38,7 @@ from typing import IO, Any
 from ftoc._critical import signals_held
 
 __all__ = ["atomic_write", "temporary_beside", "discard_unfinished", "interrupt_in", "json_safe",
-           "new_folder", "remove_stale", "umask_mode", "write_new"]
+           "new_folder", "remove_stale", "umask_mode", "write_new", "available_memory"]
 
 #: the temporary and set-aside names of this module's writers
 TMP_RE = re.compile(r"^\.(?P<name>.+)\.ftoc-(?:tmp|old)-(?P<pid>\d+)-[0-9a-z_]+(?:-\d+)?"
@@ -278,3 +278,18 @@ def json_safe(obj: Any) -> Any:
             return "inf" if f > 0 else "-inf"
         return f
     return obj
+
+
+def available_memory() -> int | None:
+    """Bytes of memory available to a new allocation (``MemAvailable``), or None if unknown."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None

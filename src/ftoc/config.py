@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import decimal
 import math
-import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any, NamedTuple
 
 import numpy as np
 
+from ftoc._files import available_memory
 from ftoc.controllers import Controller
 from ftoc.errors import ScenarioError
 from ftoc.funnel import Funnel
@@ -58,21 +58,6 @@ def multiple_of_dt(name: str, value: float, dt: float) -> int:
                             f"dt = {dt} (it is {float(r):.12g} steps; durations and periods "
                             f"are never rounded)", key=name)
     return k
-
-
-def available_memory() -> int | None:
-    """Bytes of memory available to a new allocation (``MemAvailable``), or None if unknown."""
-    try:
-        with open("/proc/meminfo") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
-    try:
-        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (ValueError, OSError, AttributeError):
-        return None
 
 
 def _size(nbytes: float) -> str:

@@ -32,7 +32,7 @@ import numpy as np
 __all__ = ["DPI", "MAX_ROWS", "RC", "style", "joint_grid", "legend_outside", "save",
            "add_zoom", "suptitle", "run_figures", "compare_figure", "signals_figure", "color_of",
            "reduce_rows", "draw_signal", "envelope", "band_handle", "DRAW_BINS", "NM",
-           "figure_digest", "up_to_date", "draw_or_reuse"]
+           "figure_digest", "up_to_date", "draw_or_reuse", "new_figure"]
 
 #: resolution of every PNG (dots per inch)
 DPI = 200
@@ -84,6 +84,24 @@ def _plt():
     return plt
 
 
+def new_figure(figsize: tuple[float, float], *, pyplot: bool = False):
+    """A blank figure of ``figsize`` inches.
+
+    By default a bare ``matplotlib.figure.Figure`` on the Agg canvas, outside pyplot: nothing
+    to close, no GUI backend, and no pyplot import (a third of a second: ``ftoc plot`` and the
+    figures of ``ftoc reproduce`` never import it).  ``pyplot=True`` makes a pyplot-managed
+    figure instead, for interactive use (``plt.show()``, a notebook).
+    """
+    if pyplot:
+        return _plt().figure(figsize=figsize)
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=figsize)
+    FigureCanvasAgg(fig)
+    return fig
+
+
 @contextlib.contextmanager
 def style() -> Iterator[None]:
     """Draw inside ftoc's figure style (a ``matplotlib.rc_context`` of :data:`RC`)."""
@@ -127,7 +145,7 @@ class _Grid:
 
 
 def joint_grid(n: int, per_joint: Sequence[str] = ("",), *, panel=(3.4, 1.9),
-               max_rows: int = MAX_ROWS, sharex: bool | str = "col"):
+               max_rows: int = MAX_ROWS, sharex: bool | str = "col", pyplot: bool = False):
     """A figure with panels for ``n`` joints, wrapping after ``max_rows`` joints per column.
 
     The layout is fixed (:data:`LAYOUT`: margins sized for ftoc's labels), not computed from
@@ -143,7 +161,9 @@ def joint_grid(n: int, per_joint: Sequence[str] = ("",), *, panel=(3.4, 1.9),
     panel : (width, height)
         Size of one panel in inches.
     sharex : bool or str
-        Passed to ``plt.subplots``: by default each column shares its time axis.
+        Passed to ``Figure.subplots``: by default each column shares its time axis.
+    pyplot : bool
+        A pyplot-managed figure (:func:`new_figure`), for interactive use.
 
     Returns
     -------
@@ -155,14 +175,13 @@ def joint_grid(n: int, per_joint: Sequence[str] = ("",), *, panel=(3.4, 1.9),
     """
     if n < 1:
         raise ValueError(f"need at least one joint, got {n}")
-    plt = _plt()
     k = len(per_joint)
     rows = min(n, max_rows)
     jcols = math.ceil(n / rows)
     width = panel[0] * jcols * k
     height = panel[1] * rows + 0.6
-    fig, ax = plt.subplots(rows, jcols * k, figsize=(width, height), squeeze=False,
-                           sharex=sharex)
+    fig = new_figure((width, height), pyplot=pyplot)
+    ax = fig.subplots(rows, jcols * k, squeeze=False, sharex=sharex)
     fig._ftoc_grid = _Grid(rows, jcols * k)
     fig._ftoc_grid.apply(fig)
     axes = {}
@@ -501,7 +520,7 @@ def save(fig, path: str | Path, *, svg: bool = False, formats: Sequence[str] | N
             fig.set_layout_engine("none")
         atomic_write(p, buf.getvalue())
         out.append(p)
-    if close:
+    if close and fig.canvas.manager is not None:  # a pyplot figure (new_figure)
         _plt().close(fig)
     return out
 
@@ -679,10 +698,11 @@ _SIGNAL_LABEL = {"e": "error e{j} (rad)", "u_cmd": "commanded u{j} (" + NM + ")"
                  "q": "position q{j} (rad)", "qd": "velocity qd{j} (rad/s)"}
 
 
-def signals_figure(result, signals: Sequence[str] = ("e", "u_cmd")):
+def signals_figure(result, signals: Sequence[str] = ("e", "u_cmd"), *, pyplot: bool = False):
     """One panel per joint and signal (side by side), errors with their bounds and a zoom.
 
-    Returns the figure (drawn in :func:`style`); :meth:`ftoc.result.Result.plot` saves it.
+    Returns the figure (drawn in :func:`style`; pyplot-managed with ``pyplot=True``, see
+    :func:`new_figure`); :meth:`ftoc.result.Result.plot` saves it.
     """
     from ftoc.export import SIGNAL_INFO
 
@@ -694,7 +714,7 @@ def signals_figure(result, signals: Sequence[str] = ("e", "u_cmd")):
     n = s["q"].shape[1]
     label = str(result.metrics.get("controller", "run"))
     with style():
-        fig, axes, spare = joint_grid(n, tuple(signals))
+        fig, axes, spare = joint_grid(n, tuple(signals), pyplot=pyplot)
         banded = False
         for j in range(n):
             for name in signals:

@@ -17,7 +17,6 @@ import numpy as np
 
 from ftoc._critical import in_critical_section, signals_held
 from ftoc._files import atomic_write, discard_unfinished, remove_stale
-from ftoc.config import resolve_integrator
 from ftoc.diagnosis import MEANINGLESS_RATIO, MEANINGLESS_RMS, failing_model, verdict
 from ftoc.errors import OutputError, ResultError
 from ftoc.implementable import joint_verdicts
@@ -133,6 +132,8 @@ class Result:
             if status == STATUS_OK:
                 window = [t0, t1]
             else:  # the completed part: steps k0.. (rk4), or a quadrature weight (in dt)
+                from ftoc.config import resolve_integrator  # (loading a run needs no numba)
+
                 k0 = int(math.ceil(t0 / dt - 1e-9))
                 reached = ((k0 + count - 1) * dt if resolve_integrator(sc) == "rk4"
                            else t0 + count * dt)
@@ -322,11 +323,12 @@ class Result:
         Returns
         -------
         matplotlib.figure.Figure
-            The figure (left open when ``path`` is None, closed after writing otherwise).
+            The figure: with ``path`` None a pyplot figure left open (``plt.show()``
+            shows it); otherwise drawn outside pyplot and written.
         """
         from ftoc.plots import save, signals_figure
 
-        fig = signals_figure(self, tuple(signals))
+        fig = signals_figure(self, tuple(signals), pyplot=path is None)
         if path is not None:
             p = Path(path)
             fmt = p.suffix.lower().lstrip(".") or "png"

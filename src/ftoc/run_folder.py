@@ -147,7 +147,7 @@ def signal_cap() -> int:
     env = os.environ.get("FTOC_MAX_SIGNAL_BYTES", "")
     if env.isdigit():
         return int(env)
-    from ftoc.config import available_memory
+    from ftoc._files import available_memory
 
     avail = available_memory()
     return MAX_SIGNAL_BYTES if avail is None else min(MAX_SIGNAL_BYTES, avail // 2)
@@ -162,6 +162,7 @@ def _declared(z: zipfile.ZipFile, file: Path, expect_rows: int | None) -> dict[s
     "decompression bomb" is refused in milliseconds."""
     shapes = {}
     total = 0
+    cap = signal_cap()
     for info in z.infolist():
         if not info.filename.endswith(".npy"):
             continue
@@ -187,7 +188,6 @@ def _declared(z: zipfile.ZipFile, file: Path, expect_rows: int | None) -> dict[s
                               f"of two different runs", key=f"signals.{name}",
                               file=file)
         total += nbytes
-        cap = signal_cap()
         if total > cap:
             raise ResultError(f"its arrays declare more than {total} bytes, above the "
                               f"cap of {cap} bytes (half the available memory, at "

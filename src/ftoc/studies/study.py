@@ -48,7 +48,7 @@ def check_size(total: int, what: str, max_points: int | None = None,
     if total > limit:
         raise StudyError(f"{what} = {total:,} runs, above the limit of {limit:,}: reduce it, or "
                          f"pass --max-points {total} to run it anyway")
-    from ftoc.config import available_memory
+    from ftoc._files import available_memory
 
     need = n_cells * _CELL_BYTES + total * _POINT_BYTES
     avail = available_memory()
