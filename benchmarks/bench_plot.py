@@ -16,7 +16,7 @@ interpreter.  The run (``--run``, default: ``ftoc simulate paper_reproduction``,
 Each line gives the wall time and the CPU time, user + sys of the process and its children
 (``RUSAGE_CHILDREN``, which other load does not inflate as it does the wall time), and the
 load averages before and after; the summary gives each tree's median and minimum.
-``--workers N`` sets ``FTOC_PLOT_WORKERS`` (the processes that draw the figures: 1 draws them
+``--workers N`` sets ``FTOC_PROCESSES`` (the processes that share the figures: 1 draws them
 in the command's own process).
 
 Target (docs/performance.md, "Figures"): ``ftoc plot`` of the 30 s run in under 2 s wall on a
@@ -47,7 +47,7 @@ def _env(tree: Path, workers: int | None) -> dict:
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "MPLBACKEND")}
     env["PYTHONPATH"] = str(tree / "src")
     if workers is not None:
-        env["FTOC_PLOT_WORKERS"] = str(workers)
+        env["FTOC_PROCESSES"] = str(workers)
     return env
 
 
@@ -84,7 +84,7 @@ def main(argv=None) -> int:
                     "paper_reproduction into a temporary folder)")
     ap.add_argument("--repeat", type=int, default=5, help="rounds (default 5)")
     ap.add_argument("--nice", type=int, default=0, help="nice level of the commands")
-    ap.add_argument("--workers", type=int, help="FTOC_PLOT_WORKERS for every command")
+    ap.add_argument("--workers", type=int, help="FTOC_PROCESSES for every command")
     args = ap.parse_args(argv)
     tmp = Path(tempfile.mkdtemp(prefix="ftoc-bench-plot-"))
     try:

@@ -30,9 +30,9 @@ REQUIRED = {"numpy", "scipy", "matplotlib", "numba", "llvmlite"}
 #: module of its own rank or below, never above (inside a function neither)
 LAYERS = [
     # 1. foundations
-    ["ftoc", "ftoc._critical", "ftoc._jit", "ftoc._optional", "ftoc.layout", "ftoc.checks",
-     "ftoc.errors", "ftoc._files", "ftoc._format", "ftoc.catalog", "ftoc.provenance",
-     "ftoc.schema"],
+    ["ftoc", "ftoc._critical", "ftoc._fork", "ftoc._jit", "ftoc._optional", "ftoc.layout",
+     "ftoc.checks", "ftoc.errors", "ftoc._files", "ftoc._format", "ftoc.catalog",
+     "ftoc.provenance", "ftoc.schema"],
     # 2. robots: kernels -> dispatch -> interface -> classes
     ["ftoc.robots.elbow", "ftoc.robots.tree"], ["ftoc.robots.model"], ["ftoc.robots.base"],
     ["ftoc.robots.arm3", "ftoc.robots.urdf"], ["ftoc.robots"],

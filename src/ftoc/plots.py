@@ -32,7 +32,7 @@ import numpy as np
 __all__ = ["DPI", "MAX_ROWS", "RC", "style", "joint_grid", "legend_outside", "save",
            "add_zoom", "suptitle", "run_figures", "compare_figure", "signals_figure", "color_of",
            "reduce_rows", "draw_signal", "envelope", "band_handle", "DRAW_BINS", "NM",
-           "figure_digest", "up_to_date", "draw_or_reuse", "new_figure"]
+           "figure_digest", "up_to_date", "draw_or_reuse", "new_figure", "draw_all"]
 
 #: resolution of every PNG (dots per inch)
 DPI = 200
@@ -343,7 +343,13 @@ def draw_signal(ax, t, y, lo=None, hi=None, *, scale: float = 1.0, band: bool = 
         wide = (hi_v - lo_v) > BAND_MIN_WIDTH * span if span > 0 else hi_v > lo_v
     if not wide.any():
         return False  # nothing between the samples that the figure could show
-    ax.fill_between(tb, lob, hib, where=wide, color=line.get_color(), alpha=BAND_ALPHA, lw=0,
+    # one polygon: where the band is too narrow to show, it closes onto its middle (zero
+    # area, nothing drawn) instead of being cut out with ``where=``, which made one polygon
+    # per stretch (a quarter of a figure's drawing time for a band that comes and goes)
+    if not wide.all():
+        mid = (np.sqrt(lob * hib) if semilog_floor is not None else 0.5 * (lob + hib))
+        lob, hib = np.where(wide, lob, mid), np.where(wide, hib, mid)
+    ax.fill_between(tb, lob, hib, color=line.get_color(), alpha=BAND_ALPHA, lw=0,
                     label="_nolegend_", zorder=line.get_zorder() - 0.1)
     return True
 
@@ -672,13 +678,36 @@ def run_figures(result, out_dir: str | Path, *, svg: bool = False,
     figures = [("errors", errors), ("positions", positions), ("torques", torques)]
     if np.any(s["xhat2"] != 0):
         figures.append(("observer", observer))
-    paths: list[Path] = []
-    with style():
-        for stem, build in figures:
-            paths += draw_or_reuse(out / stem, figure_digest(base, stem), build,
-                                   formats=["png"] + (["pdf"] if pdf else [])
-                                   + (["svg"] if svg else []))
-    return paths
+    formats = ["png"] + (["pdf"] if pdf else []) + (["svg"] if svg else [])
+    return draw_all([(out / stem, figure_digest(base, stem), build)
+                     for stem, build in figures], formats=formats)
+
+
+def draw_all(figures: Sequence[tuple[Path, str, Callable[[], object]]], *,
+             formats: Sequence[str] | None = None, svg: bool = False,
+             n_workers: int | None = None) -> list[Path]:
+    """:func:`draw_or_reuse` for each ``(path, digest, build)``, the figures to draw shared
+    between the cores (:func:`ftoc._fork.run_shared`: forked processes that already hold
+    the data; ``FTOC_PROCESSES=1`` draws them here).  Each is drawn in :func:`style`.
+    Returns the paths of every figure, in order."""
+    from ftoc._fork import run_shared
+
+    found = [up_to_date(path, digest, svg=svg, formats=formats)
+             for path, digest, _ in figures]
+    todo = [i for i, f in enumerate(found) if f is None]
+
+    def task(i: int) -> Callable[[], list[Path]]:
+        path, digest, build = figures[i]
+
+        def draw() -> list[Path]:
+            with style():
+                return save(build(), path, svg=svg, formats=formats, digest=digest)
+
+        return draw
+
+    for i, files in zip(todo, run_shared([task(i) for i in todo], n_workers), strict=True):
+        found[i] = files
+    return [p for files in found for p in files]
 
 
 def _fit_late(ax, t, *ys, frac: float = 0.02) -> None:
