@@ -16,8 +16,9 @@ interpreter.  The run (``--run``, default: ``ftoc simulate paper_reproduction``,
 Each line gives the wall time and the CPU time, user + sys of the process and its children
 (``RUSAGE_CHILDREN``, which other load does not inflate as it does the wall time), and the
 load averages before and after; the summary gives each tree's median and minimum.
-``--workers N`` sets ``FTOC_PROCESSES`` (the processes that share the figures: 1 draws them
-in the command's own process).
+``--workers N`` (repeatable: each tree is measured with each) sets ``FTOC_PROCESSES``, the
+processes that share the figures (1 draws them in the command's own process; default: one
+per core).
 
 Target (docs/performance.md, "Figures"): ``ftoc plot`` of the 30 s run in under 2 s wall on a
 quiet machine.
@@ -84,7 +85,8 @@ def main(argv=None) -> int:
                     "paper_reproduction into a temporary folder)")
     ap.add_argument("--repeat", type=int, default=5, help="rounds (default 5)")
     ap.add_argument("--nice", type=int, default=0, help="nice level of the commands")
-    ap.add_argument("--workers", type=int, help="FTOC_PROCESSES for every command")
+    ap.add_argument("--workers", type=int, action="append", default=[],
+                    help="FTOC_PROCESSES of the commands (repeatable)")
     args = ap.parse_args(argv)
     tmp = Path(tempfile.mkdtemp(prefix="ftoc-bench-plot-"))
     try:
@@ -95,6 +97,8 @@ def main(argv=None) -> int:
             trees.append((f"{rev} ({short})", _export(rev, tmp / f"rev{i}")))
         if not trees:
             trees = [("this tree", ROOT)]
+        variants = [(f"{label}, {w} proc." if args.workers else label, tree, w)
+                    for label, tree in trees for w in (args.workers or [None])]
         run = Path(args.run) if args.run else tmp / "run"
         if not args.run:
             print("simulating paper_reproduction (30 s at 0.1 ms) ...", flush=True)
@@ -102,15 +106,15 @@ def main(argv=None) -> int:
                             "--out", str(run)], check=True, env=_env(ROOT, None),
                            stdout=subprocess.DEVNULL)
         print(f"cpus {os.cpu_count()}, load {_load()}, run {run}", flush=True)
-        rows: dict[str, list[dict]] = {label: [] for label, _ in trees}
+        rows: dict[str, list[dict]] = {label: [] for label, _, _ in variants}
         for k in range(args.repeat):
-            for label, tree in trees:
+            for label, tree, w in variants:
                 out = tmp / "figures"
                 shutil.rmtree(out, ignore_errors=True)
                 r = _timed([sys.executable, "-m", "ftoc.cli", "plot", str(run), "--out",
-                            str(out)], _env(tree, args.workers), args.nice)
+                            str(out)], _env(tree, w), args.nice)
                 rows[label].append(r)
-                print(f"round {k + 1}  {label:28s} wall {r['wall']:6.2f} s  CPU {r['cpu']:6.2f} s"
+                print(f"round {k + 1}  {label:36s} wall {r['wall']:6.2f} s  CPU {r['cpu']:6.2f} s"
                       f"  load {r['load']}" + ("" if r["rc"] == 0 else "  FAILED"), flush=True)
         print()
         print("| source | wall median (min) s | CPU user+sys median (min) s | rounds |")

@@ -65,6 +65,9 @@ NM = "N\u00b7m"
 #: wide at :data:`DPI`; :func:`draw_signal` uses one bin per pixel column of its axes (fewer
 #: for a narrow panel), drawing the minimum and maximum of each, so nothing is hidden
 DRAW_BINS = 1500
+#: the zlib level of the PNG files: level 1 encodes in about 70 % of the time of PIL's
+#: default (6) for files about 10 % larger (docs/performance.md, "Figures")
+PNG_LEVEL = 1
 #: the band between a signal's envelopes (its colour is the line's)
 BAND_ALPHA = 0.3
 BAND_LABEL = "min to max between logged samples"
@@ -521,7 +524,8 @@ def save(fig, path: str | Path, *, svg: bool = False, formats: Sequence[str] | N
         meta = ({_DIGEST_KEY[fmt]: _DIGEST_TAG + digest}
                 if digest is not None and fmt in _DIGEST_KEY else None)
         fig.savefig(buf, format=fmt, dpi=DPI, bbox_inches="tight" if tight else None,
-                    metadata=meta)
+                    metadata=meta, **({"pil_kwargs": {"compress_level": PNG_LEVEL}}
+                                      if fmt == "png" else {}))
         if i == 0 and len(fmts) > 1:  # the layout is done: the other formats reuse it
             fig.set_layout_engine("none")
         atomic_write(p, buf.getvalue())

@@ -102,12 +102,9 @@ def format_table(rows: dict) -> str:
     hdr = f"{'controller':10s} {'joint':>5s} {'ours (rad)':>11s} {'ours (deg)':>11s} " \
           f"{'paper':>10s} {'rad/paper':>10s} {'deg/paper':>10s}"
     lines += [hdr, "-" * len(hdr)]
-    for name, r in rows.items():
-        label = name if r.get("in_paper", True) else name + " *"
-        for j in range(len(r["rms_rad"])):
-            lines.append(f"{label:10s} {j + 1:5d} {r['rms_rad'][j]:11.3e} {r['rms_deg'][j]:11.3e} "
-                         f"{r['paper'][j]:10.3e} {r['ratio_rad'][j]:10.3f} "
-                         f"{r['ratio_deg'][j]:10.3f}")
+    lines += _per_joint(rows, lambda r, j: f"{r['rms_rad'][j]:11.3e} {r['rms_deg'][j]:11.3e} "
+                        f"{r['paper'][j]:10.3e} {r['ratio_rad'][j]:10.3f} "
+                        f"{r['ratio_deg'][j]:10.3f}")
     if not all(r.get("in_paper", True) for r in rows.values()):
         lines += ["", "* not in the paper: the low-complexity prescribed-performance controller "
                   "of Bechlioulis and Rovithakis (Automatica 2014), its ftoc defaults, on the "
@@ -116,13 +113,21 @@ def format_table(rows: dict) -> str:
     hdr = f"{'controller':10s} {'joint':>5s} {'outside (s)':>12s} {'before 15 s':>12s} " \
           f"{'after 15 s':>11s} {'max|e|/bound':>13s} {'(t >= 5 s)':>11s}"
     lines += [hdr, "-" * len(hdr)]
+    lines += _per_joint(rows, lambda r, j: f"{r['violation_time'][j]:12.4f} "
+                        f"{r['violation_before_force'][j]:12.3f} "
+                        f"{r['violation_after_force'][j]:11.3f} "
+                        f"{r['max_error_over_bound'][j]:13.3f} "
+                        f"{r['max_error_over_bound_after_5s'][j]:11.3f}")
+    return "\n".join(lines)
+
+
+def _per_joint(rows: dict, cells: Callable[[dict, int], str]) -> list[str]:
+    """One line per controller and joint: the controller (starred when not in the paper),
+    the joint, then ``cells(row, joint)``."""
+    lines = []
     for name, r in rows.items():
         label = name if r.get("in_paper", True) else name + " *"
         for j in range(len(r["rms_rad"])):
-            lines.append(f"{label:10s} {j + 1:5d} {r['violation_time'][j]:12.4f} "
-                         f"{r['violation_before_force'][j]:12.3f} "
-                         f"{r['violation_after_force'][j]:11.3f} "
-                         f"{r['max_error_over_bound'][j]:13.3f} "
-                         f"{r['max_error_over_bound_after_5s'][j]:11.3f}")
-    return "\n".join(lines)
+            lines.append(f"{label:10s} {j + 1:5d} " + cells(r, j))
+    return lines
 
