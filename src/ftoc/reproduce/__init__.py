@@ -10,12 +10,14 @@ both simulated hydraulic benches, their verdicts and Figures 9 and 10 of each be
 
 from __future__ import annotations
 
+import io
 import json
 import sys
 import time
 from pathlib import Path
 
 from ftoc._files import atomic_write, json_safe
+from ftoc._fork import run_shared
 from ftoc.paper import reproduction_scenario
 from ftoc.reproduce.benches import (
     SECTION_V_BENCHES,
@@ -105,42 +107,67 @@ def main(out_dir="results/paper", stream=sys.stdout, argv=None, svg: bool = Fals
         print(msg, end=end, file=stream, flush=True)
 
     t0 = time.perf_counter()
-    with BackgroundSaves() as saves:
-        if sections == "v" and scenario is None:
+    if sections == "v" and scenario is None:
+        with BackgroundSaves() as saves:
             rows = section_v(out, progress=progress, svg=svg, save=saves.save)
-            saves.wait()
-            progress(f"total {time.perf_counter() - t0:.1f} s; runs saved under "
-                     f"{out / 'section_v' / 'runs'}")
-            return rows
-        base = (scenario if scenario is not None
-                else reproduction_scenario("Proposed", **overrides))
-        progress(("Reproducing Section IV (Tran et al. 2022): " if scenario is None else
-                  "BC, FBCST and the proposed controller on: ") + base.describe())
-        results = run_all(out, progress=progress, scenario=scenario, save=saves.save,
-                          **overrides)
-        # a fourth line, not in the paper: the best-known peer for the same constraint problem
-        from ftoc.controllers import PPC
+        progress(f"total {time.perf_counter() - t0:.1f} s; runs saved under "
+                 f"{out / 'section_v' / 'runs'}")
+        return rows
+    base = (scenario if scenario is not None
+            else reproduction_scenario("Proposed", **overrides))
 
-        progress("[+]   PPC (not in the paper) ... ", end="")
-        peer = simulate(base.with_(controller=PPC()))
-        saves.save(peer, out / "runs" / "PPC")
-        progress(f"done ({peer.metrics['loop_time_s']:.2f} s in the loop)")
-        rows = table1({**results, "PPC": peer})
-        text = format_table(rows)
-        progress("")
-        progress(text)
-        atomic_write(out / "table1.txt", (text + "\n").encode())
-        atomic_write(out / "table1.json", json.dumps(json_safe(rows), indent=2).encode())
-        progress("")
-        progress("writing figures ... ", end="")
-        paths = figures(results, out, nominal=base.robot, svg=svg)
-        progress("done")
-        for p in paths:
-            progress(f"  {p}")
-        if scenario is None and sections == "all":  # another scenario: Section IV's table only
-            progress("")
-            section_v(out, progress=progress, svg=svg, save=saves.save)
-        saves.wait()
+    def section_iv() -> dict:
+        with BackgroundSaves() as saves:
+            return _section_iv(out, base, scenario, progress, svg, saves, overrides)
+
+    if scenario is None and sections == "all":
+        # Section V in a second process when there is a core for it (ftoc._fork): its output
+        # is printed after Section IV's, as one process prints it
+        in_child = [False]
+
+        def section_v_part() -> str:
+            buf = io.StringIO()
+            show = progress if not in_child[0] else (
+                lambda msg, end="\n": print(msg, end=end, file=buf, flush=True))
+            show("")
+            with BackgroundSaves() as saves:
+                section_v(out, progress=show, svg=svg, save=saves.save)
+            return buf.getvalue()
+
+        rows, later = run_shared([section_iv, section_v_part],
+                                 child_setup=lambda: in_child.__setitem__(0, True))
+        stream.write(later)
+    else:  # another scenario: Section IV's table only
+        rows = section_iv()
     progress(f"total {time.perf_counter() - t0:.1f} s; runs saved under {out / 'runs'}"
              + (f" and {out / 'section_v' / 'runs'}" if scenario is None else ""))
+    return rows
+
+
+def _section_iv(out: Path, base, scenario, progress, svg: bool, saves: BackgroundSaves,
+                overrides: dict) -> dict:
+    """Section IV: the three controllers and the PPC peer, Table 1, Figures 3-7."""
+    progress(("Reproducing Section IV (Tran et al. 2022): " if scenario is None else
+              "BC, FBCST and the proposed controller on: ") + base.describe())
+    results = run_all(out, progress=progress, scenario=scenario, save=saves.save,
+                      **overrides)
+    # a fourth line, not in the paper: the best-known peer for the same constraint problem
+    from ftoc.controllers import PPC
+
+    progress("[+]   PPC (not in the paper) ... ", end="")
+    peer = simulate(base.with_(controller=PPC()))
+    saves.save(peer, out / "runs" / "PPC")
+    progress(f"done ({peer.metrics['loop_time_s']:.2f} s in the loop)")
+    rows = table1({**results, "PPC": peer})
+    text = format_table(rows)
+    progress("")
+    progress(text)
+    atomic_write(out / "table1.txt", (text + "\n").encode())
+    atomic_write(out / "table1.json", json.dumps(json_safe(rows), indent=2).encode())
+    progress("")
+    progress("writing figures ... ", end="")
+    paths = figures(results, out, nominal=base.robot, svg=svg)
+    progress("done")
+    for p in paths:
+        progress(f"  {p}")
     return rows
