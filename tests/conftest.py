@@ -14,6 +14,10 @@ from pathlib import Path
 # per kind on CI's cold cache.  tests/test_kinds.py runs the tagged path against it.
 # Inherited by the subprocesses and the Dask workers the tests start.
 os.environ.setdefault("FTOC_STATIC_KINDS", "0")
+# One process per command (ftoc._fork): the suite already runs on every core (pytest-xdist),
+# and a test that spies on a figure sees it drawn in its own process.  tests/test_fork.py
+# forks explicitly.
+os.environ.setdefault("FTOC_PROCESSES", "1")
 
 import pytest
 
