@@ -683,8 +683,15 @@ def run_figures(result, out_dir: str | Path, *, svg: bool = False,
     if np.any(s["xhat2"] != 0):
         figures.append(("observer", observer))
     formats = ["png"] + (["pdf"] if pdf else []) + (["svg"] if svg else [])
-    return draw_all([(out / stem, figure_digest(base, stem), build)
-                     for stem, build in figures], formats=formats)
+    # drawn in the order that shares them best between two processes (the errors, with
+    # their zooms, cost most: errors + positions here, torques + observer in the other),
+    # returned in the figures' order
+    drawn = sorted(range(len(figures)), key=lambda i: (0, 2, 1, 3)[i])
+    paths = draw_all([(out / figures[i][0], figure_digest(base, figures[i][0]), figures[i][1])
+                      for i in drawn], formats=formats)
+    per = len(formats)
+    return [p for i in range(len(figures))
+            for p in paths[drawn.index(i) * per:(drawn.index(i) + 1) * per]]
 
 
 def draw_all(figures: Sequence[tuple[Path, str, Callable[[], object]]], *,
