@@ -151,3 +151,42 @@ def test_ftoc_plot_imports_neither_numba_nor_pyplot(tmp_path, short_scenario):
     assert (run / "errors.png").is_file()
     assert np.all([(run / f"{s}.png").stat().st_size > 10_000
                    for s in ("errors", "positions", "torques")])
+
+
+@pytest.mark.slow
+def test_reproduce_on_two_cores_writes_what_one_process_writes(tmp_path):
+    """The whole `ftoc reproduce`, Section V in a forked process, against the serial path:
+    every array of every npz (runs and figure data), every table and every metric but the
+    timings and the run ids are the same, bit for bit, and so is the printed text but for
+    the times."""
+    import json
+    import re
+
+    outs = {}
+    for w in ("1", "2"):
+        out = tmp_path / f"p{w}"
+        p = subprocess.run([sys.executable, "-m", "ftoc.cli", "reproduce", "--out", str(out)],
+                           capture_output=True, text=True, timeout=3600,
+                           env={**os.environ, ENV: w})
+        assert p.returncode == 0, p.stderr
+        text = p.stdout.replace(str(out), "OUT")
+        outs[w] = (out, re.sub(r"[\s(]+[0-9.]+ s\b", " T s", text))
+    (a, ta), (b, tb) = outs["1"], outs["2"]
+    assert ta == tb
+    timing = {"run_id", "loop_time_s", "compile_time_s"}
+    files = sorted(f.relative_to(a) for f in a.rglob("*") if f.is_file())
+    assert files == sorted(f.relative_to(b) for f in b.rglob("*") if f.is_file())
+    for rel in files:
+        fa, fb = a / rel, b / rel
+        if fa.suffix == ".npz":
+            x, y = np.load(fa), np.load(fb)
+            assert sorted(x.files) == sorted(y.files), rel
+            for k in x.files:
+                assert x[k].tobytes() == y[k].tobytes(), (rel, k)
+        elif fa.name == "metrics.json":
+            da, db = json.loads(fa.read_text()), json.loads(fb.read_text())
+            assert da["scenario"] == db["scenario"], rel
+            assert ({k: v for k, v in da["metrics"].items() if k not in timing}
+                    == {k: v for k, v in db["metrics"].items() if k not in timing}), rel
+        elif fa.suffix in (".json", ".txt", ".png"):
+            assert fa.read_bytes() == fb.read_bytes(), rel
