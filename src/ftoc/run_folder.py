@@ -304,17 +304,19 @@ def _read_npz(fh: IO[bytes], file: Path, expect_rows: int | None = None
         raise _incomplete(err, file) from None
 
 
-#: the zlib level of ``signals.npz``: the signals are mostly noisy floats, which level 1
-#: compresses to within 1 % of numpy's default (level 6) in about half its time (0.48 s
-#: against 0.88 s of CPU for a 30 s run's 19 MB; docs/performance.md)
-NPZ_LEVEL = 1
+#: the zlib level of ``signals.npz``, 0 for members stored uncompressed (the default): the
+#: signals are mostly noisy floats, which even level 1 compresses only to 66-83 % of their
+#: size (a 30 s run's 19 MB to 12.6-15.2 MB) for 0.5 s of CPU per save and 0.08 s more per
+#: load; stored, a save takes 0.02 s and a load 0.04 s (docs/performance.md, "Two cores")
+NPZ_LEVEL = 0
 
 
 def _write_npz(fh: IO[bytes], arrays: dict[str, Any], comment: bytes) -> None:
-    """``arrays`` as a compressed ``.npz`` (what :func:`numpy.savez_compressed` writes, at
-    :data:`NPZ_LEVEL`) to ``fh``, with the zip comment ``comment`` (the run id)."""
-    with zipfile.ZipFile(fh, "w", compression=zipfile.ZIP_DEFLATED,
-                         compresslevel=NPZ_LEVEL) as z:
+    """``arrays`` as an ``.npz`` (what :func:`numpy.savez` writes, or
+    :func:`numpy.savez_compressed` at :data:`NPZ_LEVEL` > 0) to ``fh``, with the zip comment
+    ``comment`` (the run id).  Either is read by :func:`_read_npz` and ``numpy.load``."""
+    with zipfile.ZipFile(fh, "w", compression=zipfile.ZIP_DEFLATED if NPZ_LEVEL else
+                         zipfile.ZIP_STORED, compresslevel=NPZ_LEVEL or None) as z:
         for name, a in arrays.items():
             with z.open(name + ".npy", "w", force_zip64=True) as member:
                 np.lib.format.write_array(member, np.asanyarray(a), allow_pickle=False)
