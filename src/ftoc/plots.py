@@ -706,6 +706,9 @@ def draw_all(figures: Sequence[tuple[Path, str, Callable[[], object]]], *,
     found = [up_to_date(path, digest, svg=svg, formats=formats)
              for path, digest, _ in figures]
     todo = [i for i, f in enumerate(found) if f is None]
+    if todo:  # imported once, before any fork (0.4 s of CPU, else paid in every process)
+        import matplotlib.backends.backend_agg  # noqa: F401
+        import matplotlib.figure  # noqa: F401
 
     def task(i: int) -> Callable[[], list[Path]]:
         path, digest, build = figures[i]
