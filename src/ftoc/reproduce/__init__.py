@@ -134,6 +134,13 @@ def main(out_dir="results/paper", stream=sys.stdout, argv=None, svg: bool = Fals
                 section_v(out, progress=show, svg=svg, save=saves.save)
             return buf.getvalue()
 
+        # what both sections import, imported once before the fork (else in each process:
+        # about a second of CPU): the engine and its loop module, and matplotlib (the
+        # figures' digests)
+        import matplotlib  # noqa: F401
+
+        import ftoc.engines.native  # noqa: F401
+
         rows, later = run_shared([section_iv, section_v_part],
                                  child_setup=lambda: in_child.__setitem__(0, True))
         stream.write(later)
