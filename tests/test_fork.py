@@ -173,7 +173,7 @@ def test_reproduce_on_two_cores_writes_what_one_process_writes(tmp_path):
         outs[w] = (out, re.sub(r"[\s(]+[0-9.]+ s\b", " T s", text))
     (a, ta), (b, tb) = outs["1"], outs["2"]
     assert ta == tb
-    timing = {"run_id", "loop_time_s", "compile_time_s"}
+    timing = {"run_id", "loop_time_s", "compile_time_s", "provenance"}  # (when, where)
     files = sorted(f.relative_to(a) for f in a.rglob("*") if f.is_file())
     assert files == sorted(f.relative_to(b) for f in b.rglob("*") if f.is_file())
     for rel in files:
