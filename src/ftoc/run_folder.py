@@ -306,8 +306,8 @@ def _read_npz(fh: IO[bytes], file: Path, expect_rows: int | None = None
 
 #: the zlib level of ``signals.npz``, 0 for members stored uncompressed (the default): the
 #: signals are mostly noisy floats, which even level 1 compresses only to 66-83 % of their
-#: size (a 30 s run's 19 MB to 12.6-15.2 MB) for 0.5 s of CPU per save and 0.08 s more per
-#: load; stored, a save takes 0.02 s and a load 0.04 s (docs/performance.md, "Two cores")
+#: size (a 30 s run's 19 MB to 12.6-15.2 MB) for 0.5 s of CPU per save and 0.08 s more to
+#: read; stored, a save takes 0.02 s and reading it 0.04 s (docs/performance.md, "Two cores")
 NPZ_LEVEL = 0
 
 
