@@ -150,7 +150,7 @@ def _flush() -> None:
 
 
 def _read_all(fd: int, end: float, pid: int) -> bytes:
-    chunks = []
+    chunks: list[bytes] = []
     while True:
         left = end - time.monotonic()
         if left <= 0:
