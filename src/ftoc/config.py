@@ -540,21 +540,12 @@ def check_digital(sc: Scenario) -> None:
 
 
 class Checked(NamedTuple):
-    """What :func:`validate_scenario` counted: the run's steps of ``dt``."""
+    """What :func:`validate_scenario` counted: the run's steps of ``dt`` (its ``timebase``;
+    :class:`ftoc.loop.Prepared` reads ``nsteps``, ``dt`` and ``sub`` from it)."""
 
     timebase: Timebase  # the run's steps and sample period
     delay_steps: int  # the computation delay
     hold_steps: int  # steps per noise sample (nsteps + 1 without noise)
-
-    @property
-    def nsteps(self) -> int:
-        """Steps of the whole run."""
-        return self.timebase.nsteps
-
-    @property
-    def sub(self) -> int:
-        """Steps per controller sample (0: continuous timing)."""
-        return self.timebase.sub
 
 
 def validate_scenario(sc: Scenario) -> Checked:
