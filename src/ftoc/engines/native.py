@@ -152,7 +152,9 @@ def _driver(step_kind: int):
         k = d.prog[PROG_NEXT]
         t = k * dt
         if step_kind == STEP_RK4:
-            k1 = min(k + steps, nsteps + 1)
+            k1 = k + steps
+            if k1 > nsteps + 1:  # (not min(): one kernel fewer to compile)
+                k1 = nsteps + 1
             first = k == 0
             ns = 4  # the stages the driver evaluates
         else:
@@ -408,7 +410,7 @@ def run_prepared(pr: Prepared) -> RawRun:
         if dt_wall > 0:  # size the next chunk from the measured speed
             steps = max(100 if rk4 else 10, min(int(steps * CHUNK_SECONDS / dt_wall),
                                                 1_000_000))
-    extra = {"engine": "ftoc", "integrator": pr.integrator}
+    extra: dict[str, object] = {"engine": "ftoc", "integrator": pr.integrator}
     if not rk4:
         extra.update({"accepted_steps": int(d.prog[PROG_ACCEPTED]),
                       "rejected_steps": int(d.prog[PROG_REJECTED]),
