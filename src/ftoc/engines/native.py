@@ -60,6 +60,7 @@ from ftoc.loop import (
     LoopData,
     Prepared,
     prepare,
+    sized,
 )
 from ftoc.plant import PLANT_PARAMS, force_at
 from ftoc.record import (
@@ -148,6 +149,9 @@ def _driver(step_kind: int):
         dt = tb.dt
         nsteps = tb.nsteps
         continuous = m.timing == TIMING_CONTINUOUS  # (then sub = 0: checked by entry)
+        if step_kind == STEP_RK4 and not sized(m, d):  # (what follows may take the
+            # arm's n = 3 as known: loop.sized)
+            raise ValueError("the loop's buffers do not have the robot's joint count")
         b0 = _STB * n
         k = d.prog[PROG_NEXT]
         t = k * dt
