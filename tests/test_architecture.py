@@ -30,9 +30,9 @@ REQUIRED = {"numpy", "scipy", "matplotlib", "numba", "llvmlite"}
 #: module of its own rank or below, never above (inside a function neither)
 LAYERS = [
     # 1. foundations
-    ["ftoc", "ftoc._critical", "ftoc._jit", "ftoc._optional", "ftoc.layout", "ftoc.checks",
-     "ftoc.errors", "ftoc._files", "ftoc._format", "ftoc.catalog", "ftoc.provenance",
-     "ftoc.schema"],
+    ["ftoc", "ftoc._critical", "ftoc._fork", "ftoc._jit", "ftoc._optional", "ftoc.layout",
+     "ftoc.checks", "ftoc.errors", "ftoc._files", "ftoc._format", "ftoc.catalog",
+     "ftoc.provenance", "ftoc.schema"],
     # 2. robots: kernels -> dispatch -> interface -> classes
     ["ftoc.robots.elbow", "ftoc.robots.tree"], ["ftoc.robots.model"], ["ftoc.robots.base"],
     ["ftoc.robots.arm3", "ftoc.robots.urdf"], ["ftoc.robots"],
@@ -54,7 +54,7 @@ LAYERS = [
      "ftoc.engines.native", "ftoc.engines.mujoco_model", "ftoc.engines.mujoco"],
     # 8. the record of a run (data out, figures, the metrics.json schema, the run folder, the
     # Result), then "run one scenario"
-    ["ftoc.export"], ["ftoc.plots"], ["ftoc.metrics_schema", "ftoc.run_folder"],
+    ["ftoc.export"], ["ftoc.envelopes"], ["ftoc.plots"], ["ftoc.metrics_schema", "ftoc.run_folder"],
     ["ftoc.result"], ["ftoc.run"],
     # 9.
     ["ftoc.scenario", "ftoc.paper", "ftoc.analysis", "ftoc.overrides"],
@@ -364,11 +364,10 @@ LONG_KERNELS = {
     "allocation-free recursive pass over the links (the URDF robots' hot kernel): split "
     "into calls, numba passes the work arrays between them (about 700 instructions a step "
     "for each bundle passed, measured for the record's call in docs/metrics.md)",
-    "ftoc.engines.native._driver.drive": "the one loop driver (rk4, dopri5, rodas4): the "
-    "sample, delay, log and statistics flow around the step kernels, compiled as one "
-    "function per step kernel so that the state stays in registers and the stage is "
-    "inlined once (split into calls, numba passes the model and data bundles between "
-    "them, about 700 instructions a step for each bundle passed)",
+    "ftoc.engines.adaptive.integrate_adaptive": "the error-controlled loop (dopri5, "
+    "rodas4): sample, delay, log and statistics flow around the step kernels, compiled as "
+    "one function so that the state stays in registers; the one loop driver of "
+    "docs/design.md is to share this flow with engines.native.integrate",
 }
 
 
