@@ -394,7 +394,9 @@ class StudyStore:
         if old is not None and old != spec.fingerprint():
             store.close()
             raise StudyError(f"{db}: --resume with a different study definition (stored "
-                             f"fingerprint {old}, this study {spec.fingerprint()})")
+                             f"fingerprint {old}, this study {spec.fingerprint()}; the "
+                             f"definition includes the metrics recorded, so a store of an "
+                             f"older ftoc version differs too): run it into a new --out")
         if old is None:  # a store of an older version, created empty
             store._write_meta(spec, study_text)
         store.set_meta("versions_last_run", _dumps(versions()))
