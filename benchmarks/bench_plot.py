@@ -75,6 +75,34 @@ def _export(rev: str, where: Path) -> Path:
     return where
 
 
+def source_variants(args, tmp: Path) -> list[tuple[str, Path, int | None]]:
+    """``(label, source tree, FTOC_PROCESSES)`` for each ``--tree``, each ``--rev`` (exported
+    into ``tmp``) and each ``--workers``: the variants both benchmarks alternate."""
+    trees = [(f"tree {t}", Path(t).resolve()) for t in args.tree]
+    for i, rev in enumerate(args.rev):
+        short = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", rev],
+                               check=True, capture_output=True, text=True).stdout.strip()
+        trees.append((f"{rev} ({short})", _export(rev, tmp / f"rev{i}")))
+    if not trees:
+        trees = [("this tree", ROOT)]
+    return [(f"{label}, {w} proc." if args.workers else label, tree, w)
+            for label, tree in trees for w in (args.workers or [None])]
+
+
+def summary(rows: dict, what: str) -> int:
+    """Print each variant's median and minimum wall and CPU time; 0 when every command
+    succeeded (the exit status of both benchmarks)."""
+    print()
+    print(f"| {what} | wall median (min) s | CPU user+sys median (min) s | rounds |")
+    print("|---|---|---|---|")
+    for label, rs in rows.items():
+        w = [r["wall"] for r in rs]
+        c = [r["cpu"] for r in rs]
+        print(f"| {label} | {statistics.median(w):.2f} ({min(w):.2f}) | "
+              f"{statistics.median(c):.2f} ({min(c):.2f}) | {len(rs)} |")
+    return 0 if all(r["rc"] == 0 for rs in rows.values() for r in rs) else 1
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rev", action="append", default=[],
@@ -90,15 +118,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     tmp = Path(tempfile.mkdtemp(prefix="ftoc-bench-plot-"))
     try:
-        trees = [(f"tree {t}", Path(t).resolve()) for t in args.tree]
-        for i, rev in enumerate(args.rev):
-            short = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", rev],
-                                   check=True, capture_output=True, text=True).stdout.strip()
-            trees.append((f"{rev} ({short})", _export(rev, tmp / f"rev{i}")))
-        if not trees:
-            trees = [("this tree", ROOT)]
-        variants = [(f"{label}, {w} proc." if args.workers else label, tree, w)
-                    for label, tree in trees for w in (args.workers or [None])]
+        variants = source_variants(args, tmp)
         run = Path(args.run) if args.run else tmp / "run"
         if not args.run:
             print("simulating paper_reproduction (30 s at 0.1 ms) ...", flush=True)
@@ -116,15 +136,7 @@ def main(argv=None) -> int:
                 rows[label].append(r)
                 print(f"round {k + 1}  {label:36s} wall {r['wall']:6.2f} s  CPU {r['cpu']:6.2f} s"
                       f"  load {r['load']}" + ("" if r["rc"] == 0 else "  FAILED"), flush=True)
-        print()
-        print("| source | wall median (min) s | CPU user+sys median (min) s | rounds |")
-        print("|---|---|---|---|")
-        for label, rs in rows.items():
-            w = [r["wall"] for r in rs]
-            c = [r["cpu"] for r in rs]
-            print(f"| {label} | {statistics.median(w):.2f} ({min(w):.2f}) | "
-                  f"{statistics.median(c):.2f} ({min(c):.2f}) | {len(rs)} |")
-        return 0 if all(r["rc"] == 0 for rs in rows.values() for r in rs) else 1
+        return summary(rows, "source")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

@@ -27,14 +27,12 @@ from __future__ import annotations
 
 import argparse
 import shutil
-import statistics
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_plot import ROOT, _env, _export, _load, _timed  # noqa: E402
+from bench_plot import ROOT, _env, _load, _timed, source_variants, summary  # noqa: E402
 
 FIGURE_SUFFIXES = (".png", ".pdf", ".svg")
 
@@ -59,15 +57,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     tmp = Path(tempfile.mkdtemp(prefix="ftoc-bench-reproduce-"))
     try:
-        trees = [(f"tree {t}", Path(t).resolve()) for t in args.tree]
-        for i, rev in enumerate(args.rev):
-            short = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", rev],
-                                   check=True, capture_output=True, text=True).stdout.strip()
-            trees.append((f"{rev} ({short})", _export(rev, tmp / f"rev{i}")))
-        if not trees:
-            trees = [("this tree", ROOT)]
-        variants = [(f"{label}, {w} proc." if args.workers else label, tree, w)
-                    for label, tree in trees for w in (args.workers or [None])]
+        variants = source_variants(args, tmp)
         kept = "redrawn" if args.redraw else "kept (skipped when up to date)"
         print(f"load {_load()}; figures {kept}", flush=True)
         rows: dict[str, list[dict]] = {label: [] for label, _, _ in variants}
@@ -94,15 +84,7 @@ def main(argv=None) -> int:
                 rows["make reproduce (this checkout)"].append(r)
                 print(f"round {k:<2d} {'make reproduce (this checkout)':36s} wall "
                       f"{r['wall']:6.2f} s  CPU {r['cpu']:6.2f} s  load {r['load']}", flush=True)
-        print()
-        print("| command | wall median (min) s | CPU user+sys median (min) s | rounds |")
-        print("|---|---|---|---|")
-        for label, rs in rows.items():
-            w = [r["wall"] for r in rs]
-            c = [r["cpu"] for r in rs]
-            print(f"| {label} | {statistics.median(w):.2f} ({min(w):.2f}) | "
-                  f"{statistics.median(c):.2f} ({min(c):.2f}) | {len(rs)} |")
-        return 0 if all(r["rc"] == 0 for rs in rows.values() for r in rs) else 1
+        return summary(rows, "command")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
