@@ -12,19 +12,25 @@ from pathlib import Path
 import pytest
 
 
-def session_procs(sid: int) -> list[int]:
-    """Live (not zombie) processes of session ``sid``."""
+def procs_where(keep) -> list[int]:
+    """The processes whose ``/proc/PID`` folder and ``stat`` fields (after the command name:
+    state, ppid, pgrp, session, ...) satisfy ``keep(folder, fields)``; a process that ends
+    while it is read is skipped."""
     out = []
     for d in Path("/proc").iterdir():
         if d.name.isdigit():
             try:
                 stat = (d / "stat").read_text()
-            except OSError:
+                if keep(d, stat[stat.rindex(")") + 2:].split()):
+                    out.append(int(d.name))
+            except (OSError, ValueError):
                 continue
-            fields = stat[stat.rindex(")") + 2:].split()
-            if int(fields[3]) == sid and fields[0] != "Z":
-                out.append(int(d.name))
     return out
+
+
+def session_procs(sid: int) -> list[int]:
+    """Live (not zombie) processes of session ``sid``."""
+    return procs_where(lambda d, fields: int(fields[3]) == sid and fields[0] != "Z")
 
 
 def interrupt_group(p: subprocess.Popen, what: str, timeout: float = 10.0

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _procs import interrupt_group
+from _procs import interrupt_group, procs_where
 from proc_util import wait_for_handlers
 
 from ftoc.studies import StudyError, study_from_dict
@@ -536,17 +536,8 @@ def test_a_signal_during_the_normal_close_cuts_it_short(tmp_path, monkeypatch):
 
 def _spawned_children(pid: int) -> list[int]:
     """The worker processes (multiprocessing's spawn) whose parent is ``pid``."""
-    out = []
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                stat = (d / "stat").read_text()
-                if (int(stat[stat.rindex(")") + 2:].split()[1]) == pid
-                        and b"spawn_main" in (d / "cmdline").read_bytes()):
-                    out.append(int(d.name))
-            except (OSError, ValueError):
-                continue
-    return out
+    return procs_where(lambda d, fields: int(fields[1]) == pid
+                       and b"spawn_main" in (d / "cmdline").read_bytes())
 
 
 def _sig_masks(pid: int) -> dict[str, int]:
