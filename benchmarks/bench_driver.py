@@ -1,10 +1,13 @@
 """The loop driver's cost: warm instructions per step (callgrind) and a cold compile's CPU time.
 
-    nice -n 5 python benchmarks/bench_driver.py --src src --src /tmp/main/src [--callgrind]
-                                                [--cold] [--rounds 2]
+    nice -n 10 python benchmarks/bench_driver.py --src /tmp/main/src --src src [--callgrind]
+        [--cases "rk4,dopri5"] [--cold [--cold-case rk4|error-controlled]] [--kinds 1|plant|0]
+        [--rounds 2]
 
 Each ``--src`` is the ``src`` folder of one version of ftoc (default: this tree's); the
 versions are measured alternated, round by round, so that they see the same machine.
+``--kinds`` is the children's ``FTOC_STATIC_KINDS`` (default ``1``; ``plant`` is the users'
+default, ``0`` the test suite's generic loop).
 
 ``--callgrind``: a child process under ``valgrind --tool=callgrind`` advances each case,
 uninstrumented, into its run, then counts the instructions of a window of ``--steps`` steps
@@ -12,15 +15,17 @@ uninstrumented, into its run, then counts the instructions of a window of ``--st
 around the window only.  The count is repeatable whatever the load.  As in
 ``bench_c_floor.py``, numba compiles for one instruction set valgrind runs (``--isa``,
 default haswell), its cache warmed by a native child first; every version has its own fresh
-numba cache.  Cases: the Section IV scenario (``ftoc.paper.paper_scenario``) with BC and with
-the proposed controller, continuous timing, RK4;
-BC with dopri5 and with rodas4 (three compiled loops: the two error-controlled methods share
-one).  The first, native child of each version compiles them into its fresh cache: its CPU
-time (user + sys) is printed, the cold compile of those three kind combinations.
+numba cache.  Cases (:data:`CASES`, ``--cases`` filters them by name): the Section IV
+scenario (``ftoc.paper.paper_scenario``) with BC, the proposed controller and FBCST, each
+with RK4 in sampled timing (0.5 ms) and in continuous timing, with dopri5 and with rodas4.
+The first, native child of each version compiles them into its fresh cache: its CPU time
+(user + sys) is printed.
 
-``--cold``: the CPU time (user + sys) of a child that prepares and runs 0.2 s (2000 steps)
-of one kind combination (the proposed controller, continuous, RK4; ``FTOC_STATIC_KINDS=1``) with
-``NUMBA_CACHE_DIR`` at a fresh empty folder: what a first run compiles.
+``--cold``: the CPU time (user + sys) of a child that prepares and runs one kind combination
+with ``NUMBA_CACHE_DIR`` at a fresh empty folder, what a first run compiles
+(:data:`COLD`): ``rk4``, the proposed controller, continuous, 0.2 s; ``error-controlled``,
+BC with dopri5, 0.01 s (the loop that ``tests/_precompile.py`` compiles, with
+``--kinds 0``).
 
 Prints figures; asserts nothing.  The figures of docs/design.md ("One loop driver") come from
 this script.
@@ -48,12 +53,22 @@ void bench_start(void) { CALLGRIND_START_INSTRUMENTATION; }
 void bench_toggle(void) { CALLGRIND_TOGGLE_COLLECT; }
 void bench_dump(const char *name) { CALLGRIND_DUMP_STATS_AT(name); }
 """
-#: name -> (controller, sim changes, steps into the run before the window)
+#: name -> (controller, sim changes, steps into the run before the window): each controller
+#: with RK4 in sampled timing (0.5 ms) and in continuous timing, dopri5 and rodas4
 CASES = {
-    "BC rk4": ("BC", {}, 2_000),
-    "Proposed rk4": ("Proposed", {}, 2_000),
-    "BC dopri5": ("BC", {"integrator": "dopri5"}, 200),
-    "BC rodas4": ("BC", {"integrator": "rodas4"}, 100),
+    f"{ctrl} {name}": (ctrl, changes, lead)
+    for ctrl in ("BC", "Proposed", "FBCST")
+    for name, changes, lead in (
+        ("rk4 sampled", {"timing": "sampled", "sample_period": 5e-4}, 2_000),
+        ("rk4", {}, 2_000),
+        ("dopri5", {"integrator": "dopri5"}, 200),
+        ("rodas4", {"integrator": "rodas4"}, 100))
+}
+#: ``--cold`` cases: name -> (controller, sim changes); 0.2 s, or 0.01 s for the
+#: error-controlled loop (as tests/_precompile.py compiles it)
+COLD = {
+    "rk4": ("Proposed", {"duration": 0.2}),
+    "error-controlled": ("BC", {"duration": 0.01, "integrator": "dopri5"}),
 }
 
 
@@ -106,7 +121,7 @@ class Runner:
 
 def child(a) -> None:
     tg = ctypes.CDLL(a.toggle) if a.toggle else None
-    runners = {name: Runner(name) for name in CASES}
+    runners = {name: Runner(name) for name in _cases(a.cases)}
     ready = {}
     for name, r in runners.items():  # uninstrumented: compile or load, then into the run
         adv = r.start()
@@ -126,9 +141,16 @@ def child(a) -> None:
         tg.bench_dump(f"{name}|{steps}".encode())
 
 
+def _cases(pattern: str | None) -> list[str]:
+    """The cases whose name contains one of the comma-separated ``pattern`` (all: None)."""
+    if not pattern:
+        return list(CASES)
+    return [c for c in CASES if any(p.strip() in c for p in pattern.split(","))]
+
+
 # ------------------------------------------------------------------------------ the parent
 def callgrind(srcs: list[str], rounds: int, steps: int, isa: str, tmp: Path,
-              reuse: list[str]) -> None:
+              reuse: list[str], kinds: str = "1", cases: str | None = None) -> None:
     (tmp / "toggle.c").write_text(TOGGLE_C)
     subprocess.run(["gcc", "-O2", "-shared", "-fPIC", "-o", str(tmp / "toggle.so"),
                     str(tmp / "toggle.c")], check=True)
@@ -140,9 +162,11 @@ def callgrind(srcs: list[str], rounds: int, steps: int, isa: str, tmp: Path,
                 cache = Path(tempfile.gettempdir()) / "bench_driver_cache" / \
                     re.sub(r"[^A-Za-z0-9]+", "_", f"{src}_{isa}")
             env = dict(os.environ, PYTHONPATH=src, NUMBA_CPU_NAME=isa, NUMBA_CPU_FEATURES="",
-                       NUMBA_CACHE_DIR=str(cache), FTOC_STATIC_KINDS="1",
+                       NUMBA_CACHE_DIR=str(cache), FTOC_STATIC_KINDS=kinds,
                        PYTHONDONTWRITEBYTECODE="1")
             cmd = [sys.executable, __file__, "--child", "--steps", str(steps)]
+            if cases:
+                cmd += ["--cases", cases]
             if rnd == 0:
                 before = resource.getrusage(resource.RUSAGE_CHILDREN)
                 load0 = _load()
@@ -173,30 +197,33 @@ def callgrind(srcs: list[str], rounds: int, steps: int, isa: str, tmp: Path,
                 if m and s and "|" in m.group(1):
                     name, n = m.group(1).split("|")
                     res.setdefault((name, src), []).append(int(s.group(1)) / int(n))
-    print(f"\nInstructions per step (callgrind, -march={isa}; {rounds} alternated rounds)")
+    print(f"\nInstructions per step (callgrind, -march={isa}, FTOC_STATIC_KINDS={kinds}; "
+          f"{rounds} alternated rounds)")
     print("| case | " + " | ".join(srcs) + " | ratio (last / first) |")
     print("|---|" + "---|" * (len(srcs) + 1))
-    for name in CASES:
+    for name in _cases(cases):
         vals = [res[(name, s)] for s in srcs]
         cells = " | ".join("/".join(f"{v:.0f}" for v in vs) for vs in vals)
         print(f"| {name} | {cells} | {min(vals[-1]) / min(vals[0]):.4f} |")
 
 
-def cold(srcs: list[str], rounds: int, tmp: Path) -> None:
+def cold(srcs: list[str], rounds: int, tmp: Path, case: str = "rk4", kinds: str = "1") -> None:
+    ctrl, changes = COLD[case]
     code = ("from dataclasses import replace\n"
             "from ftoc.paper import paper_scenario\n"
             "from ftoc.loop import prepare\n"
             "from ftoc.engines import native\n"
-            "sc = paper_scenario('Proposed')\n"
-            "sc = sc.with_(sim=replace(sc.sim, duration=0.2, rms_window=(0.0, None)))\n"
+            f"sc = paper_scenario({ctrl!r})\n"
+            f"sc = sc.with_(sim=replace(sc.sim, rms_window=(0.0, None), **{changes!r}))\n"
             "native.run_prepared(prepare(sc))\n")
+    print(f"cold compile of the {case} loop ({ctrl}, {changes}), FTOC_STATIC_KINDS={kinds}")
     res: dict[str, list[float]] = {}
     for rnd in range(rounds):
         for si, src in enumerate(srcs):
             cache = tmp / f"cold_{rnd}_{si}"
             cache.mkdir()
             env = dict(os.environ, PYTHONPATH=src, NUMBA_CACHE_DIR=str(cache),
-                       FTOC_STATIC_KINDS="1", PYTHONDONTWRITEBYTECODE="1")
+                       FTOC_STATIC_KINDS=kinds, PYTHONDONTWRITEBYTECODE="1")
             before = resource.getrusage(resource.RUSAGE_CHILDREN)
             load0 = _load()
             t0 = time.perf_counter()
@@ -225,6 +252,12 @@ def main() -> None:
     ap.add_argument("--reuse-cache", action="append", default=[], metavar="SRC",
                     help="keep the numba cache of this --src between invocations (a version "
                     "that does not change, such as main's)")
+    ap.add_argument("--kinds", default="1", choices=("1", "plant", "0"),
+                    help="FTOC_STATIC_KINDS of the children (default 1: one loop per kind)")
+    ap.add_argument("--cases", default=None, help="--callgrind: only the cases whose name "
+                    "contains one of these comma-separated strings")
+    ap.add_argument("--cold-case", default="rk4", choices=tuple(COLD),
+                    help="--cold: the loop compiled")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--toggle", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args()
@@ -236,9 +269,9 @@ def main() -> None:
     print(f"load average {_load()}; scratch {tmp}", flush=True)
     if a.callgrind:
         callgrind(srcs, a.rounds, a.steps, a.isa, tmp,
-                  [str(Path(s).resolve()) for s in a.reuse_cache])
+                  [str(Path(s).resolve()) for s in a.reuse_cache], a.kinds, a.cases)
     if a.cold:
-        cold(srcs, a.rounds, tmp)
+        cold(srcs, a.rounds, tmp, a.cold_case, a.kinds)
 
 
 if __name__ == "__main__":
