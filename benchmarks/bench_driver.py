@@ -1,8 +1,8 @@
 """The loop driver's cost: warm instructions per step (callgrind) and a cold compile's CPU time.
 
     nice -n 10 python benchmarks/bench_driver.py --src /tmp/main/src --src src [--callgrind]
-        [--cases "rk4,dopri5"] [--cold [--cold-case rk4|error-controlled]] [--kinds 1|plant|0]
-        [--rounds 2]
+        [--cases "rk4,dopri5"] [--cold [--cold-case rk4|error-controlled] [--events]]
+        [--kinds 1|plant|0] [--rounds 2]
 
 Each ``--src`` is the ``src`` folder of one version of ftoc (default: this tree's); the
 versions are measured alternated, round by round, so that they see the same machine.
@@ -25,7 +25,7 @@ The first, native child of each version compiles them into its fresh cache: its 
 with ``NUMBA_CACHE_DIR`` at a fresh empty folder, what a first run compiles
 (:data:`COLD`): ``rk4``, the proposed controller, continuous, 0.2 s; ``error-controlled``,
 BC with dopri5, 0.01 s (the loop that ``tests/_precompile.py`` compiles, with
-``--kinds 0``).
+``--kinds 0``); ``--events`` lists each compiled kernel's own CPU time in the child.
 
 Prints figures; asserts nothing.  The figures of docs/design.md ("One loop driver") come from
 this script.
@@ -207,15 +207,41 @@ def callgrind(srcs: list[str], rounds: int, steps: int, isa: str, tmp: Path,
         print(f"| {name} | {cells} | {min(vals[-1]) / min(vals[0]):.4f} |")
 
 
-def cold(srcs: list[str], rounds: int, tmp: Path, case: str = "rk4", kinds: str = "1") -> None:
+#: ``--cold --events``: numba's compile events timed in the child (CPU s), each kernel's own
+#: time (its time less that of the kernels compiled inside it), the largest printed
+EVENTS = """
+import time
+from numba.core import event as _ev
+_stack, _own = [], {}
+class _L(_ev.Listener):
+    def on_start(self, e):
+        fn = getattr(e.data.get("dispatcher"), "py_func", None) if e.data else None
+        _stack.append([f"{fn.__module__}.{fn.__qualname__}" if fn else "?",
+                       time.process_time(), 0.0])
+    def on_end(self, e):
+        name, t0, inner = _stack.pop()
+        dt = time.process_time() - t0
+        _own[name] = _own.get(name, 0.0) + dt - inner
+        if _stack:
+            _stack[-1][2] += dt
+_ev.register("numba:compile", _L())
+"""
+EVENTS_END = """
+for _name, _s in sorted(_own.items(), key=lambda x: -x[1])[:12]:
+    print(f"    {_s:6.2f} s own CPU  {_name}")
+"""
+
+
+def cold(srcs: list[str], rounds: int, tmp: Path, case: str = "rk4", kinds: str = "1",
+         events: bool = False) -> None:
     ctrl, changes = COLD[case]
-    code = ("from dataclasses import replace\n"
+    code = ((EVENTS if events else "") + "from dataclasses import replace\n"
             "from ftoc.paper import paper_scenario\n"
             "from ftoc.loop import prepare\n"
             "from ftoc.engines import native\n"
             f"sc = paper_scenario({ctrl!r})\n"
             f"sc = sc.with_(sim=replace(sc.sim, rms_window=(0.0, None), **{changes!r}))\n"
-            "native.run_prepared(prepare(sc))\n")
+            "native.run_prepared(prepare(sc))\n" + (EVENTS_END if events else ""))
     print(f"cold compile of the {case} loop ({ctrl}, {changes}), FTOC_STATIC_KINDS={kinds}")
     res: dict[str, list[float]] = {}
     for rnd in range(rounds):
@@ -258,6 +284,8 @@ def main() -> None:
                     "contains one of these comma-separated strings")
     ap.add_argument("--cold-case", default="rk4", choices=tuple(COLD),
                     help="--cold: the loop compiled")
+    ap.add_argument("--events", action="store_true", help="--cold: each compiled kernel's "
+                    "own CPU time (numba's compile events), the largest twelve")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--toggle", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args()
@@ -271,7 +299,7 @@ def main() -> None:
         callgrind(srcs, a.rounds, a.steps, a.isa, tmp,
                   [str(Path(s).resolve()) for s in a.reuse_cache], a.kinds, a.cases)
     if a.cold:
-        cold(srcs, a.rounds, tmp, a.cold_case, a.kinds)
+        cold(srcs, a.rounds, tmp, a.cold_case, a.kinds, a.events)
 
 
 if __name__ == "__main__":
