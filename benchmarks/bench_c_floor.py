@@ -107,7 +107,8 @@ class Case:
     """One controller's prepared ftoc run and its C twin."""
 
     def __init__(self, name: str, lib: ctypes.CDLL, scenario=None):
-        from ftoc.engines.native import entry, start
+        from ftoc._jit import entry_point
+        from ftoc.engines.native import integrate, start
         from ftoc.loop import prepare
         from ftoc.paper import paper_scenario
 
@@ -131,7 +132,9 @@ class Case:
         self.nx = m.act_off
         d, log, stats = start(pr)
         self.X0 = d.X[:self.nx].copy()
-        self.kernel = entry(pr, d, log, stats)
+        self.kernel = entry_point(integrate, (0, 1, pr.nsteps, pr.dt, pr.sub, pr.log_every,
+                                              pr.hold_steps, pr.rms_k0, pr.rms_k1, pr.model,
+                                              d, log, stats))
 
     # -- ftoc
     def ftoc_start(self):
