@@ -424,6 +424,20 @@ def test_local_cluster_identical_to_simulate(small, workers, tmp_path, one_worke
         run_study(other, tmp_path, resume=True, client=one_worker)
 
 
+def test_local_cluster_runs_with_quiet_dask_settings(one_worker):
+    """open_client's cluster runs with LOCAL_CLUSTER_CONFIG in its worker and scheduler."""
+    from ftoc.studies.cluster import LOCAL_CLUSTER_CONFIG
+
+    def worker_config():
+        import dask
+
+        return {k: dask.config.get(k) for k in LOCAL_CLUSTER_CONFIG}
+
+    assert list(one_worker.run(worker_config).values()) == [LOCAL_CLUSTER_CONFIG]
+    assert one_worker.run_on_scheduler(lambda dask_scheduler: dask_scheduler._tick_interval) \
+        == 0.5
+
+
 #: BC (which does not read its bounds) under a funnel narrowed at a random rate: some points
 #: leave the bounds within the 0.5 s, others stay inside (test_stop_on.py: rate 20 against 0.4)
 STOPPING = _study(study={"base": "paper_reproduction", "stop_on": "violation",

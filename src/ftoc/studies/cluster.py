@@ -31,7 +31,8 @@ from typing import Any
 
 from ftoc.studies.spec import StudyError, require
 
-__all__ = ["CONNECT_TIMEOUT", "CLUSTER_TIMEOUT", "POLL", "PING", "dask_setup",
+__all__ = ["CONNECT_TIMEOUT", "CLUSTER_TIMEOUT", "POLL", "PING", "LOCAL_CLUSTER_CONFIG",
+           "dask_setup",
            "load_distributed", "current_worker", "default_workers", "probe_scheduler",
            "bounded", "open_client", "stop_restarts", "started"]
 
@@ -61,6 +62,22 @@ CONNECT_TIMEOUT = min(6.0, CLUSTER_TIMEOUT)
 POLL = 0.2
 #: seconds between two questions to the scheduler while points run (is it still there?)
 PING = 2.0
+
+#: the Dask settings of :func:`open_client`'s local cluster, for its scheduler, nannies and
+#: workers: distributed's own periodic work, which runs whether points run or not, made
+#: rarer.  Its defaults (an event-loop tick every 20 ms in every process, a statistical
+#: profiler sampling each worker's threads every 10 ms, the system monitor every 0.5 s and
+#: each nanny's memory check every 0.1 s) cost an idle 2-worker cluster 14 % of a core
+#: (4.2 s of CPU in 30 s), 2 % with these (docs/performance.md, "Studies").  The tick
+#: still reports a blocked event loop, the memory check still stops a worker past its limit
+#: (within 1 s).  With a dashboard (``dashboard``), the workers' profiler stays on (its
+#: "Profile" page).  An external scheduler's cluster keeps its own settings.
+LOCAL_CLUSTER_CONFIG = {
+    "distributed.admin.tick.interval": "500ms",
+    "distributed.admin.system-monitor.interval": "2s",
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.worker.profile.enabled": False,
+}
 
 
 def load_distributed(what: str = "ftoc study run"):
@@ -264,15 +281,21 @@ def open_client(workers: int | None = None, scheduler: str | None = None,
     n = default_workers() if workers is None else int(workers)
     if n < 1:
         raise StudyError(f"--workers must be >= 1, got {n}")
-    with warnings.catch_warnings(), _sigint_blocked():  # (the workers ignore SIGINT at once)
+    import dask
+
+    config = dict(LOCAL_CLUSTER_CONFIG)
+    if dashboard is not None:
+        config.pop("distributed.worker.profile.enabled")
+    # (read as the servers start; each nanny hands it to its worker, restarted ones too)
+    with warnings.catch_warnings(), _sigint_blocked(), dask.config.set(config):
         # the HTTP (health) server moving off a busy port 8787
         warnings.filterwarnings("ignore", message="Port .* is already in use")
         cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                            host="127.0.0.1", dashboard_address=dashboard,
                                            silence_logs=logging.ERROR, preload=[__name__])
-    try:
-        client = distributed.Client(cluster, set_as_default=False)
-    except BaseException:
-        cluster.close()
-        raise
+        try:
+            client = distributed.Client(cluster, set_as_default=False)
+        except BaseException:
+            cluster.close()
+            raise
     return client, cluster
