@@ -141,11 +141,14 @@ def _window_ratio(sig: Mapping, window: Sequence) -> list[float]:
     ``sim.log_every``, no step's error is missed."""
     import numpy as np
 
-    t, lo, hi = (np.asarray(sig[k]) for k in ("t", "el", "eu"))
-    e_lo = np.asarray(sig["e_min"] if "e_min" in sig else sig["e"])
-    e_hi = np.asarray(sig["e_max"] if "e_max" in sig else sig["e"])
+    t = np.asarray(sig["t"])
     t1 = np.inf if len(window) < 2 or window[1] is None else window[1]
-    sel = (t >= window[0]) & (t <= t1) & np.all(np.isfinite(e_lo) & np.isfinite(e_hi), axis=1)
+    # the rows' times increase: the window's rows are one slice, cut before any arithmetic
+    r0, r1 = np.searchsorted(t, window[0], side="left"), np.searchsorted(t, t1, side="right")
+    lo, hi = (np.asarray(sig[k])[r0:r1] for k in ("el", "eu"))
+    e_lo = np.asarray(sig["e_min"] if "e_min" in sig else sig["e"])[r0:r1]
+    e_hi = np.asarray(sig["e_max"] if "e_max" in sig else sig["e"])[r0:r1]
+    sel = np.all(np.isfinite(e_lo) & np.isfinite(e_hi), axis=1)
     if not sel.any():
         return [float("nan")] * e_hi.shape[1]
     with np.errstate(divide="ignore", invalid="ignore"):
