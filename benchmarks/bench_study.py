@@ -22,9 +22,12 @@ prints:
 
 ``--compare`` runs each case twice, alternated, with the local cluster's Dask settings
 (:data:`ftoc.studies.cluster.LOCAL_CLUSTER_CONFIG`) and with distributed's defaults.
+``--idle S`` measures instead the CPU time an idle cluster (no point running) takes in S
+seconds, in this process and in the workers, with both settings alternated.
 
     python benchmarks/bench_study.py [--points N] [--workers 1 2] [--rounds R] [--compare]
     python benchmarks/bench_study.py --study robustness --samples 4 --workers 2 --compare
+    python benchmarks/bench_study.py --idle 30 --workers 2 --rounds 2
 """
 
 from __future__ import annotations
@@ -134,6 +137,30 @@ def bench(spec, workers: int, dask_defaults: bool) -> dict:
             "load": (load0, load1), "dask": "defaults" if dask_defaults else "ftoc"}
 
 
+def idle(workers: int, seconds: float, dask_defaults: bool) -> dict:
+    """CPU time of an idle local cluster over ``seconds`` (after a 3 s settling)."""
+    from ftoc.studies import cluster
+    from ftoc.studies.execute import shutdown
+
+    saved = dict(cluster.LOCAL_CLUSTER_CONFIG)
+    if dask_defaults:
+        cluster.LOCAL_CLUSTER_CONFIG.clear()
+    try:
+        client, lc = cluster.open_client(workers=workers)
+    finally:
+        cluster.LOCAL_CLUSTER_CONFIG.update(saved)
+    try:
+        client.run(_wrap_loop)
+        time.sleep(3.0)
+        w0, c0, t0 = client.run(_cpu), os.times(), time.perf_counter()
+        time.sleep(seconds)
+        w1, c1, t1 = client.run(_cpu), os.times(), time.perf_counter()
+    finally:
+        shutdown(client, lc)
+    return {"main": (c1.user + c1.system) - (c0.user + c0.system),
+            "workers": [w1[a][0] - w0[a][0] for a in w1], "seconds": t1 - t0}
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--points", type=int, default=16)
@@ -144,7 +171,20 @@ def main() -> None:
     p.add_argument("--rounds", type=int, default=1)
     p.add_argument("--compare", action="store_true",
                    help="also run with distributed's default settings, alternated")
+    p.add_argument("--idle", type=float, metavar="S",
+                   help="only measure an idle cluster's CPU time over S seconds")
     a = p.parse_args()
+    if a.idle:
+        print(f"{os.cpu_count()} cores; an idle cluster of {a.workers[-1]} workers, {a.idle:g} s")
+        for rnd in range(a.rounds):
+            for v in ([False, True] if rnd % 2 == 0 else [True, False]):
+                r = idle(a.workers[-1], a.idle, v)
+                cores = (r["main"] + sum(r["workers"])) / r["seconds"]
+                print(f"round {rnd + 1} dask {'defaults' if v else 'ftoc'}: CPU in "
+                      f"{r['seconds']:.1f} s: main {r['main']:.2f} s, workers "
+                      f"{', '.join(f'{w:.2f}' for w in r['workers'])} s: {100 * cores:.1f} % of "
+                      f"a core; load {os.getloadavg()[0]:.1f}", flush=True)
+        return
     spec = make_spec(a.study, a.points, a.samples, a.duration)
     what = (f"{a.study}: {a.samples} points per cell" if a.study else
             f"{a.points} points of {a.duration:g} s (Section IV)")

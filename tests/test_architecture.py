@@ -20,6 +20,7 @@ PKG = Path(ftoc.__file__).parent
 #: ftoc._optional.require); the extras of pyproject.toml bring them
 OPTIONAL = {"mujoco": ["ftoc.engines.mujoco_model"], "pinocchio": ["ftoc.robots.urdf"],
             "distributed": ["ftoc.studies.cluster"], "cma": ["ftoc.studies.search"],
+            "dask": ["ftoc.studies.cluster"],  # (distributed's own: its config, dask.config)
             "pandas": ["ftoc.export"], "pyarrow": ["ftoc.export"], "xarray": ["ftoc.export"],
             "rich": ["ftoc.studies.progress"], "optuna": ["ftoc.tuning.search"],
             "bokeh": ["ftoc.studies.cluster"]}  # (the dashboard: checked, never imported)
