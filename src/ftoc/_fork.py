@@ -13,11 +13,18 @@ a platform without ``fork``, or when another thread runs (forking a threaded pro
 a lock in its held state).  :func:`workers` is the number of processes: ``FTOC_PROCESSES`` if
 set (``1``: never fork), else the cores this process may run on, at most the pieces.
 
+:func:`paused_gc` holds off Python's cyclic garbage collector over a burst of work that
+makes many short-lived objects and few cycles worth collecting at once (imports, drawing
+figures): its collections cost about 0.1 s of CPU of ``ftoc plot``, and in a forked child
+they touch, and so copy, every page of the parent's objects.
+
 Standard library only (a foundation module).
 """
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import os
 import pickle
 import select
@@ -25,10 +32,10 @@ import signal
 import threading
 import time
 import traceback
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
-__all__ = ["run_shared", "workers", "WorkerError", "ENV", "DEADLINE_S"]
+__all__ = ["run_shared", "workers", "paused_gc", "WorkerError", "ENV", "DEADLINE_S"]
 
 #: the environment variable of :func:`workers`
 ENV = "FTOC_PROCESSES"
@@ -60,6 +67,21 @@ def workers(pieces: int | None = None) -> int:
         except (AttributeError, OSError):
             n = os.cpu_count() or 1
     return max(1, min(n, pieces)) if pieces is not None else max(1, n)
+
+
+@contextlib.contextmanager
+def paused_gc() -> Iterator[None]:
+    """Python's cyclic garbage collector off inside the block (nested blocks too), back on
+    after it if it was on.  Nothing is lost: what reference counting frees is freed at once,
+    and objects in cycles made meanwhile (a drawn figure and its canvas, with its pixel
+    buffer) wait for the first collection after the block."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
 
 
 def _can_fork() -> bool:

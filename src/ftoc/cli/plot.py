@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import os
+import sys
 from pathlib import Path
 
 from ftoc.cli.common import EXIT_OK, Failure
@@ -46,10 +48,30 @@ def load_run(folder: str | Path):
 
 
 def _cmd_plot(args) -> int:
-    from ftoc.plots import run_figures
+    from ftoc._fork import paused_gc
 
-    res = load_run(args.run)
-    out = Path(args.out) if args.out else Path(args.run)
-    for p in run_figures(res, out, svg=args.svg, pdf=args.pdf and not args.no_pdf):
+    # the imports (numpy, matplotlib) and the figures make many objects and few cycles: the
+    # garbage collector's passes over them cost about 0.1 s of the command's CPU
+    with paused_gc():
+        from ftoc.plots import run_figures
+
+        res = load_run(args.run)
+        out = Path(args.out) if args.out else Path(args.run)
+        paths = run_figures(res, out, svg=args.svg, pdf=args.pdf and not args.no_pdf)
+    for p in paths:
         print(f"wrote {p}")
+    if getattr(args, "as_program", False):
+        _end_program()
     return EXIT_OK
+
+
+def _end_program() -> None:
+    """End the program now that every figure is written and closed: the interpreter's
+    teardown (unloading matplotlib and numpy, a last garbage collection over all their
+    objects) took 0.1-0.2 s of CPU after the work was done.  Only when ``ftoc plot`` is the
+    program (``ftoc.cli.main`` called as a function returns)."""
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    finally:
+        os._exit(EXIT_OK)
