@@ -48,7 +48,8 @@ __all__ = ["DPI", "MAX_ROWS", "RC", "style", "joint_grid", "legend_outside", "sa
            "add_zoom", "suptitle", "run_figures", "compare_figure", "signals_figure", "color_of",
            "reduce_rows", "draw_signal", "envelope", "band_handle", "DRAW_BINS", "NM",
            "figure_digest", "up_to_date", "draw_or_reuse", "new_figure", "draw_all",
-           "BAND_ALPHA", "BAND_MIN_WIDTH", "pixel_columns", "draw_band_mean"]
+           "BAND_ALPHA", "BAND_MIN_WIDTH", "pixel_columns", "draw_band_mean", "png_bytes",
+           "in_view_locator"]
 
 #: joints per column of a :func:`joint_grid` before it wraps into another column
 MAX_ROWS = 4
@@ -75,8 +76,7 @@ _DASHES = ["-", "--", "-.", ":"]
 BOUND_STYLE = {"color": "0.25", "ls": (0, (4, 2)), "lw": 0.9}
 #: the unit of torque in figure labels
 NM = "N\u00b7m"
-#: the zlib level of the PNG files: level 1 encodes in about 70 % of the time of PIL's
-#: default (6) for files about 10 % larger (docs/performance.md, "Figures")
+#: the zlib level of the PNG files (:func:`png_bytes`; docs/performance.md, "Figures")
 PNG_LEVEL = 1
 def _plt():
     import matplotlib
@@ -411,9 +411,10 @@ def save(fig, path: str | Path, *, svg: bool = False, formats: Sequence[str] | N
         buf = io.BytesIO()
         meta = ({_DIGEST_KEY[fmt]: _DIGEST_TAG + digest}
                 if digest is not None and fmt in _DIGEST_KEY else None)
-        fig.savefig(buf, format=fmt, dpi=DPI, bbox_inches="tight" if tight else None,
-                    metadata=meta, **({"pil_kwargs": {"compress_level": PNG_LEVEL}}
-                                      if fmt == "png" else {}))
+        if fmt != "png" or tight or not _write_png(fig, buf, meta):
+            fig.savefig(buf, format=fmt, dpi=DPI, bbox_inches="tight" if tight else None,
+                        metadata=meta, **({"pil_kwargs": {"compress_level": PNG_LEVEL}}
+                                          if fmt == "png" else {}))
         if i == 0 and len(fmts) > 1:  # the layout is done: the other formats reuse it
             fig.set_layout_engine("none")
         atomic_write(p, buf.getvalue())
@@ -421,6 +422,65 @@ def save(fig, path: str | Path, *, svg: bool = False, formats: Sequence[str] | N
     if close and fig.canvas.manager is not None:  # a pyplot figure (new_figure)
         _plt().close(fig)
     return out
+
+
+def _write_png(fig, buf: io.BytesIO, meta: Mapping[str, str] | None) -> bool:
+    """Draw ``fig`` at :data:`DPI` (``savefig``'s raw RGBA output: the same pixels as its
+    PNG) and write it into ``buf`` as a PNG (:func:`png_bytes`), with matplotlib's
+    ``Software`` entry and ``meta``.  False (nothing written) when the pixels do not have
+    the figure's size."""
+    import matplotlib
+
+    raw = io.BytesIO()
+    fig.savefig(raw, format="rgba", dpi=DPI)
+    W, H = fig.get_size_inches()
+    w, h = round(W * DPI), round(H * DPI)
+    data = raw.getbuffer()
+    if data.nbytes != w * h * 4:
+        return False
+    text = {"Software": f"Matplotlib version{matplotlib.__version__}, https://matplotlib.org/",
+            **(meta or {})}
+    buf.write(png_bytes(np.frombuffer(data, np.uint8).reshape(h, w, 4), text, DPI))
+    return True
+
+
+def png_bytes(rgba, text: Mapping[str, str] | None = None, dpi: float | None = None, *,
+              level: int = PNG_LEVEL) -> bytes:
+    """A PNG file of the image ``rgba`` (height x width x 4, uint8): 8-bit RGB when every
+    pixel is opaque (a figure's), else RGBA; ``text`` as ``tEXt`` entries, ``dpi`` as the
+    physical pixel size.
+
+    Every row is stored unfiltered (PNG filter type 0) and compressed by zlib at ``level``:
+    a figure is mostly runs of one colour, which deflate finds as well without a filter.
+    PIL (matplotlib's PNG writer) tries the five filters on every row and keeps the best:
+    more than half of its encoding time, for files 10-20 % larger than these.
+    """
+    import struct
+    import zlib
+
+    a = np.asarray(rgba, dtype=np.uint8)
+    if a.ndim != 3 or a.shape[2] != 4:
+        raise ValueError(f"expected an RGBA image (height x width x 4), got shape {a.shape}")
+    if bool((a[..., 3] == 255).all()):
+        a = a[..., :3]
+    h, w, c = a.shape
+    rows = np.empty((h, w * c + 1), np.uint8)
+    rows[:, 0] = 0  # filter type 0 (None) on every row
+    rows[:, 1:] = a.reshape(h, w * c)
+
+    def chunk(tag: bytes, body: bytes) -> bytes:
+        return (struct.pack(">I", len(body)) + tag + body
+                + struct.pack(">I", zlib.crc32(tag + body) & 0xFFFFFFFF))
+
+    out = [b"\x89PNG\r\n\x1a\n",
+           chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2 if c == 3 else 6, 0, 0, 0))]
+    if dpi is not None:
+        ppm = round(dpi / 0.0254)  # pixels per metre
+        out.append(chunk(b"pHYs", struct.pack(">IIB", ppm, ppm, 1)))
+    for key, value in (text or {}).items():
+        out.append(chunk(b"tEXt", key.encode("latin-1") + b"\0" + value.encode("latin-1")))
+    out += [chunk(b"IDAT", zlib.compress(rows.data, level)), chunk(b"IEND", b"")]
+    return b"".join(out)
 
 
 # --- the standard figures ------------------------------------------------------------------

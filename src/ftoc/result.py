@@ -19,7 +19,6 @@ from ftoc._critical import in_critical_section, signals_held
 from ftoc._files import atomic_write, discard_unfinished, remove_stale
 from ftoc.diagnosis import MEANINGLESS_RATIO, MEANINGLESS_RMS, failing_model, verdict
 from ftoc.errors import OutputError, ResultError
-from ftoc.implementable import joint_verdicts
 from ftoc.metrics_schema import check_metrics, read_metrics
 from ftoc.provenance import provenance
 from ftoc.record import (
@@ -192,6 +191,8 @@ class Result:
         # implementable per joint, against the scenario's limits (its [implementable])
         scd = sc.to_dict()
         lim = sc.implementable.resolve_own(scd)
+        from ftoc.implementable import joint_verdicts  # (not needed to load a run)
+
         per_joint = joint_verdicts(metrics, lim) if status == STATUS_OK else None
         metrics["implementable"] = per_joint if per_joint is not None else [False] * n
         metrics["implementable_limits"] = {
