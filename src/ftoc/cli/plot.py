@@ -57,11 +57,11 @@ def _cmd_plot(args) -> int:
 
         res = load_run(args.run)
         out = Path(args.out) if args.out else Path(args.run)
-        paths = run_figures(res, out, svg=args.svg, pdf=args.pdf and not args.no_pdf)
-    for p in paths:
-        print(f"wrote {p}")
-    if getattr(args, "as_program", False):
-        _end_program()
+        for p in run_figures(res, out, svg=args.svg, pdf=args.pdf and not args.no_pdf):
+            print(f"wrote {p}")
+        if getattr(args, "as_program", False):
+            _end_program()  # (before the collector is back: its first pass would go over
+            # every object made since the pause, 0.05-0.08 s)
     return EXIT_OK
 
 
