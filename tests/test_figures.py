@@ -141,6 +141,7 @@ def test_chatter_between_samples_shows_as_a_band(tmp_path, monkeypatch):
         return []
 
     monkeypatch.setattr(plots, "save", spy)
+    monkeypatch.setattr(plots, "_blank", lambda fig: None)  # each figure kept as drawn
     plots.run_figures(res, tmp_path)
     ax = captured["torques"].axes[0]
     bands = [c for c in ax.collections if len(c.get_paths())]
@@ -199,3 +200,94 @@ def test_unchanged_figures_are_not_drawn_again(tmp_path):
     files[1].unlink()  # a file missing: drawn again
     draw_or_reuse(tmp_path / "f", d2, build)
     assert len(calls) == 3 and files[1].is_file()
+
+
+# --- the drawing's own shortcuts: the same figure as matplotlib's own path ------------------
+def test_png_files_hold_the_pixels_matplotlib_draws(tmp_path):
+    """ftoc's PNG writer (unfiltered rows, RGB when opaque) against matplotlib's own PNG of
+    the same figure, both decoded by PIL: the same pixels; the digest and the resolution are
+    in the file; an image with transparency keeps its alpha."""
+    import io
+
+    from PIL import Image
+
+    from ftoc.plots import DPI, png_bytes, save, style, up_to_date
+
+    res = _results(2)["Proposed"]
+    s = res.signals
+    s["u_cmd_min"], s["u_cmd_max"] = s["u_cmd"] - 1.0, s["u_cmd"] + 1.0
+    with style():
+        fig, axes, _ = joint_grid(2)
+        for j in range(2):
+            axes[(j, "")].plot(s["t"], s["e"][:, j], label="e")
+            axes[(j, "")].fill_between(s["t"], s["u_cmd_min"][:, j], s["u_cmd_max"][:, j],
+                                       alpha=0.3)
+            axes[(j, "")].set_ylabel(f"torque {j + 1} (N\u00b7m)")
+        ours, = save(fig, tmp_path / "f", formats=["png"], digest="abc123")
+        theirs = io.BytesIO()
+        fig.savefig(theirs, format="png", dpi=DPI)
+    a, b = Image.open(ours), Image.open(theirs)
+    assert a.mode == "RGB" and a.size == b.size
+    assert np.array_equal(np.asarray(a.convert("RGBA")), np.asarray(b.convert("RGBA")))
+    assert a.info["Description"] == "ftoc-digest:abc123"
+    assert a.info["dpi"] == pytest.approx((DPI, DPI), rel=1e-4)
+    assert up_to_date(tmp_path / "f", "abc123", formats=["png"]) == [ours]
+    rgba = np.random.default_rng(0).integers(0, 256, (7, 5, 4), dtype=np.uint8)
+    back = Image.open(io.BytesIO(png_bytes(rgba, {"k": "v"})))
+    assert back.mode == "RGBA" and np.array_equal(np.asarray(back), rgba)
+    with pytest.raises(ValueError, match="RGBA"):
+        png_bytes(rgba[..., :3])
+
+
+def test_ticks_in_view_are_the_ticks_matplotlib_draws():
+    """in_view_locator leaves out only the locations matplotlib does not draw: the same
+    ticks and labels as its AutoLocator, on axes of many ranges."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from ftoc.plots import in_view_locator
+
+    fig = Figure()
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    for lo, hi in ((-1.5, 31.5), (-0.83, 2.4), (-1123.0, 987.0), (0.0, 1e-4), (3.0, 9.7e3),
+                   (-2e-3, 2e-3), (0.5, 0.5004)):
+        ax.set_xlim(lo, hi)
+        drawn = []
+        for loc in (None, in_view_locator()):
+            if loc is not None:
+                ax.xaxis.set_major_locator(loc)
+            else:
+                from matplotlib.ticker import AutoLocator
+
+                ax.xaxis.set_major_locator(AutoLocator())
+            fig.canvas.draw()
+            ticks = ax.xaxis._update_ticks()
+            drawn.append(([t.get_loc() for t in ticks], [t.label1.get_text() for t in ticks],
+                          ax.xaxis.get_offset_text().get_text()))
+        assert drawn[0] == drawn[1], (lo, hi)
+        locs = ax.xaxis.get_majorticklocs()
+        assert np.all((locs >= lo - 1e-9 * (hi - lo)) & (locs <= hi + 1e-9 * (hi - lo)))
+
+
+def test_figures_drawn_on_a_reused_grid_are_the_figures_drawn_afresh(tmp_path, monkeypatch):
+    """run_figures draws each figure after the first on the blanked grid of the one before
+    (plots._blank): the files are byte for byte those of figures made afresh, bands,
+    insets, legends and the torques' fitted axes included."""
+    import ftoc.plots as plots
+    from ftoc._fork import ENV
+
+    res = _results(3)["Proposed"]
+    s = res.signals
+    s["u_cmd_min"], s["u_cmd_max"] = s["u_cmd"] - 5.0, s["u_cmd"] + 5.0
+    s["e_min"], s["e_max"] = s["e"] - 1e-4, s["e"] + 1e-4
+    monkeypatch.setenv(ENV, "1")
+    grids = []
+    monkeypatch.setattr(plots, "_blank", lambda fig, real=plots._blank: grids.append(1)
+                        or real(fig))
+    reused = plots.run_figures(res, tmp_path / "reused", pdf=False)
+    assert len(grids) == 4
+    monkeypatch.setattr(plots, "_blank", lambda fig: None)
+    fresh = plots.run_figures(res, tmp_path / "fresh", pdf=False)
+    for a, b in zip(reused, fresh, strict=True):
+        assert a.read_bytes() == b.read_bytes(), a.name

@@ -14,7 +14,7 @@ import time
 import numpy as np
 import pytest
 
-from ftoc._fork import ENV, WorkerError, run_shared, workers
+from ftoc._fork import ENV, WorkerError, paused_gc, run_shared, workers
 
 
 def _pid_task(i):
@@ -151,6 +151,37 @@ def test_ftoc_plot_imports_neither_numba_nor_pyplot(tmp_path, short_scenario):
     assert (run / "errors.png").is_file()
     assert np.all([(run / f"{s}.png").stat().st_size > 10_000
                    for s in ("errors", "positions", "torques")])
+    # as the program, which ends as soon as the figures are written: the same files, every
+    # line printed
+    p = subprocess.run([sys.executable, "-m", "ftoc.cli", "plot", str(run), "--out",
+                        str(tmp_path / "again")], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0 and p.stderr == "", p.stdout + p.stderr
+    names = ("errors", "positions", "torques", "observer")
+    assert p.stdout.splitlines() == [f"wrote {tmp_path / 'again' / n}.png" for n in names]
+    for n in names:
+        assert (tmp_path / "again" / f"{n}.png").read_bytes() == (run / f"{n}.png").read_bytes()
+
+
+def test_the_collector_paused_and_restored():
+    import gc
+
+    assert gc.isenabled()
+    with paused_gc():
+        assert not gc.isenabled()
+        with paused_gc():
+            assert not gc.isenabled()
+        assert not gc.isenabled()  # the outer block still holds it
+    assert gc.isenabled()
+    with pytest.raises(KeyError), paused_gc():
+        raise KeyError("x")
+    assert gc.isenabled()
+    gc.disable()
+    try:
+        with paused_gc():
+            pass
+        assert not gc.isenabled()  # off before: left off
+    finally:
+        gc.enable()
 
 
 @pytest.mark.slow

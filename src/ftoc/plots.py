@@ -65,6 +65,10 @@ RC = {
     # place each title above them: an eighth of a figure's drawing; ftoc's axes have none
     # on top)
     "axes.titley": 1.0,
+    # glyphs drawn without the font's hinting: at 200 dpi the text looks the same, and
+    # FreeType's hinting interpreter ran for every glyph of every label (about a tenth of a
+    # figure's drawing)
+    "text.hinting": "no_hinting",
 }
 #: line styles of the paper's three controllers (colour-blind safe, distinct dashes)
 CONTROLLER_STYLE = {"BC": {"color": "#0072B2", "ls": "--"},
@@ -239,7 +243,52 @@ def joint_grid(n: int, per_joint: Sequence[str] = ("",), *, panel=(3.4, 1.9),
         if col:
             ax[max(col), c].set_xlabel("time t (s)")
             ax[max(col), c].tick_params(labelbottom=True)
+    grid = fig._ftoc_grid
+    grid.axes, grid.spare, grid.all_axes = axes, spare, list(ax.flat)
+    grid.xlabels = [a.get_xlabel() for a in grid.all_axes]
     return fig, axes, spare
+
+
+def _blank(fig):
+    """``fig``, a saved :func:`joint_grid` figure, made blank for another figure of the same
+    layout, as ``(fig, axes, spare)`` as :func:`joint_grid` returns them: what was drawn on
+    it is removed (lines, bands, insets, legends, titles, labels), its axes autoscale again
+    and their colour cycles start over.  Its axes and their ticks stay: making them is about
+    a quarter of drawing a figure.  None (not reusable) when ``fig`` holds anything else:
+    axes of its own, log scales, figure-level artists."""
+    grid = getattr(fig, "_ftoc_grid", None)
+    if grid is None or getattr(grid, "all_axes", None) is None or fig.canvas.manager:
+        return None
+    axs = grid.all_axes
+    if ([id(a) for a in fig.axes] != [id(a) for a in axs]
+            or any(a.get_xscale() != "linear" or a.get_yscale() != "linear" for a in axs)
+            or [t for t in fig.texts if t is not fig._suptitle]
+            or fig.lines or fig.patches or fig.images or fig.artists):
+        return None
+    for leg in list(fig.legends):
+        leg.remove()
+    if fig._suptitle is not None:
+        fig._suptitle.remove()
+        fig._suptitle = None
+    for a, xlabel in zip(axs, grid.xlabels, strict=True):
+        for child in list(a.child_axes):
+            child.remove()
+        for artist in [*a.lines, *a.collections, *a.patches, *a.texts, *a.images,
+                       *a.artists, *a.tables]:
+            artist.remove()
+        if a.get_legend() is not None:
+            a.get_legend().remove()
+        a.set_prop_cycle(None)
+        a.relim()
+        a.set_autoscale_on(True)
+        a.set_xlabel(xlabel)
+        a.set_ylabel("")
+        for loc in ("left", "center", "right"):
+            a.set_title("", loc=loc)
+    grid.top = LAYOUT["title"] + 0.05
+    grid.bottom = LAYOUT["bottom"]
+    grid.apply(fig)
+    return fig, grid.axes, grid.spare
 
 
 def suptitle(fig, text: str) -> None:
@@ -571,8 +620,20 @@ def run_figures(result, out_dir: str | Path, *, svg: bool = False,
     panel = (6.4, 1.9) if n <= MAX_ROWS else (3.4, 1.9)  # one column: use a page's width
     base = figure_digest("run_figures", s, name, title)
 
+    # the four figures share one layout: each process draws its second figure on the grid
+    # of its first, made blank (_blank), instead of making the axes and their ticks again
+    blank: list = []
+
+    def grid():
+        return blank.pop() if blank else joint_grid(n, panel=panel)
+
+    def keep(fig) -> None:
+        again = _blank(fig)
+        if again is not None:
+            blank.append(again)
+
     def errors():
-        fig, axes, spare = joint_grid(n, panel=panel)
+        fig, axes, spare = grid()
         banded = False
         for j in range(n):
             banded |= _error_panel(axes[(j, "")], [(name, result)], j)
@@ -582,7 +643,7 @@ def run_figures(result, out_dir: str | Path, *, svg: bool = False,
         return fig
 
     def positions():
-        fig, axes, spare = joint_grid(n, panel=panel)
+        fig, axes, spare = grid()
         for j in range(n):
             ax = axes[(j, "")]
             draw_signal(ax, t, s["xd"][:, j], color="0.2", ls=":", lw=1.3, label="reference xd")
@@ -594,7 +655,7 @@ def run_figures(result, out_dir: str | Path, *, svg: bool = False,
         return fig
 
     def torques():
-        fig, axes, spare = joint_grid(n, panel=panel)
+        fig, axes, spare = grid()
         banded = False
         for j in range(n):
             ax = axes[(j, "")]
@@ -614,7 +675,7 @@ def run_figures(result, out_dir: str | Path, *, svg: bool = False,
         return fig
 
     def observer():
-        fig, axes, spare = joint_grid(n, panel=panel)
+        fig, axes, spare = grid()
         for j in range(n):
             ax = axes[(j, "")]
             draw_signal(ax, t, s["xhat2"][:, j] - s["qd"][:, j], color=_CYCLE[2], lw=0.8,
@@ -636,7 +697,7 @@ def run_figures(result, out_dir: str | Path, *, svg: bool = False,
     # returned in the figures' order
     drawn = sorted(range(len(figures)), key=lambda i: (0, 2, 1, 3)[i])
     paths = draw_all([(out / figures[i][0], figure_digest(base, figures[i][0]), figures[i][1])
-                      for i in drawn], formats=formats)
+                      for i in drawn], formats=formats, saved=keep)
     per = len(formats)
     return [p for i in range(len(figures))
             for p in paths[drawn.index(i) * per:(drawn.index(i) + 1) * per]]
@@ -644,18 +705,20 @@ def run_figures(result, out_dir: str | Path, *, svg: bool = False,
 
 def draw_all(figures: Sequence[tuple[Path, str, Callable[[], object]]], *,
              formats: Sequence[str] | None = None, svg: bool = False,
-             n_workers: int | None = None) -> list[Path]:
+             n_workers: int | None = None,
+             saved: Callable[[object], None] | None = None) -> list[Path]:
     """:func:`draw_or_reuse` for each ``(path, digest, build)``, the figures to draw shared
     between the cores (:func:`ftoc._fork.run_shared`: forked processes that already hold
-    the data; ``FTOC_PROCESSES=1`` draws them here).  Each is drawn in :func:`style`.
-    Returns the paths of every figure, in order."""
+    the data; ``FTOC_PROCESSES=1`` draws them here).  Each is drawn in :func:`style`;
+    ``saved(fig)``, if given, is called with each figure once its files are written, in the
+    process that drew it.  Returns the paths of every figure, in order."""
     from ftoc._fork import paused_gc
 
     with paused_gc():  # (:func:`ftoc._fork.paused_gc`: drawing makes many objects)
-        return _draw_all(figures, formats, svg, n_workers)
+        return _draw_all(figures, formats, svg, n_workers, saved)
 
 
-def _draw_all(figures, formats, svg, n_workers) -> list[Path]:
+def _draw_all(figures, formats, svg, n_workers, saved) -> list[Path]:
     from ftoc._fork import run_shared
 
     found = [up_to_date(path, digest, svg=svg, formats=formats)
@@ -670,7 +733,11 @@ def _draw_all(figures, formats, svg, n_workers) -> list[Path]:
 
         def draw() -> list[Path]:
             with style():
-                return save(build(), path, svg=svg, formats=formats, digest=digest)
+                fig = build()
+                files = save(fig, path, svg=svg, formats=formats, digest=digest)
+                if saved is not None:
+                    saved(fig)
+                return files
 
         return draw
 
