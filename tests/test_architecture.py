@@ -54,7 +54,8 @@ LAYERS = [
      "ftoc.engines.native", "ftoc.engines.mujoco_model", "ftoc.engines.mujoco"],
     # 8. the record of a run (data out, figures, the metrics.json schema, the run folder, the
     # Result), then "run one scenario"
-    ["ftoc.export"], ["ftoc.envelopes"], ["ftoc.plots"], ["ftoc.metrics_schema", "ftoc.run_folder"],
+    ["ftoc.export"], ["ftoc.envelopes"], ["ftoc.figure_files"], ["ftoc.plots"],
+    ["ftoc.metrics_schema", "ftoc.run_folder"],
     ["ftoc.result"], ["ftoc.run"],
     # 9.
     ["ftoc.scenario", "ftoc.paper", "ftoc.analysis", "ftoc.overrides"],
