@@ -20,8 +20,9 @@ load averages before and after; the summary gives each tree's median and minimum
 processes that share the figures (1 draws them in the command's own process; default: one
 per core).
 
-Target (docs/performance.md, "Figures"): ``ftoc plot`` of the 30 s run in under 2 s wall on a
-quiet machine.
+Target (docs/performance.md, "Figures"; the measurements: "Two cores" and "ftoc plot of a 30 s
+run: the second pass"): ``ftoc plot`` of the 30 s run in under 2 s wall on a quiet machine.
+The quiet-machine measurement: ``python benchmarks/bench_plot.py --rev main --tree . --repeat 8``.
 """
 
 from __future__ import annotations
