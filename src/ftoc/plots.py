@@ -481,7 +481,7 @@ def run_figures(result, out_dir: str | Path, *, svg: bool = False,
     title = f"{result.scenario.get('name', '')}: {name}".strip(": ")
     t = s["t"]
     panel = (6.4, 1.9) if n <= MAX_ROWS else (3.4, 1.9)  # one column: use a page's width
-    base = figure_digest("run_figures", s, name, title)
+    base = _digest_while_importing(out, ("run_figures", s, name, title))
 
     # the four figures share one layout: each process draws its second figure on the grid
     # of its first, made blank (_blank), instead of making the axes and their ticks again
@@ -564,6 +564,29 @@ def run_figures(result, out_dir: str | Path, *, svg: bool = False,
     per = len(formats)
     return [p for i in range(len(figures))
             for p in paths[drawn.index(i) * per:(drawn.index(i) + 1) * per]]
+
+
+def _digest_while_importing(out: Path, parts) -> str:
+    """:func:`figure_digest` of ``parts``; when a figure will be drawn (``out`` has no PNG
+    yet) and matplotlib's figure modules are not loaded, the digest (hashing releases the
+    GIL) runs in a thread while this one imports them (0.3-0.5 s): the other core is idle
+    there, before :func:`draw_all` forks."""
+    import sys
+    import threading
+
+    if "matplotlib.figure" in sys.modules or (out.is_dir() and any(out.glob("*.png"))):
+        return figure_digest(*parts)
+    import matplotlib  # (imported here: the thread finds it loaded)
+
+    digest: list = []
+    worker = threading.Thread(target=lambda: digest.append(figure_digest(*parts)))
+    worker.start()
+    try:
+        import matplotlib.backends.backend_agg  # noqa: F401
+        import matplotlib.figure  # noqa: F401
+    finally:
+        worker.join()
+    return digest[0] if digest else figure_digest(*parts)
 
 
 def draw_all(figures: Sequence[tuple[Path, str, Callable[[], object]]], *,
