@@ -291,3 +291,16 @@ def test_figures_drawn_on_a_reused_grid_are_the_figures_drawn_afresh(tmp_path, m
     fresh = plots.run_figures(res, tmp_path / "fresh", pdf=False)
     for a, b in zip(reused, fresh, strict=True):
         assert a.read_bytes() == b.read_bytes(), a.name
+    # a grid holding what _blank does not know is not reused
+    monkeypatch.undo()
+    fig, axes, _ = joint_grid(2)
+    axes[(0, "")].set_yscale("log")
+    assert plots._blank(fig) is None
+    fig, axes, _ = joint_grid(2)
+    fig.text(0.5, 0.5, "a note")
+    assert plots._blank(fig) is None
+    fig, axes, spare = joint_grid(2)
+    axes[(1, "")].plot([0, 1], [2, 3])
+    again = plots._blank(fig)
+    assert again is not None and again[0] is fig and again[1] == axes
+    assert not axes[(1, "")].lines and axes[(1, "")].get_xlabel() == "time t (s)"
