@@ -20,6 +20,7 @@ PKG = Path(ftoc.__file__).parent
 #: ftoc._optional.require); the extras of pyproject.toml bring them
 OPTIONAL = {"mujoco": ["ftoc.engines.mujoco_model"], "pinocchio": ["ftoc.robots.urdf"],
             "distributed": ["ftoc.studies.cluster"], "cma": ["ftoc.studies.search"],
+            "dask": ["ftoc.studies.cluster"],  # (distributed's own: its config, dask.config)
             "pandas": ["ftoc.export"], "pyarrow": ["ftoc.export"], "xarray": ["ftoc.export"],
             "rich": ["ftoc.studies.progress"], "optuna": ["ftoc.tuning.search"],
             "bokeh": ["ftoc.studies.cluster"]}  # (the dashboard: checked, never imported)
@@ -54,7 +55,8 @@ LAYERS = [
      "ftoc.engines.native", "ftoc.engines.mujoco_model", "ftoc.engines.mujoco"],
     # 8. the record of a run (data out, figures, the metrics.json schema, the run folder, the
     # Result), then "run one scenario"
-    ["ftoc.export"], ["ftoc.envelopes"], ["ftoc.plots"], ["ftoc.metrics_schema", "ftoc.run_folder"],
+    ["ftoc.export"], ["ftoc.envelopes"], ["ftoc.figure_files"], ["ftoc.plots"],
+    ["ftoc.metrics_schema", "ftoc.run_folder"],
     ["ftoc.result"], ["ftoc.run"],
     # 9.
     ["ftoc.scenario", "ftoc.paper", "ftoc.analysis", "ftoc.overrides"],
