@@ -107,8 +107,7 @@ class Case:
     """One controller's prepared ftoc run and its C twin."""
 
     def __init__(self, name: str, lib: ctypes.CDLL, scenario=None):
-        from ftoc._jit import entry_point
-        from ftoc.engines.native import integrate, start
+        from ftoc.engines.native import entry, start
         from ftoc.loop import prepare
         from ftoc.paper import paper_scenario
 
@@ -132,9 +131,7 @@ class Case:
         self.nx = m.act_off
         d, log, stats = start(pr)
         self.X0 = d.X[:self.nx].copy()
-        self.kernel = entry_point(integrate, (0, 1, pr.nsteps, pr.dt, pr.sub, pr.log_every,
-                                              pr.hold_steps, pr.rms_k0, pr.rms_k1, pr.model,
-                                              d, log, stats))
+        self.kernel = entry(pr, d, log, stats)
 
     # -- ftoc
     def ftoc_start(self):

@@ -366,10 +366,11 @@ LONG_KERNELS = {
     "allocation-free recursive pass over the links (the URDF robots' hot kernel): split "
     "into calls, numba passes the work arrays between them (about 700 instructions a step "
     "for each bundle passed, measured for the record's call in docs/metrics.md)",
-    "ftoc.engines.adaptive.integrate_adaptive": "the error-controlled loop (dopri5, "
-    "rodas4): sample, delay, log and statistics flow around the step kernels, compiled as "
-    "one function so that the state stays in registers; the one loop driver of "
-    "docs/design.md is to share this flow with engines.native.integrate",
+    "ftoc.engines.native._driver.drive": "the one loop driver (rk4, dopri5, rodas4): the "
+    "sample, delay, log and statistics flow around the step kernels, compiled as one "
+    "function per step kernel so that the state stays in registers and the stage is "
+    "inlined once (split into calls, numba passes the model and data bundles between "
+    "them, about 700 instructions a step for each bundle passed)",
 }
 
 

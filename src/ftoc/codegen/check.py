@@ -31,11 +31,11 @@ from typing import Any
 
 import numpy as np
 
-from ftoc._jit import entry_point, kind_tag
+from ftoc._jit import kind_tag
 from ftoc.codegen.build import Controller, shared_library
 from ftoc.codegen.emit import Generated
 from ftoc.config import Scenario
-from ftoc.engines.native import integrate, start
+from ftoc.engines.native import entry, start
 from ftoc.loop import (
     PROG_FAIL_INDEX,
     PROG_FAIL_STEP,
@@ -127,9 +127,7 @@ def software_in_the_loop(sc: Scenario, ctrl: Controller) -> Result:
     model = pr.model._replace(timing=tag(TIMING_EXTERNAL), delay_steps=0)
     pr = dataclasses.replace(pr, model=model, delay_steps=0)
     d, log, stats = start(pr)
-    args = (pr.nsteps, pr.dt, pr.sub, pr.log_every, pr.hold_steps, pr.rms_k0, pr.rms_k1,
-            model, d, log, stats)
-    run = entry_point(integrate, (0, 1, *args))
+    run = entry(pr, d, log, stats)
     n, sub, nsteps, dt = pr.n, pr.sub, pr.nsteps, pr.dt
     X = d.X
     q = np.empty(n)
@@ -150,7 +148,7 @@ def software_in_the_loop(sc: Scenario, ctrl: Controller) -> Result:
             d.prog[PROG_STATUS] = 2 if st == FTOC_ERR_SINGULAR else 3
             d.prog[PROG_FAIL_STEP] = k
             d.prog[PROG_FAIL_INDEX] = PD_NOMINAL if st == FTOC_ERR_SINGULAR else -1
-            run(k, k, *args)  # writes the status into the statistics
+            run(d, log, stats, 0)  # writes the status into the statistics
             break
         d.ucmd_hold[:] = uc
         d.usat_hold[:] = ctrl.u
@@ -160,7 +158,7 @@ def software_in_the_loop(sc: Scenario, ctrl: Controller) -> Result:
         if xhat is not None:
             d.xh[:] = xhat
         k1 = min(k + sub, nsteps + 1)
-        run(k, k1, *args)
+        run(d, log, stats, k1 - k)
         if d.prog[PROG_STATUS] != 0:
             break
         k = k1

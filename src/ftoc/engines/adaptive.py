@@ -55,8 +55,7 @@ import math
 
 import numpy as np
 
-from ftoc._jit import kernel
-from ftoc.actuators import actuator_limit
+from ftoc._jit import kernel, kernel_inline
 from ftoc.engines.stage import (
     command_change,
     command_stats,
@@ -65,33 +64,22 @@ from ftoc.engines.stage import (
     envelope_add,
     error_stats,
     log_row,
-    outside,
     stage,
-    take_sample,
 )
 from ftoc.funnel import funnel_eval
 from ftoc.loop import (
     PROG_ACCEPTED,
     PROG_BP,
-    PROG_FAIL_INDEX,
-    PROG_FAIL_STEP,
     PROG_FLOORED,
     PROG_JAC,
     PROG_LOGGED,
     PROG_REJECTED,
     PROG_RHS,
-    PROG_STATUS,
-    PROG_STOPPED,
     TIMING_CONTINUOUS,
 )
-from ftoc.plant import force_at
 from ftoc.record import (
     _STB,
-    ST_FAIL_INDEX,
-    ST_FAIL_STEP,
-    ST_FIRST_GUARD_T,
     ST_SAT_STEPS,
-    ST_STATUS,
     ST_STEPS_DONE,
     STATUS_SINGULAR_STEP,
     STATUS_STEP_UNDERFLOW,
@@ -440,195 +428,147 @@ def _error_stats(t, X, w, in_rms, m, d, stats):  # pragma: no cover - compiled
     error_stats(X, w, in_rms, d, stats)
 
 
-@kernel
-def _fail(k_equiv, status, bad, d, stats):  # pragma: no cover - compiled
-    n = d.q.shape[0]
-    b0 = _STB * n
-    d.prog[PROG_STATUS] = status
-    d.prog[PROG_FAIL_STEP] = k_equiv
-    d.prog[PROG_FAIL_INDEX] = bad
-    stats[b0 + ST_STATUS] = status
-    stats[b0 + ST_FAIL_STEP] = k_equiv
-    stats[b0 + ST_FAIL_INDEX] = bad
-
-
-@kernel
-def integrate_adaptive(method, max_steps, nsteps, dt, sub, log_every, rtol, atol, max_step,
-                       min_step, rms_t0, rms_t1, bp_t, bp_row, bp_sample, m, d, log, stats):
+@kernel_inline
+def record_start(t, change, guarded, li, log_every, dt, T, m, d, log, stats):
     # pragma: no cover - compiled
-    """Up to ``max_steps`` accepted steps of an error-controlled integrator.
+    """The statistics and the log at a step start t, from the buffers of its derivative
+    evaluation (the driver's, :func:`ftoc.engines.native.integrate_error_controlled`).
 
-    Progress (time, next step size, breakpoint interval, logged rows, counts) lives in
-    ``d.prog`` and ``d.fprog``, so that consecutive calls continue one run exactly.  Returns
-    True when the run has ended (completed or failed).
+    The log rows of the uniform grid at t (the observer before its update), the step start
+    in the envelope of the next row, the maxima of the error (quadrature weight 0: the
+    accepted step adds its share, :func:`step`), the command's statistics (its saturated
+    time added once the step is accepted), its change at a command sample (``change``:
+    every step start in continuous timing) and the effort of the step start.  Returns the
+    number of logged rows so far.
+    """
+    X = d.X
+    nlog = log.shape[0]
+    envelope_add(X, d)
+    while li < nlog and abs((li * log_every) * dt - t) <= 1e-9 * dt:
+        log_row(li, (li * log_every) * dt, X, m, d, log)
+        li += 1
+    _error_stats(t, X, 0.0, False, m, d, stats)  # maxima at the step's start
+    command_stats(t, True, guarded, 0.0, m, d, stats)
+    if change:
+        c_in = t >= m.met_t[0] - 1e-12 * T and t <= m.met_t[1] + 1e-12 * T
+        command_change(c_in, c_in and t >= m.met_t[2] - 1e-12 * T, d, stats)
+    effort_point(d)
+    return li
+
+
+@kernel_inline
+def step(t, h, t_start, t_end, T, ib, k_equiv, nrow, li, s, m, d, log, stats):
+    # pragma: no cover - compiled
+    """One accepted step of the error-controlled integrator ``s.method`` from (t, X), f(t, X)
+    being in ``d.F0`` (the driver's evaluation at the step start).
+
+    The Jacobian (rodas4), trial steps until one is accepted (the step floor, the
+    breakpoint ``t_end``), the statistics over the step (Gauss-Legendre on the interpolant),
+    the log rows of the grid inside it, X moved to the new state and the progress (time,
+    next step size, breakpoint interval, logged rows) stored in ``d.fprog`` / ``d.prog``.
+
+    Returns ``(status, bad component, failing step, t, logged rows)``; on a failure X is
+    unchanged and the progress not stored.
     """
     X = d.X
     n = d.q.shape[0]
     nx = X.shape[0]
     b0 = _STB * n
-    continuous = m.timing == TIMING_CONTINUOUS  # (then sub = 0: checked by the engine)
-    T = bp_t[bp_t.shape[0] - 1]
-    t = d.fprog[0]
-    h = d.fprog[1]
-    ib = d.prog[PROG_BP]
-    li = d.prog[PROG_LOGGED]
+    dt = s.tb.dt
+    method = s.method
+    log_every = s.log_every
     nlog = log.shape[0]
+    continuous = m.timing == TIMING_CONTINUOUS
     q = 5.0 if method == METHOD_DOPRI5 else 4.0
-    Ts = sub * dt
-    if t == 0.0 and d.prog[PROG_ACCEPTED] == 0:
-        for i in range(stats.shape[0]):
-            stats[i] = 0.0
-        stats[b0 + ST_FIRST_GUARD_T] = np.nan
-    steps = 0
-    while steps < max_steps:
-        t_start = bp_t[ib]
-        t_end = bp_t[ib + 1] if ib + 1 < bp_t.shape[0] else T
-        nrow = bp_row[ib]
-        force_at(m.force_t, m.force_v, t_start, d.f)
-        k_equiv = int(round(t / dt))
-        guarded = 0
-        sample = not continuous and t == t_start and bp_sample[ib]
-        if sample:
-            st, guarded, bad = take_sample(m.timing, t, 0, X, nrow, Ts, m, d,
-                                           d.ucmd_hold, d.usat_hold)
-            if st != 0:
-                _fail(k_equiv, st, bad, d, stats)
-                return True
-        # f at the step start; the controller's outputs at t are then in the buffers
-        st, g0, bad = _rhs(t, t_start, X, d.F0, nrow, m, d)
+    if method == METHOD_RODAS4:
+        st, bad = _jacobian(t, t_start, nrow, m, d)
         if st != 0:
-            _fail(k_equiv, st, bad, d, stats)
-            return True
-        if continuous:
-            guarded = g0
+            return st, bad, k_equiv, t, li
+    # trial steps until one is accepted
+    last_st = 0
+    last_bad = -1
+    below = False  # the step went below the floor for a large error
+    while True:
+        to_bp = t_end - t
+        last = h >= 0.99 * to_bp  # a step ending within 1 % of h before the breakpoint
+        if last:                  # is stretched to it, not followed by a sliver
+            h = to_bp
+        if h > s.max_step:
+            h = s.max_step
+            last = h >= to_bp
+        if h < H_FLOOR * T:  # report the stage failure that shrank the step, if any
+            if last_st != 0:
+                return last_st, last_bad, k_equiv, t, li
+            return STATUS_STEP_UNDERFLOW, -1, k_equiv, t, li
+        floored = h <= s.min_step and not last and not below
+        if floored:  # never past the breakpoint
+            h = s.min_step
+            if h >= 0.99 * to_bp:
+                h = to_bp
+                last = True
+        if method == METHOD_DOPRI5:
+            st, bad = _dopri5_step(t, h, t_start, nrow, m, d)
         else:
+            st, bad = _rodas4_step(t, h, t_start, nrow, m, d)
+        if st == 0:
+            err = _err_norm(X, d.Xn, d.Xe, s.rtol, s.atol)
+        else:
+            err = np.inf  # a failed stage: retry with a smaller step
+            last_st = st
+            last_bad = bad
+        if err <= 1.0:
+            break
+        if floored and err <= FLOOR_ERR:  # at the floor: taken as it is, and counted
+            d.prog[PROG_FLOORED] += 1
+            break
+        if floored and h <= H_FLOOR * T * 2.0 and st != 0:  # nothing left to shrink
+            return st, bad, k_equiv, t, li
+        d.prog[PROG_REJECTED] += 1
+        if floored:
+            below = True
+        if err == np.inf:
+            fac = 0.25
+        else:
+            fac = max(0.2, 0.9 * err ** (-1.0 / q))
+        h = h * fac
+    d.prog[PROG_ACCEPTED] += 1
+    t1 = t_end if last else t + h
+    hs = t1 - t
+    for i in range(n):
+        stats[ST_SAT_STEPS * n + i] += d.satw[i] * hs / dt
+    in_met = t >= m.met_t[0] - 1e-12 * T and t1 <= m.met_t[1] + 1e-12 * T
+    effort_add(hs / dt, in_met, in_met and t >= m.met_t[2] - 1e-12 * T, d, stats)
+    # statistics over the step: Gauss-Legendre on the interpolant
+    in_rms = t >= s.rms_t0 - 1e-12 * T and t1 <= s.rms_t1 + 1e-12 * T
+    for j in range(3):
+        _interpolate(method, X, d.F0, d.Xn, d.F1, d.Ka, hs, _GL_X[j], d.Xt)
+        _error_stats(t + _GL_X[j] * hs, d.Xt, _GL_W[j] * hs / dt, in_rms, m, d, stats)
+    # the log at grid times inside the step
+    while li < nlog and (li * log_every) * dt < t1 - 1e-9 * dt:
+        tg = (li * log_every) * dt  # the rk4 loop's grid time, to the bit
+        _interpolate(method, X, d.F0, d.Xn, d.F1, d.Ka, hs, (tg - t) / hs, d.Xt)
+        for i in range(nx):
+            d.Xs[i] = d.Xt[i]
+        st, g, bad = _rhs(tg, t_start, d.Xs, d.Fw, nrow, m, d)
+        if st != 0:
+            return st, bad, int(round(tg / dt)), t, li
+        if not continuous:
             for i in range(n):
                 d.ucmd[i] = d.ucmd_hold[i]
-                d.y[i] = X[i] + m.noise[nrow, i]
-        # the log at a grid time equal to this step start (the observer before its update);
-        # the envelope of the next row holds the step start
-        envelope_add(X, d)
-        while li < nlog and abs((li * log_every) * dt - t) <= 1e-9 * dt:
-            log_row(li, (li * log_every) * dt, X, m, d, log)
-            li += 1
-        _error_stats(t, X, 0.0, False, m, d, stats)  # maxima at the step's start
-        # the command's statistics; its saturated time is added once the step is accepted
-        command_stats(t, True, guarded, 0.0, m, d, stats)
-        # implementability: the change at each command sample, the effort of the step start
-        # (added with the step's length once it is accepted)
-        if continuous or sample:
-            c_in = t >= m.met_t[0] - 1e-12 * T and t <= m.met_t[1] + 1e-12 * T
-            command_change(c_in, c_in and t >= m.met_t[2] - 1e-12 * T, d, stats)
-        effort_point(d)
-        if t >= T:  # the end
-            stats[b0 + ST_STEPS_DONE] = nsteps
-            d.prog[PROG_LOGGED] = li
-            d.fprog[0] = t
-            return True
-        if sample and m.has_obs:  # the observer, advanced over the period by take_sample
-            for i in range(3 * n):
-                X[2 * n + i] = d.xh[i]
-        if method == METHOD_RODAS4:
-            st, bad = _jacobian(t, t_start, nrow, m, d)
-            if st != 0:
-                _fail(k_equiv, st, bad, d, stats)
-                return True
-        # trial steps until one is accepted
-        last_st = 0
-        last_bad = -1
-        below = False  # the step went below the floor for a large error
-        while True:
-            to_bp = t_end - t
-            last = h >= 0.99 * to_bp  # a step ending within 1 % of h before the breakpoint
-            if last:                  # is stretched to it, not followed by a sliver
-                h = to_bp
-            if h > max_step:
-                h = max_step
-                last = h >= to_bp
-            if h < H_FLOOR * T:  # report the stage failure that shrank the step, if any
-                if last_st != 0:
-                    _fail(k_equiv, last_st, last_bad, d, stats)
-                else:
-                    _fail(k_equiv, STATUS_STEP_UNDERFLOW, -1, d, stats)
-                return True
-            floored = h <= min_step and not last and not below
-            if floored:  # never past the breakpoint
-                h = min_step
-                if h >= 0.99 * to_bp:
-                    h = to_bp
-                    last = True
-            if method == METHOD_DOPRI5:
-                st, bad = _dopri5_step(t, h, t_start, nrow, m, d)
-            else:
-                st, bad = _rodas4_step(t, h, t_start, nrow, m, d)
-            if st == 0:
-                err = _err_norm(X, d.Xn, d.Xe, rtol, atol)
-            else:
-                err = np.inf  # a failed stage: retry with a smaller step
-                last_st = st
-                last_bad = bad
-            if err <= 1.0:
-                break
-            if floored and err <= FLOOR_ERR:  # at the floor: taken as it is, and counted
-                d.prog[PROG_FLOORED] += 1
-                break
-            if floored and h <= H_FLOOR * T * 2.0 and st != 0:  # nothing left to shrink
-                _fail(k_equiv, st, bad, d, stats)
-                return True
-            d.prog[PROG_REJECTED] += 1
-            if floored:
-                below = True
-            if err == np.inf:
-                fac = 0.25
-            else:
-                fac = max(0.2, 0.9 * err ** (-1.0 / q))
-            h = h * fac
-        d.prog[PROG_ACCEPTED] += 1
-        t1 = t_end if last else t + h
-        hs = t1 - t
-        for i in range(n):
-            stats[ST_SAT_STEPS * n + i] += d.satw[i] * hs / dt
-        in_met = t >= m.met_t[0] - 1e-12 * T and t1 <= m.met_t[1] + 1e-12 * T
-        effort_add(hs / dt, in_met, in_met and t >= m.met_t[2] - 1e-12 * T, d, stats)
-        # statistics over the step: Gauss-Legendre on the Hermite interpolant
-        in_rms = t >= rms_t0 - 1e-12 * T and t1 <= rms_t1 + 1e-12 * T
-        for j in range(3):
-            _interpolate(method, X, d.F0, d.Xn, d.F1, d.Ka, hs, _GL_X[j], d.Xt)
-            _error_stats(t + _GL_X[j] * hs, d.Xt, _GL_W[j] * hs / dt, in_rms, m, d, stats)
-        # the log at grid times inside the step
-        while li < nlog and (li * log_every) * dt < t1 - 1e-9 * dt:
-            tg = (li * log_every) * dt  # the rk4 loop's grid time, to the bit
-            _interpolate(method, X, d.F0, d.Xn, d.F1, d.Ka, hs, (tg - t) / hs, d.Xt)
-            for i in range(nx):
-                d.Xs[i] = d.Xt[i]
-            st, g, bad = _rhs(tg, t_start, d.Xs, d.Fw, nrow, m, d)
-            if st != 0:
-                _fail(int(round(tg / dt)), st, bad, d, stats)
-                return True
-            if not continuous:
-                for i in range(n):
-                    d.ucmd[i] = d.ucmd_hold[i]
-                    d.y[i] = d.Xs[i] + m.noise[nrow, i]
-            envelope_add(d.Xs, d)
-            log_row(li, tg, d.Xs, m, d, log)
-            li += 1
-        # accept
-        for i in range(nx):
-            X[i] = d.Xn[i]
-        actuator_limit(m.act_kind, m.act_p, X[m.act_off:])  # spool stops, cavitation floor
-        err_ = max(err, 1e-10)
-        hn = h * min(5.0, max(0.2, 0.9 * err_ ** (-1.0 / q)))
-        t = t1
-        if last:
-            ib += 1
-        h = hn
-        stats[b0 + ST_STEPS_DONE] = int(round(t / dt))
-        steps += 1
-        d.fprog[0] = t
-        d.fprog[1] = h
-        d.prog[PROG_BP] = ib
-        d.prog[PROG_LOGGED] = li
-        if m.stop_viol and t < T and outside(stats, n):  # sim.stop_on: the verdict decided
-            d.prog[PROG_STOPPED] = 1
-            return True
-    return False
+                d.y[i] = d.Xs[i] + m.noise[nrow, i]
+        envelope_add(d.Xs, d)
+        log_row(li, tg, d.Xs, m, d, log)
+        li += 1
+    # accept
+    for i in range(nx):
+        X[i] = d.Xn[i]
+    err_ = max(err, 1e-10)
+    t = t1
+    if last:
+        ib += 1
+    stats[b0 + ST_STEPS_DONE] = int(round(t / dt))
+    d.fprog[0] = t
+    d.fprog[1] = h * min(5.0, max(0.2, 0.9 * err_ ** (-1.0 / q)))
+    d.prog[PROG_BP] = ib
+    d.prog[PROG_LOGGED] = li
+    return 0, -1, -1, t, li
