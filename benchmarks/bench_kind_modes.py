@@ -25,6 +25,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 MODES = ("1", "plant")
+#: the warm cases: Section IV's controllers, and ``V:`` + a controller on Section V's bench
+CASES = ("BC", "FBCST", "Proposed", "PPC", "V:BC", "V:Proposed")
 CONTROLLERS = ("BC", "FBCST", "Proposed", "PPC")
 
 COLD = r"""
@@ -57,11 +59,19 @@ from ftoc.loop import prepare
 from ftoc.engines.native import run_prepared
 from ftoc.paper import reproduction_scenario
 name = sys.argv[1]
-sc = reproduction_scenario("Proposed" if name == "PPC" else name)
+if name.startswith("V:"):  # Section V: the sampled hydraulic bench
+    from ftoc.reproduce import section_v_scenarios
+    from ftoc.scenario import load_scenario
+    sc = section_v_scenarios(load_scenario("paper_experiment"))[name[2:]]
+else:
+    sc = reproduction_scenario("Proposed" if name == "PPC" else name)
 if name == "PPC":
     sc = sc.with_(controller=PPC())
-short = prepare(sc.with_(sim=replace(sc.sim, duration=0.2, rms_window=(0.0, None))))
-longer = prepare(sc.with_(sim=replace(sc.sim, duration=1.2, rms_window=(0.0, None))))
+short = prepare(sc.with_(sim=replace(sc.sim, duration=0.2, rms_window=(0.0, None),
+                                     metrics_window=None)))
+longer = prepare(sc.with_(sim=replace(sc.sim, duration=1.2, rms_window=(0.0, None),
+                                      metrics_window=None)))
+print(longer.nsteps - short.nsteps)
 run_prepared(short)
 run_prepared(longer)  # both loaded (or compiled)
 def control(*args):
@@ -88,23 +98,25 @@ def run(code: str, mode: str, cache: Path, args: list[str], wrap=()) -> str:
 
 def callgrind_ir(mode: str, cache: Path, name: str, tmp: Path) -> float:
     out = tmp / f"cg-{mode}-{name}"
-    run(WARM, mode, cache, [name], wrap=("valgrind", "--tool=callgrind", "--instr-atstart=no",
-                                         f"--callgrind-out-file={out}"))
+    steps = int(run(WARM, mode, cache, [name],
+                    wrap=("valgrind", "--tool=callgrind", "--instr-atstart=no",
+                          f"--callgrind-out-file={out}")).split()[-1])
     totals = []
     for f in sorted(tmp.glob(out.name + ".*"), key=lambda f: int(f.suffix[1:])):
         totals += [int(line.split()[1]) for line in f.read_text().splitlines()
                    if line.startswith("totals:")]
     if len(totals) != 2:
         raise RuntimeError(f"expected two dumps of {out}, got {totals}")
-    return (totals[1] - totals[0]) / 10_000
+    return (totals[1] - totals[0]) / steps
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cold", action="store_true", help="the first runs' CPU, empty caches")
     ap.add_argument("--callgrind", action="store_true", help="instructions per warm step")
-    ap.add_argument("--modes", nargs="+", default=list(MODES), choices=("1", "plant", "0"))
-    ap.add_argument("--cases", nargs="+", default=["BC", "Proposed"], choices=CONTROLLERS)
+    ap.add_argument("--modes", nargs="+", default=list(MODES),
+                    choices=("1", "plant", "robot", "0"))
+    ap.add_argument("--cases", nargs="+", default=["BC", "Proposed"], choices=CASES)
     ap.add_argument("--keep", metavar="DIR", help="keep the caches in DIR (reused if there)")
     args = ap.parse_args()
     tmp = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="ftoc-kind-modes-"))

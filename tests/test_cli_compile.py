@@ -70,9 +70,9 @@ def test_notice_is_one_plain_line_per_burst_on_a_file(monkeypatch):
     n.on_start()
     n.on_end()
     n.close(9.0)
-    msg = ("compiling the simulation kernels, about 12 s of CPU, once per robot, timing, "
-           "actuator and integrator, for every controller (cached; `ftoc warmup` compiles the "
-           "shipped ones ahead of time)\n")
+    msg = ("compiling the simulation kernels, about 12 s of CPU, once per robot and "
+           "integrator, for every controller, timing and actuator (cached; `ftoc warmup` "
+           "compiles the shipped ones ahead of time)\n")
     assert s.getvalue() == (msg + msg + "compiling the simulation kernels took 9.0 s in all; "
                             "cached: later runs of the same kinds start at once\n")
     assert n.bursts == 2
@@ -93,6 +93,35 @@ def test_notice_spins_on_a_terminal_and_ends_with_the_time():
     assert text.count("\r") >= 3  # at least two spinner frames and the final line
     assert text.endswith("\r\033[Kcompiling the simulation kernels took 2.5 s in all; "
                          "cached: later runs of the same kinds start at once\n")
+
+
+def test_a_forked_process_notices_on_a_line_of_its_own_named(monkeypatch):
+    """Two processes of one command (``ftoc reproduce``'s sections, ftoc._fork) compiling at
+    once: the child's notice clears the parent's spinner line and takes a line of its own,
+    named, so that neither overwrites the other; the spinner runs in a thread only while a
+    compilation runs (the command can fork between compilations)."""
+    import threading
+
+    import ftoc._jit as jit
+
+    s = _Tty()
+    n = CompileNotice(s, estimate=12)
+    n.on_start()
+    assert any(t.name == "ftoc-compile-notice" for t in threading.enumerate())
+    n.on_end()
+    assert not any(t.name == "ftoc-compile-notice" for t in threading.enumerate())
+    monkeypatch.setattr(jit, "_LABEL", [])
+    jit.compile_label("Section V")
+    monkeypatch.setattr("os.getpid", lambda: -1)  # as seen from a forked child
+    s.seek(0)
+    s.truncate()
+    n._end = float("-inf")
+    n.on_start()
+    n.on_end()
+    assert s.getvalue() == ("\r\033[K[Section V] compiling the simulation kernels, about 12 "
+                            "s of CPU, once per robot and integrator, for every controller, "
+                            "timing and actuator (cached; `ftoc warmup` compiles the shipped "
+                            "ones ahead of time)\n")
 
 
 def test_no_notice_without_compilation():

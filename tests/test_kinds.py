@@ -217,7 +217,7 @@ def test_a_whole_run_with_static_kinds_is_the_run_with_integer_kinds(case, monke
     assert a.metrics["rms"] == b.metrics["rms"]
     assert a.metrics["status"] == "ok"
     monkeypatch.setenv("FTOC_STATIC_KINDS", "yes")
-    with pytest.raises(ValueError, match="FTOC_STATIC_KINDS must be 0, 1 or plant"):
+    with pytest.raises(ValueError, match="FTOC_STATIC_KINDS must be 0, 1, plant or robot"):
         static_kinds()
 
 
@@ -241,6 +241,35 @@ def test_the_plant_mode_tags_the_plant_and_leaves_the_laws_to_run_time(monkeypat
     assert len({typeof(m) for m in models}) == 1
     monkeypatch.setenv("FTOC_STATIC_KINDS", "1")
     assert len({typeof(prepare(paper_scenario(name)).model) for name in ("BC", "Proposed")}) == 2
+
+
+def test_the_robot_mode_shares_one_loop_between_timings_actuators_and_laws(monkeypatch):
+    """``FTOC_STATIC_KINDS=robot`` (the default): the robots are tags, every other kind an
+    integer, so that Section IV (continuous, ideal actuator), a sampled run and Section V's
+    hydraulic bench, with any controller, have one numba type of their model: one compiled
+    loop serves both sections of ``ftoc reproduce`` and every cell of the quick study."""
+    from dataclasses import replace
+
+    from numba import typeof
+
+    from ftoc.loop import kind_mode, prepare, static_kinds
+    from ftoc.reproduce import section_v_scenarios
+    from ftoc.scenario import load_scenario
+
+    monkeypatch.delenv("FTOC_STATIC_KINDS", raising=False)
+    assert kind_mode() == "robot" and static_kinds()
+    bc = paper_scenario("BC")
+    scs = [bc, paper_scenario("Proposed"),
+           bc.with_(sim=replace(bc.sim, timing="sampled", sample_period=2e-4))]
+    scs += list(section_v_scenarios(load_scenario("paper_experiment")).values())
+    models = [prepare(sc).model for sc in scs]
+    for m in models:
+        assert isinstance(m.true_kind, Kind) and isinstance(m.nom_kind, Kind)
+        assert not isinstance(m.timing, Kind) and not isinstance(m.act_kind, Kind)
+        assert not isinstance(m.ctrl_kind, Kind)
+    assert len({typeof(m) for m in models}) == 1
+    monkeypatch.setenv("FTOC_STATIC_KINDS", "plant")
+    assert len({typeof(prepare(sc).model) for sc in scs}) == 3
 
 
 def test_the_loop_refuses_buffers_without_the_arms_three_joints():

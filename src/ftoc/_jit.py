@@ -106,17 +106,28 @@ class CompileWatch(_event.Listener):
                 self._on_end()
 
 
-#: what compiling one run's loop costs on the reference 2-core machine (s of CPU, a quiet
-#: machine's wall time): the loop is compiled once per robot, timing, actuator and
-#: integrator, one loop serving every controller (:func:`ftoc.loop.kind_mode`, ``plant``;
-#: benchmarks/bench_kind_modes.py, docs/performance.md, "First run"); the notices quote it
+#: what compiling the loop costs on the reference 2-core machine (s of CPU, a quiet machine's
+#: wall time): by default one loop serves every controller, timing and actuator of one robot
+#: and integrator (:func:`ftoc.loop.kind_mode`, ``robot``; benchmarks/bench_kind_modes.py,
+#: docs/performance.md, "First run"); the notices quote it
 COLD_START_S = 55
+
+_LABEL: list[str] = []
+
+
+def compile_label(label: str | None = None) -> str | None:
+    """The name of this process in the compile notices, set with ``label`` (a process that a
+    command forked names itself, e.g. ``"Section V"``, so that its notice is told from its
+    parent's); None if not set."""
+    if label is not None:
+        _LABEL[:] = [label]
+    return _LABEL[0] if _LABEL else None
 
 
 def compile_message(estimate: float = COLD_START_S) -> str:
     """The one sentence every compile notice starts with (the CLI's and the studies')."""
     return (f"compiling the simulation kernels, about {estimate:.0f} s of CPU, once per "
-            f"robot, timing, actuator and integrator, for every controller (cached; `ftoc "
+            f"robot and integrator, for every controller, timing and actuator (cached; `ftoc "
             f"warmup` compiles the shipped ones ahead of time)")
 
 

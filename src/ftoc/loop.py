@@ -344,35 +344,36 @@ def measure_and_sample(t, q, qd, xh, Ts, m, d, ucmd, usat):  # pragma: no cover
 
 
 #: the values of ``FTOC_STATIC_KINDS`` (:func:`kind_mode`)
-KIND_MODES = ("1", "plant", "0")
+KIND_MODES = ("1", "plant", "robot", "0")
 
 
 def kind_mode() -> str:
     """Which kinds :func:`controller_model` gives as compile-time tags
     (:class:`ftoc._jit.Kind`), so that a run compiles only their branches.
 
-    Set by the environment variable ``FTOC_STATIC_KINDS``: ``plant`` (the default) tags the
-    robot, the timing and the actuator but leaves the controller's and the observer's kinds
-    run-time integers: one specialisation of the loop serves every controller on one plant
-    (the four laws compiled together: 56 s of CPU where one law alone took 29-49 s, four
-    took 160 s; the warm loop's instructions per step +0.4 % on BC, -0.1 % on the
-    proposed controller; docs/performance.md);
+    Set by the environment variable ``FTOC_STATIC_KINDS``: ``robot`` (the default) tags
+    the robots only, and leaves the timing's, the actuator's, the controller's and the
+    observer's kinds run-time integers: one specialisation of the loop serves every
+    controller, timing and actuator of one robot (both sections of ``ftoc reproduce`` and
+    every cell of the quick study share one loop; docs/performance.md, "First run");
+    ``plant`` also tags the timing and the actuator (one loop per plant, every controller
+    sharing it);
     ``1`` tags every kind: one specialisation per kind combination, the fastest first run
     of a single controller; ``0`` gives integer kinds throughout, one specialisation with
-    every kind's branch, which is faster when a process runs many robots and actuators (the
-    test suite sets it; docs/design.md, "Compile only what a run uses").  All run the same
-    code body, bit for bit (tests/test_kinds.py).
+    every kind's branch, which is faster when a process runs many robots (the test suite
+    sets it; docs/design.md, "Compile only what a run uses").  All run the same code body,
+    bit for bit (tests/test_kinds.py).
     """
-    value = os.environ.get("FTOC_STATIC_KINDS", "plant")
+    value = os.environ.get("FTOC_STATIC_KINDS", "robot")
     if value not in KIND_MODES:
-        raise ValueError(f"the environment variable FTOC_STATIC_KINDS must be 0, 1 or plant, "
-                         f"got {value!r}")
+        raise ValueError(f"the environment variable FTOC_STATIC_KINDS must be 0, 1, plant or "
+                         f"robot, got {value!r}")
     return value
 
 
 def static_kinds() -> bool:
-    """Whether the plant's kinds (robot, timing, actuator) are compile-time tags
-    (:func:`kind_mode` ``1`` or ``plant``)."""
+    """Whether the robots' kinds are compile-time tags (:func:`kind_mode` ``1``, ``plant``
+    or ``robot``)."""
     return kind_mode() != "0"
 
 
@@ -426,7 +427,9 @@ def controller_model(controller, robot, reference, funnel, saturation, *, n: int
         disc_p = np.zeros(1)
     enc_p = (encoder if encoder is not None else Encoder(counts_per_rev=math.inf)).compile(n)
     mode = kind_mode()
-    tag: Callable[[int], Any] = kind_tag if mode != "0" else int
+    tag: Callable[[int], Any] = kind_tag if mode != "0" else int  # the robots'
+    # the timing's and the actuator's
+    plant: Callable[[int], Any] = kind_tag if mode in ("1", "plant") else int
     law: Callable[[int], Any] = kind_tag if mode == "1" else int  # the controller's, observer's
     if metrics_window is None:
         big = np.iinfo(np.int64).max
@@ -442,9 +445,9 @@ def controller_model(controller, robot, reference, funnel, saturation, *, n: int
         ctrl_kind=law(controller.kind), ctrl_p=cp, obs_p=op,
         has_obs=controller.has_observer,
         obs_kind=law(OBS_NESO if controller.has_observer else OBS_NONE),
-        act_kind=tag(int(actuator[0])), act_p=actuator[1], act_off=int(actuator[2]),
+        act_kind=plant(int(actuator[0])), act_p=actuator[1], act_off=int(actuator[2]),
         disc_p=disc_p, euler_obs=euler_obs, enc_p=enc_p, delay_steps=int(delay_steps),
-        timing=tag(TIMING_CONTINUOUS if sample_period is None else TIMING_SAMPLED),
+        timing=plant(TIMING_CONTINUOUS if sample_period is None else TIMING_SAMPLED),
         met_k=met_k, met_t=met_t, stop_viol=bool(stop_viol))
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 from typing import Any
 
 from ftoc._format import format_series
@@ -292,10 +293,9 @@ class CompileNotice:
         self.tty = bool(getattr(stream, "isatty", lambda: False)())
         self.started = False
         self.bursts = 0
-        # (threading's objects, made when the first compilation starts)
-        self._active: Any = None  # an Event, set while a compilation runs
+        self._pid = os.getpid()  # (a forked child's notices are its own lines)
+        # the spinner's thread and its stop (threading's objects), while a compilation runs
         self._stop: Any = None
-        self._lock: Any = None
         self._thread: Any = None
         self._t0 = 0.0  # when this burst started
         self._end = -math.inf  # when the last compilation ended
@@ -315,54 +315,61 @@ class CompileNotice:
         if new_burst:
             self.bursts += 1
             self._t0 = now
-        if not self.started:
-            self.started = True
-            if self.tty:
-                self._active = threading.Event()
-                self._stop = threading.Event()
-                self._lock = threading.Lock()
-                self._thread = threading.Thread(target=self._spin, name="ftoc-compile-notice",
-                                                daemon=True)
-                self._thread.start()
+        self.started = True
+        if os.getpid() != self._pid:
+            # a process the command forked (ftoc._fork): one line of its own per burst, named
+            # (ftoc._jit.compile_label), that clears the parent's spinner line, so that two
+            # processes compiling at once do not overwrite each other
+            if new_burst:
+                from ftoc._jit import compile_label
+
+                name = compile_label() or f"process {os.getpid()}"
+                self.stream.write(("\r\033[K" if self.tty else "") + f"[{name}] {self.message}\n")
+                self.stream.flush()
+            return
         if not self.tty:
             if new_burst:
                 print(self.message, file=self.stream, flush=True)
             return
-        self._active.set()
+        # the spinner runs in a thread only while numba compiles: between compilations the
+        # process has no other thread, and can fork (ftoc._fork.run_shared)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, args=(self._stop,),
+                                        name="ftoc-compile-notice", daemon=True)
+        self._thread.start()
 
     def on_end(self) -> None:
         import time
 
         self._end = time.perf_counter()
-        if self._active is not None:  # the spinner's line is cleared for other output
-            with self._lock:
-                self._active.clear()
-                self.stream.write("\r\033[K")
-                self.stream.flush()
+        self._stop_spinner()
 
-    def _spin(self) -> None:
+    def _stop_spinner(self) -> None:
+        """Stop the spinner's thread, if it runs, and clear its line for other output."""
+        if self._thread is not None:
+            self._stop.set()
+            self._thread.join()
+            self._thread = None
+            self.stream.write("\r\033[K")
+            self.stream.flush()
+
+    def _spin(self, stop) -> None:
         import time
 
         frames = "|/-\\"
         i = 0
-        while not self._stop.wait(0.1):
-            with self._lock:
-                if not self._active.is_set():
-                    continue
-                i += 1
-                self.stream.write(f"\r{frames[i % 4]} {self.message}: "
-                                  f"{time.perf_counter() - self._t0:.0f} s")
-                self.stream.flush()
+        while not stop.wait(0.1):
+            i += 1
+            self.stream.write(f"\r{frames[i % 4]} {self.message}: "
+                              f"{time.perf_counter() - self._t0:.0f} s")
+            self.stream.flush()
 
     def close(self, seconds: float) -> None:
         """Stop the spinner and say how long compiling took in all (nothing if nothing
         compiled)."""
         if not self.started:
             return
-        if self._thread is not None:
-            self._stop.set()
-            self._thread.join()
-            self.stream.write("\r\033[K")
+        self._stop_spinner()
         self.stream.write(f"compiling the simulation kernels took {seconds:.1f} s in all; "
                           f"cached: later runs of the same kinds start at once\n")
         self.stream.flush()

@@ -1,8 +1,9 @@
 """``ftoc warmup``: compile ahead of time, on every core, the loops that the shipped scenarios,
 studies and tunings and ``ftoc reproduce`` use (for a first session, CI or a cluster image).
 
-numba compiles the loop once per kind combination (robot, timing, actuator, integrator; by
-default every controller shares one: :func:`ftoc.loop.kind_mode`) and caches it on disk.
+numba compiles the loop once per kind combination (by default once per robot and integrator,
+every controller, timing and actuator sharing it: :func:`ftoc.loop.kind_mode`) and caches it
+on disk.
 The command lists the combinations the shipped files need (one short run stands for each,
 keyed by the numba type of its loop model, so two files of one combination count once),
 compiles them in parallel processes, one per core, then checks in this process that every
@@ -22,10 +23,10 @@ def register(sub) -> None:
     w = sub.add_parser("warmup", help="compile the simulation kernels now, on every core "
                        "(cached for later runs)",
                        description="Compile and cache, in parallel processes, the simulation "
-                       "loop of every kind combination (robot, timing, actuator, integrator; "
-                       "the controllers share one) that the shipped scenarios, studies and "
-                       "tunings and `ftoc reproduce` use, then check that each loads from the "
-                       "cache. "
+                       "loop of every kind combination (by default one per robot and "
+                       "integrator, which every controller, timing and actuator share) that "
+                       "the shipped scenarios, studies and tunings and `ftoc reproduce` use, "
+                       "then check that each loads from the cache. "
                        "Later runs of those kinds start without the compile pause; another "
                        "combination (a URDF robot of your own, --set sim.integrator=rodas4) "
                        "compiles on first use. Useful before a first session, or when "

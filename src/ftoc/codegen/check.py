@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from ftoc._jit import entry_point, kind_tag
+from ftoc._jit import Kind, entry_point, kind_tag
 from ftoc.codegen.build import Controller, shared_library
 from ftoc.codegen.emit import Generated
 from ftoc.config import Scenario
@@ -43,7 +43,6 @@ from ftoc.loop import (
     PROG_STATUS,
     TIMING_EXTERNAL,
     prepare,
-    static_kinds,
 )
 from ftoc.record import PD_NOMINAL
 from ftoc.result import Result
@@ -123,7 +122,8 @@ def software_in_the_loop(sc: Scenario, ctrl: Controller) -> Result:
     if pr.integrator != "rk4":
         raise ValueError(f"sim.integrator = {pr.integrator!r}: the software-in-the-loop run "
                          f"uses the rk4 loop (set sim.integrator = 'rk4')")
-    tag: Callable[[int], Any] = kind_tag if static_kinds() else int
+    # the external timing, a tag if the model's timing is one (ftoc.loop.kind_mode)
+    tag: Callable[[int], Any] = kind_tag if isinstance(pr.model.timing, Kind) else int
     model = pr.model._replace(timing=tag(TIMING_EXTERNAL), delay_steps=0)
     pr = dataclasses.replace(pr, model=model, delay_steps=0)
     d, log, stats = start(pr)

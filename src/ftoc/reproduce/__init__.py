@@ -141,14 +141,57 @@ def main(out_dir="results/paper", stream=sys.stdout, argv=None, svg: bool = Fals
 
         import ftoc.engines.native  # noqa: F401
 
-        rows, later = run_shared([section_iv, section_v_part],
-                                 child_setup=lambda: in_child.__setitem__(0, True))
+        # one loop for both sections (the default kind mode): compiled here, once, before
+        # the fork (each process would compile it again); loops of their own (another
+        # FTOC_STATIC_KINDS) compile in parallel, one in each process
+        shared_loop_compile(base)
+
+        def child_setup() -> None:
+            from ftoc._jit import compile_label
+
+            in_child[0] = True
+            compile_label("Section V")
+
+        rows, later = run_shared([section_iv, section_v_part], child_setup=child_setup)
         stream.write(later)
     else:  # another scenario: Section IV's table only
         rows = section_iv()
     progress(f"total {time.perf_counter() - t0:.1f} s; runs saved under {out / 'runs'}"
              + (f" and {out / 'section_v' / 'runs'}" if scenario is None else ""))
     return rows
+
+
+def _short(sc):
+    """A few steps of ``sc``: the same kinds, so the same compiled loop."""
+    from dataclasses import replace
+
+    sc = sc.with_(sim=replace(sc.sim, duration=max(0.01, 20 * sc.sim.dt), rms_window=(0.0, None),
+                              metrics_window=None))
+    return sc.with_(plant=replace(sc.plant, noise=replace(sc.plant.noise, hold=0.01)))
+
+
+def shared_loop_compile(base) -> bool:
+    """If Section IV's ``base`` and every run of Section V need one compiled loop (the same
+    engine, integrator and numba type of the loop model: :func:`ftoc.loop.kind_mode`), load
+    or compile it now, with a few steps of ``base``, and return True; else do nothing and
+    return False (each section compiles its own loop)."""
+    from numba import typeof
+
+    from ftoc.loop import prepare
+    from ftoc.scenario import load_scenario
+
+    def key(sc):
+        pr = prepare(sc)
+        return (sc.plant.engine, pr.integrator, typeof(pr.model))
+
+    short = _short(base)
+    first = key(short)
+    for _, _, path in SECTION_V_BENCHES:
+        for sc in section_v_scenarios(load_scenario(path)).values():
+            if key(_short(sc)) != first:
+                return False
+    simulate(short, raise_on_failure=False)
+    return True
 
 
 def _section_iv(out: Path, base, scenario, progress, svg: bool, saves: BackgroundSaves,

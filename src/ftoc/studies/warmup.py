@@ -55,8 +55,8 @@ def warmup_plugin(doc: Mapping):
 def study_kinds(spec: StudySpec) -> dict[str, dict]:
     """One 10-step scenario dict per loop the study's base scenario and cells compile (the
     base's first), keyed by the engine, the integrator and the numba type of the loop model
-    (with the default per-kind loops, :func:`ftoc.loop.static_kinds`, each controller,
-    timing and actuator is its own loop; with integer kinds every cell shares one).  Found
+    (with the default kind mode, :func:`ftoc.loop.kind_mode`, one loop per robot and
+    integrator: every cell of a study on one robot shares one).  Found
     without compiling anything; a cell whose short version does not build is left out (its
     points compile their own)."""
     from numba import typeof
