@@ -18,10 +18,12 @@ import functools
 import inspect
 import operator
 import time
+import warnings
 
 from numba import njit, types
 from numba.core import event as _event
 from numba.core.datamodel import models
+from numba.core.errors import NumbaIRAssumptionWarning
 from numba.extending import NativeValue, overload, register_model, typeof_impl, unbox
 
 from ftoc._critical import note_llvm_lock
@@ -356,6 +358,12 @@ def _share_inline_copies() -> None:
 
 _type_only_templates()
 _share_inline_copies()
+# numba's pedantic SSA check ("an internal pedantic check", its text says) flags a variable of
+# a generated static_kind case that a run-time kind's other branch does not define (the loop
+# with run-time timing and actuator kinds, FTOC_STATIC_KINDS=robot or 0); the loop's numbers
+# are those of the tagged one, bit for bit (tests/test_kinds.py): not shown to users
+warnings.filterwarnings("ignore", message=r"variable '.*_case_.*' is not in scope",
+                        category=NumbaIRAssumptionWarning)
 
 
 def static_kind(disp):
