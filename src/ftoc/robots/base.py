@@ -15,8 +15,9 @@ import dataclasses
 
 import numpy as np
 
+from ftoc._jit import kind_tag
 from ftoc.errors import ScenarioError
-from ftoc.robots.model import robot_dynamics, robot_end_effector
+from ftoc.robots.model import robot_dynamics_of, robot_end_effector
 
 
 def _check_positive(name: str, values, allow_zero: bool = False) -> None:
@@ -82,7 +83,7 @@ class RobotModel(abc.ABC):
         M = np.empty((self.n, self.n))
         C = np.empty((self.n, self.n))
         G = np.empty(self.n)
-        robot_dynamics(self.kind, self.iparams, self.fparams, q, qd, M, C, G)
+        robot_dynamics_of(kind_tag(self.kind), self.iparams, self.fparams, q, qd, M, C, G)
         return M, C, G
 
     def mass(self, q) -> np.ndarray:

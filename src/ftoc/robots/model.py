@@ -34,6 +34,15 @@ def robot_dynamics(kind, ip, fp, q, qd, M, C, G):  # pragma: no cover - compiled
         raise ValueError("unknown robot kind")
 
 
+@kernel
+def robot_dynamics_of(kind, ip, fp, q, qd, M, C, G):  # pragma: no cover - compiled
+    """:func:`robot_dynamics` for Python callers (:meth:`ftoc.robots.base.Robot.dynamics`):
+    given the kind as a :class:`ftoc._jit.Kind`, it compiles that robot's branch only (the
+    closed-form arm's in about a second, where the integer kind compiles the URDF tree's
+    kernels too: 7.6 s of CPU in a cold ``ftoc reproduce``, for Fig. 7's -M0 x3^)."""
+    robot_dynamics(kind, ip, fp, q, qd, M, C, G)
+
+
 @static_kind
 @kernel_inline
 def robot_joints(kind):  # pragma: no cover - compiled
