@@ -112,7 +112,7 @@ class CompileWatch(_event.Listener):
 #: wall time): by default one loop serves every controller, timing and actuator of one robot
 #: and integrator (:func:`ftoc.loop.kind_mode`, ``robot``; benchmarks/bench_kind_modes.py,
 #: docs/performance.md, "First run"); the notices quote it
-COLD_START_S = 55
+COLD_START_S = 60
 
 _LABEL: list[str] = []
 
@@ -362,7 +362,7 @@ _share_inline_copies()
 # a generated static_kind case that a run-time kind's other branch does not define (the loop
 # with run-time timing and actuator kinds, FTOC_STATIC_KINDS=robot or 0); the loop's numbers
 # are those of the tagged one, bit for bit (tests/test_kinds.py): not shown to users
-warnings.filterwarnings("ignore", message=r"variable '.*_case_.*' is not in scope",
+warnings.filterwarnings("ignore", message=r".*variable '.*_case_.*' is not in scope",
                         category=NumbaIRAssumptionWarning)
 
 
