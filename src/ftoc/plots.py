@@ -4,7 +4,9 @@
   drawn inside it.
 * :func:`joint_grid` lays out panels for any number of joints as a grid that wraps (at most
   :data:`MAX_ROWS` joints per column), optionally several panels per joint side by side.
-* :func:`save` writes a figure as PNG (200 dpi) and PDF, and SVG on request.
+* :func:`save` writes a figure as PNG (200 dpi) and PDF, and SVG on request
+  (:mod:`ftoc.figure_files`, re-exported here with :func:`up_to_date`,
+  :func:`draw_or_reuse` and the PNG writer :func:`png_bytes`).
 * :func:`run_figures` (``ftoc plot``, :meth:`ftoc.result.Result.plot`) and
   :func:`compare_figure` (``ftoc compare``) are the standard figures of one run and of
   several runs.
@@ -23,7 +25,6 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
-import io
 import math
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
@@ -43,12 +44,20 @@ from ftoc.envelopes import (
     pixel_columns,
     reduce_rows,
 )
+from ftoc.figure_files import (
+    _plt,
+    draw_or_reuse,
+    png_bytes,
+    save,
+    up_to_date,
+)
 
 __all__ = ["DPI", "MAX_ROWS", "RC", "style", "joint_grid", "legend_outside", "save",
            "add_zoom", "suptitle", "run_figures", "compare_figure", "signals_figure", "color_of",
            "reduce_rows", "draw_signal", "envelope", "band_handle", "DRAW_BINS", "NM",
            "figure_digest", "up_to_date", "draw_or_reuse", "new_figure", "draw_all",
-           "BAND_ALPHA", "BAND_MIN_WIDTH", "pixel_columns", "draw_band_mean"]
+           "BAND_ALPHA", "BAND_MIN_WIDTH", "pixel_columns", "draw_band_mean", "png_bytes",
+           "in_view_locator"]
 
 #: joints per column of a :func:`joint_grid` before it wraps into another column
 MAX_ROWS = 4
@@ -64,6 +73,10 @@ RC = {
     # place each title above them: an eighth of a figure's drawing; ftoc's axes have none
     # on top)
     "axes.titley": 1.0,
+    # glyphs drawn without the font's hinting: at 200 dpi the text looks the same, and
+    # FreeType's hinting interpreter ran for every glyph of every label (about a tenth of a
+    # figure's drawing)
+    "text.hinting": "no_hinting",
 }
 #: line styles of the paper's three controllers (colour-blind safe, distinct dashes)
 CONTROLLER_STYLE = {"BC": {"color": "#0072B2", "ls": "--"},
@@ -75,20 +88,6 @@ _DASHES = ["-", "--", "-.", ":"]
 BOUND_STYLE = {"color": "0.25", "ls": (0, (4, 2)), "lw": 0.9}
 #: the unit of torque in figure labels
 NM = "N\u00b7m"
-#: the zlib level of the PNG files: level 1 encodes in about 70 % of the time of PIL's
-#: default (6) for files about 10 % larger (docs/performance.md, "Figures")
-PNG_LEVEL = 1
-def _plt():
-    import matplotlib
-
-    if matplotlib.get_backend().lower() not in ("agg", "pdf", "svg", "cairo"):
-        with contextlib.suppress(Exception):
-            matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def new_figure(figsize: tuple[float, float], *, pyplot: bool = False):
     """A blank figure of ``figsize`` inches.
 
@@ -129,6 +128,35 @@ def color_of(i: int, name: str | None = None) -> dict:
 #: figure title or of the legend below the panels
 LAYOUT = {"left": 0.74, "right": 0.16, "bottom": 0.5, "wspace": 0.8, "hspace": 0.36,
           "title": 0.3, "suptitle_line": 0.19, "legend_line": 0.21}
+
+
+_IN_VIEW: list = []
+
+
+def in_view_locator():
+    """matplotlib's default tick locator (``AutoLocator``) without the ticks outside the
+    view: matplotlib makes a tick (two lines, two texts, a grid line) for each location the
+    locator gives, formats its label and then leaves out, at every drawing, the one or two
+    beyond each end: a fifth of the ticks of a figure, and a sixth of its drawing time.  The
+    ticks drawn are the same."""
+    if not _IN_VIEW:
+        from matplotlib.ticker import AutoLocator
+
+        class InView(AutoLocator):
+            def __call__(self):
+                locs = np.asarray(super().__call__())
+                lo, hi = sorted(self.axis.get_view_interval())
+                tol = 1e-9 * (hi - lo)
+                return locs[(locs >= lo - tol) & (locs <= hi + tol)]
+
+        _IN_VIEW.append(InView)
+    return _IN_VIEW[0]()
+
+
+def _ticks_in_view(ax) -> None:
+    for axis in (ax.xaxis, ax.yaxis):
+        if axis.get_scale() == "linear":
+            axis.set_major_locator(in_view_locator())
 
 
 class _Grid:
@@ -189,6 +217,8 @@ def joint_grid(n: int, per_joint: Sequence[str] = ("",), *, panel=(3.4, 1.9),
     ax = fig.subplots(rows, jcols * k, squeeze=False, sharex=sharex)
     fig._ftoc_grid = _Grid(rows, jcols * k)
     fig._ftoc_grid.apply(fig)
+    for a in ax.flat:
+        _ticks_in_view(a)
     axes = {}
     used = set()
     for j in range(n):
@@ -208,7 +238,52 @@ def joint_grid(n: int, per_joint: Sequence[str] = ("",), *, panel=(3.4, 1.9),
         if col:
             ax[max(col), c].set_xlabel("time t (s)")
             ax[max(col), c].tick_params(labelbottom=True)
+    grid = fig._ftoc_grid
+    grid.axes, grid.spare, grid.all_axes = axes, spare, list(ax.flat)
+    grid.xlabels = [a.get_xlabel() for a in grid.all_axes]
     return fig, axes, spare
+
+
+def _blank(fig):
+    """``fig``, a saved :func:`joint_grid` figure, made blank for another figure of the same
+    layout, as ``(fig, axes, spare)`` as :func:`joint_grid` returns them: what was drawn on
+    it is removed (lines, bands, insets, legends, titles, labels), its axes autoscale again
+    and their colour cycles start over.  Its axes and their ticks stay: making them is about
+    a quarter of drawing a figure.  None (not reusable) when ``fig`` holds anything else:
+    axes of its own, log scales, figure-level artists."""
+    grid = getattr(fig, "_ftoc_grid", None)
+    if grid is None or getattr(grid, "all_axes", None) is None or fig.canvas.manager:
+        return None
+    axs = grid.all_axes
+    if ([id(a) for a in fig.axes] != [id(a) for a in axs]
+            or any(a.get_xscale() != "linear" or a.get_yscale() != "linear" for a in axs)
+            or [t for t in fig.texts if t is not fig._suptitle]
+            or fig.lines or fig.patches or fig.images or fig.artists):
+        return None
+    for leg in list(fig.legends):
+        leg.remove()
+    if fig._suptitle is not None:
+        fig._suptitle.remove()
+        fig._suptitle = None
+    for a, xlabel in zip(axs, grid.xlabels, strict=True):
+        for child in list(a.child_axes):
+            child.remove()
+        for artist in [*a.lines, *a.collections, *a.patches, *a.texts, *a.images,
+                       *a.artists, *a.tables]:
+            artist.remove()
+        if a.get_legend() is not None:
+            a.get_legend().remove()
+        a.set_prop_cycle(None)
+        a.relim()
+        a.set_autoscale_on(True)
+        a.set_xlabel(xlabel)
+        a.set_ylabel("")
+        for loc in ("left", "center", "right"):
+            a.set_title("", loc=loc)
+    grid.top = LAYOUT["title"] + 0.05
+    grid.bottom = LAYOUT["bottom"]
+    grid.apply(fig)
+    return fig, grid.axes, grid.spare
 
 
 def suptitle(fig, text: str) -> None:
@@ -252,6 +327,7 @@ def add_zoom(ax, t, lines, t0: float, ylim: tuple[float, float], *, scale: float
     the envelopes ``lo`` and ``hi``); the inset redraws them.  Returns the inset axes.
     """
     ins = ax.inset_axes(loc)
+    _ticks_in_view(ins)
     sel = t >= t0
     for entry in lines:
         y, kw = entry[0], entry[1]
@@ -271,23 +347,6 @@ def add_zoom(ax, t, lines, t0: float, ylim: tuple[float, float], *, scale: float
     return ins
 
 
-_IMAGE_SUFFIXES = {".png", ".pdf", ".svg", ".eps", ".ps", ".jpg", ".jpeg", ".tif", ".tiff",
-                   ".webp"}
-#: the metadata entry that carries a figure's digest, per format (:func:`save`)
-_DIGEST_KEY = {"png": "Description", "pdf": "Keywords", "svg": "Description"}
-_DIGEST_TAG = "ftoc-digest:"
-
-
-def _files_of(path: str | Path, fmts: Sequence[str]) -> list[Path]:
-    path = Path(path)
-    base = path.with_suffix("") if path.suffix.lower() in _IMAGE_SUFFIXES else path
-    return [base.with_name(base.name + "." + fmt) for fmt in fmts]
-
-
-def _formats(svg: bool, formats: Sequence[str] | None) -> list[str]:
-    return list(formats) if formats is not None else ["png", "pdf"] + (["svg"] if svg else [])
-
-
 _SOURCE_DIGEST: list[bytes] = []
 
 
@@ -300,13 +359,16 @@ def figure_digest(*parts) -> str:
     import matplotlib
 
     if not _SOURCE_DIGEST:
-        from ftoc import envelopes
+        from ftoc import envelopes, figure_files
 
-        _SOURCE_DIGEST.append(hashlib.blake2b(Path(__file__).read_bytes()
-                                              + Path(envelopes.__file__).read_bytes()
-                                              + matplotlib.__version__.encode()
-                                              + repr(sorted(RC.items())).encode()).digest())
-    h = hashlib.blake2b(_SOURCE_DIGEST[0], digest_size=16)
+        _SOURCE_DIGEST.append(hashlib.sha256(Path(__file__).read_bytes()
+                                             + Path(envelopes.__file__).read_bytes()
+                                             + Path(figure_files.__file__).read_bytes()
+                                             + matplotlib.__version__.encode()
+                                             + repr(sorted(RC.items())).encode()).digest())
+    # SHA-256: about twice as fast as BLAKE2b where the CPU has SHA instructions (19 ms
+    # against 40 ms for a 30 s run's 19 MB of signals)
+    h = hashlib.sha256(_SOURCE_DIGEST[0])
 
     def add(part) -> None:
         if isinstance(part, np.ndarray):
@@ -330,63 +392,7 @@ def figure_digest(*parts) -> str:
 
     for part in parts:
         add(part)
-    return h.hexdigest()
-
-
-def up_to_date(path: str | Path, digest: str, *, svg: bool = False,
-               formats: Sequence[str] | None = None) -> list[Path] | None:
-    """The files :func:`save` would write for ``path``, if every one exists and was written
-    from ``digest`` (:func:`figure_digest`); None otherwise."""
-    files = _files_of(path, _formats(svg, formats))
-    tag = (_DIGEST_TAG + digest).encode()
-    for f in files:
-        try:
-            if tag not in f.read_bytes():
-                return None
-        except OSError:
-            return None
-    return files
-
-
-def draw_or_reuse(path: str | Path, digest: str, build: Callable[[], object], *,
-                  svg: bool = False, formats: Sequence[str] | None = None,
-                  tight: bool = False) -> list[Path]:
-    """Skip unchanged work: the files of ``path`` when they are up to date with ``digest``
-    (:func:`up_to_date`), else the figure ``build()`` returns, saved with it."""
-    files = up_to_date(path, digest, svg=svg, formats=formats)
-    if files is not None:
-        return files
-    return save(build(), path, svg=svg, formats=formats, tight=tight, digest=digest)
-
-
-def save(fig, path: str | Path, *, svg: bool = False, formats: Sequence[str] | None = None,
-         close: bool = True, tight: bool = False, digest: str | None = None) -> list[Path]:
-    """Write ``fig`` as ``path`` with the suffixes .png (at :data:`DPI`) and .pdf (+ .svg).
-
-    ``path``'s own suffix, if any, is replaced; files are written atomically.  ``tight``
-    crops to the drawn artists (``bbox_inches="tight"``: a legend placed outside the axes
-    stays in the file).  ``digest`` (:func:`figure_digest`) goes into each file's metadata,
-    so that :func:`up_to_date` can tell an unchanged figure.  Returns the paths written.
-    """
-    from ftoc._files import atomic_write
-
-    fmts = _formats(svg, formats)
-    files = _files_of(path, fmts)
-    out = []
-    for i, (fmt, p) in enumerate(zip(fmts, files, strict=True)):
-        buf = io.BytesIO()
-        meta = ({_DIGEST_KEY[fmt]: _DIGEST_TAG + digest}
-                if digest is not None and fmt in _DIGEST_KEY else None)
-        fig.savefig(buf, format=fmt, dpi=DPI, bbox_inches="tight" if tight else None,
-                    metadata=meta, **({"pil_kwargs": {"compress_level": PNG_LEVEL}}
-                                      if fmt == "png" else {}))
-        if i == 0 and len(fmts) > 1:  # the layout is done: the other formats reuse it
-            fig.set_layout_engine("none")
-        atomic_write(p, buf.getvalue())
-        out.append(p)
-    if close and fig.canvas.manager is not None:  # a pyplot figure (new_figure)
-        _plt().close(fig)
-    return out
+    return h.hexdigest()[:32]
 
 
 # --- the standard figures ------------------------------------------------------------------
@@ -475,10 +481,22 @@ def run_figures(result, out_dir: str | Path, *, svg: bool = False,
     title = f"{result.scenario.get('name', '')}: {name}".strip(": ")
     t = s["t"]
     panel = (6.4, 1.9) if n <= MAX_ROWS else (3.4, 1.9)  # one column: use a page's width
-    base = figure_digest("run_figures", s, name, title)
+    base = _digest_while_importing(out, ("run_figures", s, name, title))
+
+    # the four figures share one layout: each process draws its second figure on the grid
+    # of its first, made blank (_blank), instead of making the axes and their ticks again
+    blank: list = []
+
+    def grid():
+        return blank.pop() if blank else joint_grid(n, panel=panel)
+
+    def keep(fig) -> None:
+        again = _blank(fig)
+        if again is not None:
+            blank.append(again)
 
     def errors():
-        fig, axes, spare = joint_grid(n, panel=panel)
+        fig, axes, spare = grid()
         banded = False
         for j in range(n):
             banded |= _error_panel(axes[(j, "")], [(name, result)], j)
@@ -488,7 +506,7 @@ def run_figures(result, out_dir: str | Path, *, svg: bool = False,
         return fig
 
     def positions():
-        fig, axes, spare = joint_grid(n, panel=panel)
+        fig, axes, spare = grid()
         for j in range(n):
             ax = axes[(j, "")]
             draw_signal(ax, t, s["xd"][:, j], color="0.2", ls=":", lw=1.3, label="reference xd")
@@ -500,7 +518,7 @@ def run_figures(result, out_dir: str | Path, *, svg: bool = False,
         return fig
 
     def torques():
-        fig, axes, spare = joint_grid(n, panel=panel)
+        fig, axes, spare = grid()
         banded = False
         for j in range(n):
             ax = axes[(j, "")]
@@ -520,7 +538,7 @@ def run_figures(result, out_dir: str | Path, *, svg: bool = False,
         return fig
 
     def observer():
-        fig, axes, spare = joint_grid(n, panel=panel)
+        fig, axes, spare = grid()
         for j in range(n):
             ax = axes[(j, "")]
             draw_signal(ax, t, s["xhat2"][:, j] - s["qd"][:, j], color=_CYCLE[2], lw=0.8,
@@ -542,19 +560,51 @@ def run_figures(result, out_dir: str | Path, *, svg: bool = False,
     # returned in the figures' order
     drawn = sorted(range(len(figures)), key=lambda i: (0, 2, 1, 3)[i])
     paths = draw_all([(out / figures[i][0], figure_digest(base, figures[i][0]), figures[i][1])
-                      for i in drawn], formats=formats)
+                      for i in drawn], formats=formats, saved=keep)
     per = len(formats)
     return [p for i in range(len(figures))
             for p in paths[drawn.index(i) * per:(drawn.index(i) + 1) * per]]
 
 
+def _digest_while_importing(out: Path, parts) -> str:
+    """:func:`figure_digest` of ``parts``; when a figure will be drawn (``out`` has no PNG
+    yet) and matplotlib's figure modules are not loaded, the digest (hashing releases the
+    GIL) runs in a thread while this one imports them (0.3-0.5 s): the other core is idle
+    there, before :func:`draw_all` forks."""
+    import sys
+    import threading
+
+    if "matplotlib.figure" in sys.modules or (out.is_dir() and any(out.glob("*.png"))):
+        return figure_digest(*parts)
+    import matplotlib  # (imported here: the thread finds it loaded)
+
+    digest: list = []
+    worker = threading.Thread(target=lambda: digest.append(figure_digest(*parts)))
+    worker.start()
+    try:
+        import matplotlib.backends.backend_agg  # noqa: F401
+        import matplotlib.figure  # noqa: F401
+    finally:
+        worker.join()
+    return digest[0] if digest else figure_digest(*parts)
+
+
 def draw_all(figures: Sequence[tuple[Path, str, Callable[[], object]]], *,
              formats: Sequence[str] | None = None, svg: bool = False,
-             n_workers: int | None = None) -> list[Path]:
+             n_workers: int | None = None,
+             saved: Callable[[object], None] | None = None) -> list[Path]:
     """:func:`draw_or_reuse` for each ``(path, digest, build)``, the figures to draw shared
     between the cores (:func:`ftoc._fork.run_shared`: forked processes that already hold
-    the data; ``FTOC_PROCESSES=1`` draws them here).  Each is drawn in :func:`style`.
-    Returns the paths of every figure, in order."""
+    the data; ``FTOC_PROCESSES=1`` draws them here).  Each is drawn in :func:`style`;
+    ``saved(fig)``, if given, is called with each figure once its files are written, in the
+    process that drew it.  Returns the paths of every figure, in order."""
+    from ftoc._fork import paused_gc
+
+    with paused_gc():  # (:func:`ftoc._fork.paused_gc`: drawing makes many objects)
+        return _draw_all(figures, formats, svg, n_workers, saved)
+
+
+def _draw_all(figures, formats, svg, n_workers, saved) -> list[Path]:
     from ftoc._fork import run_shared
 
     found = [up_to_date(path, digest, svg=svg, formats=formats)
@@ -569,7 +619,11 @@ def draw_all(figures: Sequence[tuple[Path, str, Callable[[], object]]], *,
 
         def draw() -> list[Path]:
             with style():
-                return save(build(), path, svg=svg, formats=formats, digest=digest)
+                fig = build()
+                files = save(fig, path, svg=svg, formats=formats, digest=digest)
+                if saved is not None:
+                    saved(fig)
+                return files
 
         return draw
 
