@@ -272,6 +272,24 @@ def test_the_robot_mode_shares_one_loop_between_timings_actuators_and_laws(monke
     assert len({typeof(prepare(sc).model) for sc in scs}) == 3
 
 
+def test_reproduce_compiles_the_shared_loop_once_before_its_fork(monkeypatch):
+    """``ftoc reproduce`` compiles (or loads) the loop before it forks its two sections when
+    both sections need the same one (the default robot mode, and the suite's integer kinds):
+    the forked child inherits it and compiles nothing; with a loop per plant it leaves each
+    section to compile its own, in parallel."""
+    from ftoc._jit import watch_compilation
+    from ftoc.paper import reproduction_scenario
+    from ftoc.reproduce import shared_loop_compile
+
+    base = reproduction_scenario("Proposed")
+    monkeypatch.setenv("FTOC_STATIC_KINDS", "plant")
+    with watch_compilation() as w:
+        assert shared_loop_compile(base) is False
+    assert not any(name.endswith(".integrate") for name in w.compiled)
+    monkeypatch.setenv("FTOC_STATIC_KINDS", "0")  # (the suite's loop: loaded, not compiled)
+    assert shared_loop_compile(base) is True
+
+
 def test_the_loop_refuses_buffers_without_the_arms_three_joints():
     """``ftoc.loop.sized``: the loop's code after its check may take the arm's n = 3 as known
     (with the robot's tag, the compiler unrolls the per-joint loops); data whose per-joint
