@@ -6,15 +6,20 @@
   controller, ``plant`` one loop for the four.
 * ``--callgrind``: ``valgrind --tool=callgrind`` counts the instructions per step of a warm
   run in each mode (a run of 0.2 s and one of 1.2 s, the instrumentation switched on around
-  each; their difference is 10,000 steps of 0.1 ms), independent of the machine's load.  Each
-  mode uses the cache its ``--cold`` pass filled (or compiles first).
+  each; their difference, per step), independent of the machine's load.  Each mode's loop
+  is first compiled (or loaded) outside valgrind for the CPU that valgrind emulates
+  (:func:`valgrind_cpu`), so that valgrind loads it from the cache.  ``--cases``: Section IV's
+  controllers, or ``V:BC`` / ``V:Proposed`` on Section V's sampled hydraulic bench.
 
     PYTHONPATH=src nice -n 10 python benchmarks/bench_kind_modes.py --cold --callgrind
+    PYTHONPATH=src python benchmarks/bench_kind_modes.py --callgrind --modes plant robot \
+        --cases BC Proposed V:Proposed
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import shutil
@@ -74,6 +79,8 @@ longer = prepare(sc.with_(sim=replace(sc.sim, duration=1.2, rms_window=(0.0, Non
 print(longer.nsteps - short.nsteps)
 run_prepared(short)
 run_prepared(longer)  # both loaded (or compiled)
+if os.environ.get("FTOC_BENCH_FILL"):  # outside valgrind: only fill the cache
+    sys.exit(0)
 def control(*args):
     subprocess.run(["callgrind_control", *args, str(os.getpid())], check=True,
                    capture_output=True)
@@ -86,9 +93,9 @@ control("-i", "off")
 """
 
 
-def run(code: str, mode: str, cache: Path, args: list[str], wrap=()) -> str:
+def run(code: str, mode: str, cache: Path, args: list[str], wrap=(), env=None) -> str:
     env = dict(os.environ, PYTHONPATH=str(ROOT / "src"), NUMBA_CACHE_DIR=str(cache),
-               FTOC_STATIC_KINDS=mode)
+               FTOC_STATIC_KINDS=mode, **(env or {}))
     res = subprocess.run([*wrap, sys.executable, "-c", code, *args], env=env,
                          capture_output=True, text=True)
     if res.returncode != 0:
@@ -96,9 +103,26 @@ def run(code: str, mode: str, cache: Path, args: list[str], wrap=()) -> str:
     return res.stdout
 
 
+@functools.cache
+def valgrind_cpu() -> dict:
+    """The CPU that LLVM sees under valgrind (not the host's: valgrind emulates an older
+    one), as numba's ``NUMBA_CPU_NAME`` and ``NUMBA_CPU_FEATURES``.  numba's cache is keyed
+    on the CPU: with these set, the loop is compiled outside valgrind (fast) for the CPU
+    that valgrind runs, and loaded from the cache under valgrind, not compiled there (about
+    50 times slower)."""
+    code = ("import llvmlite.binding as ll; ll.initialize_native_target(); "
+            "print(ll.get_host_cpu_name()); print(ll.get_host_cpu_features().flatten())")
+    res = subprocess.run(["valgrind", "--tool=none", "-q", sys.executable, "-c", code],
+                         capture_output=True, text=True, check=True)
+    name, features = res.stdout.split()[-2:]
+    return {"NUMBA_CPU_NAME": name, "NUMBA_CPU_FEATURES": features}
+
+
 def callgrind_ir(mode: str, cache: Path, name: str, tmp: Path) -> float:
     out = tmp / f"cg-{mode}-{name}"
-    steps = int(run(WARM, mode, cache, [name],
+    cpu = valgrind_cpu()
+    run(WARM, mode, cache, [name], env={**cpu, "FTOC_BENCH_FILL": "1"})  # compiled here
+    steps = int(run(WARM, mode, cache, [name], env=cpu,
                     wrap=("valgrind", "--tool=callgrind", "--instr-atstart=no",
                           f"--callgrind-out-file={out}")).split()[-1])
     totals = []
