@@ -221,3 +221,15 @@ def test_reproduce_on_two_cores_writes_what_one_process_writes(tmp_path):
                     == {k: v for k, v in db["metrics"].items() if k not in timing}), rel
         elif fa.suffix in (".json", ".txt", ".png"):
             assert fa.read_bytes() == fb.read_bytes(), rel
+
+
+def test_a_run_without_an_observer_gets_no_observer_figure(tmp_path, short_scenario):
+    """BC has no observer: its logged xhat2 is NaN, so there is nothing to draw.  (It used
+    to get an empty figure, which, drawn on a reused grid, kept the torques' axis limits.)"""
+    from ftoc import simulate
+    from ftoc.plots import run_figures
+
+    res = simulate(short_scenario("BC", 0.02))
+    assert np.isnan(res.signals["xhat2"]).all()
+    paths = run_figures(res, tmp_path / "figs", pdf=False)
+    assert [p.name for p in paths] == ["errors.png", "positions.png", "torques.png"]

@@ -73,10 +73,6 @@ RC = {
     # place each title above them: an eighth of a figure's drawing; ftoc's axes have none
     # on top)
     "axes.titley": 1.0,
-    # glyphs drawn without the font's hinting: at 200 dpi the text looks the same, and
-    # FreeType's hinting interpreter ran for every glyph of every label (about a tenth of a
-    # figure's drawing)
-    "text.hinting": "no_hinting",
 }
 #: line styles of the paper's three controllers (colour-blind safe, distinct dashes)
 CONTROLLER_STYLE = {"BC": {"color": "#0072B2", "ls": "--"},
@@ -552,8 +548,8 @@ def run_figures(result, out_dir: str | Path, *, svg: bool = False,
         return fig
 
     figures = [("errors", errors), ("positions", positions), ("torques", torques)]
-    if np.any(s["xhat2"] != 0):
-        figures.append(("observer", observer))
+    if np.any(np.isfinite(s["xhat2"]) & (s["xhat2"] != 0)):  # a run with an observer (BC's
+        figures.append(("observer", observer))              # xhat2 is NaN: no figure)
     formats = ["png"] + (["pdf"] if pdf else []) + (["svg"] if svg else [])
     # drawn in the order that shares them best between two processes (the errors, with
     # their zooms, cost most: errors + positions here, torques + observer in the other),
