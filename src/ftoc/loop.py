@@ -575,3 +575,14 @@ def prepare(sc: Scenario) -> Prepared:
                     min_step=float(sim.dt if sim.min_step is None else sim.min_step),
                     delay_steps=delay_steps, integrator_requested=sim.integrator)
 
+
+
+
+def loop_key(sc: Scenario) -> str:
+    """Which compiled loop a run of ``sc`` needs: its engine, integrator and the numba type
+    of its loop model (by :func:`kind_mode`, the kinds that are compile-time tags).  Two
+    scenarios with one key share one compile; building the key compiles nothing."""
+    from numba import typeof
+
+    pr = prepare(sc)
+    return f"{sc.plant.engine}|{pr.integrator}|{typeof(pr.model)}"

@@ -95,19 +95,17 @@ def _candidates():
 
 def combinations() -> dict[str, tuple[str, dict]]:
     """The kind combinations to compile: a key (engine, integrator and the numba type of
-    the loop model) -> the first ``(label, scenario dict)`` that needs it."""
-    from numba import typeof
-
-    from ftoc.loop import prepare
+    the loop model: :func:`ftoc.loop.loop_key`) -> the first ``(label, scenario dict)`` that
+    needs it."""
+    from ftoc.loop import loop_key
 
     out: dict[str, tuple[str, dict]] = {}
     for label, make in _candidates():
         try:
             sc = _short(make())
-            pr = prepare(sc)
+            key = loop_key(sc)
         except Exception:  # noqa: BLE001 - (a file that needs an extra not installed)
             continue
-        key = f"{sc.plant.engine}|{pr.integrator}|{typeof(pr.model)}"
         out.setdefault(key, (label, sc.to_dict()))
     return out
 

@@ -175,20 +175,14 @@ def shared_loop_compile(base) -> bool:
     engine, integrator and numba type of the loop model: :func:`ftoc.loop.kind_mode`), load
     or compile it now, with a few steps of ``base``, and return True; else do nothing and
     return False (each section compiles its own loop)."""
-    from numba import typeof
-
-    from ftoc.loop import prepare
+    from ftoc.loop import loop_key
     from ftoc.scenario import load_scenario
 
-    def key(sc):
-        pr = prepare(sc)
-        return (sc.plant.engine, pr.integrator, typeof(pr.model))
-
     short = _short(base)
-    first = key(short)
+    first = loop_key(short)
     for _, _, path in SECTION_V_BENCHES:
         for sc in section_v_scenarios(load_scenario(path)).values():
-            if key(_short(sc)) != first:
+            if loop_key(_short(sc)) != first:
                 return False
     simulate(short, raise_on_failure=False)
     return True

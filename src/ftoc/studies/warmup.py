@@ -59,9 +59,7 @@ def study_kinds(spec: StudySpec) -> dict[str, dict]:
     integrator: every cell of a study on one robot shares one).  Found
     without compiling anything; a cell whose short version does not build is left out (its
     points compile their own)."""
-    from numba import typeof
-
-    from ftoc.loop import prepare
+    from ftoc.loop import loop_key
     from ftoc.scenario import scenario_from_dict
 
     base = base_doc(spec)
@@ -70,11 +68,10 @@ def study_kinds(spec: StudySpec) -> dict[str, dict]:
     for doc in [_tiny(base)] + [_tiny(point_doc(spec, c.params, base=base))
                                 for c in cells(spec)]:
         try:
-            sc = scenario_from_dict(doc)
-            pr = prepare(sc)
+            key = loop_key(scenario_from_dict(doc))
         except Exception:  # noqa: BLE001 - e.g. a window beyond the short run: not warmed
             continue
-        out.setdefault(f"{sc.plant.engine}|{pr.integrator}|{typeof(pr.model)}", doc)
+        out.setdefault(key, doc)
     return out
 
 
