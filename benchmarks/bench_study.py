@@ -11,8 +11,8 @@ prints:
 - the CPU time (user + sys) per point, from the first submission to the end of the run (the
   one-off start and warm-up excluded): of this process (the client, the scheduler, the
   nannies, the store), of the workers, and of the loop alone (the thread CPU time inside
-  ``ftoc.engines.native.advance``, measured in the workers by a wrapper this benchmark
-  installs there), so that what is not the loop is measured apart from the load: on a
+  the calls of ``ftoc.engines.native.Driver``, measured in the workers by a wrapper this
+  benchmark installs there), so that what is not the loop is measured apart from the load: on a
   shared machine the wall clock is not;
 - the wall-clock overhead per point (scheduling, transfer, store), as before:
 
@@ -40,23 +40,24 @@ import time
 
 
 def _wrap_loop() -> bool:
-    """In a worker: count the thread CPU time spent in the compiled loop's chunks."""
+    """In a worker: count the thread CPU time spent in the compiled loop's chunks (each a
+    call of the run's ``ftoc.engines.native.Driver``)."""
     import time as _t
 
     import ftoc.engines.native as nat
 
     if getattr(nat, "_bench_loop_cpu", None) is None:
         nat._bench_loop_cpu = [0.0]
-        advance = nat.advance
+        call = nat.Driver.__call__
 
         def timed(*a, **k):
             t0 = _t.thread_time()
             try:
-                return advance(*a, **k)
+                return call(*a, **k)
             finally:
                 nat._bench_loop_cpu[0] += _t.thread_time() - t0
 
-        nat.advance = timed
+        nat.Driver.__call__ = timed
     return True
 
 

@@ -5,7 +5,8 @@ the proposed controller and PPC, each continuous or sampled at 0.1 ms and 0.2 ms
 study's first ``--samples`` draws.  Each point is run by ``ftoc.studies.outcome.run_point``
 (what a worker runs), the cells alternated draw by draw, after one run of each to load its
 loop.  Printed per cell, as a Markdown table: the loop's CPU time per point (thread CPU time
-inside ``ftoc.engines.native.advance``, wrapped here) and per step (300,001 steps), and the
+inside the calls of ``ftoc.engines.native.Driver``, through bench_study's wrapper) and per
+step (300,001 steps), and the
 rest of ``run_point`` (the scenario built from its dict, the validation, ``prepare``, the
 result and its metrics) per point.  No cluster: the cluster's own costs are
 ``benchmarks/bench_study.py``'s.
@@ -17,7 +18,12 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_study import _wrap_loop  # noqa: E402
 
 TIMINGS = [{"label": "continuous", "sim.timing": "continuous"},
            {"label": "sampled 0.1 ms", "sim.timing": "sampled", "sim.sample_period": 1e-4},
@@ -34,17 +40,8 @@ def main() -> None:
     from ftoc.studies.outcome import run_point
     from ftoc.studies.points import base_doc, cells, generate_points, point_doc
 
-    loop = [0.0]
-    advance = nat.advance
-
-    def timed(*args, **kw):
-        t0 = time.thread_time()
-        try:
-            return advance(*args, **kw)
-        finally:
-            loop[0] += time.thread_time() - t0
-
-    nat.advance = timed
+    _wrap_loop()  # the compiled loop's thread CPU, counted in nat._bench_loop_cpu
+    loop = nat._bench_loop_cpu
     spec = study_from_dict({
         "study": {"base": "paper_reproduction", "window": [15.0]},
         "grid": {"controller.type": ["bc", "fbcst", "proposed", "ppc"], "timing": TIMINGS},
