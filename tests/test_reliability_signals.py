@@ -310,3 +310,56 @@ def test_signal_during_start_up_stops_within_half_a_second(bench, tmp_path):
     no_stray(tmp_path, {sc_file.name})
     print(f"\nstop after the signal: {', '.join(f'{t:.3f}' for t in took)} s")
     assert max(took) < 0.5, took
+
+
+#: the main thread inside a long call into LLVM (llvmlite's lock held, the GIL released, as
+#: while the cached loop loads), its own handler unable to run (the signals are blocked in
+#: it, so they reach the other thread: as if the call did not return for 30 s)
+_IN_LLVM = """
+import signal, sys, time
+import ftoc.cli as cli
+import ftoc._jit  # the listener of llvmlite's lock (ftoc._critical.compiling)
+from ftoc import _critical
+from llvmlite.binding import ffi
+cli._program[0] = True
+cli._command[0] = "simulate"
+cli.install_signal_handlers()
+cli._start_watcher()
+signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+if sys.argv[1] == "llvm":
+    with ffi.lib._lock:
+        assert _critical.compiling()
+        print("ready", flush=True)
+        time.sleep(30)
+else:  # outside LLVM and imports: the watcher leaves the signal to the main thread
+    try:
+        print("ready", flush=True)
+        time.sleep(1.0)  # its handler runs when this call returns
+        time.sleep(30)
+    except cli.Interrupted as sig:
+        print(f"main thread: {sig.name}", file=sys.stderr)
+        sys.exit(3)
+"""
+
+
+@pytest.mark.parametrize("where", ["llvm", "loop"])
+def test_watcher_ends_the_process_while_the_main_thread_is_inside_llvm(tmp_path, where):
+    """A signal while the main thread is inside one long call into LLVM (its handler cannot
+    run until the call returns) ends the process from the watcher thread at once, with the
+    status and the line of every interrupt; outside LLVM and imports the watcher does
+    nothing and the main thread's handler raises ``Interrupted`` as before."""
+    env = dict(os.environ, PYTHONPATH=str(SRC))
+    proc = subprocess.Popen([sys.executable, "-c", _IN_LLVM, where], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=env, cwd=tmp_path)
+    assert proc.stdout.readline() == "ready\n"
+    t0 = time.perf_counter()
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    stopped = time.perf_counter() - t0
+    if where == "llvm":
+        assert (proc.returncode, err) == (143, "ftoc: interrupted by SIGTERM\n")
+        assert stopped < 0.5, f"stopped {stopped:.2f} s after the signal"
+    else:
+        assert (proc.returncode, err) == (3, "main thread: SIGTERM\n")
+        assert stopped > 0.9  # not the watcher: the main thread, once it could run
+    assert os.listdir(tmp_path) == []

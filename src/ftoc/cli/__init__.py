@@ -129,14 +129,135 @@ def _exit_now(signum: int) -> bool:
     and exit here, rather than wait for the import to end (``import numba`` alone takes
     0.3-0.7 s; loading the cached kernels as long).  False inside a commit, which must end
     first, and when ``main`` was called as a function."""
-    if not (_program[0] and _exits_in_import()) or _in_commit():
+    if not _may_exit_now():
         return False
     _quiet_exit()
+    _exit_at_once(signum)
+    return True  # pragma: no cover - os._exit does not return
+
+
+def _may_exit_now() -> bool:
+    """Whether an interrupt may end the process here and now (run as the program, a command
+    of :func:`_exits_in_import`, outside a commit)."""
+    return _program[0] and _exits_in_import() and not _in_commit()
+
+
+#: taken by whichever thread prints the interrupt's line and ends the process (the main
+#: thread, or :func:`_watch`): the line is printed once
+_ENDING = threading.Lock()
+#: how long the main thread waits for the watcher to end the process (s)
+_WATCHER_DEADLINE = 5.0
+
+
+def _claim_ending() -> bool:
+    """Become the one thread that ends the process (False: another one already is)."""
+    return _ENDING.acquire(blocking=False)
+
+
+def _let_watcher_end(signum: int) -> None:
+    """The watcher is ending the process: wait for it (within a deadline, then end it here)."""
+    threading.Event().wait(_WATCHER_DEADLINE)
+    os._exit(128 + signum)  # pragma: no cover - the watcher's os._exit came first
+
+
+def _exit_at_once(signum: int) -> None:
+    """From the main thread: :func:`_end_process`, or wait for the watcher if that one is
+    ending the process already."""
+    if not _claim_ending():
+        _let_watcher_end(signum)
+    _end_process(signum)
+
+
+def _end_process(signum: int) -> None:
+    """Discard the saves in progress, print the interrupt's line and ``os._exit(128 + signum)``
+    (in the thread that claimed the ending, :func:`_claim_ending`)."""
     _files.discard_unfinished()
     clear = "\r\033[K" if sys.stderr.isatty() else ""  # a compile notice's spinner line
     print(f"{clear}ftoc: interrupted by {signal.Signals(signum).name}", file=sys.stderr)
     _fast_exit(128 + signum)
-    return True  # pragma: no cover - os._exit does not return
+
+
+# --- the watcher: an interrupt inside a long call into C --------------------------------------
+#: the read end of the watcher's pipe (-1: no watcher), and the write end, which Python's
+#: C-level signal handler writes every caught signal's number to (``signal.set_wakeup_fd``)
+_WAKEUP = [-1, -1]
+
+
+def _start_watcher() -> None:
+    """Start :func:`_watch`, woken by Python's C-level signal handler through a pipe.
+
+    Python runs a signal's handler in the main thread, between two bytecodes: while the main
+    thread is inside one long call into C, the handler waits for the call to return.  Loading
+    the cached loop is such a call (llvmlite's calls into LLVM: tenths of a second on a
+    loaded machine); llvmlite calls LLVM through ctypes, which releases the GIL, so another
+    Python thread can run meanwhile.  The watcher is that thread: the C-level handler writes
+    the signal's number into the pipe, the watcher wakes and, where the main thread's handler
+    would end the process at once (:func:`_exit_now`: inside an import or numba's compiler,
+    nothing to clean up but the saves in progress), ends it, without waiting for the call.
+    Elsewhere it does nothing, and the main thread's handler acts as before.
+    """
+    if _WAKEUP[0] != -1 or os.name != "posix":
+        return
+    r, w = os.pipe()
+    os.set_blocking(w, False)  # the C handler never blocks on a full pipe
+    try:
+        signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+    except (ValueError, OSError):  # pragma: no cover - not the main thread of the main
+        os.close(r)                # interpreter
+        os.close(w)
+        return
+    _WAKEUP[:] = [r, w]
+    threading.Thread(target=_watch, args=(r,), name="ftoc-signal-watcher", daemon=True).start()
+
+
+def _stop_watcher() -> None:
+    """Stop feeding the watcher (it stays blocked on its pipe: a daemon thread)."""
+    if _WAKEUP[0] != -1:
+        signal.set_wakeup_fd(-1)
+        _WAKEUP[:] = [-1, -1]
+
+
+def _forget_watcher_in_child() -> None:
+    """After ``fork``: the child's signals must not wake the parent's watcher (the pipe is
+    shared), and the child has no watcher thread."""
+    if _WAKEUP[0] != -1:
+        import contextlib
+
+        with contextlib.suppress(ValueError, OSError):
+            signal.set_wakeup_fd(-1)
+        for fd in _WAKEUP:
+            with contextlib.suppress(OSError):
+                os.close(fd)
+        _WAKEUP[:] = [-1, -1]
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_watcher_in_child)
+
+
+def _watch(fd: int) -> None:
+    """The watcher thread: each SIGINT/SIGTERM written into ``fd`` by Python's C-level handler
+    ends the process at once if the main thread is inside an import or numba's compiler
+    (where its own handler would do so, :func:`_exit_now`) and ftoc's handler is the
+    signal's handler."""
+    while True:
+        try:
+            data = os.read(fd, 64)
+        except OSError:  # pragma: no cover - the pipe closed
+            return
+        if not data:  # pragma: no cover
+            return
+        for signum in data:
+            if signum not in (signal.SIGINT, signal.SIGTERM):
+                continue  # SIGALRM: the main thread's retry timer
+            if signal.getsignal(signum) is not _on_signal:
+                continue  # another handler is in place (a study's session)
+            frame = sys._current_frames().get(threading.main_thread().ident)
+            if not (_may_exit_now() and (_critical.compiling() or _importing(frame))):
+                continue  # the main thread's handler acts (as soon as it runs)
+            if not _claim_ending():
+                return  # the main thread ends the process
+            _end_process(signum)
 
 
 def _exits_in_import() -> bool:
@@ -207,10 +328,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if in_main:
             install_signal_handlers()
+            if _program[0]:
+                _start_watcher()
         return _main(sys.argv[1:] if argv is None else argv)
     except Interrupted as sig:
         if in_main:
             _quiet_exit()
+        if _program[0] and not _claim_ending():
+            _let_watcher_end(sig.signum)  # the watcher prints the line and ends the process
         print(f"ftoc: interrupted by {sig.name}", file=sys.stderr)
         if as_program and _command[0] in _FAST_EXIT:
             _fast_exit(sig.exit_code)
@@ -223,6 +348,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         if in_main and as_program:
             _quiet_exit()  # the work is done: a late signal cannot turn into a traceback
+            _stop_watcher()
         elif in_main:  # called as a function: give the caller its handlers back
             signal.setitimer(signal.ITIMER_REAL, 0)
             _pending.clear()
