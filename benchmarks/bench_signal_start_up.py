@@ -68,7 +68,16 @@ def child(argv: list[str], trace: str, sample: bool) -> None:
 
     if sample:
         threading.Thread(target=sampler, daemon=True).start()
+    import ftoc._critical as critical
     import ftoc.cli as cli
+
+    note = critical.note_llvm_lock
+
+    def noted(start: bool) -> None:  # each call into LLVM (ftoc._jit imports it from here)
+        mark("l0" if start else "l1")
+        note(start)
+
+    critical.note_llvm_lock = noted
 
     on_signal = cli._on_signal
 
@@ -116,6 +125,21 @@ def trial(tmp: Path, k: int, delay: float, sig: int, sample: bool, keep: bool = 
     p.stderr.close()
     recs = [json.loads(ln) for ln in trace.read_text().splitlines()] if trace.exists() else []
     samples = [(r[0], r[2], r[3]) for r in recs if r[1] == "s"]
+    # the calls into LLVM (outermost), and the one the signal came in, if any
+    calls, depth, c0 = [], 0, 0.0
+    for r in recs:
+        if r[1] == "l0":
+            depth += 1
+            if depth == 1:
+                c0 = r[0]
+        elif r[1] == "l1" and depth:
+            depth -= 1
+            if depth == 0:
+                calls.append((c0, r[0]))
+    # the call into LLVM the signal came in (what remained of it), the longest one, all
+    in_llvm = next((b - t0 for a, b in calls if a <= t0 <= b), float("nan"))
+    llvm_longest = max((b - a for a, b in calls), default=float("nan"))
+    llvm_total = sum(b - a for a, b in calls)
     handler = next((r for r in recs if r[1] == "h"), None)
     before = [s for s in samples if s[0] <= t0]
     after = [s for s in samples if s[0] > t0]
@@ -136,7 +160,9 @@ def trial(tmp: Path, k: int, delay: float, sig: int, sample: bool, keep: bool = 
             "to_handler": handler[0] - t0 if handler else float("nan"),
             "handler_at": handler[3] if handler else "",
             "handler_to_exit": t1 - handler[0] if handler else float("nan"),
-            "gap": gap, "gap_cpu": gap_cpu, "longest": longest, "longest_cpu": longest_cpu,
+            "gap": gap, "gap_cpu": gap_cpu, "in_llvm": in_llvm, "llvm_longest": llvm_longest,
+            "llvm_total": llvm_total, "llvm_calls": len(calls), "longest": longest,
+            "longest_cpu": longest_cpu,
             "longest_at": where_l,
             "out_left": out.exists(), "samples": samples if keep else None, "t0": t0}
 
@@ -197,6 +223,10 @@ def main() -> None:
                       f"{row['gap']:.3f} (main thread's CPU {row['gap_cpu']:.3f}); longest "
                       f"gap {row['longest']:.3f} (CPU {row['longest_cpu']:.3f}) after "
                       f"{row['longest_at']!r}; CPU {row['cpu']:.2f} s)\n"
+                      f"      LLVM: {row['llvm_calls']} calls, {row['llvm_total']:.3f} s in all, "
+                      f"longest {row['llvm_longest']:.3f} s; the signal came "
+                      + (f"{row['in_llvm']:.3f} s before the end of one" if row['in_llvm'] ==
+                         row['in_llvm'] else "outside them") + "\n"
                       f"      at the signal: {row['at']}\n      handler in: "
                       f"{row['handler_at']}" + ("" if ok else f"\n      stderr {row['err']!r}"),
                       flush=True)

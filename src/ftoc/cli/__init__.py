@@ -252,7 +252,7 @@ def _watch(fd: int) -> None:
                 continue  # SIGALRM: the main thread's retry timer
             if signal.getsignal(signum) is not _on_signal:
                 continue  # another handler is in place (a study's session)
-            frame = sys._current_frames().get(threading.main_thread().ident)
+            frame = sys._current_frames().get(threading.main_thread().ident or 0)
             if not (_may_exit_now() and (_critical.compiling() or _importing(frame))):
                 continue  # the main thread's handler acts (as soon as it runs)
             if not _claim_ending():
