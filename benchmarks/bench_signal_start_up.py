@@ -12,6 +12,9 @@ at the signal, the time from the signal to the handler and from the handler to t
 and the longest gap of the samples around the signal.
 
     python benchmarks/bench_signal_start_up.py [--repeat 5] [--delays 0,0.05,...] [--no-sample]
+    python benchmarks/bench_signal_start_up.py --timeline S     (one run's phases over time)
+    python benchmarks/bench_signal_start_up.py --llvm-calls warm|cold   (how long LLVM's calls are)
+    python benchmarks/bench_signal_start_up.py --in-long-call S   (a signal S s into one, cold)
 
 The child's environment is the tests' (``FTOC_STATIC_KINDS=0``: the generic loop, warm in
 numba's cache once the tests have run).  The delays default to the ones of
@@ -47,6 +50,7 @@ def child(argv: list[str], trace: str, sample: bool) -> None:
 
     def where() -> str:
         f = sys._current_frames().get(main_id)
+        top = id(f)  # the same frame object over consecutive samples: one call still running
         names = []
         while f is not None and len(names) < 60:
             fn = f.f_code.co_filename
@@ -57,7 +61,7 @@ def child(argv: list[str], trace: str, sample: bool) -> None:
             f = f.f_back
         # innermost ftoc frame, and the innermost frame
         ftoc = next((n for n in names if "ftoc" in n and "cli/__init__" not in n), "")
-        return f"{names[0] if names else '?'} | {ftoc}"
+        return f"{names[0] if names else '?'} | {ftoc} | {top:x}"
 
     main_clock = time.pthread_getcpuclockid(main_id)
 
@@ -167,6 +171,102 @@ def trial(tmp: Path, k: int, delay: float, sig: int, sample: bool, keep: bool = 
             "out_left": out.exists(), "samples": samples if keep else None, "t0": t0}
 
 
+def llvm_calls(cold: bool) -> None:
+    """One whole run (0.2 s of simulated time, sampled), on numba's cache or an empty one:
+    the longest spans of llvmlite's lock, and the longest single calls into C that the
+    sampler saw (the same ``binding/ffi.py:__call__`` frame over consecutive samples: a
+    signal then waits for the call to return before the main thread's handler runs)."""
+    with tempfile.TemporaryDirectory() as d:
+        trace = Path(d) / "trace"
+        text = (ROOT / "scenarios" / "paper_sim.toml").read_text()
+        (Path(d) / "s.toml").write_text(text.replace("duration = 30.0", "duration = 0.2"))
+        env = dict(os.environ, PYTHONPATH=str(ROOT / "src"))
+        env.setdefault("FTOC_STATIC_KINDS", "0")
+        env.setdefault("FTOC_PROCESSES", "1")
+        if cold:
+            env["NUMBA_CACHE_DIR"] = str(Path(d) / "cache")
+        t0 = time.monotonic()
+        subprocess.run([sys.executable, __file__, "--child", str(trace), "1", "simulate",
+                        str(Path(d) / "s.toml"), "--out", str(Path(d) / "out")], env=env,
+                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=True)
+        wall = time.monotonic() - t0
+        recs = [json.loads(ln) for ln in trace.read_text().splitlines()]
+    spans, depth, a = [], 0, 0.0
+    for r in recs:
+        if r[1] == "l0":
+            depth += 1
+            a = r[0] if depth == 1 else a
+        elif r[1] == "l1" and depth:
+            depth -= 1
+            if depth == 0:
+                spans.append(r[0] - a)
+    ffi, run_at, run_w, last = [], None, None, 0.0
+    for r in recs:
+        if r[1] != "s":
+            continue
+        if r[2].startswith("binding/ffi.py:__call__"):
+            if run_w != r[2]:
+                if run_at is not None:
+                    ffi.append(last - run_at)
+                run_at, run_w = r[0], r[2]
+            last = r[0]
+        elif run_at is not None:
+            ffi.append(r[0] - run_at)
+            run_at = run_w = None
+    spans.sort()
+    ffi.sort()
+    print(f"{'cold' if cold else 'warm'} cache: run {wall:.1f} s; llvmlite's lock taken "
+          f"{len(spans)} times, {sum(spans):.2f} s in all, longest spans "
+          f"{', '.join(f'{x:.3f}' for x in spans[-5:])} s; the longest single calls into LLVM "
+          f"seen by the sampler {', '.join(f'{x:.3f}' for x in ffi[-5:])} s")
+
+
+def in_long_call(after: float, sig: int = signal.SIGINT) -> None:
+    """On an empty numba cache: send the signal once one span of llvmlite's lock has lasted
+    ``after`` s (the parent reads the child's trace as it is written), and time the exit."""
+    with tempfile.TemporaryDirectory() as d:
+        trace = Path(d) / "trace"
+        text = (ROOT / "scenarios" / "paper_sim.toml").read_text()
+        (Path(d) / "s.toml").write_text(text.replace("duration = 30.0", "duration = 0.2"))
+        env = dict(os.environ, PYTHONPATH=str(ROOT / "src"), NUMBA_CACHE_DIR=str(Path(d) / "c"))
+        env.setdefault("FTOC_STATIC_KINDS", "0")
+        env.setdefault("FTOC_PROCESSES", "1")
+        out = Path(d) / "out"
+        p = subprocess.Popen([sys.executable, __file__, "--child", str(trace), "0", "simulate",
+                              str(Path(d) / "s.toml"), "--out", str(out)], env=env,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        depth, opened, pos, t0 = 0, None, 0, None
+        while p.poll() is None and t0 is None:
+            time.sleep(0.005)
+            if trace.exists():
+                with open(trace) as fh:
+                    fh.seek(pos)
+                    chunk = fh.read()
+                lines = chunk.split("\n")
+                pos += len(chunk) - len(lines[-1])
+                for ln in lines[:-1]:
+                    r = json.loads(ln)
+                    if r[1] == "l0":
+                        depth += 1
+                        opened = r[0] if depth == 1 else opened
+                    elif r[1] == "l1" and depth:
+                        depth -= 1
+                        opened = None if depth == 0 else opened
+            if opened is not None and time.monotonic() - opened > after:
+                t0 = time.monotonic()
+                p.send_signal(sig)
+        _, status, _ = os.wait4(p.pid, 0)
+        t1 = time.monotonic()
+        err = p.stderr.read()
+        p.stderr.close()
+        if t0 is None:
+            print("no span of llvmlite's lock lasted that long: the run ended")
+            return
+        print(f"signal {t0 - opened:.2f} s into a span of llvmlite's lock: exit "
+              f"{os.waitstatus_to_exitcode(status)} {t1 - t0:.3f} s after the signal, stderr "
+              f"{err!r}, output folder left: {out.exists()}")
+
+
 def timeline(delay: float) -> None:
     with tempfile.TemporaryDirectory() as d:
         row = trial(Path(d), 0, delay, signal.SIGINT, True, keep=True)
@@ -175,6 +275,7 @@ def timeline(delay: float) -> None:
         prev_t = prev_c = None
         for t, w, c in row["samples"]:
             phase = w.split(" | ")[1] or w.split(" | ")[0]
+            w = " | ".join(w.split(" | ")[:2])
             if prev_t is not None and t - prev_t > 0.015:
                 print(f"{prev_t - t_start:7.3f} .. {t - t_start:7.3f}  GAP {t - prev_t:.3f} s "
                       f"(main thread's CPU {c - prev_c:.3f}) after {last_w!r}")
@@ -196,7 +297,18 @@ def main() -> None:
     ap.add_argument("--timeline", type=float, default=None, metavar="S",
                     help="instead: one run signalled after S s; print its phases over time "
                     "(each change of the innermost ftoc frame, and every gap over 15 ms)")
+    ap.add_argument("--llvm-calls", choices=("warm", "cold"), default=None,
+                    help="instead: one short run, and the length of its calls into LLVM")
+    ap.add_argument("--in-long-call", type=float, default=None, metavar="S",
+                    help="instead: on an empty cache, signal once a call into LLVM has lasted "
+                    "S s, and time the exit")
     a = ap.parse_args()
+    if a.in_long_call is not None:
+        in_long_call(a.in_long_call)
+        return
+    if a.llvm_calls is not None:
+        llvm_calls(a.llvm_calls == "cold")
+        return
     if a.timeline is not None:
         timeline(a.timeline)
         return
