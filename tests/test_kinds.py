@@ -306,3 +306,59 @@ def test_the_loop_refuses_buffers_without_the_arms_three_joints():
             advance(pr, bad, log, stats, 5)
         assert d.prog[0] == 0  # no step taken
     assert advance(pr, d, log, stats, 5) and d.prog[0] == 5
+
+
+# --- the entry-point cache (ftoc._jit.entry_point, type_key) --------------------------------
+def _variants():
+    """Arguments whose numba types differ in one respect each (and some that agree)."""
+    from ftoc.config import Timebase
+
+    a = np.zeros((3, 4))
+    ro = np.zeros(3)
+    ro.flags.writeable = False
+    tb = Timebase.of(1e-4, 10, 0)
+    out = [a, np.zeros((5, 2)), np.asfortranarray(a), a[:, ::2], a[0], np.zeros(3), ro,
+           np.zeros(3, dtype=np.int64), np.zeros(3, dtype=np.bool_), np.zeros(3, np.float32),
+           np.zeros((2, 2, 2)), kind_tag(1), kind_tag(2), 1, 2, 1.0, True, None,
+           np.float64(1.0), np.int64(1), np.bool_(True), (1, 2.0), (np.zeros(2), kind_tag(1)), (np.zeros(2), kind_tag(2))]
+    return out + [tb, Timebase.of(2e-4, 10, 2)]
+
+
+def test_type_key_equal_exactly_when_numba_types_equal():
+    """The oracle is numba's own ``typeof``: over every pair of the variants, two keys are
+    equal if and only if the two numba types are."""
+    from numba import typeof
+
+    from ftoc._jit import type_key
+
+    vals = _variants()
+    keys = [type_key(v) for v in vals]
+    assert all(k is not None for k in keys)
+    for i, u in enumerate(vals):
+        for j, w in enumerate(vals):
+            assert (keys[i] == keys[j]) == (typeof(u) == typeof(w)), (u, w)
+    assert type_key(2 ** 63) is None and type_key([1.0]) is None  # left to typeof
+
+
+@njit
+def _which(k, a):  # pragma: no cover - compiled
+    if k == 1:
+        return a.sum()
+    return -a.sum()
+
+
+def test_entry_point_cache_picks_the_overload_of_each_kind_alternated():
+    """Two kinds and two layouts alternated in one process: each call gets the entry point
+    of its own overload (a cached one of the other kind would give the other sign)."""
+    from numba import typeof
+
+    from ftoc._jit import entry_point
+
+    a = np.arange(6.0).reshape(2, 3)
+    for _ in range(2):
+        for k, arr, want in [(kind_tag(1), a, 15.0), (kind_tag(2), a, -15.0),
+                             (kind_tag(1), np.asfortranarray(a), 15.0),
+                             (kind_tag(2), a[:, ::2], -10.0)]:
+            fn = entry_point(_which, (k, arr))
+            assert fn is _which.overloads[(typeof(k), typeof(arr))].entry_point
+            assert fn(k, arr) == want

@@ -166,6 +166,25 @@ def test_set_key_index_paths():
         set_key(d, "plant.forse.values", 1.0)
 
 
+def test_apply_params_equals_set_key_chain():
+    """One deep copy with every key set in it gives what a copy per key gave (the oracle:
+    :func:`set_key` applied key by key), and neither the base nor ``params`` changes."""
+    from ftoc.studies.points import apply_params
+
+    base = {"plant": {"force": {"values": [[0.0, 0.0, 100.0]]}, "noise": {"seed": 1}},
+            "sim": {"timing": "sampled", "sample_period": 1e-4}}
+    params = {"plant.force.values": [[1.0, 2.0, 3.0]], "plant.force.values[0][2]": 9.0,
+              "plant.noise.seed": 7, "sim.timing": "continuous"}
+    before_base, before_params = json.dumps(base), json.dumps(params)
+    chain = base
+    for k, v in params.items():
+        chain = set_key(chain, k, v)
+    chain = set_key(chain, "sim.sample_period", None)
+    assert apply_params(base, params) == chain
+    assert chain["plant"]["force"]["values"] == [[1.0, 2.0, 9.0]]
+    assert json.dumps(base) == before_base and json.dumps(params) == before_params
+
+
 # --- statistics: independent oracles ------------------------------------------------------
 @pytest.mark.parametrize("k, n", [(0, 10), (3, 10), (10, 10), (187, 200), (1, 1), (50, 51)])
 def test_wilson_against_scipy_quadratic(k, n):
@@ -661,6 +680,7 @@ metric = "window_max_error_over_bound"
     # the search's maximum on the payload axis is at least a grid's over the same interval
     with open_store(out) as st:
         spec = st.spec()
+        assert st.spec() is spec  # parsed and checked once per open store (the report's cells)
     grid = [max(run_point(point_doc(spec, {"plant.robot.payload": m}), spec.metrics, (),
                           spec.window)["metrics"]["window_max_error_over_bound"])
             for m in np.linspace(0.0, 1.5, 4)]

@@ -20,6 +20,7 @@ import operator
 import time
 import warnings
 
+import numpy as np
 from numba import njit, types
 from numba.core import event as _event
 from numba.core.datamodel import models
@@ -47,13 +48,71 @@ def entry_point(dispatcher, args: tuple):
     30 us per call, six times the kernel itself in :class:`ftoc.stepping.SteppingController`.
     The entry point of the compiled overload skips it: the types are resolved once, here
     (the call compiles, or loads from the cache, if needed).
+
+    The entry points found are kept for the process, by dispatcher and by :func:`type_key`
+    of ``args`` (what numba's ``typeof`` reads of each argument: dtype, dimensions, layout,
+    write and alignment flags of an array, the class of a named tuple, the value of a
+    :class:`Kind`): resolving the ~117 arguments of the loop's driver with ``typeof`` took
+    about 6 ms of every study point.  Arguments of another kind (``type_key`` None) are
+    resolved with ``typeof`` every time.
     """
+    key = type_key(args)
+    if key is not None:
+        fn = _ENTRY_POINTS.get((dispatcher, key))
+        if fn is not None:
+            return fn
     from numba import typeof
 
     sig = tuple(typeof(a) for a in args)
     if sig not in dispatcher.overloads:
         dispatcher.compile(sig)
-    return dispatcher.overloads[sig].entry_point
+    fn = dispatcher.overloads[sig].entry_point
+    if key is not None:
+        _ENTRY_POINTS[(dispatcher, key)] = fn
+    return fn
+
+
+#: :func:`entry_point`'s entry points, by (dispatcher, :func:`type_key` of the arguments)
+_ENTRY_POINTS: dict = {}
+
+_INT64 = 1 << 63
+
+
+def type_key(value):
+    """A hashable key that equals another's exactly when numba's ``typeof`` of the two
+    values is the same type, for the values the loop passes (arrays, named tuples and
+    tuples of them, :class:`Kind` tags, None and Python or numpy scalars); None for any
+    other value (its type is then left to ``typeof``)."""
+    t = type(value)
+    if t is np.ndarray:
+        f = value.flags  # numba: dtype, ndim, layout C / F / A, readonly, aligned
+        return (t, value.dtype, value.ndim,
+                "C" if f.c_contiguous else ("F" if f.f_contiguous else "A"),
+                f.writeable, f.aligned)
+    if t is Kind:
+        return (t, value.value)
+    if t is int:  # numba: int64 (a larger int is left to typeof: uint64 or an error)
+        return "int64" if -_INT64 <= value < _INT64 else None
+    if value is None:
+        return "none"
+    scalar = _SCALARS.get(t)
+    if scalar is not None:
+        return scalar
+    if isinstance(value, tuple) and (t is tuple or hasattr(t, "_fields")):
+        keys = []
+        for v in value:
+            k = type_key(v)
+            if k is None:
+                return None
+            keys.append(k)
+        return (t, tuple(keys))
+    return None
+
+
+#: the scalar types whose numba type is their type alone: that type's name in numba
+_SCALARS = {float: "float64", np.float64: "float64", bool: "bool", np.bool_: "bool",
+            np.int64: "int64", np.float32: "float32", np.int32: "int32", np.uint64: "uint64",
+            np.uint8: "uint8"}
 
 
 # --- compilation in progress, for the signal handler (ftoc._critical.compiling) ------------

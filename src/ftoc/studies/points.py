@@ -78,6 +78,12 @@ def set_key(doc: Mapping, dotted: str, value: Any) -> dict:
         if it is unknown.)
     """
     out = copy.deepcopy(dict(doc))
+    _set_in(out, dotted, value)
+    return out
+
+
+def _set_in(out: dict, dotted: str, value: Any) -> None:
+    """:func:`set_key` on ``out`` itself (no copy; the same checks and errors)."""
     segs = _segments(dotted)
     node: Any = out
     for i, seg in enumerate(segs[:-1]):
@@ -96,7 +102,6 @@ def set_key(doc: Mapping, dotted: str, value: Any) -> dict:
     elif not isinstance(node, dict):
         raise ValueError(f"key '{dotted}': '{_path_text(segs[:-1])}' is not a table")
     node[last] = value
-    return out
 
 
 def get_key(doc: Mapping, dotted: str) -> Any:
@@ -120,15 +125,19 @@ def apply_params(doc: Mapping, params: Mapping[str, Any]) -> dict:
     ``sim.timing = "continuous"`` (without ``sim.sample_period``) clears the base's unused
     ``sim.sample_period``.
     """
-    out = dict(doc)
+    # one deep copy, every key then set in it (a copy per key was most of the time of
+    # checking a study of thousands of points); each value is copied, so that a later key
+    # inside it never changes the caller's ``params``
     if "controller.type" in params:
-        out = _switch_controller(out, params["controller.type"])
+        out = _switch_controller(doc, params["controller.type"])
+    else:
+        out = copy.deepcopy(dict(doc))
     for key, value in params.items():
         if key != "controller.type":
-            out = set_key(out, key, value)
+            _set_in(out, key, copy.deepcopy(value))
     if params.get("sim.timing") == "continuous" and "sim.sample_period" not in params and \
             isinstance(out.get("sim"), dict) and out["sim"].get("sample_period") is not None:
-        out = set_key(out, "sim.sample_period", None)
+        _set_in(out, "sim.sample_period", None)
     return out
 
 

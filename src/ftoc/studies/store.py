@@ -255,6 +255,7 @@ class StudyStore:
         self.path = p / STORE_NAME if p.is_dir() or p.suffix != ".sqlite" else p
         self.readonly = readonly
         self._identity: tuple[int, int] | None = None
+        self._spec_cache: tuple[str, StudySpec] | None = None  # (stored text, its spec)
         if readonly:
             self.conn = _Connection(self._connect_ro(), self.path)
             return
@@ -450,10 +451,19 @@ class StudyStore:
         self.conn.execute("INSERT OR REPLACE INTO meta VALUES (?, ?)", (key, value))
 
     def spec(self) -> StudySpec:
-        """The stored study definition."""
+        """The stored study definition (parsed and checked once per open store: the report
+        asks for it once per cell, and checking a study builds every point)."""
         text = self.meta("study")
         if text is None:
             raise StudyError(f"{self.path}: not a study store (no definition)")
+        cached = self._spec_cache
+        if cached is not None and cached[0] == text:
+            return cached[1]
+        spec = self._parse_spec(text)
+        self._spec_cache = (text, spec)
+        return spec
+
+    def _parse_spec(self, text: str) -> StudySpec:
         doc = _loads(text, f"{self.path}: meta 'study'")
         if not isinstance(doc, dict):
             raise StudyError(f"{self.path}: meta 'study' is not a study definition")
