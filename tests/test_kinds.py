@@ -320,7 +320,8 @@ def _variants():
     out = [a, np.zeros((5, 2)), np.asfortranarray(a), a[:, ::2], a[0], np.zeros(3), ro,
            np.zeros(3, dtype=np.int64), np.zeros(3, dtype=np.bool_), np.zeros(3, np.float32),
            np.zeros((2, 2, 2)), kind_tag(1), kind_tag(2), 1, 2, 1.0, True, None,
-           np.float64(1.0), np.int64(1), np.bool_(True), (1, 2.0), (np.zeros(2), kind_tag(1)), (np.zeros(2), kind_tag(2))]
+           np.float64(1.0), np.int64(1), np.bool_(True), (1, 2.0), (np.zeros(2), kind_tag(1)),
+           (np.zeros(2), kind_tag(2))]
     return out + [tb, Timebase.of(2e-4, 10, 2)]
 
 
