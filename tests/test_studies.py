@@ -283,6 +283,8 @@ def test_window_ratio_reads_the_envelopes():
     assert _window_ratio(sig, (0.1, None)) == [0.5]
     assert _window_ratio(sig, (0.1, 0.15)) == [0.3]
     assert _window_ratio(sig, (0.0, None)) == [0.5]
+    sig["e_max"][2, 0] = np.nan  # a row with a non-finite error is left out
+    assert _window_ratio(sig, (0.1, None)) == [0.3]
 
 
 def test_quantiles_against_numpy():

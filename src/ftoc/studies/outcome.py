@@ -151,8 +151,10 @@ def _window_ratio(sig: Mapping, window: Sequence) -> list[float]:
     sel = np.all(np.isfinite(e_lo) & np.isfinite(e_hi), axis=1)
     if not sel.any():
         return [float("nan")] * e_hi.shape[1]
+    if not sel.all():  # (a whole window, the usual case, needs no masked copies)
+        lo, hi, e_lo, e_hi = lo[sel], hi[sel], e_lo[sel], e_hi[sel]
     with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.maximum(e_hi[sel] / hi[sel], e_lo[sel] / lo[sel])
+        ratio = np.maximum(e_hi / hi, e_lo / lo)
     return [float(v) for v in ratio.max(axis=0)]
 
 
