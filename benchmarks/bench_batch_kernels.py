@@ -55,7 +55,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
-BS = (1, 4, 8, 16)
+BS = (1, 4, 8, 16, 32, 64)
 N = 3  # the arm's joints
 NX = 2 * N
 
@@ -345,7 +345,73 @@ def define_kernels():
     trans = {"sin": (lanes_sin, math.sin), "cos": (lanes_cos, math.cos),
              "exp": (lanes_exp, math.exp), "tanh": (lanes_tanh, math.tanh),
              "log": (lanes_log, math.log), "pow": (lanes_pow, lambda v: abs(v) ** 0.6)}
-    return run_a, run_b, trans, ARM
+    # ---------------------------------------------- one kernel at a time, ``reps`` calls
+    @kernel
+    def pa_ref(reps, ip, fp, tab, ref):
+        if ref.shape[2] != 3:
+            return
+        for r in range(reps):
+            for b in range(ref.shape[0]):
+                reference_eval(0, ip, fp, tab, 1e-4 * r, 0, ref[b])
+
+    @kernel
+    def pa_arm(reps, arm, ip, fp, q, qd, M, C, G):
+        if not (q.shape[1] == 3 and qd.shape[1] == 3 and M.shape[1] == 3 and M.shape[2] == 3
+                and C.shape[1] == 3 and C.shape[2] == 3 and G.shape[1] == 3):
+            return
+        for _ in range(reps):
+            for b in range(q.shape[0]):
+                robot_dynamics(arm, ip, fp[b], q[b], qd[b], M[b], C[b], G[b])
+
+    @kernel
+    def pa_law(reps, cp, q, qd, ref, M0, C0, G0, alpha, alphad, u):
+        if not (q.shape[1] == 3 and qd.shape[1] == 3 and M0.shape[1] == 3
+                and M0.shape[2] == 3 and C0.shape[1] == 3 and C0.shape[2] == 3
+                and G0.shape[1] == 3 and ref.shape[2] == 3 and alpha.shape[1] == 3
+                and alphad.shape[1] == 3 and u.shape[1] == 3):
+            return
+        for _ in range(reps):
+            for b in range(q.shape[0]):
+                bc_law(cp[b], q[b], qd[b], ref[b], M0[b], C0[b], G0[b], alpha[b], alphad[b],
+                       u[b])
+
+    @kernel
+    def pa_plant(reps, arm, ip, fp, pfp, q, qd, u, usat, tau, M, C, G, p, J, L, rhs, qdd, f):
+        if not (q.shape[1] == 3 and qd.shape[1] == 3 and M.shape[1] == 3 and M.shape[2] == 3
+                and C.shape[1] == 3 and C.shape[2] == 3 and G.shape[1] == 3
+                and L.shape[1] == 3 and L.shape[2] == 3 and u.shape[1] == 3
+                and usat.shape[1] == 3 and tau.shape[1] == 3 and rhs.shape[1] == 3
+                and qdd.shape[1] == 3 and J.shape[2] == 3):
+            return
+        for _ in range(reps):
+            for b in range(q.shape[0]):
+                saturate(pfp[b], u[b], usat[b])
+                plant_accel(arm, ip, fp[b], pfp[b], 0.0, f, q[b], qd[b], usat[b], tau[b],
+                            M[b], C[b], G[b], p[b], J[b], L[b], rhs[b], qdd[b])
+
+    @kernel
+    def pb_ref(reps, fp, ref):
+        for r in range(reps):
+            reference_l(fp, 1e-4 * r, ref)
+
+    @kernel
+    def pb_arm(reps, fp, q, qd, M, C, G):
+        for _ in range(reps):
+            arm3_l(fp, q, qd, M, C, G)
+
+    @kernel
+    def pb_law(reps, cp, q, qd, ref, M0, C0, G0, alpha, alphad, u):
+        for _ in range(reps):
+            bc_law_l(cp, q, qd, ref, M0, C0, G0, alpha, alphad, u)
+
+    @kernel
+    def pb_plant(reps, fp, pfp, q, qd, u, usat, tau, M, C, G, L, rhs, qdd, ok):
+        for _ in range(reps):
+            arm3_l(fp, q, qd, M, C, G)
+            accel_l(pfp, 0.0, q, qd, u, usat, tau, M, C, G, L, rhs, qdd, ok)
+
+    prof = {"A": (pa_ref, pa_arm, pa_law, pa_plant), "B": (pb_ref, pb_arm, pb_law, pb_plant)}
+    return run_a, run_b, trans, ARM, prof
 
 
 #: the 8-lane entry points of each vector math library, by function (AVX-512 calling
@@ -588,7 +654,28 @@ def define_vector_kernels(veclib: str):
             bad += 1 - ok[b]
         return bad
 
-    return run_c
+    @kernel
+    def pc_ref(reps, fp, ref, S, tmp):
+        for r in range(reps):
+            reference_c(fp, 1e-4 * r, ref, S, tmp)
+
+    @kernel
+    def pc_arm(reps, fp, q, qd, M, C, G, S, tmp):
+        for _ in range(reps):
+            arm3_c(fp, q, qd, M, C, G, S, tmp)
+
+    @kernel
+    def pc_law(reps, cp, q, qd, ref, M0, C0, G0, alpha, alphad, u):
+        for _ in range(reps):
+            bc_law_c(cp, q, qd, ref, M0, C0, G0, alpha, alphad, u)
+
+    @kernel
+    def pc_plant(reps, fp, pfp, q, qd, u, usat, tau, M, C, G, L, rhs, qdd, ok, S, tmp):
+        for _ in range(reps):
+            arm3_c(fp, q, qd, M, C, G, S, tmp)
+            accel_c(pfp, 0.0, q, qd, u, usat, tau, M, C, G, L, rhs, qdd, ok, S, tmp)
+
+    return run_c, (pc_ref, pc_arm, pc_law, pc_plant)
 
 
 # ------------------------------------------------------------------------------ the data
@@ -689,9 +776,15 @@ def child(a) -> None:
         import llvmlite.binding as ll
         load_veclib("svml_ha")
         ll.set_option("SVML", "-vector-library=SVML")
-    run_a, run_b, trans, arm = define_kernels()
+    if a.llvm_opts:  # LLVM's own options, e.g. the loop vectoriser's limits
+        import llvmlite.binding as ll
+        for opt in a.llvm_opts.split():
+            ll.set_option("bench", opt)
+    run_a, run_b, trans, arm, prof = define_kernels()
     veclibs = [v for v in a.veclibs.split(",") if v] if not a.cg_toggle else []
-    run_c = {v: define_vector_kernels(v) for v in veclibs}
+    run_c = {}
+    for v in veclibs:
+        run_c[v], prof[f"C:{v}"] = define_vector_kernels(v)
     forms = ["A", "B", *(f"C:{v}" for v in veclibs)]
     base = scenario_vectors()
     dt = base[8]
@@ -784,6 +877,49 @@ def child(a) -> None:
                 times.setdefault(f"{form}{B}", []).append((time.thread_time() - c0) / (nst * B))
     out["ns_per_lane_step"] = {k: [1e9 * min(v), 1e9 * float(np.median(v))]
                                for k, v in times.items()}
+
+    # one kernel at a time, B = 1 and 16: ns per lane and call (best of the rounds)
+    kern: dict = {}
+    for B in (1, 16):
+        reps = max(a.time_steps // B, 10)
+        for form in forms:
+            g = form_args(form, B)
+            pref, parm, plaw, pplant = prof[form]
+            rng = np.random.default_rng(3)
+            if form == "A":
+                (X, K, Xs, nom, tru, pfp, cp, rip, rfp, tab, arm_, ref, q, qd, M0, C0, G0,
+                 al, ald, u, usat, tau, M, C, G, p, J, L, rhs, qdd, f) = g
+                q[:] = rng.uniform(-1, 1, q.shape)
+                qd[:] = rng.uniform(-1, 1, qd.shape)
+                u[:] = rng.uniform(-100, 100, u.shape)
+                calls = {"reference": (pref, (reps, rip, rfp, tab, ref)),
+                         "arm M, C, G": (parm, (reps, arm, rip, nom, q, qd, M0, C0, G0)),
+                         "bc_law": (plaw, (reps, cp, q, qd, ref, M0, C0, G0, al, ald, u)),
+                         "plant (arm, friction, solve)": (pplant, (
+                             reps, arm, rip, tru, pfp, q, qd, u, usat, tau, M, C, G, p, J, L,
+                             rhs, qdd, f))}
+            else:
+                (X, K, q, qd, nom, tru, pfp, cp, rfp, ref, M0, C0, G0, al, ald, u, usat,
+                 tau, M, C, G, L, rhs, qdd, ok) = g[:25]
+                extra = tuple(g[25:])
+                q[:] = rng.uniform(-1, 1, q.shape)
+                qd[:] = rng.uniform(-1, 1, qd.shape)
+                u[:] = rng.uniform(-100, 100, u.shape)
+                calls = {"reference": (pref, (reps, rfp, ref, *extra)),
+                         "arm M, C, G": (parm, (reps, nom, q, qd, M0, C0, G0, *extra)),
+                         "bc_law": (plaw, (reps, cp, q, qd, ref, M0, C0, G0, al, ald, u)),
+                         "plant (arm, friction, solve)": (pplant, (
+                             reps, tru, pfp, q, qd, u, usat, tau, M, C, G, L, rhs, qdd, ok,
+                             *extra))}
+            for name, (fn, fargs) in calls.items():
+                fn(*fargs)  # compile
+                best = math.inf
+                for _ in range(max(a.rounds, 2)):
+                    c0 = time.thread_time()
+                    fn(*fargs)
+                    best = min(best, (time.thread_time() - c0) / (reps * B))
+                kern[f"{form}|{B}|{name}"] = 1e9 * best
+    out["kernels"] = kern
 
     # transcendentals over a lane array, as numba compiles them
     rng = np.random.default_rng(1)
@@ -910,8 +1046,8 @@ def vector_math(tmp: Path) -> None:
             link = [f"-L{svml_dir}", "-lsvml", "-lintlc", f"-Wl,-rpath,{svml_dir}"]
             # libsvml's own dependency, found by its path (its RUNPATH names none)
             ctypes.CDLL(str(svml_dir / "libintlc.so.5"), mode=ctypes.RTLD_GLOBAL)
-        r = subprocess.run([*base, f"-DPFX(f)={pfx[0]}", f"-DPFX2(f)={pfx[1]}", "-o", str(so), str(c), *link, "-lm"],
-                           capture_output=True, text=True)
+        r = subprocess.run([*base, f"-DPFX(f)={pfx[0]}", f"-DPFX2(f)={pfx[1]}", "-o", str(so),
+                            str(c), *link, "-lm"], capture_output=True, text=True)
         if r.returncode != 0:
             print(f"| {label} | build failed: {r.stderr.strip().splitlines()[-1][:80]} |")
             continue
@@ -999,6 +1135,15 @@ def report(res: dict, brief: bool = False) -> None:
         cells = [f"{t[f'{f}{B}'][0]:.0f} / {t[f'{f}{B}'][1]:.0f}" for f in forms]
         ups = [f"{a1 / t[f'{f}{B}'][0]:.2f}x" for f in forms]
         print(f"| {B} | " + " | ".join(cells) + " | " + " | ".join(ups) + " |")
+    kern = res["kernels"]
+    names = list(dict.fromkeys(k.split("|")[2] for k in kern))
+    print("\nOne kernel at a time (ns per lane and call, best of the rounds; the same "
+          "calls per stage in every form; the plant includes the true arm):")
+    print("| kernel | " + " | ".join(f"{f}, B = {B}" for B in (1, 16) for f in forms) + " |")
+    print("|---|" + "---|" * (2 * len(forms)))
+    for nm in names:
+        print(f"| {nm} | " + " | ".join(f"{kern[f'{f}|{B}|{nm}']:.1f}" for B in (1, 16)
+                                        for f in forms) + " |")
     print("\nTranscendentals over a lane array as numba compiles them: ns per value at "
           "B = 1 / 8 / 64, and the results against the scalar libm call:")
     print("| function | B = 1 | B = 8 | B = 64 | identical to libm (B = 64) | "
@@ -1060,6 +1205,7 @@ def main() -> None:
     ap.add_argument("--cg-toggle", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--veclibs", default="", help=argparse.SUPPRESS)
     ap.add_argument("--force-svml", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--llvm-opts", default="", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.child:
         if a.cg_warm:
