@@ -791,7 +791,7 @@ def child(a) -> None:
     out: dict = {"svml": bool(getattr(numba.config, "USING_SVML", False)),
                  "forced_svml": a.force_svml, "cpu": numba.config.CPU_NAME or "host",
                  "forms": forms}
-    steps = a.steps
+    steps = a.steps if not a.cg_toggle else 10  # under valgrind: the counts, not the check
 
     def form_args(form, B):
         lanes = lane_points(B, base)
@@ -843,6 +843,19 @@ def child(a) -> None:
                           float(np.max(np.abs(alone[f] - alone["A"])
                                        / np.maximum(np.abs(alone["A"]), 1e-300)))]
                       for f in forms[2:]}
+    if not a.cg_toggle and forms[2:]:  # the whole 30 s run of one point: C against ftoc's
+        long = {}
+        pt = lane_points(1, base)
+        fa = make_a(pt, base)
+        fa[10] = arm
+        run("A", fa, a.long_steps)
+        for form in forms[2:]:
+            fc = [*make_b(pt, base), np.zeros((8, 1)), np.zeros((2, 8))]
+            run(form, fc, a.long_steps)
+            xa, xc = fa[0][0], fc[0][:, 0]
+            long[form] = [ulp_max(xc, xa),
+                          float(np.max(np.abs(xc - xa) / np.maximum(np.abs(xa), 1e-300)))]
+        out["long"] = [a.long_steps, long]
     out["evidence"] = {"A": evidence(run_a), "B": evidence(run_b),
                        **{f"C:{v}": evidence(run_c[v]) for v in veclibs}}
 
@@ -1013,8 +1026,8 @@ def vector_math(tmp: Path) -> None:
     dp = ctypes.POINTER(ctypes.c_double)
     print("\n### Vector math libraries against glibc's scalar libm (C, AVX-512, 8 lanes; "
           f"{n} inputs per function in a step's ranges)")
-    print("ns per value (best of 3), and the largest and mean distance from glibc's "
-          "result in ulp (the share of results that differ):")
+    print("ns per value (best of 3); the largest distance from glibc's result in ulp, and "
+          "how many of the results differ from it:")
     print("| library | " + " | ".join(VM_FUNCS) + " |")
     print("|---|" + "---|" * len(VM_FUNCS))
 
@@ -1060,8 +1073,8 @@ def vector_math(tmp: Path) -> None:
             fn.restype = None
             t = timed(fn, x, y, 200)
             u = ulp_dist(y, exact[f])
-            cells.append(f"{t:.1f} ns, max {u.max()} ulp, mean {u.mean():.2f} "
-                         f"({100 * np.mean(u > 0):.0f} % differ)")
+            cells.append(f"{t:.1f} ns, max {u.max()} ulp, {np.count_nonzero(u)} of {n} "
+                         "differ")
         print(f"| {label} | " + " | ".join(cells) + " |")
 
 
@@ -1076,6 +1089,7 @@ def child_env(svml: bool, cache: Path, isa: str | None = None) -> dict:
 
 def run_child(env: dict, extra: list[str], a, prefix: list[str] | None = None) -> dict:
     cmd = [*(prefix or []), sys.executable, __file__, "--child", "--steps", str(a.steps),
+           "--long-steps", str(a.long_steps),
            "--rounds", str(a.rounds), "--time-steps", str(a.time_steps), *extra]
     r = subprocess.run(cmd, env=env, capture_output=True, text=True)
     if r.returncode != 0:
@@ -1124,6 +1138,11 @@ def report(res: dict, brief: bool = False) -> None:
     for form, (u, rel) in res["vs_ftoc"].items():
         print(f"{form}: a point run alone against ftoc's kernels: largest difference {u} ulp, "
               f"{rel:.1e} relative, in the state after the check's steps")
+    if "long" in res:
+        ns, long = res["long"]
+        for form, (u, rel) in long.items():
+            print(f"{form}: the paper's point over {ns} steps against ftoc's kernels: final "
+                  f"state differs by {u} ulp, {rel:.1e} relative")
     t = res["ns_per_lane_step"]
     a1 = t["A1"][0]
     print("\nCPU time per lane-step (ns; best / median of the rounds) and the speed-up per "
@@ -1206,6 +1225,8 @@ def main() -> None:
     ap.add_argument("--veclibs", default="", help=argparse.SUPPRESS)
     ap.add_argument("--force-svml", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--llvm-opts", default="", help=argparse.SUPPRESS)
+    ap.add_argument("--long-steps", type=int, default=300_000,
+                    help="steps of the one-point run of Form C against ftoc's kernels")
     a = ap.parse_args()
     if a.child:
         if a.cg_warm:
