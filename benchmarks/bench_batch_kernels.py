@@ -1144,15 +1144,15 @@ def report(res: dict, brief: bool = False) -> None:
             print(f"{form}: the paper's point over {ns} steps against ftoc's kernels: final "
                   f"state differs by {u} ulp, {rel:.1e} relative")
     t = res["ns_per_lane_step"]
-    a1 = t["A1"][0]
     print("\nCPU time per lane-step (ns; best / median of the rounds) and the speed-up per "
-          "core against Form A at B = 1 (ftoc's kernels, one point), by the best rounds:")
-    print("| B | " + " | ".join(forms) + " | " + " | ".join(f"{f} speed-up" for f in forms)
-          + " |")
-    print("|---|" + "---|" * (2 * len(forms)))
+          "core against Form A at the same B (ftoc's kernels, the lanes one after the other: "
+          "the scalar loop's work per point, timed next to each form), by the best rounds:")
+    print("| B | " + " | ".join(forms) + " | "
+          + " | ".join(f"{f} speed-up" for f in forms[1:]) + " |")
+    print("|---|" + "---|" * (2 * len(forms) - 1))
     for B in BS:
         cells = [f"{t[f'{f}{B}'][0]:.0f} / {t[f'{f}{B}'][1]:.0f}" for f in forms]
-        ups = [f"{a1 / t[f'{f}{B}'][0]:.2f}x" for f in forms]
+        ups = [f"{t[f'A{B}'][0] / t[f'{f}{B}'][0]:.2f}x" for f in forms[1:]]
         print(f"| {B} | " + " | ".join(cells) + " | " + " | ".join(ups) + " |")
     kern = res["kernels"]
     names = list(dict.fromkeys(k.split("|")[2] for k in kern))
