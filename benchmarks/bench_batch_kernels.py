@@ -70,7 +70,7 @@ void bench_dump(const char *name) { CALLGRIND_DUMP_STATS_AT(name); }
 # ------------------------------------------------------------------------------ the kernels
 def define_kernels():
     """Compile-time definitions (imported in the child only, after its numba environment)."""
-    from ftoc._jit import kernel, kind_tag
+    from ftoc._jit import kernel, kernel_flat, kind_tag
     from ftoc.controllers.bc import K1, K2, bc_law
     from ftoc.plant import _NB, FB, FC, FPSI, KAPPA, ONSET, UMAX, plant_accel, saturate
     from ftoc.reference import reference_eval
@@ -145,165 +145,193 @@ def define_kernels():
         return bad
 
     # -------------------------------------------------- Form B: lane-generic, lane innermost
-    @kernel
-    def reference_l(fp, t, ref):
-        """reference_eval's sum of sines (one term per joint), lanes innermost; fp (10, B)."""
-        B = ref.shape[2]
-        for i in range(3):
-            for b in range(B):
-                x0 = fp[i, b]
-                A = fp[3 + i, b]
-                w = fp[6 + i, b]
-                ph = fp[9 + i, b]
-                s = math.sin(w * t + ph)
-                c = math.cos(w * t + ph)
-                ref[0, i, b] = x0 + A * s
-                ref[1, i, b] = 0.0 + A * w * c
-                ref[2, i, b] = 0.0 - A * w * w * s
-                ref[3, i, b] = 0.0 - A * w * w * w * c
-
-    @kernel
-    def arm3_l(fp, q, qd, M, C, G):
-        """arm3_dynamics, lanes innermost: fp (8, B), q, qd (3, B), M, C (3, 3, B)."""
-        B = q.shape[1]
-        for b in range(B):
-            c2 = math.cos(q[1, b])
-            s2 = math.sin(q[1, b])
-            c3 = math.cos(q[2, b])
-            s3 = math.sin(q[2, b])
-            c23 = c2 * c3 - s2 * s3
-            s23 = s2 * c3 + c2 * s3
-            a = fp[0, b]
-            bb = fp[1, b]
-            c = fp[2, b]
-            M[0, 0, b] = a * c2 * c2 + 2.0 * bb * c2 * c23 + c * c23 * c23
-            M[0, 1, b] = 0.0
-            M[0, 2, b] = 0.0
-            M[1, 0, b] = 0.0
-            M[2, 0, b] = 0.0
-            M[1, 1, b] = a + c + 2.0 * bb * c3
-            M[1, 2, b] = c + bb * c3
-            M[2, 1, b] = c + bb * c3
-            M[2, 2, b] = c
-            d11_2 = -2.0 * a * c2 * s2 - 2.0 * bb * (s2 * c23 + c2 * s23) \
-                - 2.0 * c * c23 * s23
-            d11_3 = -2.0 * bb * c2 * s23 - 2.0 * c * c23 * s23
-            d22_3 = -2.0 * bb * s3
-            d23_3 = -bb * s3
-            w1 = qd[0, b]
-            w2 = qd[1, b]
-            w3 = qd[2, b]
-            C[0, 0, b] = 0.5 * (d11_2 * w2 + d11_3 * w3)
-            C[0, 1, b] = 0.5 * d11_2 * w1
-            C[0, 2, b] = 0.5 * d11_3 * w1
-            C[1, 0, b] = -0.5 * d11_2 * w1
-            C[1, 1, b] = 0.5 * d22_3 * w3
-            C[1, 2, b] = 0.5 * d22_3 * w2 + d23_3 * w3
-            C[2, 0, b] = -0.5 * d11_3 * w1
-            C[2, 1, b] = -0.5 * d22_3 * w2
-            C[2, 2, b] = 0.0
-            G[0, b] = 0.0
-            G[1, b] = fp[3, b] * c2 + fp[4, b] * c23
-            G[2, b] = fp[4, b] * c23
-
-    @kernel
-    def bc_law_l(cp, y, v, ref, M0, C0, G0, alpha, alphad, u):
-        """bc_law, lanes innermost: cp (6, B)."""
-        B = y.shape[1]
-        for i in range(3):
-            for b in range(B):
-                k1 = cp[K1 * 3 + i, b]
-                e1 = y[i, b] - ref[0, i, b]
-                alpha[i, b] = ref[1, i, b] - k1 * e1
-                alphad[i, b] = ref[2, i, b] - k1 * (v[i, b] - ref[1, i, b])
-        for i in range(3):
-            for b in range(B):
-                e1 = y[i, b] - ref[0, i, b]
-                s = -cp[K2 * 3 + i, b] * (v[i, b] - alpha[i, b]) - e1 + G0[i, b]
-                for j in range(3):
-                    s += C0[i, j, b] * alpha[j, b] + M0[i, j, b] * alphad[j, b]
-                u[i, b] = s
-
-    @kernel
-    def accel_l(pfp, t0, q, qd, u, usat, tau, M, C, G, L, rhs, qdd, ok):
-        """saturate and plant_accel (no force) with the 3 x 3 Cholesky solve, lanes
-        innermost; pfp (17, B); a lane whose M is not positive definite gets ok[b] = 0."""
-        B = q.shape[1]
-        for i in range(3):
-            for b in range(B):
-                lim = pfp[UMAX * 3 + i, b]
-                ui = u[i, b]
-                usat[i, b] = lim if ui > lim else (-lim if ui < -lim else ui)
-        for i in range(3):
-            for b in range(B):
-                kap = pfp[KAPPA * 3 + i, b] if t0 >= pfp[_NB * 3 + ONSET, b] else 1.0
-                tau[i, b] = kap * usat[i, b]
-                fr = pfp[FB * 3 + i, b] * qd[i, b] + pfp[FC * 3 + i, b] * math.tanh(
-                    qd[i, b] / pfp[FPSI * 3 + i, b])
-                s = tau[i, b] - G[i, b] - fr
-                for j in range(3):
-                    s -= C[i, j, b] * qd[j, b]
-                rhs[i, b] = s
-        # _cholesky_solve_n for n = 3, the same operations in the same order
-        for b in range(B):
-            good = True
-            for j in range(3):
-                s = M[j, j, b]
-                for k in range(j):
-                    s -= L[j, k, b] * L[j, k, b]
-                good = good and s > 0.0
-                d = np.sqrt(s if s > 0.0 else 1.0)
-                L[j, j, b] = d
-                for i in range(j + 1, 3):
-                    s = M[i, j, b]
-                    for k in range(j):
-                        s -= L[i, k, b] * L[j, k, b]
-                    L[i, j, b] = s / d
+    def lane_kernels(dec):
+        """Form B's kernels, compiled with the decorator ``dec`` (B: ``kernel``; B1:
+        ``kernel_flat``, so that LLVM inlines them and may fold their lane loops)."""
+        @dec
+        def reference_l(fp, t, ref):
+            """reference_eval's sum of sines (one term per joint), lanes innermost; fp (10, B)."""
+            B = ref.shape[2]
             for i in range(3):
-                s = rhs[i, b]
-                for k in range(i):
-                    s -= L[i, k, b] * qdd[k, b]
-                qdd[i, b] = s / L[i, i, b]
-            for i in range(2, -1, -1):
-                s = qdd[i, b]
-                for k in range(i + 1, 3):
-                    s -= L[k, i, b] * qdd[k, b]
-                qdd[i, b] = s / L[i, i, b]
-            if not good:
-                ok[b] = 0
+                for b in range(B):
+                    x0 = fp[i, b]
+                    A = fp[3 + i, b]
+                    w = fp[6 + i, b]
+                    ph = fp[9 + i, b]
+                    s = math.sin(w * t + ph)
+                    c = math.cos(w * t + ph)
+                    ref[0, i, b] = x0 + A * s
+                    ref[1, i, b] = 0.0 + A * w * c
+                    ref[2, i, b] = 0.0 - A * w * w * s
+                    ref[3, i, b] = 0.0 - A * w * w * w * c
+
+        @dec
+        def arm3_l(fp, q, qd, M, C, G):
+            """arm3_dynamics, lanes innermost: fp (8, B), q, qd (3, B), M, C (3, 3, B)."""
+            B = q.shape[1]
+            for b in range(B):
+                c2 = math.cos(q[1, b])
+                s2 = math.sin(q[1, b])
+                c3 = math.cos(q[2, b])
+                s3 = math.sin(q[2, b])
+                c23 = c2 * c3 - s2 * s3
+                s23 = s2 * c3 + c2 * s3
+                a = fp[0, b]
+                bb = fp[1, b]
+                c = fp[2, b]
+                M[0, 0, b] = a * c2 * c2 + 2.0 * bb * c2 * c23 + c * c23 * c23
+                M[0, 1, b] = 0.0
+                M[0, 2, b] = 0.0
+                M[1, 0, b] = 0.0
+                M[2, 0, b] = 0.0
+                M[1, 1, b] = a + c + 2.0 * bb * c3
+                M[1, 2, b] = c + bb * c3
+                M[2, 1, b] = c + bb * c3
+                M[2, 2, b] = c
+                d11_2 = -2.0 * a * c2 * s2 - 2.0 * bb * (s2 * c23 + c2 * s23) \
+                    - 2.0 * c * c23 * s23
+                d11_3 = -2.0 * bb * c2 * s23 - 2.0 * c * c23 * s23
+                d22_3 = -2.0 * bb * s3
+                d23_3 = -bb * s3
+                w1 = qd[0, b]
+                w2 = qd[1, b]
+                w3 = qd[2, b]
+                C[0, 0, b] = 0.5 * (d11_2 * w2 + d11_3 * w3)
+                C[0, 1, b] = 0.5 * d11_2 * w1
+                C[0, 2, b] = 0.5 * d11_3 * w1
+                C[1, 0, b] = -0.5 * d11_2 * w1
+                C[1, 1, b] = 0.5 * d22_3 * w3
+                C[1, 2, b] = 0.5 * d22_3 * w2 + d23_3 * w3
+                C[2, 0, b] = -0.5 * d11_3 * w1
+                C[2, 1, b] = -0.5 * d22_3 * w2
+                C[2, 2, b] = 0.0
+                G[0, b] = 0.0
+                G[1, b] = fp[3, b] * c2 + fp[4, b] * c23
+                G[2, b] = fp[4, b] * c23
+
+        @dec
+        def bc_law_l(cp, y, v, ref, M0, C0, G0, alpha, alphad, u):
+            """bc_law, lanes innermost: cp (6, B)."""
+            B = y.shape[1]
+            for i in range(3):
+                for b in range(B):
+                    k1 = cp[K1 * 3 + i, b]
+                    e1 = y[i, b] - ref[0, i, b]
+                    alpha[i, b] = ref[1, i, b] - k1 * e1
+                    alphad[i, b] = ref[2, i, b] - k1 * (v[i, b] - ref[1, i, b])
+            for i in range(3):
+                for b in range(B):
+                    e1 = y[i, b] - ref[0, i, b]
+                    s = -cp[K2 * 3 + i, b] * (v[i, b] - alpha[i, b]) - e1 + G0[i, b]
+                    for j in range(3):
+                        s += C0[i, j, b] * alpha[j, b] + M0[i, j, b] * alphad[j, b]
+                    u[i, b] = s
+
+        @dec
+        def accel_l(pfp, t0, q, qd, u, usat, tau, M, C, G, L, rhs, qdd, ok):
+            """saturate and plant_accel (no force) with the 3 x 3 Cholesky solve, lanes
+            innermost; pfp (17, B); a lane whose M is not positive definite gets ok[b] = 0."""
+            B = q.shape[1]
+            for i in range(3):
+                for b in range(B):
+                    lim = pfp[UMAX * 3 + i, b]
+                    ui = u[i, b]
+                    usat[i, b] = lim if ui > lim else (-lim if ui < -lim else ui)
+            for i in range(3):
+                for b in range(B):
+                    kap = pfp[KAPPA * 3 + i, b] if t0 >= pfp[_NB * 3 + ONSET, b] else 1.0
+                    tau[i, b] = kap * usat[i, b]
+                    fr = pfp[FB * 3 + i, b] * qd[i, b] + pfp[FC * 3 + i, b] * math.tanh(
+                        qd[i, b] / pfp[FPSI * 3 + i, b])
+                    s = tau[i, b] - G[i, b] - fr
+                    for j in range(3):
+                        s -= C[i, j, b] * qd[j, b]
+                    rhs[i, b] = s
+            # _cholesky_solve_n for n = 3, the same operations in the same order
+            for b in range(B):
+                good = True
+                for j in range(3):
+                    s = M[j, j, b]
+                    for k in range(j):
+                        s -= L[j, k, b] * L[j, k, b]
+                    good = good and s > 0.0
+                    d = np.sqrt(s if s > 0.0 else 1.0)
+                    L[j, j, b] = d
+                    for i in range(j + 1, 3):
+                        s = M[i, j, b]
+                        for k in range(j):
+                            s -= L[i, k, b] * L[j, k, b]
+                        L[i, j, b] = s / d
+                for i in range(3):
+                    s = rhs[i, b]
+                    for k in range(i):
+                        s -= L[i, k, b] * qdd[k, b]
+                    qdd[i, b] = s / L[i, i, b]
+                for i in range(2, -1, -1):
+                    s = qdd[i, b]
+                    for k in range(i + 1, 3):
+                        s -= L[k, i, b] * qdd[k, b]
+                    qdd[i, b] = s / L[i, i, b]
+                if not good:
+                    ok[b] = 0
+
+        @dec
+        def run_b(nsteps, t0, dt, X, K, q, qd, nom_fp, true_fp, pfp, cp, ref_fp, ref, M0, C0, G0,
+                  alpha, alphad, u, usat, tau, M, C, G, L, rhs, qdd, ok):
+            """Form B: ``nsteps`` steps of B lanes; X (6, B), K (4, 6, B)."""
+            B = X.shape[1]
+            for k in range(nsteps):
+                t = t0 + k * dt
+                for r in range(4):
+                    cs = 0.0 if r == 0 else (1.0 if r == 3 else 0.5)
+                    for i in range(3):  # the stage state, positions and velocities apart
+                        for b in range(B):
+                            q[i, b] = X[i, b] + cs * dt * K[r - 1, i, b] if r > 0 else X[i, b]
+                            qd[i, b] = X[3 + i, b] + cs * dt * K[r - 1, 3 + i, b] if r > 0 \
+                                else X[3 + i, b]
+                    if r != 2:
+                        reference_l(ref_fp, t + cs * dt, ref)
+                    arm3_l(nom_fp, q, qd, M0, C0, G0)
+                    bc_law_l(cp, q, qd, ref, M0, C0, G0, alpha, alphad, u)
+                    arm3_l(true_fp, q, qd, M, C, G)
+                    accel_l(pfp, t, q, qd, u, usat, tau, M, C, G, L, rhs, qdd, ok)
+                    for i in range(3):
+                        for b in range(B):
+                            K[r, i, b] = qd[i, b]
+                            K[r, 3 + i, b] = qdd[i, b]
+                for i in range(6):
+                    for b in range(B):
+                        X[i, b] += dt / 6.0 * (K[0, i, b] + 2.0 * K[1, i, b] + 2.0 * K[2, i, b]
+                                               + K[3, i, b])
+            bad = 0
+            for b in range(B):
+                bad += 1 - ok[b]
+            return bad
+        return reference_l, arm3_l, bc_law_l, accel_l, run_b
+
+    reference_l, arm3_l, bc_law_l, accel_l, run_b = lane_kernels(kernel)
+    steps_b1 = lane_kernels(kernel_flat)[4]
 
     @kernel
-    def run_b(nsteps, t0, dt, X, K, q, qd, nom_fp, true_fp, pfp, cp, ref_fp, ref, M0, C0, G0,
-              alpha, alphad, u, usat, tau, M, C, G, L, rhs, qdd, ok):
-        """Form B: ``nsteps`` steps of B lanes; X (6, B), K (4, 6, B)."""
-        B = X.shape[1]
-        for k in range(nsteps):
-            t = t0 + k * dt
-            for r in range(4):
-                cs = 0.0 if r == 0 else (1.0 if r == 3 else 0.5)
-                for i in range(3):  # the stage state, positions and velocities apart
-                    for b in range(B):
-                        q[i, b] = X[i, b] + cs * dt * K[r - 1, i, b] if r > 0 else X[i, b]
-                        qd[i, b] = X[3 + i, b] + cs * dt * K[r - 1, 3 + i, b] if r > 0 \
-                            else X[3 + i, b]
-                if r != 2:
-                    reference_l(ref_fp, t + cs * dt, ref)
-                arm3_l(nom_fp, q, qd, M0, C0, G0)
-                bc_law_l(cp, q, qd, ref, M0, C0, G0, alpha, alphad, u)
-                arm3_l(true_fp, q, qd, M, C, G)
-                accel_l(pfp, t, q, qd, u, usat, tau, M, C, G, L, rhs, qdd, ok)
-                for i in range(3):
-                    for b in range(B):
-                        K[r, i, b] = qd[i, b]
-                        K[r, 3 + i, b] = qdd[i, b]
-            for i in range(6):
-                for b in range(B):
-                    X[i, b] += dt / 6.0 * (K[0, i, b] + 2.0 * K[1, i, b] + 2.0 * K[2, i, b]
-                                           + K[3, i, b])
-        bad = 0
-        for b in range(B):
-            bad += 1 - ok[b]
-        return bad
+    def run_b1(nsteps, t0, dt, X, K, q, qd, nom_fp, true_fp, pfp, cp, ref_fp, ref, M0, C0,
+               G0, alpha, alphad, u, usat, tau, M, C, G, L, rhs, qdd, ok):
+        """Form B1: Form B's step, its lane loops folded away at B = 1: the same inlined
+        body twice, once where every lane axis is known to be 1 (as ftoc.loop.sized
+        makes n = 3 known)."""
+        if (X.shape[1] == 1 and K.shape[2] == 1 and q.shape[1] == 1 and qd.shape[1] == 1
+                and nom_fp.shape[1] == 1 and true_fp.shape[1] == 1 and pfp.shape[1] == 1
+                and cp.shape[1] == 1 and ref_fp.shape[1] == 1 and ref.shape[2] == 1
+                and M0.shape[2] == 1 and C0.shape[2] == 1 and G0.shape[1] == 1
+                and alpha.shape[1] == 1 and alphad.shape[1] == 1 and u.shape[1] == 1
+                and usat.shape[1] == 1 and tau.shape[1] == 1 and M.shape[2] == 1
+                and C.shape[2] == 1 and G.shape[1] == 1 and L.shape[2] == 1
+                and rhs.shape[1] == 1 and qdd.shape[1] == 1 and ok.shape[0] == 1):
+            return steps_b1(nsteps, t0, dt, X, K, q, qd, nom_fp, true_fp, pfp, cp, ref_fp,
+                            ref, M0, C0, G0, alpha, alphad, u, usat, tau, M, C, G, L, rhs,
+                            qdd, ok)
+        return steps_b1(nsteps, t0, dt, X, K, q, qd, nom_fp, true_fp, pfp, cp, ref_fp, ref,
+                        M0, C0, G0, alpha, alphad, u, usat, tau, M, C, G, L, rhs, qdd, ok)
+
 
     # ------------------------------------------------------------ transcendentals, per lane
     @kernel
@@ -411,7 +439,7 @@ def define_kernels():
             accel_l(pfp, 0.0, q, qd, u, usat, tau, M, C, G, L, rhs, qdd, ok)
 
     prof = {"A": (pa_ref, pa_arm, pa_law, pa_plant), "B": (pb_ref, pb_arm, pb_law, pb_plant)}
-    return run_a, run_b, trans, ARM, prof
+    return run_a, run_b, run_b1, trans, ARM, prof
 
 
 #: the 8-lane entry points of each vector math library, by function (AVX-512 calling
@@ -780,12 +808,13 @@ def child(a) -> None:
         import llvmlite.binding as ll
         for opt in a.llvm_opts.split():
             ll.set_option("bench", opt)
-    run_a, run_b, trans, arm, prof = define_kernels()
+    run_a, run_b, run_b1, trans, arm, prof = define_kernels()
     veclibs = [v for v in a.veclibs.split(",") if v] if not a.cg_toggle else []
     run_c = {}
     for v in veclibs:
         run_c[v], prof[f"C:{v}"] = define_vector_kernels(v)
-    forms = ["A", "B", *(f"C:{v}" for v in veclibs)]
+    forms = ["A", "B", "B1", *(f"C:{v}" for v in veclibs)]
+    cforms = [f for f in forms if f.startswith("C:")]
     base = scenario_vectors()
     dt = base[8]
     out: dict = {"svml": bool(getattr(numba.config, "USING_SVML", False)),
@@ -799,7 +828,7 @@ def child(a) -> None:
             args = make_a(lanes, base)
             args[10] = arm
             return args
-        if form == "B":
+        if form in ("B", "B1"):
             return make_b(lanes, base)
         return [*make_b(lanes, base), np.zeros((8, B)), np.zeros((2, 8))]
 
@@ -808,6 +837,8 @@ def child(a) -> None:
             r = run_a(nsteps, t0, dt, *args)
         elif form == "B":
             r = run_b(nsteps, t0, dt, *args)
+        elif form == "B1":
+            r = run_b1(nsteps, t0, dt, *args)
         else:
             r = run_c[form[2:]](nsteps, t0, dt, *args)
         if r != 0:
@@ -820,7 +851,7 @@ def child(a) -> None:
     # (Form A) for A and B, by the same form for C (and C's point alone against ftoc's)
     Bmax = max(BS)
     alone = {}
-    for form in ["A", *forms[2:]]:
+    for form in ["A", *cforms]:
         rows = []
         for pt in lane_points(Bmax, base):
             args = make_a([pt], base) if form == "A" else \
@@ -832,7 +863,7 @@ def child(a) -> None:
         alone[form] = np.array(rows)
     ident = {}
     for form in forms:
-        ref = alone["A" if form in ("A", "B") else form]
+        ref = alone[form if form in cforms else "A"]
         for B in BS:
             args = form_args(form, B)
             run(form, args, steps)
@@ -842,28 +873,28 @@ def child(a) -> None:
     out["vs_ftoc"] = {f: [ulp_max(alone[f], alone["A"]),
                           float(np.max(np.abs(alone[f] - alone["A"])
                                        / np.maximum(np.abs(alone["A"]), 1e-300)))]
-                      for f in forms[2:]}
-    if not a.cg_toggle and forms[2:]:  # the whole 30 s run of one point: C against ftoc's
+                      for f in cforms}
+    if not a.cg_toggle and cforms:  # the whole 30 s run of one point: C against ftoc's
         long = {}
         pt = lane_points(1, base)
         fa = make_a(pt, base)
         fa[10] = arm
         run("A", fa, a.long_steps)
-        for form in forms[2:]:
+        for form in cforms:
             fc = [*make_b(pt, base), np.zeros((8, 1)), np.zeros((2, 8))]
             run(form, fc, a.long_steps)
             xa, xc = fa[0][0], fc[0][:, 0]
             long[form] = [ulp_max(xc, xa),
                           float(np.max(np.abs(xc - xa) / np.maximum(np.abs(xa), 1e-300)))]
         out["long"] = [a.long_steps, long]
-    out["evidence"] = {"A": evidence(run_a), "B": evidence(run_b),
+    out["evidence"] = {"A": evidence(run_a), "B": evidence(run_b), "B1": evidence(run_b1),
                        **{f"C:{v}": evidence(run_c[v]) for v in veclibs}}
 
     if a.cg_toggle:  # instruction counts: one window of cg_steps per form and B
         tg = ctypes.CDLL(a.cg_toggle)
         tg.bench_dump.argtypes = [ctypes.c_char_p]
         prepared = {}
-        for form in ("A", "B"):
+        for form in ("A", "B", "B1"):
             for B in BS:
                 args = form_args(form, B)
                 run(form, args, 10)  # warm
@@ -895,7 +926,7 @@ def child(a) -> None:
     kern: dict = {}
     for B in (1, 16):
         reps = max(a.time_steps // B, 10)
-        for form in forms:
+        for form in [f for f in forms if f in prof]:
             g = form_args(form, B)
             pref, parm, plaw, pplant = prof[form]
             rng = np.random.default_rng(3)
@@ -1156,6 +1187,7 @@ def report(res: dict, brief: bool = False) -> None:
         print(f"| {B} | " + " | ".join(cells) + " | " + " | ".join(ups) + " |")
     kern = res["kernels"]
     names = list(dict.fromkeys(k.split("|")[2] for k in kern))
+    forms = [f for f in forms if f"{f}|1|{names[0]}" in kern]
     print("\nOne kernel at a time (ns per lane and call, best of the rounds; the same "
           "calls per stage in every form; the plant includes the true arm):")
     print("| kernel | " + " | ".join(f"{f}, B = {B}" for B in (1, 16) for f in forms) + " |")
@@ -1200,13 +1232,14 @@ def callgrind(a, tmp: Path) -> None:
           f"-march={a.cg_isa}: AVX2, SVML off; valgrind's wall time "
           f"{time.perf_counter() - t0:.0f} s, load average before "
           f"{' '.join(f'{x:.2f}' for x in load0)})")
-    print("| B | Form A | Form B | A against A at B = 1 | B against A at B = 1 |")
-    print("|---|---|---|---|---|")
+    print("| B | Form A | Form B | Form B1 | B against A | B1 against A |")
+    print("|---|---|---|---|---|---|")
     for B in BS:
-        print(f"| {B} | {ir[('A', B)]:.0f} | {ir[('B', B)]:.0f} | "
-              f"{ir[('A', 1)] / ir[('A', B)]:.2f}x | {ir[('A', 1)] / ir[('B', B)]:.2f}x |")
+        fa, fb, fb1 = (ir[(f, B)] for f in ("A", "B", "B1"))
+        print(f"| {B} | {fa:.0f} | {fb:.0f} | {fb1:.0f} | {fa / fb:.2f}x | {fa / fb1:.2f}x |")
+    print("(against Form A at the same B)")
     print(f"(vector evidence for {a.cg_isa}: A {res['evidence']['A']}, "
-          f"B {res['evidence']['B']})")
+          f"B {res['evidence']['B']}, B1 {res['evidence']['B1']})")
 
 
 def main() -> None:
