@@ -2,7 +2,7 @@
 
 The question (the batched loop of docs/design.md, "The batched loop: the measured choice"):
 B scenario points advanced in lockstep, the batch the innermost, vectorisable dimension,
-the kernels written once.  Two forms, each a whole RK4 step of BC on the Section IV 3-DOF
+the kernels written once.  Each form is a whole RK4 step of BC on the Section IV 3-DOF
 arm (the reference's sum of sines, the nominal M0, C0, G0, ``bc_law``, the saturation, the
 true arm with friction and the efficiency fault, the 3 x 3 Cholesky solve; no force, no
 statistics, no log: the work every continuous RK4 step shares):
@@ -14,25 +14,33 @@ statistics, no log: the work every continuous RK4 step shares):
 * **Form B** ("lane-generic kernels"): the same arithmetic in the same order, written once
   with a trailing lane axis (X[i, b]) and the lane loop innermost in every kernel, so that
   B = 1 is the scalar run.  The Cholesky solve's early return becomes a per-lane flag.
+* **Form B1**: Form B with its lane loops folded away at B = 1 (the lane kernels inlined
+  by LLVM, the step's body behind a check that every lane axis is 1, as
+  ``ftoc.loop.sized`` makes n = 3 known): does the scalar run pay for the lane loops?
+* **Form C**: Form B with its sin, cos and tanh through a vector math library (glibc's
+  libmvec; Intel's SVML when the ``icc_rt`` package is installed), 8 lanes per call.
 
-Measured, for each form and B in 1, 4, 8, 16:
+Measured, for each form and B in 1, 4, 8, 16, 32, 64:
 
 * **bit-identity** of every lane's state after ``--steps`` steps against the same point
-  run alone by ftoc's kernels (Form A at B = 1): ``np.array_equal``, else the largest
+  run alone by ftoc's kernels (Form A at B = 1; Form C against itself at B = 1, and a
+  point over the whole 30 s against ftoc's): ``np.array_equal``, else the largest
   difference in ulp;
 * **CPU time per lane-step** (thread CPU time, the forms alternated, ``--rounds`` rounds;
   the host's AVX-512);
 * **vectorisation evidence**: the packed double vectors in each driver's LLVM IR
   (``<4 x double>``, ``<8 x double>``), the packed arithmetic on ymm/zmm registers in its
-  assembly, and its calls into Intel SVML (``__svml_*``);
+  assembly, its libm call sites and its calls into a vector math library;
+* **one kernel at a time** (ns per lane and call) at B = 1 and 16;
 * **transcendentals** (sin, cos, exp, tanh, log, pow) over a lane array: time per value and
-  bit-identity against the scalar libm call.
+  bit-identity against the scalar libm call, as numba compiles them and, in C, through each
+  vector math library.
 
 Each configuration runs in its own child process with a fresh numba cache
 (``NUMBA_CACHE_DIR``): with SVML off (``NUMBA_DISABLE_INTEL_SVML=1``) and, when the
-``icc_rt`` package is installed, on.  ``--callgrind`` also counts instructions per
-lane-step under valgrind (compiled for ``--cg-isa``, default haswell: AVX2, as valgrind runs
-no AVX-512), the SVML-off configuration.
+``icc_rt`` package is installed, SVML asked of LLVM by hand.  ``--callgrind`` also counts
+instructions per lane-step of Forms A, B and B1 under valgrind (compiled for ``--cg-isa``,
+default haswell: AVX2, as valgrind runs no AVX-512).
 
     PYTHONPATH=src nice -n 10 python benchmarks/bench_batch_kernels.py [--callgrind]
 """
