@@ -265,8 +265,8 @@ def main_show(out: Path) -> int:
 def test_signal_stops_the_compiled_loop_within_half_a_second(bench, tmp_path, sig):
     """The contract with the engine: the native loop returns to Python between chunks of
     ~0.1 s, so a signal inside a long run stops the process within 0.5 s, with nothing
-    written."""
-    sc_file = scenario_file(tmp_path, duration=60.0, log_every=10)
+    written.  (A 300 s run: on a quiet machine a 60 s one ended within the 3 s.)"""
+    sc_file = scenario_file(tmp_path, duration=300.0, log_every=100)
     out = tmp_path / "long"
     proc = start(sc_file, out, ready=True)
     time.sleep(3.0)  # well inside the loop (numba's cache is loaded by then)
