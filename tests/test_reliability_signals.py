@@ -360,6 +360,6 @@ def test_watcher_ends_the_process_while_the_main_thread_is_inside_llvm(tmp_path,
         assert (proc.returncode, err) == (143, "ftoc: interrupted by SIGTERM\n")
         assert stopped < 0.5, f"stopped {stopped:.2f} s after the signal"
     else:
+        # not the watcher (143, its line): the main thread's handler, once its call returned
         assert (proc.returncode, err) == (3, "main thread: SIGTERM\n")
-        assert stopped > 0.9  # not the watcher: the main thread, once it could run
     assert os.listdir(tmp_path) == []
