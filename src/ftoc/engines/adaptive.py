@@ -198,7 +198,7 @@ def breakpoints(nsteps: int, dt: float, sub: int, hold_steps: int, noisy: bool,
 @kernel
 def _rhs(t, t0, X, out, nrow, m, d):  # pragma: no cover - compiled
     """f(t, X) of the closed loop into ``out`` (inputs of the interval starting at t0)."""
-    st, g, bad = stage(t, 0, t0, X, d.K, 0, nrow, m, d)
+    st, g, bad = stage(t, 0, t0, X, d.K, 0, nrow, m, d, False)
     d.prog[PROG_RHS] += 1
     for i in range(X.shape[0]):
         out[i] = d.K[0, i]

@@ -57,6 +57,7 @@ from ftoc.loop import (
     PROG_STATUS,
     PROG_STOPPED,
     TIMING_CONTINUOUS,
+    TIMING_SAMPLED,
     LoopData,
     Prepared,
     prepare,
@@ -149,6 +150,7 @@ def _driver(step_kind: int):
         dt = tb.dt
         nsteps = tb.nsteps
         continuous = m.timing == TIMING_CONTINUOUS  # (then sub = 0: checked by entry)
+        sampled = m.timing == TIMING_SAMPLED  # (TIMING_EXTERNAL's samples compute nothing)
         if step_kind == STEP_RK4 and not sized(m, d):  # (what follows may take the
             # arm's n = 3 as known: loop.sized)
             raise ValueError("the loop's buffers do not have the robot's joint count")
@@ -242,7 +244,9 @@ def _driver(step_kind: int):
                         bad = i
                 if st == 0:
                     if step_kind == STEP_RK4:  # the stage inlined once, in this loop
-                        st, g1, bad = stage(ts, hs, t, Xs, K, r, nrow, m, d)
+                        # (at a sample's step start, d.ref and d.bnd hold t's values)
+                        st, g1, bad = stage(ts, hs, t, Xs, K, r, nrow, m, d,
+                                            r == 0 and sample and sampled)
                     else:  # f(t, X) kept in d.F0 for the step
                         st, g1, bad = adaptive._rhs(t, t0, Xs, d.F0, nrow, m, d)
                 if st != 0:

@@ -112,13 +112,16 @@ def stage_command(timing, t, X, K, s, nrow, m, d):  # pragma: no cover - compile
 
 
 @kernel_inline
-def stage(t, h, t0, X, K, s, nrow, m, d):  # pragma: no cover - compiled
+def stage(t, h, t0, X, K, s, nrow, m, d, fresh):  # pragma: no cover - compiled
     """One derivative evaluation of the closed loop at (t, X) into row ``s`` of K.
 
     ``t0`` is the start of the step (piecewise-constant inputs are read there).  The
     command is the controller's at (t, X) in continuous timing, the held one in sampled
-    timing (``m.timing``, :func:`stage_command`).  Returns (status, guarded joints, failing
-    component) where status is 0 or an error code.
+    timing (``m.timing``, :func:`stage_command`).  ``fresh``: ``d.ref`` and ``d.bnd``
+    already hold the reference and the bounds at (t, h), because a controller sample at
+    the step start has just evaluated them (:func:`take_sample`, sampled timing), so they
+    are not evaluated again (the same call on the same arguments: bit-identical).  Returns
+    (status, guarded joints, failing component) where status is 0 or an error code.
     """
     q = d.q
     qd = d.qd
@@ -126,7 +129,8 @@ def stage(t, h, t0, X, K, s, nrow, m, d):  # pragma: no cover - compiled
     for i in range(n):
         q[i] = X[i]
         qd[i] = X[n + i]
-    if s != 2:  # RK4's third stage has the second one's time: reference and bounds are kept
+    if s != 2 and not fresh:  # RK4's third stage has the second one's time: reference and
+        # bounds are kept
         reference_eval(m.ref_kind, m.ref_ip, m.ref_fp, m.ref_tab, t, h, d.ref)
         if s == 0 or m.ctrl_kind != CTRL_BC:  # BC reads no bounds: the step start's serve
             funnel_eval(m.fun_kind, m.fun_fp, m.fun_tab, t, h, d.bnd)  # the statistics
