@@ -35,6 +35,9 @@ import threading
 import time
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_signal_exit import _handlers_in_place  # noqa: E402  (stdlib only)
+
 ROOT = Path(__file__).resolve().parents[1]
 DELAYS = (0.0, 0.05, 0.15, 0.3, 0.5, 0.8, 1.2, 1.8)
 
@@ -95,15 +98,6 @@ def child(argv: list[str], trace: str, sample: bool) -> None:
 
 
 # --- the driver -----------------------------------------------------------------------------
-def _handlers_in_place(pid: int) -> bool:
-    bit = 1 << (signal.SIGTERM - 1)
-    try:
-        with open(f"/proc/{pid}/status") as fh:
-            return any(ln.startswith("SigCgt:") and int(ln.split()[1], 16) & bit for ln in fh)
-    except OSError:
-        return False
-
-
 def trial(tmp: Path, k: int, delay: float, sig: int, sample: bool, keep: bool = False) -> dict:
     text = (ROOT / "scenarios" / "paper_sim.toml").read_text()
     sc = tmp / "s.toml"
