@@ -49,7 +49,6 @@ from __future__ import annotations
 
 import argparse
 import ctypes
-import glob
 import json
 import math
 import os
@@ -61,6 +60,9 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from callgrind_dumps import callgrind_windows  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 BS = (1, 4, 8, 16, 32, 64)
@@ -1229,13 +1231,8 @@ def callgrind(a, tmp: Path) -> None:
                     ["valgrind", "--tool=callgrind", "--instr-atstart=no",
                      "--collect-atstart=no", f"--callgrind-out-file={out}"])
     ir = {}
-    for f in sorted(glob.glob(f"{out}*")):
-        text = Path(f).read_text(errors="replace")
-        m = re.search(r"^desc: Trigger: Client Request: (.*)$", text, re.M)
-        s = re.search(r"^(?:summary|totals): (\d+)", text, re.M)
-        if m and s and "|" in m.group(1):
-            form, B = m.group(1).split("|")
-            ir[(form, int(B))] = int(s.group(1)) / (a.cg_steps * int(B))
+    for (form, B), count in callgrind_windows(f"{out}*"):
+        ir[(form, int(B))] = count / (a.cg_steps * int(B))
     print(f"\n### Instructions per lane-step (callgrind, {a.cg_steps} steps per window, "
           f"-march={a.cg_isa}: AVX2, SVML off; valgrind's wall time "
           f"{time.perf_counter() - t0:.0f} s, load average before "

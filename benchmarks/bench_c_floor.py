@@ -36,9 +36,7 @@ from __future__ import annotations
 
 import argparse
 import ctypes
-import glob
 import os
-import re
 import resource
 import subprocess
 import sys
@@ -47,6 +45,9 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from callgrind_dumps import callgrind_windows  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 C_SOURCE = Path(__file__).resolve().parent / "c_floor.c"
@@ -273,13 +274,8 @@ def callgrind_parent(a, tmp: Path) -> None:
     if run.returncode != 0:
         sys.exit(f"valgrind failed:\n{run.stdout}\n{run.stderr[-3000:]}")
     ir: dict[tuple[str, str, str], int] = {}
-    for f in sorted(glob.glob(f"{tmp}/cg.out*")):
-        text = Path(f).read_text(errors="replace")
-        m = re.search(r"^desc: Trigger: Client Request: (.*)$", text, re.M)
-        s = re.search(r"^(?:summary|totals): (\d+)", text, re.M)
-        if m and s and "|" in m.group(1):
-            ctrl, who, win = m.group(1).split("|")
-            ir[(ctrl, who, win)] = int(s.group(1))
+    for (ctrl, who, win), count in callgrind_windows(f"{tmp}/cg.out*"):
+        ir[(ctrl, who, win)] = count
     print(f"\nInstructions per step (callgrind, {a.cg_steps} steps per window, both codes "
           f"for -march={a.cg_isa}; dumps in {tmp}; valgrind's "
           f"wall time {time.perf_counter() - t0:.0f} s, load average before "

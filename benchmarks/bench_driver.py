@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import argparse
 import ctypes
-import glob
 import os
 import re
 import resource
@@ -45,6 +44,9 @@ import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from callgrind_dumps import callgrind_windows  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 TOGGLE_C = r"""
@@ -190,13 +192,8 @@ def callgrind(srcs: list[str], rounds: int, steps: int, isa: str, tmp: Path,
                 sys.exit(f"valgrind failed:\n{run.stdout}\n{run.stderr[-3000:]}")
             print(f"round {rnd + 1}, {src}: valgrind {time.perf_counter() - t0:.0f} s, load "
                   f"before {load0}", flush=True)
-            for f in sorted(glob.glob(f"{out}/cg.out*")):
-                text = Path(f).read_text(errors="replace")
-                m = re.search(r"^desc: Trigger: Client Request: (.*)$", text, re.M)
-                s = re.search(r"^(?:summary|totals): (\d+)", text, re.M)
-                if m and s and "|" in m.group(1):
-                    name, n = m.group(1).split("|")
-                    res.setdefault((name, src), []).append(int(s.group(1)) / int(n))
+            for (name, n), count in callgrind_windows(f"{out}/cg.out*"):
+                res.setdefault((name, src), []).append(count / int(n))
     print(f"\nInstructions per step (callgrind, -march={isa}, FTOC_STATIC_KINDS={kinds}; "
           f"{rounds} alternated rounds)")
     print("| case | " + " | ".join(srcs) + " | ratio (last / first) |")

@@ -34,10 +34,8 @@ from __future__ import annotations
 
 import argparse
 import ctypes
-import glob
 import importlib.util
 import os
-import re
 import subprocess
 import sys
 import tempfile
@@ -50,6 +48,9 @@ import numpy as np
 from ftoc.scenario import controller_for, load_scenario
 from ftoc.sensors import Encoder
 from ftoc.stepping import SteppingController
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from callgrind_dumps import callgrind_windows  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 TS = 1e-3
@@ -233,13 +234,8 @@ def report_callgrind(tmp: Path, a, wall: float, load0) -> None:
     """The table of instructions per call from the dumps of a callgrind child in ``tmp``."""
     # every dump is one block: its name says (robot | case | call | round), its totals Ir
     ir: dict[tuple, list[int]] = {}
-    for f in sorted(glob.glob(f"{tmp}/cg.out*")):
-        text = Path(f).read_text(errors="replace")
-        m = re.search(r"^desc: Trigger: Client Request: (.*)$", text, re.M)
-        s = re.search(r"^(?:summary|totals): (\d+)", text, re.M)
-        if m and s and "|" in m.group(1):
-            key = tuple(m.group(1).split("|"))
-            ir.setdefault(key[:3], []).append(int(s.group(1)))
+    for fields, count in callgrind_windows(f"{tmp}/cg.out*"):
+        ir.setdefault(tuple(fields[:3]), []).append(count)
     print(f"instructions per step() call (callgrind, {a.cg_calls} calls per block, "
           f"{a.rounds} alternated rounds, the bare loop's instructions subtracted; the lowest "
           f"and highest round); valgrind's wall time {wall:.0f} s, load "
