@@ -15,6 +15,7 @@ import json
 import os
 import re
 import shutil
+import signal
 import subprocess
 import tempfile
 import time
@@ -96,6 +97,31 @@ async def _drive(ws_url: str, url: str, ready_js: str, deadline: float, size) ->
     return base64.b64decode(shot["data"]), value, title
 
 
+def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> None:
+    """End chromium and every process of its group (renderer, zygote, crash handler), and
+    wait for them: the browser's own exit does not end its helpers, which were still writing
+    into the profile directory while it was being removed ("Directory not empty")."""
+    def signal_group(sig) -> bool:
+        try:
+            os.killpg(proc.pid, sig)
+            return True
+        except ProcessLookupError:  # the group is gone
+            return False
+
+    signal_group(signal.SIGTERM)
+    try:
+        proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        signal_group(signal.SIGKILL)
+        proc.wait(timeout=timeout)
+    end = time.monotonic() + timeout
+    while signal_group(0):  # (signal 0: does any process of the group remain?)
+        if time.monotonic() > end:
+            signal_group(signal.SIGKILL)
+            break
+        time.sleep(0.05)
+
+
 def screenshot(url: str, out: Path, ready_js: str = "document.readyState === 'complete'",
                timeout: float = 90.0, size=(1280, 900)) -> dict:
     """Load ``url`` in headless Chromium, wait until ``ready_js`` is truthy (at most
@@ -117,7 +143,8 @@ def screenshot(url: str, out: Path, ready_js: str = "document.readyState === 'co
             [exe, "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars",
              "--no-first-run", "--remote-debugging-port=0", f"--user-data-dir={profile}",
              f"--window-size={size[0]},{size[1]}", "about:blank"],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL)
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL,
+            start_new_session=True)  # its own process group: see _stop
         try:
             port_file = Path(profile) / "DevToolsActivePort"
             while not port_file.exists() or not port_file.read_text().strip():
@@ -133,12 +160,7 @@ def screenshot(url: str, out: Path, ready_js: str = "document.readyState === 'co
             except TimeoutError:
                 raise PageError(f"{url}: no answer from the browser within {timeout} s") from None
         finally:
-            proc.terminate()
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=10)
+            _stop(proc)
     out.write_bytes(png)
     return {"ready": value, "title": title, "bytes": len(png)}
 
