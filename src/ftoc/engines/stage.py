@@ -120,7 +120,9 @@ def stage(t, h, t0, X, K, s, nrow, m, d, fresh):  # pragma: no cover - compiled
     timing (``m.timing``, :func:`stage_command`).  ``fresh``: ``d.ref`` and ``d.bnd``
     already hold the reference and the bounds at (t, h), because a controller sample at
     the step start has just evaluated them (:func:`take_sample`, sampled timing), so they
-    are not evaluated again (the same call on the same arguments: bit-identical).  Returns
+    are not evaluated again (the same call on the same arguments: bit-identical).  In
+    sampled timing the later stages do not evaluate them at all: the held command needs
+    neither, and the next step start evaluates its own.  Returns
     (status, guarded joints, failing component) where status is 0 or an error code.
     """
     q = d.q
@@ -129,8 +131,10 @@ def stage(t, h, t0, X, K, s, nrow, m, d, fresh):  # pragma: no cover - compiled
     for i in range(n):
         q[i] = X[i]
         qd[i] = X[n + i]
-    if s != 2 and not fresh:  # RK4's third stage has the second one's time: reference and
-        # bounds are kept
+    # the reference and the bounds at t: the step start's feed its statistics and log; the
+    # other stages need them only where the controller runs (continuous timing), and RK4's
+    # third stage has the second one's time, so there they are kept
+    if (s == 0 and not fresh) or (s != 2 and m.timing == TIMING_CONTINUOUS):
         reference_eval(m.ref_kind, m.ref_ip, m.ref_fp, m.ref_tab, t, h, d.ref)
         if s == 0 or m.ctrl_kind != CTRL_BC:  # BC reads no bounds: the step start's serve
             funnel_eval(m.fun_kind, m.fun_fp, m.fun_tab, t, h, d.bnd)  # the statistics
