@@ -181,6 +181,7 @@ def _driver(step_kind: int):
         li = d.prog[PROG_LOGGED]
         done = 0
         ended = False
+        t_last = -1.0  # the time of the last stage whose reference and bounds d holds
         while True:
             # the clock: the step's start t, the start t0 of the interval whose
             # piecewise-constant inputs hold, its step number k (the nearest step of dt for
@@ -244,9 +245,13 @@ def _driver(step_kind: int):
                         bad = i
                 if st == 0:
                     if step_kind == STEP_RK4:  # the stage inlined once, in this loop
-                        # (at a sample's step start, d.ref and d.bnd hold t's values)
+                        # (at a sample's step start d.ref and d.bnd hold t's values, and
+                        # in continuous timing where the last stage's time was t's)
                         st, g1, bad = stage(ts, hs, t, Xs, K, r, nrow, m, d,
-                                            r == 0 and sample and sampled)
+                                            r == 0 and (sample and sampled or
+                                                        continuous and ts == t_last))
+                        if continuous and r == 3:
+                            t_last = ts
                     else:  # f(t, X) kept in d.F0 for the step
                         st, g1, bad = adaptive._rhs(t, t0, Xs, d.F0, nrow, m, d)
                 if st != 0:

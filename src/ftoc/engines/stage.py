@@ -117,13 +117,17 @@ def stage(t, h, t0, X, K, s, nrow, m, d, fresh):  # pragma: no cover - compiled
 
     ``t0`` is the start of the step (piecewise-constant inputs are read there).  The
     command is the controller's at (t, X) in continuous timing, the held one in sampled
-    timing (``m.timing``, :func:`stage_command`).  ``fresh``: ``d.ref`` and ``d.bnd``
-    already hold the reference and the bounds at (t, h), because a controller sample at
-    the step start has just evaluated them (:func:`take_sample`, sampled timing), so they
-    are not evaluated again (the same call on the same arguments: bit-identical).  In
-    sampled timing the later stages do not evaluate them at all: the held command needs
-    neither, and the next step start evaluates its own.  Returns
-    (status, guarded joints, failing component) where status is 0 or an error code.
+    timing (``m.timing``, :func:`stage_command`).  ``fresh`` (the step start only):
+    ``d.ref`` and ``d.bnd`` already hold the reference and the bounds at (t, h), so they
+    are not evaluated again (the same call on the same arguments: bit-identical).  The
+    driver says so where a controller sample at the step start has just evaluated them
+    (:func:`take_sample`, sampled timing), and in continuous timing where the previous
+    step's last stage had this very time: RK4's ``t_k + dt`` equals the next step's
+    ``(k + 1) dt`` to the bit for most k (86 % of the steps at dt = 0.1 ms), and its stage
+    evaluates both, BC's bounds included.  In sampled timing the later stages evaluate
+    neither: the held command reads neither, and the next step start evaluates its own.
+    Returns (status, guarded joints, failing component) where status is 0 or an error
+    code.
     """
     q = d.q
     qd = d.qd
@@ -134,10 +138,11 @@ def stage(t, h, t0, X, K, s, nrow, m, d, fresh):  # pragma: no cover - compiled
     # the reference and the bounds at t: the step start's feed its statistics and log; the
     # other stages need them only where the controller runs (continuous timing), and RK4's
     # third stage has the second one's time, so there they are kept
-    if (s == 0 and not fresh) or (s != 2 and m.timing == TIMING_CONTINUOUS):
+    if (s == 0 and not fresh) or (s != 2 and s != 0 and m.timing == TIMING_CONTINUOUS):
         reference_eval(m.ref_kind, m.ref_ip, m.ref_fp, m.ref_tab, t, h, d.ref)
-        if s == 0 or m.ctrl_kind != CTRL_BC:  # BC reads no bounds: the step start's serve
+        if s != 1 or m.ctrl_kind != CTRL_BC:  # BC reads no bounds: the step start's serve
             funnel_eval(m.fun_kind, m.fun_fp, m.fun_tab, t, h, d.bnd)  # the statistics
+            # (the last stage's, the next step start's when they share its time)
     st, guarded, bad = stage_command(m.timing, t, X, K, s, nrow, m, d)
     if st != 0:
         return st, guarded, bad
