@@ -538,6 +538,53 @@ def test_faults_recorded_per_point(tmp_path, one_worker):
     assert rows[2]["metrics"] is None and "outside its bounds" in rows[2]["error"]
 
 
+def test_groups_of_points_equal_single_points(small, tmp_path, one_worker):
+    """Several points per Dask task: the store is, point for point, the one of one point
+    per task (and simulate's), whatever the group size; a bad size is a named error."""
+    from ftoc.studies.execute import run_study
+
+    spec, oracle = small
+    stores, tasks = [], []
+    for g in (1, 4, None):  # None: group_size(10 pending, 1 thread) = 2 points per task
+        out = tmp_path / f"g{g}"
+        summary = run_study(spec, out, client=one_worker, group_size=g)
+        assert summary.counts == {"ok": 10} and summary.ran == 10
+        rows = _assert_identical(out, oracle)
+        assert all(r["attempts"] == 1 for r in rows)
+        stores.append(_metrics(out))
+        tasks.append(summary.tasks)
+    assert stores[0] == stores[1] == stores[2]
+    assert tasks == [10, 3, 8]  # 4 + 4 + 2 points; 2 + 2, then the tail one by one
+    for bad in (0, 2.5, True):
+        with pytest.raises(StudyError, match=r"group_size must be a whole number .* got"):
+            run_study(spec, tmp_path / "bad", client=one_worker, group_size=bad)
+    assert not (tmp_path / "bad" / "study.sqlite").exists()
+
+
+def test_a_failing_point_does_not_take_its_group_down(tmp_path, one_worker):
+    """One task runs a good, a diverging and a raising point: each is recorded as it is
+    when run in a task of its own (status, error, metrics), the group's others unharmed."""
+    from ftoc.studies.execute import run_study
+
+    d = _study(set={"sim.duration": 0.05, "plant.saturation": "inf", "sim.log_every": 10,
+                    "sim.rms_window": [0.0, None], "controller.type": "bc",
+                    "plant.noise.power": 0.0},
+               grid={"case": [
+                   {"label": "raises", "initial.q0": [1.2, 0.4, 0.5]},
+                   {"label": "good", "sim.timing": "sampled", "sim.sample_period": 1e-4},
+                   {"label": "diverges", "sim.timing": "sampled", "sim.sample_period": 5e-3},
+                   {"label": "good 2", "plant.robot.payload": 0.5}]})
+    spec = study_from_dict(d)
+    got = {}
+    for g in (4, 1):
+        summary = run_study(spec, tmp_path / f"g{g}", client=one_worker, group_size=g)
+        assert summary.tasks == 4 // g
+        with open_store(tmp_path / f"g{g}") as st:
+            got[g] = [(r["status"], r["error"], json.dumps(r["metrics"])) for r in st.rows()]
+    assert [s for s, _, _ in got[4]] == ["error", "ok", "diverged", "ok"]
+    assert got[4] == got[1]
+
+
 def test_a_result_slower_to_fetch_than_a_poll_is_fetched(tmp_path, one_worker, monkeypatch):
     """A finished point's result takes time to move (its signals, a loaded machine).  Were
     it fetched in short polls, each poll would cancel the fetch under way (and distributed

@@ -170,7 +170,8 @@ def _run_spec(load, args) -> int:
         prog = StudyProgress(live=False if args.quiet else None)
         try:
             summary = run_study(spec, args.out, workers=args.workers, resume=args.resume,
-                                progress=prog, study_text=study_text, client=client)
+                                progress=prog, study_text=study_text, client=client,
+                                group_size=args.group_size)
         finally:
             prog.close()
     rate = summary.ran / summary.elapsed if summary.elapsed > 0 else float("nan")
@@ -285,8 +286,9 @@ def cluster_options(p: argparse.ArgumentParser, *,
                     out_help: str = "output folder (study.sqlite)",
                     resume_help: str = "continue the study in DIR: finished points are skipped"
                     ) -> None:
-    """``--out``, ``--workers`` | ``--scheduler``, ``--resume``, ``--quiet``: the options of
-    every command that runs points on a Dask cluster (``study run``, ``sweep``, ``tune``)."""
+    """``--out``, ``--workers`` | ``--scheduler``, ``--resume``, ``--group-size``,
+    ``--max-points``, ``--quiet``: the options of every command that runs points on a Dask
+    cluster (``study run``, ``sweep``, ``tune``)."""
     p.add_argument("--out", required=True, metavar="DIR", help=out_help)
     g = p.add_mutually_exclusive_group()
     g.add_argument("--workers", type=_workers, metavar="N",
@@ -298,6 +300,9 @@ def cluster_options(p: argparse.ArgumentParser, *,
                    f"(default {DASHBOARD}; port 0: any free one) and print its URL; with "
                    "--scheduler, the cluster's own dashboard link is printed")
     p.add_argument("--resume", action="store_true", help=resume_help)
+    p.add_argument("--group-size", type=_workers, metavar="N", default=None,
+                   help="points per Dask task (default: chosen from the points still to "
+                   "run and the cluster's threads, up to 8; the results are the same)")
     p.add_argument("--max-points", type=_workers, metavar="N", default=None,
                    help="the most runs allowed (default 100000; checked before anything "
                    "runs)")

@@ -34,7 +34,8 @@ def cmd_tune(args) -> int:
         prog = StudyProgress(live=False if args.quiet else None, label="tune")
         try:
             res = run_tuning(spec, args.out, workers=args.workers, resume=args.resume,
-                             point_progress=prog, client=client)
+                             point_progress=prog, client=client,
+                             group_size=args.group_size)
         finally:
             prog.close()
     n_feas = sum(r["evaluation"]["feasible"] for r in res.trials)

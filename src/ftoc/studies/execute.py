@@ -59,13 +59,15 @@ class RunSummary:
     loop_time: float = 0.0
     wall_time: float = 0.0
     worst_case: dict = field(default_factory=dict)
+    #: the Dask tasks that ran the points (several points per task: the runner's groups)
+    tasks: int = 0
 
 
 def run_study(spec: StudySpec, out_dir: str | Path, *, workers: int | None = None,
               scheduler: str | None = None, resume: bool = False,
               progress: Callable[[dict], None] | None = None,
               study_text: str | None = None, max_in_flight: int | None = None,
-              client=None) -> RunSummary:
+              client=None, group_size: int | None = None) -> RunSummary:
     """Run every point of ``spec`` not yet in the store of ``out_dir``.
 
     Parameters
@@ -86,10 +88,15 @@ def run_study(spec: StudySpec, out_dir: str | Path, *, workers: int | None = Non
     study_text : str, optional
         The study file's text, kept in the store.
     max_in_flight : int, optional
-        Points submitted at a time (default: twice the cluster's threads).
+        The most points submitted at a time (default: twice the cluster's threads in
+        tasks, whatever their points).
     client : distributed.Client, optional
         An already connected client (:func:`open_client`) to use instead of ``workers`` /
         ``scheduler``; it is left open.
+    group_size : int, optional
+        Points per Dask task (default: chosen from the points still to submit and the
+        cluster's threads, :func:`ftoc.studies.runner.group_size`); the store is the same
+        whatever it is.
 
     Returns
     -------
@@ -107,7 +114,7 @@ def run_study(spec: StudySpec, out_dir: str | Path, *, workers: int | None = Non
     t0 = time.perf_counter()
     with session(spec, out, workers=workers, scheduler=scheduler, resume=resume,
                  study_text=study_text, client=client, progress=progress,
-                 max_in_flight=max_in_flight) as run:
+                 max_in_flight=max_in_flight, group_size=group_size) as run:
         return _run(spec, run, progress, t0, out)
 
 
@@ -123,14 +130,15 @@ def _run(spec: StudySpec, run: Session, progress, t0: float, out: Path) -> RunSu
         progress({"start": True, "total": total, "skipped": skipped, "done": 0, "failed": 0,
                   "in_flight": 0})
     runner = run.runner
-    runner.run_all(_pending_points(store), keep=False)
+    runner.run_all(_pending_points(store), keep=False, count=n_todo)
     wc = {}
     if spec.worst_case is not None:
         wc = run_worst_case(spec, store, runner)
     nthreads = runner.threads()
     return RunSummary(out_dir=out, total=total, ran=runner.done, counts=store.counts(),
                       elapsed=time.perf_counter() - t0, workers=nthreads,
-                      loop_time=runner.loop_time, wall_time=runner.wall_time, worst_case=wc)
+                      loop_time=runner.loop_time, wall_time=runner.wall_time, worst_case=wc,
+                      tasks=runner.tasks)
 
 
 def _pending_points(store: StudyStore, chunk: int = 1000):

@@ -2,7 +2,8 @@
 
 :func:`run_point` runs one scenario dict and returns what the store records: the status,
 the metrics the study keeps (with the study's own window and valve metrics), the times and
-the signals asked for.  A worker that compiles (a cold numba cache, or a kind of point its
+the signals asked for; :func:`run_points` runs a group of them, in order (the runner's
+Dask task).  A worker that compiles (a cold numba cache, or a kind of point its
 cache lacks) says so on the topic :data:`COMPILE_TOPIC`, which the client hands to a
 progress with a ``compile_event`` method (:class:`ftoc.studies.progress.StudyProgress`
 shows "compiling" and leaves the compile out of its ETA).  :func:`metric_value` is the
@@ -23,7 +24,7 @@ from typing import Any
 from ftoc.studies.cluster import current_worker
 from ftoc.studies.spec import DEFAULT_METRICS
 
-__all__ = ["run_point", "metric_value", "COMPILE_TOPIC"]
+__all__ = ["run_point", "run_points", "metric_value", "COMPILE_TOPIC"]
 
 
 #: the Dask event topic on which workers announce numba compiling (``{"worker", "state":
@@ -132,6 +133,17 @@ def run_point(doc: Mapping, metrics: Sequence[str] = DEFAULT_METRICS,
             "wall_time": time.perf_counter() - t0,
             "loop_time": _plain(m.get("loop_time_s")), "compile_time": watch.seconds,
             "worker": worker, "signals": blob}
+
+
+def run_points(docs: Sequence[Mapping], metrics: Sequence[str] = DEFAULT_METRICS,
+               signals: Sequence[str] = (), window: Sequence | None = None) -> list[dict]:
+    """Run a group of points, one :func:`run_point` each, in order; their outcomes.
+
+    The runner's Dask task (:class:`ftoc.studies.runner.Runner` sends several points per
+    task).  :func:`run_point` never raises for a bad run, so a failing point is its own
+    ``diverged`` or ``error`` outcome and the group's other points are run and returned.
+    """
+    return [run_point(doc, metrics, signals, window) for doc in docs]
 
 
 def _window_ratio(sig: Mapping, window: Sequence) -> list[float]:

@@ -37,7 +37,7 @@ import os
 import sqlite3
 import time
 import urllib.parse
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -516,17 +516,28 @@ class StudyStore:
     def record(self, index: int, outcome: Mapping) -> None:
         """Store a point's outcome (from :func:`ftoc.studies.outcome.run_point`), committed
         (after checking that the file is still the one opened: :meth:`check_identity`)."""
+        self.record_many([(index, outcome)])
+
+    def record_many(self, outcomes: Sequence[tuple[int, Mapping]]) -> None:
+        """Store ``(index, outcome)`` pairs (a group's points) in one transaction: every one
+        is committed, or none (after :meth:`check_identity`)."""
         self.check_identity()
-        self.conn.execute(
-            "UPDATE points SET status = ?, status_code = ?, metrics = ?, wall_time = ?, "
-            "loop_time = ?, error = ?, worker = ?, attempts = attempts + 1, finished_at = ?, "
-            "signals = ?, truncated = ? WHERE idx = ?",
-            (outcome["status"], outcome.get("status_code"),
-             None if outcome.get("metrics") is None else _dumps(outcome["metrics"]),
-             outcome.get("wall_time"), outcome.get("loop_time"), outcome.get("error"),
-             outcome.get("worker"), time.time(), outcome.get("signals"),
-             None if outcome.get("metrics") is None else int(bool(outcome.get("truncated"))),
-             int(index)))
+        now = time.time()
+        rows = [(o["status"], o.get("status_code"),
+                 None if o.get("metrics") is None else _dumps(o["metrics"]),
+                 o.get("wall_time"), o.get("loop_time"), o.get("error"), o.get("worker"), now,
+                 o.get("signals"),
+                 None if o.get("metrics") is None else int(bool(o.get("truncated"))),
+                 int(index)) for index, o in outcomes]
+        sql = ("UPDATE points SET status = ?, status_code = ?, metrics = ?, wall_time = ?, "
+               "loop_time = ?, error = ?, worker = ?, attempts = attempts + 1, "
+               "finished_at = ?, signals = ?, truncated = ? WHERE idx = ?")
+        if len(rows) == 1:  # (autocommit: one statement is its own transaction)
+            self.conn.execute(sql, rows[0])
+            return
+        with self.conn:
+            self.conn.execute("BEGIN")
+            self.conn.executemany(sql, rows)
 
     def counts(self) -> dict[str, int]:
         """Number of points per status."""

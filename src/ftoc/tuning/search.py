@@ -295,7 +295,7 @@ def run_tuning(spec: TuneSpec, out_dir: str | Path, *, workers: int | None = Non
                scheduler: str | None = None, resume: bool = False,
                progress: Callable[[dict], None] | None = None,
                point_progress: Callable[[dict], None] | None = None, client: Any = None,
-               write: bool = True) -> TuneResult:
+               write: bool = True, group_size: int | None = None) -> TuneResult:
     """Tune ``spec`` on a Dask cluster; write the results in ``out_dir``.
 
     The base design (the base scenario with ``[set]``) runs first on every sample (points
@@ -317,7 +317,7 @@ def run_tuning(spec: TuneSpec, out_dir: str | Path, *, workers: int | None = Non
         ``study.sqlite`` (every sample run), ``optuna.db`` (every candidate), and with
         ``write``: ``best.toml``, ``report.md``, ``history.png/.pdf``, ``pareto.png/.pdf``
         (Pareto mode), ``trials.json``.
-    workers, scheduler, client :
+    workers, scheduler, client, group_size :
         As for :func:`ftoc.studies.execute.run_study`.
     resume : bool
         Continue the tuning in ``out_dir``.
@@ -353,7 +353,8 @@ def run_tuning(spec: TuneSpec, out_dir: str | Path, *, workers: int | None = Non
         raise TuneError(f"--resume: no tuning in {out} (no {OPTUNA_DB})")
     t0 = time.perf_counter()
     with session(spec.study, out, workers=workers, scheduler=scheduler, resume=resume,
-                 study_text=spec.text, client=client, progress=point_progress) as run:
+                 study_text=spec.text, client=client, progress=point_progress,
+                 group_size=group_size) as run:
         if point_progress is not None:
             point_progress({"start": True, "total": (spec.trials + 1) * spec.n_samples,
                             "skipped": sum(c for status, c in run.store.counts().items()
