@@ -585,6 +585,45 @@ def test_a_failing_point_does_not_take_its_group_down(tmp_path, one_worker):
     assert got[4] == got[1]
 
 
+def test_a_group_whose_worker_dies_is_split_into_single_points(tmp_path, one_worker):
+    """A group whose worker keeps dying (Dask's KilledWorker: here at its first death) is
+    not recorded as errors: each of its points runs again in a task of its own.  The
+    worker really dies (``os._exit`` in a worker plugin, as a group of point 2 starts); its
+    nanny restarts it."""
+    import distributed
+
+    from ftoc.studies.execute import open_client, run_study, shutdown
+
+    class DieOnGroup(distributed.WorkerPlugin):
+        name = "die-on-group"
+
+        def transition(self, key, start, finish, **kwargs):
+            parts = str(key).split("-")
+            if (finish == "executing" and len(parts) == 4 and parts[0] == "ftoc"
+                    and parts[2].isdigit() and parts[3].isdigit()
+                    and int(parts[2]) <= 2 <= int(parts[3])):
+                os._exit(1)
+
+    spec = study_from_dict(_study(set={"sim.duration": 0.05, "sim.log_every": 10,
+                                       "sim.rms_window": [0.0, None], "controller.type": "bc"},
+                                  random={"samples": 4, "seed": 2, "plant.robot.payload": {
+                                      "dist": "uniform", "low": 0.0, "high": 1.5}}))
+    client, cluster = open_client(workers=1)
+    try:
+        client.run_on_scheduler(lambda dask_scheduler: setattr(dask_scheduler,
+                                                               "allowed_failures", 0))
+        client.register_plugin(DieOnGroup())
+        summary = run_study(spec, tmp_path / "g", client=client, group_size=4,
+                            max_in_flight=4)
+    finally:
+        shutdown(client, cluster)
+    assert summary.counts == {"ok": 4} and summary.tasks == 1 + 4  # the group, then 4 singles
+    with open_store(tmp_path / "g") as st:
+        assert [r["attempts"] for r in st.rows()] == [1, 1, 1, 1]  # none recorded twice
+    run_study(spec, tmp_path / "one", client=one_worker, group_size=1)
+    assert _metrics(tmp_path / "g") == _metrics(tmp_path / "one")
+
+
 def test_a_result_slower_to_fetch_than_a_poll_is_fetched(tmp_path, one_worker, monkeypatch):
     """A finished point's result takes time to move (its signals, a loaded machine).  Were
     it fetched in short polls, each poll would cancel the fetch under way (and distributed

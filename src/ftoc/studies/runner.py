@@ -129,6 +129,7 @@ class Runner:
         self.token = uuid.uuid4().hex[:8]
         self.in_flight: dict[Any, tuple[list[int], list[dict]]] = {}  # task -> its points
         self.points_in_flight = 0
+        self.retry: list[tuple[int, dict]] = []  # the points of a split group, to run alone
         self.tasks = 0
         self.done = 0
         self.failed = 0
@@ -249,7 +250,8 @@ class Runner:
 
         A task that failed as a whole (its workers kept dying, or its result could not be
         fetched) with several points is split: each point is submitted again as its own
-        task, so that one point does not take its group's others down."""
+        task (:meth:`run_all` submits them first), so that one point does not take its
+        group's others down."""
         cut: list[float] = []
         while True:
             self._check_stop()
@@ -272,8 +274,7 @@ class Runner:
             self.points_in_flight -= len(indices)
             if isinstance(got, dict):
                 if len(indices) > 1:  # the group failed as a whole: its points one by one
-                    for index, doc in zip(indices, docs, strict=True):
-                        self.submit([index], [doc])
+                    self.retry.extend(zip(indices, docs, strict=True))
                     continue
                 got = [got]
             pairs = list(zip(indices, got, strict=True))
@@ -309,8 +310,16 @@ class Runner:
         remaining = count if count is not None else 0
         exhausted = False
         while True:
-            while not exhausted:
+            while True:
                 self._check_stop()
+                if self.retry:  # a split group's points, one task each, first
+                    if self.next_group(1) == 0:
+                        break
+                    index, doc = self.retry.pop(0)
+                    self.submit([index], [doc])
+                    continue
+                if exhausted:
+                    break
                 g = self.next_group(max(remaining, 1))
                 if g == 0:
                     break
@@ -326,7 +335,7 @@ class Runner:
                 remaining -= len(indices)
                 if indices:
                     self.submit(indices, docs)
-            if not self.in_flight:
+            if not self.in_flight and not self.retry:
                 return out
             done = self.wait_some()
             if keep:
