@@ -20,13 +20,17 @@ prints:
 
   where the loop time is the simulation loop's own wall time as the run measures it.
 
-``--compare`` runs each case twice, alternated, with the local cluster's Dask settings
-(:data:`ftoc.studies.cluster.LOCAL_CLUSTER_CONFIG`) and with distributed's defaults.
+``--group 1 auto`` runs each case with each group size (points per Dask task: ``auto`` is
+the runner's own choice, :func:`ftoc.studies.runner.group_size`), alternated; the line
+gives the tasks the points ran in.  ``--compare`` runs each case twice, alternated, with the
+local cluster's Dask settings (:data:`ftoc.studies.cluster.LOCAL_CLUSTER_CONFIG`) and with
+distributed's defaults.
 ``--idle S`` measures instead the CPU time an idle cluster (no point running) takes in S
 seconds, in this process and in the workers, with both settings alternated.
 
     python benchmarks/bench_study.py [--points N] [--workers 1 2] [--rounds R] [--compare]
     python benchmarks/bench_study.py --study robustness --samples 4 --workers 2 --compare
+    python benchmarks/bench_study.py --study robustness --samples 16 --workers 2 --group 1 auto
     python benchmarks/bench_study.py --idle 30 --workers 2 --rounds 2
 """
 
@@ -87,7 +91,7 @@ def make_spec(study: str | None, points: int, samples: int, duration: float):
     return study_from_dict(doc, source=path)
 
 
-def bench(spec, workers: int, dask_defaults: bool) -> dict:
+def bench(spec, workers: int, dask_defaults: bool, group: int | None = None) -> dict:
     from ftoc.studies import cluster
     from ftoc.studies.execute import run_study, shutdown
 
@@ -116,7 +120,8 @@ def bench(spec, workers: int, dask_defaults: bool) -> dict:
     try:
         client.run(_wrap_loop)
         t0 = time.perf_counter()
-        s = run_study(spec, out, progress=progress, client=client)
+        kw = {} if group is None else {"group_size": group}  # (a version without groups)
+        s = run_study(spec, out, progress=progress, client=client, **kw)
         total = time.perf_counter() - t0
         c1 = os.times()
         w1 = client.run(_cpu)
@@ -135,7 +140,8 @@ def bench(spec, workers: int, dask_defaults: bool) -> dict:
             "loop": loop, "overhead": (elapsed * workers / n - loop) / loop,
             "setup": total - elapsed + (t0 - t_open), "counts": s.counts,
             "main_cpu": main_cpu / n, "worker_cpu": worker_cpu / n, "loop_cpu": loop_cpu / n,
-            "load": (load0, load1), "dask": "defaults" if dask_defaults else "ftoc"}
+            "load": (load0, load1), "dask": "defaults" if dask_defaults else "ftoc",
+            "tasks": getattr(s, "tasks", n), "group": "auto" if group is None else group}
 
 
 def idle(workers: int, seconds: float, dask_defaults: bool) -> dict:
@@ -172,6 +178,8 @@ def main() -> None:
     p.add_argument("--rounds", type=int, default=1)
     p.add_argument("--compare", action="store_true",
                    help="also run with distributed's default settings, alternated")
+    p.add_argument("--group", nargs="+", default=None, metavar="N|auto",
+                   help="points per Dask task, each alternated (default: the runner's own)")
     p.add_argument("--idle", type=float, metavar="S",
                    help="only measure an idle cluster's CPU time over S seconds")
     a = p.parse_args()
@@ -190,15 +198,17 @@ def main() -> None:
     what = (f"{a.study}: {a.samples} points per cell" if a.study else
             f"{a.points} points of {a.duration:g} s (Section IV)")
     print(f"{os.cpu_count()} cores; {what}")
-    variants = [False, True] if a.compare else [False]
+    groups = [None if g == "auto" else int(g) for g in (a.group or ["auto"])]
+    variants = [(d, g) for d in ([False, True] if a.compare else [False]) for g in groups]
     rows = []
     for rnd in range(a.rounds):
         for w in a.workers:
-            for v in (variants if rnd % 2 == 0 else variants[::-1]):
-                r = bench(spec, w, v)
+            for v, g in (variants if rnd % 2 == 0 else variants[::-1]):
+                r = bench(spec, w, v, g)
                 r["round"] = rnd + 1
                 rows.append(r)
-                print(f"round {r['round']} workers {r['workers']} dask {r['dask']}: "
+                print(f"round {r['round']} workers {r['workers']} dask {r['dask']} group "
+                      f"{r['group']} ({r['points']} points in {r['tasks']} tasks): "
                       f"{r['rate']:.3f} points/s; CPU per point: main {1e3 * r['main_cpu']:.0f} "
                       f"ms, workers {1e3 * r['worker_cpu']:.0f} ms, of which the loop "
                       f"{1e3 * r['loop_cpu']:.0f} ms; not the loop "
