@@ -6,8 +6,8 @@
 
 Each ``--src`` is the ``src`` folder of one version of ftoc (default: this tree's); the
 versions are measured alternated, round by round, so that they see the same machine.
-``--kinds`` is the children's ``FTOC_STATIC_KINDS`` (default ``1``; ``plant`` is the users'
-default, ``0`` the test suite's generic loop).
+``--kinds`` is the children's ``FTOC_STATIC_KINDS`` (default ``1``; ``robot`` is the users'
+default, ``plant`` one loop per plant, ``0`` the test suite's generic loop).
 
 ``--callgrind``: a child process under ``valgrind --tool=callgrind`` advances each case,
 uninstrumented, into its run, then counts the instructions of a window of ``--steps`` steps
@@ -275,8 +275,9 @@ def main() -> None:
     ap.add_argument("--reuse-cache", action="append", default=[], metavar="SRC",
                     help="keep the numba cache of this --src between invocations (a version "
                     "that does not change, such as main's)")
-    ap.add_argument("--kinds", default="1", choices=("1", "plant", "0"),
-                    help="FTOC_STATIC_KINDS of the children (default 1: one loop per kind)")
+    ap.add_argument("--kinds", default="1", choices=("1", "plant", "robot", "0"),
+                    help="FTOC_STATIC_KINDS of the children (default 1: one loop per kind; "
+                    "robot: the users' default)")
     ap.add_argument("--cases", default=None, help="--callgrind: only the cases whose name "
                     "contains one of these comma-separated strings")
     ap.add_argument("--cold-case", default="rk4", choices=tuple(COLD),
