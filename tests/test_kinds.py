@@ -127,6 +127,81 @@ def test_the_compile_hooks_are_installed():
     assert getattr(InlineWorker.inline_ir, "_ftoc", False)
 
 
+def test_the_exact_replacement_hooks_are_installed_and_exact():
+    """ftoc._jit's hooks that replace a numba helper by a faster one with the same answer:
+    compiler flags' values (hash and equality), an IR instruction's variables, and type
+    inference's remembered call signatures. Checked against numba's own functions."""
+    from numba.core import ir, targetconfig
+    from numba.core import typeinfer as ti
+    from numba.core.compiler import Flags, run_frontend
+
+    import ftoc._jit  # noqa: F401 - installs them
+
+    assert getattr(targetconfig.TargetConfig.values, "_ftoc", False)
+    assert getattr(ir.Inst._rec_list_vars, "_ftoc", False)
+    assert getattr(ti.TypeInferer.resolve_call, "_ftoc", False)
+
+    # the flags' values: what numba's properties read, set options and defaults alike
+    f, g = Flags(), Flags()
+    f.nrt = True
+    f.error_model = "numpy"
+    assert f.values() == {k: getattr(f, k) for k in Flags.options}
+    g.error_model, g.nrt = "numpy", True
+    assert f == g and hash(f) == hash(g) and f != Flags()
+
+    # every statement's variables, in numba's order, for a function with nested expressions
+    def body(a, b):
+        s = 0.0
+        for i in range(a.shape[0]):
+            s += a[i] * (b[i] + a[i - 1]) if i > 0 else -a[i]
+        return (s, a[0]), {1: b}
+
+    stmts = [st for b in run_frontend(body).blocks.values() for st in b.body]
+    exprs = [st.value for st in stmts if isinstance(getattr(st, "value", None), ir.Expr)]
+    hooked = [x.list_vars() for x in stmts + exprs]
+    fast = ir.Inst._rec_list_vars
+    ir.Inst._rec_list_vars = fast.__wrapped__
+    try:
+        assert hooked == [x.list_vars() for x in stmts + exprs]
+    finally:
+        ir.Inst._rec_list_vars = fast
+    assert len(exprs) > 10 and any(len(v) > 1 for v in hooked)
+
+    # remembered signatures: the same types and answer, with fewer resolutions by numba
+    script = textwrap.dedent("""
+        import sys
+        import numpy as np
+        from numba import njit
+        from numba.core import typeinfer as ti
+        from numba.core.typing import context
+        import ftoc._jit
+        if sys.argv[1] == "off":
+            ti.TypeInferer.resolve_call = ti.TypeInferer.resolve_call.__wrapped__
+        calls = [0]
+        resolve = context.BaseContext.resolve_function_type
+        def counted(self, *args):
+            calls[0] += 1
+            return resolve(self, *args)
+        context.BaseContext.resolve_function_type = counted
+        @njit(cache=False)
+        def f(a):
+            s = 0.0
+            for i in range(a.shape[0]):
+                s += a[i] * a[i] + a[i] * 2.0
+            return s
+        x = f(np.arange(4.0))
+        sig = f.signatures[0]
+        types = sorted(str(v) for v in f.overloads[sig].type_annotation.typemap.values())
+        print(calls[0], x, sig, types)
+    """)
+    env = dict(os.environ, PYTHONPATH=str(SRC))
+    out = {mode: subprocess.run([sys.executable, "-c", script, mode], env=env, check=True,
+                                capture_output=True, text=True).stdout.split(" ", 1)
+           for mode in ("on", "off")}
+    assert out["on"][1] == out["off"][1]  # result, signature and every variable's type
+    assert int(out["on"][0]) < int(out["off"][0])
+
+
 def test_a_static_kind_compiles_its_branch_only(tmp_path):
     """In a fresh interpreter with an empty cache: the arm's kind compiles the arm's kernels
     and not the URDF tree's; BC's compiles BC's law and no other; an integer kind compiles

@@ -528,10 +528,59 @@ def _flat_list_vars() -> None:
     ir.Inst._rec_list_vars = _rec_list_vars  # type: ignore[method-assign]
 
 
+def _memo_call_types() -> None:
+    """Let numba's type inference resolve each call signature once per function.
+
+    ``TypeInferer.resolve_call`` types a call from the callee's type and the argument types
+    alone, by trying the callee's templates in turn (for ``a[i]`` or ``x * y``, dozens of
+    overloads, most failing).  numba runs it for every call site, and again at every sweep
+    of its constraint network, with no memory of the answers: in the loop's inlined body the
+    same few hundred signatures were resolved about 14,000 times per cold compile, 12,600 of
+    them a repeat (12 s of a 58 s compile, measured inclusive).  numba itself remembers the
+    failures (``callstack.lookup_resolve_cache``); here the successes are remembered too,
+    per ``TypeInferer`` (one function's inference: one set of compiler flags, one call
+    stack), keyed by the callee's type and the argument types: a repeat gets the signature
+    the first resolution returned, the same object that numba's templates return for equal
+    arguments.  Recursive calls, failures, errors and unhashable keys go to numba every
+    time.  (Only a warning a template would issue again at a second call site is not
+    repeated.)
+    """
+    from numba.core import typeinfer as ti
+    from numba.core import types as nbtypes
+
+    original = getattr(ti.TypeInferer, "resolve_call", None)
+    if original is None or getattr(original, "_ftoc", False) or not _numba_hookable():
+        return
+    recursive = nbtypes.RecursiveCall
+
+    @functools.wraps(original)
+    def resolve_call(self, fnty, pos_args, kw_args):
+        if isinstance(fnty, recursive):
+            return original(self, fnty, pos_args, kw_args)
+        key = (fnty, tuple(pos_args), tuple(kw_args.items()))
+        memo = self.__dict__.get("_ftoc_call_types")
+        if memo is None:
+            memo = self.__dict__["_ftoc_call_types"] = {}
+        try:
+            return memo[key]
+        except KeyError:
+            pass
+        except TypeError:  # an unhashable type: no memory
+            return original(self, fnty, pos_args, kw_args)
+        sig = original(self, fnty, pos_args, kw_args)
+        if sig is not None:
+            memo[key] = sig
+        return sig
+
+    resolve_call._ftoc = True  # type: ignore[attr-defined]
+    ti.TypeInferer.resolve_call = resolve_call  # type: ignore[method-assign]
+
+
 _type_only_templates()
 _share_inline_copies()
 _fast_flags_values()
 _flat_list_vars()
+_memo_call_types()
 # numba's pedantic SSA check ("an internal pedantic check", its text says) flags a variable of
 # a generated static_kind case that a run-time kind's other branch does not define (the loop
 # with run-time timing and actuator kinds, FTOC_STATIC_KINDS=robot or 0); the loop's numbers
