@@ -127,47 +127,15 @@ def test_the_compile_hooks_are_installed():
     assert getattr(InlineWorker.inline_ir, "_ftoc", False)
 
 
-def test_the_exact_replacement_hooks_are_installed_and_exact():
-    """ftoc._jit's hooks that replace a numba helper by a faster one with the same answer:
-    compiler flags' values (hash and equality), an IR instruction's variables, and type
-    inference's remembered call signatures. Checked against numba's own functions."""
-    from numba.core import ir, targetconfig
+def test_type_inference_remembers_call_signatures_with_numbas_answers():
+    """ftoc._jit's memory of resolved call signatures (per function's type inference): the
+    same result, signature and type of every variable as numba's own resolution, with fewer
+    resolutions by numba."""
     from numba.core import typeinfer as ti
-    from numba.core.compiler import Flags, run_frontend
 
-    import ftoc._jit  # noqa: F401 - installs them
+    import ftoc._jit  # noqa: F401 - installs it
 
-    assert getattr(targetconfig.TargetConfig.values, "_ftoc", False)
-    assert getattr(ir.Inst._rec_list_vars, "_ftoc", False)
     assert getattr(ti.TypeInferer.resolve_call, "_ftoc", False)
-
-    # the flags' values: what numba's properties read, set options and defaults alike
-    f, g = Flags(), Flags()
-    f.nrt = True
-    f.error_model = "numpy"
-    assert f.values() == {k: getattr(f, k) for k in Flags.options}
-    g.error_model, g.nrt = "numpy", True
-    assert f == g and hash(f) == hash(g) and f != Flags()
-
-    # every statement's variables, in numba's order, for a function with nested expressions
-    def body(a, b):
-        s = 0.0
-        for i in range(a.shape[0]):
-            s += a[i] * (b[i] + a[i - 1]) if i > 0 else -a[i]
-        return (s, a[0]), {1: b}
-
-    stmts = [st for b in run_frontend(body).blocks.values() for st in b.body]
-    exprs = [st.value for st in stmts if isinstance(getattr(st, "value", None), ir.Expr)]
-    hooked = [x.list_vars() for x in stmts + exprs]
-    fast = ir.Inst._rec_list_vars
-    ir.Inst._rec_list_vars = fast.__wrapped__
-    try:
-        assert hooked == [x.list_vars() for x in stmts + exprs]
-    finally:
-        ir.Inst._rec_list_vars = fast
-    assert len(exprs) > 10 and any(len(v) > 1 for v in hooked)
-
-    # remembered signatures: the same types and answer, with fewer resolutions by numba
     script = textwrap.dedent("""
         import sys
         import numpy as np
@@ -200,6 +168,23 @@ def test_the_exact_replacement_hooks_are_installed_and_exact():
            for mode in ("on", "off")}
     assert out["on"][1] == out["off"][1]  # result, signature and every variable's type
     assert int(out["on"][0]) < int(out["off"][0])
+
+
+def test_the_call_signature_memory_is_left_out_for_another_numba(monkeypatch):
+    """On a numba release the hook was not read against, numba's own resolution stays."""
+    import numba
+    from numba.core import typeinfer as ti
+
+    from ftoc import _jit
+
+    monkeypatch.setattr(ti.TypeInferer, "resolve_call",
+                        ti.TypeInferer.resolve_call.__wrapped__)
+    monkeypatch.setattr(numba, "__version__", "0.99.0")
+    _jit._memo_call_types()
+    assert not getattr(ti.TypeInferer.resolve_call, "_ftoc", False)
+    monkeypatch.setattr(numba, "__version__", "0.68.1")
+    _jit._memo_call_types()
+    assert getattr(ti.TypeInferer.resolve_call, "_ftoc", False)
 
 
 def test_a_static_kind_compiles_its_branch_only(tmp_path):

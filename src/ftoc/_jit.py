@@ -415,13 +415,13 @@ def _share_inline_copies() -> None:
     icc.InlineWorker.inline_ir = inline_ir  # type: ignore[method-assign]
 
 
-#: the numba releases whose private functions the hooks below replace were read and tested
-#: against (older and newer releases keep numba's own functions)
+#: the numba releases whose private function :func:`_memo_call_types` wraps was read and
+#: tested against (older and newer releases keep numba's own function)
 _NUMBA_HOOKED = ((0, 59), (0, 70))
 
 
 def _numba_hookable() -> bool:
-    """Whether this numba's release is one the exact-replacement hooks were checked for."""
+    """Whether this numba's release is one :func:`_memo_call_types` was checked for."""
     import numba
 
     try:
@@ -429,103 +429,6 @@ def _numba_hookable() -> bool:
     except ValueError:
         return False
     return _NUMBA_HOOKED[0] <= version < _NUMBA_HOOKED[1]
-
-
-def _fast_flags_values() -> None:
-    """Let numba compare and hash its compiler flags without a property call per option.
-
-    Every typing of an overloaded call looks its implementation up by the current compiler
-    flags (``_OverloadFunctionTemplate._get_impl``: a dict keyed by a ``Flags`` object), so
-    each lookup hashes the flags and compares them with a cached key's: both read every one
-    of the ~35 options through its property (``TargetConfig.values``).  A cold compile of the
-    loop did that about 250,000 times (5 million property calls, 6 % of its ``cProfile``
-    time).  Here ``values`` reads the option values where those properties read them (the
-    instance's ``_values``, else the option's default): the same dict, so hashing and
-    equality are unchanged.  Installed only if numba's properties are the ones read here
-    (each option's getter is numba's ``make_prop`` getter over that option).
-    """
-    from numba.core import targetconfig as tc
-
-    base = getattr(tc, "TargetConfig", None)
-    if base is None or getattr(base.values, "_ftoc", False) or not _numba_hookable():
-        return
-    from numba.core.compiler import Flags
-
-    code = None
-    todo, seen = [Flags, base], set()
-    while todo:  # Flags and every other loaded flavour of TargetConfig
-        cls = todo.pop()
-        if cls in seen:
-            continue
-        seen.add(cls)
-        todo.extend(cls.__subclasses__())
-        for name, option in cls.options.items():
-            prop = inspect.getattr_static(cls, name, None)
-            fget = getattr(prop, "fget", None)
-            if not isinstance(prop, property) or fget is None or fget.__closure__ is None:
-                return
-            if code is None:
-                code = fget.__code__
-            cells = dict(zip(fget.__code__.co_freevars,
-                             (c.cell_contents for c in fget.__closure__), strict=True))
-            if fget.__code__ is not code or cells != {"name": name, "option": option}:
-                return
-
-    def values(self):
-        got = self._values
-        return {k: got.get(k, option.default) for k, option in self.options.items()}
-
-    values._ftoc = True  # type: ignore[attr-defined]
-    values.__doc__ = base.values.__doc__
-    base.values = values  # type: ignore[method-assign]
-
-
-def _flat_list_vars() -> None:
-    """Let numba list an IR instruction's variables without a list per visited value.
-
-    ``numba.core.ir.Inst._rec_list_vars`` walks an instruction's attributes recursively and
-    builds a new list at every value it visits (every location, constant and nested
-    expression), then extends its caller's with it; every liveness and dead-code analysis
-    calls it for every statement of the function, which for the loop's inlined body is about
-    3 million calls per cold compile.  Here one list is filled in the same order: the same
-    variables, the same order.  Installed only if no IR class defines its own helper.
-    """
-    from numba.core import ir
-
-    original = getattr(ir.Inst, "_rec_list_vars", None)
-    if original is None or getattr(original, "_ftoc", False) or not _numba_hookable():
-        return
-    todo, seen = [ir.Inst], set()
-    while todo:
-        cls = todo.pop()
-        if cls in seen:
-            continue
-        seen.add(cls)
-        if cls is not ir.Inst and "_rec_list_vars" in cls.__dict__:
-            return
-        todo.extend(cls.__subclasses__())
-    var, inst = ir.Var, ir.Inst
-
-    def collect(val, out):
-        if isinstance(val, var):
-            out.append(val)
-        elif isinstance(val, inst):
-            out.extend(val.list_vars())
-        elif isinstance(val, (list, tuple)):
-            for v in val:
-                collect(v, out)
-        elif isinstance(val, dict):
-            for v in val.values():
-                collect(v, out)
-
-    @functools.wraps(original)
-    def _rec_list_vars(self, val):
-        out: list = []
-        collect(val, out)
-        return out
-
-    _rec_list_vars._ftoc = True  # type: ignore[attr-defined]
-    ir.Inst._rec_list_vars = _rec_list_vars  # type: ignore[method-assign]
 
 
 def _memo_call_types() -> None:
@@ -578,8 +481,6 @@ def _memo_call_types() -> None:
 
 _type_only_templates()
 _share_inline_copies()
-_fast_flags_values()
-_flat_list_vars()
 _memo_call_types()
 # numba's pedantic SSA check ("an internal pedantic check", its text says) flags a variable of
 # a generated static_kind case that a run-time kind's other branch does not define (the loop
