@@ -127,6 +127,66 @@ def test_the_compile_hooks_are_installed():
     assert getattr(InlineWorker.inline_ir, "_ftoc", False)
 
 
+def test_type_inference_remembers_call_signatures_with_numbas_answers():
+    """ftoc._jit's memory of resolved call signatures (per function's type inference): the
+    same result, signature and type of every variable as numba's own resolution, with fewer
+    resolutions by numba."""
+    from numba.core import typeinfer as ti
+
+    import ftoc._jit  # noqa: F401 - installs it
+
+    assert getattr(ti.TypeInferer.resolve_call, "_ftoc", False)
+    script = textwrap.dedent("""
+        import sys
+        import numpy as np
+        from numba import njit
+        from numba.core import typeinfer as ti
+        from numba.core.typing import context
+        import ftoc._jit
+        if sys.argv[1] == "off":
+            ti.TypeInferer.resolve_call = ti.TypeInferer.resolve_call.__wrapped__
+        calls = [0]
+        resolve = context.BaseContext.resolve_function_type
+        def counted(self, *args):
+            calls[0] += 1
+            return resolve(self, *args)
+        context.BaseContext.resolve_function_type = counted
+        @njit(cache=False)
+        def f(a):
+            s = 0.0
+            for i in range(a.shape[0]):
+                s += a[i] * a[i] + a[i] * 2.0
+            return s
+        x = f(np.arange(4.0))
+        sig = f.signatures[0]
+        types = sorted(str(v) for v in f.overloads[sig].type_annotation.typemap.values())
+        print(calls[0], x, sig, types)
+    """)
+    env = dict(os.environ, PYTHONPATH=str(SRC))
+    out = {mode: subprocess.run([sys.executable, "-c", script, mode], env=env, check=True,
+                                capture_output=True, text=True).stdout.split(" ", 1)
+           for mode in ("on", "off")}
+    assert out["on"][1] == out["off"][1]  # result, signature and every variable's type
+    assert int(out["on"][0]) < int(out["off"][0])
+
+
+def test_the_call_signature_memory_is_left_out_for_another_numba(monkeypatch):
+    """On a numba release the hook was not read against, numba's own resolution stays."""
+    import numba
+    from numba.core import typeinfer as ti
+
+    from ftoc import _jit
+
+    monkeypatch.setattr(ti.TypeInferer, "resolve_call",
+                        ti.TypeInferer.resolve_call.__wrapped__)
+    monkeypatch.setattr(numba, "__version__", "0.99.0")
+    _jit._memo_call_types()
+    assert not getattr(ti.TypeInferer.resolve_call, "_ftoc", False)
+    monkeypatch.setattr(numba, "__version__", "0.68.1")
+    _jit._memo_call_types()
+    assert getattr(ti.TypeInferer.resolve_call, "_ftoc", False)
+
+
 def test_a_static_kind_compiles_its_branch_only(tmp_path):
     """In a fresh interpreter with an empty cache: the arm's kind compiles the arm's kernels
     and not the URDF tree's; BC's compiles BC's law and no other; an integer kind compiles
