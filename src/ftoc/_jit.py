@@ -171,7 +171,7 @@ class CompileWatch(_event.Listener):
 #: wall time): by default one loop serves every controller, timing and actuator of one robot
 #: and integrator (:func:`ftoc.loop.kind_mode`, ``robot``; benchmarks/bench_kind_modes.py,
 #: docs/performance.md, "First run"); the notices quote it
-COLD_START_S = 60
+COLD_START_S = 50
 
 _LABEL: list[str] = []
 
