@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import signal
 import subprocess
 import sys
@@ -98,6 +99,17 @@ def child(argv: list[str], trace: str, sample: bool) -> None:
 
 
 # --- the driver -----------------------------------------------------------------------------
+def _reap(p: subprocess.Popen) -> tuple[int, resource.struct_rusage, float, str]:
+    """Wait for the child ``p``: its wait status, resource usage, the time it ended
+    (``time.monotonic``) and its stderr."""
+    _, status, ru = os.wait4(p.pid, 0)
+    t1 = time.monotonic()
+    assert p.stderr is not None  # (started with stderr=PIPE)
+    err = p.stderr.read()
+    p.stderr.close()
+    return status, ru, t1, err
+
+
 def trial(tmp: Path, k: int, delay: float, sig: int, sample: bool, keep: bool = False) -> dict:
     text = (ROOT / "scenarios" / "paper_sim.toml").read_text()
     sc = tmp / "s.toml"
@@ -117,10 +129,7 @@ def trial(tmp: Path, k: int, delay: float, sig: int, sample: bool, keep: bool = 
     time.sleep(delay)
     t0 = time.monotonic()
     p.send_signal(sig)
-    _, status, ru = os.wait4(p.pid, 0)
-    t1 = time.monotonic()
-    err = p.stderr.read()
-    p.stderr.close()
+    status, ru, t1, err = _reap(p)
     recs = [json.loads(ln) for ln in trace.read_text().splitlines()] if trace.exists() else []
     samples = [(r[0], r[2], r[3]) for r in recs if r[1] == "s"]
     # the calls into LLVM (outermost), and the one the signal came in, if any
@@ -249,10 +258,7 @@ def in_long_call(after: float, sig: int = signal.SIGINT) -> None:
             if opened is not None and time.monotonic() - opened > after:
                 t0 = time.monotonic()
                 p.send_signal(sig)
-        _, status, _ = os.wait4(p.pid, 0)
-        t1 = time.monotonic()
-        err = p.stderr.read()
-        p.stderr.close()
+        status, _, t1, err = _reap(p)
         if t0 is None:
             print("no span of llvmlite's lock lasted that long: the run ended")
             return
